@@ -1,0 +1,120 @@
+"""`s4g-drake` command line: thin subcommands over the library.
+
+Every argument is validated here, at the boundary; a bad value gets one line
+on stderr (`s4g-drake: error: ...`) and exit status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from s4g_drake.capture import capture_scene
+from s4g_drake.config import WORKCELL_YAML, ConfigError, load_workcell_config
+from s4g_drake.objects import ObjectError, ObjectModel, default_library, load_object_folder
+from s4g_drake.replay import save_html, show_cloud, start_meshcat
+from s4g_drake.scene_record import SceneFileError
+from s4g_drake.scenes import SceneError
+
+USER_ERRORS = (ConfigError, ObjectError, SceneError, SceneFileError)
+DEFAULT_DEMO_DIR = Path("out/demo")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def _non_negative_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}") from None
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text}")
+    return value
+
+
+def _scene_arguments(parser: argparse.ArgumentParser, default_objects: int) -> None:
+    parser.add_argument("--objects", type=_positive_int, default=default_objects, help="number of objects to drop")
+    parser.add_argument("--seed", type=int, default=0, help="reproduces the scene exactly")
+    parser.add_argument("--objects-from", type=Path, default=None, help="a folder of your own object meshes")
+    parser.add_argument("--noise-sigma", type=_non_negative_float, default=None, help="depth noise σ (config default 0.003)")
+    parser.add_argument("--config", type=Path, default=WORKCELL_YAML, help="workcell scenario YAML")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="s4g-drake", description="S4G grasp detection on a simulated Drake workcell.")
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    demo = commands.add_parser("demo", help="build a cluttered workcell scene, render it, write a replay page")
+    _scene_arguments(demo, default_objects=8)
+    demo.add_argument("--out", type=Path, default=DEFAULT_DEMO_DIR, help="folder for the scene files and replay.html")
+
+    scene = commands.add_parser("scene", help="synthesise, settle and render one clutter scene")
+    _scene_arguments(scene, default_objects=10)
+    scene.add_argument("--out", type=Path, required=True, help="folder for scene.npz and scene.json")
+    scene.add_argument("--html", type=Path, default=None, help="also write a Meshcat replay page")
+    return parser
+
+
+def _library(path: Path | None) -> list[ObjectModel]:
+    return default_library() if path is None else load_object_folder(path)
+
+
+def _check_out(path: Path) -> None:
+    if path.exists() and not path.is_dir():
+        raise SceneFileError(f"--out {path} exists and is not a folder")
+
+
+def run_scene(args: argparse.Namespace, *, with_robot: bool, html: Path | None) -> str:
+    """Capture one scene (and its replay) in memory, then write it; returns the summary line."""
+    _check_out(args.out)
+    config = load_workcell_config(args.config)
+    library = _library(args.objects_from)
+    meshcat = start_meshcat() if html is not None else None
+    start = time.perf_counter()
+    record = capture_scene(
+        library, args.objects, args.seed, config, noise_sigma=args.noise_sigma, with_robot=with_robot, meshcat=meshcat
+    )
+    elapsed = time.perf_counter() - start
+    record.save(args.out)
+    if meshcat is not None:
+        show_cloud(meshcat, "viewed_cloud", record.viewed_points, rgb=_id_colours(record.viewed_ids))
+        save_html(meshcat, html)
+    return f"{record.summary()}; {elapsed:.1f} s wall -> {args.out}" + (f", replay {html}" if html else "")
+
+
+def _id_colours(ids: np.ndarray) -> np.ndarray:
+    """A stable colour per object id; workcell points grey."""
+    palette = np.random.default_rng(7).uniform(0.2, 1.0, (64, 3))
+    colours = palette[np.mod(ids, 64)]
+    colours[ids < 0] = 0.55
+    return colours
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "demo":
+            print(run_scene(args, with_robot=True, html=args.out / "replay.html"))
+        elif args.command == "scene":
+            print(run_scene(args, with_robot=False, html=args.html))
+    except USER_ERRORS as error:
+        print(f"s4g-drake: error: {error}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,201 @@
+"""The parallel-jaw gripper: one definition of its geometry, read by everything.
+
+The grasp frame (the paper's and the S4G release's convention):
+
+* origin at the finger base, on the approach axis;
+* +x is the approach direction (from the palm towards the fingertips);
+* +y is the closing direction (the left finger sits at +y, the right at -y);
+* +z is the hand-thickness direction, z = x × y.
+
+The closing region is the box 0 ≤ x ≤ finger_length, |y| ≤ opening/2,
+|z| ≤ half_thickness. The palm occupies -palm_depth ≤ x ≤ 0 across the full
+outer width. The gripper model file (models/gripper/parallel_gripper.sdf) is
+generated from :data:`GRIPPER`, and the contact model and collision checks
+read the same object, so the model and the labels can never disagree.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from s4g_drake import MODELS_DIR
+from s4g_drake.sdf_writer import box_inertia, inertial_xml, pose_xml
+
+GRIPPER_SDF_PATH = MODELS_DIR / "gripper" / "parallel_gripper.sdf"
+
+
+@dataclass(frozen=True)
+class GripperGeometry:
+    """Dimensions (metres, kilograms, newtons) of the two-finger gripper.
+
+    Defaults are the S4G release's data-generation values: half outer width
+    0.057 m, finger width 0.023 m, so the inner opening is 0.068 m.
+    """
+
+    half_outer_width: float = 0.057
+    finger_width: float = 0.023
+    half_thickness: float = 0.012
+    finger_length: float = 0.09
+    palm_depth: float = 0.08
+    pad_thickness: float = 0.003
+    palm_mass: float = 0.5
+    finger_mass: float = 0.05
+    grip_force: float = 40.0
+    finger_speed: float = 0.1
+    pad_friction: float = 1.0
+    body_friction: float = 0.5
+    finger_kp: float = 20000.0
+    finger_kd: float = 100.0
+
+    def __post_init__(self) -> None:
+        if not 0 < self.finger_width < self.half_outer_width:
+            raise ValueError("GripperGeometry: need 0 < finger_width < half_outer_width")
+        if not 0 < self.pad_thickness < self.finger_width:
+            raise ValueError("GripperGeometry: need 0 < pad_thickness < finger_width")
+        lengths = (self.half_thickness, self.finger_length, self.palm_depth)
+        if min(lengths) <= 0:
+            raise ValueError("GripperGeometry: thickness, finger length and palm depth must be > 0")
+
+    @property
+    def max_opening(self) -> float:
+        """Widest distance between the finger pads (0.068 m by default)."""
+        return 2.0 * (self.half_outer_width - self.finger_width)
+
+    @property
+    def thickness(self) -> float:
+        return 2.0 * self.half_thickness
+
+    def finger_boxes(self, opening: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Centres (2, 3) and half-extents (2, 3) of the left and right fingers.
+
+        `opening` is the pad-to-pad distance, the max opening by default.
+        """
+        opening = self.max_opening if opening is None else opening
+        if not 0 <= opening <= self.max_opening + 1e-12:
+            raise ValueError(f"opening {opening} m outside [0, {self.max_opening}] m")
+        y = opening / 2.0 + self.finger_width / 2.0
+        centres = np.array([[self.finger_length / 2, y, 0.0], [self.finger_length / 2, -y, 0.0]])
+        half = np.array([self.finger_length / 2, self.finger_width / 2, self.half_thickness])
+        return centres, np.tile(half, (2, 1))
+
+    def palm_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """Centre (3,) and half-extents (3,) of the palm, behind the finger base."""
+        centre = np.array([-self.palm_depth / 2, 0.0, 0.0])
+        half = np.array([self.palm_depth / 2, self.half_outer_width, self.half_thickness])
+        return centre, half
+
+    def closing_region(self, opening: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Centre (3,) and half-extents (3,) of the region swept by the closing fingers."""
+        opening = self.max_opening if opening is None else opening
+        centre = np.array([self.finger_length / 2, 0.0, 0.0])
+        half = np.array([self.finger_length / 2, opening / 2, self.half_thickness])
+        return centre, half
+
+    def sdf(self) -> str:
+        """The gripper's SDF model, generated from these dimensions."""
+        return _GripperSdf(self).model()
+
+    def write(self, path: Path = GRIPPER_SDF_PATH) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(self.sdf())
+
+
+GRIPPER = GripperGeometry()
+
+
+class _GripperSdf:
+    """Writes the SDF: a palm body and two prismatic, PD-driven, force-limited fingers.
+
+    Each finger joint's position q is the distance from the centre line to its
+    pad face, so q = opening / 2 and q ∈ [0, max_opening / 2]. The actuators'
+    effort limit is the grip force: commanding q = 0 squeezes an object with at
+    most that force, which is what "force-limited position control" means here.
+    """
+
+    def __init__(self, g: GripperGeometry):
+        self.g = g
+
+    def model(self) -> str:
+        g = self.g
+        return f"""<?xml version="1.0"?>
+<!-- Generated by `python -m s4g_drake.gripper` from s4g_drake/gripper.py. Do not edit. -->
+<sdf version="1.9" xmlns:drake="http://drake.mit.edu">
+  <model name="parallel_gripper">
+    <link name="palm">
+{inertial_xml(g.palm_mass, np.array([-g.palm_depth / 2, 0, 0]), box_inertia(g.palm_mass, 2 * self.palm_half()))}
+{self.box_geometry("palm", *g.palm_box(), g.body_friction, "0.25 0.25 0.28 1")}
+    </link>
+{self.finger("left", 1.0)}
+{self.finger("right", -1.0)}
+    <frame name="grasp_frame" attached_to="palm"><pose>0 0 0 0 0 0</pose></frame>
+    <frame name="mount" attached_to="palm"><pose>{-g.palm_depth} 0 0 0 1.5707963267948966 0</pose></frame>
+  </model>
+</sdf>
+"""
+
+    def palm_half(self) -> np.ndarray:
+        return self.g.palm_box()[1]
+
+    def finger(self, side: str, sign: float) -> str:
+        """One finger link (structure box + friction pad) and its prismatic joint."""
+        g = self.g
+        pad_y = sign * g.pad_thickness / 2
+        body_w = g.finger_width - g.pad_thickness
+        body_y = sign * (g.pad_thickness + body_w / 2)
+        half_pad = np.array([g.finger_length / 2, g.pad_thickness / 2, g.half_thickness])
+        half_body = np.array([g.finger_length / 2, body_w / 2, g.half_thickness])
+        com = np.array([g.finger_length / 2, sign * g.finger_width / 2, 0])
+        size = np.array([g.finger_length, g.finger_width, g.thickness])
+        x = g.finger_length / 2
+        return f"""    <link name="{side}_finger">
+{inertial_xml(g.finger_mass, com, box_inertia(g.finger_mass, size))}
+{self.box_geometry(f"{side}_pad", np.array([x, pad_y, 0]), half_pad, g.pad_friction, "0.1 0.1 0.1 1")}
+{self.box_geometry(f"{side}_finger", np.array([x, body_y, 0]), half_body, g.body_friction, "0.6 0.6 0.65 1")}
+    </link>
+    <joint name="{side}_finger_joint" type="prismatic">
+      <parent>palm</parent>
+      <child>{side}_finger</child>
+      <axis>
+        <xyz>0 {sign:.0f} 0</xyz>
+        <limit>
+          <lower>0</lower>
+          <upper>{g.max_opening / 2}</upper>
+          <effort>{g.grip_force}</effort>
+          <velocity>{g.finger_speed}</velocity>
+        </limit>
+        <dynamics><damping>1.0</damping></dynamics>
+      </axis>
+      <drake:controller_gains p="{g.finger_kp}" d="{g.finger_kd}"/>
+    </joint>"""
+
+    @staticmethod
+    def box_geometry(name: str, centre: np.ndarray, half: np.ndarray, mu: float, rgba: str) -> str:
+        size = " ".join(f"{2 * h:.6g}" for h in half)
+        pose = pose_xml(centre)
+        return f"""      <visual name="{name}_visual">{pose}
+        <geometry><box><size>{size}</size></box></geometry>
+        <material><diffuse>{rgba}</diffuse></material>
+      </visual>
+      <collision name="{name}_collision">{pose}
+        <geometry><box><size>{size}</size></box></geometry>
+        <drake:proximity_properties>
+          <drake:rigid_hydroelastic/>
+          <drake:mu_dynamic>{mu}</drake:mu_dynamic>
+          <drake:mu_static>{mu}</drake:mu_static>
+        </drake:proximity_properties>
+      </collision>"""
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Regenerate the committed gripper model from :data:`GRIPPER`."""
+    parser = argparse.ArgumentParser(description=main.__doc__)
+    parser.add_argument("--out", type=Path, default=GRIPPER_SDF_PATH)
+    GRIPPER.write(parser.parse_args(argv).out)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,255 @@
+"""Physically plausible clutter: drop objects into the bin and simulate until they settle.
+
+The paper drops YCB objects from random poses and heights and records them at
+static equilibrium; here a Drake MultibodyPlant (SAP, point contact on convex
+decompositions) does the same. Objects that start interpenetrating are
+re-sampled, then dropped; objects that fall out of the bin or never settle are
+removed (and the rest re-settled). Every removal is reported. A seed
+reproduces a scene exactly.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.common.eigen_geometry import Quaternion
+from pydrake.geometry import Meshcat
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import Context
+
+from s4g_drake.config import WorkcellConfig
+from s4g_drake.objects.model import ObjectModel
+from s4g_drake.station import OBJECT_BODY, Station, build_station
+
+DENSITIES = {"simple": (1, 5), "semi-dense": (6, 10), "dense": (11, 15)}
+GRAVITY = 9.81
+
+
+class SceneError(ValueError):
+    """A scene request that cannot be met (object count, empty library)."""
+
+
+def density_class(n_objects: int) -> str:
+    """The paper's density label for a scene of `n_objects` objects ("empty" for none)."""
+    if n_objects == 0:
+        return "empty"
+    for name, (low, high) in DENSITIES.items():
+        if low <= n_objects <= high:
+            return name
+    return "dense"
+
+
+@dataclass
+class DroppedObject:
+    name: str
+    reason: str
+
+
+@dataclass
+class SettleReport:
+    sim_time: float = 0.0
+    max_speed: float = 0.0
+    settled: bool = False
+    resampled: int = 0
+    dropped: list[DroppedObject] = field(default_factory=list)
+
+
+@dataclass
+class SettledScene:
+    """The settled objects and their world poses, with the live simulation that produced them."""
+
+    seed: int
+    objects: list[ObjectModel]
+    poses: np.ndarray
+    report: SettleReport
+    station: Station
+    context: Context
+
+    @property
+    def density(self) -> str:
+        return density_class(len(self.objects))
+
+
+@functools.lru_cache(maxsize=512)
+def bounding_radius(obj: ObjectModel) -> float:
+    """Radius of the sphere about the object frame's origin that holds the mesh."""
+    return float(np.linalg.norm(obj.load_mesh().vertices, axis=1).max())
+
+
+def validate_request(library: Sequence[ObjectModel], n_objects: int, config: WorkcellConfig) -> None:
+    """Raise SceneError unless 1 ≤ n_objects ≤ the bin's capacity and the library has objects."""
+    if not library:
+        raise SceneError("the object library is empty: give at least one object")
+    if isinstance(n_objects, bool) or not isinstance(n_objects, (int, np.integer)) or n_objects < 1:
+        raise SceneError(f"the number of objects must be a positive integer, got {n_objects!r}")
+    if n_objects > config.bin.capacity:
+        raise SceneError(f"{n_objects} objects do not fit: the bin holds at most {config.bin.capacity} (bin.capacity)")
+
+
+def synthesize_scene(
+    library: Sequence[ObjectModel],
+    n_objects: int,
+    seed: int,
+    config: WorkcellConfig,
+    *,
+    noise_sigma: float | None = None,
+    with_robot: bool = False,
+    meshcat: Meshcat | None = None,
+) -> SettledScene:
+    """Draw `n_objects` from `library`, drop them into the bin and settle them.
+
+    With `with_robot`, the arm and gripper stand at home in the workcell. With
+    `meshcat`, the final settling run is recorded (the caller publishes it).
+    """
+    validate_request(library, n_objects, config)
+    rng = np.random.default_rng(seed)
+    replace = n_objects > len(library)
+    objects = [library[i] for i in rng.choice(len(library), size=n_objects, replace=replace)]
+    report = SettleReport()
+    build = functools.partial(build_station, noise_sigma=noise_sigma, noise_seed=seed, with_robot=with_robot, meshcat=meshcat)
+    poses = _initial_poses(objects, config, rng)
+    station, context = _start(config, objects, poses, build)
+    objects, poses, station, context = _resolve_overlaps(objects, poses, station, context, config, rng, report, build)
+    for _ in range(3):
+        _settle(station, context, config, report)
+        poses = object_poses(station, context)
+        reasons = removal_reasons(poses, _object_speeds(station, context), config)
+        report.dropped += [DroppedObject(o.name, r) for o, r in zip(objects, reasons) if r]
+        keep = np.array([r is None for r in reasons], bool)
+        if keep.all():
+            break
+        objects = [o for o, k in zip(objects, keep) if k]
+        poses = poses[keep]
+        station, context = _start(config, objects, poses, build)
+    if station.visualizer is not None:
+        station.visualizer.StopRecording()
+        station.visualizer.PublishRecording()
+    return SettledScene(seed, objects, object_poses(station, context), report, station, context)
+
+
+def object_poses(station: Station, context: Context) -> np.ndarray:
+    """(n, 4, 4) world poses X_WO of the station's objects."""
+    plant = station.plant
+    plant_context = plant.GetMyContextFromRoot(context)
+    bodies = [plant.GetBodyByName(OBJECT_BODY, i) for i in station.object_instances]
+    return np.array([plant.EvalBodyPoseInWorld(plant_context, b).GetAsMatrix4() for b in bodies]).reshape(-1, 4, 4)
+
+
+def _initial_poses(objects: Sequence[ObjectModel], config: WorkcellConfig, rng: np.random.Generator) -> np.ndarray:
+    """Random orientations and xy over the bin; each object just above the ones under it.
+
+    Bounding spheres are stacked, so no two objects start interpenetrating, and
+    the piles stay low, so few objects bounce out of the bin.
+    """
+    radii = np.array([bounding_radius(o) for o in objects])
+    poses = np.zeros((len(objects), 4, 4))
+    for k, r in enumerate(radii):
+        poses[k] = _random_pose(r, 0.0, config, rng)
+        under = np.linalg.norm(poses[:k, :2, 3] - poses[k, :2, 3], axis=1) < radii[:k] + r
+        base = max([config.bin.floor_z, *(poses[:k, 2, 3] + radii[:k])[under]])
+        poses[k, 2, 3] = base + config.settle.drop_gap + r
+    return poses
+
+
+def _random_pose(radius: float, z: float, config: WorkcellConfig, rng: np.random.Generator) -> np.ndarray:
+    """A uniformly random orientation at a random xy inside the bin, at height z."""
+    half = 0.5 * np.asarray(config.bin.inner_size) - np.minimum(radius, 0.45 * np.asarray(config.bin.inner_size))
+    xy = np.asarray(config.bin.center_xy) + rng.uniform(-1.0, 1.0, 2) * np.maximum(half, 0.0)
+    q = rng.standard_normal(4)
+    R = RotationMatrix(Quaternion(q / np.linalg.norm(q)))
+    return RigidTransform(R, [*xy, z]).GetAsMatrix4()
+
+
+def _start(config, objects, poses, build) -> tuple[Station, Context]:
+    """A fresh station holding `objects` at `poses`, recording if it has a visualizer."""
+    station = build(config, objects)
+    context = station.diagram.CreateDefaultContext()
+    _set_poses(station, context, poses)
+    if station.visualizer is not None:
+        station.visualizer.StartRecording()
+    return station, context
+
+
+def _set_poses(station: Station, context: Context, poses: np.ndarray) -> None:
+    plant = station.plant
+    plant_context = plant.GetMyContextFromRoot(context)
+    for instance, X in zip(station.object_instances, poses):
+        plant.SetFreeBodyPose(plant_context, plant.GetBodyByName(OBJECT_BODY, instance), RigidTransform(X))
+
+
+def _overlapping(station: Station, context: Context) -> np.ndarray:
+    """Boolean mask of objects that penetrate another object or the workcell."""
+    plant, inspector = station.plant, station.scene_graph.model_inspector()
+    query = plant.get_geometry_query_input_port().Eval(plant.GetMyContextFromRoot(context))
+    index_of = {inst: k for k, inst in enumerate(station.object_instances)}
+    mask = np.zeros(len(station.object_instances), bool)
+    for pair in query.ComputePointPairPenetration():
+        for gid in (pair.id_A, pair.id_B):
+            k = index_of.get(plant.GetBodyFromFrameId(inspector.GetFrameId(gid)).model_instance())
+            if k is not None:
+                mask[k] = True
+    return mask
+
+
+def _resolve_overlaps(objects, poses, station, context, config, rng, report, build):
+    """Re-sample the poses of interpenetrating objects; drop those that never fit."""
+    overlap = _overlapping(station, context)
+    for _ in range(config.settle.placement_attempts):
+        if not overlap.any():
+            return objects, poses, station, context
+        for k in np.flatnonzero(overlap):
+            poses[k] = _random_pose(bounding_radius(objects[k]), poses[k][2, 3], config, rng)
+            report.resampled += 1
+        _set_poses(station, context, poses)
+        overlap = _overlapping(station, context)
+    if not overlap.any():
+        return objects, poses, station, context
+    report.dropped += [DroppedObject(o.name, "interpenetrating at the start") for o, bad in zip(objects, overlap) if bad]
+    objects = [o for o, bad in zip(objects, overlap) if not bad]
+    poses = poses[~overlap]
+    station, context = _start(config, objects, poses, build)
+    return objects, poses, station, context
+
+
+def _object_speeds(station: Station, context: Context) -> np.ndarray:
+    plant = station.plant
+    plant_context = plant.GetMyContextFromRoot(context)
+    speeds = [np.abs(plant.GetVelocities(plant_context, i)).max() for i in station.object_instances]
+    return np.array(speeds)
+
+
+def _settle(station: Station, context: Context, config: WorkcellConfig, report: SettleReport) -> None:
+    """Simulate until every object moves slower than the threshold twice in a row, or the time cap."""
+    s = config.settle
+    if not station.object_instances:
+        report.settled = True
+        return
+    start = context.get_time()
+    simulator = Simulator(station.diagram, context)
+    simulator.Initialize()
+    top = object_poses(station, context)[:, 2, 3].max()
+    min_time = context.get_time() + np.sqrt(2.0 * max(top, 0.0) / GRAVITY)
+    end = context.get_time() + s.max_time
+    calm = 0
+    while context.get_time() < end:
+        simulator.AdvanceTo(min(context.get_time() + s.check_interval, end))
+        speed = _object_speeds(station, context).max()
+        calm = calm + 1 if speed < s.velocity_threshold and context.get_time() >= min_time else 0
+        if calm >= 2:
+            break
+    report.sim_time += context.get_time() - start
+    report.max_speed = float(_object_speeds(station, context).max())
+    report.settled = report.max_speed < s.velocity_threshold
+
+
+def removal_reasons(poses: np.ndarray, speeds: np.ndarray, config: WorkcellConfig) -> list[str | None]:
+    """Why each object must leave the scene: outside the bin, still moving, or None to keep it."""
+    b = config.bin
+    offset = np.abs(poses[:, :2, 3] - np.asarray(b.center_xy))
+    inside = np.all(offset <= 0.5 * np.asarray(b.inner_size) + 1e-3, axis=1) & (poses[:, 2, 3] > b.floor_z - 1e-3)
+    still = speeds < config.settle.velocity_threshold
+    return [None if i and s else "fell out of the bin" if not i else "never settled" for i, s in zip(inside, still)]

@@ -1,0 +1,191 @@
+"""Builds the workcell diagram: plant, scene graph, VTK renderer, noisy depth camera, Meshcat.
+
+One plain builder function, `build_station`, returns a `Station` holding the
+diagram and handles to its parts. Its exported ports:
+
+* `depth_image` (ImageDepth32F): the RgbdSensor's noiseless depth;
+* `noisy_depth_image` (ImageDepth32F): after the DepthNoise system;
+* `label_image` (ImageLabel16I): per-pixel render labels (body indices);
+* `point_cloud` (PointCloud): the noisy depth back-projected in the world frame;
+* `camera_pose` (RigidTransform): X_WC of the camera.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+from pydrake.geometry import MakeRenderEngineVtk, Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, RenderEngineVtkParams, Role, SceneGraph
+from pydrake.math import RigidTransform
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, MultibodyPlantConfig
+from pydrake.multibody.tree import ModelInstanceIndex
+from pydrake.perception import BaseField, DepthImageToPointCloud
+import numpy as np
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+from pydrake.systems.sensors import RgbdSensor
+
+from s4g_drake.arm import ARM, ARM_SDF_PATH
+from s4g_drake.camera import RENDERER_NAME, camera_info, color_camera, depth_camera, depth_to_points
+from s4g_drake.config import CameraIntrinsics, WorkcellConfig
+from s4g_drake.gripper import GRIPPER, GRIPPER_SDF_PATH
+from s4g_drake.objects.model import ObjectModel
+from s4g_drake.scene_record import BIN_ID, OTHER_ID, TABLE_ID
+from s4g_drake.systems.depth_noise import DepthNoise
+from s4g_drake.workcell import add_workcell, camera_pose
+
+OBJECT_BODY = "body"
+
+
+@dataclass
+class RobotInstances:
+    arm: ModelInstanceIndex
+    gripper: ModelInstanceIndex
+
+
+@dataclass
+class Station:
+    """A built workcell diagram and handles to the parts callers need."""
+
+    diagram: Diagram
+    plant: MultibodyPlant
+    scene_graph: SceneGraph
+    camera: RgbdSensor
+    noise: DepthNoise
+    objects: list[ObjectModel]
+    object_instances: list[ModelInstanceIndex]
+    workcell_instances: dict[str, ModelInstanceIndex]
+    robot: RobotInstances | None = None
+    visualizer: MeshcatVisualizer | None = None
+    X_WC: RigidTransform = field(default_factory=RigidTransform)
+
+
+def object_model_name(index: int, obj: ObjectModel) -> str:
+    """Unique model-instance name of the index-th object of a scene."""
+    return f"object_{index:02d}_{obj.name}"
+
+
+def build_station(
+    config: WorkcellConfig,
+    objects: Sequence[ObjectModel] = (),
+    *,
+    with_robot: bool = False,
+    noise_sigma: float | None = None,
+    noise_seed: int = 0,
+    meshcat: Meshcat | None = None,
+) -> Station:
+    """Build the workcell diagram with free-floating `objects` (posed later in the context).
+
+    `noise_sigma` overrides the config's camera noise. With `with_robot`, the
+    arm (welded at `arm_base_xyz`) and the gripper (welded to its flange) hold
+    the arm's home pose and an open gripper through their PD actuators.
+    """
+    builder = DiagramBuilder()
+    plant_config = MultibodyPlantConfig(time_step=config.settle.time_step, discrete_contact_approximation="sap", contact_model="hydroelastic_with_fallback")
+    plant, scene_graph = AddMultibodyPlant(plant_config, builder)
+    workcell_instances = add_workcell(plant, config)
+    parser = Parser(plant)
+    instances = [parser.AddModelsFromString(obj.sdf(object_model_name(i, obj)), "sdf")[0] for i, obj in enumerate(objects)]
+    robot = _add_robot(plant, config) if with_robot else None
+    plant.Finalize()
+    if robot is not None:
+        _hold_robot(builder, plant, robot)
+        plant.SetDefaultPositions(robot.arm, ARM.home)
+        plant.SetDefaultPositions(robot.gripper, [GRIPPER.max_opening / 2] * 2)
+
+    scene_graph.AddRenderer(RENDERER_NAME, MakeRenderEngineVtk(RenderEngineVtkParams()))
+    X_WC = camera_pose(config.camera)
+    world_id = plant.GetBodyFrameIdOrThrow(plant.world_body().index())
+    camera = builder.AddSystem(RgbdSensor(world_id, X_WC, color_camera(config.camera), depth_camera(config.camera)))
+    camera.set_name("camera")
+    builder.Connect(scene_graph.get_query_output_port(), camera.query_object_input_port())
+    sigma = config.camera.noise_sigma if noise_sigma is None else noise_sigma
+    noise = builder.AddSystem(DepthNoise(sigma, noise_seed))
+    noise.set_name("depth_noise")
+    builder.Connect(camera.depth_image_32F_output_port(), noise.get_input_port(0))
+    to_cloud = builder.AddSystem(DepthImageToPointCloud(camera_info(config.camera.intrinsics), fields=BaseField.kXYZs))
+    to_cloud.set_name("depth_to_cloud")
+    builder.Connect(noise.get_output_port(0), to_cloud.depth_image_input_port())
+    builder.Connect(camera.body_pose_in_world_output_port(), to_cloud.camera_pose_input_port())
+
+    builder.ExportOutput(camera.depth_image_32F_output_port(), "depth_image")
+    builder.ExportOutput(noise.get_output_port(0), "noisy_depth_image")
+    builder.ExportOutput(camera.label_image_output_port(), "label_image")
+    builder.ExportOutput(to_cloud.point_cloud_output_port(), "point_cloud")
+    builder.ExportOutput(camera.body_pose_in_world_output_port(), "camera_pose")
+
+    visualizer = None
+    if meshcat is not None:
+        params = MeshcatVisualizerParams(role=Role.kIllustration, prefix="workcell")
+        visualizer = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, params)
+    diagram = builder.Build()
+    diagram.set_name("s4g_workcell")
+    return Station(
+        diagram, plant, scene_graph, camera, noise, list(objects), instances, workcell_instances, robot, visualizer, X_WC
+    )
+
+
+def _add_robot(plant: MultibodyPlant, config: WorkcellConfig) -> RobotInstances:
+    """Weld the arm to the table and the gripper's mount to the arm's flange."""
+    parser = Parser(plant)
+    (arm,) = parser.AddModels(str(ARM_SDF_PATH))
+    (gripper,) = parser.AddModels(str(GRIPPER_SDF_PATH))
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base_link", arm), RigidTransform(config.arm_base_xyz))
+    plant.WeldFrames(plant.GetFrameByName("flange", arm), plant.GetFrameByName("mount", gripper), RigidTransform())
+    return RobotInstances(arm, gripper)
+
+
+def _hold_robot(builder: DiagramBuilder, plant: MultibodyPlant, robot: RobotInstances) -> None:
+    """Drive the PD actuators to the home pose with the gripper open."""
+    arm_state = [*ARM.home, *([0.0] * len(ARM.home))]
+    half_open = GRIPPER.max_opening / 2
+    gripper_state = [half_open, half_open, 0.0, 0.0]
+    for instance, state in ((robot.arm, arm_state), (robot.gripper, gripper_state)):
+        source = builder.AddSystem(ConstantVectorSource(state))
+        builder.Connect(source.get_output_port(), plant.get_desired_state_input_port(instance))
+
+
+@dataclass
+class View:
+    """One camera frame: clean and noisy depth, and the noisy cloud with per-point ids."""
+
+    depth: np.ndarray
+    noisy_depth: np.ndarray
+    points: np.ndarray
+    ids: np.ndarray
+    X_WC: np.ndarray
+
+
+def capture_view(station: Station, context: Context, intrinsics: CameraIntrinsics) -> View:
+    """Render the station's camera at the context's state and back-project the noisy depth.
+
+    Point ids come from the label image: the object's index in the scene,
+    TABLE_ID, BIN_ID, or OTHER_ID for anything else.
+    """
+    diagram = station.diagram
+    depth = diagram.GetOutputPort("depth_image").Eval(context).data[:, :, 0].copy()
+    noisy = diagram.GetOutputPort("noisy_depth_image").Eval(context).data[:, :, 0].copy()
+    labels = diagram.GetOutputPort("label_image").Eval(context).data[:, :, 0].ravel()
+    X_WC = diagram.GetOutputPort("camera_pose").Eval(context)
+    points, pixels = depth_to_points(noisy, intrinsics, X_WC)
+    return View(depth, noisy, points.astype(np.float32), _label_lookup(station)(labels[pixels]), X_WC.GetAsMatrix4())
+
+
+def _label_lookup(station: Station):
+    """Vectorised map from render label (a body index) to the scene's point id."""
+    plant = station.plant
+    table = {int(plant.GetBodyByName("base", station.workcell_instances["table"]).index()): TABLE_ID,
+             int(plant.GetBodyByName("base", station.workcell_instances["bin"]).index()): BIN_ID}
+    for k, instance in enumerate(station.object_instances):
+        table[int(plant.GetBodyByName(OBJECT_BODY, instance).index())] = k
+    lut = np.full(plant.num_bodies() + 1, OTHER_ID, np.int32)
+    for body, ident in table.items():
+        lut[body] = ident
+
+    def lookup(labels: np.ndarray) -> np.ndarray:
+        labels = labels.astype(np.int64)
+        valid = (labels >= 0) & (labels < len(lut))
+        return np.where(valid, lut[np.clip(labels, 0, len(lut) - 1)], OTHER_ID).astype(np.int32)
+
+    return lookup

@@ -1,0 +1,101 @@
+"""The gripper: one geometry definition, its generated model, force-limited closing."""
+
+import numpy as np
+import pytest
+from pydrake.geometry import AddContactMaterial, AddCompliantHydroelasticProperties, Box, ProximityProperties, Role
+from pydrake.math import RigidTransform
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import AddMultibodyPlant, CoulombFriction, MultibodyPlantConfig
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+
+from s4g_drake.gripper import GRIPPER, GRIPPER_SDF_PATH, GripperGeometry
+
+
+def test_reference_dimensions():
+    assert GRIPPER.max_opening == pytest.approx(0.068)
+    centres, half = GRIPPER.finger_boxes()
+    inner = np.abs(centres[:, 1]) - half[:, 1]
+    outer = np.abs(centres[:, 1]) + half[:, 1]
+    np.testing.assert_allclose(inner, 0.034)
+    np.testing.assert_allclose(outer, 0.057)
+    centre, half = GRIPPER.closing_region()
+    np.testing.assert_allclose(centre - half, [0.0, -0.034, -0.012])
+    np.testing.assert_allclose(centre + half, [0.09, 0.034, 0.012])
+    centre, half = GRIPPER.palm_box()
+    assert centre[0] + half[0] == pytest.approx(0.0) and centre[0] - half[0] == pytest.approx(-0.08)
+
+
+def test_committed_model_is_generated_from_the_geometry():
+    assert GRIPPER_SDF_PATH.read_text() == GRIPPER.sdf()
+
+
+@pytest.mark.parametrize("kwargs", [{"finger_width": 0.06}, {"pad_thickness": 0.03}, {"finger_length": 0.0}])
+def test_inconsistent_geometry_is_rejected(kwargs):
+    with pytest.raises(ValueError, match="GripperGeometry"):
+        GripperGeometry(**kwargs)
+
+
+def test_opening_outside_range_is_rejected():
+    with pytest.raises(ValueError, match="outside"):
+        GRIPPER.finger_boxes(0.1)
+
+
+def _welded_gripper(with_block: float | None):
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.002, discrete_contact_approximation="sap"), builder)
+    (gripper,) = Parser(plant).AddModels(str(GRIPPER_SDF_PATH))
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("palm", gripper))
+    if with_block is not None:
+        X = RigidTransform([0.06, 0.0, 0.0])
+        plant.RegisterCollisionGeometry(plant.world_body(), X, Box(0.04, with_block, 0.04), "block", _friction())
+    plant.Finalize()
+    return builder.Build(), plant, scene_graph, gripper
+
+
+def _friction() -> ProximityProperties:
+    props = ProximityProperties()
+    AddContactMaterial(friction=CoulombFriction(0.8, 0.8), properties=props)
+    AddCompliantHydroelasticProperties(resolution_hint=0.01, hydroelastic_modulus=5e6, properties=props)
+    return props
+
+
+def test_pad_faces_in_the_model_match_the_geometry():
+    diagram, plant, scene_graph, gripper = _welded_gripper(None)
+    context = diagram.CreateDefaultContext()
+    plant_context = plant.GetMyContextFromRoot(context)
+    q = 0.021
+    plant.SetPositions(plant_context, gripper, [q, q])
+    query = scene_graph.get_query_output_port().Eval(scene_graph.GetMyContextFromRoot(context))
+    inspector = query.inspector()
+    faces = []
+    for gid in inspector.GetAllGeometryIds(Role.kProximity):
+        name = inspector.GetName(gid)
+        if name.endswith("_pad_collision"):
+            shape, X_WG = inspector.GetShape(gid), query.GetPoseInWorld(gid)
+            faces.append(abs(X_WG.translation()[1]) - shape.depth() / 2)
+    np.testing.assert_allclose(sorted(faces), [q, q], atol=1e-9)
+
+
+def test_closing_on_a_block_stops_at_its_faces_with_the_force_limit():
+    width = 0.04
+    diagram, plant, _, gripper = _welded_gripper(width)
+    context = diagram.CreateDefaultContext()
+    plant_context = plant.GetMyContextFromRoot(context)
+    plant.SetPositions(plant_context, gripper, [0.034, 0.034])
+    plant.get_desired_state_input_port(gripper).FixValue(plant_context, [0.0, 0.0, 0.0, 0.0])
+    Simulator(diagram, context).AdvanceTo(1.0)
+    q = plant.GetPositions(plant_context, gripper)
+    np.testing.assert_allclose(q, width / 2, atol=1.5e-3)
+    actuation = plant.get_net_actuation_output_port(gripper).Eval(plant_context)
+    np.testing.assert_allclose(np.abs(actuation), GRIPPER.grip_force, rtol=0.02)
+
+
+def test_closing_on_nothing_closes_fully():
+    diagram, plant, _, gripper = _welded_gripper(None)
+    context = diagram.CreateDefaultContext()
+    plant_context = plant.GetMyContextFromRoot(context)
+    plant.SetPositions(plant_context, gripper, [0.034, 0.034])
+    plant.get_desired_state_input_port(gripper).FixValue(plant_context, [0.0, 0.0, 0.0, 0.0])
+    Simulator(diagram, context).AdvanceTo(1.0)
+    np.testing.assert_allclose(plant.GetPositions(plant_context, gripper), 0.0, atol=1e-3)

@@ -1,0 +1,87 @@
+"""Clutter synthesis: settling, reproducibility, and reported removals."""
+
+import numpy as np
+import pytest
+
+from s4g_drake.config import BinConfig, WorkcellConfig
+from s4g_drake.objects import default_library
+from s4g_drake.scenes import SceneError, density_class, object_poses, removal_reasons, synthesize_scene
+from tests.conftest import make_box_object
+
+
+@pytest.fixture(scope="module")
+def library():
+    return default_library()
+
+
+@pytest.fixture(scope="module")
+def scene(library):
+    return synthesize_scene(library, 10, seed=3, config=WorkcellConfig())
+
+
+def test_settled_scene_is_at_rest_inside_the_bin(scene):
+    config = WorkcellConfig()
+    plant = scene.station.plant
+    plant_context = plant.GetMyContextFromRoot(scene.context)
+    speeds = [np.abs(plant.GetVelocities(plant_context, i)).max() for i in scene.station.object_instances]
+    assert scene.report.settled
+    assert max(speeds) < config.settle.velocity_threshold
+    assert np.all(scene.poses[:, 2, 3] > config.bin.floor_z)
+    offset = np.abs(scene.poses[:, :2, 3] - config.bin.center_xy)
+    assert np.all(offset <= np.array(config.bin.inner_size) / 2 + 1e-3)
+    assert len(scene.objects) + len(scene.report.dropped) == 10
+
+
+def test_every_object_stays_above_the_bin_floor(scene):
+    plant = scene.station.plant
+    plant_context = plant.GetMyContextFromRoot(scene.context)
+    floor = WorkcellConfig().bin.floor_z
+    for obj, X in zip(scene.objects, scene.poses):
+        vertices = obj.load_mesh().vertices @ X[:3, :3].T + X[:3, 3]
+        assert vertices[:, 2].min() > floor - 0.005, obj.name
+    np.testing.assert_allclose(object_poses(scene.station, scene.context), scene.poses)
+    assert plant_context.get_time() > 0
+
+
+def test_same_seed_gives_identical_poses(library, scene):
+    again = synthesize_scene(library, 10, seed=3, config=WorkcellConfig())
+    assert [o.name for o in again.objects] == [o.name for o in scene.objects]
+    np.testing.assert_array_equal(again.poses, scene.poses)
+
+
+def test_another_seed_gives_another_scene(library, scene):
+    other = synthesize_scene(library, 10, seed=4, config=WorkcellConfig())
+    assert other.poses.shape != scene.poses.shape or not np.allclose(other.poses, scene.poses)
+
+
+def test_object_too_big_for_the_bin_is_dropped_and_reported(tmp_path):
+    config = WorkcellConfig(bin=BinConfig(inner_size=[0.12, 0.12]))
+    config.settle.placement_attempts = 3
+    scene = synthesize_scene([make_box_object(tmp_path, (0.16, 0.03, 0.03))], 1, seed=0, config=config)
+    assert scene.objects == []
+    assert [d.reason for d in scene.report.dropped] == ["interpenetrating at the start"]
+    assert scene.report.resampled == 3
+
+
+def test_objects_outside_the_bin_or_moving_are_removed():
+    config = WorkcellConfig()
+    poses = np.tile(np.eye(4), (4, 1, 1))
+    poses[:, :3, 3] = [[0.5, 0.0, 0.05], [0.5, 0.3, 0.02], [0.5, 0.0, -0.01], [0.45, 0.05, 0.05]]
+    speeds = np.array([0.0, 0.0, 0.0, 1.0])
+    assert removal_reasons(poses, speeds, config) == [None, "fell out of the bin", "fell out of the bin", "never settled"]
+
+
+@pytest.mark.parametrize("count", [0, -2, 16, 2.5, True])
+def test_bad_object_counts_are_refused(library, count):
+    with pytest.raises(SceneError, match="objects"):
+        synthesize_scene(library, count, seed=0, config=WorkcellConfig())
+
+
+def test_empty_library_is_refused():
+    with pytest.raises(SceneError, match="library is empty"):
+        synthesize_scene([], 3, seed=0, config=WorkcellConfig())
+
+
+@pytest.mark.parametrize("n, name", [(0, "empty"), (1, "simple"), (5, "simple"), (6, "semi-dense"), (10, "semi-dense"), (11, "dense"), (15, "dense")])
+def test_density_classes_follow_the_paper(n, name):
+    assert density_class(n) == name

@@ -1,0 +1,96 @@
+"""Workcell models and scenario config: generated from one source, offline-parsable, in reach."""
+
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from s4g_drake import MODELS_DIR, REPO_ROOT
+from s4g_drake.config import ConfigError, WorkcellConfig, load_workcell_config
+from s4g_drake.workcell import WORKCELL_MODELS_DIR, workcell_sdfs
+
+
+def test_default_yaml_matches_the_dataclass_defaults():
+    assert load_workcell_config() == WorkcellConfig()
+
+
+def test_committed_workcell_models_match_the_config():
+    for name, sdf in workcell_sdfs(WorkcellConfig()).items():
+        assert (WORKCELL_MODELS_DIR / f"{name}.sdf").read_text() == sdf, name
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("bin: {wall_height: -0.1}\n", "bin walls must have positive size"),
+        ("camera: {noise_sigma: -1}\n", "noise_sigma must be >= 0"),
+        ("bin: {wal_height: 0.1}\n", "wal_height"),
+        ("camera: {depth_range: [2.0, 1.0]}\n", "depth_range"),
+    ],
+)
+def test_bad_config_gets_one_clear_error(tmp_path, text, message):
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=message):
+        load_workcell_config(path)
+
+
+def test_missing_config_file_is_reported(tmp_path):
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_workcell_config(tmp_path / "nope.yaml")
+
+
+def test_bins_are_within_the_arms_reach():
+    from s4g_drake.arm import ARM
+
+    config = WorkcellConfig()
+    reach = ARM.reach - ARM.d1
+    base = np.array(config.arm_base_xyz[:2])
+    for b in (config.bin, config.dropoff_bin):
+        corners = np.array(b.center_xy) + np.array([[sx, sy] for sx in (-1, 1) for sy in (-1, 1)]) * np.array(b.inner_size) / 2
+        assert np.linalg.norm(corners - base, axis=1).max() < 0.85 * reach
+
+
+def test_no_model_needs_drake_models():
+    for path in MODELS_DIR.rglob("*"):
+        if path.suffix in {".sdf", ".urdf", ".xml", ".yaml", ".json"}:
+            assert "package://drake_models" not in path.read_text(), path
+
+
+PARSE_ALL = textwrap.dedent(
+    """
+    import socket
+    def refuse(*args, **kwargs):
+        raise OSError("network access denied in this test")
+    socket.socket.connect = refuse
+    socket.create_connection = refuse
+    from pydrake.multibody.parsing import Parser
+    from pydrake.multibody.plant import MultibodyPlant
+    from s4g_drake.arm import ARM_SDF_PATH
+    from s4g_drake.gripper import GRIPPER_SDF_PATH
+    from s4g_drake.objects import default_library
+    from s4g_drake.workcell import WORKCELL_MODELS_DIR
+    plant = MultibodyPlant(0.001)
+    parser = Parser(plant)
+    parser.SetAutoRenaming(True)
+    for path in [ARM_SDF_PATH, GRIPPER_SDF_PATH, *sorted(WORKCELL_MODELS_DIR.glob("*.sdf"))]:
+        parser.AddModels(str(path))
+    for k, obj in enumerate(default_library()):
+        parser.AddModelsFromString(obj.sdf(f"object_{k}"), "sdf")
+    plant.Finalize()
+    print("parsed", plant.num_model_instances())
+    """
+)
+
+
+def test_every_model_parses_with_network_access_denied():
+    command = [sys.executable, "-c", PARSE_ALL]
+    if Path("/usr/bin/unshare").exists() and subprocess.run(["unshare", "-rn", "true"], capture_output=True).returncode == 0:
+        command = ["unshare", "-rn", *command]
+    env = {"PATH": "/usr/bin:/bin", "HOME": str(REPO_ROOT), "http_proxy": "http://127.0.0.1:9", "https_proxy": "http://127.0.0.1:9"}
+    result = subprocess.run(command, capture_output=True, text=True, cwd=REPO_ROOT, env=env, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "parsed" in result.stdout

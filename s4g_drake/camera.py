@@ -3,6 +3,12 @@
 Depth noise (S4G, Sec. 4): the distance along each camera ray is scaled by
 (1 + N(0, σ²)). Scaling the ray length scales the point, so the same factor
 applies to the z-depth image; pixels without a return (0 or +inf) stay as they are.
+
+Pixel convention: Drake's renderer samples pixel (u, v) through its centre,
+image coordinates (u + ½, v + ½), and `depth_to_points` does the same (checked
+against ray–plane intersections in tests/test_camera.py). Drake's
+DepthImageToPointCloud back-projects through (u, v), so `cloud_camera_info`
+shifts its principal point by −½ px to agree with the renderer.
 """
 
 from __future__ import annotations
@@ -29,10 +35,16 @@ def camera_info(intrinsics: CameraIntrinsics) -> CameraInfo:
     return CameraInfo(width=k.width, height=k.height, focal_x=k.fx, focal_y=k.fy, center_x=k.cx, center_y=k.cy)
 
 
+def cloud_camera_info(intrinsics: CameraIntrinsics) -> CameraInfo:
+    """CameraInfo for DepthImageToPointCloud that matches the renderer's pixel centres."""
+    k = intrinsics
+    return CameraInfo(width=k.width, height=k.height, focal_x=k.fx, focal_y=k.fy, center_x=k.cx - 0.5, center_y=k.cy - 0.5)
+
+
 def depth_camera(camera: CameraConfig) -> DepthRenderCamera:
     """A DepthRenderCamera whose body frame is its optical frame (X_BS = identity)."""
     near, far = camera.depth_range
-    core = RenderCameraCore(RENDERER_NAME, camera_info(camera.intrinsics), ClippingRange(0.05 * near, 1.1 * far), RigidTransform())
+    core = RenderCameraCore(RENDERER_NAME, camera_info(camera.intrinsics), ClippingRange(0.9 * near, 1.1 * far), RigidTransform())
     return DepthRenderCamera(core, DepthRange(near, far))
 
 
@@ -64,5 +76,7 @@ def depth_to_points(depth: np.ndarray, intrinsics: CameraIntrinsics, X_WC: Rigid
     index = np.flatnonzero(np.isfinite(flat) & (flat > 0))
     v, u = np.divmod(index, intrinsics.width)
     z = flat[index]
-    points_c = np.column_stack([(u - intrinsics.cx) * z / intrinsics.fx, (v - intrinsics.cy) * z / intrinsics.fy, z])
+    x = (u + 0.5 - intrinsics.cx) * z / intrinsics.fx
+    y = (v + 0.5 - intrinsics.cy) * z / intrinsics.fy
+    points_c = np.column_stack([x, y, z])
     return X_WC.multiply(points_c.T).T, index

@@ -27,8 +27,8 @@ from pydrake.systems.primitives import ConstantVectorSource
 from pydrake.systems.sensors import RgbdSensor
 
 from s4g_drake.arm import ARM, ARM_SDF_PATH
-from s4g_drake.camera import RENDERER_NAME, camera_info, color_camera, depth_camera, depth_to_points
-from s4g_drake.config import CameraIntrinsics, WorkcellConfig
+from s4g_drake.camera import RENDERER_NAME, apply_depth_noise, cloud_camera_info, color_camera, depth_camera, depth_to_points
+from s4g_drake.config import CameraConfig, CameraIntrinsics, WorkcellConfig
 from s4g_drake.gripper import GRIPPER, GRIPPER_SDF_PATH
 from s4g_drake.objects.model import ObjectModel
 from s4g_drake.scene_record import BIN_ID, OTHER_ID, TABLE_ID
@@ -104,7 +104,7 @@ def build_station(
     noise = builder.AddSystem(DepthNoise(sigma, noise_seed))
     noise.set_name("depth_noise")
     builder.Connect(camera.depth_image_32F_output_port(), noise.get_input_port(0))
-    to_cloud = builder.AddSystem(DepthImageToPointCloud(camera_info(config.camera.intrinsics), fields=BaseField.kXYZs))
+    to_cloud = builder.AddSystem(DepthImageToPointCloud(cloud_camera_info(config.camera.intrinsics), fields=BaseField.kXYZs))
     to_cloud.set_name("depth_to_cloud")
     builder.Connect(noise.get_output_port(0), to_cloud.depth_image_input_port())
     builder.Connect(camera.body_pose_in_world_output_port(), to_cloud.camera_pose_input_port())
@@ -158,7 +158,7 @@ class View:
 
 
 def capture_view(station: Station, context: Context, intrinsics: CameraIntrinsics) -> View:
-    """Render the station's camera at the context's state and back-project the noisy depth.
+    """Read the station camera's ports at the context's state: the head camera's view.
 
     Point ids come from the label image: the object's index in the scene,
     TABLE_ID, BIN_ID, or OTHER_ID for anything else.
@@ -166,26 +166,35 @@ def capture_view(station: Station, context: Context, intrinsics: CameraIntrinsic
     diagram = station.diagram
     depth = diagram.GetOutputPort("depth_image").Eval(context).data[:, :, 0].copy()
     noisy = diagram.GetOutputPort("noisy_depth_image").Eval(context).data[:, :, 0].copy()
-    labels = diagram.GetOutputPort("label_image").Eval(context).data[:, :, 0].ravel()
+    labels = diagram.GetOutputPort("label_image").Eval(context).data[:, :, 0]
     X_WC = diagram.GetOutputPort("camera_pose").Eval(context)
+    return _view(station, depth, noisy, labels, X_WC, intrinsics)
+
+
+def render_view(station: Station, context: Context, camera: CameraConfig, X_WC: RigidTransform, rng: np.random.Generator) -> View:
+    """Render the scene from any camera pose (extra views), with the camera's depth noise."""
+    query = station.scene_graph.get_query_output_port().Eval(station.scene_graph.GetMyContextFromRoot(context))
+    world = station.scene_graph.model_inspector().world_frame_id()
+    depth = query.RenderDepthImage(depth_camera(camera), world, X_WC).data[:, :, 0].copy()
+    labels = query.RenderLabelImage(color_camera(camera), world, X_WC).data[:, :, 0]
+    noisy = apply_depth_noise(depth, station.noise.sigma, rng)
+    return _view(station, depth, noisy, labels, X_WC, camera.intrinsics)
+
+
+def _view(station: Station, depth, noisy, labels, X_WC: RigidTransform, intrinsics: CameraIntrinsics) -> View:
     points, pixels = depth_to_points(noisy, intrinsics, X_WC)
-    return View(depth, noisy, points.astype(np.float32), _label_lookup(station)(labels[pixels]), X_WC.GetAsMatrix4())
+    ids = _point_ids(station, labels.ravel()[pixels])
+    return View(depth, noisy, points.astype(np.float32), ids, X_WC.GetAsMatrix4())
 
 
-def _label_lookup(station: Station):
-    """Vectorised map from render label (a body index) to the scene's point id."""
+def _point_ids(station: Station, labels: np.ndarray) -> np.ndarray:
+    """Map render labels (body indices) to scene point ids."""
     plant = station.plant
-    table = {int(plant.GetBodyByName("base", station.workcell_instances["table"]).index()): TABLE_ID,
-             int(plant.GetBodyByName("base", station.workcell_instances["bin"]).index()): BIN_ID}
+    lut = np.full(plant.num_bodies(), OTHER_ID, np.int32)
+    for name, ident in (("table", TABLE_ID), ("bin", BIN_ID)):
+        lut[int(plant.GetBodyByName("base", station.workcell_instances[name]).index())] = ident
     for k, instance in enumerate(station.object_instances):
-        table[int(plant.GetBodyByName(OBJECT_BODY, instance).index())] = k
-    lut = np.full(plant.num_bodies() + 1, OTHER_ID, np.int32)
-    for body, ident in table.items():
-        lut[body] = ident
-
-    def lookup(labels: np.ndarray) -> np.ndarray:
-        labels = labels.astype(np.int64)
-        valid = (labels >= 0) & (labels < len(lut))
-        return np.where(valid, lut[np.clip(labels, 0, len(lut) - 1)], OTHER_ID).astype(np.int32)
-
-    return lookup
+        lut[int(plant.GetBodyByName(OBJECT_BODY, instance).index())] = k
+    labels = labels.astype(np.int64)
+    valid = (labels >= 0) & (labels < len(lut))
+    return np.where(valid, lut[np.where(valid, labels, 0)], OTHER_ID).astype(np.int32)

@@ -24,6 +24,7 @@ from s4g_drake.sdf_writer import pose_xml
 WORKCELL_MODELS_DIR = MODELS_DIR / "workcell"
 TABLE_FRICTION = 0.5
 BIN_FRICTION = 0.5
+MOUNT_SETBACK = 0.2
 
 
 @dataclass(frozen=True)
@@ -56,9 +57,13 @@ def bin_slabs(b: BinConfig) -> list[Slab]:
 
 
 def camera_pose(camera: CameraConfig) -> RigidTransform:
+    """X_WC of the configured camera (see `look_at`)."""
+    return look_at(np.asarray(camera.position, float), np.asarray(camera.target, float))
+
+
+def look_at(position: np.ndarray, target: np.ndarray) -> RigidTransform:
     """X_WC for a camera at `position` looking at `target`, image y pointing down (Drake's convention)."""
-    position = np.asarray(camera.position, float)
-    z = np.asarray(camera.target, float) - position
+    z = target - position
     z /= np.linalg.norm(z)
     x = np.cross(z, [0.0, 0.0, 1.0])
     if np.linalg.norm(x) < 1e-6:
@@ -109,20 +114,21 @@ def bin_sdf(b: BinConfig, name: str) -> str:
 
 
 def camera_mount_sdf(camera: CameraConfig) -> str:
-    """A pole from the table to a Kinect-like head box just behind the camera's optical centre.
+    """A Kinect-like head box just behind the optical centre, on a boom from a pole behind it.
 
-    The model frame is the world frame. The head box sits 4 cm behind the
-    optical centre, so it never occludes the camera's own view.
+    The model frame is the world frame. The head box sits behind the optical
+    centre, so it never occludes the camera's own view; the pole stands
+    MOUNT_SETBACK behind the camera, clear of the arm's elbow at home.
     """
     X_WC = camera_pose(camera)
-    p = np.asarray(camera.position, float)
     head_centre = X_WC.multiply(np.array([0.0, 0.0, -0.045]))
     head = Slab("head", head_centre, np.array([0.25, 0.066, 0.07]))
-    head_rpy = RollPitchYaw(X_WC.rotation()).vector()
-    pole_top = head_centre[2] - 0.04
-    pole = Slab("pole", np.array([head_centre[0], p[1], pole_top / 2]), np.array([0.04, 0.04, pole_top]))
-    extra = "\n" + _slab_xml(head, "0.1 0.1 0.1 1", TABLE_FRICTION, head_rpy)
-    return _static_model_sdf("camera_mount", [pole], "0.2 0.2 0.2 1", TABLE_FRICTION, extra)
+    boom_z = head_centre[2] + 0.06
+    pole_x = head_centre[0] - MOUNT_SETBACK
+    pole = Slab("pole", np.array([pole_x, head_centre[1], boom_z / 2]), np.array([0.04, 0.04, boom_z]))
+    boom = Slab("boom", np.array([(pole_x + head_centre[0]) / 2, head_centre[1], boom_z]), np.array([MOUNT_SETBACK, 0.04, 0.03]))
+    extra = "\n" + _slab_xml(head, "0.1 0.1 0.1 1", TABLE_FRICTION, RollPitchYaw(X_WC.rotation()).vector())
+    return _static_model_sdf("camera_mount", [pole, boom], "0.2 0.2 0.2 1", TABLE_FRICTION, extra)
 
 
 def workcell_sdfs(config: WorkcellConfig) -> dict[str, str]:

@@ -6,7 +6,7 @@ from pydrake.math import RigidTransform
 
 from s4g_drake.camera import depth_to_points
 from s4g_drake.scene_record import BIN_ID, TABLE_ID
-from s4g_drake.station import build_station, capture_view
+from s4g_drake.station import build_station, capture_view, render_view
 from s4g_drake.workcell import camera_pose
 from tests.conftest import make_box_object
 
@@ -45,10 +45,10 @@ def test_depth_at_box_top_matches_ray_plane_intersection(box_station, config):
     K = config.camera.intrinsics.matrix()
     top_z = BOX_CENTRE[2] + BOX[2] / 2
     u, v = _pixel_of(BOX_CENTRE + [0, 0, BOX[2] / 2], station.X_WC, K)
-    ray_c = np.linalg.solve(K, [u, v, 1.0])
+    ray_c = np.linalg.solve(K, [u + 0.5, v + 0.5, 1.0])
     R, p = station.X_WC.rotation().matrix(), station.X_WC.translation()
     expected = (top_z - p[2]) / (R @ ray_c)[2]
-    assert depth[v, u] == pytest.approx(expected, abs=1e-3)
+    assert depth[v, u] == pytest.approx(expected, abs=2e-4)
 
 
 def test_back_projected_points_lie_on_the_box_top(box_station, config):
@@ -58,7 +58,7 @@ def test_back_projected_points_lie_on_the_box_top(box_station, config):
     assert len(on_box) > 100
     top = on_box[on_box[:, 2] > BOX_CENTRE[2] + BOX[2] / 2 - 1e-3]
     assert len(top) > 50
-    np.testing.assert_allclose(top[:, 2], BOX_CENTRE[2] + BOX[2] / 2, atol=1e-3)
+    np.testing.assert_allclose(top[:, 2], BOX_CENTRE[2] + BOX[2] / 2, atol=3e-4)
     assert np.all(np.abs(on_box - BOX_CENTRE) <= np.array(BOX) / 2 + 2e-3)
     assert {BIN_ID, TABLE_ID} <= set(np.unique(view.ids))
 
@@ -71,3 +71,12 @@ def test_numpy_back_projection_agrees_with_drakes_point_cloud(box_station, confi
     np.testing.assert_allclose(points, cloud[:, index].T, atol=1e-5)
     invalid = np.setdiff1d(np.arange(cloud.shape[1]), index)
     assert not np.isfinite(cloud[:, invalid]).all(axis=0).any()
+
+
+def test_extra_view_at_the_head_pose_equals_the_camera_ports(box_station, config):
+    station, context = box_station
+    ports = capture_view(station, context, config.camera.intrinsics)
+    extra = render_view(station, context, config.camera, station.X_WC, np.random.default_rng(0))
+    np.testing.assert_array_equal(extra.depth, ports.depth)
+    np.testing.assert_array_equal(extra.ids, ports.ids)
+    np.testing.assert_allclose(extra.points, ports.points, atol=1e-6)

@@ -75,9 +75,9 @@ class SettledScene:
 
 
 @functools.lru_cache(maxsize=512)
-def bounding_radius(obj: ObjectModel) -> float:
-    """Radius of the sphere about the object frame's origin that holds the mesh."""
-    return float(np.linalg.norm(obj.load_mesh().vertices, axis=1).max())
+def _vertices(obj: ObjectModel) -> np.ndarray:
+    """The object's mesh vertices in its own frame (read once per object)."""
+    return np.asarray(obj.load_mesh().vertices)
 
 
 def validate_request(library: Sequence[ObjectModel], n_objects: int, config: WorkcellConfig) -> None:
@@ -140,28 +140,47 @@ def object_poses(station: Station, context: Context) -> np.ndarray:
 
 
 def _initial_poses(objects: Sequence[ObjectModel], config: WorkcellConfig, rng: np.random.Generator) -> np.ndarray:
-    """Random orientations and xy over the bin; each object just above the ones under it.
-
-    Bounding spheres are stacked, so no two objects start interpenetrating, and
-    the piles stay low, so few objects bounce out of the bin.
-    """
-    radii = np.array([bounding_radius(o) for o in objects])
+    """Random orientations over the bin, each dropped from just above what lies under it."""
     poses = np.zeros((len(objects), 4, 4))
-    for k, r in enumerate(radii):
-        poses[k] = _random_pose(r, 0.0, config, rng)
-        under = np.linalg.norm(poses[:k, :2, 3] - poses[k, :2, 3], axis=1) < radii[:k] + r
-        base = max([config.bin.floor_z, *(poses[:k, 2, 3] + radii[:k])[under]])
-        poses[k, 2, 3] = base + config.settle.drop_gap + r
+    boxes = np.zeros((0, 2, 3))
+    for k, obj in enumerate(objects):
+        poses[k], box = _drop_pose(_vertices(obj), boxes, config, rng)
+        boxes = np.concatenate([boxes, box[None]])
     return poses
 
 
-def _random_pose(radius: float, z: float, config: WorkcellConfig, rng: np.random.Generator) -> np.ndarray:
-    """A uniformly random orientation at a random xy inside the bin, at height z."""
-    half = 0.5 * np.asarray(config.bin.inner_size) - np.minimum(radius, 0.45 * np.asarray(config.bin.inner_size))
-    xy = np.asarray(config.bin.center_xy) + rng.uniform(-1.0, 1.0, 2) * np.maximum(half, 0.0)
+def _drop_pose(vertices: np.ndarray, boxes: np.ndarray, config: WorkcellConfig, rng: np.random.Generator, tries: int = 24):
+    """A random orientation, and of `tries` random xy spots the one with the lowest pile under it.
+
+    `boxes` (m, 2, 3) are the world AABBs (min, max) of the objects placed so
+    far; the new object's AABB starts `drop_gap` above every box it overlaps
+    in xy, so no two objects start interpenetrating and the piles stay low.
+    """
     q = rng.standard_normal(4)
-    R = RotationMatrix(Quaternion(q / np.linalg.norm(q)))
-    return RigidTransform(R, [*xy, z]).GetAsMatrix4()
+    R = RotationMatrix(Quaternion(q / np.linalg.norm(q))).matrix()
+    rotated = vertices @ R.T
+    low, high = rotated.min(axis=0), rotated.max(axis=0)
+    centre = np.asarray(config.bin.center_xy)
+    slack = np.maximum(0.5 * np.asarray(config.bin.inner_size) - 0.5 * (high - low)[:2], 0.0)
+    xy = centre - 0.5 * (low + high)[:2] + rng.uniform(-1.0, 1.0, (tries, 2)) * slack
+    lo_xy, hi_xy = xy[:, None] + low[:2], xy[:, None] + high[:2]
+    overlap = np.all((lo_xy < boxes[None, :, 1, :2]) & (hi_xy > boxes[None, :, 0, :2]), axis=2)
+    floors = np.where(overlap, boxes[None, :, 1, 2], config.bin.floor_z).max(axis=1, initial=config.bin.floor_z)
+    best = int(np.argmin(floors))
+    position = np.array([*xy[best], floors[best] + config.settle.drop_gap - low[2]])
+    X = np.eye(4)
+    X[:3, :3], X[:3, 3] = R, position
+    return X, np.stack([position + low, position + high])
+
+
+def _world_boxes(objects: Sequence[ObjectModel], poses: np.ndarray, exclude: int) -> np.ndarray:
+    """World AABBs (m, 2, 3) of every posed object but one."""
+    boxes = []
+    for k, (obj, X) in enumerate(zip(objects, poses)):
+        if k != exclude:
+            world = _vertices(obj) @ X[:3, :3].T + X[:3, 3]
+            boxes.append([world.min(axis=0), world.max(axis=0)])
+    return np.array(boxes).reshape(-1, 2, 3)
 
 
 def _start(config, objects, poses, build) -> tuple[Station, Context]:
@@ -202,7 +221,7 @@ def _resolve_overlaps(objects, poses, station, context, config, rng, report, bui
         if not overlap.any():
             return objects, poses, station, context
         for k in np.flatnonzero(overlap):
-            poses[k] = _random_pose(bounding_radius(objects[k]), poses[k][2, 3], config, rng)
+            poses[k] = _drop_pose(_vertices(objects[k]), _world_boxes(objects, poses, exclude=k), config, rng)[0]
             report.resampled += 1
         _set_poses(station, context, poses)
         overlap = _overlapping(station, context)
@@ -216,10 +235,16 @@ def _resolve_overlaps(objects, poses, station, context, config, rng, report, bui
 
 
 def _object_speeds(station: Station, context: Context) -> np.ndarray:
+    """Bound on the fastest surface point of each object: |v| + |ω|·r (m/s).
+
+    Measuring points rather than raw generalized velocities keeps a resting
+    round object's harmless sub-mm/s spin jitter from counting as motion.
+    """
     plant = station.plant
     plant_context = plant.GetMyContextFromRoot(context)
-    speeds = [np.abs(plant.GetVelocities(plant_context, i)).max() for i in station.object_instances]
-    return np.array(speeds)
+    v = np.array([plant.GetVelocities(plant_context, i) for i in station.object_instances]).reshape(-1, 6)
+    radii = np.array([np.linalg.norm(_vertices(o), axis=1).max() for o in station.objects])
+    return np.linalg.norm(v[:, 3:], axis=1) + np.linalg.norm(v[:, :3], axis=1) * radii
 
 
 def _settle(station: Station, context: Context, config: WorkcellConfig, report: SettleReport) -> None:

@@ -98,7 +98,8 @@ def _slab_xml(slab: Slab, rgba: str, friction: float, rpy: np.ndarray | None = N
       <collision name="{slab.name}_collision">{pose}
         <geometry><box><size>{size}</size></box></geometry>
         <drake:proximity_properties>
-          <drake:rigid_hydroelastic/>
+          <drake:compliant_hydroelastic/>
+          <drake:hydroelastic_modulus>1e7</drake:hydroelastic_modulus>
           <drake:mu_dynamic>{friction}</drake:mu_dynamic>
           <drake:mu_static>{friction}</drake:mu_static>
         </drake:proximity_properties>

@@ -57,7 +57,7 @@ def test_another_seed_gives_another_scene(library, scene):
 def test_object_too_big_for_the_bin_is_dropped_and_reported(tmp_path):
     config = WorkcellConfig(bin=BinConfig(inner_size=[0.12, 0.12]))
     config.settle.placement_attempts = 3
-    scene = synthesize_scene([make_box_object(tmp_path, (0.16, 0.03, 0.03))], 1, seed=0, config=config)
+    scene = synthesize_scene([make_box_object(tmp_path, (0.13, 0.13, 0.13))], 1, seed=0, config=config)
     assert scene.objects == []
     assert [d.reason for d in scene.report.dropped] == ["interpenetrating at the start"]
     assert scene.report.resampled == 3

@@ -8,9 +8,11 @@ s4g_drake.bench scene`.
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import statistics
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -19,6 +21,16 @@ from s4g_drake.objects import default_library
 from s4g_drake.scene_cloud import sample_complete_cloud
 from s4g_drake.scenes import synthesize_scene
 from s4g_drake.station import capture_view
+
+
+def machine_description() -> str:
+    """CPU model, core count and Python, for the benchmark record."""
+    model = platform.machine()
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.exists():
+        names = [line.split(":", 1)[1].strip() for line in cpuinfo.read_text().splitlines() if line.startswith("model name")]
+        model = names[0] if names else model
+    return f"{model}, {os.cpu_count()} cores visible, {len(os.sched_getaffinity(0))} used; Python {platform.python_version()}"
 
 
 def _timed(fn, *args, **kwargs):
@@ -57,7 +69,7 @@ def bench_scene(seeds: int, n_objects: int, frames: int) -> list[str]:
         rows["sim_time"].append(scene.report.sim_time)
     med = {k: statistics.median(v) for k, v in rows.items()}
     return [
-        f"machine: {platform.processor() or platform.machine()}, {platform.python_implementation()} {platform.python_version()}",
+        f"machine: {machine_description()}",
         f"scene: {n_objects} objects, {seeds} seeds, medians (first scene of the process, cold: {cold:.2f} s, excluded)",
         f"  total (settle + render + complete cloud): {med['total']:.2f} s wall  (max {max(rows['total']):.2f} s)",
         f"  drop and settle: {med['settle']:.2f} s wall for {med['sim_time']:.2f} s simulated",

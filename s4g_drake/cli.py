@@ -34,6 +34,16 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
+    if not value > 0 or not np.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text}")
+    return value
+
+
 def _non_negative_float(text: str) -> float:
     try:
         value = float(text)
@@ -48,6 +58,8 @@ def _scene_arguments(parser: argparse.ArgumentParser, default_objects: int) -> N
     parser.add_argument("--objects", type=_positive_int, default=default_objects, help="number of objects to drop")
     parser.add_argument("--seed", type=int, default=0, help="reproduces the scene exactly")
     parser.add_argument("--objects-from", type=Path, default=None, help="a folder of your own object meshes")
+    parser.add_argument("--objects-scale", type=_positive_float, default=1.0, help="scale applied to your meshes (e.g. 0.001 for mm)")
+    parser.add_argument("--objects-mass", type=_positive_float, default=None, help="mass of each of your objects, kg (default: from volume)")
     parser.add_argument("--noise-sigma", type=_non_negative_float, default=None, help="depth noise σ (config default 0.003)")
     parser.add_argument("--config", type=Path, default=WORKCELL_YAML, help="workcell scenario YAML")
 
@@ -67,8 +79,10 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _library(path: Path | None) -> list[ObjectModel]:
-    return default_library() if path is None else load_object_folder(path)
+def _library(args: argparse.Namespace) -> list[ObjectModel]:
+    if args.objects_from is None:
+        return default_library()
+    return load_object_folder(args.objects_from, scale=args.objects_scale, mass=args.objects_mass)
 
 
 def _check_out(path: Path) -> None:
@@ -80,7 +94,7 @@ def run_scene(args: argparse.Namespace, *, with_robot: bool, html: Path | None) 
     """Capture one scene (and its replay) in memory, then write it; returns the summary line."""
     _check_out(args.out)
     config = load_workcell_config(args.config)
-    library = _library(args.objects_from)
+    library = _library(args)
     meshcat = start_meshcat() if html is not None else None
     start = time.perf_counter()
     record = capture_scene(

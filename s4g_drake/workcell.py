@@ -100,6 +100,7 @@ def _slab_xml(slab: Slab, rgba: str, friction: float, rpy: np.ndarray | None = N
         <drake:proximity_properties>
           <drake:compliant_hydroelastic/>
           <drake:hydroelastic_modulus>1e7</drake:hydroelastic_modulus>
+          <drake:hydroelastic_margin>0.001</drake:hydroelastic_margin>
           <drake:mu_dynamic>{friction}</drake:mu_dynamic>
           <drake:mu_static>{friction}</drake:mu_static>
         </drake:proximity_properties>

@@ -77,3 +77,21 @@ def test_out_that_is_a_file(tmp_path, capsys):
     err = _user_error(capsys, ["scene", "--out", str(path)])
     assert "not a folder" in err
     assert path.read_text() == "x"
+
+
+def test_scene_from_a_user_folder_in_millimetres(tmp_path, capsys, monkeypatch):
+    import trimesh
+
+    monkeypatch.setenv("HOME", str(tmp_path))
+    folder = tmp_path / "mine"
+    folder.mkdir()
+    trimesh.creation.box((60.0, 40.0, 30.0)).export(folder / "block.stl")
+    out = tmp_path / "scene"
+    argv = ["scene", "--objects", "2", "--objects-from", str(folder), "--objects-scale", "0.001", "--out", str(out)]
+    assert main(argv) == 0
+    with np.load(out / "scene.npz") as data:
+        points = data["complete_points"][data["complete_ids"] == 0]
+        pose = data["object_poses"][0]
+    local = (points - pose[:3, 3]) @ pose[:3, :3]
+    np.testing.assert_allclose(np.ptp(local, axis=0), [0.06, 0.04, 0.03], atol=2e-3)
+    assert json.loads((out / "scene.json").read_text())["object_names"] == ["block", "block"]

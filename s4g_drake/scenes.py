@@ -117,7 +117,7 @@ def synthesize_scene(
     for _ in range(3):
         _settle(station, context, config, report)
         poses = object_poses(station, context)
-        reasons = removal_reasons(poses, _object_speeds(station, context), config)
+        reasons = removal_reasons(poses, object_speeds(station, context), config)
         report.dropped += [DroppedObject(o.name, r) for o, r in zip(objects, reasons) if r]
         keep = np.array([r is None for r in reasons], bool)
         if keep.all():
@@ -234,7 +234,7 @@ def _resolve_overlaps(objects, poses, station, context, config, rng, report, bui
     return objects, poses, station, context
 
 
-def _object_speeds(station: Station, context: Context) -> np.ndarray:
+def object_speeds(station: Station, context: Context) -> np.ndarray:
     """Bound on the fastest surface point of each object: |v| + |ω|·r (m/s).
 
     Measuring points rather than raw generalized velocities keeps a resting
@@ -262,12 +262,12 @@ def _settle(station: Station, context: Context, config: WorkcellConfig, report: 
     calm = 0
     while context.get_time() < end:
         simulator.AdvanceTo(min(context.get_time() + s.check_interval, end))
-        speed = _object_speeds(station, context).max()
+        speed = object_speeds(station, context).max()
         calm = calm + 1 if speed < s.velocity_threshold and context.get_time() >= min_time else 0
         if calm >= 2:
             break
     report.sim_time += context.get_time() - start
-    report.max_speed = float(_object_speeds(station, context).max())
+    report.max_speed = float(object_speeds(station, context).max())
     report.settled = report.max_speed < s.velocity_threshold
 
 

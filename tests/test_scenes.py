@@ -5,7 +5,7 @@ import pytest
 
 from s4g_drake.config import BinConfig, WorkcellConfig
 from s4g_drake.objects import default_library
-from s4g_drake.scenes import SceneError, density_class, object_poses, removal_reasons, synthesize_scene
+from s4g_drake.scenes import SceneError, density_class, object_poses, object_speeds, removal_reasons, synthesize_scene
 from tests.conftest import make_box_object
 
 
@@ -21,11 +21,8 @@ def scene(library):
 
 def test_settled_scene_is_at_rest_inside_the_bin(scene):
     config = WorkcellConfig()
-    plant = scene.station.plant
-    plant_context = plant.GetMyContextFromRoot(scene.context)
-    speeds = [np.abs(plant.GetVelocities(plant_context, i)).max() for i in scene.station.object_instances]
     assert scene.report.settled
-    assert max(speeds) < config.settle.velocity_threshold
+    assert object_speeds(scene.station, scene.context).max() < config.settle.velocity_threshold
     assert np.all(scene.poses[:, 2, 3] > config.bin.floor_z)
     offset = np.abs(scene.poses[:, :2, 3] - config.bin.center_xy)
     assert np.all(offset <= np.array(config.bin.inner_size) / 2 + 1e-3)
@@ -61,6 +58,16 @@ def test_object_too_big_for_the_bin_is_dropped_and_reported(tmp_path):
     assert scene.objects == []
     assert [d.reason for d in scene.report.dropped] == ["interpenetrating at the start"]
     assert scene.report.resampled == 3
+
+
+def test_surface_speed_counts_spin_at_the_object_radius(scene):
+    plant = scene.station.plant
+    plant_context = plant.GetMyContextFromRoot(scene.context)
+    instance = scene.station.object_instances[0]
+    radius = np.linalg.norm(scene.objects[0].load_mesh().vertices, axis=1).max()
+    plant.SetVelocities(plant_context, instance, [0.0, 0.0, 2.0, 0.3, 0.0, 0.4])
+    assert object_speeds(scene.station, scene.context)[0] == pytest.approx(0.5 + 2.0 * radius)
+    plant.SetVelocities(plant_context, instance, np.zeros(6))
 
 
 def test_objects_outside_the_bin_or_moving_are_removed():

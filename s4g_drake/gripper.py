@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from s4g_drake import MODELS_DIR
-from s4g_drake.sdf_writer import box_inertia, inertial_xml, pose_xml
+from s4g_drake.sdf_writer import RIGID_CONTACT, box_inertia, box_xml, inertial_xml
 
 GRIPPER_SDF_PATH = MODELS_DIR / "gripper" / "parallel_gripper.sdf"
 
@@ -174,20 +174,7 @@ class _GripperSdf:
 
     @staticmethod
     def box_geometry(name: str, centre: np.ndarray, half: np.ndarray, mu: float, rgba: str) -> str:
-        size = " ".join(f"{2 * h:.6g}" for h in half)
-        pose = pose_xml(centre)
-        return f"""      <visual name="{name}_visual">{pose}
-        <geometry><box><size>{size}</size></box></geometry>
-        <material><diffuse>{rgba}</diffuse></material>
-      </visual>
-      <collision name="{name}_collision">{pose}
-        <geometry><box><size>{size}</size></box></geometry>
-        <drake:proximity_properties>
-          <drake:rigid_hydroelastic/>
-          <drake:mu_dynamic>{mu}</drake:mu_dynamic>
-          <drake:mu_static>{mu}</drake:mu_static>
-        </drake:proximity_properties>
-      </collision>"""
+        return box_xml(name, centre, 2 * half, rgba, mu, RIGID_CONTACT)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -27,3 +27,32 @@ def inertial_xml(mass: float, com: np.ndarray, inertia: np.ndarray) -> str:
         f"<iyy>{i[1, 1]:.9g}</iyy><iyz>{i[1, 2]:.9g}</iyz><izz>{i[2, 2]:.9g}</izz>"
         "</inertia></inertial>"
     )
+
+
+RIGID_CONTACT = "<drake:rigid_hydroelastic/>"
+
+
+def compliant_contact(modulus: float, margin: float) -> str:
+    """Proximity-property tags of a compliant-hydroelastic geometry."""
+    return (
+        f"<drake:compliant_hydroelastic/><drake:hydroelastic_modulus>{modulus:g}</drake:hydroelastic_modulus>"
+        f"<drake:hydroelastic_margin>{margin:g}</drake:hydroelastic_margin>"
+    )
+
+
+def box_xml(name: str, centre: np.ndarray, size: np.ndarray, rgba: str, friction: float, contact: str, rpy: np.ndarray | None = None) -> str:
+    """A box as both a visual and a collision geometry with friction and hydroelastic `contact` tags."""
+    box = f"<geometry><box><size>{' '.join(f'{v:.6g}' for v in size)}</size></box></geometry>"
+    pose = pose_xml(centre, rpy)
+    return f"""      <visual name="{name}_visual">{pose}
+        {box}
+        <material><diffuse>{rgba}</diffuse></material>
+      </visual>
+      <collision name="{name}_collision">{pose}
+        {box}
+        <drake:proximity_properties>
+          {contact}
+          <drake:mu_dynamic>{friction}</drake:mu_dynamic>
+          <drake:mu_static>{friction}</drake:mu_static>
+        </drake:proximity_properties>
+      </collision>"""

@@ -19,12 +19,16 @@ from pydrake.multibody.tree import ModelInstanceIndex
 
 from s4g_drake import MODELS_DIR
 from s4g_drake.config import BinConfig, CameraConfig, TableConfig, WorkcellConfig
-from s4g_drake.sdf_writer import pose_xml
+from s4g_drake.sdf_writer import box_xml, compliant_contact
 
 WORKCELL_MODELS_DIR = MODELS_DIR / "workcell"
 TABLE_FRICTION = 0.5
 BIN_FRICTION = 0.5
 MOUNT_SETBACK = 0.2
+# The workcell's surfaces are compliant so that rigid objects resting on them get contact patches; the
+# 1 mm margin smooths contact onset, which stops flat-faced objects rocking on coplanar faces.
+SURFACE_MODULUS = 1e7
+SURFACE_MARGIN = 0.001
 
 
 @dataclass(frozen=True)
@@ -89,22 +93,8 @@ def _static_model_sdf(name: str, slabs: list[Slab], rgba: str, friction: float, 
 
 
 def _slab_xml(slab: Slab, rgba: str, friction: float, rpy: np.ndarray | None = None) -> str:
-    size = " ".join(f"{v:.6g}" for v in slab.size)
-    pose = pose_xml(slab.centre, rpy)
-    return f"""      <visual name="{slab.name}_visual">{pose}
-        <geometry><box><size>{size}</size></box></geometry>
-        <material><diffuse>{rgba}</diffuse></material>
-      </visual>
-      <collision name="{slab.name}_collision">{pose}
-        <geometry><box><size>{size}</size></box></geometry>
-        <drake:proximity_properties>
-          <drake:compliant_hydroelastic/>
-          <drake:hydroelastic_modulus>1e7</drake:hydroelastic_modulus>
-          <drake:hydroelastic_margin>0.001</drake:hydroelastic_margin>
-          <drake:mu_dynamic>{friction}</drake:mu_dynamic>
-          <drake:mu_static>{friction}</drake:mu_static>
-        </drake:proximity_properties>
-      </collision>"""
+    contact = compliant_contact(SURFACE_MODULUS, SURFACE_MARGIN)
+    return box_xml(slab.name, slab.centre, slab.size, rgba, friction, contact, rpy)
 
 
 def table_sdf(table: TableConfig) -> str:

@@ -1,0 +1,345 @@
+"""The gripper contact model: scores of grasp poses against a point cloud.
+
+For a pose h (grasp frame, see s4g_drake/grasp.py) and the cloud P:
+
+* antipodal s_a: the contacts are the closing-region points nearest each finger
+  that face it — on the left (+y) side the points with outward normal n·y > 0
+  within `contact_depth` (5 mm) of the one farthest towards +y, likewise on the
+  right. s_a = mean(n·y) over the left contacts × mean(−n·y) over the right
+  ones, each mean weighted by the cosine itself (the contact's area projected
+  onto the pad); a side without contacts gives 0. Counting only the points that
+  face the finger keeps a thin wall's far face out of the near finger's contacts.
+* occupancy s_o = min(ln |P_close|, 6), |P_close| being the number of 5 mm
+  voxels of the cloud inside the closing region (the paper's count on the
+  voxel-downsampled cloud); 0 when it is empty (or holds one voxel).
+* collision-free s_c: no cloud point inside a finger (at full opening) or the
+  palm, and the closing region holds points of exactly one object (id ≥ 0):
+  none at all, two objects, or bin/table points make s_c = 0.
+* score s = s_a · s_o · s_c, at most 6.
+
+Everything is judged on the voxel grid: the cloud is reduced to one point per
+(voxel, id, facing direction) — mean position, mean normal — so collision and
+contacts are resolved to about half a voxel (2.5 mm, within the pad's 3 mm
+deformation), while a thin wall keeps both faces and their opposite normals.
+
+Grasps are processed in blocks whose centres share a 2 cm cell: one ball query
+gives the block's neighbourhood, one matrix product moves it into every grasp
+frame of the block, and per-grasp results come from bincount and ufunc.at.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass, fields, replace
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from s4g_drake.contact.candidates import grasp_candidates
+from s4g_drake.contact.normals import check_cloud, segment_sum, smooth_normals
+from s4g_drake.contact.pairs import antipodal_pairs
+from s4g_drake.geometry import as_rigid_transforms, perturbations, se3_exp
+from s4g_drake.grasp import GraspArray
+from s4g_drake.gripper import GRIPPER, GripperGeometry
+from s4g_drake.scene_record import OTHER_ID
+
+MAX_OCCUPANCY = 6.0
+_CELL = 0.02
+_BLOCK_ENTRIES = 2_000_000
+
+
+@dataclass(frozen=True, eq=False)
+class GraspScores:
+    """Per-grasp contact-model results, all (N,) arrays; `score` = antipodal · occupancy · collision_free."""
+
+    antipodal: np.ndarray
+    occupancy: np.ndarray
+    collision_free: np.ndarray
+    object_id: np.ndarray
+    width: np.ndarray
+    score: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.score)
+
+    def __getitem__(self, index: Any) -> GraspScores:
+        return GraspScores(*(getattr(self, f.name)[index] for f in fields(self)))
+
+    @classmethod
+    def concatenate(cls, parts: list[GraspScores]) -> GraspScores:
+        return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)))
+
+
+@dataclass(frozen=True)
+class _Regions:
+    """Grasp-frame boxes (low, high corners) read from a GripperGeometry, and their bounding box."""
+
+    close: tuple[np.ndarray, np.ndarray]
+    bodies: tuple[tuple[np.ndarray, np.ndarray], ...]
+    centre: np.ndarray
+    half: np.ndarray
+
+    @classmethod
+    def of(cls, gripper: GripperGeometry) -> _Regions:
+        close_centre, close_half = gripper.closing_region()
+        finger_centres, finger_halves = gripper.finger_boxes()
+        palm_centre, palm_half = gripper.palm_box()
+        centres = np.vstack([finger_centres, palm_centre, close_centre])
+        halves = np.vstack([finger_halves, palm_half, close_half])
+        lo, hi = (centres - halves).min(axis=0), (centres + halves).max(axis=0)
+        bodies = tuple((c - h, c + h) for c, h in zip(centres[:-1], halves[:-1]))
+        return cls((close_centre - close_half, close_centre + close_half), bodies, (lo + hi) / 2, (hi - lo) / 2)
+
+    def in_close(self, q: np.ndarray) -> np.ndarray:
+        return _in_box(q, *self.close)
+
+    def in_body(self, q: np.ndarray) -> np.ndarray:
+        """Inside a finger or the palm."""
+        return np.logical_or.reduce([_in_box(q, lo, hi) for lo, hi in self.bodies])
+
+    def corners(self) -> np.ndarray:
+        """The 8 corners (8, 3) of the bounding box."""
+        signs = np.array(np.meshgrid([-1.0, 1.0], [-1.0, 1.0], [-1.0, 1.0])).reshape(3, -1).T
+        return self.centre + signs * self.half
+
+
+def _in_box(q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Mask of the rows of (..., 3) `q` inside the axis-aligned box [lo, hi]."""
+    inside = (q[..., 0] >= lo[0]) & (q[..., 0] <= hi[0])
+    inside &= (q[..., 1] >= lo[1]) & (q[..., 1] <= hi[1])
+    return inside & (q[..., 2] >= lo[2]) & (q[..., 2] <= hi[2])
+
+
+@dataclass(frozen=True)
+class _VoxelCloud:
+    """The cloud on a voxel grid: one point per (voxel, id, facing) group — its mean position
+    (float32) and mean normal — and, per voxel, its largest group as the representative.
+
+    Facing is the signed axis along which the normal points most, so a thin
+    wall's two faces, or an edge's two faces, never merge into one point.
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+    ids: np.ndarray
+    representative: np.ndarray
+    tree: cKDTree
+
+    @classmethod
+    def of(cls, points: np.ndarray, normals: np.ndarray, ids: np.ndarray, size: float) -> _VoxelCloud:
+        _, voxel = np.unique(np.floor(points / size).astype(np.int64), axis=0, return_inverse=True)
+        voxel = voxel.reshape(-1)
+        axis = np.argmax(np.abs(normals), axis=1)
+        facing = 2 * axis + (normals[np.arange(len(normals)), axis] < 0)
+        keys = np.stack([voxel, ids, facing], axis=1)
+        _, first, group, count = np.unique(keys, axis=0, return_index=True, return_inverse=True, return_counts=True)
+        group = group.reshape(-1)
+        mean_normal = segment_sum(group, normals, len(count))
+        mean_normal /= np.maximum(np.linalg.norm(mean_normal, axis=1, keepdims=True), 1e-12)
+        centroids = segment_sum(group, points, len(count)) / count[:, None]
+        order = np.lexsort((-count, voxel[first]))
+        leads = np.r_[True, np.diff(voxel[first][order]) != 0]
+        representative = np.zeros(len(count), dtype=bool)
+        representative[order[leads]] = True
+        return cls(centroids.astype(np.float32), mean_normal, ids[first], representative, cKDTree(centroids))
+
+
+@dataclass(frozen=True)
+class _Local:
+    """Cloud points inside the gripper boxes of a block of grasps: grasp index, point index, grasp-frame q."""
+
+    grasp: np.ndarray
+    point: np.ndarray
+    q: np.ndarray
+
+    def __getitem__(self, mask: np.ndarray) -> _Local:
+        return _Local(self.grasp[mask], self.point[mask], self.q[mask])
+
+
+def _segment_extreme(g: np.ndarray, values: np.ndarray, n: int, ufunc: np.ufunc, empty: float) -> np.ndarray:
+    """Per-group maximum or minimum (`ufunc`) of `values`, `empty` for groups without any."""
+    out = np.full(n, empty)
+    ufunc.at(out, g, values)
+    return out
+
+
+class GraspEvaluator:
+    """Scores grasp poses against one cloud (see the module docstring for the model).
+
+    `normals` are outward unit normals, smoothed by :func:`smooth_normals` as in
+    the paper; `ids` label each point (objects ≥ 0, TABLE_ID, BIN_ID, OTHER_ID).
+    """
+
+    def __init__(
+        self,
+        points: np.ndarray,
+        normals: np.ndarray,
+        ids: np.ndarray,
+        gripper: GripperGeometry = GRIPPER,
+        voxel: float = 0.005,
+        contact_depth: float = 0.005,
+    ) -> None:
+        if ids is None:
+            raise ValueError("GraspEvaluator needs point ids")
+        if voxel <= 0 or contact_depth <= 0:
+            raise ValueError(f"voxel and contact_depth must be > 0, got {voxel} and {contact_depth}")
+        self.gripper = gripper
+        self.voxel = voxel
+        self.contact_depth = contact_depth
+        self._regions = _Regions.of(gripper)
+        self._cloud = _VoxelCloud.of(*check_cloud(points, normals, ids), voxel)
+
+    def evaluate(self, poses: np.ndarray) -> GraspScores:
+        """Scores of (N, 4, 4) grasp poses."""
+        return self._evaluate(as_rigid_transforms(poses), np.eye(4)[None])
+
+    def evaluate_robust(self, poses: np.ndarray, twists: np.ndarray | None = None) -> GraspScores:
+        """Scores with `score` = min over the perturbed poses h·exp(ξ̂_j) of s_a·s_o·s_c.
+
+        `twists` (M, 6) default to :func:`perturbations`; the unperturbed pose is
+        always included, so the robust score never exceeds the plain one. The
+        other fields are those of the unperturbed poses.
+        """
+        twists = perturbations() if twists is None else np.asarray(twists, dtype=float)
+        moves = se3_exp(twists)[np.any(twists != 0, axis=1)]
+        return self._evaluate(as_rigid_transforms(poses), np.concatenate([np.eye(4)[None], moves]))
+
+    def _evaluate(self, poses: np.ndarray, moves: np.ndarray) -> GraspScores:
+        """Scores at `poses` (moves[0] is the identity), the score the minimum over poses · moves.
+
+        Every move keeps the gripper inside its bounding box grown by `slack`,
+        the farthest any corner moves, so one neighbourhood serves them all.
+        """
+        corners = self._regions.corners()
+        moved = corners @ moves[:, :3, :3].transpose(0, 2, 1) + moves[:, None, :3, 3]
+        slack = float(np.linalg.norm(moved - corners, axis=2).max())
+        centres = poses[:, :3, :3] @ self._regions.centre + poses[:, :3, 3]
+        radius = float(np.linalg.norm(self._regions.half + slack))
+        blocks = list(self._blocks(centres, radius))
+        if not blocks:
+            return GraspScores(*(np.zeros(0, dtype) for dtype in (float, float, bool, int, float, float)))
+        parts = [self._evaluate_block(poses[grasps], near, moves, slack) for grasps, near in blocks]
+        order = np.concatenate([grasps for grasps, _ in blocks])
+        return GraspScores.concatenate(parts)[np.argsort(order)]
+
+    def _blocks(self, centres: np.ndarray, radius: float) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        """Blocks of grasps whose centres share a cell, each with the cloud points that can reach them."""
+        _, cell = np.unique(np.floor(centres / _CELL).astype(np.int64), axis=0, return_inverse=True)
+        order = np.argsort(cell.reshape(-1), kind="stable")
+        for group in np.split(order, np.flatnonzero(np.diff(cell.reshape(-1)[order])) + 1):
+            lo, hi = centres[group].min(axis=0), centres[group].max(axis=0)
+            reach = radius + np.linalg.norm(hi - lo) / 2
+            near = np.asarray(self._cloud.tree.query_ball_point((lo + hi) / 2, reach), dtype=np.intp)
+            size = max(1, _BLOCK_ENTRIES // max(len(near), 1))
+            for start in range(0, len(group), size):
+                yield group[start:start + size], near
+
+    def _evaluate_block(self, poses: np.ndarray, near: np.ndarray, moves: np.ndarray, slack: float) -> GraspScores:
+        """Scores of one block; a grasp leaves the later moves once its score is 0."""
+        if len(moves) > 1:
+            near = near[self._inside(self._transform(poses, near), slack).any(axis=1)]
+        base = self._score(poses, self._local(poses, near))
+        score = base.score.copy()
+        for move in moves[1:]:
+            alive = np.flatnonzero(score > 0)
+            if alive.size == 0:
+                break
+            moved = poses[alive] @ move
+            score[alive] = np.minimum(score[alive], self._score(moved, self._local(moved, near)).score)
+        return replace(base, score=score)
+
+    def _transform(self, poses: np.ndarray, near: np.ndarray) -> np.ndarray:
+        """The points `near` in every grasp frame of the block, relative to the bounding-box centre.
+
+        (U, 3, G) values Rᵀ(p − t) − centre from one matrix product; the axis
+        sits in the middle so each coordinate is contiguous across grasps.
+        """
+        R = poses[:, :3, :3]
+        offset = np.einsum("gji,gj->ig", R, poses[:, :3, 3]) + self._regions.centre[:, None]
+        q = self._cloud.points[near] @ R.transpose(1, 2, 0).reshape(3, -1).astype(np.float32)
+        return q.reshape(len(near), 3, len(poses)) - offset.astype(np.float32)
+
+    def _inside(self, q: np.ndarray, grow: float = 0.0) -> np.ndarray:
+        """(U, G) mask of the transformed points inside the bounding box grown by `grow`."""
+        half = self._regions.half + grow
+        inside = np.abs(q[:, 0]) <= half[0]
+        inside &= np.abs(q[:, 1]) <= half[1]
+        inside &= np.abs(q[:, 2]) <= half[2]
+        return inside
+
+    def _local(self, poses: np.ndarray, near: np.ndarray) -> _Local:
+        """The (grasp, point) pairs inside each grasp's bounding box, with their grasp-frame coordinates."""
+        q = self._transform(poses, near)
+        point, grasp = np.nonzero(self._inside(q))
+        return _Local(grasp, near[point], q[point, :, grasp] + self._regions.centre)
+
+    def _score(self, poses: np.ndarray, local: _Local) -> GraspScores:
+        """Contact-model scores of poses from the points inside their gripper boxes."""
+        n, cloud = len(poses), self._cloud
+        in_close = self._regions.in_close(local.q)
+        # A point on a pad face belongs to the closing region: contact, not collision.
+        collided = np.bincount(local.grasp[self._regions.in_body(local.q) & ~in_close], minlength=n) > 0
+        close = local[in_close]
+        occupied = np.bincount(close.grasp[cloud.representative[close.point]], minlength=n)
+        occupancy = np.minimum(np.log(np.maximum(occupied, 1)), MAX_OCCUPANCY)
+        ids = cloud.ids[close.point]
+        lowest = _segment_extreme(close.grasp, ids, n, np.minimum, np.iinfo(np.int64).max)
+        highest = _segment_extreme(close.grasp, ids, n, np.maximum, np.iinfo(np.int64).min)
+        single = (lowest == highest) & (lowest >= 0)
+        y = close.q[:, 1]
+        span = _segment_extreme(close.grasp, y, n, np.maximum, -np.inf)
+        span -= _segment_extreme(close.grasp, y, n, np.minimum, np.inf)
+        normal_y = (cloud.normals[close.point] * poses[close.grasp, :3, 1]).sum(axis=1)
+        antipodal = self._side(close.grasp, y, normal_y, 1.0, n) * self._side(close.grasp, y, normal_y, -1.0, n)
+        collision_free = single & ~collided
+        return GraspScores(antipodal, occupancy, collision_free, np.where(single, lowest, OTHER_ID),
+                           np.where(np.isfinite(span), span, 0.0), antipodal * occupancy * collision_free)
+
+    def _side(self, g: np.ndarray, y: np.ndarray, normal_y: np.ndarray, sign: float, n: int) -> np.ndarray:
+        """cos α over one finger's contacts (the facing points within contact_depth of the extreme one).
+
+        Each contact is weighted by cos α, its area as projected onto the pad: a
+        surface running along the closing axis, which the pad does not press,
+        barely counts.
+        """
+        facing = sign * normal_y
+        front = facing > 0
+        reach = sign * y
+        extreme = _segment_extreme(g[front], reach[front], n, np.maximum, -np.inf)
+        contact = front & (reach >= extreme[g] - self.contact_depth)
+        weight = np.bincount(g[contact], weights=facing[contact], minlength=n)
+        return np.bincount(g[contact], weights=facing[contact] ** 2, minlength=n) / np.maximum(weight, 1e-12)
+
+
+def sample_grasps(
+    points: np.ndarray,
+    normals: np.ndarray,
+    ids: np.ndarray,
+    rng: np.random.Generator,
+    evaluator: GraspEvaluator | None = None,
+    gripper: GripperGeometry = GRIPPER,
+    max_pairs: int = 2000,
+    twists: np.ndarray | None = None,
+) -> GraspArray:
+    """Viable grasps (robust score > 0) on a cloud: smoothed normals → antipodal pairs → candidates → scores.
+
+    `normals` are the cloud's outward normals, smoothed here. Pairs join points
+    of one object (same id ≥ 0); at most `max_pairs` of them, drawn at random,
+    become candidates. They are scored by `evaluator` (say, the complete scene),
+    or by one built on this cloud itself — as for an object's grasp cache.
+    Widths are those measured in the closing region.
+    """
+    points, normals, ids = check_cloud(points, normals, ids)
+    if evaluator is not None and evaluator.gripper != gripper:
+        raise ValueError("the evaluator was built for another gripper")
+    smoothed = smooth_normals(points, normals, gripper.finger_width, gripper.pad_thickness)
+    evaluator = GraspEvaluator(points, smoothed, ids, gripper) if evaluator is None else evaluator
+    pairs = antipodal_pairs(points, smoothed, gripper)
+    pairs = pairs[(ids[pairs.i] == ids[pairs.j]) & (ids[pairs.i] >= 0)]
+    if len(pairs) > max_pairs:
+        pairs = pairs[rng.choice(len(pairs), max_pairs, replace=False)]
+    poses = grasp_candidates(points, pairs, gripper).grasps.poses
+    scores = evaluator.evaluate_robust(poses, twists)
+    viable = scores.score > 0
+    return GraspArray(poses[viable], scores.score[viable], scores.width[viable])

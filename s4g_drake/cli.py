@@ -17,10 +17,13 @@ from s4g_drake.capture import capture_scene
 from s4g_drake.config import WORKCELL_YAML, ConfigError, load_workcell_config
 from s4g_drake.objects import ObjectError, ObjectModel, default_library, load_object_folder
 from s4g_drake.replay import save_html, show_cloud, start_meshcat
+from s4g_drake.dataset.generate import generate, prepare
+from s4g_drake.dataset.store import DatasetError
 from s4g_drake.scene_record import SceneFileError
+from s4g_drake.show_labels import show_labels
 from s4g_drake.scenes import SceneError
 
-USER_ERRORS = (ConfigError, ObjectError, SceneError, SceneFileError)
+USER_ERRORS = (ConfigError, ObjectError, SceneError, SceneFileError, DatasetError)
 DEFAULT_DEMO_DIR = Path("out/demo")
 
 
@@ -76,7 +79,32 @@ def build_parser() -> argparse.ArgumentParser:
     _scene_arguments(scene, default_objects=10)
     scene.add_argument("--out", type=Path, required=True, help="folder for scene.npz and scene.json")
     scene.add_argument("--html", type=Path, default=None, help="also write a Meshcat replay page")
+
+    generate = commands.add_parser("generate", help="labelled training scenes, in parallel, resumable")
+    generate.add_argument("--out", type=Path, required=True, help="dataset folder (rerun the same command to resume)")
+    generate.add_argument("--scenes", type=_positive_int, required=True)
+    generate.add_argument("--workers", type=_positive_int, default=2)
+    generate.add_argument("--seed", type=int, default=0)
+    generate.add_argument("--views", type=_positive_int, default=4, help="views per scene, jittered around the head camera")
+    generate.add_argument("--noise-sigma", type=_non_negative_float, default=0.003)
+    generate.add_argument("--objects", type=Path, default=None, help="a folder of your own objects (default library otherwise)")
+    generate.add_argument("--config", type=Path, default=WORKCELL_YAML)
+
+    labels = commands.add_parser("show-labels", help="draw a dataset scene's labels in Meshcat")
+    labels.add_argument("dataset", type=Path)
+    labels.add_argument("--scene", type=int, default=0)
+    labels.add_argument("--view", type=int, default=0)
+    labels.add_argument("--top", type=_positive_int, default=10)
+    labels.add_argument("--html", type=Path, default=None)
     return parser
+
+
+def run_generate(args: argparse.Namespace) -> str:
+    config = load_workcell_config(args.config)
+    objects = "default" if args.objects is None else str(args.objects.resolve())
+    store, params = prepare(args.out, args.seed, args.views, args.noise_sigma, objects, config)
+    card = generate(store, params, config, args.scenes, args.workers)
+    return f"{card['scenes']} scenes, {card['viewed_points']} labelled points, classes {card['class_histogram']} -> {args.out}"
 
 
 def _library(args: argparse.Namespace) -> list[ObjectModel]:
@@ -124,6 +152,10 @@ def main(argv: list[str] | None = None) -> int:
             print(run_scene(args, with_robot=True, html=args.out / "replay.html"))
         elif args.command == "scene":
             print(run_scene(args, with_robot=False, html=args.html))
+        elif args.command == "generate":
+            print(run_generate(args))
+        elif args.command == "show-labels":
+            print(show_labels(args.dataset, args.scene, args.view, args.top, args.html))
     except USER_ERRORS as error:
         print(f"s4g-drake: error: {error}", file=sys.stderr)
         return 2

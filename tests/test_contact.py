@@ -257,7 +257,7 @@ def test_symmetric_grasps_score_identically(clutter):
 
 def test_thin_plate_is_grasped_across_its_thickness():
     points, normals = _surface(_box((0.12, 0.12, 0.003)), 4000)
-    grasps = sample_grasps(points, normals, np.zeros(len(points), int), np.random.default_rng(5), max_pairs=150)
+    grasps = sample_grasps(points, normals, np.zeros(len(points), int), np.random.default_rng(5), max_pairs=150).grasps
     assert len(grasps) > 0 and np.all(grasps.scores > 0)
     pinch = (np.abs(grasps.poses[:, 2, 1]) > 0.95) & (grasps.widths < 0.006)
     assert pinch.any()
@@ -272,7 +272,7 @@ def test_mug_wall_is_pinched():
     solid = (outer - cavity).to_mesh()
     mesh = trimesh.Trimesh(np.asarray(solid.vert_properties)[:, :3], np.asarray(solid.tri_verts))
     points, normals = _surface(mesh, 6000)
-    grasps = sample_grasps(points, normals, np.zeros(len(points), int), np.random.default_rng(6), max_pairs=300)
+    grasps = sample_grasps(points, normals, np.zeros(len(points), int), np.random.default_rng(6), max_pairs=300).grasps
     wall = (grasps.widths < 0.01) & (np.abs(grasps.poses[:, 2, 1]) < 0.2)
     assert wall.any(), "a thin grasp closing horizontally pinches the wall (the bottom would close vertically)"
 

@@ -5,7 +5,7 @@ collision, robustness), with :func:`sample_grasps` running the whole chain.
 """
 
 from s4g_drake.contact.candidates import Candidates, grasp_candidates
-from s4g_drake.contact.evaluate import GraspEvaluator, GraspScores, sample_grasps
+from s4g_drake.contact.evaluate import GraspEvaluator, GraspScores, SampledGrasps, sample_grasps
 from s4g_drake.contact.normals import estimate_normals, smooth_normals
 from s4g_drake.contact.pairs import ContactPairs, antipodal_pairs, antipodal_score
 
@@ -18,6 +18,7 @@ __all__ = [
     "antipodal_score",
     "estimate_normals",
     "grasp_candidates",
+    "SampledGrasps",
     "sample_grasps",
     "smooth_normals",
 ]

@@ -312,6 +312,14 @@ class GraspEvaluator:
         return np.bincount(g[contact], weights=facing[contact] ** 2, minlength=n) / np.maximum(weight, 1e-12)
 
 
+@dataclass(frozen=True, eq=False)
+class SampledGrasps:
+    """Viable grasps and, per grasp, its two contact points (N, 2, 3): the antipodal pair it came from."""
+
+    grasps: GraspArray
+    contacts: np.ndarray
+
+
 def sample_grasps(
     points: np.ndarray,
     normals: np.ndarray,
@@ -321,7 +329,7 @@ def sample_grasps(
     gripper: GripperGeometry = GRIPPER,
     max_pairs: int = 2000,
     twists: np.ndarray | None = None,
-) -> GraspArray:
+) -> SampledGrasps:
     """Viable grasps (robust score > 0) on a cloud: smoothed normals → antipodal pairs → candidates → scores.
 
     `normals` are the cloud's outward normals, smoothed here. Pairs join points
@@ -339,7 +347,10 @@ def sample_grasps(
     pairs = pairs[(ids[pairs.i] == ids[pairs.j]) & (ids[pairs.i] >= 0)]
     if len(pairs) > max_pairs:
         pairs = pairs[rng.choice(len(pairs), max_pairs, replace=False)]
-    poses = grasp_candidates(points, pairs, gripper).grasps.poses
+    candidates = grasp_candidates(points, pairs, gripper)
+    poses = candidates.grasps.poses
     scores = evaluator.evaluate_robust(poses, twists)
     viable = scores.score > 0
-    return GraspArray(poses[viable], scores.score[viable], scores.width[viable])
+    pair = candidates.pair[viable]
+    contacts = np.stack([points[pairs.i[pair]], points[pairs.j[pair]]], axis=1)
+    return SampledGrasps(GraspArray(poses[viable], scores.score[viable], scores.width[viable]), contacts)

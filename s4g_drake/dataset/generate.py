@@ -1,0 +1,223 @@
+"""`s4g-drake generate`: labelled scenes in parallel worker processes, resumable, atomic per scene."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import multiprocessing
+import resource
+import subprocess
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from s4g_drake import REPO_ROOT, __version__
+from s4g_drake.cloud_ops import crop, voxel_indices, workspace_box
+from s4g_drake.config import WorkcellConfig, config_as_dict
+from s4g_drake.contact import GraspEvaluator
+from s4g_drake.dataset.store import DatasetError, DatasetStore, write_json_atomic
+from s4g_drake.labels import N_CLASSES, analyse_scene, associate, class_thresholds, object_grasps
+from s4g_drake.objects import default_library, load_object_folder
+from s4g_drake.objects.model import ObjectModel
+from s4g_drake.scene_cloud import sample_complete_cloud
+from s4g_drake.scenes import synthesize_scene
+from s4g_drake.station import render_view
+from s4g_drake.workcell import look_at
+
+CARD_NAME = "card.json"
+VOXEL = 0.005
+COMPLETE_SPACING = 0.004
+
+
+@dataclass(frozen=True)
+class GenerationParams:
+    """Everything that decides a dataset's content; a resumed run must match it (except `scenes`)."""
+
+    seed: int
+    views: int = 4
+    noise_sigma: float = 0.003
+    objects: str = "default"
+    min_objects: int = 1
+    max_objects: int = 15
+    view_jitter: float = 0.05
+    thresholds: tuple[float, ...] = ()
+
+    def as_dict(self) -> dict:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+
+
+def scene_seed(seed: int, index: int) -> int:
+    """The seed of scene `index`: independent streams per scene, reproducible in any order."""
+    return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
+
+
+def load_objects(objects: str) -> list[ObjectModel]:
+    return default_library() if objects == "default" else load_object_folder(Path(objects))
+
+
+def view_poses(config: WorkcellConfig, views: int, jitter: float, rng: np.random.Generator) -> list[np.ndarray]:
+    """The head camera, then views whose position and target are jittered around it."""
+    position, target = np.asarray(config.camera.position), np.asarray(config.camera.target)
+    poses = [look_at(position, target)]
+    for _ in range(views - 1):
+        poses.append(look_at(position + rng.uniform(-jitter, jitter, 3), target + rng.uniform(-jitter, jitter, 3) * 0.6))
+    return poses
+
+
+class SceneMaker:
+    """Builds one labelled scene; one per worker process (library and caches loaded once)."""
+
+    def __init__(self, params: GenerationParams, config: WorkcellConfig):
+        self.params, self.config = params, config
+        self.library = load_objects(params.objects)
+        self.caches = {o.name: object_grasps(o) for o in self.library}
+        self.thresholds = np.asarray(params.thresholds)
+
+    def write(self, index: int, folder: Path) -> dict:
+        """Synthesise, label and write scene `index` into `folder`; returns its manifest summary."""
+        p, config = self.params, self.config
+        clock = _Clock()
+        seed = scene_seed(p.seed, index)
+        rng = np.random.default_rng(seed)
+        n_objects = int(rng.integers(p.min_objects, p.max_objects + 1))
+        scene = synthesize_scene(self.library, n_objects, seed, config, noise_sigma=p.noise_sigma)
+        cloud = sample_complete_cloud(scene.objects, scene.poses, config, rng, spacing=COMPLETE_SPACING)
+        clock.lap("synthesis")
+        caches = [self.caches[o.name] for o in scene.objects]
+        clock.lap("cache_lookup")
+        grasps = analyse_scene(scene.poses, caches, GraspEvaluator(cloud.points, cloud.normals, cloud.ids))
+        clock.lap("scene_analysis")
+        np.savez_compressed(
+            folder / "scene.npz", object_poses=scene.poses, complete_points=cloud.points, complete_normals=cloud.normals,
+            complete_ids=cloud.ids, grasp_poses=grasps.grasps.poses.astype(np.float32),
+            grasp_scores=grasps.grasps.scores.astype(np.float32), grasp_owner=grasps.owner.astype(np.int16),
+        )
+        histogram = np.zeros(N_CLASSES, int)
+        lo, hi = workspace_box(config.bin)
+        for v, X_WC in enumerate(view_poses(config, p.views, p.view_jitter, rng)):
+            view = render_view(scene.station, scene.context, config.camera, X_WC, rng)
+            clock.lap("rendering")
+            keep = crop(view.points, lo, hi)
+            keep = keep[voxel_indices(view.points[keep], VOXEL)]
+            labels = associate(view.points[keep], view.ids[keep], grasps, self.thresholds)
+            histogram += np.bincount(labels.score_class, minlength=N_CLASSES)
+            np.savez_compressed(
+                folder / f"view_{v}.npz", points=view.points[keep], ids=view.ids[keep].astype(np.int16),
+                score=labels.score.astype(np.float32), score_class=labels.score_class,
+                rotation=labels.rotation.astype(np.float32), translation=labels.translation.astype(np.float32),
+                camera_pose=view.X_WC,
+            )
+            clock.lap("association")
+        meta = {
+            "seed": seed, "density": scene.density, "object_names": [o.name for o in scene.objects],
+            "object_families": [o.family for o in scene.objects], "views": p.views,
+            "intrinsics": dataclasses.asdict(config.camera.intrinsics), "settle_report": dataclasses.asdict(scene.report),
+        }
+        (folder / "scene.json").write_text(json.dumps(meta, indent=1))
+        clock.lap("writing")
+        return {"objects": len(scene.objects), "density": scene.density, "grasps": len(grasps.grasps),
+                "class_histogram": histogram.tolist(), "seconds": clock.laps,
+                "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+
+
+class _Clock:
+    """Accumulates wall time per named phase."""
+
+    def __init__(self):
+        self.laps: dict[str, float] = {}
+        self._last = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        now = time.perf_counter()
+        self.laps[name] = self.laps.get(name, 0.0) + now - self._last
+        self._last = now
+
+
+_MAKER: SceneMaker | None = None
+
+
+def _init_worker(params: GenerationParams, config: WorkcellConfig) -> None:
+    global _MAKER
+    _MAKER = SceneMaker(params, config)
+
+
+def _work(store_root: str, index: int) -> dict:
+    assert _MAKER is not None
+    return DatasetStore(Path(store_root)).write_scene(index, lambda folder: _MAKER.write(index, folder))
+
+
+def code_version() -> str:
+    """Package version and git commit (with '+dirty' when the tree has changes)."""
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO_ROOT, capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO_ROOT, capture_output=True, text=True).stdout.strip()
+        return f"{__version__}+{commit}{'.dirty' if dirty else ''}"
+    except (OSError, subprocess.CalledProcessError):
+        return __version__
+
+
+def prepare(out: Path, seed: int, views: int, noise_sigma: float, objects: str, config: WorkcellConfig) -> tuple[DatasetStore, GenerationParams]:
+    """Validate the request, build the object caches, and open (or check) the dataset folder."""
+    if views < 1:
+        raise DatasetError(f"--views must be >= 1, got {views}")
+    if noise_sigma < 0:
+        raise DatasetError(f"--noise-sigma must be >= 0, got {noise_sigma}")
+    library = load_objects(objects)
+    caches = [object_grasps(o) for o in tqdm(library, desc="object grasp caches", leave=False)]
+    thresholds = tuple(float(t) for t in class_thresholds(caches))
+    params = GenerationParams(seed=seed, views=views, noise_sigma=noise_sigma, objects=objects, thresholds=thresholds)
+    store = DatasetStore(out)
+    store.open({**params.as_dict(), "workcell": config_as_dict(config)})
+    return store, params
+
+
+def generate(store: DatasetStore, params: GenerationParams, config: WorkcellConfig, scenes: int, workers: int) -> dict:
+    """Make scenes 0..scenes-1 that are not finished yet, `workers` at a time; returns the card."""
+    if scenes < 1:
+        raise DatasetError(f"--scenes must be >= 1, got {scenes}")
+    if workers < 1:
+        raise DatasetError(f"--workers must be >= 1, got {workers}")
+    done = store.finished()
+    todo = [i for i in range(scenes) if i not in done]
+    bar = tqdm(total=scenes, initial=scenes - len(todo), desc="scenes", unit="scene", smoothing=0.1)
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker, initargs=(params, config)) as pool:
+        pending = {pool.submit(_work, str(store.root), i) for i in todo[: 2 * workers]}
+        queue = iter(todo[2 * workers :])
+        while pending:
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for future in finished:
+                future.result()
+                bar.update(1)
+                nxt = next(queue, None)
+                if nxt is not None:
+                    pending.add(pool.submit(_work, str(store.root), nxt))
+    bar.close()
+    return write_card(store, code_version())
+
+
+def write_card(store: DatasetStore, version: str) -> dict:
+    """The dataset card: counts, class histogram, thresholds, parameters and code version."""
+    entries = store.finished()
+    histogram = np.sum([e["class_histogram"] for e in entries.values()], axis=0).tolist() if entries else []
+    densities: dict[str, int] = {}
+    for e in entries.values():
+        densities[e["density"]] = densities.get(e["density"], 0) + 1
+    params = store.params()
+    card = {
+        "scenes": len(entries),
+        "views_per_scene": params["views"],
+        "viewed_points": int(sum(histogram)) if histogram else 0,
+        "class_histogram": histogram,
+        "thresholds": params["thresholds"],
+        "densities": densities,
+        "grasps_per_scene": float(np.mean([e["grasps"] for e in entries.values()])) if entries else 0.0,
+        "parameters": params,
+        "code_version": version,
+    }
+    write_json_atomic(store.root / CARD_NAME, card)
+    return card

@@ -1,0 +1,179 @@
+"""Grasp labels (S4G Sec. 4): per-object grasp caches, scene analysis, association to viewed points.
+
+1. **Object cache.** Each object's surface is sampled densely with its true
+   outward normals; the contact model (s4g_drake.contact) proposes and scores
+   grasps on the object alone, in the object frame. The result is stored next
+   to the object (`grasps.npz`), keyed by the mesh and the parameters, and
+   reused by every scene: the paper's trick for fast generation.
+2. **Scene analysis.** The cached grasps are moved into the scene and judged
+   again against the complete scene cloud (every other object, the bin, the
+   table), with the robustness minimum over the se(3) perturbations.
+3. **Association.** A viewed point of object k takes the best viable grasp of
+   object k with a contact within ASSOCIATION_RADIUS of it; a point with none
+   is a negative (score 0, class 0).
+4. **Score classes.** class 0 = no viable grasp, classes 1..K-1 split the
+   viable scores at thresholds taken from the cache's score distribution.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
+
+from s4g_drake.contact import GraspEvaluator, sample_grasps
+from s4g_drake.grasp import GraspArray
+from s4g_drake.gripper import GRIPPER, GripperGeometry
+from s4g_drake.objects.model import ObjectModel
+
+CACHE_NAME = "grasps.npz"
+ASSOCIATION_RADIUS = 0.01
+OBJECT_SPACING = 0.003
+MAX_PAIRS = 1500
+MAX_CACHED = 600
+N_CLASSES = 3
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectGrasps:
+    """An object's viable grasps in its own frame, with their two contact points (N, 2, 3)."""
+
+    grasps: GraspArray
+    contacts: np.ndarray
+
+    def save(self, path: Path, key: str) -> None:
+        tmp = path.with_name(f".{path.name}.tmp.npz")
+        np.savez_compressed(tmp, key=key, contacts=self.contacts, **self.grasps.as_arrays())
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: Path, key: str) -> ObjectGrasps | None:
+        """The cache at `path`, or None when it is missing, unreadable or for other parameters."""
+        try:
+            with np.load(path) as data:
+                if str(data["key"]) != key:
+                    return None
+                return cls(GraspArray(data["poses"], data["scores"], data["widths"]), data["contacts"])
+        except (OSError, KeyError, ValueError):
+            return None
+
+
+def cache_key(obj: ObjectModel, gripper: GripperGeometry = GRIPPER) -> str:
+    """Hash of the object's mesh bytes, the gripper and the cache parameters."""
+    h = hashlib.sha256(obj.visual_mesh.read_bytes())
+    h.update(json.dumps([repr(gripper), OBJECT_SPACING, MAX_PAIRS, MAX_CACHED]).encode())
+    return h.hexdigest()[:20]
+
+
+def build_object_grasps(obj: ObjectModel, seed: int = 0, gripper: GripperGeometry = GRIPPER) -> ObjectGrasps:
+    """Propose and score grasps on the object alone (object frame); keep at most MAX_CACHED."""
+    rng = np.random.default_rng(seed)
+    mesh = obj.load_mesh()
+    count = max(int(mesh.area / OBJECT_SPACING**2), 500)
+    points, faces = trimesh.sample.sample_surface(mesh, count, seed=rng)
+    normals = mesh.face_normals[faces]
+    sampled = sample_grasps(points, normals, np.zeros(len(points), int), rng, gripper=gripper, max_pairs=MAX_PAIRS)
+    keep = np.arange(len(sampled.grasps))
+    if len(keep) > MAX_CACHED:
+        keep = np.sort(rng.choice(len(keep), MAX_CACHED, replace=False))
+    return ObjectGrasps(sampled.grasps[keep], sampled.contacts[keep])
+
+
+def object_grasps(obj: ObjectModel, gripper: GripperGeometry = GRIPPER) -> ObjectGrasps:
+    """The object's cached grasps, built and stored beside its mesh on first use."""
+    key = cache_key(obj, gripper)
+    path = obj.visual_mesh.parent / CACHE_NAME
+    cached = ObjectGrasps.load(path, key)
+    if cached is None:
+        cached = build_object_grasps(obj, gripper=gripper)
+        cached.save(path, key)
+    return cached
+
+
+@dataclass(frozen=True, eq=False)
+class SceneGrasps:
+    """The viable grasps of a scene (world frame), with the index of the object each belongs to."""
+
+    grasps: GraspArray
+    contacts: np.ndarray
+    owner: np.ndarray
+
+
+def analyse_scene(
+    poses: np.ndarray,
+    caches: Sequence[ObjectGrasps],
+    evaluator: GraspEvaluator,
+) -> SceneGrasps:
+    """Move each object's cached grasps to its pose and re-score them against the complete scene.
+
+    A grasp stays viable only if its robust score is > 0 and its closing region
+    holds the points of its own object alone.
+    """
+    world, contacts, owner = [], [], []
+    for k, (X, cache) in enumerate(zip(poses, caches)):
+        world.append(X @ cache.grasps.poses)
+        contacts.append(cache.contacts @ X[:3, :3].T + X[:3, 3])
+        owner.append(np.full(len(cache.grasps), k))
+    if not world or not sum(len(w) for w in world):
+        return SceneGrasps(GraspArray(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0)), np.zeros((0, 2, 3)), np.zeros(0, int))
+    world_poses, contacts, owner = np.concatenate(world), np.concatenate(contacts), np.concatenate(owner)
+    scores = evaluator.evaluate_robust(world_poses)
+    viable = (scores.score > 0) & (scores.object_id == owner)
+    grasps = GraspArray(world_poses[viable], scores.score[viable], scores.width[viable])
+    return SceneGrasps(grasps, contacts[viable], owner[viable])
+
+
+@dataclass(frozen=True, eq=False)
+class PointLabels:
+    """Per viewed point: its grasp's score (0 if none), class, rotation (3×3) and translation (world)."""
+
+    score: np.ndarray
+    score_class: np.ndarray
+    rotation: np.ndarray
+    translation: np.ndarray
+    grasp_index: np.ndarray
+
+
+def associate(points: np.ndarray, ids: np.ndarray, scene: SceneGrasps, thresholds: np.ndarray, radius: float = ASSOCIATION_RADIUS) -> PointLabels:
+    """Give each viewed point the best viable grasp of its own object with a contact within `radius`."""
+    n = len(points)
+    best = np.full(n, -1)
+    if len(scene.grasps) and n:
+        tree = cKDTree(scene.contacts.reshape(-1, 3))
+        pairs = cKDTree(points).sparse_distance_matrix(tree, radius, output_type="coo_matrix")
+        point, contact = pairs.row, pairs.col
+        grasp = contact // 2
+        same = ids[point] == scene.owner[grasp]
+        point, grasp = point[same], grasp[same]
+        order = np.lexsort((-scene.grasps.scores[grasp], point))
+        point, grasp = point[order], grasp[order]
+        first = np.r_[True, point[1:] != point[:-1]]
+        best[point[first]] = grasp[first]
+    has = best >= 0
+    score = np.where(has, scene.grasps.scores[np.maximum(best, 0)] if len(scene.grasps) else 0.0, 0.0)
+    rotation = np.tile(np.eye(3), (n, 1, 1))
+    translation = np.zeros((n, 3))
+    if has.any():
+        rotation[has] = scene.grasps.poses[best[has], :3, :3]
+        translation[has] = scene.grasps.poses[best[has], :3, 3]
+    return PointLabels(score, score_classes(score, thresholds), rotation, translation, best)
+
+
+def score_classes(scores: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
+    """Class 0 for no viable grasp (score 0); then 1 + the number of thresholds the score reaches."""
+    classes = 1 + np.searchsorted(np.asarray(thresholds), scores, side="right")
+    return np.where(scores > 0, classes, 0).astype(np.int8)
+
+
+def class_thresholds(caches: Sequence[ObjectGrasps], n_classes: int = N_CLASSES) -> np.ndarray:
+    """Quantiles of the cached viable scores that split them into n_classes − 1 equal-count classes."""
+    scores = np.concatenate([c.grasps.scores for c in caches]) if caches else np.zeros(0)
+    if len(scores) == 0:
+        raise ValueError("no viable grasp in any object cache: cannot set score-class thresholds")
+    return np.quantile(scores, np.linspace(0, 1, n_classes)[1:-1])

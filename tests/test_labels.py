@@ -1,0 +1,92 @@
+"""Scene analysis and association: analytic scenes with known grasps."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from s4g_drake.contact import GraspEvaluator
+from s4g_drake.grasp import GraspArray
+from s4g_drake.gripper import GRIPPER
+from s4g_drake.labels import ObjectGrasps, SceneGrasps, analyse_scene, associate, class_thresholds, object_grasps, score_classes
+from tests.conftest import make_box_object
+
+BOX = np.array([0.05, 0.04, 0.06])
+
+
+def _top_down_grasp(centre: np.ndarray) -> np.ndarray:
+    """Approach straight down (x = −z), closing along world y, fingers reaching 3 cm down the box."""
+    pose = np.eye(4)
+    pose[:3, :3] = np.column_stack([[0, 0, -1], [0, 1, 0], [1, 0, 0]])
+    pose[:3, 3] = centre + np.array([0, 0, BOX[2] / 2 + GRIPPER.finger_length - 0.03])
+    return pose
+
+
+def _cloud(boxes: list[np.ndarray], ids: list[int]):
+    parts = []
+    for centre, ident in zip(boxes, ids):
+        mesh = trimesh.creation.box(BOX, trimesh.transformations.translation_matrix(centre))
+        points, faces = trimesh.sample.sample_surface(mesh, 6000, seed=ident + 7)
+        parts.append((points, mesh.face_normals[faces], np.full(len(points), ident)))
+    return [np.concatenate(a) for a in zip(*parts)]
+
+
+def _box_cache() -> ObjectGrasps:
+    pose = _top_down_grasp(np.zeros(3))
+    contacts = np.array([[[0, BOX[1] / 2, BOX[2] / 2 - 0.015], [0, -BOX[1] / 2, BOX[2] / 2 - 0.015]]])
+    return ObjectGrasps(GraspArray(pose[None], np.array([4.0]), np.array([BOX[1]])), contacts)
+
+
+def test_grasp_survives_alone_and_dies_when_a_neighbour_blocks_a_finger():
+    centre = np.array([0.5, 0.0, 0.03])
+    poses = np.array([np.eye(4)])
+    poses[0, :3, 3] = centre
+    alone = analyse_scene(poses, [_box_cache()], GraspEvaluator(*_cloud([centre], [0])))
+    assert len(alone.grasps) == 1 and alone.grasps.scores[0] > 0
+    neighbour = centre + [0, BOX[1] + 0.01, 0]
+    blocked = analyse_scene(poses, [_box_cache()], GraspEvaluator(*_cloud([centre, neighbour], [0, 1])))
+    assert len(blocked.grasps) == 0
+
+
+def test_association_gives_each_point_its_own_objects_grasp():
+    a, b = np.array([0.45, 0.0, 0.03]), np.array([0.45, BOX[1] + 0.004, 0.03])
+    poses = np.tile(np.eye(4), (2, 1, 1))
+    poses[0, :3, 3], poses[1, :3, 3] = a, b
+    cache = _box_cache()
+    world = GraspArray(np.array([p @ cache.grasps.poses[0] for p in poses]), np.array([5.0, 1.0]), np.full(2, BOX[1]))
+    contacts = np.array([cache.contacts[0] + p[:3, 3] for p in poses])
+    scene = SceneGrasps(world, contacts, np.array([0, 1]))
+    # Points on the facing sides: object 0's +y face and object 1's −y face, 4 mm apart, both near both grasps' contacts.
+    points = np.array([a + [0, BOX[1] / 2, BOX[2] / 2 - 0.015], b - [0, BOX[1] / 2, -BOX[2] / 2 + 0.015]])
+    labels = associate(points, np.array([0, 1]), scene, thresholds=np.array([3.0]))
+    np.testing.assert_array_equal(labels.grasp_index, [0, 1])
+    np.testing.assert_allclose(labels.score, [5.0, 1.0])
+    np.testing.assert_array_equal(labels.score_class, [2, 1])
+    np.testing.assert_allclose(labels.translation[1], world.poses[1, :3, 3])
+
+
+def test_points_with_no_grasp_nearby_are_negatives():
+    scene = SceneGrasps(GraspArray(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0)), np.zeros((0, 2, 3)), np.zeros(0, int))
+    labels = associate(np.random.default_rng(0).uniform(size=(5, 3)), np.zeros(5, int), scene, np.array([2.0]))
+    assert np.all(labels.score == 0) and np.all(labels.score_class == 0) and np.all(labels.grasp_index == -1)
+
+
+def test_score_classes_and_thresholds():
+    np.testing.assert_array_equal(score_classes(np.array([0.0, 0.5, 2.0, 2.5, 6.0]), np.array([2.0])), [0, 1, 2, 2, 2])
+    caches = [ObjectGrasps(GraspArray(np.tile(np.eye(4), (4, 1, 1)), np.array([1.0, 2.0, 3.0, 4.0]), np.ones(4)), np.zeros((4, 2, 3)))]
+    np.testing.assert_allclose(class_thresholds(caches), [2.5])
+    with pytest.raises(ValueError, match="no viable grasp"):
+        class_thresholds([ObjectGrasps(GraspArray(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0)), np.zeros((0, 2, 3)))])
+
+
+def test_object_cache_is_built_once_then_read_from_disk(tmp_path, monkeypatch):
+    import s4g_drake.labels as labels
+
+    box = make_box_object(tmp_path, (0.05, 0.04, 0.06))
+    built = object_grasps(box)
+    assert len(built.grasps) > 0 and (tmp_path / "grasps.npz").is_file()
+    # Every cached grasp pinches the box: its closing axis runs across two opposite faces.
+    widths = built.grasps.widths
+    assert np.all(widths <= 0.068 + 1e-9) and np.all(widths > 0.03)
+    monkeypatch.setattr(labels, "build_object_grasps", lambda *a, **k: pytest.fail("cache was rebuilt"))
+    again = object_grasps(box)
+    np.testing.assert_array_equal(again.grasps.poses, built.grasps.poses)

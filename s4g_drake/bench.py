@@ -1,4 +1,4 @@
-"""Benchmarks: `python -m s4g_drake.bench scene [--seeds 5] [--objects 10]`.
+"""Benchmarks: `python -m s4g_drake.bench scene|generate`.
 
 Prints wall times; record them in docs/benchmarks.md with the machine and
 date. Run pinned to one core for the issue's goal: `taskset -c 0 python -m
@@ -11,12 +11,16 @@ import argparse
 import os
 import platform
 import statistics
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
 from s4g_drake.config import load_workcell_config
+from s4g_drake.dataset.generate import GenerationParams, generate
+from s4g_drake.dataset.store import DatasetStore
+from s4g_drake.labels import build_object_grasps, class_thresholds, object_grasps
 from s4g_drake.objects import default_library
 from s4g_drake.scene_cloud import sample_complete_cloud
 from s4g_drake.scenes import synthesize_scene
@@ -79,6 +83,29 @@ def bench_scene(seeds: int, n_objects: int, frames: int) -> list[str]:
     ]
 
 
+def bench_generate(scenes: int, workers: int, views: int) -> list[str]:
+    """Scenes per hour for 10-object scenes, the time split per scene, peak memory, and cache build time."""
+    config = load_workcell_config()
+    library = default_library()
+    caches = [object_grasps(o) for o in library]
+    params = GenerationParams(seed=123, views=views, min_objects=10, max_objects=10, thresholds=tuple(class_thresholds(caches)))
+    with tempfile.TemporaryDirectory() as folder:
+        store = DatasetStore(Path(folder) / "bench")
+        store.open(params.as_dict())
+        _, wall = _timed(generate, store, params, config, scenes, workers)
+        entries = list(store.finished().values())
+    phases = {k: statistics.mean(e["seconds"][k] for e in entries) for k in entries[0]["seconds"]}
+    rss = max(e["peak_rss_mb"] for e in entries)
+    builds = {o.family: _timed(build_object_grasps, o)[1] for o in library if o.name in ("box_000", "mug_000", "bowl_000")}
+    return [
+        f"machine: {machine_description()}",
+        f"generate: {scenes} scenes of 10 objects, {views} views, {workers} workers: {wall:.0f} s wall -> {3600 * scenes / wall:.0f} scenes/hour",
+        "  per scene (mean, one worker): " + ", ".join(f"{k} {v:.2f} s" for k, v in phases.items()),
+        f"  peak memory per worker: {rss:.0f} MB",
+        "  object cache build: " + ", ".join(f"{k} {v:.1f} s" for k, v in builds.items()),
+    ]
+
+
 def _settled(library, n_objects, seed, config):
     scene = synthesize_scene(library, n_objects, seed, config)
     return scene.station, scene.context
@@ -91,9 +118,15 @@ def main(argv: list[str] | None = None) -> None:
     scene.add_argument("--seeds", type=int, default=5)
     scene.add_argument("--objects", type=int, default=10)
     scene.add_argument("--frames", type=int, default=20)
+    gen = commands.add_parser("generate", help="training-data generation throughput")
+    gen.add_argument("--scenes", type=int, default=20)
+    gen.add_argument("--workers", type=int, default=2)
+    gen.add_argument("--views", type=int, default=4)
     args = parser.parse_args(argv)
     if args.command == "scene":
         print("\n".join(bench_scene(args.seeds, args.objects, args.frames)))
+    elif args.command == "generate":
+        print("\n".join(bench_generate(args.scenes, args.workers, args.views)))
 
 
 if __name__ == "__main__":

@@ -90,3 +90,18 @@ def test_object_cache_is_built_once_then_read_from_disk(tmp_path, monkeypatch):
     monkeypatch.setattr(labels, "build_object_grasps", lambda *a, **k: pytest.fail("cache was rebuilt"))
     again = object_grasps(box)
     np.testing.assert_array_equal(again.grasps.poses, built.grasps.poses)
+
+
+def test_an_empty_scene_has_no_grasps_and_only_negatives():
+    points, normals, ids = _cloud([np.array([0.5, 0.0, 0.03])], [-2])
+    scene = analyse_scene(np.zeros((0, 4, 4)), [], GraspEvaluator(points, normals, ids))
+    assert len(scene.grasps) == 0
+    labels = associate(points[:50], ids[:50], scene, np.array([2.0]))
+    assert np.all(labels.score_class == 0)
+
+
+def test_a_cloud_with_nan_is_refused():
+    points, normals, ids = _cloud([np.array([0.5, 0.0, 0.03])], [0])
+    points[3] = np.nan
+    with pytest.raises(ValueError, match="NaN|finite"):
+        GraspEvaluator(points, normals, ids)

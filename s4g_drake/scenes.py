@@ -114,7 +114,7 @@ def synthesize_scene(
     poses = _initial_poses(objects, config, rng)
     station, context = _start(config, objects, poses, build)
     objects, poses, station, context = _resolve_overlaps(objects, poses, station, context, config, rng, report, build)
-    for _ in range(3):
+    while True:  # each round removes at least one object, so this ends
         _settle(station, context, config, report)
         poses = object_poses(station, context)
         reasons = removal_reasons(poses, object_speeds(station, context), config)
@@ -123,8 +123,7 @@ def synthesize_scene(
         if keep.all():
             break
         objects = [o for o, k in zip(objects, keep) if k]
-        poses = poses[keep]
-        station, context = _start(config, objects, poses, build)
+        station, context = _start(config, objects, poses[keep], build)
     if station.visualizer is not None:
         station.visualizer.StopRecording()
         station.visualizer.PublishRecording()

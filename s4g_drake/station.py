@@ -82,7 +82,9 @@ def build_station(
     the arm's home pose and an open gripper through their PD actuators.
     """
     builder = DiagramBuilder()
-    plant_config = MultibodyPlantConfig(time_step=config.settle.time_step, discrete_contact_approximation="sap", contact_model="hydroelastic_with_fallback")
+    plant_config = MultibodyPlantConfig(
+        time_step=config.settle.time_step, discrete_contact_approximation="sap", contact_model="hydroelastic_with_fallback"
+    )
     plant, scene_graph = AddMultibodyPlant(plant_config, builder)
     workcell_instances = add_workcell(plant, config)
     parser = Parser(plant)
@@ -94,27 +96,8 @@ def build_station(
         plant.SetDefaultPositions(robot.arm, ARM.home)
         plant.SetDefaultPositions(robot.gripper, [GRIPPER.max_opening / 2] * 2)
 
-    scene_graph.AddRenderer(RENDERER_NAME, MakeRenderEngineVtk(RenderEngineVtkParams()))
-    X_WC = camera_pose(config.camera)
-    world_id = plant.GetBodyFrameIdOrThrow(plant.world_body().index())
-    camera = builder.AddSystem(RgbdSensor(world_id, X_WC, color_camera(config.camera), depth_camera(config.camera)))
-    camera.set_name("camera")
-    builder.Connect(scene_graph.get_query_output_port(), camera.query_object_input_port())
     sigma = config.camera.noise_sigma if noise_sigma is None else noise_sigma
-    noise = builder.AddSystem(DepthNoise(sigma, noise_seed))
-    noise.set_name("depth_noise")
-    builder.Connect(camera.depth_image_32F_output_port(), noise.get_input_port(0))
-    to_cloud = builder.AddSystem(DepthImageToPointCloud(cloud_camera_info(config.camera.intrinsics), fields=BaseField.kXYZs))
-    to_cloud.set_name("depth_to_cloud")
-    builder.Connect(noise.get_output_port(0), to_cloud.depth_image_input_port())
-    builder.Connect(camera.body_pose_in_world_output_port(), to_cloud.camera_pose_input_port())
-
-    builder.ExportOutput(camera.depth_image_32F_output_port(), "depth_image")
-    builder.ExportOutput(noise.get_output_port(0), "noisy_depth_image")
-    builder.ExportOutput(camera.label_image_output_port(), "label_image")
-    builder.ExportOutput(to_cloud.point_cloud_output_port(), "point_cloud")
-    builder.ExportOutput(camera.body_pose_in_world_output_port(), "camera_pose")
-
+    camera, noise = _add_camera(builder, plant, scene_graph, config, DepthNoise(sigma, noise_seed))
     visualizer = None
     if meshcat is not None:
         params = MeshcatVisualizerParams(role=Role.kIllustration, prefix="workcell")
@@ -122,8 +105,32 @@ def build_station(
     diagram = builder.Build()
     diagram.set_name("s4g_workcell")
     return Station(
-        diagram, plant, scene_graph, camera, noise, list(objects), instances, workcell_instances, robot, visualizer, X_WC
+        diagram, plant, scene_graph, camera, noise, list(objects), instances, workcell_instances, robot, visualizer,
+        camera_pose(config.camera),
     )
+
+
+def _add_camera(builder: DiagramBuilder, plant: MultibodyPlant, scene_graph: SceneGraph, config: WorkcellConfig, noise: DepthNoise) -> tuple[RgbdSensor, DepthNoise]:
+    """RgbdSensor (VTK) → DepthNoise → DepthImageToPointCloud, with the camera's ports exported."""
+    scene_graph.AddRenderer(RENDERER_NAME, MakeRenderEngineVtk(RenderEngineVtkParams()))
+    world_id = plant.GetBodyFrameIdOrThrow(plant.world_body().index())
+    camera = builder.AddNamedSystem(
+        "camera", RgbdSensor(world_id, camera_pose(config.camera), color_camera(config.camera), depth_camera(config.camera))
+    )
+    builder.Connect(scene_graph.get_query_output_port(), camera.query_object_input_port())
+    builder.AddNamedSystem("depth_noise", noise)
+    builder.Connect(camera.depth_image_32F_output_port(), noise.get_input_port(0))
+    to_cloud = builder.AddNamedSystem(
+        "depth_to_cloud", DepthImageToPointCloud(cloud_camera_info(config.camera.intrinsics), fields=BaseField.kXYZs)
+    )
+    builder.Connect(noise.get_output_port(0), to_cloud.depth_image_input_port())
+    builder.Connect(camera.body_pose_in_world_output_port(), to_cloud.camera_pose_input_port())
+    builder.ExportOutput(camera.depth_image_32F_output_port(), "depth_image")
+    builder.ExportOutput(noise.get_output_port(0), "noisy_depth_image")
+    builder.ExportOutput(camera.label_image_output_port(), "label_image")
+    builder.ExportOutput(to_cloud.point_cloud_output_port(), "point_cloud")
+    builder.ExportOutput(camera.body_pose_in_world_output_port(), "camera_pose")
+    return camera, noise
 
 
 def _add_robot(plant: MultibodyPlant, config: WorkcellConfig) -> RobotInstances:

@@ -10,9 +10,15 @@ from pydrake.geometry import Meshcat, Rgba
 from pydrake.perception import BaseField, Fields, PointCloud
 
 
+WORKCELL_VIEW = ((-0.6, -0.9, 1.0), (0.45, 0.0, 0.1))
+
+
 def start_meshcat() -> Meshcat:
-    """A Meshcat server on a free local port (no browser needed)."""
-    return Meshcat()
+    """A Meshcat server on a free local port (no browser needed), looking at the workcell's bin."""
+    meshcat = Meshcat()
+    eye, target = WORKCELL_VIEW
+    meshcat.SetCameraPose(list(eye), list(target))
+    return meshcat
 
 
 def show_cloud(meshcat: Meshcat, path: str, points: np.ndarray, rgb: np.ndarray | None = None, size: float = 0.003) -> None:

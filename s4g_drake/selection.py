@@ -1,0 +1,88 @@
+"""Grasp selection (S4G Algorithm 1): non-maximum suppression, collision filter, weighted sampling.
+
+Distance between two grasps (symmetry-aware, a weighted Chebyshev distance):
+
+    d(g1, g2) = max(‖t1 − t2‖ / NMS_TRANSLATION, θ(R1, R2) / NMS_ROTATION)
+
+where θ is the smaller of the rotation angles of R1ᵀR2 and R1ᵀR2·diag(1, −1, −1), so a grasp and its
+180°-turned twin are at distance 0. Two grasps are "the same" when d < 1, i.e. within both 3 cm and
+30° (GraspNet-1Billion's NMS thresholds).
+
+Sampling: grasp k of the executable set is drawn with p_k = g(s_k) / Σ_l g(s_l), g(s) = exp(β·s),
+β = 5 on the detector's quality s ∈ [0, 1] (the S4G release's weight), so a grasp 0.2 better is
+e ≈ 2.7 times likelier.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from s4g_drake.grasp import GraspArray
+
+NMS_TRANSLATION = 0.03
+NMS_ROTATION = np.radians(30.0)
+SAMPLING_BETA = 5.0
+_FLIP = np.diag([1.0, -1.0, -1.0])
+
+
+def rotation_angle(R: np.ndarray) -> np.ndarray:
+    """Angle (rad) of each rotation in an (..., 3, 3) stack."""
+    cos = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0
+    return np.arccos(np.clip(cos, -1.0, 1.0))
+
+
+def grasp_distance(pose: np.ndarray, others: np.ndarray) -> np.ndarray:
+    """d(pose, others[k]) for one (4, 4) pose against (K, 4, 4) poses (see the module docstring)."""
+    dt = np.linalg.norm(others[:, :3, 3] - pose[:3, 3], axis=1)
+    relative = pose[:3, :3].T @ others[:, :3, :3]
+    theta = np.minimum(rotation_angle(relative), rotation_angle(relative @ _FLIP))
+    return np.maximum(dt / NMS_TRANSLATION, theta / NMS_ROTATION)
+
+
+def non_maximum_suppression(grasps: GraspArray, max_grasps: int, collision_free: np.ndarray | None = None) -> np.ndarray:
+    """Indices of the accepted grasps, in descending score order (Algorithm 1's loop).
+
+    A grasp is accepted when it is collision-free (if `collision_free` is
+    given) and at distance ≥ 1 from every grasp already accepted; the loop
+    stops at `max_grasps`.
+    """
+    if max_grasps < 1:
+        raise ValueError(f"max_grasps must be >= 1, got {max_grasps}")
+    order = np.argsort(-grasps.scores, kind="stable")
+    if collision_free is not None:
+        order = order[np.asarray(collision_free, bool)[order]]
+    accepted: list[int] = []
+    for k in order:
+        if len(accepted) == max_grasps:
+            break
+        if not accepted or grasp_distance(grasps.poses[k], grasps.poses[accepted]).min() >= 1.0:
+            accepted.append(int(k))
+    return np.array(accepted, dtype=int)
+
+
+@dataclass(frozen=True, eq=False)
+class Selection:
+    """The executable set (NMS survivors, best first), the sampling probabilities and the drawn index."""
+
+    executable: GraspArray
+    probabilities: np.ndarray
+    chosen: int
+
+
+def sampling_probabilities(scores: np.ndarray, beta: float = SAMPLING_BETA) -> np.ndarray:
+    """p_k = exp(β s_k) / Σ exp(β s_l), computed stably."""
+    z = beta * (np.asarray(scores, float) - np.max(scores))
+    weights = np.exp(z)
+    return weights / weights.sum()
+
+
+def select(grasps: GraspArray, max_grasps: int, rng: np.random.Generator, collision_free: np.ndarray | None = None) -> Selection | None:
+    """Algorithm 1: NMS then a weighted draw; None when no grasp survives ("no grasp found")."""
+    keep = non_maximum_suppression(grasps, max_grasps, collision_free)
+    if len(keep) == 0:
+        return None
+    executable = grasps[keep]
+    probabilities = sampling_probabilities(executable.scores)
+    return Selection(executable, probabilities, int(rng.choice(len(keep), p=probabilities)))

@@ -1,0 +1,70 @@
+"""Algorithm 1: NMS spacing and order, the collision filter, and the sampling law."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from s4g_drake.geometry import symmetric_poses
+from s4g_drake.grasp import GraspArray
+from s4g_drake.selection import grasp_distance, non_maximum_suppression, sampling_probabilities, select
+
+
+def _random_grasps(n: int, seed: int = 0, spread: float = 0.1) -> GraspArray:
+    rng = np.random.default_rng(seed)
+    poses = np.tile(np.eye(4), (n, 1, 1))
+    poses[:, :3, :3] = Rotation.random(n, random_state=seed).as_matrix()
+    poses[:, :3, 3] = rng.uniform(-spread, spread, (n, 3))
+    return GraspArray(poses, rng.uniform(0, 1, n), np.full(n, 0.05))
+
+
+def test_distance_is_zero_for_a_grasp_and_its_symmetric_twin():
+    grasps = _random_grasps(5)
+    np.testing.assert_allclose(grasp_distance(grasps.poses[0], symmetric_poses(grasps.poses)[:1]), 0.0, atol=1e-6)
+    assert grasp_distance(grasps.poses[0], grasps.poses[1:]).min() > 0
+
+
+def test_nms_never_keeps_two_close_grasps_and_keeps_score_order():
+    grasps = _random_grasps(400)
+    keep = non_maximum_suppression(grasps, max_grasps=50)
+    assert 1 < len(keep) <= 50
+    assert np.all(np.diff(grasps.scores[keep]) <= 0)
+    for a in range(len(keep)):
+        others = np.delete(keep, a)
+        assert grasp_distance(grasps.poses[keep[a]], grasps.poses[others]).min() >= 1.0
+    assert keep[0] == np.argmax(grasps.scores)
+
+
+def test_nms_suppresses_near_duplicates_and_stops_at_n():
+    base = _random_grasps(1)
+    poses = np.repeat(base.poses, 10, axis=0)
+    poses[:, 0, 3] += np.arange(10) * 0.001
+    grasps = GraspArray(poses, np.linspace(1, 0.1, 10), np.full(10, 0.05))
+    np.testing.assert_array_equal(non_maximum_suppression(grasps, 5), [0])
+    assert len(non_maximum_suppression(_random_grasps(400), max_grasps=3)) == 3
+
+
+def test_colliding_grasps_are_never_accepted():
+    grasps = _random_grasps(100)
+    free = np.arange(100) % 2 == 0
+    keep = non_maximum_suppression(grasps, 20, collision_free=free)
+    assert np.all(free[keep])
+
+
+def test_sampling_frequencies_follow_the_probabilities():
+    grasps = _random_grasps(6, spread=1.0)
+    rng = np.random.default_rng(3)
+    first = select(grasps, 6, rng)
+    draws = np.array([select(grasps, 6, rng).chosen for _ in range(20000)])
+    frequencies = np.bincount(draws, minlength=len(first.executable)) / len(draws)
+    np.testing.assert_allclose(frequencies, first.probabilities, atol=0.015)
+    np.testing.assert_allclose(first.probabilities, sampling_probabilities(first.executable.scores))
+    assert np.argmax(first.probabilities) == 0
+
+
+def test_same_seed_draws_the_same_grasp_and_nothing_gives_none():
+    grasps = _random_grasps(50)
+    a = select(grasps, 10, np.random.default_rng(9)).chosen
+    assert a == select(grasps, 10, np.random.default_rng(9)).chosen
+    assert select(grasps, 10, np.random.default_rng(0), collision_free=np.zeros(50, bool)) is None
+    with pytest.raises(ValueError, match="max_grasps"):
+        select(grasps, 0, np.random.default_rng(0))

@@ -153,7 +153,7 @@ def associate(points: np.ndarray, ids: np.ndarray, scene: SceneGrasps, threshold
         point, grasp = point[same], grasp[same]
         order = np.lexsort((-scene.grasps.scores[grasp], point))
         point, grasp = point[order], grasp[order]
-        first = np.r_[True, point[1:] != point[:-1]]
+        first = np.flatnonzero(np.diff(point, prepend=-1))
         best[point[first]] = grasp[first]
     has = best >= 0
     score = np.where(has, scene.grasps.scores[np.maximum(best, 0)] if len(scene.grasps) else 0.0, 0.0)

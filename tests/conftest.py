@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import trimesh
 
+from s4g_drake import REPO_ROOT
 from s4g_drake.config import WorkcellConfig
 from s4g_drake.objects.model import ObjectModel
 from s4g_drake.sdf_writer import box_inertia
@@ -29,3 +35,34 @@ def box_object(tmp_path: Path) -> ObjectModel:
 @pytest.fixture
 def config() -> WorkcellConfig:
     return WorkcellConfig()
+
+
+SCENES = 3  # scenes in the small dataset that the generate and train tests share
+
+
+def _command(out) -> list[str]:
+    return [sys.executable, "-m", "s4g_drake.cli", "generate", "--out", str(out), "--scenes", str(SCENES),
+            "--workers", "1", "--views", "2", "--seed", "5"]
+
+
+def _finished(out) -> int:
+    path = out / "manifest.jsonl"
+    return len(path.read_text().splitlines()) if path.exists() else 0
+
+
+@pytest.fixture(scope="session")
+def small_dataset(tmp_path_factory):
+    """A dataset whose generation was killed after its first scene, then resumed."""
+    out = tmp_path_factory.mktemp("generate") / "data"
+    run = subprocess.Popen(_command(out), cwd=REPO_ROOT, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 240
+    while _finished(out) < 1 and time.time() < deadline and run.poll() is None:
+        time.sleep(0.2)
+    os.killpg(run.pid, signal.SIGKILL)
+    run.wait()
+    assert 1 <= _finished(out) < SCENES, "the kill should land mid-run"
+    again = subprocess.run(_command(out), cwd=REPO_ROOT, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr[-2000:]
+    return out
+
+

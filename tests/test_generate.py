@@ -1,50 +1,18 @@
 """`s4g-drake generate`: a killed run resumes to exactly N valid scenes; bad requests are refused."""
 
 import json
-import os
-import signal
-import subprocess
-import sys
-import time
 
 import numpy as np
 import pytest
 
-from s4g_drake import REPO_ROOT
 from s4g_drake.cli import main
 from s4g_drake.dataset.store import DatasetStore
 
-SCENES = 3
+from tests.conftest import SCENES
 
 
-def _command(out) -> list[str]:
-    return [sys.executable, "-m", "s4g_drake.cli", "generate", "--out", str(out), "--scenes", str(SCENES),
-            "--workers", "1", "--views", "2", "--seed", "5"]
-
-
-def _finished(out) -> int:
-    path = out / "manifest.jsonl"
-    return len(path.read_text().splitlines()) if path.exists() else 0
-
-
-@pytest.fixture(scope="module")
-def resumed(tmp_path_factory):
-    """A dataset whose generation was killed after its first scene, then resumed."""
-    out = tmp_path_factory.mktemp("generate") / "data"
-    run = subprocess.Popen(_command(out), cwd=REPO_ROOT, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 240
-    while _finished(out) < 1 and time.time() < deadline and run.poll() is None:
-        time.sleep(0.2)
-    os.killpg(run.pid, signal.SIGKILL)
-    run.wait()
-    assert 1 <= _finished(out) < SCENES, "the kill should land mid-run"
-    again = subprocess.run(_command(out), cwd=REPO_ROOT, capture_output=True, text=True, timeout=600)
-    assert again.returncode == 0, again.stderr[-2000:]
-    return out
-
-
-def test_killed_run_resumes_to_exactly_n_valid_scenes(resumed):
-    out = resumed
+def test_killed_run_resumes_to_exactly_n_valid_scenes(small_dataset):
+    out = small_dataset
     entries = DatasetStore(out).finished()
     assert sorted(entries) == list(range(SCENES))
     folders = sorted(p.name for p in (out / "scenes").iterdir())
@@ -64,16 +32,16 @@ def test_killed_run_resumes_to_exactly_n_valid_scenes(resumed):
     assert sum(card["class_histogram"]) == card["viewed_points"]
 
 
-def test_show_labels_draws_a_scene(resumed, tmp_path, capsys):
+def test_show_labels_draws_a_scene(small_dataset, tmp_path, capsys):
     html = tmp_path / "labels.html"
-    assert main(["show-labels", str(resumed), "--scene", "1", "--html", str(html)]) == 0
+    assert main(["show-labels", str(small_dataset), "--scene", "1", "--html", str(html)]) == 0
     line = capsys.readouterr().out
     assert line.startswith("scene 1 view 0:") and "with a viable grasp" in line
     assert "meshcat" in html.read_text().lower()
 
 
-def test_show_labels_of_a_missing_scene(resumed, capsys):
-    assert main(["show-labels", str(resumed), "--scene", "99"]) == 2
+def test_show_labels_of_a_missing_scene(small_dataset, capsys):
+    assert main(["show-labels", str(small_dataset), "--scene", "99"]) == 2
     assert "no view 0 of scene 99" in capsys.readouterr().err
 
 
@@ -100,3 +68,26 @@ def test_out_that_holds_something_else_is_refused(tmp_path, capsys):
     assert main(["generate", "--out", str(out), "--scenes", "1"]) == 2
     assert "not empty" in capsys.readouterr().err
     assert (out / "notes.txt").read_text() == "mine"
+
+
+def test_a_failing_draw_is_redrawn_and_recorded(tmp_path):
+    from s4g_drake.config import WorkcellConfig
+    from s4g_drake.dataset.generate import GenerationParams, SceneMaker
+
+    maker = SceneMaker(GenerationParams(seed=3, views=1, min_objects=2, max_objects=2, thresholds=(4.0,)), WorkcellConfig())
+    real, seeds = maker._write, []
+
+    def flaky(seed, folder):
+        seeds.append(seed)
+        if len(seeds) == 1:
+            (folder / "partial.npz").write_text("half")
+            raise RuntimeError("contact solver gave up")
+        return real(seed, folder)
+
+    maker._write = flaky
+    folder = tmp_path / "scene"
+    folder.mkdir()
+    entry = maker.write(0, folder)
+    assert entry["attempt"] == 1 and "contact solver gave up" in entry["errors"][0]
+    assert len(set(seeds)) == 2 and not (folder / "partial.npz").exists()
+    assert (folder / "view_0.npz").is_file()

@@ -64,6 +64,14 @@ def test_association_gives_each_point_its_own_objects_grasp():
     np.testing.assert_allclose(labels.translation[1], world.poses[1, :3, 3])
 
 
+def test_points_near_only_another_objects_grasps_are_negatives():
+    cache = _box_cache()
+    scene = SceneGrasps(cache.grasps, cache.contacts, np.array([0]))
+    labels = associate(cache.contacts[0], np.array([1, 1]), scene, thresholds=np.array([3.0]))
+    np.testing.assert_array_equal(labels.grasp_index, [-1, -1])
+    np.testing.assert_array_equal(labels.score_class, [0, 0])
+
+
 def test_points_with_no_grasp_nearby_are_negatives():
     scene = SceneGrasps(GraspArray(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0)), np.zeros((0, 2, 3)), np.zeros(0, int))
     labels = associate(np.random.default_rng(0).uniform(size=(5, 3)), np.zeros(5, int), scene, np.array([2.0]))

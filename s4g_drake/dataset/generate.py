@@ -29,6 +29,7 @@ from s4g_drake.station import render_view
 from s4g_drake.workcell import look_at
 
 CARD_NAME = "card.json"
+ATTEMPTS = 3
 VOXEL = 0.005
 COMPLETE_SPACING = 0.004
 
@@ -50,9 +51,9 @@ class GenerationParams:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
 
 
-def scene_seed(seed: int, index: int) -> int:
+def scene_seed(seed: int, index: int, attempt: int = 0) -> int:
     """The seed of scene `index`: independent streams per scene, reproducible in any order."""
-    return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
+    return int(np.random.SeedSequence([seed, index, attempt]).generate_state(1)[0])
 
 
 def load_objects(objects: str) -> list[ObjectModel]:
@@ -78,10 +79,21 @@ class SceneMaker:
         self.thresholds = np.asarray(params.thresholds)
 
     def write(self, index: int, folder: Path) -> dict:
-        """Synthesise, label and write scene `index` into `folder`; returns its manifest summary."""
+        """Scene `index`, re-drawn from the next seed if a draw fails, so one bad draw never stalls a run."""
+        errors = []
+        for attempt in range(ATTEMPTS):
+            try:
+                return {**self._write(scene_seed(self.params.seed, index, attempt), folder), "attempt": attempt, "errors": errors}
+            except (RuntimeError, ValueError, IndexError) as error:
+                errors.append(f"{type(error).__name__}: {error}")
+                for child in folder.iterdir():
+                    child.unlink()
+        raise RuntimeError(f"scene {index} failed {ATTEMPTS} draws: {errors}")
+
+    def _write(self, seed: int, folder: Path) -> dict:
+        """Synthesise, label and write the scene of `seed` into `folder`; returns its manifest summary."""
         p, config = self.params, self.config
         clock = _Clock()
-        seed = scene_seed(p.seed, index)
         rng = np.random.default_rng(seed)
         n_objects = int(rng.integers(p.min_objects, p.max_objects + 1))
         scene = synthesize_scene(self.library, n_objects, seed, config, noise_sigma=p.noise_sigma)

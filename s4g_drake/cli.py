@@ -7,24 +7,29 @@ on stderr (`s4g-drake: error: ...`) and exit status 2, never a traceback.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from s4g_drake import MODELS_DIR
 from s4g_drake.capture import capture_scene
 from s4g_drake.config import WORKCELL_YAML, ConfigError, load_workcell_config
 from s4g_drake.objects import ObjectError, ObjectModel, default_library, load_object_folder
 from s4g_drake.replay import save_html, show_cloud, start_meshcat
 from s4g_drake.dataset.generate import generate, prepare
-from s4g_drake.dataset.store import DatasetError
+from s4g_drake.dataset.store import DatasetError, write_json_atomic
+from s4g_drake.detector import DetectorError, S4GDetector, grasps_to_json, load_cloud
 from s4g_drake.scene_record import SceneFileError
 from s4g_drake.show_labels import show_labels
+from s4g_drake.train import TrainOptions, train
 from s4g_drake.scenes import SceneError
 
-USER_ERRORS = (ConfigError, ObjectError, SceneError, SceneFileError, DatasetError)
+USER_ERRORS = (ConfigError, ObjectError, SceneError, SceneFileError, DatasetError, DetectorError)
 DEFAULT_DEMO_DIR = Path("out/demo")
+DEFAULT_CHECKPOINT = MODELS_DIR / "checkpoints" / "s4g_cpu.pt"
 
 
 def _positive_int(text: str) -> int:
@@ -90,6 +95,22 @@ def build_parser() -> argparse.ArgumentParser:
     generate.add_argument("--objects", type=Path, default=None, help="a folder of your own objects (default library otherwise)")
     generate.add_argument("--config", type=Path, default=WORKCELL_YAML)
 
+    training = commands.add_parser("train", help="train the S4G network on a generated dataset (resumable)")
+    training.add_argument("--data", type=Path, required=True, help="a folder made by `s4g-drake generate`")
+    training.add_argument("--out", type=Path, required=True, help="checkpoint path (.pt), rewritten every epoch")
+    training.add_argument("--config", default="cpu", help="network config: cpu, paper, or a YAML path")
+    training.add_argument("--epochs", type=_positive_int, default=40)
+    training.add_argument("--batch-size", type=_positive_int, default=4)
+    training.add_argument("--seed", type=int, default=0)
+    training.add_argument("--resume", action="store_true", help="continue from <out>.state.pt")
+
+    detect = commands.add_parser("detect", help="S4G grasps on a point cloud (.npy, .ply, .pcd)")
+    detect.add_argument("cloud", type=Path)
+    detect.add_argument("--checkpoint", type=Path, default=DEFAULT_CHECKPOINT)
+    detect.add_argument("--out", type=Path, required=True, help="grasps.json")
+    detect.add_argument("--camera-position", type=float, nargs=3, default=None, help="default: the workcell camera")
+    detect.add_argument("--workspace", type=float, nargs=6, default=None, metavar=("XMIN", "YMIN", "ZMIN", "XMAX", "YMAX", "ZMAX"))
+
     labels = commands.add_parser("show-labels", help="draw a dataset scene's labels in Meshcat")
     labels.add_argument("dataset", type=Path)
     labels.add_argument("--scene", type=int, default=0)
@@ -97,6 +118,16 @@ def build_parser() -> argparse.ArgumentParser:
     labels.add_argument("--top", type=_positive_int, default=10)
     labels.add_argument("--html", type=Path, default=None)
     return parser
+
+
+def run_detect(args: argparse.Namespace) -> str:
+    detector = S4GDetector.from_checkpoint(args.checkpoint)
+    camera = args.camera_position or load_workcell_config().camera.position
+    workspace = None if args.workspace is None else (np.array(args.workspace[:3]), np.array(args.workspace[3:]))
+    grasps = detector.detect(load_cloud(args.cloud), camera, workspace)
+    write_json_atomic(args.out, grasps_to_json(grasps))
+    t = detector.timing
+    return f"{len(grasps)} grasps -> {args.out} ({t.preprocessing:.0f} + {t.forward:.0f} + {t.nms:.0f} ms)"
 
 
 def run_generate(args: argparse.Namespace) -> str:
@@ -154,6 +185,11 @@ def main(argv: list[str] | None = None) -> int:
             print(run_scene(args, with_robot=False, html=args.html))
         elif args.command == "generate":
             print(run_generate(args))
+        elif args.command == "train":
+            options = TrainOptions(args.data, args.out, args.config, args.epochs, args.batch_size, seed=args.seed, resume=args.resume)
+            print(json.dumps(train(options), indent=1))
+        elif args.command == "detect":
+            print(run_detect(args))
         elif args.command == "show-labels":
             print(show_labels(args.dataset, args.scene, args.view, args.top, args.html))
     except USER_ERRORS as error:

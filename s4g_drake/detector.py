@@ -1,0 +1,186 @@
+"""S4GDetector: a raw point cloud in, the executable grasp set out (one network pass, Algorithm 1).
+
+    detector = S4GDetector.from_checkpoint("models/checkpoints/s4g_cpu.pt")
+    grasps = detector.detect(points_world, camera_position)   # list[Grasp], best first
+
+Preprocessing: points beyond the sensor's range from `camera_position` (4.5 m, a Kinect v2) are
+dropped, then a workspace crop (optional box), radius outlier removal, a 5 mm voxel grid, and a draw of
+the network's input size. The network gives one grasp per point; its quality is the expected score class
+over the class probabilities, normalised to [0, 1]. Algorithm 1 (s4g_drake.selection) then keeps the
+collision-free, mutually distinct grasps among the CANDIDATES best, and `choose` draws the one to execute.
+"""
+
+from __future__ import annotations
+
+import pickle
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import open3d
+import torch
+from scipy.spatial import cKDTree
+
+from s4g_drake.cloud_ops import crop, voxel_indices
+from s4g_drake.contact import GraspEvaluator
+from s4g_drake.dataset.training import centre_batch
+from s4g_drake.grasp import Grasp, GraspArray
+from s4g_drake.network.config import LossConfig, NetworkConfig
+from s4g_drake.network.model import S4GNet
+from s4g_drake.selection import Selection, non_maximum_suppression, sampling_probabilities
+
+VOXEL = 0.005
+OUTLIER_RADIUS = 0.01
+OUTLIER_NEIGHBOURS = 3
+MIN_QUALITY = 0.3
+MAX_GRASPS = 10
+MAX_RANGE = 4.5
+CANDIDATES = 400
+
+
+class DetectorError(ValueError):
+    """A checkpoint or a cloud the detector cannot use."""
+
+
+@dataclass
+class DetectionTiming:
+    """Milliseconds per stage of one `detect` call."""
+
+    preprocessing: float = 0.0
+    forward: float = 0.0
+    nms: float = 0.0
+
+
+@dataclass
+class S4GDetector:
+    """The trained network with the settings it was trained with."""
+
+    model: S4GNet
+    thresholds: list[float]
+    max_grasps: int = MAX_GRASPS
+    min_quality: float = MIN_QUALITY
+    seed: int = 0
+    timing: DetectionTiming = field(default_factory=DetectionTiming)
+
+    @classmethod
+    def from_checkpoint(cls, path: Path, **kwargs) -> S4GDetector:
+        """Load a checkpoint written by `s4g-drake train`; clear errors for a missing or foreign file."""
+        path = Path(path)
+        if not path.is_file():
+            raise DetectorError(f"checkpoint {path} does not exist")
+        try:
+            payload = torch.load(path, map_location="cpu", weights_only=False)
+            config = NetworkConfig(**_config_fields(payload["network_config"]))
+            model = S4GNet(config)
+            model.load_state_dict({k: v.float() for k, v in payload["model"].items()})
+        except (KeyError, TypeError, RuntimeError, ValueError, OSError, pickle.UnpicklingError) as error:
+            raise DetectorError(f"{path} is not an S4G checkpoint this version can load ({error})") from None
+        model.eval()
+        return cls(model, list(payload["thresholds"]), **kwargs)
+
+    def propose(self, points_world: np.ndarray, camera_position: np.ndarray, workspace: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[GraspArray, np.ndarray]:
+        """Every per-point grasp of one pass, with qualities in [0, 1], and the network's input points."""
+        start = time.perf_counter()
+        cloud = self._preprocess(points_world, _check_position(camera_position), workspace)
+        self.timing.preprocessing = 1000 * (time.perf_counter() - start)
+        if cloud is None:
+            return GraspArray(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0)), np.zeros((0, 3))
+        start = time.perf_counter()
+        with torch.no_grad():
+            points, mean = centre_batch(torch.from_numpy(cloud[None].astype(np.float32)))
+            output = self.model(points)
+        probabilities = torch.softmax(output.logits[0], dim=-1).numpy()
+        quality = probabilities @ np.arange(probabilities.shape[1]) / (probabilities.shape[1] - 1)
+        poses = np.tile(np.eye(4), (len(cloud), 1, 1))
+        poses[:, :3, :3] = _orthonormal(output.rotation[0].numpy().astype(np.float64))
+        poses[:, :3, 3] = (output.translation[0] + mean[0]).numpy()
+        self.timing.forward = 1000 * (time.perf_counter() - start)
+        return GraspArray(poses, quality, np.full(len(cloud), 0.068)), cloud
+
+    def detect(self, points_world: np.ndarray, camera_position: np.ndarray, workspace: tuple[np.ndarray, np.ndarray] | None = None) -> list[Grasp]:
+        """The executable set, best first (empty when no grasp is found)."""
+        grasps, cloud = self.propose(points_world, camera_position, workspace)
+        start = time.perf_counter()
+        order = np.argsort(-grasps.scores)[:CANDIDATES]
+        good = grasps[order[grasps.scores[order] >= self.min_quality]]
+        if len(good) == 0:
+            self.timing.nms = 1000 * (time.perf_counter() - start)
+            return []
+        free = GraspEvaluator(cloud, np.tile([0.0, 0.0, 1.0], (len(cloud), 1)), np.zeros(len(cloud), int)).evaluate(good.poses).collision_free
+        keep = non_maximum_suppression(good, self.max_grasps, free)
+        self.timing.nms = 1000 * (time.perf_counter() - start)
+        return good[keep].to_grasps() if len(keep) else []
+
+    def choose(self, grasps: list[Grasp], rng: np.random.Generator) -> Selection | None:
+        """Draw the grasp to execute, p_k ∝ exp(5 s_k) (s4g_drake.selection)."""
+        if not grasps:
+            return None
+        executable = GraspArray.from_grasps(grasps)
+        p = sampling_probabilities(executable.scores)
+        return Selection(executable, p, int(rng.choice(len(grasps), p=p)))
+
+    def _preprocess(self, points: np.ndarray, camera: np.ndarray, workspace) -> np.ndarray | None:
+        """Sensor range and workspace crops, outlier removal, voxel grid, and the draw of the input size."""
+        points = _check_cloud(points)
+        points = points[np.linalg.norm(points - camera, axis=1) <= MAX_RANGE]
+        if workspace is not None:
+            points = points[crop(points, np.asarray(workspace[0]), np.asarray(workspace[1]))]
+        if len(points) > OUTLIER_NEIGHBOURS:
+            counts = cKDTree(points).query_ball_point(points, OUTLIER_RADIUS, return_length=True)
+            points = points[counts > OUTLIER_NEIGHBOURS]
+        points = points[voxel_indices(points, VOXEL)] if len(points) else points
+        needed = self.model.config.sa_centroids[0]
+        if len(points) < needed:
+            return None
+        rng = np.random.default_rng(self.seed)
+        n = self.model.config.num_points
+        return points[rng.choice(len(points), n, replace=len(points) < n)]
+
+
+def _config_fields(stored: dict) -> dict:
+    return {**stored, "loss": LossConfig(**stored["loss"])}
+
+
+def _orthonormal(R: np.ndarray) -> np.ndarray:
+    """Nearest rotations (SVD), to remove float32 round-off before the poses are validated."""
+    u, _, vt = np.linalg.svd(R)
+    u[..., :, 2] *= np.sign(np.linalg.det(u @ vt))[:, None]
+    return u @ vt
+
+
+def _check_cloud(points) -> np.ndarray:
+    array = np.asarray(points)
+    if array.ndim != 2 or array.shape[1] != 3 or not np.issubdtype(array.dtype, np.number):
+        raise DetectorError(f"the cloud must be a numeric (N, 3) array, got {array.dtype} {array.shape}")
+    if not np.isfinite(array).all():
+        raise DetectorError("the cloud holds NaN or inf values; drop invalid points first")
+    return array.astype(np.float64)
+
+
+def _check_position(position) -> np.ndarray:
+    p = np.asarray(position, dtype=float)
+    if p.shape != (3,) or not np.isfinite(p).all():
+        raise DetectorError(f"camera_position must be 3 finite numbers, got {position!r}")
+    return p
+
+
+def load_cloud(path: Path) -> np.ndarray:
+    """An (N, 3) cloud from a .npy, .ply or .pcd file."""
+    path = Path(path)
+    if not path.is_file():
+        raise DetectorError(f"cloud file {path} does not exist")
+    if path.suffix == ".npy":
+        try:
+            return np.load(path, allow_pickle=False)
+        except ValueError as error:
+            raise DetectorError(f"{path}: not a numeric .npy array ({error})") from None
+    if path.suffix in (".ply", ".pcd"):
+        cloud = open3d.io.read_point_cloud(str(path))
+        return np.asarray(cloud.points)
+    raise DetectorError(f"{path}: expected a .npy, .ply or .pcd file")
+
+
+def grasps_to_json(grasps: list[Grasp]) -> dict:
+    """The executable set as plain JSON: 4×4 poses, scores and widths, best first."""
+    return {"frame": "world; grasp x = approach, y = closing, z = thickness", "grasps": [g.to_json() for g in grasps]}

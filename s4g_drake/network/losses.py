@@ -1,0 +1,107 @@
+"""The S4G training loss (paper Sec. 5.1) and the symmetric rotation error used for validation.
+
+L = λ_rot·L_rot + λ_t·L_t + λ_s·L_s, where L_rot and L_t are averaged over the
+points with a viable grasp (class > 0; both 0 when there is none) and L_s, a
+class-weighted cross-entropy, over every point (weighted mean, as torch does).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from s4g_drake.geometry import SYMMETRY_FLIP
+from s4g_drake.network.config import LossConfig
+from s4g_drake.network.model import S4GOutput
+
+_INTEGER_DTYPES = (torch.uint8, torch.int8, torch.int16, torch.int32, torch.int64)
+
+
+@dataclass(frozen=True, eq=False)
+class LossTerms:
+    """The total loss and its unweighted terms (scalar tensors; the total keeps the graph)."""
+
+    total: torch.Tensor
+    rotation: torch.Tensor
+    translation: torch.Tensor
+    score: torch.Tensor
+
+    def as_floats(self) -> dict[str, float]:
+        """Plain numbers for logging."""
+        return {name: getattr(self, name).item() for name in ("total", "rotation", "translation", "score")}
+
+
+def _flip_diagonal(like: torch.Tensor) -> torch.Tensor:
+    """(1, −1, −1), the diagonal of the symmetry flip, as a tensor like `like`."""
+    return torch.as_tensor(np.diag(SYMMETRY_FLIP)[:3].copy(), dtype=like.dtype, device=like.device)
+
+
+def symmetric_rotation_loss(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+    """Per-rotation min over {R_gt, R_gt·diag(1, −1, −1)} of the squared Frobenius distance, shape (...)."""
+    direct = (pred - gt).square().sum((-2, -1))
+    flipped = (pred - gt * _flip_diagonal(gt)).square().sum((-2, -1))
+    return torch.minimum(direct, flipped)
+
+
+def _geodesic_angle(m: torch.Tensor) -> torch.Tensor:
+    """Rotation angle (radians) of (..., 3, 3) rotations, via atan2 so it stays accurate near 0 and π."""
+    cos = (m.diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2
+    vee = torch.stack([m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1)
+    return torch.atan2(vee.norm(dim=-1) / 2, cos)
+
+
+def symmetric_rotation_error_deg(pred_R: torch.Tensor, gt_R: torch.Tensor) -> torch.Tensor:
+    """Per-rotation geodesic angle in degrees to the nearer of R_gt and R_gt·diag(1, −1, −1), shape (...)."""
+    if pred_R.shape != gt_R.shape or pred_R.shape[-2:] != (3, 3):
+        raise ValueError(
+            f"rotations must be matching (..., 3, 3) tensors, got {tuple(pred_R.shape)} and {tuple(gt_R.shape)}"
+        )
+    relative = gt_R.transpose(-2, -1) @ pred_R
+    flipped = relative * _flip_diagonal(relative)[:, None]
+    return torch.rad2deg(torch.minimum(_geodesic_angle(relative), _geodesic_angle(flipped)))
+
+
+def s4g_loss(
+    output: S4GOutput,
+    score_class: torch.Tensor,
+    rotation: torch.Tensor,
+    translation: torch.Tensor,
+    config: LossConfig | None = None,
+) -> LossTerms:
+    """The S4G loss of per-point predictions against labels score_class (B, N), rotation (B, N, 3, 3), translation (B, N, 3)."""
+    config = config or LossConfig()
+    _check_labels(output, score_class, rotation, translation, len(config.class_weights))
+    weights = torch.as_tensor(config.class_weights, dtype=output.logits.dtype, device=output.logits.device)
+    score = F.cross_entropy(output.logits.flatten(0, 1), score_class.flatten().long(), weight=weights)
+    viable = score_class > 0
+    count = viable.sum().clamp(min=1)
+    rot = (symmetric_rotation_loss(output.rotation, rotation) * viable).sum() / count
+    trans = ((output.translation - translation).square().sum(-1) * viable).sum() / count
+    total = config.rotation_weight * rot + config.translation_weight * trans + config.score_weight * score
+    return LossTerms(total, rot.detach(), trans.detach(), score.detach())
+
+
+def _check_labels(
+    output: S4GOutput, score_class: torch.Tensor, rotation: torch.Tensor, translation: torch.Tensor, n_classes: int
+) -> None:
+    """ValueError unless the labels match the predictions' shapes and hold valid, finite values."""
+    batch = output.logits.shape[:2]
+    if output.logits.shape[-1] != n_classes:
+        raise ValueError(
+            f"the loss has {n_classes} class weights but the logits have {output.logits.shape[-1]} classes"
+        )
+    if score_class.shape != batch or score_class.dtype not in _INTEGER_DTYPES:
+        raise ValueError(
+            f"score_class must be an integer tensor of shape {tuple(batch)}, got {score_class.dtype} {tuple(score_class.shape)}"
+        )
+    if rotation.shape != (*batch, 3, 3) or translation.shape != (*batch, 3):
+        raise ValueError(
+            f"rotation and translation labels must have shapes {(*batch, 3, 3)} and {(*batch, 3)}, got {tuple(rotation.shape)} and {tuple(translation.shape)}"
+        )
+    if score_class.numel() and (score_class.min() < 0 or score_class.max() >= n_classes):
+        raise ValueError(f"score_class values must lie in [0, {n_classes})")
+    if not (torch.isfinite(rotation).all() and torch.isfinite(translation).all()):
+        raise ValueError("rotation or translation labels contain NaN or inf")

@@ -1,0 +1,142 @@
+"""S4GNet: the paper's single-shot grasp network (Sec. 5.1), a PointNet++ segmentation backbone with per-point heads.
+
+For every input point it predicts score-class logits, a rotation (6D → Gram–Schmidt)
+and a translation given as an offset from the point. Input is xyz only.
+
+Frame contract: the caller passes each cloud in the world frame (z up) minus
+the cloud's own mean, subtracts the same mean from the label translations for
+training, and adds it back to predicted translations. The backbone sees only
+relative coordinates except at its last skip link, so the centring fixes the
+offset of that link while keeping gravity's direction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from s4g_drake.geometry import rotation_from_6d
+from s4g_drake.network.config import NetworkConfig, validate_network_config
+from s4g_drake.network.ops import (
+    ball_query,
+    farthest_point_sample,
+    gather,
+    three_nn_interpolate,
+)
+
+
+@dataclass(frozen=True, eq=False)
+class S4GOutput:
+    """Per-point predictions: logits (B, N, C), rotation (B, N, 3, 3), translation (B, N, 3) in the input frame."""
+
+    logits: torch.Tensor
+    rotation: torch.Tensor
+    translation: torch.Tensor
+
+
+class PointMLP(nn.Module):
+    """A shared MLP over the last axis: (linear, batch norm, ReLU) per width, i.e. 1×1 conv + BN + ReLU."""
+
+    def __init__(self, in_channels: int, widths: list[int]):
+        super().__init__()
+        layers: list[nn.Module] = []
+        for width in widths:
+            layers += [nn.Linear(in_channels, width, bias=False), nn.BatchNorm1d(width), nn.ReLU(inplace=True)]
+            in_channels = width
+        self.layers = nn.Sequential(*layers)
+        self.out_channels = in_channels
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(..., C_in) → (..., C_out), batch norm taken over every leading position."""
+        return self.layers(x.reshape(-1, x.shape[-1])).view(*x.shape[:-1], self.out_channels)
+
+
+class SetAbstraction(nn.Module):
+    """FPS centroids → ball query → shared MLP on [relative xyz / radius, features] → max-pool over the ball.
+
+    Relative coordinates are divided by the radius so they are O(1) at every level.
+    """
+
+    def __init__(self, in_channels: int, centroids: int, radius: float, neighbours: int, widths: list[int]):
+        super().__init__()
+        self.centroids, self.radius, self.neighbours = centroids, radius, neighbours
+        self.mlp = PointMLP(in_channels + 3, widths)
+
+    def forward(self, xyz: torch.Tensor, feats: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, N, 3), (B, N, C) or None → centroids (B, S, 3) in FPS order, features (B, S, C')."""
+        centres = gather(xyz, farthest_point_sample(xyz, self.centroids))
+        ball = ball_query(xyz, centres, self.radius, self.neighbours)
+        grouped = (gather(xyz, ball) - centres[:, :, None]) / self.radius
+        if feats is not None:
+            grouped = torch.cat([grouped, gather(feats, ball)], -1)
+        return centres, self.mlp(grouped).amax(2)
+
+
+class FeaturePropagation(nn.Module):
+    """3-NN inverse-distance interpolation of the coarse features, concatenated with the skip link, then a shared MLP."""
+
+    def __init__(self, in_channels: int, widths: list[int]):
+        super().__init__()
+        self.mlp = PointMLP(in_channels, widths)
+
+    def forward(
+        self, dense_xyz: torch.Tensor, sparse_xyz: torch.Tensor, skip: torch.Tensor, sparse_feats: torch.Tensor
+    ) -> torch.Tensor:
+        """Features (B, N_dense, C') at the dense points."""
+        return self.mlp(torch.cat([three_nn_interpolate(sparse_xyz, sparse_feats, dense_xyz), skip], -1))
+
+
+def _head(in_channels: int, widths: list[int], outputs: int, dropout: float = 0.0) -> nn.Sequential:
+    """A per-point head: shared MLP, optional dropout, and a linear output layer."""
+    mlp = PointMLP(in_channels, widths)
+    return nn.Sequential(mlp, nn.Dropout(dropout), nn.Linear(mlp.out_channels, outputs))
+
+
+class S4GNet(nn.Module):
+    """The grasp network of `config`: SA layers down, FP layers back up to every input point, three heads."""
+
+    def __init__(self, config: NetworkConfig):
+        super().__init__()
+        validate_network_config(config)
+        self.config = config
+        levels = [3] + [mlp[-1] for mlp in config.sa_mlps]
+        self.sa = nn.ModuleList(
+            SetAbstraction(0 if i == 0 else levels[i], *layer)
+            for i, layer in enumerate(zip(config.sa_centroids, config.sa_radii, config.sa_neighbours, config.sa_mlps))
+        )
+        self.fp = nn.ModuleList()
+        coarse = levels[-1]
+        for skip, widths in zip(reversed(levels[:-1]), config.fp_mlps):
+            self.fp.append(FeaturePropagation(coarse + skip, widths))
+            coarse = widths[-1]
+        self.score_head = _head(coarse, config.head_mlp, config.n_classes, config.score_dropout)
+        self.rotation_head = _head(coarse, config.head_mlp, 6)
+        self.translation_head = _head(coarse, config.head_mlp, 3)
+        nn.init.zeros_(self.translation_head[-1].weight)
+        nn.init.zeros_(self.translation_head[-1].bias)
+
+    def forward(self, points: torch.Tensor) -> S4GOutput:
+        """Predictions for clouds `points` (B, N, 3), N ≥ sa_centroids[0], centred as the module docstring says."""
+        self._check_points(points)
+        xyz, feats = [points], [points]
+        for layer in self.sa:
+            centres, level_feats = layer(xyz[-1], None if len(xyz) == 1 else feats[-1])
+            xyz.append(centres)
+            feats.append(level_feats)
+        x = feats[-1]
+        for i, layer in enumerate(self.fp):
+            x = layer(xyz[-2 - i], xyz[-1 - i], feats[-2 - i], x)
+        return S4GOutput(self.score_head(x), rotation_from_6d(self.rotation_head(x)), points + self.translation_head(x))
+
+    def _check_points(self, points: torch.Tensor) -> None:
+        """ValueError unless points is a finite (B, N, 3) tensor of the parameters' dtype with enough points."""
+        dtype = next(self.parameters()).dtype
+        if not isinstance(points, torch.Tensor) or points.dtype != dtype or points.dim() != 3 or points.shape[-1] != 3:
+            got = f"{points.dtype} {tuple(points.shape)}" if isinstance(points, torch.Tensor) else type(points).__name__
+            raise ValueError(f"points must be a {dtype} tensor of shape (B, N, 3), got {got}")
+        if points.shape[1] < self.config.sa_centroids[0]:
+            raise ValueError(f"clouds need at least {self.config.sa_centroids[0]} points, got {points.shape[1]}")
+        if not torch.isfinite(points).all():
+            raise ValueError("points contain NaN or inf")

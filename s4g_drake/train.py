@@ -1,0 +1,142 @@
+"""`s4g-drake train`: the S4G network on a generated dataset (Adam, halving schedule, resumable).
+
+- Adam at 1e-3, halved `HALVINGS` times over the run (the reference halves every 20 of ~100 epochs;
+  shorter or longer runs scale the step to the epoch count).
+- After every epoch: validation on held-out scenes, TensorBoard scalars, and an atomic save of the
+  checkpoint (`--out`) and of the full training state (`<out>.state.pt`) that `--resume` continues from.
+- The checkpoint holds the weights, the network config, the dataset's score thresholds and card hash,
+  so a detector never runs a model with the wrong settings.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+from torch.utils.tensorboard import SummaryWriter
+from tqdm import tqdm
+
+from s4g_drake.dataset.generate import code_version
+from s4g_drake.dataset.store import DatasetError, DatasetStore
+from s4g_drake.dataset.training import ViewSamples, card_hash, centre_batch, split_scenes
+from s4g_drake.network.config import load_network_config
+from s4g_drake.network.losses import s4g_loss, symmetric_rotation_error_deg
+from s4g_drake.network.model import S4GNet
+
+HALVINGS = 5
+
+
+@dataclass(frozen=True)
+class TrainOptions:
+    data: Path
+    out: Path
+    config: str = "cpu"
+    epochs: int = 40
+    batch_size: int = 4
+    lr: float = 1e-3
+    seed: int = 0
+    resume: bool = False
+    threads: int = 2
+
+
+def state_path(out: Path) -> Path:
+    return Path(out).with_suffix(".state.pt")
+
+
+def train(opts: TrainOptions) -> dict:
+    """Train (or resume) to `opts.epochs`; returns the last validation metrics."""
+    if opts.epochs < 1 or opts.batch_size < 1:
+        raise DatasetError("--epochs and --batch-size must be >= 1")
+    torch.set_num_threads(opts.threads)
+    torch.manual_seed(opts.seed)
+    config = load_network_config(opts.config)
+    train_scenes, val_scenes = split_scenes(opts.data)
+    samples = ViewSamples(opts.data, train_scenes, config.num_points, augment=True, seed=opts.seed)
+    held_out = ViewSamples(opts.data, val_scenes, config.num_points, augment=False, seed=opts.seed)
+    model = S4GNet(config)
+    optimiser = torch.optim.Adam(model.parameters(), lr=opts.lr)
+    schedule = torch.optim.lr_scheduler.StepLR(optimiser, step_size=max(1, opts.epochs // HALVINGS), gamma=0.5)
+    start, metrics = 0, {}
+    if opts.resume and state_path(opts.out).is_file():
+        state = torch.load(state_path(opts.out), weights_only=False)
+        model.load_state_dict(state["model"])
+        optimiser.load_state_dict(state["optimiser"])
+        schedule.load_state_dict(state["schedule"])
+        torch.set_rng_state(state["torch_rng"])
+        start, metrics = state["epoch"], state["metrics"]
+    meta = {"network_config": dataclasses.asdict(config), "thresholds": DatasetStore(opts.data).params()["thresholds"],
+            "card_hash": card_hash(opts.data), "code_version": code_version()}
+    writer = SummaryWriter(str(Path(opts.out).parent / "runs" / Path(opts.out).stem))
+    for epoch in range(start, opts.epochs):
+        samples.set_epoch(epoch)
+        loader = DataLoader(samples, opts.batch_size, shuffle=True, drop_last=len(samples) > opts.batch_size,
+                            generator=torch.Generator().manual_seed(opts.seed * 1000 + epoch))
+        losses = _train_epoch(model, optimiser, loader, config, epoch, opts.epochs)
+        schedule.step()
+        metrics = {**losses, **validate(model, held_out, opts.batch_size)}
+        for name, value in metrics.items():
+            writer.add_scalar(name, value, epoch + 1)
+        writer.flush()
+        _save(opts.out, {"model": model.state_dict(), "epoch": epoch + 1, "metrics": metrics, **meta})
+        _save(state_path(opts.out), {"model": model.state_dict(), "optimiser": optimiser.state_dict(),
+                                     "schedule": schedule.state_dict(), "torch_rng": torch.get_rng_state(),
+                                     "epoch": epoch + 1, "metrics": metrics})
+    writer.close()
+    return metrics
+
+
+def _train_epoch(model: S4GNet, optimiser, loader: DataLoader, config, epoch: int, epochs: int) -> dict:
+    model.train()
+    totals = np.zeros(4)
+    bar = tqdm(loader, desc=f"epoch {epoch + 1}/{epochs}", leave=False)
+    for batch in bar:
+        points, mean = centre_batch(batch["points"])
+        output = model(points)
+        terms = s4g_loss(output, batch["score_class"], batch["rotation"], batch["translation"] - mean, config.loss)
+        optimiser.zero_grad()
+        terms.total.backward()
+        optimiser.step()
+        totals += [terms.total.item(), terms.rotation.item(), terms.translation.item(), terms.score.item()]
+        bar.set_postfix(loss=f"{terms.total.item():.3f}")
+    totals /= max(len(loader), 1)
+    return dict(zip(("loss/total", "loss/rotation", "loss/translation", "loss/score"), totals.tolist()))
+
+
+@torch.no_grad()
+def validate(model: S4GNet, held_out: ViewSamples, batch_size: int) -> dict:
+    """Score-class accuracy and top-class precision; rotation (deg) and translation (mm) errors on positives."""
+    model.eval()
+    correct = total = top_hit = top_called = 0
+    rot_errors, trans_errors = [], []
+    top = model.config.n_classes - 1
+    for batch in DataLoader(held_out, batch_size):
+        points, mean = centre_batch(batch["points"])
+        output = model(points)
+        predicted, labels = output.logits.argmax(-1), batch["score_class"]
+        correct += (predicted == labels).sum().item()
+        total += labels.numel()
+        top_called += (predicted == top).sum().item()
+        top_hit += ((predicted == top) & (labels == top)).sum().item()
+        viable = labels > 0
+        rot_errors.append(symmetric_rotation_error_deg(output.rotation[viable], batch["rotation"][viable]))
+        trans_errors.append((output.translation - (batch["translation"] - mean))[viable].norm(dim=-1) * 1000)
+    rot, trans = torch.cat(rot_errors), torch.cat(trans_errors)
+    return {
+        "val/score_accuracy": correct / max(total, 1),
+        "val/top_class_precision": top_hit / max(top_called, 1),
+        "val/rotation_error_deg": rot.mean().item() if len(rot) else float("nan"),
+        "val/translation_error_mm": trans.mean().item() if len(trans) else float("nan"),
+    }
+
+
+def _save(path: Path, payload: dict) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)

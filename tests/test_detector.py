@@ -1,0 +1,109 @@
+"""S4GDetector: checkpoint round trip, the executable set's properties, and bad input."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from s4g_drake.detector import DetectorError, S4GDetector
+from s4g_drake.network.config import load_network_config
+from s4g_drake.network.model import S4GNet
+from s4g_drake.selection import grasp_distance
+from tests.test_train import TINY
+
+CAMERA = np.array([-0.15, 0.0, 0.85])
+
+
+@pytest.fixture
+def checkpoint(tmp_path):
+    (tmp_path / "tiny.yaml").write_text(TINY)
+    config = load_network_config(tmp_path / "tiny.yaml")
+    torch.manual_seed(0)
+    model = S4GNet(config)
+    path = tmp_path / "tiny.pt"
+    torch.save({"model": model.state_dict(), "network_config": dataclasses.asdict(config), "thresholds": [4.0]}, path)
+    return path
+
+
+def _cloud(n=6000, seed=0):
+    rng = np.random.default_rng(seed)
+    floor = np.column_stack([rng.uniform(0.3, 0.7, n), rng.uniform(-0.15, 0.15, n), np.full(n, 0.01)])
+    box = np.column_stack([rng.uniform(0.45, 0.55, n // 3), rng.uniform(-0.02, 0.02, n // 3), rng.uniform(0.01, 0.08, n // 3)])
+    return np.concatenate([floor, box])
+
+
+def test_checkpoint_round_trip_gives_identical_outputs(checkpoint):
+    a = S4GDetector.from_checkpoint(checkpoint, min_quality=0.0)
+    b = S4GDetector.from_checkpoint(checkpoint, min_quality=0.0)
+    ga, _ = a.propose(_cloud(), CAMERA)
+    gb, _ = b.propose(_cloud(), CAMERA)
+    np.testing.assert_array_equal(ga.poses, gb.poses)
+    np.testing.assert_array_equal(ga.scores, gb.scores)
+    assert a.thresholds == [4.0]
+
+
+def test_detections_are_sorted_distinct_grasps(checkpoint):
+    detector = S4GDetector.from_checkpoint(checkpoint, min_quality=0.0, max_grasps=8)
+    grasps = detector.detect(_cloud(), CAMERA)
+    assert len(grasps) <= 8
+    scores = [g.score for g in grasps]
+    assert scores == sorted(scores, reverse=True)
+    poses = np.array([g.as_matrix() for g in grasps])
+    for k in range(len(poses)):
+        assert len(poses) == 1 or grasp_distance(poses[k], np.delete(poses, k, axis=0)).min() >= 1.0
+    assert all(0.0 <= s <= 1.0 for s in scores)
+    assert set(vars(detector.timing)) == {"preprocessing", "forward", "nms"}
+
+
+@pytest.mark.parametrize("cloud", [np.zeros((0, 3)), np.zeros((10, 3))])
+def test_empty_or_too_small_cloud_finds_no_grasp(checkpoint, cloud):
+    assert S4GDetector.from_checkpoint(checkpoint).detect(cloud, CAMERA) == []
+
+
+@pytest.mark.parametrize(
+    "cloud, message",
+    [(np.full((100, 3), np.nan), "NaN"), (np.zeros((100, 2)), r"\(N, 3\)"), (np.array([["a", "b", "c"]]), "numeric")],
+)
+def test_bad_clouds_get_a_clear_error(checkpoint, cloud, message):
+    with pytest.raises(DetectorError, match=message):
+        S4GDetector.from_checkpoint(checkpoint).detect(cloud, CAMERA)
+
+
+def test_bad_camera_position(checkpoint):
+    with pytest.raises(DetectorError, match="camera_position"):
+        S4GDetector.from_checkpoint(checkpoint).detect(_cloud(), [0.0, np.inf, 1.0])
+
+
+def test_missing_and_foreign_checkpoints(tmp_path):
+    with pytest.raises(DetectorError, match="does not exist"):
+        S4GDetector.from_checkpoint(tmp_path / "none.pt")
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(DetectorError, match="not an S4G checkpoint"):
+        S4GDetector.from_checkpoint(tmp_path / "junk.pt")
+    torch.save({"model": {}, "network_config": {"num_points": 5}, "thresholds": []}, tmp_path / "other.pt")
+    with pytest.raises(DetectorError, match="not an S4G checkpoint"):
+        S4GDetector.from_checkpoint(tmp_path / "other.pt")
+
+
+def test_detect_cli_writes_plain_json(checkpoint, tmp_path, capsys):
+    import json
+
+    from s4g_drake.cli import main
+
+    np.save(tmp_path / "cloud.npy", _cloud())
+    out = tmp_path / "grasps.json"
+    assert main(["detect", str(tmp_path / "cloud.npy"), "--checkpoint", str(checkpoint), "--out", str(out)]) == 0
+    data = json.loads(out.read_text())
+    for grasp in data["grasps"]:
+        assert np.asarray(grasp["pose"]).shape == (4, 4) and 0 <= grasp["score"] <= 1
+    assert "grasps ->" in capsys.readouterr().out
+
+
+def test_detect_cli_without_a_checkpoint_is_a_clear_error(tmp_path, capsys):
+    from s4g_drake.cli import main
+
+    np.save(tmp_path / "cloud.npy", _cloud())
+    assert main(["detect", str(tmp_path / "cloud.npy"), "--checkpoint", str(tmp_path / "no.pt"), "--out", str(tmp_path / "g.json")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert not (tmp_path / "g.json").exists()

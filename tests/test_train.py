@@ -1,0 +1,61 @@
+"""`s4g-drake train` on a tiny dataset: checkpoints, resume, reproducibility, metadata."""
+
+import json
+
+import pytest
+import torch
+
+from s4g_drake.dataset.training import ViewSamples, split_scenes
+from s4g_drake.train import TrainOptions, state_path, train
+
+TINY = """num_points: 512
+sa_centroids: [128, 32, 8]
+sa_radii: [0.02, 0.08, 0.32]
+sa_neighbours: [8, 8, 8]
+sa_mlps: [[16, 16, 32], [32, 32, 64], [64, 64, 128]]
+fp_mlps: [[64, 64], [32, 32], [32, 32, 32]]
+head_mlp: [32, 16]
+"""
+
+
+@pytest.fixture
+def tiny_config(tmp_path):
+    path = tmp_path / "tiny.yaml"
+    path.write_text(TINY)
+    return str(path)
+
+
+def _weights(path):
+    return torch.load(path, weights_only=False)["model"]
+
+
+def test_training_checkpoints_each_epoch_and_resumes(small_dataset, tiny_config, tmp_path):
+    out = tmp_path / "a" / "model.pt"
+    train(TrainOptions(small_dataset, out, tiny_config, epochs=1, batch_size=2))
+    first = torch.load(out, weights_only=False)
+    assert first["epoch"] == 1 and state_path(out).is_file()
+    assert first["thresholds"] == json.loads((small_dataset / "card.json").read_text())["thresholds"]
+    assert first["network_config"]["num_points"] == 512 and len(first["card_hash"]) == 16
+    metrics = train(TrainOptions(small_dataset, out, tiny_config, epochs=2, batch_size=2, resume=True))
+    assert torch.load(out, weights_only=False)["epoch"] == 2
+    assert 0.0 <= metrics["val/score_accuracy"] <= 1.0
+    straight = tmp_path / "b" / "model.pt"
+    train(TrainOptions(small_dataset, straight, tiny_config, epochs=2, batch_size=2))
+    for name, value in _weights(straight).items():
+        torch.testing.assert_close(value, _weights(out)[name], msg=name)
+
+
+def test_samples_hold_one_eighth_positives_and_jitter_moves_labels_rigidly(small_dataset):
+    train_scenes, val_scenes = split_scenes(small_dataset)
+    assert set(train_scenes).isdisjoint(val_scenes) and val_scenes == [0]
+    plain = ViewSamples(small_dataset, train_scenes, 800, augment=False)[0]
+    jittered = ViewSamples(small_dataset, train_scenes, 800, augment=True)[0]
+    assert (plain["score_class"] > 0).sum() == 100
+    viable = jittered["score_class"] > 0
+    # Epoch 0 draws the same points with or without jitter; a rigid jitter keeps each distance to its grasp.
+    d_plain = (plain["points"] - plain["translation"])[plain["score_class"] > 0].norm(dim=-1).sort().values
+    d_jitter = (jittered["points"] - jittered["translation"])[viable].norm(dim=-1).sort().values
+    torch.testing.assert_close(d_jitter, d_plain, atol=1e-5, rtol=0)
+    assert not torch.allclose(jittered["points"], plain["points"])
+    det = torch.linalg.det(jittered["rotation"][viable])
+    torch.testing.assert_close(det, torch.ones_like(det), atol=1e-4, rtol=0)

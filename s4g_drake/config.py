@@ -102,15 +102,20 @@ class WorkcellConfig:
     settle: SettleConfig = field(default_factory=SettleConfig)
 
 
-def load_workcell_config(path: Path = WORKCELL_YAML) -> WorkcellConfig:
-    """Read a workcell YAML over the defaults and validate it."""
+def load_yaml_config(schema: type, path: Path):
+    """Read a YAML file over `schema`'s defaults; a missing file or an unknown or mistyped field is a ConfigError."""
     path = Path(path)
     if not path.is_file():
-        raise ConfigError(f"workcell config {path} does not exist")
+        raise ConfigError(f"config {path} does not exist")
     try:
-        config = yaml_load_typed(schema=WorkcellConfig, filename=str(path))
+        return yaml_load_typed(schema=schema, filename=str(path))
     except RuntimeError as error:
         raise ConfigError(f"{path}: {error}") from None
+
+
+def load_workcell_config(path: Path = WORKCELL_YAML) -> WorkcellConfig:
+    """Read a workcell YAML over the defaults and validate it."""
+    config = load_yaml_config(WorkcellConfig, path)
     validate_workcell_config(config, source=str(path))
     return config
 

@@ -9,10 +9,8 @@ real type annotations.
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pydrake.common.yaml import yaml_load_typed
-
 from s4g_drake import SIMS_DIR
-from s4g_drake.config import ConfigError
+from s4g_drake.config import ConfigError, load_yaml_config
 from s4g_drake.labels import N_CLASSES
 
 NAMED_CONFIGS = {"paper": SIMS_DIR / "network_paper.yaml", "cpu": SIMS_DIR / "network_cpu.yaml"}
@@ -55,10 +53,7 @@ def load_network_config(name_or_path: str | Path) -> NetworkConfig:
     path = NAMED_CONFIGS.get(str(name_or_path), Path(name_or_path))
     if not path.is_file():
         raise ConfigError(f"network config {name_or_path!r} is neither {sorted(NAMED_CONFIGS)} nor an existing file")
-    try:
-        config = yaml_load_typed(schema=NetworkConfig, filename=str(path))
-    except RuntimeError as error:
-        raise ConfigError(f"{path}: {error}") from None
+    config = load_yaml_config(NetworkConfig, path)
     validate_network_config(config, source=str(path))
     return config
 

@@ -1,4 +1,4 @@
-"""Benchmarks: `python -m s4g_drake.bench scene|generate`.
+"""Benchmarks: `python -m s4g_drake.bench scene|generate|detect`.
 
 Prints wall times; record them in docs/benchmarks.md with the machine and
 date. Run pinned to one core for the issue's goal: `taskset -c 0 python -m
@@ -8,6 +8,7 @@ s4g_drake.bench scene`.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import platform
 import statistics
@@ -16,11 +17,16 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 
+from s4g_drake.cloud_ops import workspace_box
 from s4g_drake.config import load_workcell_config
 from s4g_drake.dataset.generate import GenerationParams, generate
 from s4g_drake.dataset.store import DatasetStore
+from s4g_drake.detector import S4GDetector
 from s4g_drake.labels import build_object_grasps, class_thresholds, object_grasps
+from s4g_drake.network.config import load_network_config
+from s4g_drake.network.model import S4GNet
 from s4g_drake.objects import default_library
 from s4g_drake.scene_cloud import sample_complete_cloud
 from s4g_drake.scenes import synthesize_scene
@@ -106,6 +112,34 @@ def bench_generate(scenes: int, workers: int, views: int) -> list[str]:
     ]
 
 
+def bench_detect(runs: int, configs: list[str]) -> list[str]:
+    """Detector latency from a raw viewed cloud to the executable set, per stage (median of `runs`).
+
+    The weights are random (latency does not depend on them) and min_quality is 0, so NMS and the
+    collision filter always work through the full CANDIDATES set: the slowest case.
+    """
+    config = load_workcell_config()
+    scene = synthesize_scene(default_library(), 10, 7, config)
+    view = capture_view(scene.station, scene.context, config.camera.intrinsics)
+    workspace = workspace_box(config.bin)
+    lines = [f"machine: {machine_description()}", f"detect: raw cloud of {len(view.points)} points, 10-object scene, {runs} runs"]
+    for name in configs:
+        with tempfile.TemporaryDirectory() as folder:
+            path = Path(folder) / "random.pt"
+            net_config = load_network_config(name)
+            torch.manual_seed(0)
+            torch.save({"model": S4GNet(net_config).state_dict(), "network_config": dataclasses.asdict(net_config), "thresholds": [4.0]}, path)
+            detector = S4GDetector.from_checkpoint(path, min_quality=0.0)
+        rows = []
+        for _ in range(runs + 1):
+            _, total = _timed(detector.detect, view.points, config.camera.position, workspace)
+            rows.append((detector.timing.preprocessing, detector.timing.forward, detector.timing.nms, 1000 * total))
+        pre, fwd, nms, total = (statistics.median(c) for c in zip(*rows[1:]))
+        p90 = float(np.percentile([r[3] for r in rows[1:]], 90))
+        lines.append(f"  {name} ({net_config.num_points} points): total {total:.0f} ms p50, {p90:.0f} ms p90 = preprocessing {pre:.0f} + forward {fwd:.0f} + NMS {nms:.0f} ms")
+    return lines
+
+
 def _settled(library, n_objects, seed, config):
     scene = synthesize_scene(library, n_objects, seed, config)
     return scene.station, scene.context
@@ -122,9 +156,15 @@ def main(argv: list[str] | None = None) -> None:
     gen.add_argument("--scenes", type=int, default=20)
     gen.add_argument("--workers", type=int, default=2)
     gen.add_argument("--views", type=int, default=4)
+    det = commands.add_parser("detect", help="detector latency, raw cloud to executable set")
+    det.add_argument("--runs", type=int, default=20)
+    det.add_argument("--configs", nargs="+", default=["cpu", "paper"])
     args = parser.parse_args(argv)
     if args.command == "scene":
         print("\n".join(bench_scene(args.seeds, args.objects, args.frames)))
+    elif args.command == "detect":
+        torch.set_num_threads(2)
+        print("\n".join(bench_detect(args.runs, args.configs)))
     elif args.command == "generate":
         print("\n".join(bench_generate(args.scenes, args.workers, args.views)))
 

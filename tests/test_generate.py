@@ -1,13 +1,17 @@
 """`s4g-drake generate`: a killed run resumes to exactly N valid scenes; bad requests are refused."""
 
 import json
+import os
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
 
+from s4g_drake import REPO_ROOT
 from s4g_drake.cli import main
 from s4g_drake.dataset.store import DatasetStore
-
 from tests.conftest import SCENES
 
 
@@ -91,3 +95,24 @@ def test_a_failing_draw_is_redrawn_and_recorded(tmp_path):
     assert entry["attempt"] == 1 and "contact solver gave up" in entry["errors"][0]
     assert len(set(seeds)) == 2 and not (folder / "partial.npz").exists()
     assert (folder / "view_0.npz").is_file()
+
+
+def _pool_workers(parent: int) -> list[str]:
+    """The pool's worker processes under `parent` (not multiprocessing's resource tracker)."""
+    children = subprocess.run(["pgrep", "-P", str(parent)], capture_output=True, text=True).stdout.split()
+    return [c for c in children if "resource_tracker" not in open(f"/proc/{c}/cmdline").read()]
+
+
+def test_workers_die_with_a_killed_parent(tmp_path):
+    out = tmp_path / "data"
+    command = [sys.executable, "-m", "s4g_drake.cli", "generate", "--out", str(out), "--scenes", "4", "--workers", "1", "--views", "1"]
+    run = subprocess.Popen(command, cwd=REPO_ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 180
+    while not (out / "manifest.jsonl").exists() and time.time() < deadline:
+        time.sleep(0.2)
+    workers = _pool_workers(run.pid)
+    run.kill()
+    run.wait()
+    time.sleep(1.0)
+    alive = [w for w in workers if os.path.exists(f"/proc/{w}") and "zombie" not in open(f"/proc/{w}/status").read()]
+    assert workers and not alive, f"orphaned workers still running: {alive}"

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 import json
 import multiprocessing
 import resource
+import signal
 import subprocess
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -29,6 +31,7 @@ from s4g_drake.station import render_view
 from s4g_drake.workcell import look_at
 
 CARD_NAME = "card.json"
+PR_SET_PDEATHSIG = 1
 ATTEMPTS = 3
 VOXEL = 0.005
 COMPLETE_SPACING = 0.004
@@ -154,7 +157,20 @@ _MAKER: SceneMaker | None = None
 
 def _init_worker(params: GenerationParams, config: WorkcellConfig) -> None:
     global _MAKER
+    _die_with_parent()
     _MAKER = SceneMaker(params, config)
+
+
+def _die_with_parent() -> None:
+    """On Linux, have the kernel kill this worker when the generating process dies.
+
+    Without it, killing only the parent leaves workers that finish their
+    scene and write it beside the next run's workers.
+    """
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    except (OSError, AttributeError):
+        return
 
 
 def _work(store_root: str, index: int) -> dict:

@@ -103,6 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
     training.add_argument("--batch-size", type=_positive_int, default=4)
     training.add_argument("--seed", type=int, default=0)
     training.add_argument("--resume", action="store_true", help="continue from <out>.state.pt")
+    training.add_argument("--threads", type=_positive_int, default=2, help="torch CPU threads")
 
     detect = commands.add_parser("detect", help="S4G grasps on a point cloud (.npy, .ply, .pcd)")
     detect.add_argument("cloud", type=Path)
@@ -186,7 +187,9 @@ def main(argv: list[str] | None = None) -> int:
         elif args.command == "generate":
             print(run_generate(args))
         elif args.command == "train":
-            options = TrainOptions(args.data, args.out, args.config, args.epochs, args.batch_size, seed=args.seed, resume=args.resume)
+            options = TrainOptions(
+                args.data, args.out, args.config, args.epochs, args.batch_size, seed=args.seed, resume=args.resume, threads=args.threads
+            )
             print(json.dumps(train(options), indent=1))
         elif args.command == "detect":
             print(run_detect(args))

@@ -204,7 +204,11 @@ def prepare(out: Path, seed: int, views: int, noise_sigma: float, objects: str, 
 
 
 def generate(store: DatasetStore, params: GenerationParams, config: WorkcellConfig, scenes: int, workers: int) -> dict:
-    """Make scenes 0..scenes-1 that are not finished yet, `workers` at a time; returns the card."""
+    """Make scenes 0..scenes-1 that are not finished yet, `workers` at a time; returns the card.
+
+    Workers are spawned processes that re-import the calling script, so call this from under
+    `if __name__ == "__main__":`.
+    """
     if scenes < 1:
         raise DatasetError(f"--scenes must be >= 1, got {scenes}")
     if workers < 1:

@@ -69,8 +69,9 @@ def train(opts: TrainOptions) -> dict:
         schedule.load_state_dict(state["schedule"])
         torch.set_rng_state(state["torch_rng"])
         start, metrics = state["epoch"], state["metrics"]
-    meta = {"network_config": dataclasses.asdict(config), "thresholds": DatasetStore(opts.data).params()["thresholds"],
-            "card_hash": card_hash(opts.data), "code_version": code_version()}
+    data_params = DatasetStore(opts.data).params()
+    meta = {"network_config": dataclasses.asdict(config), "thresholds": data_params["thresholds"],
+            "data_seed": data_params["seed"], "card_hash": card_hash(opts.data), "code_version": code_version()}
     writer = SummaryWriter(str(Path(opts.out).parent / "runs" / Path(opts.out).stem))
     for epoch in range(start, opts.epochs):
         samples.set_epoch(epoch)

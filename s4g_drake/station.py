@@ -89,7 +89,7 @@ def build_station(
     workcell_instances = add_workcell(plant, config)
     parser = Parser(plant)
     instances = [parser.AddModelsFromString(obj.sdf(object_model_name(i, obj)), "sdf")[0] for i, obj in enumerate(objects)]
-    robot = _add_robot(plant, config) if with_robot else None
+    robot = add_robot(plant, config) if with_robot else None
     plant.Finalize()
     if robot is not None:
         _hold_robot(builder, plant, robot)
@@ -133,7 +133,7 @@ def _add_camera(builder: DiagramBuilder, plant: MultibodyPlant, scene_graph: Sce
     return camera, noise
 
 
-def _add_robot(plant: MultibodyPlant, config: WorkcellConfig) -> RobotInstances:
+def add_robot(plant: MultibodyPlant, config: WorkcellConfig) -> RobotInstances:
     """Weld the arm to the table and the gripper's mount to the arm's flange."""
     parser = Parser(plant)
     (arm,) = parser.AddModels(str(ARM_SDF_PATH))

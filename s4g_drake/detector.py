@@ -7,7 +7,7 @@ Preprocessing: points beyond the sensor's range from `camera_position` (4.5 m, a
 dropped, then a workspace crop (optional box), radius outlier removal, a 5 mm voxel grid, and a draw of
 the network's input size. The network gives one grasp per point; its quality is the expected score class
 over the class probabilities, normalised to [0, 1]. Algorithm 1 (s4g_drake.selection) then keeps the
-collision-free, mutually distinct grasps among the CANDIDATES best, and `choose` draws the one to execute.
+collision-free, mutually distinct grasps among the best (`executable_set`), and `choose` draws the one to execute.
 """
 
 from __future__ import annotations
@@ -23,20 +23,17 @@ import torch
 from scipy.spatial import cKDTree
 
 from s4g_drake.cloud_ops import crop, voxel_indices
-from s4g_drake.contact import GraspEvaluator
 from s4g_drake.dataset.training import centre_batch
 from s4g_drake.grasp import Grasp, GraspArray
 from s4g_drake.network.config import LossConfig, NetworkConfig
 from s4g_drake.network.model import S4GNet
-from s4g_drake.selection import Selection, non_maximum_suppression, sampling_probabilities
+from s4g_drake.selection import MAX_GRASPS, Selection, executable_set, sampling_probabilities
 
 VOXEL = 0.005
 OUTLIER_RADIUS = 0.01
 OUTLIER_NEIGHBOURS = 3
 MIN_QUALITY = 0.3
-MAX_GRASPS = 10
 MAX_RANGE = 4.5
-CANDIDATES = 400
 
 
 class DetectorError(ValueError):
@@ -102,15 +99,9 @@ class S4GDetector:
         """The executable set, best first (empty when no grasp is found)."""
         grasps, cloud = self.propose(points_world, camera_position, workspace)
         start = time.perf_counter()
-        order = np.argsort(-grasps.scores)[:CANDIDATES]
-        good = grasps[order[grasps.scores[order] >= self.min_quality]]
-        if len(good) == 0:
-            self.timing.nms = 1000 * (time.perf_counter() - start)
-            return []
-        free = GraspEvaluator(cloud, np.tile([0.0, 0.0, 1.0], (len(cloud), 1)), np.zeros(len(cloud), int)).evaluate(good.poses).collision_free
-        keep = non_maximum_suppression(good, self.max_grasps, free)
+        executable = executable_set(grasps, cloud, self.min_quality, self.max_grasps) if len(grasps) else grasps
         self.timing.nms = 1000 * (time.perf_counter() - start)
-        return good[keep].to_grasps() if len(keep) else []
+        return executable.to_grasps()
 
     def choose(self, grasps: list[Grasp], rng: np.random.Generator) -> Selection | None:
         """Draw the grasp to execute, p_k ∝ exp(5 s_k) (s4g_drake.selection)."""

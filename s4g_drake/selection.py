@@ -8,6 +8,10 @@ where θ is the smaller of the rotation angles of R1ᵀR2 and R1ᵀR2·diag(1, �
 180°-turned twin are at distance 0. Two grasps are "the same" when d < 1, i.e. within both 3 cm and
 30° (GraspNet-1Billion's NMS thresholds).
 
+The executable set of a proposer's per-point grasps (`executable_set`): the CANDIDATES best with quality
+≥ the proposer's `min_quality`, kept only if collision-free against the observed cloud (the contact model's
+s_c on the cloud, so the closing region must hold points too), then NMS down to MAX_GRASPS.
+
 Sampling: grasp k of the executable set is drawn with p_k = g(s_k) / Σ_l g(s_l), g(s) = exp(β·s),
 β = 5 on the detector's quality s ∈ [0, 1] (the S4G release's weight), so a grasp 0.2 better is
 e ≈ 2.7 times likelier.
@@ -19,11 +23,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from s4g_drake.contact import GraspEvaluator
 from s4g_drake.grasp import GraspArray
 
 NMS_TRANSLATION = 0.03
 NMS_ROTATION = np.radians(30.0)
 SAMPLING_BETA = 5.0
+MAX_GRASPS = 10
+CANDIDATES = 400
 _FLIP = np.diag([1.0, -1.0, -1.0])
 
 
@@ -60,6 +67,17 @@ def non_maximum_suppression(grasps: GraspArray, max_grasps: int, collision_free:
         if not accepted or grasp_distance(grasps.poses[k], grasps.poses[accepted]).min() >= 1.0:
             accepted.append(int(k))
     return np.array(accepted, dtype=int)
+
+
+def executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int = MAX_GRASPS) -> GraspArray:
+    """Algorithm 1 on a proposer's grasps: best candidates, collision filter on `cloud`, NMS; best first."""
+    order = np.argsort(-grasps.scores, kind="stable")[:CANDIDATES]
+    good = grasps[order[grasps.scores[order] >= min_quality]]
+    if len(good) == 0:
+        return good
+    ids = np.zeros(len(cloud), int)
+    free = GraspEvaluator(cloud, np.tile([0.0, 0.0, 1.0], (len(cloud), 1)), ids).evaluate(good.poses).collision_free
+    return good[non_maximum_suppression(good, max_grasps, free)]
 
 
 @dataclass(frozen=True, eq=False)

@@ -66,6 +66,61 @@ def object_model_name(index: int, obj: ObjectModel) -> str:
     return f"object_{index:02d}_{obj.name}"
 
 
+@dataclass
+class StationParts:
+    """What `add_station` put into a builder; `build_station` turns it into a `Station`."""
+
+    plant: MultibodyPlant
+    scene_graph: SceneGraph
+    camera: RgbdSensor
+    noise: DepthNoise
+    to_cloud: DepthImageToPointCloud
+    instances: list[ModelInstanceIndex]
+    workcell_instances: dict[str, ModelInstanceIndex]
+    robot: RobotInstances | None
+    visualizer: MeshcatVisualizer | None
+
+
+def add_station(
+    builder: DiagramBuilder,
+    config: WorkcellConfig,
+    objects: Sequence[ObjectModel] = (),
+    *,
+    with_robot: bool = False,
+    hold_robot: bool = True,
+    noise_sigma: float | None = None,
+    noise_seed: int = 0,
+    meshcat: Meshcat | None = None,
+    meshcat_prefix: str = "workcell",
+) -> StationParts:
+    """Add the workcell's plant, camera chain and (optionally) Meshcat to `builder`.
+
+    With `with_robot` and `hold_robot`, constant sources hold the arm at home and the gripper open;
+    with `hold_robot=False` the caller must connect both desired-state ports (SAP needs them).
+    """
+    plant_config = MultibodyPlantConfig(
+        time_step=config.settle.time_step, discrete_contact_approximation="sap", contact_model="hydroelastic_with_fallback"
+    )
+    plant, scene_graph = AddMultibodyPlant(plant_config, builder)
+    workcell_instances = add_workcell(plant, config)
+    parser = Parser(plant)
+    instances = [parser.AddModelsFromString(obj.sdf(object_model_name(i, obj)), "sdf")[0] for i, obj in enumerate(objects)]
+    robot = add_robot(plant, config) if with_robot else None
+    plant.Finalize()
+    if robot is not None:
+        if hold_robot:
+            _hold_robot(builder, plant, robot)
+        plant.SetDefaultPositions(robot.arm, ARM.home)
+        plant.SetDefaultPositions(robot.gripper, [GRIPPER.max_opening / 2] * 2)
+    sigma = config.camera.noise_sigma if noise_sigma is None else noise_sigma
+    camera, noise, to_cloud = _add_camera(builder, plant, scene_graph, config, DepthNoise(sigma, noise_seed))
+    visualizer = None
+    if meshcat is not None:
+        params = MeshcatVisualizerParams(role=Role.kIllustration, prefix=meshcat_prefix)
+        visualizer = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, params)
+    return StationParts(plant, scene_graph, camera, noise, to_cloud, instances, workcell_instances, robot, visualizer)
+
+
 def build_station(
     config: WorkcellConfig,
     objects: Sequence[ObjectModel] = (),
@@ -82,35 +137,16 @@ def build_station(
     the arm's home pose and an open gripper through their PD actuators.
     """
     builder = DiagramBuilder()
-    plant_config = MultibodyPlantConfig(
-        time_step=config.settle.time_step, discrete_contact_approximation="sap", contact_model="hydroelastic_with_fallback"
-    )
-    plant, scene_graph = AddMultibodyPlant(plant_config, builder)
-    workcell_instances = add_workcell(plant, config)
-    parser = Parser(plant)
-    instances = [parser.AddModelsFromString(obj.sdf(object_model_name(i, obj)), "sdf")[0] for i, obj in enumerate(objects)]
-    robot = add_robot(plant, config) if with_robot else None
-    plant.Finalize()
-    if robot is not None:
-        _hold_robot(builder, plant, robot)
-        plant.SetDefaultPositions(robot.arm, ARM.home)
-        plant.SetDefaultPositions(robot.gripper, [GRIPPER.max_opening / 2] * 2)
-
-    sigma = config.camera.noise_sigma if noise_sigma is None else noise_sigma
-    camera, noise = _add_camera(builder, plant, scene_graph, config, DepthNoise(sigma, noise_seed))
-    visualizer = None
-    if meshcat is not None:
-        params = MeshcatVisualizerParams(role=Role.kIllustration, prefix="workcell")
-        visualizer = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, params)
+    parts = add_station(builder, config, objects, with_robot=with_robot, noise_sigma=noise_sigma, noise_seed=noise_seed, meshcat=meshcat)
     diagram = builder.Build()
     diagram.set_name("s4g_workcell")
     return Station(
-        diagram, plant, scene_graph, camera, noise, list(objects), instances, workcell_instances, robot, visualizer,
-        camera_pose(config.camera),
+        diagram, parts.plant, parts.scene_graph, parts.camera, parts.noise, list(objects), parts.instances,
+        parts.workcell_instances, parts.robot, parts.visualizer, camera_pose(config.camera),
     )
 
 
-def _add_camera(builder: DiagramBuilder, plant: MultibodyPlant, scene_graph: SceneGraph, config: WorkcellConfig, noise: DepthNoise) -> tuple[RgbdSensor, DepthNoise]:
+def _add_camera(builder: DiagramBuilder, plant: MultibodyPlant, scene_graph: SceneGraph, config: WorkcellConfig, noise: DepthNoise) -> tuple[RgbdSensor, DepthNoise, DepthImageToPointCloud]:
     """RgbdSensor (VTK) → DepthNoise → DepthImageToPointCloud, with the camera's ports exported."""
     scene_graph.AddRenderer(RENDERER_NAME, MakeRenderEngineVtk(RenderEngineVtkParams()))
     world_id = plant.GetBodyFrameIdOrThrow(plant.world_body().index())
@@ -130,7 +166,7 @@ def _add_camera(builder: DiagramBuilder, plant: MultibodyPlant, scene_graph: Sce
     builder.ExportOutput(camera.label_image_output_port(), "label_image")
     builder.ExportOutput(to_cloud.point_cloud_output_port(), "point_cloud")
     builder.ExportOutput(camera.body_pose_in_world_output_port(), "camera_pose")
-    return camera, noise
+    return camera, noise, to_cloud
 
 
 def add_robot(plant: MultibodyPlant, config: WorkcellConfig) -> RobotInstances:

@@ -51,7 +51,11 @@ _BLOCK_ENTRIES = 2_000_000
 
 @dataclass(frozen=True, eq=False)
 class GraspScores:
-    """Per-grasp contact-model results, all (N,) arrays; `score` = antipodal · occupancy · collision_free."""
+    """Per-grasp contact-model results, all (N,) arrays; `score` = antipodal · occupancy · collision_free.
+
+    `collided` is the bare geometric test (a point inside a finger or the palm); `collision_free`
+    (s_c) also needs the closing region to hold points of exactly one object.
+    """
 
     antipodal: np.ndarray
     occupancy: np.ndarray
@@ -59,6 +63,7 @@ class GraspScores:
     object_id: np.ndarray
     width: np.ndarray
     score: np.ndarray
+    collided: np.ndarray
 
     def __len__(self) -> int:
         return len(self.score)
@@ -218,7 +223,7 @@ class GraspEvaluator:
         radius = float(np.linalg.norm(self._regions.half + slack))
         blocks = list(self._blocks(centres, radius))
         if not blocks:
-            return GraspScores(*(np.zeros(0, dtype) for dtype in (float, float, bool, int, float, float)))
+            return GraspScores(*(np.zeros(0, dtype) for dtype in (float, float, bool, int, float, float, bool)))
         parts = [self._evaluate_block(poses[grasps], near, moves, slack) for grasps, near in blocks]
         order = np.concatenate([grasps for grasps, _ in blocks])
         return GraspScores.concatenate(parts)[np.argsort(order)]
@@ -294,7 +299,7 @@ class GraspEvaluator:
         antipodal = self._side(close.grasp, y, normal_y, 1.0, n) * self._side(close.grasp, y, normal_y, -1.0, n)
         collision_free = single & ~collided
         return GraspScores(antipodal, occupancy, collision_free, np.where(single, lowest, OTHER_ID),
-                           np.where(np.isfinite(span), span, 0.0), antipodal * occupancy * collision_free)
+                           np.where(np.isfinite(span), span, 0.0), antipodal * occupancy * collision_free, collided)
 
     def _side(self, g: np.ndarray, y: np.ndarray, normal_y: np.ndarray, sign: float, n: int) -> np.ndarray:
         """cos α over one finger's contacts (the facing points within contact_depth of the extreme one).

@@ -13,23 +13,27 @@ import time
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
-from s4g_drake import MODELS_DIR
 from s4g_drake.capture import capture_scene
+from s4g_drake.clearing import ClearingError
 from s4g_drake.config import WORKCELL_YAML, ConfigError, load_workcell_config
 from s4g_drake.objects import ObjectError, ObjectModel, default_library, load_object_folder
 from s4g_drake.replay import save_html, show_cloud, start_meshcat
 from s4g_drake.dataset.generate import generate, prepare
 from s4g_drake.dataset.store import DatasetError, write_json_atomic
 from s4g_drake.detector import DetectorError, S4GDetector, grasps_to_json, load_cloud
+from s4g_drake.evaluation import EvaluationError, check_seed, evaluate, make_scene
+from s4g_drake.methods import DEFAULT_CHECKPOINT, LEARNED, make_proposer, parse_methods
 from s4g_drake.scene_record import SceneFileError
 from s4g_drake.show_labels import show_labels
 from s4g_drake.train import TrainOptions, train
 from s4g_drake.scenes import SceneError
+from s4g_drake.trials import TrialError, TrialOptions, run_trials
 
-USER_ERRORS = (ConfigError, ObjectError, SceneError, SceneFileError, DatasetError, DetectorError)
+USER_ERRORS = (ConfigError, ObjectError, SceneError, SceneFileError, DatasetError, DetectorError, EvaluationError,
+               TrialError, ClearingError)
 DEFAULT_DEMO_DIR = Path("out/demo")
-DEFAULT_CHECKPOINT = MODELS_DIR / "checkpoints" / "s4g_cpu.pt"
 
 
 def _positive_int(text: str) -> int:
@@ -76,9 +80,30 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="s4g-drake", description="S4G grasp detection on a simulated Drake workcell.")
     commands = parser.add_subparsers(dest="command", required=True)
 
-    demo = commands.add_parser("demo", help="build a cluttered workcell scene, render it, write a replay page")
-    _scene_arguments(demo, default_objects=8)
-    demo.add_argument("--out", type=Path, default=DEFAULT_DEMO_DIR, help="folder for the scene files and replay.html")
+    demo = commands.add_parser("demo", help="one bin-clearing round on defaults: report, replay page, summary")
+    _scene_arguments(demo, default_objects=10)
+    demo.add_argument("--out", type=Path, default=DEFAULT_DEMO_DIR, help="folder for trial.json and replay.html")
+
+    clear = commands.add_parser("clear", help="simulated bin-clearing trials (the paper's robot protocol)")
+    _scene_arguments(clear, default_objects=10)
+    clear.add_argument("--rounds", type=_positive_int, default=1)
+    clear.add_argument("--max-attempts", type=_positive_int, default=15)
+    clear.add_argument("--method", default="s4g", help="s4g or antipodal")
+    clear.add_argument("--checkpoint", type=Path, default=None, help=f"for --method s4g (default {DEFAULT_CHECKPOINT.name})")
+    clear.add_argument("--report", type=Path, required=True, help="trial.json, rewritten after every round")
+    clear.add_argument("--html", type=Path, default=None, help="a self-contained Meshcat replay of the whole run")
+
+    evaluation = commands.add_parser("evaluate", help="top-10 grasp quality on held-out scenes (the paper's Table 1)")
+    evaluation.add_argument("--scenes", type=_positive_int, required=True)
+    evaluation.add_argument("--seed", type=int, required=True, help="base seed of the held-out scenes (not a training seed)")
+    evaluation.add_argument("--methods", default="s4g,antipodal")
+    evaluation.add_argument("--noise-sigma", default="0,0.003", help="comma-separated depth-noise levels")
+    evaluation.add_argument("--checkpoint", type=Path, default=None)
+    evaluation.add_argument("--objects-from", type=Path, default=None)
+    evaluation.add_argument("--objects-scale", type=_positive_float, default=1.0)
+    evaluation.add_argument("--objects-mass", type=_positive_float, default=None)
+    evaluation.add_argument("--config", type=Path, default=WORKCELL_YAML)
+    evaluation.add_argument("--report", type=Path, required=True, help="eval.json")
 
     scene = commands.add_parser("scene", help="synthesise, settle and render one clutter scene")
     _scene_arguments(scene, default_objects=10)
@@ -131,6 +156,55 @@ def run_detect(args: argparse.Namespace) -> str:
     return f"{len(grasps)} grasps -> {args.out} ({t.preprocessing:.0f} + {t.forward:.0f} + {t.nms:.0f} ms)"
 
 
+def run_clear(args: argparse.Namespace, *, method: str, report: Path, html: Path | None, rounds: int, max_attempts: int) -> str:
+    """Clearing trials; returns the summary line."""
+    config = load_workcell_config(args.config)
+    library = _library(args)
+    noise = config.camera.noise_sigma if args.noise_sigma is None else args.noise_sigma
+    options = TrialOptions(rounds, args.objects, max_attempts, args.seed, method, noise, getattr(args, "checkpoint", None))
+    meshcat = start_meshcat() if html is not None else None
+    start = time.perf_counter()
+    result = run_trials(options, library, config, report, meshcat)
+    if meshcat is not None:
+        meshcat.PublishRecording()
+        save_html(meshcat, html)
+    failures = ", ".join(f"{k} {v}" for k, v in result["failures"].items() if v) or "none"
+    return (f"{method}: {result['successes']}/{result['attempts']} attempts succeeded ({result['success_rate']:.0%}), "
+            f"completion {result['completion_rate']:.0%}; failures: {failures}; "
+            f"{time.perf_counter() - start:.0f} s wall -> {report}" + (f", replay {html}" if html else ""))
+
+
+def run_evaluate(args: argparse.Namespace) -> str:
+    """Held-out grasp-quality evaluation of the named methods; returns the summary lines."""
+    methods = parse_methods(args.methods)
+    sigmas = _sigmas(args.noise_sigma)
+    config = load_workcell_config(args.config)
+    library = _library(args)
+    proposers = {name: make_proposer(name, args.checkpoint) for name in methods}
+    for name in methods:
+        if name in LEARNED:
+            check_seed(args.seed, [proposers[name].data_seed])
+    errors: list[str] = []
+    scenes = (make_scene(i, args.seed, library, config, sigmas) for i in range(args.scenes))
+    report = evaluate(proposers, tqdm(scenes, total=args.scenes, desc="held-out scenes"), sigmas, config,
+                      on_error=lambda name, seed, e: errors.append(f"{name} on scene {seed}: {e}"))
+    report = {"scenes": args.scenes, "seed": args.seed, "methods": report, "errors": errors}
+    write_json_atomic(args.report, report)
+    lines = [f"{name} σ={sigma}: antipodal {r['antipodal_mean']:.3f}, collision-free {r['collision_free_rate']:.1%}, "
+             f"{r['time_ms']:.0f} ms/scene" for name, by in report["methods"].items() for sigma, r in by.items()]
+    return "\n".join(lines + [f"-> {args.report}"])
+
+
+def _sigmas(text: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise EvaluationError(f"--noise-sigma expects comma-separated numbers, got {text!r}") from None
+    if not values or any(not np.isfinite(v) or v < 0 for v in values):
+        raise EvaluationError(f"--noise-sigma expects numbers >= 0, got {text!r}")
+    return values
+
+
 def run_generate(args: argparse.Namespace) -> str:
     config = load_workcell_config(args.config)
     objects = "default" if args.objects is None else str(args.objects.resolve())
@@ -181,7 +255,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         if args.command == "demo":
-            print(run_scene(args, with_robot=True, html=args.out / "replay.html"))
+            method = "s4g" if DEFAULT_CHECKPOINT.is_file() else "antipodal"
+            print(run_clear(args, method=method, report=args.out / "trial.json", html=args.out / "replay.html", rounds=1, max_attempts=15))
+        elif args.command == "clear":
+            print(run_clear(args, method=parse_methods(args.method)[0], report=args.report, html=args.html, rounds=args.rounds, max_attempts=args.max_attempts))
+        elif args.command == "evaluate":
+            print(run_evaluate(args))
         elif args.command == "scene":
             print(run_scene(args, with_robot=False, html=args.html))
         elif args.command == "generate":

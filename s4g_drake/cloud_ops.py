@@ -14,6 +14,14 @@ def workspace_box(b: BinConfig, margin: float = 0.03, height: float = 0.35) -> t
     return np.array([*(centre - half), b.floor_z - 0.005]), np.array([*(centre + half), b.floor_z + height])
 
 
+def bin_interior(b: BinConfig, margin: float = 0.01, height: float = 0.35) -> tuple[np.ndarray, np.ndarray]:
+    """The box (lo, hi) inside the bin's walls, `margin` in from them and from the floor: where the
+    centre of a grasp on an object lies (a grasp centred outside it pinches a wall)."""
+    half = 0.5 * np.asarray(b.inner_size) - margin
+    centre = np.asarray(b.center_xy)
+    return np.array([*(centre - half), b.floor_z + margin / 2]), np.array([*(centre + half), b.floor_z + height])
+
+
 def crop(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """Indices of the points inside the axis-aligned box [lo, hi]."""
     return np.flatnonzero(np.all((points >= lo) & (points <= hi), axis=1))

@@ -12,6 +12,7 @@ collision-free, mutually distinct grasps among the best (`executable_set`), and 
 
 from __future__ import annotations
 
+import hashlib
 import pickle
 import time
 from dataclasses import dataclass, field
@@ -59,6 +60,9 @@ class S4GDetector:
     min_quality: float = MIN_QUALITY
     seed: int = 0
     timing: DetectionTiming = field(default_factory=DetectionTiming)
+    checkpoint_path: Path | None = None
+    checkpoint_sha256: str | None = None
+    data_seed: int | None = None
 
     @classmethod
     def from_checkpoint(cls, path: Path, **kwargs) -> S4GDetector:
@@ -74,7 +78,9 @@ class S4GDetector:
         except (KeyError, TypeError, RuntimeError, ValueError, OSError, pickle.UnpicklingError) as error:
             raise DetectorError(f"{path} is not an S4G checkpoint this version can load ({error})") from None
         model.eval()
-        return cls(model, list(payload["thresholds"]), **kwargs)
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        return cls(model, list(payload["thresholds"]), checkpoint_path=path, checkpoint_sha256=digest,
+                   data_seed=payload.get("data_seed"), **kwargs)
 
     def propose(self, points_world: np.ndarray, camera_position: np.ndarray, workspace: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[GraspArray, np.ndarray]:
         """Every per-point grasp of one pass, with qualities in [0, 1], and the network's input points."""

@@ -6,8 +6,11 @@ import os
 from pathlib import Path
 
 import numpy as np
-from pydrake.geometry import Meshcat, Rgba
+from pydrake.geometry import Box, Meshcat, Rgba
+from pydrake.math import RigidTransform
 from pydrake.perception import BaseField, Fields, PointCloud
+
+from s4g_drake.gripper import GRIPPER
 
 
 WORKCELL_VIEW = ((-0.6, -0.9, 1.0), (0.45, 0.0, 0.1))
@@ -28,6 +31,23 @@ def show_cloud(meshcat: Meshcat, path: str, points: np.ndarray, rgb: np.ndarray 
     colors = np.full((len(points), 3), 0.6) if rgb is None else np.asarray(rgb)
     cloud.mutable_rgbs()[:] = (np.clip(colors, 0, 1) * 255).astype(np.uint8).T
     meshcat.SetObject(path, cloud, size, Rgba(1, 1, 1, 1))
+
+
+def add_grasp_marker(meshcat: Meshcat, path: str, pose: np.ndarray, start: float, end: float, success: bool) -> None:
+    """The gripper's fingers and palm at a grasp pose, shown in the recording from `start` to `end`.
+
+    Green for a successful attempt, red otherwise.
+    """
+    colour = Rgba(0.1, 0.8, 0.2, 0.6) if success else Rgba(0.9, 0.2, 0.1, 0.6)
+    centres, halves = GRIPPER.finger_boxes()
+    palm_centre, palm_half = GRIPPER.palm_box()
+    for name, centre, half in (("left", centres[0], halves[0]), ("right", centres[1], halves[1]), ("palm", palm_centre, palm_half)):
+        meshcat.SetObject(f"{path}/{name}", Box(*(2 * half)), colour)
+        meshcat.SetTransform(f"{path}/{name}", RigidTransform(centre))
+    meshcat.SetTransform(path, RigidTransform(pose))
+    meshcat.SetProperty(path, "visible", False, 0.0)
+    meshcat.SetProperty(path, "visible", True, start)
+    meshcat.SetProperty(path, "visible", False, end)
 
 
 def save_html(meshcat: Meshcat, path: Path) -> Path:

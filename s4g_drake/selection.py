@@ -10,7 +10,8 @@ where θ is the smaller of the rotation angles of R1ᵀR2 and R1ᵀR2·diag(1, �
 
 The executable set of a proposer's per-point grasps (`executable_set`): the CANDIDATES best with quality
 ≥ the proposer's `min_quality`, kept only if collision-free against the observed cloud (the contact model's
-s_c on the cloud, so the closing region must hold points too), then NMS down to MAX_GRASPS.
+s_c on the cloud, so the closing region must hold points too), then NMS down to MAX_GRASPS; optionally
+only grasps centred inside a region (the bin's interior).
 
 Sampling: grasp k of the executable set is drawn with p_k = g(s_k) / Σ_l g(s_l), g(s) = exp(β·s),
 β = 5 on the detector's quality s ∈ [0, 1] (the S4G release's weight), so a grasp 0.2 better is
@@ -25,6 +26,7 @@ import numpy as np
 
 from s4g_drake.contact import GraspEvaluator
 from s4g_drake.grasp import GraspArray
+from s4g_drake.gripper import GRIPPER
 
 NMS_TRANSLATION = 0.03
 NMS_ROTATION = np.radians(30.0)
@@ -69,8 +71,17 @@ def non_maximum_suppression(grasps: GraspArray, max_grasps: int, collision_free:
     return np.array(accepted, dtype=int)
 
 
-def executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int = MAX_GRASPS) -> GraspArray:
-    """Algorithm 1 on a proposer's grasps: best candidates, collision filter on `cloud`, NMS; best first."""
+def executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int = MAX_GRASPS,
+                   region: tuple[np.ndarray, np.ndarray] | None = None) -> GraspArray:
+    """Algorithm 1 on a proposer's grasps: best candidates, collision filter on `cloud`, NMS; best first.
+
+    With `region` (a box, e.g. `cloud_ops.bin_interior`), grasps whose closing-region centre lies
+    outside it are dropped first: the observed cloud has no object ids, and a grasp centred on a bin
+    wall is collision-free against it.
+    """
+    if region is not None:
+        centres = grasps.poses[:, :3, 3] + grasps.poses[:, :3, 0] * GRIPPER.finger_length / 2
+        grasps = grasps[np.all((centres >= region[0]) & (centres <= region[1]), axis=1)]
     order = np.argsort(-grasps.scores, kind="stable")[:CANDIDATES]
     good = grasps[order[grasps.scores[order] >= min_quality]]
     if len(good) == 0:

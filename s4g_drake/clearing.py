@@ -1,0 +1,126 @@
+"""The bin-clearing diagram: plant, noisy camera, perception, selection, IK filter, ruckig, planner.
+
+    camera → DepthNoise → cloud → GraspPerception → GraspSelector → ReachabilityFilter ─┐
+                                       ▲ request                                      ▼
+    plant ◄── PD + gravity ◄── JointTrajectorySource ◄── arm_command ── BinPickingPlanner
+      └──────── body poses, finger state ──────────────────────────────────────────────┘
+
+`build_clearing_diagram` is the one builder; the trial runner (s4g_drake.trials) poses the settled
+clutter in its context and simulates until the planner is done.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.geometry import Meshcat
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder
+
+from s4g_drake.arm import ARM
+from s4g_drake.cloud_ops import bin_interior
+from s4g_drake.config import WorkcellConfig
+from s4g_drake.motion.reachability import ReachabilityChecker
+from s4g_drake.objects.model import ObjectModel
+from s4g_drake.station import OBJECT_BODY, StationParts, add_station
+from s4g_drake.systems.gravity import GravityCompensation
+from s4g_drake.systems.joint_trajectory import JointTrajectorySource
+from s4g_drake.systems.perception import GraspPerception
+from s4g_drake.systems.planner import BinPickingPlanner, PlannerTiming
+from s4g_drake.systems.reachability_filter import ReachabilityFilter
+from s4g_drake.systems.selector import GraspSelector
+
+DROPOFF_HEIGHT = 0.25
+
+
+class ClearingError(ValueError):
+    """The workcell cannot run a clearing trial (e.g. the drop-off bin is out of reach)."""
+
+
+@dataclass
+class ClearingCell:
+    """A built clearing diagram and the handles a trial needs."""
+
+    diagram: Diagram
+    parts: StationParts
+    planner: BinPickingPlanner
+    perception: GraspPerception
+
+    @property
+    def plant(self) -> MultibodyPlant:
+        return self.parts.plant
+
+    def set_object_poses(self, context: Context, poses: np.ndarray) -> None:
+        """Place the objects (n, 4, 4 world poses) in the diagram's context."""
+        plant = self.plant
+        plant_context = plant.GetMyMutableContextFromRoot(context)
+        for instance, X in zip(self.parts.instances, poses):
+            plant.SetFreeBodyPose(plant_context, plant.GetBodyByName(OBJECT_BODY, instance), RigidTransform(X))
+
+    def object_poses(self, context: Context) -> np.ndarray:
+        plant = self.plant
+        plant_context = plant.GetMyContextFromRoot(context)
+        return np.array([plant.EvalBodyPoseInWorld(plant_context, plant.GetBodyByName(OBJECT_BODY, i)).GetAsMatrix4()
+                         for i in self.parts.instances]).reshape(-1, 4, 4)
+
+
+def dropoff_configuration(checker: ReachabilityChecker, config: WorkcellConfig) -> np.ndarray:
+    """Arm joints holding the gripper pointing down DROPOFF_HEIGHT above the drop-off bin's floor."""
+    b = config.dropoff_bin
+    q = checker.configuration_above(np.array([*b.center_xy, b.floor_z + DROPOFF_HEIGHT]), np.asarray(ARM.home))
+    if q is None:
+        raise ClearingError(f"no IK solution above the drop-off bin at {b.center_xy}; move it within the arm's reach")
+    return q
+
+
+def build_clearing_diagram(
+    config: WorkcellConfig,
+    objects: Sequence[ObjectModel],
+    proposer,
+    checker: ReachabilityChecker,
+    q_dropoff: np.ndarray,
+    *,
+    max_attempts: int,
+    seed: int = 0,
+    noise_sigma: float | None = None,
+    meshcat: Meshcat | None = None,
+    meshcat_prefix: str = "workcell",
+    timing: PlannerTiming = PlannerTiming(),
+) -> ClearingCell:
+    """Wire the clearing diagram of the module docstring around `proposer` (a methods.Proposer)."""
+    builder = DiagramBuilder()
+    parts = add_station(builder, config, objects, with_robot=True, hold_robot=False, noise_sigma=noise_sigma,
+                        noise_seed=seed, meshcat=meshcat, meshcat_prefix=meshcat_prefix)
+    plant, robot = parts.plant, parts.robot
+    perception = builder.AddNamedSystem("perception", GraspPerception(proposer, config.bin))
+    selector = builder.AddNamedSystem("selector", GraspSelector(proposer.min_quality, seed, region=bin_interior(config.bin)))
+    reachability = builder.AddNamedSystem("reachability", ReachabilityFilter(checker, seed=seed))
+    trajectory = builder.AddNamedSystem("trajectory", JointTrajectorySource())
+    gravity = builder.AddNamedSystem("gravity", GravityCompensation(plant, robot.arm))
+    bodies = [int(plant.GetBodyByName(OBJECT_BODY, i).index()) for i in parts.instances]
+    planner = builder.AddNamedSystem("planner", BinPickingPlanner(
+        bodies, config.bin, config.dropoff_bin, np.asarray(ARM.home), q_dropoff, max_attempts, timing))
+    connect = builder.Connect
+    connect(parts.to_cloud.point_cloud_output_port(), perception.GetInputPort("point_cloud"))
+    connect(parts.camera.body_pose_in_world_output_port(), perception.GetInputPort("camera_pose"))
+    connect(planner.GetOutputPort("request"), perception.GetInputPort("request"))
+    connect(perception.GetOutputPort("proposal"), selector.GetInputPort("proposal"))
+    connect(perception.GetOutputPort("proposal"), planner.GetInputPort("proposal"))
+    connect(selector.GetOutputPort("selection"), reachability.GetInputPort("selection"))
+    connect(selector.GetOutputPort("selection"), planner.GetInputPort("selection"))
+    connect(reachability.GetOutputPort("plan"), planner.GetInputPort("plan"))
+    connect(planner.GetOutputPort("arm_command"), trajectory.GetInputPort("command"))
+    connect(trajectory.GetOutputPort("desired_state"), plant.get_desired_state_input_port(robot.arm))
+    connect(trajectory.GetOutputPort("done"), planner.GetInputPort("trajectory_done"))
+    connect(trajectory.GetOutputPort("command_id"), planner.GetInputPort("trajectory_id"))
+    connect(planner.GetOutputPort("gripper_command"), plant.get_desired_state_input_port(robot.gripper))
+    connect(plant.get_state_output_port(), gravity.GetInputPort("plant_state"))
+    connect(gravity.GetOutputPort("actuation"), plant.get_actuation_input_port(robot.arm))
+    connect(plant.get_body_poses_output_port(), planner.GetInputPort("body_poses"))
+    connect(plant.get_state_output_port(robot.gripper), planner.GetInputPort("finger_state"))
+    diagram = builder.Build()
+    diagram.set_name("s4g_clearing")
+    return ClearingCell(diagram, parts, planner, perception)

@@ -1,0 +1,176 @@
+"""Grasp-quality evaluation on held-out scenes: the paper's Table 1 protocol.
+
+Each held-out scene is generated like the training data (1–15 objects dropped and settled) from seeds
+disjoint from the training set's, and viewed by the head camera at every requested noise level. Each
+method proposes grasps on the viewed cloud; its executable set (`selection.executable_set`: its own
+ranking, the collision filter on the observed cloud and NMS), at most TOP_K grasps, is judged by the
+contact model against the complete scene:
+
+* antipodal: the contact model's s_a (cos·cos at the two fingers), 0 when the grasp collides or its
+  closing region spans anything but exactly one object (the reference evaluation's rule);
+* collision-free: no complete-scene point inside a finger or the palm.
+
+A scene where a method returns no grasp counts as no grasp (it adds nothing to the means but is
+reported); a method that raises on a scene is recorded as a failure for that scene.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from s4g_drake.camera import apply_depth_noise, depth_to_points
+from s4g_drake.cloud_ops import workspace_box
+from s4g_drake.config import WorkcellConfig
+from s4g_drake.contact import GraspEvaluator
+from s4g_drake.dataset.generate import scene_seed
+from s4g_drake.detector import DetectionTiming
+from s4g_drake.grasp import GraspArray
+from s4g_drake.objects.model import ObjectModel
+from s4g_drake.scene_cloud import sample_complete_cloud
+from s4g_drake.scenes import DENSITIES, synthesize_scene
+from s4g_drake.selection import executable_set
+from s4g_drake.station import render_view
+from s4g_drake.workcell import camera_pose
+
+TOP_K = 10
+MIN_OBJECTS, MAX_OBJECTS = 1, 15
+COMPLETE_SPACING = 0.004
+
+
+class EvaluationError(ValueError):
+    """A request the evaluation cannot run (seeds, methods, sizes)."""
+
+
+class Proposer(Protocol):
+    """What a grasp method offers the harness: per-point (or per-candidate) grasps with qualities."""
+
+    min_quality: float
+    timing: DetectionTiming
+
+    def propose(self, points_world: np.ndarray, camera_position: np.ndarray, workspace) -> tuple[GraspArray, np.ndarray]: ...
+
+
+@dataclass(frozen=True, eq=False)
+class HeldOutScene:
+    """One evaluation scene: the viewed cloud per noise level and the complete-scene judge."""
+
+    seed: int
+    density: str
+    n_objects: int
+    clouds: dict[float, np.ndarray]
+    camera_position: np.ndarray
+    judge: GraspEvaluator
+
+
+@dataclass(frozen=True, eq=False)
+class Judgement:
+    """Per judged grasp: antipodal score (0 if colliding or not on one object) and collision-free flag."""
+
+    antipodal: np.ndarray
+    collision_free: np.ndarray
+
+
+def check_seed(seed: int, training_seeds: Sequence[int | None]) -> None:
+    """Refuse a base seed that generated training data: its scenes would not be held out."""
+    if seed in {int(s) for s in training_seeds if s is not None}:
+        raise EvaluationError(f"--seed {seed} generated the training data; pick a seed the model never saw")
+
+
+def make_scene(index: int, seed: int, library: Sequence[ObjectModel], config: WorkcellConfig, sigmas: Sequence[float]) -> HeldOutScene:
+    """Held-out scene `index` of base seed `seed`, viewed by the head camera at each noise level."""
+    draw = scene_seed(seed, index)
+    rng = np.random.default_rng(draw)
+    n_objects = int(rng.integers(MIN_OBJECTS, MAX_OBJECTS + 1))
+    scene = synthesize_scene(library, n_objects, draw, config, noise_sigma=0.0)
+    cloud = sample_complete_cloud(scene.objects, scene.poses, config, rng, spacing=COMPLETE_SPACING)
+    X_WC = camera_pose(config.camera)
+    view = render_view(scene.station, scene.context, config.camera, X_WC, rng)
+    clouds = {float(s): depth_to_points(apply_depth_noise(view.depth, s, rng), config.camera.intrinsics, X_WC)[0] for s in sigmas}
+    judge = GraspEvaluator(cloud.points, cloud.normals, cloud.ids)
+    return HeldOutScene(draw, scene.density, len(scene.objects), clouds, X_WC.translation(), judge)
+
+
+def judge_grasps(judge: GraspEvaluator, grasps: GraspArray) -> Judgement:
+    """The two Table 1 figures of each grasp against the complete scene."""
+    if len(grasps) == 0:
+        return Judgement(np.zeros(0), np.zeros(0, bool))
+    scores = judge.evaluate(grasps.poses)
+    return Judgement(np.where(scores.collision_free, scores.antipodal, 0.0), ~scores.collided)
+
+
+@dataclass
+class _Tally:
+    """Accumulated figures of one (method, noise level, density) cell."""
+
+    antipodal: list[float]
+    collision_free: list[bool]
+    times_ms: list[float]
+    scenes: int = 0
+    empty: int = 0
+    failures: int = 0
+
+    def add(self, judgement: Judgement, time_ms: float) -> None:
+        self.scenes += 1
+        self.empty += len(judgement.antipodal) == 0
+        self.antipodal += judgement.antipodal.tolist()
+        self.collision_free += judgement.collision_free.tolist()
+        self.times_ms.append(time_ms)
+
+    def summary(self) -> dict:
+        return {
+            "antipodal_mean": float(np.mean(self.antipodal)) if self.antipodal else 0.0,
+            "collision_free_rate": float(np.mean(self.collision_free)) if self.collision_free else 0.0,
+            "scenes": self.scenes, "grasps": len(self.antipodal), "scenes_without_grasps": self.empty,
+            "failures": self.failures, "time_ms": float(np.median(self.times_ms)) if self.times_ms else 0.0,
+        }
+
+
+def run_method(proposer: Proposer, scene: HeldOutScene, sigma: float, workspace) -> tuple[Judgement, float]:
+    """One method on one scene at one noise level: its judged top-k and its wall time (ms)."""
+    start = time.perf_counter()
+    grasps, cloud = proposer.propose(scene.clouds[sigma], scene.camera_position, workspace)
+    top = executable_set(grasps, cloud, proposer.min_quality, TOP_K) if len(grasps) else grasps
+    elapsed = 1000 * (time.perf_counter() - start)
+    return judge_grasps(scene.judge, top), elapsed
+
+
+def evaluate(
+    methods: dict[str, Proposer],
+    scenes: Iterator[HeldOutScene],
+    sigmas: Sequence[float],
+    config: WorkcellConfig,
+    on_error: Callable[[str, int, Exception], None] = lambda *_: None,
+) -> dict:
+    """Per method and noise level: overall and per-density figures (see the module docstring)."""
+    workspace = workspace_box(config.bin)
+    cells: dict[tuple[str, float, str], _Tally] = {}
+    for scene in scenes:
+        for name, proposer in methods.items():
+            for sigma in sigmas:
+                for density in ("all", scene.density):
+                    cells.setdefault((name, sigma, density), _Tally([], [], []))
+                try:
+                    judgement, elapsed = run_method(proposer, scene, sigma, workspace)
+                except (ValueError, RuntimeError) as error:
+                    on_error(name, scene.seed, error)
+                    for density in ("all", scene.density):
+                        cells[(name, sigma, density)].failures += 1
+                    continue
+                for density in ("all", scene.density):
+                    cells[(name, sigma, density)].add(judgement, elapsed)
+    return _report(cells, methods, sigmas)
+
+
+def _report(cells: dict, methods: dict, sigmas: Sequence[float]) -> dict:
+    report: dict = {}
+    for name in methods:
+        for sigma in sigmas:
+            entry = cells.get((name, sigma, "all"), _Tally([], [], [])).summary()
+            entry["by_density"] = {d: cells[(name, sigma, d)].summary() for d in DENSITIES if (name, sigma, d) in cells}
+            report.setdefault(name, {})[f"{sigma:g}"] = entry
+    return report

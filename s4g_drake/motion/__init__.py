@@ -1,0 +1,1 @@
+"""Motion: reachability of grasps and the joint paths that execute them."""

@@ -1,0 +1,35 @@
+"""GravityCompensation: the arm's gravity torques as feed-forward for its PD actuators."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import ModelInstanceIndex
+from pydrake.systems.framework import BasicVector, Context, LeafSystem
+
+
+class GravityCompensation(LeafSystem):
+    """plant_state (the plant's [q; v]) → actuation (the arm's actuators), u = −τ_g(q) on the arm.
+
+    The plant's PD actuators add the actuation input as feed-forward: u = Kp(q_d − q) + Kd(v_d − v) + u_ff,
+    clamped to the effort limits. Cancelling gravity (the arm's and the gripper's, with the object the
+    fingers hold left out) lets moderate gains track a trajectory to a fraction of a degree.
+    """
+
+    def __init__(self, plant: MultibodyPlant, arm: ModelInstanceIndex):
+        super().__init__()
+        self._plant, self._arm = plant, arm
+        self._plant_context = plant.CreateDefaultContext()
+        self._columns = self._actuated_velocity_indices()
+        self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
+        self.DeclareVectorOutputPort("actuation", plant.num_actuated_dofs(arm), self._calc)
+
+    def _actuated_velocity_indices(self) -> np.ndarray:
+        plant, arm = self._plant, self._arm
+        actuators = [plant.get_joint_actuator(i) for i in plant.GetJointActuatorIndices(arm)]
+        return np.array([a.joint().velocity_start() for a in actuators], dtype=int)
+
+    def _calc(self, context: Context, output: BasicVector) -> None:
+        self._plant.SetPositions(self._plant_context, self.get_input_port(0).Eval(context)[: self._plant.num_positions()])
+        tau_g = self._plant.CalcGravityGeneralizedForces(self._plant_context)
+        output.SetFromVector(-tau_g[self._columns])

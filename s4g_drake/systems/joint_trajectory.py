@@ -1,0 +1,101 @@
+"""JointTrajectorySource: the arm's ruckig-timed motion to commanded waypoints, as a Drake LeafSystem."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, Context, EventStatus, LeafSystem, State
+
+from s4g_drake.arm import ARM, ArmSpec
+from s4g_drake.motion.trajectory import JointTrajectory, plan_through
+
+NO_COMMAND = -1
+
+
+@dataclass(frozen=True)
+class JointCommand:
+    """Move through ``waypoints`` (K, n) in turn, stopping at each; only a new ``id`` starts a motion."""
+
+    id: int
+    waypoints: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Motion:
+    """The motion being executed: its command's id, trajectory and start time (s); none at first.
+
+    "None" is no trajectory rather than a hold trajectory: pydrake keeps a Python system, and so
+    its model state, alive until exit, and nanobind (ruckig's binding) reports every ruckig object
+    still alive then as a leak.
+    """
+
+    command_id: int = NO_COMMAND
+    trajectory: JointTrajectory | None = None
+    start_time: float = 0.0
+
+
+class JointTrajectorySource(LeafSystem):
+    """command (JointCommand) → desired_state (q, v: 2n), done (1), command_id (1).
+
+    A command with a new id replaces the current motion, replanned from the current desired
+    position, velocity and acceleration, so the switch is smooth even mid-motion; the same id
+    again is ignored. The command is read by a per-step unrestricted update, i.e. at the start
+    of every simulator step, and the outputs depend on time and state only (no feedthrough), so
+    a planner may read ``done`` and write ``command`` without an algebraic loop. Before any
+    command, or with ``command`` unconnected, it holds ``initial_q`` (default: the arm's home)
+    at rest, with done = 1 and command_id = -1.
+    """
+
+    def __init__(self, spec: ArmSpec = ARM, initial_q: Sequence[float] | None = None):
+        super().__init__()
+        self.spec = spec
+        n = len(spec.joint_lower)
+        q = np.asarray(spec.home if initial_q is None else initial_q, dtype=float)
+        if q.shape != (n,) or not np.all((q >= spec.joint_lower) & (q <= spec.joint_upper)):
+            raise ValueError(f"JointTrajectorySource: initial_q must be {n} joint positions within the limits, got {q}")
+        self._initial_q = q
+        self._command = self.DeclareAbstractInputPort("command", AbstractValue.Make(JointCommand(NO_COMMAND, q[None])))
+        self._motion = self.DeclareAbstractState(AbstractValue.Make(_Motion()))
+        self.DeclarePerStepUnrestrictedUpdateEvent(self._follow_command)
+        sources = {self.time_ticket(), self.all_state_ticket()}
+        self.DeclareVectorOutputPort("desired_state", 2 * n, self._calc_desired_state, sources)
+        self.DeclareVectorOutputPort("done", 1, self._calc_done, sources)
+        self.DeclareVectorOutputPort("command_id", 1, self._calc_command_id, sources)
+
+    def _current(self, context: Context) -> _Motion:
+        return context.get_abstract_state(self._motion).get_value()
+
+    def _desired(self, context: Context) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The desired (q, v, a) now: the current motion's, or initial_q at rest before any."""
+        motion = self._current(context)
+        if motion.trajectory is None:
+            rest = np.zeros_like(self._initial_q)
+            return self._initial_q, rest, rest
+        return motion.trajectory.sample(context.get_time() - motion.start_time)
+
+    def _follow_command(self, context: Context, state: State) -> EventStatus:
+        """Start the commanded motion from the current desired state when the command's id is new."""
+        if not self._command.HasValue(context):
+            return EventStatus.DidNothing()
+        command = self._command.Eval(context)
+        if command.id == self._current(context).command_id:
+            return EventStatus.DidNothing()
+        trajectory = plan_through(command.waypoints, *self._desired(context), spec=self.spec)
+        motion = _Motion(command.id, trajectory, context.get_time())
+        state.get_mutable_abstract_state(self._motion).set_value(motion)
+        return EventStatus.Succeeded()
+
+    def _calc_desired_state(self, context: Context, output: BasicVector) -> None:
+        q, v, _ = self._desired(context)
+        output.SetFromVector(np.concatenate((q, v)))
+
+    def _calc_done(self, context: Context, output: BasicVector) -> None:
+        motion = self._current(context)
+        ended = motion.trajectory is None or context.get_time() >= motion.start_time + motion.trajectory.duration
+        output.SetAtIndex(0, float(ended))
+
+    def _calc_command_id(self, context: Context, output: BasicVector) -> None:
+        output.SetAtIndex(0, float(self._current(context).command_id))

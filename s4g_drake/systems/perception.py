@@ -1,0 +1,80 @@
+"""GraspPerception: a point cloud in, a proposer's ranked grasps out, computed only on request.
+
+The proposer (S4G's detector or a baseline, see s4g_drake.methods) runs inside an unrestricted update
+when the `request` input carries a new id, not at every step: evaluating the cloud input renders the
+camera, and the network is the expensive part of an attempt. The result is held in state and read by
+the `proposal` output until the next request.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.perception import PointCloud
+from pydrake.systems.framework import Context, LeafSystem, State
+
+from s4g_drake.cloud_ops import workspace_box
+from s4g_drake.config import BinConfig
+from s4g_drake.grasp import GraspArray
+
+POLL_PERIOD = 0.02
+
+
+@dataclass(frozen=True, eq=False)
+class Proposal:
+    """One perception result: the ranked grasps, the cloud they came from, and what they cost (ms)."""
+
+    request_id: int = -1
+    grasps: GraspArray = field(default_factory=lambda: GraspArray(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0)))
+    cloud: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    processing_ms: float = 0.0
+    inference_ms: float = 0.0
+    error: str = ""
+
+
+def finite_points(cloud: PointCloud) -> np.ndarray:
+    """(N, 3) world points of a Drake PointCloud without the invalid (non-finite) pixels."""
+    xyz = cloud.xyzs().T
+    return xyz[np.isfinite(xyz).all(axis=1)].astype(np.float64)
+
+
+class GraspPerception(LeafSystem):
+    """point_cloud (PointCloud), camera_pose (RigidTransform), request (1) → proposal (Proposal).
+
+    A proposer error (a bad cloud, say) gives an empty Proposal whose `error` says why, so the planner
+    can count a failure instead of the simulation dying.
+    """
+
+    def __init__(self, proposer, bin_config: BinConfig):
+        super().__init__()
+        self.proposer = proposer
+        self.workspace = workspace_box(bin_config)
+        self.DeclareAbstractInputPort("point_cloud", AbstractValue.Make(PointCloud()))
+        self.DeclareAbstractInputPort("camera_pose", AbstractValue.Make(RigidTransform()))
+        self.DeclareVectorInputPort("request", 1)
+        self._state = self.DeclareAbstractState(AbstractValue.Make(Proposal()))
+        self.DeclareStateOutputPort("proposal", self._state)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(POLL_PERIOD, 0.0, self._update)
+
+    def _update(self, context: Context, state: State) -> None:
+        request = int(self.get_input_port(2).Eval(context)[0])
+        if request == context.get_abstract_state(self._state).get_value().request_id:
+            return
+        state.get_mutable_abstract_state(self._state).set_value(self.propose(context, request))
+
+    def propose(self, context: Context, request: int) -> Proposal:
+        """Run the proposer on the current cloud (also usable directly, outside a simulation)."""
+        start = time.perf_counter()
+        points = finite_points(self.get_input_port(0).Eval(context))
+        camera = self.get_input_port(1).Eval(context).translation()
+        convert_ms = 1000 * (time.perf_counter() - start)
+        try:
+            grasps, cloud = self.proposer.propose(points, camera, self.workspace)
+        except ValueError as error:
+            return Proposal(request, error=str(error))
+        timing = self.proposer.timing
+        return Proposal(request, grasps, cloud, convert_ms + timing.preprocessing, timing.forward)

@@ -1,0 +1,284 @@
+"""BinPickingPlanner: the clearing state machine, as a LeafSystem with a timeout on every state.
+
+    observe → detect → (select + IK filter) → approach → close → lift → carry → release → home → observe
+
+Perception, selection and the IK filter are the systems upstream of the `proposal`, `selection` and
+`plan` inputs; the planner asks for a detection through `request`, reads the three once the proposal
+for that request arrives, and commands the arm (`arm_command`, a JointCommand for the ruckig source)
+and the gripper (`gripper_command`, finger desired state). Outcomes are judged from the simulated
+world (`body_poses`): an attempt succeeds when its object lies in the drop-off bin after release.
+Failures are classified (FAILURE_KINDS). Every state has a timeout that ends the attempt as a
+failure and sends the arm home, so the planner never hangs.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
+
+from s4g_drake.config import BinConfig
+from s4g_drake.gripper import GRIPPER
+from s4g_drake.motion.reachability import GraspPlan
+from s4g_drake.systems.joint_trajectory import NO_COMMAND, JointCommand
+from s4g_drake.systems.perception import Proposal
+from s4g_drake.systems.reachability_filter import FilterResult
+
+FAILURE_KINDS = ("no_grasp", "unreachable", "empty_grasp", "slipped", "collision", "multiple_objects", "timeout", "simulation_error")
+OBSERVE, DETECT, APPROACH, CLOSE, LIFT, CARRY, RELEASE, RETURN, DONE = (
+    "observe", "detect", "approach", "close", "lift", "carry", "release", "return", "done")
+
+
+@dataclass(frozen=True)
+class PlannerTiming:
+    """Seconds of simulated time the planner waits, and the timeouts of each state."""
+
+    period: float = 0.05
+    observe_settle: float = 0.3
+    close_time: float = 0.8
+    release_time: float = 0.8
+    motion_timeout: float = 25.0
+    detect_timeout: float = 2.0
+    empty_opening: float = 0.004
+    lifted_height: float = 0.04
+    knocked_distance: float = 0.03
+
+
+@dataclass(frozen=True)
+class AttemptRecord:
+    """One grasp attempt: its outcome ('success' or a failure kind) and what it cost."""
+
+    index: int
+    outcome: str
+    cause: str
+    sim_start: float
+    sim_end: float
+    processing_ms: float = 0.0
+    inference_ms: float = 0.0
+    selection_ms: float = 0.0
+    planning_ms: float = 0.0
+    unreachable: int = 0
+    grasp_pose: tuple = ()
+    grasp_score: float = 0.0
+
+    @property
+    def total_ms(self) -> float:
+        return self.processing_ms + self.inference_ms + self.selection_ms + self.planning_ms
+
+
+@dataclass(frozen=True)
+class _Attempt:
+    """The attempt in progress."""
+
+    start: float
+    before: np.ndarray
+    delivered_before: frozenset
+    timing: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    unreachable: int = 0
+    plan: GraspPlan | None = None
+    target: int = -1
+    knocked: bool = False
+
+
+@dataclass(frozen=True)
+class PlannerState:
+    """Everything the planner remembers; immutable, so Drake's state copies are free."""
+
+    mode: str = OBSERVE
+    entered: float = 0.0
+    request: int = 0
+    command: JointCommand | None = None
+    gripper_open: bool = True
+    attempt: _Attempt | None = None
+    records: tuple[AttemptRecord, ...] = ()
+
+    def __deepcopy__(self, memo: dict) -> PlannerState:
+        return self
+
+
+class BinPickingPlanner(LeafSystem):
+    """The state machine of the module docstring.
+
+    Inputs: body_poses (plant body poses), finger_state (gripper [q; v]), proposal, selection, plan,
+    trajectory_done (1), trajectory_id (1). Outputs: request (1), arm_command (JointCommand),
+    gripper_command (finger desired state, 4).
+    """
+
+    def __init__(self, object_bodies: list[int], source_bin: BinConfig, dropoff_bin: BinConfig, q_home: np.ndarray,
+                 q_dropoff: np.ndarray, max_attempts: int, timing: PlannerTiming = PlannerTiming()):
+        super().__init__()
+        self.object_bodies, self.source_bin, self.dropoff_bin = list(object_bodies), source_bin, dropoff_bin
+        self.q_home, self.q_dropoff = np.asarray(q_home, float), np.asarray(q_dropoff, float)
+        self.max_attempts, self.timing = int(max_attempts), timing
+        self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
+        self.DeclareVectorInputPort("finger_state", 4)
+        self.DeclareAbstractInputPort("proposal", AbstractValue.Make(Proposal()))
+        self.DeclareAbstractInputPort("selection", AbstractValue.Make(None))
+        self.DeclareAbstractInputPort("plan", AbstractValue.Make(FilterResult(None, 0, 0, 0.0)))
+        self.DeclareVectorInputPort("trajectory_done", 1)
+        self.DeclareVectorInputPort("trajectory_id", 1)
+        self._state = self.DeclareAbstractState(AbstractValue.Make(PlannerState()))
+        self.DeclareVectorOutputPort("request", 1, self._calc_request)
+        self.DeclareAbstractOutputPort("arm_command", lambda: AbstractValue.Make(JointCommand(NO_COMMAND, self.q_home[None])), self._calc_arm)
+        self.DeclareVectorOutputPort("gripper_command", 4, self._calc_gripper)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(timing.period, 0.0, self._update)
+
+    def planner_state(self, context: Context) -> PlannerState:
+        return context.get_abstract_state(self._state).get_value()
+
+    def set_planner_state(self, context: Context, value: PlannerState) -> None:
+        """Replace the planner's state (a trial resumes its log after a simulation error)."""
+        context.get_mutable_abstract_state(self._state).set_value(value)
+
+    def _calc_request(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector([self.planner_state(context).request])
+
+    def _calc_arm(self, context: Context, output: AbstractValue) -> None:
+        command = self.planner_state(context).command
+        output.set_value(command if command is not None else JointCommand(NO_COMMAND, self.q_home[None]))
+
+    def _calc_gripper(self, context: Context, output: BasicVector) -> None:
+        half = GRIPPER.max_opening / 2 if self.planner_state(context).gripper_open else 0.0
+        output.SetFromVector([half, half, 0.0, 0.0])
+
+    def _update(self, context: Context, state: State) -> None:
+        current = self.planner_state(context)
+        step = getattr(self, f"_{current.mode}")
+        new = step(context, current, context.get_time() - current.entered)
+        if new is not current:
+            state.get_mutable_abstract_state(self._state).set_value(new)
+
+    def _input(self, context: Context, name: str) -> Any:
+        return self.GetInputPort(name).Eval(context)
+
+    def _enter(self, s: PlannerState, context: Context, mode: str, **changes) -> PlannerState:
+        return replace(s, mode=mode, entered=context.get_time(), **changes)
+
+    def _move(self, s: PlannerState, context: Context, mode: str, waypoints: np.ndarray, **changes) -> PlannerState:
+        command_id = (s.command.id + 1) if s.command is not None else 0
+        return self._enter(s, context, mode, command=JointCommand(command_id, np.atleast_2d(waypoints)), **changes)
+
+    def _motion_finished(self, context: Context, s: PlannerState) -> bool:
+        done = self._input(context, "trajectory_done")[0] > 0.5
+        return s.command is not None and done and int(self._input(context, "trajectory_id")[0]) == s.command.id
+
+    def _positions(self, context: Context) -> np.ndarray:
+        poses = self._input(context, "body_poses")
+        return np.array([poses[b].translation() for b in self.object_bodies]).reshape(-1, 3)
+
+    def _in_box(self, positions: np.ndarray, b: BinConfig) -> np.ndarray:
+        half = 0.5 * np.asarray(b.inner_size) + b.wall_thickness
+        inside = np.all(np.abs(positions[:, :2] - np.asarray(b.center_xy)) <= half, axis=1)
+        return inside & (positions[:, 2] < b.floor_z + b.wall_height + 0.05)
+
+    def _end(self, s: PlannerState, context: Context, outcome: str, cause: str = "") -> PlannerState:
+        """Close the attempt's record; after a failure away from home, go back through RETURN."""
+        a = s.attempt
+        if outcome not in ("success", "no_grasp", "unreachable") and a is not None and a.knocked:
+            outcome, cause = "collision", f"scene knocked before closing; then {outcome}"
+        plan = a.plan if a else None
+        record = AttemptRecord(
+            len(s.records), outcome, cause, a.start if a else context.get_time(), context.get_time(), *(a.timing if a else (0.0,) * 4),
+            a.unreachable if a else 0, tuple(map(tuple, plan.grasp.as_matrix())) if plan else (), plan.grasp.score if plan else 0.0)
+        return replace(s, attempt=None, records=s.records + (record,))
+
+    def _observe(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
+        if elapsed < self.timing.observe_settle:
+            return s
+        positions = self._positions(context)
+        if not self._in_box(positions, self.source_bin).any() or len(s.records) >= self.max_attempts:
+            return self._enter(s, context, DONE)
+        delivered = frozenset(np.flatnonzero(self._in_box(positions, self.dropoff_bin)).tolist())
+        attempt = _Attempt(context.get_time(), positions, delivered)
+        return self._enter(s, context, DETECT, request=s.request + 1, attempt=attempt)
+
+    def _detect(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
+        proposal: Proposal = self._input(context, "proposal")
+        if proposal.request_id != s.request:
+            return self._enter(self._end(s, context, "timeout", "no perception result"), context, OBSERVE) if elapsed > self.timing.detect_timeout else s
+        start = time.perf_counter()
+        selection = self._input(context, "selection")
+        selection_ms = 1000 * (time.perf_counter() - start)
+        result: FilterResult = self._input(context, "plan")
+        attempt = replace(s.attempt, timing=(proposal.processing_ms, proposal.inference_ms, selection_ms, result.planning_ms),
+                          unreachable=result.unreachable, plan=result.plan)
+        s = replace(s, attempt=attempt)
+        if selection is None:
+            return self._enter(self._end(s, context, "no_grasp", proposal.error), context, OBSERVE)
+        if result.plan is None:
+            return self._enter(self._end(s, context, "unreachable", f"{result.tried} candidates tried"), context, OBSERVE)
+        return self._move(s, context, APPROACH, result.plan.approach)
+
+    def _approach(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
+        if self._motion_finished(context, s):
+            positions = self._positions(context)
+            grasp_at = s.attempt.plan.grasp.translation
+            target = int(np.argmin(np.linalg.norm(positions - grasp_at, axis=1))) if len(positions) else -1
+            moved = np.linalg.norm(positions - s.attempt.before, axis=1)
+            knocked = bool(np.delete(moved, target).max(initial=0.0) > self.timing.knocked_distance)
+            return self._enter(s, context, CLOSE, gripper_open=False, attempt=replace(s.attempt, target=target, knocked=knocked))
+        return self._timed_out(s, context, elapsed)
+
+    def _close(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
+        if elapsed < self.timing.close_time:
+            return s
+        opening = float(np.sum(self._input(context, "finger_state")[:2]))
+        if opening < self.timing.empty_opening:
+            return self._fail_and_return(s, context, "empty_grasp", f"fingers closed to {1000 * opening:.1f} mm")
+        return self._move(s, context, LIFT, s.attempt.plan.retreat)
+
+    def _lift(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
+        if not self._motion_finished(context, s):
+            return self._timed_out(s, context, elapsed)
+        rise = self._positions(context)[:, 2] - s.attempt.before[:, 2]
+        if s.attempt.target < 0 or rise[s.attempt.target] < self.timing.lifted_height:
+            return self._fail_and_return(s, context, "slipped", "object not lifted")
+        return self._move(s, context, CARRY, self.q_dropoff)
+
+    def _carry(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
+        if self._motion_finished(context, s):
+            return self._enter(s, context, RELEASE, gripper_open=True)
+        return self._timed_out(s, context, elapsed)
+
+    def _release(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
+        if elapsed < self.timing.release_time:
+            return s
+        delivered = set(np.flatnonzero(self._in_box(self._positions(context), self.dropoff_bin)).tolist())
+        new = delivered - s.attempt.delivered_before
+        if s.attempt.target in new:
+            outcome = "multiple_objects" if len(new) > 1 else "success"
+            s = self._end(s, context, outcome, f"{len(new)} objects delivered" if len(new) > 1 else "")
+        else:
+            s = self._end(s, context, "slipped", "object not in the drop-off bin after release")
+        return self._move(s, context, RETURN, self.q_home)
+
+    def _return(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
+        if self._motion_finished(context, s) or elapsed > self.timing.motion_timeout:
+            return self._enter(s, context, OBSERVE, gripper_open=True)
+        return s
+
+    def _done(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
+        return s
+
+    def _timed_out(self, s: PlannerState, context: Context, elapsed: float) -> PlannerState:
+        if elapsed <= self.timing.motion_timeout:
+            return s
+        return self._fail_and_return(s, context, "timeout", f"{s.mode} exceeded {self.timing.motion_timeout:g} s")
+
+    def _fail_and_return(self, s: PlannerState, context: Context, outcome: str, cause: str) -> PlannerState:
+        """End the attempt, open the gripper and go home along the retreat (when there is one)."""
+        plan = s.attempt.plan if s.attempt else None
+        s = self._end(s, context, outcome, cause)
+        waypoints = np.vstack([plan.retreat, self.q_home]) if plan is not None and s.mode in (APPROACH, CLOSE) else self.q_home
+        return self._move(s, context, RETURN, waypoints, gripper_open=True)
+
+    def is_done(self, context: Context) -> bool:
+        return self.planner_state(context).mode == DONE
+
+    def records(self, context: Context) -> tuple[AttemptRecord, ...]:
+        return self.planner_state(context).records

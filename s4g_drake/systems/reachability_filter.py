@@ -1,0 +1,95 @@
+"""ReachabilityFilter: the first reachable grasp of a Selection, re-sampling while motion planning fails.
+
+The paper executes the drawn grasp and, when the arm cannot reach it, draws again. Here the drawn
+grasp is tried first, then grasps are re-drawn among those not yet tried with their sampling
+probabilities renormalised (sampling without replacement), until one has a joint plan or
+`max_tries` grasps have failed.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from itertools import islice
+
+import numpy as np
+from pydrake.common.value import Value
+from pydrake.systems.framework import Context, LeafSystem
+
+from s4g_drake.arm import ARM
+from s4g_drake.motion.reachability import GraspPlan, ReachabilityChecker
+from s4g_drake.selection import Selection
+
+
+@dataclass(frozen=True)
+class FilterResult:
+    """The plan of the first reachable grasp (None if none), grasps tried, how many were unreachable, wall time."""
+
+    plan: GraspPlan | None
+    tried: int
+    unreachable: int
+    planning_ms: float
+
+
+NO_SELECTION = FilterResult(None, 0, 0, 0.0)
+
+
+def try_order(selection: Selection, rng: np.random.Generator) -> Iterator[int]:
+    """The drawn index, then indices drawn without replacement ∝ the remaining probabilities.
+
+    Draws happen lazily, so a consumer that stops early leaves the RNG where it stopped.
+    """
+    weights = np.array(selection.probabilities, float)
+    index = selection.chosen
+    while True:
+        yield index
+        weights[index] = 0.0
+        total = weights.sum()
+        if total <= 0.0:
+            return
+        index = int(rng.choice(len(weights), p=weights / total))
+
+
+def first_reachable(
+    checker: ReachabilityChecker, selection: Selection, rng: np.random.Generator, max_tries: int, q_seed: np.ndarray
+) -> FilterResult:
+    """Plan the grasps of `selection` in `try_order` until one is reachable or `max_tries` have failed."""
+    start = time.perf_counter()
+    tried = 0
+    plan = None
+    for index in islice(try_order(selection, rng), max_tries):
+        tried += 1
+        plan = checker.plan(selection.executable[index], q_seed)
+        if plan is not None:
+            break
+    unreachable = tried - (plan is not None)
+    return FilterResult(plan, tried, unreachable, (time.perf_counter() - start) * 1e3)
+
+
+class ReachabilityFilter(LeafSystem):
+    """selection (Selection | None) → plan (FilterResult).
+
+    The output is a function of the input alone (the RNG restarts from `seed` at every evaluation),
+    so Drake's output cache holds it until the selection changes. A None selection gives
+    FilterResult(None, 0, 0, 0.0).
+    """
+
+    def __init__(self, checker: ReachabilityChecker, seed: int = 0, max_tries: int = 10, q_seed: Sequence[float] = ARM.home):
+        super().__init__()
+        if max_tries < 1:
+            raise ValueError(f"ReachabilityFilter: max_tries must be >= 1, got {max_tries}")
+        self.checker = checker
+        self.seed = int(seed)
+        self.max_tries = int(max_tries)
+        self.q_seed = np.array(q_seed, float)
+        self.DeclareAbstractInputPort("selection", Value[object](None))
+        self.DeclareAbstractOutputPort("plan", lambda: Value[object](NO_SELECTION), self._calc_plan)
+
+    def _calc_plan(self, context: Context, output: Value) -> None:
+        selection = self.get_input_port(0).Eval(context)
+        if selection is None:
+            output.set_value(NO_SELECTION)
+            return
+        rng = np.random.default_rng(self.seed)
+        output.set_value(first_reachable(self.checker, selection, rng, self.max_tries, self.q_seed))

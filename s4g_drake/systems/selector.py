@@ -1,0 +1,41 @@
+"""GraspSelector: Algorithm 1 as a LeafSystem (executable set by NMS, then the weighted draw)."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import Context, LeafSystem
+
+from s4g_drake.selection import MAX_GRASPS, Selection, executable_set, sampling_probabilities
+from s4g_drake.systems.perception import Proposal
+
+
+class GraspSelector(LeafSystem):
+    """proposal (Proposal) → selection (Selection | None).
+
+    The output is a pure function of the proposal (Drake caches it): the executable set of
+    `selection.executable_set` (grasps centred inside `region` when given) and a draw p_k ∝ exp(5 s_k) from an RNG seeded by (seed, request id),
+    so a run is reproducible and each new request draws afresh. None means "no grasp found".
+    """
+
+    def __init__(self, min_quality: float, seed: int = 0, max_grasps: int = MAX_GRASPS,
+                 region: tuple[np.ndarray, np.ndarray] | None = None):
+        super().__init__()
+        self.min_quality, self.seed, self.max_grasps, self.region = float(min_quality), int(seed), int(max_grasps), region
+        proposal = self.DeclareAbstractInputPort("proposal", AbstractValue.Make(Proposal()))
+        self.DeclareAbstractOutputPort("selection", lambda: AbstractValue.Make(None), self._calc,
+                                       {self.input_port_ticket(proposal.get_index())})
+
+    def _calc(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(self.select(self.get_input_port(0).Eval(context)))
+
+    def select(self, proposal: Proposal) -> Selection | None:
+        """The selection for one proposal (the output's value)."""
+        if len(proposal.grasps) == 0:
+            return None
+        executable = executable_set(proposal.grasps, proposal.cloud, self.min_quality, self.max_grasps, self.region)
+        if len(executable) == 0:
+            return None
+        p = sampling_probabilities(executable.scores)
+        rng = np.random.default_rng([self.seed, max(proposal.request_id, 0)])
+        return Selection(executable, p, int(rng.choice(len(executable), p=p)))

@@ -1,0 +1,235 @@
+"""`s4g-drake clear`: simulated bin-clearing trials (the paper's robot protocol) and their report.
+
+Each round draws `objects` objects at random from the object set, drops and settles them in the bin
+(with the arm at home), and runs the clearing diagram (s4g_drake.clearing) until the bin is empty or
+`max_attempts` attempts are spent. The simulation advances in CHUNK-second pieces; after each piece
+the object poses and the planner's log are kept, so a simulation exception (a solver failure, a
+penetration blow-up) ends only the attempt in progress: it is logged as `simulation_error` with its
+cause, the diagram is rebuilt from the last good poses, and the round goes on. The report is
+rewritten atomically after every round, so a killed trial leaves what it completed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from pydrake.geometry import Meshcat
+from pydrake.systems.analysis import Simulator
+from tqdm import tqdm
+
+from s4g_drake import REPO_ROOT
+from s4g_drake.clearing import ClearingCell, build_clearing_diagram, dropoff_configuration
+from s4g_drake.config import WorkcellConfig
+from s4g_drake.dataset.generate import scene_seed
+from s4g_drake.methods import make_proposer
+from s4g_drake.motion.reachability import ReachabilityChecker
+from s4g_drake.objects.model import ObjectModel
+from s4g_drake.replay import add_grasp_marker
+from s4g_drake.scenes import SceneError, synthesize_scene
+from s4g_drake.systems.planner import FAILURE_KINDS, AttemptRecord, PlannerState
+
+CHUNK = 1.0
+SIM_SECONDS_PER_ATTEMPT = 40.0
+
+
+class TrialError(ValueError):
+    """A trial request that cannot run (sizes, object set)."""
+
+
+@dataclass(frozen=True)
+class TrialOptions:
+    rounds: int = 1
+    objects: int = 10
+    max_attempts: int = 15
+    seed: int = 0
+    method: str = "s4g"
+    noise_sigma: float = 0.003
+    checkpoint: Path | None = None
+
+
+@dataclass(frozen=True)
+class RoundResult:
+    index: int
+    seed: int
+    placed: int
+    delivered: int
+    records: tuple[AttemptRecord, ...]
+    sim_time: float
+    wall_time: float
+    errors: tuple[str, ...]
+
+
+def validate(opts: TrialOptions, library: list[ObjectModel]) -> None:
+    """Clear errors before any work: sizes, and an object set big enough for one draw."""
+    for name in ("rounds", "objects", "max_attempts"):
+        if getattr(opts, name) < 1:
+            raise TrialError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(opts, name)}")
+    if not library:
+        raise TrialError("the object set holds no usable object")
+    if opts.objects > len(library):
+        raise TrialError(f"--objects {opts.objects} is larger than the object set ({len(library)} objects)")
+
+
+def run_trials(opts: TrialOptions, library: list[ObjectModel], config: WorkcellConfig, report_path: Path,
+               meshcat: Meshcat | None = None, progress: bool = True) -> dict:
+    """Run every round, rewriting the report after each; returns the final report."""
+    validate(opts, library)
+    proposer = make_proposer(opts.method, opts.checkpoint, seed=opts.seed)
+    checker = ReachabilityChecker(config)
+    q_dropoff = dropoff_configuration(checker, config)
+    results: list[RoundResult] = []
+    offset = 0.0
+    for r in range(opts.rounds):
+        result = _run_round(r, opts, library, config, proposer, checker, q_dropoff, offset, meshcat, progress)
+        results.append(result)
+        offset += result.sim_time
+        report = build_report(opts, results, proposer)
+        _write_json(report_path, report)
+    return report
+
+
+def _round_objects(opts: TrialOptions, library: list[ObjectModel], config: WorkcellConfig, seed: int):
+    """The round's settled clutter: objects drawn without replacement (re-drawn once if settling fails)."""
+    for attempt in range(2):
+        draw = scene_seed(seed, attempt)
+        rng = np.random.default_rng(draw)
+        chosen = [library[i] for i in rng.choice(len(library), opts.objects, replace=False)]
+        try:
+            scene = synthesize_scene(chosen, opts.objects, draw, config, with_robot=True)
+            return scene.objects, scene.poses
+        except (SceneError, RuntimeError) as error:
+            last = error
+    raise TrialError(f"round seed {seed}: the clutter could not be settled ({last})")
+
+
+def _run_round(index, opts, library, config, proposer, checker, q_dropoff, offset, meshcat, progress) -> RoundResult:
+    seed = scene_seed(opts.seed, index)
+    objects, poses = _round_objects(opts, library, config, seed)
+    wall = time.perf_counter()
+    state, errors = PlannerState(entered=offset), []
+    bar = tqdm(total=opts.max_attempts, desc=f"round {index + 1}/{opts.rounds}", disable=not progress, leave=False)
+    prefix = f"round_{index:02d}"
+    budget = offset + SIM_SECONDS_PER_ATTEMPT * opts.max_attempts
+    while True:
+        cell = build_clearing_diagram(config, objects, proposer, checker, q_dropoff, max_attempts=opts.max_attempts,
+                                      seed=seed, noise_sigma=opts.noise_sigma, meshcat=meshcat, meshcat_prefix=prefix)
+        simulator, context = _start(cell, poses, state)
+        try:
+            state, poses = _advance(cell, simulator, context, budget, bar)
+            break
+        except RuntimeError as error:
+            errors.append(f"{type(error).__name__}: {str(error).splitlines()[0]}")
+            state = _after_error(state, context.get_time(), errors[-1])
+        if len(state.records) >= opts.max_attempts:
+            break
+    bar.close()
+    end = context.get_time()
+    _finish_replay(meshcat, prefix, cell, offset, end, state.records, index)
+    delivered = int(_in_dropoff(poses, config).sum())
+    return RoundResult(index, seed, len(objects), delivered, state.records, end - offset, time.perf_counter() - wall, tuple(errors))
+
+
+def _start(cell: ClearingCell, poses: np.ndarray, state: PlannerState):
+    simulator = Simulator(cell.diagram)
+    context = simulator.get_mutable_context()
+    context.SetTime(state.entered)
+    cell.set_object_poses(context, poses)
+    cell.planner.set_planner_state(cell.planner.GetMyMutableContextFromRoot(context), state)
+    if cell.parts.visualizer is not None:
+        cell.parts.visualizer.StartRecording(set_transforms_while_recording=False)
+    simulator.Initialize()
+    return simulator, context
+
+
+def _advance(cell: ClearingCell, simulator: Simulator, context, budget: float, bar) -> tuple[PlannerState, np.ndarray]:
+    """Simulate until the planner is done (or the sim-time budget is spent), CHUNK by CHUNK."""
+    planner_context = cell.planner.GetMyContextFromRoot(context)
+    while not cell.planner.is_done(planner_context) and context.get_time() < budget:
+        simulator.AdvanceTo(context.get_time() + CHUNK)
+        bar.n = len(cell.planner.records(planner_context))
+        bar.refresh()
+    return cell.planner.planner_state(planner_context), cell.object_poses(context)
+
+
+def _after_error(state: PlannerState, now: float, cause: str) -> PlannerState:
+    """The planner's state after a simulation error: the attempt in progress failed; start again at home."""
+    start = state.attempt.start if state.attempt is not None else now
+    record = AttemptRecord(len(state.records), "simulation_error", cause, start, now)
+    return PlannerState(entered=now, request=state.request, records=state.records + (record,))
+
+
+def _in_dropoff(poses: np.ndarray, config: WorkcellConfig) -> np.ndarray:
+    b = config.dropoff_bin
+    half = 0.5 * np.asarray(b.inner_size) + b.wall_thickness
+    xyz = poses[:, :3, 3]
+    return np.all(np.abs(xyz[:, :2] - np.asarray(b.center_xy)) <= half, axis=1) & (xyz[:, 2] < b.floor_z + b.wall_height + 0.05)
+
+
+def _finish_replay(meshcat, prefix: str, cell: ClearingCell, start: float, end: float, records, index: int) -> None:
+    """Show this round's models only during its time span, and each attempt's grasp while it runs."""
+    if meshcat is None:
+        return
+    cell.parts.visualizer.StopRecording()
+    if index > 0:
+        meshcat.SetProperty(f"/drake/{prefix}", "visible", False, 0.0)
+    meshcat.SetProperty(f"/drake/{prefix}", "visible", True, start)
+    meshcat.SetProperty(f"/drake/{prefix}", "visible", False, end)
+    for record in records:
+        if record.grasp_pose:
+            add_grasp_marker(meshcat, f"grasps/{prefix}/attempt_{record.index:02d}", np.array(record.grasp_pose),
+                             record.sim_start, record.sim_end, success=record.outcome == "success")
+
+
+def _stats(values: list[float]) -> dict:
+    return {"median": float(np.median(values)), "p90": float(np.percentile(values, 90))} if values else {"median": 0.0, "p90": 0.0}
+
+
+def build_report(opts: TrialOptions, results: list[RoundResult], proposer) -> dict:
+    """The trial report; its key names are fixed (scripts read them)."""
+    records = [r for result in results for r in result.records]
+    successes = sum(r.outcome == "success" for r in records)
+    placed, delivered = sum(r.placed for r in results), sum(r.delivered for r in results)
+    failures = {kind: sum(r.outcome == kind for r in records) for kind in FAILURE_KINDS}
+    perceived = [r for r in records if r.processing_ms > 0]
+    checkpoint = getattr(proposer, "checkpoint_path", None)
+    return {
+        "method": opts.method, "rounds": len(results), "attempts": len(records), "successes": successes,
+        "success_rate": successes / len(records) if records else 0.0,
+        "completion_rate": delivered / placed if placed else 0.0,
+        "failures": failures,
+        "timing_ms": {name: _stats([getattr(r, f"{name}_ms") for r in perceived])
+                      for name in ("processing", "inference", "selection", "planning", "total")},
+        "per_round": [_round_row(r) for r in results],
+        "seed": opts.seed, "objects": opts.objects, "max_attempts": opts.max_attempts, "noise_sigma": opts.noise_sigma,
+        "git_commit": _git_commit(),
+        "checkpoint": {"path": str(checkpoint) if checkpoint else None, "sha256": getattr(proposer, "checkpoint_sha256", None)},
+        "attempt_log": [asdict(r) | {"total_ms": r.total_ms} for r in records],
+    }
+
+
+def _round_row(r: RoundResult) -> dict:
+    successes = sum(a.outcome == "success" for a in r.records)
+    return {"round": r.index, "seed": r.seed, "objects_placed": r.placed, "objects_delivered": r.delivered,
+            "attempts": len(r.records), "successes": successes, "sim_time_s": r.sim_time, "wall_time_s": r.wall_time,
+            "real_time_factor": r.sim_time / r.wall_time if r.wall_time else 0.0, "simulation_errors": list(r.errors)}
+
+
+def _git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO_ROOT, capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def _write_json(path: Path, payload: dict) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(json.dumps(payload, indent=1))
+    os.replace(tmp, path)

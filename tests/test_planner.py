@@ -1,0 +1,180 @@
+"""BinPickingPlanner through its ports, on fixed inputs: each state's transition and its timeout."""
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform
+from pydrake.systems.analysis import Simulator
+
+from s4g_drake.arm import ARM
+from s4g_drake.config import WorkcellConfig
+from s4g_drake.grasp import Grasp, GraspArray
+from s4g_drake.gripper import GRIPPER
+from s4g_drake.motion.reachability import GraspPlan
+from s4g_drake.selection import Selection
+from s4g_drake.systems.perception import Proposal
+from s4g_drake.systems.planner import BinPickingPlanner, PlannerTiming
+from s4g_drake.systems.reachability_filter import FilterResult
+
+CONFIG = WorkcellConfig()
+HOME = np.asarray(ARM.home)
+TIMING = PlannerTiming(motion_timeout=2.0)
+IN_BIN = np.array([*CONFIG.bin.center_xy, 0.05])
+IN_DROPOFF = np.array([*CONFIG.dropoff_bin.center_xy, 0.05])
+
+
+def _grasp_at(xyz: np.ndarray) -> Grasp:
+    pose = np.eye(4)
+    pose[:3, :3] = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+    pose[:3, 3] = xyz
+    return Grasp.from_matrix(pose, score=0.9)
+
+
+class Rig:
+    """The planner alone in a simulator, every input fixed and re-fixable between steps."""
+
+    def __init__(self, object_xyz: np.ndarray = IN_BIN):
+        self.planner = BinPickingPlanner([1], CONFIG.bin, CONFIG.dropoff_bin, HOME, HOME + 0.1, max_attempts=3, timing=TIMING)
+        self.simulator = Simulator(self.planner)
+        self.context = self.simulator.get_mutable_context()
+        self.plan = GraspPlan(_grasp_at(IN_BIN), np.vstack([HOME + 0.05, HOME + 0.06]), np.vstack([HOME + 0.05, HOME + 0.04]))
+        self.move_object(object_xyz)
+        self.fix("finger_state", [GRIPPER.max_opening / 2] * 2 + [0.0, 0.0])
+        self.fix("proposal", Proposal())
+        self.fix("selection", None)
+        self.fix("plan", FilterResult(None, 0, 0, 0.0))
+        self.trajectory(done=True, command_id=-1)
+
+    def fix(self, name: str, value) -> None:
+        self.planner.GetInputPort(name).FixValue(self.context, value)
+
+    def move_object(self, xyz: np.ndarray) -> None:
+        self.fix("body_poses", [RigidTransform(), RigidTransform(np.asarray(xyz, float))])
+
+    def trajectory(self, done: bool, command_id: int) -> None:
+        self.fix("trajectory_done", [float(done)])
+        self.fix("trajectory_id", [float(command_id)])
+
+    def run(self, seconds: float) -> str:
+        self.simulator.AdvanceTo(self.context.get_time() + seconds)
+        return self.state.mode
+
+    @property
+    def state(self):
+        return self.planner.planner_state(self.context)
+
+    def perceive(self, with_grasp: bool = True, reachable: bool = True) -> None:
+        request = int(self.planner.GetOutputPort("request").Eval(self.context)[0])
+        grasps = GraspArray.from_grasps([self.plan.grasp])
+        self.fix("proposal", Proposal(request, grasps, np.zeros((0, 3)), 1.0, 2.0))
+        self.fix("selection", Selection(grasps, np.ones(1), 0) if with_grasp else None)
+        self.fix("plan", FilterResult(self.plan if reachable else None, 1, 0 if reachable else 1, 3.0))
+
+    def finish_motion(self) -> None:
+        self.trajectory(done=True, command_id=self.state.command.id)
+
+
+def _at_approach() -> Rig:
+    rig = Rig()
+    assert rig.run(0.4) == "detect"
+    rig.trajectory(done=False, command_id=-1)
+    rig.perceive()
+    assert rig.run(0.1) == "approach"
+    return rig
+
+
+def test_observe_requests_a_detection_once_settled():
+    rig = Rig()
+    assert rig.run(0.1) == "observe"
+    assert rig.run(0.3) == "detect"
+    assert rig.planner.GetOutputPort("request").Eval(rig.context)[0] == 1
+
+
+def test_an_empty_bin_ends_the_round():
+    rig = Rig(object_xyz=IN_DROPOFF)
+    assert rig.run(0.5) == "done"
+    assert rig.planner.records(rig.context) == ()
+
+
+def test_detect_commands_the_approach_path():
+    rig = _at_approach()
+    command = rig.planner.GetOutputPort("arm_command").Eval(rig.context)
+    np.testing.assert_array_equal(command.waypoints, rig.plan.approach)
+    assert rig.planner.GetOutputPort("gripper_command").Eval(rig.context)[0] == pytest.approx(GRIPPER.max_opening / 2)
+
+
+@pytest.mark.parametrize("with_grasp, reachable, outcome", [(False, False, "no_grasp"), (True, False, "unreachable")])
+def test_failed_detections_are_counted_and_observed_again(with_grasp, reachable, outcome):
+    rig = Rig()
+    rig.run(0.4)
+    rig.perceive(with_grasp, reachable)
+    assert rig.run(0.1) == "observe"
+    (record,) = rig.planner.records(rig.context)
+    assert record.outcome == outcome and record.processing_ms == 1.0 and record.planning_ms == 3.0
+
+
+def test_a_full_successful_attempt():
+    rig = _at_approach()
+    rig.finish_motion()
+    assert rig.run(0.1) == "close"
+    assert rig.planner.GetOutputPort("gripper_command").Eval(rig.context)[0] == 0.0
+    rig.fix("finger_state", [0.02, 0.02, 0.0, 0.0])
+    assert rig.run(TIMING.close_time + 0.1) == "lift"
+    np.testing.assert_array_equal(rig.planner.GetOutputPort("arm_command").Eval(rig.context).waypoints, rig.plan.retreat)
+    rig.move_object(IN_BIN + [0, 0, 0.15])
+    rig.finish_motion()
+    assert rig.run(0.1) == "carry"
+    rig.move_object(IN_DROPOFF)
+    rig.finish_motion()
+    assert rig.run(0.1) == "release"
+    assert rig.run(TIMING.release_time + 0.1) == "return"
+    (record,) = rig.planner.records(rig.context)
+    assert record.outcome == "success"
+    rig.finish_motion()
+    assert rig.run(0.1) == "observe"
+    assert rig.run(0.4) == "done"
+
+
+def test_fingers_closing_on_nothing_is_an_empty_grasp():
+    rig = _at_approach()
+    rig.finish_motion()
+    rig.run(0.1)
+    rig.fix("finger_state", [0.0005, 0.0005, 0.0, 0.0])
+    assert rig.run(TIMING.close_time + 0.1) == "return"
+    assert rig.planner.records(rig.context)[-1].outcome == "empty_grasp"
+    assert rig.planner.GetOutputPort("gripper_command").Eval(rig.context)[0] > 0
+
+
+def test_an_object_left_behind_on_lift_slipped():
+    rig = _at_approach()
+    rig.finish_motion()
+    rig.run(0.1)
+    rig.fix("finger_state", [0.02, 0.02, 0.0, 0.0])
+    rig.run(TIMING.close_time + 0.1)
+    rig.finish_motion()
+    assert rig.run(0.1) == "return"
+    assert rig.planner.records(rig.context)[-1].outcome == "slipped"
+
+
+def test_a_stuck_motion_times_out_and_goes_home():
+    rig = _at_approach()
+    assert rig.run(TIMING.motion_timeout - 0.2) == "approach"
+    assert rig.run(0.4) == "return"
+    assert rig.planner.records(rig.context)[-1].outcome == "timeout"
+    np.testing.assert_array_equal(rig.planner.GetOutputPort("arm_command").Eval(rig.context).waypoints[-1], HOME)
+
+
+def test_a_missing_perception_result_times_out():
+    rig = Rig()
+    assert rig.run(0.4) == "detect"
+    assert rig.run(TIMING.detect_timeout + 0.1) == "observe"
+    assert rig.planner.records(rig.context)[-1].outcome == "timeout"
+
+
+def test_max_attempts_ends_the_round():
+    rig = Rig()
+    for _ in range(3):
+        rig.run(0.4)
+        rig.perceive(with_grasp=False)
+        rig.run(0.1)
+    assert rig.run(0.4) == "done"
+    assert len(rig.planner.records(rig.context)) == 3

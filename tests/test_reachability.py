@@ -1,0 +1,142 @@
+"""IK reachability: joint paths for reachable grasps, rejections, and the filter system through its ports."""
+
+import numpy as np
+import pytest
+from pydrake.multibody.plant import MultibodyPlant
+
+from s4g_drake.arm import ARM
+from s4g_drake.config import load_workcell_config
+from s4g_drake.grasp import Grasp, GraspArray
+from s4g_drake.gripper import GRIPPER
+from s4g_drake.motion.reachability import ANGLE_TOLERANCE, POSITION_TOLERANCE, SOLVER_SLACK, ReachabilityChecker
+from s4g_drake.selection import Selection
+from s4g_drake.station import add_robot
+from s4g_drake.systems.reachability_filter import FilterResult, ReachabilityFilter, try_order
+
+TOP_DOWN = np.column_stack([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
+HOME = np.array(ARM.home)
+
+
+@pytest.fixture(scope="module")
+def workcell():
+    return load_workcell_config()
+
+
+@pytest.fixture(scope="module")
+def checker(workcell) -> ReachabilityChecker:
+    return ReachabilityChecker(workcell)
+
+
+@pytest.fixture(scope="module")
+def forward_kinematics(workcell):
+    """X_W(grasp_frame) of an arm configuration, from a plant of the robot alone (independent of the checker)."""
+    plant = MultibodyPlant(0.0)
+    robot = add_robot(plant, workcell)
+    plant.Finalize()
+    context = plant.CreateDefaultContext()
+    frame = plant.GetFrameByName("grasp_frame", robot.gripper)
+
+    def pose(q: np.ndarray) -> np.ndarray:
+        plant.SetPositions(context, robot.arm, q)
+        return plant.CalcRelativeTransform(context, plant.world_frame(), frame).GetAsMatrix4()
+
+    return pose
+
+
+def top_down(xyz) -> Grasp:
+    pose = np.eye(4)
+    pose[:3, :3] = TOP_DOWN
+    pose[:3, 3] = xyz
+    return Grasp(pose, 1.0, 0.04)
+
+
+def bin_grasp(workcell) -> Grasp:
+    """Straight down over the bin centre, the fingertips 2 cm above its floor (the origin is the finger base)."""
+    return top_down([*workcell.bin.center_xy, workcell.bin.floor_z + GRIPPER.finger_length + 0.02])
+
+
+def assert_at(pose: np.ndarray, target: np.ndarray) -> None:
+    assert np.linalg.norm(pose[:3, 3] - target[:3, 3]) <= POSITION_TOLERANCE + SOLVER_SLACK
+    cos = (np.trace(pose[:3, :3].T @ target[:3, :3]) - 1) / 2
+    assert np.arccos(np.clip(cos, -1, 1)) <= ANGLE_TOLERANCE + SOLVER_SLACK
+
+
+def test_top_down_bin_grasp_is_planned_along_straight_lines(checker, workcell, forward_kinematics):
+    grasp = bin_grasp(workcell)
+    plan = checker.plan(grasp, HOME)
+    assert plan is not None
+    assert np.allclose(plan.grasp.pose, grasp.pose) or np.allclose(plan.grasp.pose, grasp.symmetric().pose)
+    assert_at(forward_kinematics(plan.q_grasp), plan.grasp.pose)
+    pregrasp = plan.grasp.as_matrix()
+    pregrasp[:3, 3] -= checker.approach_distance * plan.grasp.approach
+    assert_at(forward_kinematics(plan.q_pregrasp), pregrasp)
+    lift = pregrasp.copy()
+    lift[2, 3] += checker.lift_height
+    assert_at(forward_kinematics(plan.q_lift), lift)
+    for path in (plan.approach, plan.retreat):
+        assert path.shape[1] == 7 and len(path) >= 3
+        assert np.all(path >= np.array(ARM.joint_lower)) and np.all(path <= np.array(ARM.joint_upper))
+        assert np.abs(np.diff(path, axis=0)).max() <= checker.max_joint_step
+    np.testing.assert_allclose(plan.retreat[0], plan.q_grasp)
+
+
+def test_the_approach_is_a_straight_line(checker, workcell, forward_kinematics):
+    plan = checker.plan(bin_grasp(workcell), HOME)
+    origins = np.array([forward_kinematics(q)[:3, 3] for q in plan.approach])
+    start = origins[0]
+    along = plan.grasp.approach
+    off_line = (origins - start) - np.outer((origins - start) @ along, along)
+    assert np.linalg.norm(off_line, axis=1).max() <= 2 * POSITION_TOLERANCE
+    assert np.all(np.diff((origins - start) @ along) > 0)
+
+
+def test_grasp_far_outside_the_workspace_is_rejected(checker):
+    assert checker.plan(top_down([2.0, 0.0, 0.12]), HOME) is None
+
+
+def test_grasp_inside_the_table_is_rejected(checker):
+    assert checker.plan(top_down([0.45, 0.35, 0.12]), HOME) is not None
+    assert checker.plan(top_down([0.45, 0.35, -0.03]), HOME) is None
+
+
+def test_configuration_above_the_dropoff_bin_points_down(checker, workcell, forward_kinematics):
+    xyz = np.array([*workcell.dropoff_bin.center_xy, 0.3])
+    q = checker.configuration_above(xyz, HOME)
+    assert q is not None
+    pose = forward_kinematics(q)
+    assert np.linalg.norm(pose[:3, 3] - xyz) <= POSITION_TOLERANCE + SOLVER_SLACK
+    assert pose[:3, 0] @ [0.0, 0.0, -1.0] >= np.cos(ANGLE_TOLERANCE + SOLVER_SLACK)
+
+
+def test_try_order_starts_with_the_drawn_grasp_and_never_repeats():
+    probabilities = np.array([0.1, 0.4, 0.2, 0.3])
+    selection = Selection(GraspArray.from_grasps([top_down([0.5, 0.0, 0.1])] * 4), probabilities, 2)
+    order = list(try_order(selection, np.random.default_rng(3)))
+    assert order[0] == 2 and sorted(order) == [0, 1, 2, 3]
+    assert order == list(try_order(selection, np.random.default_rng(3)))
+
+
+def _evaluate(system: ReachabilityFilter, selection: Selection | None) -> FilterResult:
+    context = system.CreateDefaultContext()
+    system.GetInputPort("selection").FixValue(context, selection)
+    return system.GetOutputPort("plan").Eval(context)
+
+
+def test_filter_skips_an_unreachable_drawn_grasp(checker, workcell):
+    reachable = bin_grasp(workcell)
+    grasps = GraspArray.from_grasps([top_down([2.0, 0.0, 0.12]), reachable])
+    result = _evaluate(ReachabilityFilter(checker, seed=1), Selection(grasps, np.array([0.7, 0.3]), 0))
+    assert result.plan is not None
+    assert np.allclose(result.plan.grasp.translation, reachable.translation)
+    assert (result.tried, result.unreachable) == (2, 1)
+    assert result.planning_ms > 0
+
+
+def test_filter_gives_up_after_max_tries(checker):
+    far = GraspArray.from_grasps([top_down([2.0, y, 0.12]) for y in (-0.2, 0.0, 0.2)])
+    result = _evaluate(ReachabilityFilter(checker, max_tries=2), Selection(far, np.full(3, 1 / 3), 1))
+    assert result.plan is None and (result.tried, result.unreachable) == (2, 2)
+
+
+def test_no_selection_gives_no_plan(checker):
+    assert _evaluate(ReachabilityFilter(checker), None) == FilterResult(None, 0, 0, 0.0)

@@ -1,0 +1,236 @@
+"""Ruckig-timed joint motion: plan_through's limits and waypoints, and JointTrajectorySource through its ports."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from pydrake.common.value import AbstractValue
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import DiscreteContactApproximation, MultibodyPlant
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantValueSource
+
+from s4g_drake.arm import ARM, ARM_SDF_PATH
+from s4g_drake.motion.trajectory import JointTrajectory, plan_through
+from s4g_drake.systems.joint_trajectory import JointCommand, JointTrajectorySource
+
+HOME = np.array(ARM.home)
+V_MAX = np.array(ARM.velocity_limits)
+A_MAX = np.array(ARM.acceleration_limits)
+J_MAX = np.array(ARM.jerk_limits)
+DT = 1e-3
+SLACK = 1e-6  # relative: float rounding in ruckig's profiles
+
+
+def _dense(trajectory: JointTrajectory, dt: float = DT) -> tuple[np.ndarray, ...]:
+    """q, v, a sampled every dt over the whole trajectory, (T, n) each."""
+    times = np.arange(0.0, trajectory.duration + dt, dt)
+    return tuple(np.array(column) for column in zip(*(trajectory.sample(t) for t in times)))
+
+
+def _assert_within_limits(trajectory: JointTrajectory) -> None:
+    _, v, a = _dense(trajectory)
+    assert np.all(np.abs(v) <= V_MAX * (1 + SLACK))
+    assert np.all(np.abs(a) <= A_MAX * (1 + SLACK))
+    # a is piecewise linear in t, so a difference quotient is an average jerk, bounded by the limit
+    assert np.all(np.abs(np.diff(a, axis=0)) / DT <= J_MAX * (1 + SLACK))
+
+
+def test_plan_reaches_the_target_at_rest_within_every_limit():
+    target = HOME + np.array([1.2, 0.5, -0.8, -0.6, 1.0, -0.4, 0.3])
+    trajectory = plan_through(target[None], HOME)
+    q, v, a = trajectory.sample(trajectory.duration)
+    np.testing.assert_allclose(q, target, atol=1e-9)
+    np.testing.assert_allclose(np.concatenate((v, a)), 0.0, atol=1e-9)
+    _assert_within_limits(trajectory)
+    _, v, _ = _dense(trajectory)
+    # time-optimal: the slowest joint (joint 1, 1.2 rad at 36°/s) cruises at its velocity limit
+    assert np.max(np.abs(v[:, 0])) == pytest.approx(V_MAX[0], rel=1e-6)
+    assert trajectory.duration >= np.max(np.abs(target - HOME) / V_MAX)
+
+
+def test_plan_from_a_moving_start_is_continuous_and_within_limits():
+    v0 = np.array([0.6, -0.6, 0.5, 0.4, -0.8, 0.7, 0.9]) * V_MAX
+    a0 = np.array([-0.5, 0.5, 0.3, -0.2, 0.6, -0.4, 0.1]) * A_MAX
+    target = HOME + np.array([-0.4, 0.3, -0.2, -0.5, 0.2, -0.3, 0.1])  # joints 1, 2, 4, 5 must turn back
+    trajectory = plan_through(target[None], HOME, v0, a0)
+    start = trajectory.sample(0.0)
+    for actual, expected in zip(start, (HOME, v0, a0)):
+        np.testing.assert_allclose(actual, expected, atol=1e-12)
+    np.testing.assert_allclose(trajectory.sample(trajectory.duration)[0], target, atol=1e-9)
+    _assert_within_limits(trajectory)
+
+
+def test_plan_stops_at_each_waypoint_and_clamps_outside_its_span():
+    steps = [[0.3, 0.2, 0.0, -0.3, 0.0, 0.1, 0.0], [-0.2, 0.4, 0.3, -0.1, 0.5, 0.0, -0.2], [0.0] * 7]
+    waypoints = HOME + np.array(steps)
+    trajectory = plan_through(waypoints, HOME)
+    assert len(trajectory.segments) == 3 and trajectory.start_times[0] == 0.0
+    ends = (*trajectory.start_times[1:], trajectory.duration)
+    for waypoint, end in zip(waypoints, ends):
+        q, v, a = trajectory.sample(end)
+        np.testing.assert_allclose(q, waypoint, atol=1e-9)
+        np.testing.assert_allclose(np.concatenate((v, a)), 0.0, atol=1e-9)
+    mid = trajectory.sample((trajectory.start_times[1] + trajectory.start_times[2]) / 2)
+    assert np.max(np.abs(mid[1])) > 0.1  # moving between waypoints, not resting
+    _assert_within_limits(trajectory)
+    for before, start in zip(trajectory.sample(-1.0), (HOME, np.zeros(7), np.zeros(7))):
+        np.testing.assert_allclose(before, start, atol=1e-12)
+    np.testing.assert_allclose(trajectory.sample(trajectory.duration + 5.0)[0], waypoints[-1], atol=1e-9)
+
+
+def _with(index: int, value: float, base: np.ndarray = HOME) -> np.ndarray:
+    changed = base.copy()
+    changed[index] = value
+    return changed
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"waypoints": _with(2, np.nan)[None]}, "waypoints must be finite"),
+        ({"waypoints": HOME[None, :6]}, r"waypoints must have shape \(K >= 1, 7\), got \(1, 6\)"),
+        ({"waypoints": HOME}, r"waypoints must have shape \(K >= 1, 7\), got \(7,\)"),
+        ({"waypoints": np.zeros((0, 7))}, r"got \(0, 7\)"),
+        (
+            {"waypoints": np.stack((HOME, _with(1, 3.0)))},
+            r"waypoint 1: joint_2 = 3 rad is outside its limits \[-2.32129, 2.32129\]",
+        ),
+        ({"q0": HOME[:6]}, r"q0 must have shape \(7,\)"),
+        ({"q0": _with(3, 3.0)}, "q0: joint_4 = 3 rad is outside its limits"),
+        ({"v0": _with(0, np.inf, np.zeros(7))}, "v0 must be finite"),
+        ({"a0": np.zeros(6)}, r"a0 must have shape \(7,\)"),
+    ],
+)
+def test_bad_inputs_are_rejected_with_a_clear_message(kwargs, message):
+    arguments = {"waypoints": HOME[None], "q0": HOME} | kwargs
+    with pytest.raises(ValueError, match=message):
+        plan_through(**arguments)
+
+
+def test_a_moving_start_that_would_overshoot_a_joint_limit_is_rejected():
+    near_limit = _with(1, ARM.joint_upper[1] - 0.01)
+    with pytest.raises(ValueError, match="overshoots: joint_2 = .* rad is outside its limits"):
+        plan_through(near_limit[None], near_limit, v0=_with(1, V_MAX[1], np.zeros(7)))
+
+
+def test_a_ruckig_failure_is_a_value_error():
+    broken = dataclasses.replace(ARM, jerk_limits=(-1.0,) * 7)
+    with pytest.raises(ValueError, match="ruckig rejected the motion to"):
+        plan_through((HOME + 0.1)[None], HOME, spec=broken)
+
+
+def _outputs(system: JointTrajectorySource, context) -> tuple[np.ndarray, np.ndarray, float, int]:
+    """(q, v, done, command_id) from the system's output ports."""
+    state = system.GetOutputPort("desired_state").Eval(context)
+    done = system.GetOutputPort("done").Eval(context)[0]
+    command_id = system.GetOutputPort("command_id").Eval(context)[0]
+    return state[:7], state[7:], done, int(command_id)
+
+
+def _simulator(system: JointTrajectorySource) -> Simulator:
+    simulator = Simulator(system)
+    simulator.Initialize()
+    return simulator
+
+
+def test_without_a_command_it_holds_initial_q():
+    initial = HOME + 0.1
+    system = JointTrajectorySource(initial_q=initial)
+    simulator = _simulator(system)
+    for time in (0.0, 0.5, 2.0):
+        simulator.AdvanceTo(time)
+        q, v, done, command_id = _outputs(system, simulator.get_context())
+        np.testing.assert_array_equal(q, initial)
+        np.testing.assert_array_equal(v, 0.0)
+        assert done == 1.0 and command_id == -1
+    default = JointTrajectorySource()
+    np.testing.assert_array_equal(_outputs(default, default.CreateDefaultContext())[0], HOME)
+
+
+def test_outputs_do_not_feed_through_from_the_command():
+    system = JointTrajectorySource()
+    assert not any(system.HasDirectFeedthrough(0, output) for output in range(system.num_output_ports()))
+
+
+def test_a_command_drives_the_desired_state_to_its_target_and_signals_done():
+    system = JointTrajectorySource()
+    simulator = _simulator(system)
+    context = simulator.get_mutable_context()
+    target = HOME + np.array([0.4, -0.3, 0.2, -0.4, 0.3, -0.2, 0.1])
+    system.GetInputPort("command").FixValue(context, JointCommand(7, target[None]))
+    duration = plan_through(target[None], HOME).duration
+    simulator.AdvanceTo(duration / 2)
+    q, v, done, command_id = _outputs(system, context)
+    assert done == 0.0 and command_id == 7 and np.max(np.abs(v)) > 0.1
+    simulator.AdvanceTo(duration + 0.01)
+    q, v, done, command_id = _outputs(system, context)
+    np.testing.assert_allclose(q, target, atol=1e-9)
+    np.testing.assert_allclose(v, 0.0, atol=1e-9)
+    assert done == 1.0 and command_id == 7
+
+
+def test_a_new_command_mid_motion_takes_over_smoothly_and_the_same_id_is_ignored():
+    system = JointTrajectorySource()
+    simulator = _simulator(system)
+    context = simulator.get_mutable_context()
+    command = system.GetInputPort("command")
+    first = HOME + np.array([0.6, 0.4, -0.5, -0.5, 0.6, 0.4, -0.3])
+    second = HOME + np.array([-0.3, -0.2, 0.3, 0.2, -0.4, -0.3, 0.2])  # back the other way
+    command.FixValue(context, JointCommand(1, first[None]))
+    dt, switch = 0.005, 1.0
+    times = np.arange(dt, switch + 6.0, dt)
+    velocities, switched = [], False
+    for time in times:
+        if time > switch and not switched:
+            moving = velocities[-1]
+            command.FixValue(context, JointCommand(2, second[None]))
+            switched = True
+        simulator.AdvanceTo(time)
+        velocities.append(_outputs(system, context)[1])
+    assert np.max(np.abs(moving)) > 0.2  # the switch happens at speed
+    # a velocity jump at the switch would show as a difference quotient far above the limit
+    assert np.all(np.abs(np.diff(velocities, axis=0)) / dt <= A_MAX * (1 + SLACK))
+    q, v, done, command_id = _outputs(system, context)
+    np.testing.assert_allclose(q, second, atol=1e-9)
+    assert done == 1.0 and command_id == 2
+    command.FixValue(context, JointCommand(2, first[None]))
+    simulator.AdvanceTo(times[-1] + 1.0)
+    np.testing.assert_allclose(_outputs(system, context)[0], second, atol=1e-9)
+
+
+def test_a_bad_command_raises_from_the_simulation():
+    system = JointTrajectorySource()
+    simulator = _simulator(system)
+    system.GetInputPort("command").FixValue(simulator.get_mutable_context(), JointCommand(1, _with(1, 3.0)[None]))
+    with pytest.raises(ValueError, match="joint_2 = 3 rad is outside its limits"):
+        simulator.AdvanceTo(0.1)
+
+
+def test_an_initial_q_outside_the_limits_is_rejected():
+    with pytest.raises(ValueError, match="initial_q must be 7 joint positions within the limits"):
+        JointTrajectorySource(initial_q=_with(1, 3.0))
+
+
+def test_the_arm_follows_a_commanded_motion_in_a_plant():
+    builder = DiagramBuilder()
+    plant = builder.AddSystem(MultibodyPlant(time_step=0.006))
+    plant.set_discrete_contact_approximation(DiscreteContactApproximation.kSap)
+    (arm,) = Parser(plant).AddModels(str(ARM_SDF_PATH))
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base_link", arm))
+    plant.Finalize()
+    source = builder.AddSystem(JointTrajectorySource())
+    target = HOME + np.array([0.3, 0.2, -0.2, -0.3, 0.2, -0.2, 0.2])
+    command = builder.AddSystem(ConstantValueSource(AbstractValue.Make(JointCommand(3, target[None]))))
+    builder.Connect(command.get_output_port(), source.GetInputPort("command"))
+    builder.Connect(source.GetOutputPort("desired_state"), plant.get_desired_state_input_port(arm))
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    plant_context = plant.GetMyContextFromRoot(simulator.get_mutable_context())
+    plant.SetPositions(plant_context, arm, HOME)
+    simulator.AdvanceTo(plan_through(target[None], HOME).duration + 1.0)
+    source_context = source.GetMyContextFromRoot(simulator.get_context())
+    assert source.GetOutputPort("done").Eval(source_context)[0] == 1.0
+    # ArmSpec sizes the PD gains to hold any pose against gravity within 1°
+    np.testing.assert_allclose(plant.GetPositions(plant_context, arm), target, atol=np.radians(1.0))

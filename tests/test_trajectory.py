@@ -1,6 +1,10 @@
 """Ruckig-timed joint motion: plan_through's limits and waypoints, and JointTrajectorySource through its ports."""
 
+import copy
 import dataclasses
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,6 +14,7 @@ from pydrake.multibody.plant import DiscreteContactApproximation, MultibodyPlant
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource
+from ruckig import InputParameter, Result, Ruckig, Trajectory
 
 from s4g_drake.arm import ARM, ARM_SDF_PATH
 from s4g_drake.motion.trajectory import JointTrajectory, plan_through
@@ -66,7 +71,7 @@ def test_plan_stops_at_each_waypoint_and_clamps_outside_its_span():
     steps = [[0.3, 0.2, 0.0, -0.3, 0.0, 0.1, 0.0], [-0.2, 0.4, 0.3, -0.1, 0.5, 0.0, -0.2], [0.0] * 7]
     waypoints = HOME + np.array(steps)
     trajectory = plan_through(waypoints, HOME)
-    assert len(trajectory.segments) == 3 and trajectory.start_times[0] == 0.0
+    assert len(trajectory.start_times) == 3 and trajectory.start_times[0] == 0.0
     ends = (*trajectory.start_times[1:], trajectory.duration)
     for waypoint, end in zip(waypoints, ends):
         q, v, a = trajectory.sample(end)
@@ -78,6 +83,39 @@ def test_plan_stops_at_each_waypoint_and_clamps_outside_its_span():
     for before, start in zip(trajectory.sample(-1.0), (HOME, np.zeros(7), np.zeros(7))):
         np.testing.assert_allclose(before, start, atol=1e-12)
     np.testing.assert_allclose(trajectory.sample(trajectory.duration + 5.0)[0], waypoints[-1], atol=1e-9)
+
+
+def _ruckig_motion(q0: np.ndarray, v0: np.ndarray, target: np.ndarray) -> Trajectory:
+    """Ruckig's own trajectory for one segment, to compare with."""
+    parameters = InputParameter(7)
+    parameters.current_position, parameters.current_velocity, parameters.target_position = q0, v0, target
+    parameters.max_velocity, parameters.max_acceleration, parameters.max_jerk = V_MAX, A_MAX, J_MAX
+    trajectory = Trajectory(7)
+    assert Ruckig(7).calculate(parameters, trajectory) == Result.Working
+    return trajectory
+
+
+def test_sampling_reproduces_ruckig_exactly_between_nodes_and_through_a_brake():
+    v0 = _with(2, 1.3 * V_MAX[2], 0.5 * V_MAX)  # joint 3 starts above its velocity limit: ruckig brakes
+    target = HOME + np.array([0.9, 0.7, 0.8, -0.5, 0.6, 0.4, 0.5])
+    trajectory = plan_through(target[None], HOME, v0)
+    reference = _ruckig_motion(HOME, v0, target)
+    assert reference.profiles[0][2].brake.duration > 0.0
+    assert trajectory.duration == pytest.approx(reference.duration, abs=1e-12)
+    times = np.concatenate((np.random.default_rng(0).uniform(0.0, reference.duration, 500), trajectory.times))
+    for t in times:
+        for ours, theirs in zip(trajectory.sample(t), reference.at_time(t)):
+            np.testing.assert_allclose(ours, theirs, rtol=0.0, atol=1e-12)
+
+
+def test_the_trajectory_is_plain_immutable_data():
+    trajectory = plan_through((HOME + 0.2)[None], HOME)
+    assert copy.deepcopy(trajectory) is trajectory
+    with pytest.raises(ValueError, match="read-only"):
+        trajectory.positions[0, 0] = 0.0
+    q, _, _ = trajectory.sample(0.5)
+    q[0] = 0.0  # a sample is the caller's own
+    assert trajectory.sample(0.5)[0][0] != 0.0
 
 
 def _with(index: int, value: float, base: np.ndarray = HOME) -> np.ndarray:
@@ -234,3 +272,32 @@ def test_the_arm_follows_a_commanded_motion_in_a_plant():
     assert source.GetOutputPort("done").Eval(source_context)[0] == 1.0
     # ArmSpec sizes the PD gains to hold any pose against gravity within 1°
     np.testing.assert_allclose(plant.GetPositions(plant_context, arm), target, atol=np.radians(1.0))
+
+
+LEAK_SCRIPT = """
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantValueSource
+from s4g_drake.arm import ARM
+from s4g_drake.systems.joint_trajectory import JointCommand, JointTrajectorySource
+
+builder = DiagramBuilder()
+source = builder.AddSystem(JointTrajectorySource())
+target = np.array(ARM.home) + 0.2
+command = builder.AddSystem(ConstantValueSource(AbstractValue.Make(JointCommand(1, target[None]))))
+builder.Connect(command.get_output_port(), source.GetInputPort("command"))
+simulator = Simulator(builder.Build())
+simulator.AdvanceTo(5.0)
+assert source.GetOutputPort("done").Eval(source.GetMyContextFromRoot(simulator.get_context()))[0] == 1.0
+source.simulator = simulator  # a cycle through C++: like a full clearing run, the state lives until exit
+"""
+
+
+def test_a_simulation_leaves_no_ruckig_object_for_nanobind_to_report_at_exit():
+    script = [sys.executable, "-c", LEAK_SCRIPT]
+    repository = Path(__file__).parents[1]
+    run = subprocess.run(script, check=False, capture_output=True, text=True, timeout=120, cwd=repository)
+    assert run.returncode == 0, run.stderr
+    assert "leaked" not in run.stderr, run.stderr

@@ -4,11 +4,18 @@ The open-source ruckig plans one state-to-state motion at a time (intermediate w
 Ruckig Pro feature), so a path through K waypoints is K segments, each ending at rest on its
 waypoint. Every segment is time-optimal under the arm's velocity, acceleration and jerk limits,
 with all joints synchronised to finish together.
+
+A ruckig profile has constant jerk between its phase switches, so the trajectory is stored as
+plain numpy data: the exact (q, v, a) at every switch of any joint, from which a constant-jerk
+Taylor step reproduces it exactly in between. No ruckig object outlives `plan_through`: one
+still alive at exit (pydrake keeps a Python system's state until then) makes nanobind, ruckig's
+binding, print a leak report.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from ruckig import InputParameter, Result, Ruckig, RuckigError, Trajectory
@@ -16,25 +23,40 @@ from ruckig import InputParameter, Result, Ruckig, RuckigError, Trajectory
 from s4g_drake.arm import ARM, ArmSpec
 
 OVERSHOOT_TOLERANCE = 1e-9  # rad: ruckig's rounding at a waypoint on a joint limit is no overshoot
+MIN_PIECE = 1e-9  # s: jerk switches closer than this (float rounding across joints) share one node
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class JointTrajectory:
-    """Ruckig segments played back to back: segment i runs from ``start_times[i]`` (s, first 0).
+    """Piecewise constant-jerk joint motion through nodes (M of them, the first at 0 s, the last
+    at ``duration``) with exact states ``positions``, ``velocities``, ``accelerations`` (M, n);
+    segment i (to waypoint i) starts at ``start_times[i]``.
 
-    Immutable, so a deep copy is the object itself: Drake deep-copies abstract state, and ruckig
-    trajectories cannot be copied.
+    Immutable (read-only arrays), so a deep copy is the object itself: Drake deep-copies
+    abstract state at every simulator step, and the arrays need no copying.
     """
 
-    segments: tuple[Trajectory, ...]
+    times: np.ndarray
+    positions: np.ndarray
+    velocities: np.ndarray
+    accelerations: np.ndarray
     start_times: tuple[float, ...]
+    _taylor: np.ndarray = field(init=False, repr=False)  # (M, 4, n): q, v, a, jerk on to the next node
 
     def __post_init__(self) -> None:
-        if not self.segments or len(self.segments) != len(self.start_times):
-            raise ValueError(
-                f"JointTrajectory: need one start time per segment and at least one segment, "
-                f"got {len(self.segments)} segments and {len(self.start_times)} start times"
-            )
+        times = _read_only(self.times)
+        states = [_read_only(getattr(self, name)) for name in ("positions", "velocities", "accelerations")]
+        if times.ndim != 1 or times.size == 0 or times[0] != 0.0 or np.any(np.diff(times) <= 0.0):
+            raise ValueError(f"JointTrajectory: times must increase strictly from 0, got {times}")
+        if any(state.ndim != 2 or state.shape != states[0].shape or len(state) != times.size for state in states):
+            raise ValueError(f"JointTrajectory: need one (q, v, a) row per time, got {[s.shape for s in states]}")
+        if not self.start_times or self.start_times[0] != 0.0:
+            raise ValueError(f"JointTrajectory: start_times must begin at 0, got {self.start_times}")
+        jerks = np.zeros_like(states[2])
+        jerks[:-1] = np.diff(states[2], axis=0) / np.diff(times)[:, None]
+        for name, array in zip(("times", "positions", "velocities", "accelerations"), (times, *states)):
+            object.__setattr__(self, name, array)
+        object.__setattr__(self, "_taylor", _read_only(np.stack((*states, jerks), axis=1)))
 
     def __deepcopy__(self, memo: dict) -> JointTrajectory:
         return self
@@ -42,16 +64,34 @@ class JointTrajectory:
     @property
     def duration(self) -> float:
         """Time from the start to the end state (s)."""
-        return self.start_times[-1] + self.segments[-1].duration
+        return float(self.times[-1])
 
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Joint positions, velocities and accelerations at time ``t``; the start state before 0,
-        the end state after ``duration``."""
-        index = max(int(np.searchsorted(self.start_times, t, side="right")) - 1, 0)
-        segment = self.segments[index]
-        local = min(max(t - self.start_times[index], 0.0), segment.duration)
-        q, v, a = segment.at_time(local)
-        return np.array(q), np.array(v), np.array(a)
+        the end state after ``duration``. Exact: a constant-jerk step from the node before ``t``."""
+        t = min(max(t, 0.0), self.duration)
+        k = int(np.searchsorted(self.times, t, side="right")) - 1
+        h = t - self.times[k]
+        steps = np.array([[1.0, h, h * h / 2, h**3 / 6], [0.0, 1.0, h, h * h / 2], [0.0, 0.0, 1.0, h]])
+        q, v, a = steps @ self._taylor[k]
+        return q, v, a
+
+
+def _read_only(values: np.ndarray) -> np.ndarray:
+    """A read-only float copy of ``values``."""
+    array = np.array(values, dtype=float)
+    array.setflags(write=False)
+    return array
+
+
+class _Segment(NamedTuple):
+    """One ruckig motion as plain data: its nodes (times from its start, states (M, 3, n) of
+    rows q, v, a) and each joint's lowest and highest position."""
+
+    times: np.ndarray
+    states: np.ndarray
+    lowest: np.ndarray
+    highest: np.ndarray
 
 
 def plan_through(
@@ -76,13 +116,11 @@ def plan_through(
     _check_within_limits(state[0], "q0", spec)
     for k, target in enumerate(targets):
         _check_within_limits(target, f"waypoint {k}", spec)
-    ruckig = Ruckig(n)
     segments = []
     for target in targets:
-        segments.append(_segment(ruckig, state, target, spec))
+        segments.append(_segment(state, target, spec))
         state = (target, np.zeros(n), np.zeros(n))
-    starts = np.concatenate(([0.0], np.cumsum([segment.duration for segment in segments[:-1]])))
-    return JointTrajectory(tuple(segments), tuple(starts.tolist()))
+    return _joined(segments)
 
 
 def _waypoints(waypoints: np.ndarray, n: int) -> np.ndarray:
@@ -120,10 +158,25 @@ def _check_within_limits(q: np.ndarray, what: str, spec: ArmSpec, tolerance: flo
         )
 
 
-def _segment(
-    ruckig: Ruckig, start: tuple[np.ndarray, np.ndarray, np.ndarray], target: np.ndarray, spec: ArmSpec
-) -> Trajectory:
-    """The time-optimal ruckig trajectory from ``start`` (q, v, a) to rest at ``target``."""
+def _segment(start: tuple[np.ndarray, np.ndarray, np.ndarray], target: np.ndarray, spec: ArmSpec) -> _Segment:
+    """The time-optimal motion from ``start`` (q, v, a) to rest at ``target``, checked for overshoot."""
+    motion = f"the motion to {np.round(target, 4).tolist()}"
+    segment, failure = _ruckig_segment(start, target, spec, motion)
+    if segment is None:
+        raise ValueError(f"plan_through: {failure}")
+    for bound in (segment.lowest, segment.highest):
+        _check_within_limits(bound, f"{motion} overshoots", spec, OVERSHOOT_TOLERANCE)
+    return segment
+
+
+def _ruckig_segment(
+    start: tuple[np.ndarray, np.ndarray, np.ndarray], target: np.ndarray, spec: ArmSpec, motion: str
+) -> tuple[_Segment | None, str]:
+    """Ruckig's motion from ``start`` to rest at ``target`` as plain data, or None and why not.
+
+    It returns rather than raises a failure, since a traceback would keep this frame's ruckig
+    objects alive; they all die when it returns.
+    """
     parameters = InputParameter(len(target))
     parameters.current_position, parameters.current_velocity, parameters.current_acceleration = start
     parameters.target_position = target
@@ -131,15 +184,37 @@ def _segment(
     parameters.max_acceleration = spec.acceleration_limits
     parameters.max_jerk = spec.jerk_limits
     trajectory = Trajectory(len(target))
-    motion = f"the motion to {np.round(target, 4).tolist()}"
     try:
-        result = ruckig.calculate(parameters, trajectory)
+        result = Ruckig(len(target)).calculate(parameters, trajectory)
     except RuckigError as error:
-        raise ValueError(f"plan_through: ruckig rejected {motion}: {error}") from error
+        return None, f"ruckig rejected {motion}: {error}"
     if result != Result.Working:
-        raise ValueError(f"plan_through: ruckig failed on {motion}: {result}")
-    lowest = np.array([extremum.min for extremum in trajectory.position_extrema])
-    highest = np.array([extremum.max for extremum in trajectory.position_extrema])
-    for bound in (lowest, highest):
-        _check_within_limits(bound, f"{motion} overshoots", spec, OVERSHOOT_TOLERANCE)
-    return trajectory
+        return None, f"ruckig failed on {motion}: {result}"
+    times = _switch_times(trajectory)
+    states = np.array([trajectory.at_time(t) for t in times])
+    extrema = np.array([(extremum.min, extremum.max) for extremum in trajectory.position_extrema])
+    return _Segment(times, states, extrema[:, 0], extrema[:, 1]), ""
+
+
+def _switch_times(trajectory: Trajectory) -> np.ndarray:
+    """0, the duration and every time between where some joint's jerk switches, sorted.
+
+    Each joint's profile is an optional two-phase brake, then seven phases of constant jerk.
+    """
+    (profiles,) = trajectory.profiles  # one section: no intermediate waypoints
+    duration = trajectory.duration
+    switches = np.concatenate([np.cumsum([*profile.brake.t, *profile.t]) for profile in profiles])
+    inner = np.unique(switches[(switches > MIN_PIECE) & (switches < duration - MIN_PIECE)])
+    inner = inner[np.diff(inner, prepend=-np.inf) > MIN_PIECE]
+    return np.unique(np.concatenate(([0.0], inner, [duration])))
+
+
+def _joined(segments: list[_Segment]) -> JointTrajectory:
+    """The segments back to back; each one's end node gives way to the next one's start."""
+    durations = [segment.times[-1] for segment in segments]
+    starts = np.concatenate(([0.0], np.cumsum(durations[:-1])))
+    last = len(segments) - 1
+    kept = [slice(None) if i == last else slice(-1) for i in range(len(segments))]
+    times = np.concatenate([start + segment.times[keep] for start, segment, keep in zip(starts, segments, kept)])
+    states = np.concatenate([segment.states[keep] for segment, keep in zip(segments, kept)])
+    return JointTrajectory(times, states[:, 0], states[:, 1], states[:, 2], tuple(starts.tolist()))

@@ -25,12 +25,7 @@ class JointCommand:
 
 @dataclass(frozen=True)
 class _Motion:
-    """The motion being executed: its command's id, trajectory and start time (s); none at first.
-
-    "None" is no trajectory rather than a hold trajectory: pydrake keeps a Python system, and so
-    its model state, alive until exit, and nanobind (ruckig's binding) reports every ruckig object
-    still alive then as a leak.
-    """
+    """The motion being executed: its command's id, trajectory and start time (s); none at first."""
 
     command_id: int = NO_COMMAND
     trajectory: JointTrajectory | None = None

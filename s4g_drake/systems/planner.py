@@ -217,12 +217,19 @@ class BinPickingPlanner(LeafSystem):
     def _approach(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
         if self._motion_finished(context, s):
             positions = self._positions(context)
-            grasp_at = s.attempt.plan.grasp.translation
-            target = int(np.argmin(np.linalg.norm(positions - grasp_at, axis=1))) if len(positions) else -1
+            near = self._nearest(positions, s.attempt.plan)
             moved = np.linalg.norm(positions - s.attempt.before, axis=1)
-            knocked = bool(np.delete(moved, target).max(initial=0.0) > self.timing.knocked_distance)
-            return self._enter(s, context, CLOSE, gripper_open=False, attempt=replace(s.attempt, target=target, knocked=knocked))
+            knocked = bool(np.delete(moved, near).max(initial=0.0) > self.timing.knocked_distance)
+            return self._enter(s, context, CLOSE, gripper_open=False, attempt=replace(s.attempt, target=near, knocked=knocked))
         return self._timed_out(s, context, elapsed)
+
+    @staticmethod
+    def _nearest(positions: np.ndarray, plan: GraspPlan) -> int:
+        """The object whose origin is nearest the grasp's closing-region centre (-1 if none)."""
+        if not len(positions):
+            return -1
+        centre = plan.grasp.translation + plan.grasp.approach * GRIPPER.finger_length / 2
+        return int(np.argmin(np.linalg.norm(positions - centre, axis=1)))
 
     def _close(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
         if elapsed < self.timing.close_time:
@@ -233,12 +240,15 @@ class BinPickingPlanner(LeafSystem):
         return self._move(s, context, LIFT, s.attempt.plan.retreat)
 
     def _lift(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
+        """After the lift, the object held is the risen one nearest the grasp (none risen: a slip)."""
         if not self._motion_finished(context, s):
             return self._timed_out(s, context, elapsed)
-        rise = self._positions(context)[:, 2] - s.attempt.before[:, 2]
-        if s.attempt.target < 0 or rise[s.attempt.target] < self.timing.lifted_height:
+        positions = self._positions(context)
+        risen = np.flatnonzero(positions[:, 2] - s.attempt.before[:, 2] >= self.timing.lifted_height)
+        if not len(risen):
             return self._fail_and_return(s, context, "slipped", "object not lifted")
-        return self._move(s, context, CARRY, self.q_dropoff)
+        target = int(risen[self._nearest(positions[risen], s.attempt.plan)])
+        return self._move(replace(s, attempt=replace(s.attempt, target=target)), context, CARRY, self.q_dropoff)
 
     def _carry(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
         if self._motion_finished(context, s):

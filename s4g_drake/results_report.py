@@ -1,0 +1,427 @@
+"""`s4g-drake report`: docs/results.md in the paper's layout, from an evaluation report and trial reports.
+
+* Table 1 (grasp quality in simulation): one row per evaluated method, the antipodal score and the
+  collision-free rate of its top-10 grasps without noise (σ = 0) and with noise (the largest other
+  level evaluated), its scenes and median time per scene; then the same per density class. The
+  paper's rows follow, marked "paper".
+* Table 2 (bin clearing): one row per trial report, its success and completion rates, attempts and
+  median processing / inference / total time per attempt, with the paper's S4G robot row.
+* Figures beside the Markdown (docs/results/ for docs/results.md): per-method antipodal score
+  distributions, when the evaluation report carries per-grasp values under the optional key
+  "antipodal_values", and success / completion per round.
+* The exact commands that produced the inputs, as given by the caller.
+
+Inputs are validated when loaded, before anything is written; a missing key raises
+`ReportInputError` naming the file and the key. Every file is written atomically. matplotlib is
+imported where a figure is drawn, so importing this module (as the CLI does) stays cheap.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+EVAL_KEYS = ("scenes", "seed", "methods", "errors")
+CELL_KEYS = ("antipodal_mean", "collision_free_rate", "scenes", "grasps", "scenes_without_grasps", "failures", "time_ms")
+TRIAL_KEYS = ("method", "rounds", "attempts", "successes", "success_rate", "completion_rate", "failures", "timing_ms",
+              "per_round", "seed", "git_commit", "checkpoint", "attempt_log")
+TIMING_NAMES = ("processing", "inference", "selection", "planning", "total")
+ROUND_KEYS = ("round", "attempts", "successes", "objects_placed", "objects_delivered")
+VALUES_KEY = "antipodal_values"
+SCORES_PNG, ROUNDS_PNG = "antipodal_scores.png", "success_per_round.png"
+MISSING = "—"
+
+PAPER_TABLE1 = (  # method, antipodal w/o noise, collision-free w/o noise, antipodal w/ noise, collision-free w/ noise
+    ("GPD (3 channels)", 0.5947, 0.4707, 0.5802, 0.4000),
+    ("GPD (12 channels)", 0.5883, 0.4527, 0.5946, 0.4044),
+    ("PointNetGPD", 0.5718, 0.4241, 0.6376, 0.4117),
+    ("S4G", 0.7364, 0.4702, 0.7354, 0.5332),
+)
+PAPER_TABLE2 = ("S4G", 0.771, 0.925, 5804.0, 12.60, 5817.0)  # real robot: success, completion, processing, inference, total
+
+
+class ReportInputError(ValueError):
+    """An evaluation or trial report that cannot be read: missing file, bad JSON, missing or bad key."""
+
+
+@dataclass(frozen=True, eq=False)
+class EvalCell:
+    """One (method, noise level[, density]) cell of an evaluation report."""
+
+    antipodal_mean: float
+    collision_free_rate: float
+    scenes: int
+    grasps: int
+    scenes_without_grasps: int
+    failures: int
+    time_ms: float
+    by_density: dict[str, EvalCell]
+    antipodal_values: np.ndarray | None
+
+
+@dataclass(frozen=True, eq=False)
+class EvalReport:
+    """An `s4g-drake evaluate` report: cells by method, then by noise level σ."""
+
+    path: Path
+    scenes: int
+    seed: int
+    methods: dict[str, dict[float, EvalCell]]
+    errors: tuple[str, ...]
+
+    def noise_levels(self) -> tuple[float | None, float | None]:
+        """(σ = 0 if evaluated, the largest other evaluated σ): the paper's w/o and w/ noise settings."""
+        sigmas = {s for cells in self.methods.values() for s in cells}
+        noisy = [s for s in sigmas if s > 0]
+        return (0.0 if 0.0 in sigmas else None), (max(noisy) if noisy else None)
+
+    def methods_with_values(self) -> list[str]:
+        """The methods whose cells carry per-grasp antipodal values."""
+        return [m for m, cells in self.methods.items() if any(c.antipodal_values is not None for c in cells.values())]
+
+
+@dataclass(frozen=True)
+class TimingStat:
+    median: float
+    p90: float
+
+
+@dataclass(frozen=True)
+class RoundRow:
+    round: int
+    attempts: int
+    successes: int
+    objects_placed: int
+    objects_delivered: int
+
+
+@dataclass(frozen=True, eq=False)
+class TrialReport:
+    """An `s4g-drake clear` report, as far as the results page needs it."""
+
+    path: Path
+    method: str
+    rounds: int
+    attempts: int
+    successes: int
+    success_rate: float
+    completion_rate: float
+    failures: dict[str, int]
+    timing: dict[str, TimingStat]
+    per_round: tuple[RoundRow, ...]
+    seed: int
+    git_commit: str
+    checkpoint_path: str | None
+    checkpoint_sha256: str | None
+
+
+def _read_json(path: Path) -> dict:
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except OSError as error:
+        raise ReportInputError(f"{path}: cannot be read ({error.strerror or error})") from error
+    except json.JSONDecodeError as error:
+        raise ReportInputError(f"{path}: not JSON ({error})") from error
+    if not isinstance(data, dict):
+        raise ReportInputError(f"{path}: expected a JSON object, got {type(data).__name__}")
+    return data
+
+
+class _Reader:
+    """Key look-ups into one file's JSON that fail with the file and the key's full path."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+
+    def get(self, data: Any, key: str, where: str = "") -> Any:
+        if not isinstance(data, dict) or key not in data:
+            raise ReportInputError(f"{self.path}: missing key {where}[{key!r}]")
+        return data[key]
+
+    def number(self, data: Any, key: str, where: str = "") -> float:
+        value = self.get(data, key, where)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ReportInputError(f"{self.path}: {where}[{key!r}] is not a number: {value!r}")
+        return float(value)
+
+    def integer(self, data: Any, key: str, where: str = "") -> int:
+        return int(self.number(data, key, where))
+
+    def mapping(self, data: Any, key: str, where: str = "") -> dict:
+        value = self.get(data, key, where)
+        if not isinstance(value, dict):
+            raise ReportInputError(f"{self.path}: {where}[{key!r}] is not a JSON object")
+        return value
+
+    def sequence(self, data: Any, key: str, where: str = "") -> list:
+        value = self.get(data, key, where)
+        if not isinstance(value, list):
+            raise ReportInputError(f"{self.path}: {where}[{key!r}] is not a JSON list")
+        return value
+
+    def values(self, data: dict, where: str) -> np.ndarray | None:
+        """The optional per-grasp antipodal values of a cell."""
+        if VALUES_KEY not in data:
+            return None
+        try:
+            return np.asarray(data[VALUES_KEY], float).reshape(-1)
+        except (TypeError, ValueError):
+            raise ReportInputError(f"{self.path}: {where}[{VALUES_KEY!r}] is not a list of numbers") from None
+
+
+def _cell(reader: _Reader, data: Any, where: str, nested: bool) -> EvalCell:
+    n = {key: reader.number(data, key, where) for key in CELL_KEYS}
+    by_density = reader.mapping(data, "by_density", where) if nested else {}
+    return EvalCell(
+        n["antipodal_mean"], n["collision_free_rate"], int(n["scenes"]), int(n["grasps"]), int(n["scenes_without_grasps"]),
+        int(n["failures"]), n["time_ms"],
+        {d: _cell(reader, c, f"{where}['by_density'][{d!r}]", nested=False) for d, c in by_density.items()},
+        reader.values(data, where),
+    )
+
+
+def _sigma(reader: _Reader, text: str, method: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise ReportInputError(f"{reader.path}: ['methods'][{method!r}] has a noise level that is not a number: {text!r}") from None
+
+
+def load_eval(path: Path) -> EvalReport:
+    """Read and validate an `s4g-drake evaluate` report."""
+    reader, data = _Reader(path), _read_json(path)
+    for key in EVAL_KEYS:
+        reader.get(data, key)
+    methods = reader.mapping(data, "methods")
+    if not methods:
+        raise ReportInputError(f"{reader.path}: ['methods'] holds no method")
+    cells = {
+        name: {_sigma(reader, s, name): _cell(reader, cell, f"['methods'][{name!r}][{s!r}]", nested=True)
+               for s, cell in reader.mapping(methods, name, "['methods']").items()}
+        for name in methods
+    }
+    return EvalReport(reader.path, reader.integer(data, "scenes"), reader.integer(data, "seed"), cells,
+                      tuple(str(e) for e in reader.sequence(data, "errors")))
+
+
+def load_trial(path: Path) -> TrialReport:
+    """Read and validate an `s4g-drake clear` report."""
+    reader, data = _Reader(path), _read_json(path)
+    for key in TRIAL_KEYS:
+        reader.get(data, key)
+    timing_ms = reader.mapping(data, "timing_ms")
+    timing = {name: TimingStat(*(reader.number(reader.get(timing_ms, name, "['timing_ms']"), stat, f"['timing_ms'][{name!r}]")
+                                 for stat in ("median", "p90")))
+              for name in TIMING_NAMES}
+    rounds = tuple(RoundRow(*(reader.integer(row, key, f"['per_round'][{i}]") for key in ROUND_KEYS))
+                   for i, row in enumerate(reader.sequence(data, "per_round")))
+    failures = reader.mapping(data, "failures")
+    checkpoint = data["checkpoint"]
+    return TrialReport(
+        reader.path, str(data["method"]), reader.integer(data, "rounds"), reader.integer(data, "attempts"),
+        reader.integer(data, "successes"), reader.number(data, "success_rate"), reader.number(data, "completion_rate"),
+        {str(k): reader.integer(failures, k, "['failures']") for k in failures}, timing, rounds, reader.integer(data, "seed"),
+        str(data["git_commit"]), reader.get(checkpoint, "path", "['checkpoint']"), reader.get(checkpoint, "sha256", "['checkpoint']"),
+    )
+
+
+def _percent(value: float, digits: int) -> str:
+    return f"{100 * value:.{digits}f} %"
+
+
+def _ms(value: float) -> str:
+    return f"{value:.0f} ms" if value >= 100 else f"{value:.2f} ms"
+
+
+def _quality(cell: EvalCell | None) -> list[str]:
+    """Antipodal score and collision-free rate in the paper's precision."""
+    return [MISSING, MISSING] if cell is None else [f"{cell.antipodal_mean:.4f}", _percent(cell.collision_free_rate, 2)]
+
+
+def _scenes_and_time(*cells: EvalCell | None) -> list[str]:
+    """Scenes judged and median time per scene of the first cell present (the noise-free one when evaluated)."""
+    cell = next((c for c in cells if c is not None), None)
+    return [MISSING, MISSING] if cell is None else [str(cell.scenes), _ms(cell.time_ms)]
+
+
+def table1_header(report: EvalReport) -> list[str]:
+    _, noisy = report.noise_levels()
+    noise = f"σ = {noisy:g}" if noisy is not None else "not evaluated"
+    return ["method", "source", "antipodal (w/o noise)", "collision-free (w/o noise)", f"antipodal (w/ noise, {noise})",
+            "collision-free (w/ noise)", "scenes", "time / scene"]
+
+
+def table1_rows(report: EvalReport, paper: bool = True) -> list[list[str]]:
+    """Table 1: one row per evaluated method, then (if `paper`) the paper's rows."""
+    clean, noisy = report.noise_levels()
+    rows = []
+    for name, cells in report.methods.items():
+        a, b = cells.get(clean), cells.get(noisy)
+        rows.append([name, report.path.name, *_quality(a), *_quality(b), *_scenes_and_time(a, b)])
+    if paper:
+        rows += [[name, "paper", f"{a0:.4f}", _percent(c0, 2), f"{a1:.4f}", _percent(c1, 2), MISSING, MISSING]
+                 for name, a0, c0, a1, c1 in PAPER_TABLE1]
+    return rows
+
+
+def density_header(report: EvalReport) -> list[str]:
+    return ["method", "density", *table1_header(report)[2:]]
+
+
+def density_rows(report: EvalReport) -> list[list[str]]:
+    """Table 1 per density class: one row per (method, density), densities in the report's order."""
+    clean, noisy = report.noise_levels()
+    rows = []
+    for name, cells in report.methods.items():
+        a, b = cells.get(clean), cells.get(noisy)
+        densities = dict.fromkeys([*(a.by_density if a else {}), *(b.by_density if b else {})])
+        for d in densities:
+            da, db = (a.by_density.get(d) if a else None), (b.by_density.get(d) if b else None)
+            rows.append([name, d, *_quality(da), *_quality(db), *_scenes_and_time(da, db)])
+    return rows
+
+
+TABLE2_HEADER = ["method", "source", "success rate", "completion rate", "attempts", "processing", "inference", "total"]
+
+
+def table2_rows(trials: Sequence[TrialReport], paper: bool = True) -> list[list[str]]:
+    """Table 2: one row per trial report (median times per attempt), then (if `paper`) the paper's S4G row."""
+    rows = [[t.method, t.path.name, _percent(t.success_rate, 1), _percent(t.completion_rate, 1), str(t.attempts),
+             _ms(t.timing["processing"].median), _ms(t.timing["inference"].median), _ms(t.timing["total"].median)]
+            for t in trials]
+    if paper:
+        name, success, completion, processing, inference, total = PAPER_TABLE2
+        rows.append([name, "paper (real robot)", _percent(success, 1), _percent(completion, 1), MISSING,
+                     _ms(processing), _ms(inference), _ms(total)])
+    return rows
+
+
+def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in rows])
+
+
+def _save_png(figure, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    figure.savefig(tmp, format="png", dpi=120)
+    os.replace(tmp, path)
+
+
+def plot_score_distributions(report: EvalReport, path: Path) -> Path:
+    """Histograms of the judged top-10 grasps' antipodal scores, one panel per noise level, one line per method."""
+    from matplotlib.figure import Figure
+
+    sigmas = sorted({s for cells in report.methods.values() for s, c in cells.items() if c.antipodal_values is not None})
+    if not sigmas:
+        raise ReportInputError(f"{report.path}: no method carries {VALUES_KEY!r}; nothing to plot")
+    figure = Figure(figsize=(5 * len(sigmas), 3.6), layout="constrained")
+    bins = np.linspace(0.0, 1.0, 21)
+    for axes, sigma in zip(np.atleast_1d(figure.subplots(1, len(sigmas))), sigmas):
+        for name, cells in report.methods.items():
+            cell = cells.get(sigma)
+            if cell is not None and cell.antipodal_values is not None:
+                axes.hist(cell.antipodal_values, bins=bins, histtype="step", linewidth=1.5,
+                          weights=np.full(len(cell.antipodal_values), 100 / max(len(cell.antipodal_values), 1)),
+                          label=f"{name} ({len(cell.antipodal_values)} grasps)")
+        axes.set(title=f"σ = {sigma:g}", xlabel="antipodal score (0: colliding or not on one object)", ylabel="grasps (%)")
+        axes.grid(alpha=0.3)
+        axes.legend(fontsize=8)
+    _save_png(figure, path)
+    return path
+
+
+def plot_rounds(trials: Sequence[TrialReport], path: Path) -> Path:
+    """Success rate and completion rate per round, one line per trial report."""
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(10, 3.6), layout="constrained")
+    success, completion = figure.subplots(1, 2)
+    for t in trials:
+        rounds = [r.round + 1 for r in t.per_round]
+        label = f"{t.method} ({t.path.name})"
+        success.plot(rounds, [100 * r.successes / r.attempts if r.attempts else 0.0 for r in t.per_round], marker="o", label=label)
+        completion.plot(rounds, [100 * r.objects_delivered / r.objects_placed if r.objects_placed else 0.0 for r in t.per_round],
+                        marker="o", label=label)
+    for axes, what in ((success, "success rate"), (completion, "completion rate")):
+        axes.set(title=f"{what} per round", xlabel="round", ylabel=f"{what} (%)", ylim=(0, 101))
+        axes.xaxis.get_major_locator().set_params(integer=True)
+        axes.grid(alpha=0.3)
+        axes.legend(fontsize=8)
+    _save_png(figure, path)
+    return path
+
+
+def _table1_section(report: EvalReport, figures: Path, out_md: Path) -> list[str]:
+    clean, noisy = report.noise_levels()
+    lines = ["## Table 1: grasp quality in simulation", "",
+             f"Top-10 grasps per held-out scene, judged against the complete scene: {report.scenes} scenes from base seed "
+             f"{report.seed} (`{report.path.name}`). Without noise is σ = {'0' if clean is not None else 'not evaluated'}; "
+             f"with noise is σ = {f'{noisy:g}' if noisy is not None else 'not evaluated'}. Scenes and time per scene (median) "
+             "are the noise-free run's (the noisy one's when σ = 0 was not evaluated). Rows marked \"paper\" are the paper's published figures, for reference.", "",
+             markdown_table(table1_header(report), table1_rows(report)), "", "### By density", "",
+             markdown_table(density_header(report), density_rows(report)), ""]
+    notes = [f"- {name}, σ = {s:g}: {c.failures} scene(s) failed, {c.scenes_without_grasps} scene(s) without a grasp"
+             for name, cells in report.methods.items() for s, c in sorted(cells.items()) if c.failures or c.scenes_without_grasps]
+    notes += [f"- error: {e}" for e in report.errors]
+    if notes:
+        lines += ["Scenes that add no grasp to the means:", "", *notes, ""]
+    lines += ["### Score distributions", ""]
+    with_values = report.methods_with_values()
+    if with_values:
+        plot_score_distributions(report, figures / SCORES_PNG)
+        lines.append(f"![antipodal score distributions]({_link(figures / SCORES_PNG, out_md)})")
+        lacking = [m for m in report.methods if m not in with_values]
+        if lacking:
+            lines += ["", f"Not plotted (no `{VALUES_KEY}` in the report): {', '.join(lacking)}."]
+    else:
+        lines.append(f"Not plotted: the evaluation report carries no per-grasp `{VALUES_KEY}`.")
+    return lines + [""]
+
+
+def _table2_section(trials: Sequence[TrialReport], figures: Path, out_md: Path) -> list[str]:
+    lines = ["## Table 2: bin clearing", "",
+             "Success rate = successful attempts / attempts; completion rate = objects delivered / objects placed. "
+             "Times are medians per attempt. The paper's row is its real-robot result (10 objects, at most 15 attempts, "
+             "4 scenes).", "", markdown_table(TABLE2_HEADER, table2_rows(trials)), ""]
+    lines += [f"- `{t.path.name}`: {t.rounds} round(s), seed {t.seed}, commit {t.git_commit}, "
+              f"checkpoint {t.checkpoint_path or 'none'}" + (f" (sha256 {t.checkpoint_sha256})" if t.checkpoint_sha256 else "")
+              for t in trials]
+    if trials:
+        plot_rounds(trials, figures / ROUNDS_PNG)
+        lines += ["", f"![success and completion per round]({_link(figures / ROUNDS_PNG, out_md)})"]
+    else:
+        lines.append("No trial report was given: only the paper's row is shown.")
+    return lines + [""]
+
+
+def _link(target: Path, out_md: Path) -> str:
+    return Path(os.path.relpath(target, out_md.parent)).as_posix()
+
+
+def _commands_section(commands: Sequence[str]) -> list[str]:
+    if not commands:
+        return ["## Commands", "", "No commands were recorded.", ""]
+    return ["## Commands", "", "```sh", *commands, "```", ""]
+
+
+def write_results(eval_path: Path, trial_paths: Sequence[Path], out_md: Path, commands: Sequence[str]) -> Path:
+    """Validate every input, draw the figures into out_md's sibling folder, then write the Markdown."""
+    report = load_eval(eval_path)
+    trials = [load_trial(p) for p in trial_paths]
+    out_md = Path(out_md)
+    figures = out_md.parent / out_md.stem
+    lines = ["# Results", "", f"Made by `s4g-drake report` from `{report.path.name}` and {len(trials)} trial report(s).", "",
+             *_table1_section(report, figures, out_md), *_table2_section(trials, figures, out_md), *_commands_section(commands)]
+    out_md.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_md.with_name(f".{out_md.name}.tmp-{os.getpid()}")
+    tmp.write_text("\n".join(lines))
+    os.replace(tmp, out_md)
+    return out_md

@@ -1,0 +1,103 @@
+"""Held-out grasp-quality evaluation: judging, seeds, the report's shape, a failing method."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from s4g_drake.config import WorkcellConfig
+from s4g_drake.contact import GraspEvaluator
+from s4g_drake.detector import DetectionTiming
+from s4g_drake.evaluation import EvaluationError, HeldOutScene, check_seed, evaluate, judge_grasps
+from s4g_drake.grasp import GraspArray
+from s4g_drake.scene_record import TABLE_ID
+
+BOX = (0.04, 0.06, 0.08)
+
+
+def _box_scene() -> GraspEvaluator:
+    """A 4 × 6 × 8 cm box standing on a table patch, sampled densely with outward normals."""
+    rng = np.random.default_rng(0)
+    box = trimesh.creation.box(BOX)
+    box.apply_translation([0, 0, BOX[2] / 2])
+    points, faces = trimesh.sample.sample_surface_even(box, 6000, seed=1)
+    table = np.column_stack([rng.uniform(-0.15, 0.15, (8000, 2)), np.zeros(8000)])
+    table = table[(np.abs(table[:, 0]) > BOX[0] / 2) | (np.abs(table[:, 1]) > BOX[1] / 2)]
+    cloud = np.vstack([points, table])
+    normals = np.vstack([box.face_normals[faces], np.tile([0, 0, 1.0], (len(table), 1))])
+    ids = np.concatenate([np.zeros(len(points), int), np.full(len(table), TABLE_ID)])
+    return GraspEvaluator(cloud, normals, ids)
+
+
+def _top_down(xyz, closing=(1.0, 0.0, 0.0)) -> np.ndarray:
+    """A grasp pose approaching straight down, closing along `closing`."""
+    x, y = np.array([0.0, 0.0, -1.0]), np.asarray(closing, float)
+    pose = np.eye(4)
+    pose[:3, :3] = np.column_stack([x, y, np.cross(x, y)])
+    pose[:3, 3] = xyz
+    return pose
+
+
+def _grasps(*poses) -> GraspArray:
+    return GraspArray(np.array(poses), np.ones(len(poses)), np.full(len(poses), 0.068))
+
+
+def test_a_perfect_grasp_scores_one_and_is_collision_free():
+    judged = judge_grasps(_box_scene(), _grasps(_top_down([0, 0, BOX[2] + 0.01])))
+    assert judged.antipodal[0] == pytest.approx(1.0, abs=0.02)
+    assert judged.collision_free[0]
+
+
+def test_a_grasp_through_the_box_scores_zero_and_collides():
+    # Closing across the 6 cm side at 3 cm depth puts the palm inside the box.
+    judged = judge_grasps(_box_scene(), _grasps(_top_down([0, 0, BOX[2] - 0.03], closing=(0, 1.0, 0))))
+    assert judged.antipodal[0] == 0.0
+    assert not judged.collision_free[0]
+
+
+def test_a_grasp_of_empty_air_is_not_antipodal():
+    judged = judge_grasps(_box_scene(), _grasps(_top_down([0.5, 0.5, 0.3])))
+    assert judged.antipodal[0] == 0.0 and judged.collision_free[0]
+
+
+def test_training_seeds_are_refused():
+    with pytest.raises(EvaluationError, match="training data"):
+        check_seed(1000, [1000])
+    check_seed(5000, [1000, None])
+
+
+class _Fixed:
+    """A proposer returning given grasps; raises on the scene seeds in `fail_on`."""
+
+    min_quality = 0.0
+
+    def __init__(self, poses: list[np.ndarray], fail_on: tuple[int, ...] = ()):
+        self.poses, self.fail_on, self.timing = poses, fail_on, DetectionTiming()
+        self.current = -1
+
+    def propose(self, points, camera_position, workspace):
+        if self.current in self.fail_on:
+            raise ValueError("bad scene")
+        return _grasps(*self.poses), points
+
+
+def _scenes(judge: GraspEvaluator, seeds, cloud: np.ndarray, proposer: _Fixed):
+    for seed in seeds:
+        proposer.current = seed
+        yield HeldOutScene(seed, "simple", 1, {0.0: cloud}, np.array([0.0, 0.0, 1.0]), judge)
+
+
+def test_report_has_the_fixed_keys_and_counts_failures():
+    judge = _box_scene()
+    cloud = np.random.default_rng(2).uniform(-0.02, 0.02, (500, 3)) + [0, 0, 0.04]
+    good = _top_down([0, 0, BOX[2] + 0.01])
+    proposer = _Fixed([good], fail_on=(2,))
+    errors = []
+    config = WorkcellConfig()
+    config.bin.center_xy = [0.0, 0.0]
+    report = evaluate({"fixed": proposer}, _scenes(judge, [1, 2, 3], cloud, proposer), [0.0], config,
+                      on_error=lambda name, seed, e: errors.append((name, seed)))
+    entry = report["fixed"]["0"]
+    assert {"antipodal_mean", "collision_free_rate", "scenes", "time_ms"} <= entry.keys()
+    assert entry["scenes"] == 2 and entry["failures"] == 1 and errors == [("fixed", 2)]
+    assert entry["by_density"]["simple"]["scenes"] == 2
+    assert entry["grasps"] == 2 and entry["antipodal_mean"] > 0.95 and entry["collision_free_rate"] == 1.0

@@ -28,11 +28,12 @@ from s4g_drake.methods import DEFAULT_CHECKPOINT, LEARNED, make_proposer, parse_
 from s4g_drake.scene_record import SceneFileError
 from s4g_drake.show_labels import show_labels
 from s4g_drake.train import TrainOptions, train
+from s4g_drake.training_report import ReportError, write_training_report
 from s4g_drake.scenes import SceneError
 from s4g_drake.trials import TrialError, TrialOptions, run_trials
 
 USER_ERRORS = (ConfigError, ObjectError, SceneError, SceneFileError, DatasetError, DetectorError, EvaluationError,
-               TrialError, ClearingError)
+               TrialError, ClearingError, ReportError)
 DEFAULT_DEMO_DIR = Path("out/demo")
 
 
@@ -129,6 +130,13 @@ def build_parser() -> argparse.ArgumentParser:
     training.add_argument("--seed", type=int, default=0)
     training.add_argument("--resume", action="store_true", help="continue from <out>.state.pt")
     training.add_argument("--threads", type=_positive_int, default=2, help="torch CPU threads")
+
+    report = commands.add_parser("training-report", help="curves and a README beside a trained checkpoint")
+    report.add_argument("--checkpoint", type=Path, required=True)
+    report.add_argument("--runs", type=Path, required=True, help="the TensorBoard folder of that run (<out dir>/runs/<stem>)")
+    report.add_argument("--data", type=Path, default=None, help="the dataset folder it was trained on")
+    report.add_argument("--out", type=Path, required=True, help="folder for README.md and curves.png")
+    report.add_argument("--command", dest="commands", action="append", default=[], help="a command that reproduces it (repeatable)")
 
     detect = commands.add_parser("detect", help="S4G grasps on a point cloud (.npy, .ply, .pcd)")
     detect.add_argument("cloud", type=Path)
@@ -272,6 +280,8 @@ def main(argv: list[str] | None = None) -> int:
             print(json.dumps(train(options), indent=1))
         elif args.command == "detect":
             print(run_detect(args))
+        elif args.command == "training-report":
+            print(write_training_report(args.checkpoint, args.runs, args.data, args.out, args.commands))
         elif args.command == "show-labels":
             print(show_labels(args.dataset, args.scene, args.view, args.top, args.html))
     except USER_ERRORS as error:

@@ -34,6 +34,11 @@ class GripperGeometry:
 
     Defaults are the S4G release's data-generation values: half outer width
     0.057 m, finger width 0.023 m, so the inner opening is 0.068 m.
+
+    `finger_reflected_inertia` (kg, the geared actuator's inertia seen at each finger joint) matters to
+    the simulation: SAP caps a contact's stiffness by the lighter body's effective mass over the time
+    step squared, and with only the 50 g finger the pads sank 5 mm into a gripped box at 6 ms; 2 kg keeps
+    the measured opening within 0.5 mm of the object's width.
     """
 
     half_outer_width: float = 0.057
@@ -50,6 +55,7 @@ class GripperGeometry:
     body_friction: float = 0.5
     finger_kp: float = 20000.0
     finger_kd: float = 100.0
+    finger_reflected_inertia: float = 2.0
 
     def __post_init__(self) -> None:
         if not 0 < self.finger_width < self.half_outer_width:
@@ -170,6 +176,8 @@ class _GripperSdf:
         <dynamics><damping>1.0</damping></dynamics>
       </axis>
       <drake:controller_gains p="{g.finger_kp}" d="{g.finger_kd}"/>
+      <drake:rotor_inertia>{g.finger_reflected_inertia}</drake:rotor_inertia>
+      <drake:gear_ratio>1</drake:gear_ratio>
     </joint>"""
 
     @staticmethod

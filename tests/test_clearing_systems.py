@@ -313,9 +313,6 @@ def _gripper_closed_on_box(tmp_path, seconds: float = 0.5) -> tuple[np.ndarray, 
     return plant.GetPositions(context, gripper), plant.GetVelocities(context, gripper)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "fingers sink ~5 mm per side into a rigid object (opening 29.8 mm on a 40 mm box, still creeping): at the "
-    "6 ms step SAP's near-rigid regime caps the finger contact stiffness by the 0.05 kg finger mass"))
 def test_gripper_closes_on_a_box_to_its_width(tmp_path):
     q, v = _gripper_closed_on_box(tmp_path)
     assert abs(q.sum() - BOX_WIDTH) < 0.002
@@ -357,9 +354,6 @@ def test_clearing_diagram_is_fully_wired_and_simulates(checker):
         assert port.HasValue(plant_context), port.get_name()
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "the planner's first request id is 0 and GraspPerception's initial proposal id is -1, so perception renders "
-    "and runs the proposer at t = 0 before the planner asks (its first request, id 1, comes at t = 0.3 s)"))
 def test_proposer_waits_for_the_planners_first_request(checker):
     proposer = StubProposer()
     cell, simulator = _clearing_simulator(proposer, checker)

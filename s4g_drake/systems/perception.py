@@ -45,7 +45,7 @@ def finite_points(cloud: PointCloud) -> np.ndarray:
 class GraspPerception(LeafSystem):
     """point_cloud (PointCloud), camera_pose (RigidTransform), request (1) → proposal (Proposal).
 
-    A proposer error (a bad cloud, say) gives an empty Proposal whose `error` says why, so the planner
+    Request ids start at 1 (0, the planner's initial value, asks for nothing). A proposer error (a bad cloud, say) gives an empty Proposal whose `error` says why, so the planner
     can count a failure instead of the simulation dying.
     """
 
@@ -62,7 +62,7 @@ class GraspPerception(LeafSystem):
 
     def _update(self, context: Context, state: State) -> None:
         request = int(self.get_input_port(2).Eval(context)[0])
-        if request == context.get_abstract_state(self._state).get_value().request_id:
+        if request <= 0 or request == context.get_abstract_state(self._state).get_value().request_id:
             return
         state.get_mutable_abstract_state(self._state).set_value(self.propose(context, request))
 

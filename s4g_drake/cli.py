@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -29,11 +30,13 @@ from s4g_drake.scene_record import SceneFileError
 from s4g_drake.show_labels import show_labels
 from s4g_drake.train import TrainOptions, train
 from s4g_drake.training_report import ReportError, write_training_report
+from s4g_drake.results_report import ReportInputError, write_results
+from s4g_drake.top_down import format_curve, graspable_fractions, plot_top_down
 from s4g_drake.scenes import SceneError
 from s4g_drake.trials import TrialError, TrialOptions, run_trials
 
 USER_ERRORS = (ConfigError, ObjectError, SceneError, SceneFileError, DatasetError, DetectorError, EvaluationError,
-               TrialError, ClearingError, ReportError)
+               TrialError, ClearingError, ReportError, ReportInputError)
 DEFAULT_DEMO_DIR = Path("out/demo")
 
 
@@ -138,6 +141,17 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--out", type=Path, required=True, help="folder for README.md and curves.png")
     report.add_argument("--command", dest="commands", action="append", default=[], help="a command that reproduces it (repeatable)")
 
+    results = commands.add_parser("report", help="docs/results.md from an eval report and trial reports (the paper's Tables 1-2)")
+    results.add_argument("eval", type=Path, help="eval.json from `s4g-drake evaluate`")
+    results.add_argument("trials", type=Path, nargs="*", help="trial.json files from `s4g-drake clear`")
+    results.add_argument("--out", type=Path, default=Path("docs/results.md"), help="Markdown; its figures go to the sibling folder <stem>/")
+    results.add_argument("--command", dest="commands", action="append", default=[], help="a command that made the inputs (repeatable)")
+
+    top_down = commands.add_parser("top-down", help="objects graspable within θ of vertical, from a dataset's labels (the paper's Fig. 4)")
+    top_down.add_argument("dataset", type=Path, help="a folder made by `s4g-drake generate`")
+    top_down.add_argument("--plot", type=Path, default=None, help="PNG of the curve and the approach-angle histogram")
+    top_down.add_argument("--json", type=Path, default=None, help="the curve and its counts as JSON")
+
     detect = commands.add_parser("detect", help="S4G grasps on a point cloud (.npy, .ply, .pcd)")
     detect.add_argument("cloud", type=Path)
     detect.add_argument("--checkpoint", type=Path, default=DEFAULT_CHECKPOINT)
@@ -213,6 +227,15 @@ def _sigmas(text: str) -> list[float]:
     return values
 
 
+def run_top_down(args: argparse.Namespace) -> str:
+    curve = graspable_fractions(args.dataset)
+    if args.plot is not None:
+        plot_top_down(curve, args.plot)
+    if args.json is not None:
+        write_json_atomic(args.json, curve.as_dict())
+    return format_curve(curve)
+
+
 def run_generate(args: argparse.Namespace) -> str:
     config = load_workcell_config(args.config)
     objects = "default" if args.objects is None else str(args.objects.resolve())
@@ -280,6 +303,11 @@ def main(argv: list[str] | None = None) -> int:
             print(json.dumps(train(options), indent=1))
         elif args.command == "detect":
             print(run_detect(args))
+        elif args.command == "report":
+            line = shlex.join(["s4g-drake", *(argv if argv is not None else sys.argv[1:])])
+            print(f"-> {write_results(args.eval, args.trials, args.out, [*args.commands, line])}")
+        elif args.command == "top-down":
+            print(run_top_down(args))
         elif args.command == "training-report":
             print(write_training_report(args.checkpoint, args.runs, args.data, args.out, args.commands))
         elif args.command == "show-labels":

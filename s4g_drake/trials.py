@@ -63,6 +63,14 @@ class RoundResult:
     sim_time: float
     wall_time: float
     errors: tuple[str, ...]
+    clock: tuple[tuple[float, float], ...] = ()
+
+    def attempt_wall_seconds(self) -> list[float]:
+        """Wall seconds each attempt took, interpolated from the (sim time, wall time) samples."""
+        if len(self.clock) < 2:
+            return [0.0] * len(self.records)
+        sim, wall = np.array(self.clock).T
+        return [float(np.interp(r.sim_end, sim, wall) - np.interp(r.sim_start, sim, wall)) for r in self.records]
 
 
 def validate(opts: TrialOptions, library: list[ObjectModel]) -> None:
@@ -112,7 +120,7 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, offse
     seed = scene_seed(opts.seed, index)
     objects, poses = _round_objects(opts, library, config, seed)
     wall = time.perf_counter()
-    state, errors = PlannerState(entered=offset), []
+    state, errors, clock = PlannerState(entered=offset), [], []
     bar = tqdm(total=opts.max_attempts, desc=f"round {index + 1}/{opts.rounds}", disable=not progress, leave=False)
     prefix = f"round_{index:02d}"
     budget = offset + SIM_SECONDS_PER_ATTEMPT * opts.max_attempts
@@ -121,7 +129,7 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, offse
                                       seed=seed, noise_sigma=opts.noise_sigma, meshcat=meshcat, meshcat_prefix=prefix)
         simulator, context = _start(cell, poses, state)
         try:
-            state, poses = _advance(cell, simulator, context, budget, bar)
+            state, poses = _advance(cell, simulator, context, budget, bar, clock)
             break
         except RuntimeError as error:
             errors.append(f"{type(error).__name__}: {str(error).splitlines()[0]}")
@@ -132,7 +140,8 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, offse
     end = context.get_time()
     _finish_replay(meshcat, prefix, cell, offset, end, state.records, index)
     delivered = int(_in_dropoff(poses, config).sum())
-    return RoundResult(index, seed, len(objects), delivered, state.records, end - offset, time.perf_counter() - wall, tuple(errors))
+    return RoundResult(index, seed, len(objects), delivered, state.records, end - offset, time.perf_counter() - wall,
+                       tuple(errors), tuple(clock))
 
 
 def _start(cell: ClearingCell, poses: np.ndarray, state: PlannerState):
@@ -147,11 +156,16 @@ def _start(cell: ClearingCell, poses: np.ndarray, state: PlannerState):
     return simulator, context
 
 
-def _advance(cell: ClearingCell, simulator: Simulator, context, budget: float, bar) -> tuple[PlannerState, np.ndarray]:
-    """Simulate until the planner is done (or the sim-time budget is spent), CHUNK by CHUNK."""
+def _advance(cell: ClearingCell, simulator: Simulator, context, budget: float, bar, clock: list) -> tuple[PlannerState, np.ndarray]:
+    """Simulate until the planner is done (or the sim-time budget is spent), CHUNK by CHUNK.
+
+    `clock` gets a (sim time, wall time) sample per chunk, for the per-attempt wall times.
+    """
     planner_context = cell.planner.GetMyContextFromRoot(context)
+    clock.append((context.get_time(), time.perf_counter()))
     while not cell.planner.is_done(planner_context) and context.get_time() < budget:
         simulator.AdvanceTo(context.get_time() + CHUNK)
+        clock.append((context.get_time(), time.perf_counter()))
         bar.n = len(cell.planner.records(planner_context))
         bar.refresh()
     return cell.planner.planner_state(planner_context), cell.object_poses(context)
@@ -193,6 +207,7 @@ def _stats(values: list[float]) -> dict:
 def build_report(opts: TrialOptions, results: list[RoundResult], proposer) -> dict:
     """The trial report; its key names are fixed (scripts read them)."""
     records = [r for result in results for r in result.records]
+    walls = [w for result in results for w in result.attempt_wall_seconds()]
     successes = sum(r.outcome == "success" for r in records)
     placed, delivered = sum(r.placed for r in results), sum(r.delivered for r in results)
     failures = {kind: sum(r.outcome == kind for r in records) for kind in FAILURE_KINDS}
@@ -205,11 +220,13 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer) -> di
         "failures": failures,
         "timing_ms": {name: _stats([getattr(r, f"{name}_ms") for r in perceived])
                       for name in ("processing", "inference", "selection", "planning", "total")},
+        "wall_per_attempt_s": _stats(walls),
+        "simulation_per_attempt_s": _stats([w - r.total_ms / 1000 for w, r in zip(walls, records)]),
         "per_round": [_round_row(r) for r in results],
         "seed": opts.seed, "objects": opts.objects, "max_attempts": opts.max_attempts, "noise_sigma": opts.noise_sigma,
         "git_commit": _git_commit(),
         "checkpoint": {"path": str(checkpoint) if checkpoint else None, "sha256": getattr(proposer, "checkpoint_sha256", None)},
-        "attempt_log": [asdict(r) | {"total_ms": r.total_ms} for r in records],
+        "attempt_log": [asdict(r) | {"total_ms": r.total_ms, "wall_s": w} for r, w in zip(records, walls)],
     }
 
 

@@ -40,8 +40,8 @@ def dataset(tmp_path: Path) -> Path:
     store.open({"seed": 0})
     # simple: object 0 at 10°/50°, object 1 at 40°, object 2 only from below (120°): not viable within 90°
     store.write_scene(0, lambda f: write_scene_files(f, "simple", 3, [(0, 10.0), (0, 50.0), (1, 40.0), (2, 120.0)]))
-    # dense: object 0 at 80°, object 1 at 20° and 5°
-    store.write_scene(1, lambda f: write_scene_files(f, "dense", 2, [(0, 80.0), (1, 20.0), (1, 5.0)]))
+    # dense: object 0 at 70°, object 1 at 20° and 5°
+    store.write_scene(1, lambda f: write_scene_files(f, "dense", 2, [(0, 70.0), (1, 20.0), (1, 5.0)]))
     unfinished = root / SCENES_DIR / scene_name(2)
     unfinished.mkdir()
     write_scene_files(unfinished, "dense", 1, [(0, 1.0)])
@@ -67,7 +67,7 @@ def test_known_fractions(dataset: Path):
     np.testing.assert_allclose(dense.fractions, [0.5, 0.5, 0.5, 0.5, 1.0, 1.0])
     np.testing.assert_allclose(overall.fractions, [0.5, 0.5, 0.75, 0.75, 1.0, 1.0])
     np.testing.assert_array_equal(simple.histogram, [1, 0, 1, 1, 0, 0])
-    np.testing.assert_array_equal(dense.histogram, [1, 1, 0, 0, 0, 1])
+    np.testing.assert_array_equal(dense.histogram, [1, 1, 0, 0, 1, 0])
     assert json.loads(json.dumps(curve.as_dict()))["curves"]["overall"]["graspable"] == [2, 2, 3, 3, 4, 4]
 
 

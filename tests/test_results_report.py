@@ -1,0 +1,130 @@
+"""The results page from a small fixed evaluation report and trial report."""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+
+import pytest
+
+from s4g_drake.results_report import (ReportInputError, density_rows, load_eval, load_trial, table1_header, table1_rows,
+                                      table2_rows, write_results)
+
+
+def cell(antipodal: float, collision_free: float, scenes: int, time_ms: float, **extra) -> dict:
+    return {"antipodal_mean": antipodal, "collision_free_rate": collision_free, "scenes": scenes, "grasps": 10 * scenes,
+            "scenes_without_grasps": 0, "failures": 0, "time_ms": time_ms, **extra}
+
+
+EVAL = {
+    "scenes": 3, "seed": 1000, "errors": [],
+    "methods": {
+        "s4g": {
+            "0": cell(0.71234, 0.5, 3, 812.4, by_density={"simple": cell(0.8, 0.6, 2, 700.0), "dense": cell(0.5, 0.3, 1, 990.0)}),
+            "0.003": cell(0.69, 0.456789, 3, 820.0, by_density={"simple": cell(0.75, 0.55, 2, 701.0)}),
+        },
+        "antipodal": {
+            "0": cell(0.4, 0.25, 3, 95.5, by_density={"simple": cell(0.4, 0.25, 3, 95.5)}),
+        },
+    },
+}
+
+TIMING = {"processing": {"median": 2500.0, "p90": 3000.0}, "inference": {"median": 40.123, "p90": 50.0},
+          "selection": {"median": 5.0, "p90": 6.0}, "planning": {"median": 300.0, "p90": 400.0},
+          "total": {"median": 2845.6, "p90": 3500.0}}
+TRIAL = {
+    "method": "s4g", "rounds": 2, "attempts": 8, "successes": 6, "success_rate": 0.75, "completion_rate": 0.6,
+    "failures": {"empty_grasp": 2}, "timing_ms": TIMING,
+    "per_round": [{"round": 0, "seed": 1, "objects_placed": 5, "objects_delivered": 4, "attempts": 5, "successes": 4},
+                  {"round": 1, "seed": 2, "objects_placed": 5, "objects_delivered": 2, "attempts": 3, "successes": 2}],
+    "seed": 0, "git_commit": "abc123", "checkpoint": {"path": "models/s4g.pt", "sha256": "ff00"}, "attempt_log": [],
+}
+
+PAPER_ROWS = [
+    ["GPD (3 channels)", "paper", "0.5947", "47.07 %", "0.5802", "40.00 %", "—", "—"],
+    ["GPD (12 channels)", "paper", "0.5883", "45.27 %", "0.5946", "40.44 %", "—", "—"],
+    ["PointNetGPD", "paper", "0.5718", "42.41 %", "0.6376", "41.17 %", "—", "—"],
+    ["S4G", "paper", "0.7364", "47.02 %", "0.7354", "53.32 %", "—", "—"],
+]
+
+
+def write(path: Path, data: dict) -> Path:
+    path.write_text(json.dumps(data))
+    return path
+
+
+@pytest.fixture
+def inputs(tmp_path: Path) -> tuple[Path, Path]:
+    return write(tmp_path / "eval.json", EVAL), write(tmp_path / "trial-s4g.json", TRIAL)
+
+
+def test_table1_rows(inputs):
+    report = load_eval(inputs[0])
+    assert table1_header(report)[4] == "antipodal (w/ noise, σ = 0.003)"
+    assert table1_rows(report) == [
+        ["s4g", "eval.json", "0.7123", "50.00 %", "0.6900", "45.68 %", "3", "812 ms"],
+        ["antipodal", "eval.json", "0.4000", "25.00 %", "—", "—", "3", "95.50 ms"],
+        *PAPER_ROWS,
+    ]
+    assert len(table1_rows(report, paper=False)) == 2
+    assert density_rows(report) == [
+        ["s4g", "simple", "0.8000", "60.00 %", "0.7500", "55.00 %", "2", "700 ms"],
+        ["s4g", "dense", "0.5000", "30.00 %", "—", "—", "1", "990 ms"],
+        ["antipodal", "simple", "0.4000", "25.00 %", "—", "—", "3", "95.50 ms"],
+    ]
+
+
+def test_table2_rows(inputs):
+    assert table2_rows([load_trial(inputs[1])]) == [
+        ["s4g", "trial-s4g.json", "75.0 %", "60.0 %", "8", "2500 ms", "40.12 ms", "2846 ms"],
+        ["S4G", "paper (real robot)", "77.1 %", "92.5 %", "—", "5804 ms", "12.60 ms", "5817 ms"],
+    ]
+
+
+def test_write_results_without_score_values(inputs, tmp_path: Path):
+    out = write_results(inputs[0], [inputs[1]], tmp_path / "docs" / "results.md", ["s4g-drake evaluate --scenes 3 --seed 1000"])
+    text = out.read_text()
+    assert "| s4g | eval.json | 0.7123 | 50.00 % | 0.6900 | 45.68 % | 3 | 812 ms |" in text
+    assert "| s4g | trial-s4g.json | 75.0 % | 60.0 % | 8 | 2500 ms | 40.12 ms | 2846 ms |" in text
+    assert "Not plotted: the evaluation report carries no per-grasp `antipodal_values`." in text
+    assert "![success and completion per round](results/success_per_round.png)" in text
+    assert "```sh\ns4g-drake evaluate --scenes 3 --seed 1000\n```" in text
+    figures = tmp_path / "docs" / "results"
+    assert (figures / "success_per_round.png").read_bytes()[:4] == b"\x89PNG"
+    assert not (figures / "antipodal_scores.png").exists()
+    assert sorted(p.name for p in (tmp_path / "docs").rglob(".*")) == []
+
+
+def test_write_results_with_score_values(tmp_path: Path):
+    data = copy.deepcopy(EVAL)
+    data["methods"]["s4g"]["0"]["antipodal_values"] = [0.0, 0.5, 0.9, 0.95]
+    out = write_results(write(tmp_path / "eval.json", data), [], tmp_path / "results.md", [])
+    text = out.read_text()
+    assert "![antipodal score distributions](results/antipodal_scores.png)" in text
+    assert "Not plotted (no `antipodal_values` in the report): antipodal." in text
+    assert "No trial report was given" in text and "No commands were recorded." in text
+    assert (tmp_path / "results" / "antipodal_scores.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_missing_trial_key_names_file_and_key(tmp_path: Path):
+    data = copy.deepcopy(TRIAL)
+    del data["completion_rate"]
+    path = write(tmp_path / "trial-bad.json", data)
+    with pytest.raises(ReportInputError, match=r"trial-bad\.json: missing key \['completion_rate'\]"):
+        load_trial(path)
+    del data["timing_ms"]["inference"]["median"]
+    data["completion_rate"] = 0.5
+    with pytest.raises(ReportInputError, match=r"missing key \['timing_ms'\]\['inference'\]\['median'\]"):
+        load_trial(write(path, data))
+
+
+def test_missing_eval_key_names_file_and_key(tmp_path: Path):
+    data = copy.deepcopy(EVAL)
+    del data["methods"]["s4g"]["0"]["by_density"]["dense"]["time_ms"]
+    path = write(tmp_path / "eval.json", data)
+    with pytest.raises(ReportInputError, match=r"eval\.json: missing key \['methods'\]\['s4g'\]\['0'\]\['by_density'\]\['dense'\]\['time_ms'\]"):
+        load_eval(path)
+    with pytest.raises(ReportInputError, match="trial-none.json: cannot be read"):
+        write_results(write(path, EVAL), [tmp_path / "trial-none.json"], tmp_path / "results.md", [])
+    assert not (tmp_path / "results.md").exists()

@@ -1,0 +1,73 @@
+"""Bin-clearing trials end to end (CI-sized), and the trial's clear errors before any work."""
+
+import json
+
+import pytest
+
+from s4g_drake.cli import main
+from s4g_drake.config import load_workcell_config
+from s4g_drake.detector import DetectorError
+from s4g_drake.objects import default_library
+from s4g_drake.systems.planner import FAILURE_KINDS
+from s4g_drake.trials import TrialError, TrialOptions, run_trials
+
+REPORT_KEYS = {"method", "rounds", "attempts", "successes", "success_rate", "completion_rate", "failures",
+               "timing_ms", "per_round", "seed", "git_commit", "checkpoint"}
+
+
+@pytest.fixture(scope="module")
+def one_object_trial(tmp_path_factory):
+    """One round, one upright-cylinder object, the antipodal baseline (seed 1 succeeds at its first try)."""
+    library = [o for o in default_library() if o.name == "cylinder_001"]
+    path = tmp_path_factory.mktemp("trial") / "trial.json"
+    report = run_trials(TrialOptions(rounds=1, objects=1, max_attempts=3, seed=1, method="antipodal"),
+                        library, load_workcell_config(), path, progress=False)
+    return report, json.loads(path.read_text())
+
+
+def test_the_object_ends_in_the_dropoff_bin(one_object_trial):
+    report, _ = one_object_trial
+    assert report["successes"] >= 1
+    assert report["completion_rate"] == 1.0
+    assert report["per_round"][0]["objects_delivered"] == report["per_round"][0]["objects_placed"] == 1
+
+
+def test_the_report_keys_and_counts_are_consistent(one_object_trial):
+    report, written = one_object_trial
+    assert REPORT_KEYS <= written.keys()
+    assert written["method"] == "antipodal" and written["rounds"] == 1
+    assert set(report["failures"]) == set(FAILURE_KINDS)
+    assert report["attempts"] == len(report["attempt_log"]) == report["successes"] + sum(report["failures"].values())
+    assert report["success_rate"] == pytest.approx(report["successes"] / report["attempts"])
+    assert report["per_round"][0]["attempts"] == report["attempts"]
+    assert all(report["timing_ms"][k]["median"] >= 0 for k in ("processing", "inference", "planning", "total"))
+    assert report["per_round"][0]["sim_time_s"] > 0 and report["per_round"][0]["real_time_factor"] > 0
+
+
+def test_more_objects_than_the_set_is_refused_before_work(tmp_path):
+    library = default_library()[:2]
+    with pytest.raises(TrialError, match="larger than the object set"):
+        run_trials(TrialOptions(objects=3, method="antipodal"), library, load_workcell_config(), tmp_path / "t.json")
+    assert not (tmp_path / "t.json").exists()
+
+
+def test_an_empty_object_set_is_refused(tmp_path):
+    with pytest.raises(TrialError, match="no usable object"):
+        run_trials(TrialOptions(method="antipodal"), [], load_workcell_config(), tmp_path / "t.json")
+
+
+def test_a_missing_checkpoint_is_refused_before_work(tmp_path):
+    with pytest.raises(DetectorError, match="does not exist"):
+        run_trials(TrialOptions(objects=1, method="s4g", checkpoint=tmp_path / "none.pt"), default_library(),
+                   load_workcell_config(), tmp_path / "t.json")
+
+
+def test_cli_reports_bad_trial_input_in_one_line(tmp_path, capsys):
+    code = main(["clear", "--objects", "40", "--method", "antipodal", "--report", str(tmp_path / "t.json")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.startswith("s4g-drake: error:") and err.count("\n") == 1
+
+
+def test_cli_refuses_an_unknown_method(tmp_path, capsys):
+    code = main(["clear", "--method", "magic", "--report", str(tmp_path / "t.json")])
+    assert code == 2 and "unknown method" in capsys.readouterr().err

@@ -133,7 +133,7 @@ def test_loss_weights_its_terms_and_supervises_poses_only_at_viable_points() -> 
     terms = s4g_loss(out, labels, gt_R, gt_t)
     viable = labels > 0
     expected_rot = symmetric_rotation_loss(out.rotation, gt_R)[viable].mean()
-    expected_t = (out.translation - gt_t).square().sum(-1)[viable].mean()
+    expected_t = (out.translation - gt_t).norm(dim=-1)[viable].mean()
     weights = torch.tensor([0.5, 1.0, 1.0])[labels]
     nll = -torch.log_softmax(out.logits, -1).gather(-1, labels[..., None])[..., 0]
     expected_score = (weights * nll).sum() / weights.sum()

@@ -3,6 +3,11 @@
 L = λ_rot·L_rot + λ_t·L_t + λ_s·L_s, where L_rot and L_t are averaged over the
 points with a viable grasp (class > 0; both 0 when there is none) and L_s, a
 class-weighted cross-entropy, over every point (weighted mean, as torch does).
+
+L_t is the L2 distance ‖t̂ − t‖ in metres, not its square: grasp origins lie
+3–7 cm from their points, and squared metres (~2.5e-3) times λ_t = 20 gave the
+translation 0.5 % of the loss, so a first run never learned it (48 mm error
+after two epochs, the error of predicting no offset at all).
 """
 
 from __future__ import annotations
@@ -79,7 +84,7 @@ def s4g_loss(
     viable = score_class > 0
     count = viable.sum().clamp(min=1)
     rot = (symmetric_rotation_loss(output.rotation, rotation) * viable).sum() / count
-    trans = ((output.translation - translation).square().sum(-1) * viable).sum() / count
+    trans = ((output.translation - translation).square().sum(-1).add(1e-12).sqrt() * viable).sum() / count
     total = config.rotation_weight * rot + config.translation_weight * trans + config.score_weight * score
     return LossTerms(total, rot.detach(), trans.detach(), score.detach())
 

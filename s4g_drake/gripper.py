@@ -71,6 +71,11 @@ class GripperGeometry:
         """Widest distance between the finger pads (0.068 m by default)."""
         return 2.0 * (self.half_outer_width - self.finger_width)
 
+    def geometry_key(self) -> tuple[float, ...]:
+        """The dimensions that decide which grasps exist (caches key on these, not on forces or gains)."""
+        return (self.half_outer_width, self.finger_width, self.half_thickness, self.finger_length, self.palm_depth,
+                self.pad_thickness)
+
     @property
     def thickness(self) -> float:
         return 2.0 * self.half_thickness

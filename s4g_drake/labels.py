@@ -65,9 +65,9 @@ class ObjectGrasps:
 
 
 def cache_key(obj: ObjectModel, gripper: GripperGeometry = GRIPPER) -> str:
-    """Hash of the object's mesh bytes, the gripper and the cache parameters."""
+    """Hash of the object's mesh bytes, the gripper's dimensions and the cache parameters."""
     h = hashlib.sha256(obj.visual_mesh.read_bytes())
-    h.update(json.dumps([repr(gripper), OBJECT_SPACING, MAX_PAIRS, MAX_CACHED]).encode())
+    h.update(json.dumps([gripper.geometry_key(), OBJECT_SPACING, MAX_PAIRS, MAX_CACHED]).encode())
     return h.hexdigest()[:20]
 
 

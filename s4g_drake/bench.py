@@ -1,4 +1,4 @@
-"""Benchmarks: `python -m s4g_drake.bench scene|generate|detect`.
+"""Benchmarks: `python -m s4g_drake.bench scene|generate|detect|clear`.
 
 Prints wall times; record them in docs/benchmarks.md with the machine and
 date. Run pinned to one core for the issue's goal: `taskset -c 0 python -m
@@ -27,6 +27,7 @@ from s4g_drake.detector import S4GDetector
 from s4g_drake.labels import build_object_grasps, class_thresholds, object_grasps
 from s4g_drake.network.config import load_network_config
 from s4g_drake.network.model import S4GNet
+from s4g_drake.trials import TrialOptions, run_trials
 from s4g_drake.objects import default_library
 from s4g_drake.scene_cloud import sample_complete_cloud
 from s4g_drake.scenes import synthesize_scene
@@ -140,6 +141,23 @@ def bench_detect(runs: int, configs: list[str]) -> list[str]:
     return lines
 
 
+def bench_clear(method: str, objects: int, attempts: int, seed: int) -> list[str]:
+    """One bin-clearing round: wall time, real-time factor, and each attempt's wall time by part."""
+    config = load_workcell_config()
+    with tempfile.TemporaryDirectory() as folder:
+        report = run_trials(TrialOptions(1, objects, attempts, seed, method), default_library(), config,
+                            Path(folder) / "trial.json", progress=False)
+    row, t = report["per_round"][0], report["timing_ms"]
+    wall, sim = report["wall_per_attempt_s"], report["simulation_per_attempt_s"]
+    return [
+        f"machine: {machine_description()}",
+        f"clear: {method}, {objects} objects, up to {attempts} attempts, seed {seed}: {row['wall_time_s']:.0f} s wall for "
+        f"{row['attempts']} attempts ({row['successes']} successes), {row['sim_time_s']:.0f} s simulated, real-time factor {row['real_time_factor']:.2f}",
+        f"  per attempt (median): wall {wall['median']:.1f} s = perception {(t['processing']['median'] + t['inference']['median']) / 1000:.2f} s "
+        f"+ selection {t['selection']['median'] / 1000:.2f} s + IK {t['planning']['median'] / 1000:.2f} s + simulation (incl. ruckig) {sim['median']:.1f} s",
+    ]
+
+
 def _settled(library, n_objects, seed, config):
     scene = synthesize_scene(library, n_objects, seed, config)
     return scene.station, scene.context
@@ -159,8 +177,15 @@ def main(argv: list[str] | None = None) -> None:
     det = commands.add_parser("detect", help="detector latency, raw cloud to executable set")
     det.add_argument("--runs", type=int, default=20)
     det.add_argument("--configs", nargs="+", default=["cpu", "paper"])
+    clear = commands.add_parser("clear", help="one bin-clearing round, timed by part")
+    clear.add_argument("--method", default="antipodal")
+    clear.add_argument("--objects", type=int, default=10)
+    clear.add_argument("--attempts", type=int, default=15)
+    clear.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    if args.command == "scene":
+    if args.command == "clear":
+        print("\n".join(bench_clear(args.method, args.objects, args.attempts, args.seed)))
+    elif args.command == "scene":
         print("\n".join(bench_scene(args.seeds, args.objects, args.frames)))
     elif args.command == "detect":
         torch.set_num_threads(2)

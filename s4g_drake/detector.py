@@ -27,8 +27,9 @@ from s4g_drake.cloud_ops import crop, voxel_indices
 from s4g_drake.dataset.training import centre_batch
 from s4g_drake.grasp import Grasp, GraspArray
 from s4g_drake.network.config import LossConfig, NetworkConfig
-from s4g_drake.network.model import S4GNet
-from s4g_drake.selection import MAX_GRASPS, Selection, executable_set, sampling_probabilities
+from s4g_drake.network.model import S4GNet, fold_batch_norm
+from s4g_drake.gripper import GRIPPER
+from s4g_drake.selection import CANDIDATES, MAX_GRASPS, Selection, executable_set, sampling_probabilities
 
 VOXEL = 0.005
 OUTLIER_RADIUS = 0.01
@@ -78,28 +79,35 @@ class S4GDetector:
         except (KeyError, TypeError, RuntimeError, ValueError, OSError, pickle.UnpicklingError) as error:
             raise DetectorError(f"{path} is not an S4G checkpoint this version can load ({error})") from None
         model.eval()
+        fold_batch_norm(model)
         digest = hashlib.sha256(path.read_bytes()).hexdigest()
         return cls(model, list(payload["thresholds"]), checkpoint_path=path, checkpoint_sha256=digest,
                    data_seed=payload.get("data_seed"), **kwargs)
 
     def propose(self, points_world: np.ndarray, camera_position: np.ndarray, workspace: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[GraspArray, np.ndarray]:
-        """Every per-point grasp of one pass, with qualities in [0, 1], and the network's input points."""
+        """The CANDIDATES best per-point grasps of one pass, qualities in [0, 1], and the network's input points.
+
+        The score head runs on every point and the pose heads on the CANDIDATES best only: in eval mode
+        the heads are per point, so this equals the full pass restricted to the grasps Algorithm 1 reads.
+        """
         start = time.perf_counter()
         cloud = self._preprocess(points_world, _check_position(camera_position), workspace)
         self.timing.preprocessing = 1000 * (time.perf_counter() - start)
         if cloud is None:
             return GraspArray(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0)), np.zeros((0, 3))
         start = time.perf_counter()
-        with torch.no_grad():
+        with torch.inference_mode():
             points, mean = centre_batch(torch.from_numpy(cloud[None].astype(np.float32)))
-            output = self.model(points)
-        probabilities = torch.softmax(output.logits[0], dim=-1).numpy()
-        quality = probabilities @ np.arange(probabilities.shape[1]) / (probabilities.shape[1] - 1)
-        poses = np.tile(np.eye(4), (len(cloud), 1, 1))
-        poses[:, :3, :3] = _orthonormal(output.rotation[0].numpy().astype(np.float64))
-        poses[:, :3, 3] = (output.translation[0] + mean[0]).numpy()
+            features = self.model.features(points)[0]
+            probabilities = torch.softmax(self.model.score_head(features), dim=-1)
+            quality = probabilities @ torch.arange(probabilities.shape[1], dtype=probabilities.dtype) / (probabilities.shape[1] - 1)
+            best = torch.argsort(quality, descending=True, stable=True)[:CANDIDATES]
+            rotation, translation = self.model.poses_at(features[best], points[0, best])
+        poses = np.tile(np.eye(4), (len(best), 1, 1))
+        poses[:, :3, :3] = _orthonormal(rotation.numpy().astype(np.float64))
+        poses[:, :3, 3] = (translation + mean[0]).numpy()
         self.timing.forward = 1000 * (time.perf_counter() - start)
-        return GraspArray(poses, quality, np.full(len(cloud), 0.068)), cloud
+        return GraspArray(poses, quality[best].numpy().astype(np.float64), np.full(len(best), GRIPPER.max_opening)), cloud
 
     def detect(self, points_world: np.ndarray, camera_position: np.ndarray, workspace: tuple[np.ndarray, np.ndarray] | None = None) -> list[Grasp]:
         """The executable set, best first (empty when no grasp is found)."""

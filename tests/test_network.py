@@ -12,6 +12,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from s4g_drake.config import ConfigError
+from s4g_drake.network.model import fold_batch_norm
 from s4g_drake.geometry import rotation_from_6d
 from s4g_drake.network import (
     LossConfig,
@@ -411,3 +412,24 @@ def test_network_overfits_one_scene(one_thread: None) -> None:
     assert (out.logits[0].argmax(-1) == classes[0]).float().mean() > 0.95
     assert symmetric_rotation_error_deg(out.rotation[0, viable], R[0, viable]).median() < 5.0
     assert (out.translation[0, viable] - t[0, viable]).norm(dim=-1).median() < 0.005
+
+
+def test_folded_batch_norm_and_pose_heads_on_chosen_points_match_the_full_pass() -> None:
+    torch.manual_seed(3)
+    model = S4GNet(tiny_config())
+    points = scene_cloud(model.config.num_points, seed=4)
+    model.train()
+    model(points)  # one training pass gives the batch norms non-trivial running statistics
+    model.eval()
+    with torch.no_grad():
+        reference = model(points)
+        fold_batch_norm(model)
+        assert not any(isinstance(m, torch.nn.BatchNorm1d) for m in model.modules())
+        folded = model(points)
+        chosen = torch.tensor([5, 0, 17])
+        features = model.features(points)[0, chosen]
+        rotation, translation = model.poses_at(features, points[0, chosen])
+    for a, b in [(reference.logits, folded.logits), (reference.rotation, folded.rotation), (reference.translation, folded.translation)]:
+        assert torch.allclose(a, b, atol=1e-5)
+    assert torch.allclose(rotation, folded.rotation[0, chosen], atol=1e-6)
+    assert torch.allclose(translation, folded.translation[0, chosen], atol=1e-6)

@@ -88,6 +88,26 @@ class FeaturePropagation(nn.Module):
         return self.mlp(torch.cat([three_nn_interpolate(sparse_xyz, sparse_feats, dense_xyz), skip], -1))
 
 
+def fold_batch_norm(model: nn.Module) -> nn.Module:
+    """Fold every eval-mode PointMLP's batch norm into its linear layer, in place; returns the model.
+
+    Linear → BN → ReLU becomes Linear (with bias) → ReLU: the same function in eval mode, one pass
+    less over every feature map. Only for inference: the folded model cannot train.
+    """
+    for mlp in (m for m in model.modules() if isinstance(m, PointMLP)):
+        layers = list(mlp.layers)
+        folded: list[nn.Module] = []
+        for linear, norm, relu in zip(layers[0::3], layers[1::3], layers[2::3]):
+            scale = norm.weight / torch.sqrt(norm.running_var + norm.eps)
+            fused = nn.Linear(linear.in_features, linear.out_features, bias=True)
+            with torch.no_grad():
+                fused.weight.copy_(linear.weight * scale[:, None])
+                fused.bias.copy_(norm.bias - norm.running_mean * scale)
+            folded += [fused, relu]
+        mlp.layers = nn.Sequential(*folded)
+    return model
+
+
 def _head(in_channels: int, widths: list[int], outputs: int, dropout: float = 0.0) -> nn.Sequential:
     """A per-point head: shared MLP, optional dropout, and a linear output layer."""
     mlp = PointMLP(in_channels, widths)
@@ -119,6 +139,11 @@ class S4GNet(nn.Module):
 
     def forward(self, points: torch.Tensor) -> S4GOutput:
         """Predictions for clouds `points` (B, N, 3), N ≥ sa_centroids[0], centred as the module docstring says."""
+        x = self.features(points)
+        return S4GOutput(self.score_head(x), rotation_from_6d(self.rotation_head(x)), points + self.translation_head(x))
+
+    def features(self, points: torch.Tensor) -> torch.Tensor:
+        """The backbone's per-point features (B, N, C) that the three heads read."""
         self._check_points(points)
         xyz, feats = [points], [points]
         for layer in self.sa:
@@ -128,7 +153,15 @@ class S4GNet(nn.Module):
         x = feats[-1]
         for i, layer in enumerate(self.fp):
             x = layer(xyz[-2 - i], xyz[-1 - i], feats[-2 - i], x)
-        return S4GOutput(self.score_head(x), rotation_from_6d(self.rotation_head(x)), points + self.translation_head(x))
+        return x
+
+    def poses_at(self, features: torch.Tensor, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Rotation (..., 3, 3) and translation (..., 3) heads on chosen points' features (..., C) only.
+
+        In eval mode every head is per point, so this equals `forward` restricted to those points: the
+        detector scores every point and runs the pose heads on the best few hundred.
+        """
+        return rotation_from_6d(self.rotation_head(features)), points + self.translation_head(features)
 
     def _check_points(self, points: torch.Tensor) -> None:
         """ValueError unless points is a finite (B, N, 3) tensor of the parameters' dtype with enough points."""

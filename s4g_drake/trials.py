@@ -4,7 +4,7 @@ Each round draws `objects` objects at random from the object set, drops and sett
 (with the arm at home), and runs the clearing diagram (s4g_drake.clearing) until the bin is empty or
 `max_attempts` attempts are spent. The simulation advances in CHUNK-second pieces; after each piece
 the object poses and the planner's log are kept, so a simulation exception (a solver failure, a
-penetration blow-up) ends only the attempt in progress: it is logged as `simulation_error` with its
+penetration blow-up, a planner input a system refuses) ends only the attempt in progress: it is logged as `simulation_error` with its
 cause, the diagram is rebuilt from the last good poses, and the round goes on. The report is
 rewritten atomically after every round, so a killed trial leaves what it completed.
 """
@@ -131,7 +131,7 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, offse
         try:
             state, poses = _advance(cell, simulator, context, budget, bar, clock)
             break
-        except RuntimeError as error:
+        except (RuntimeError, ValueError) as error:
             errors.append(f"{type(error).__name__}: {str(error).splitlines()[0]}")
             state = _after_error(state, context.get_time(), errors[-1])
         if len(state.records) >= opts.max_attempts:

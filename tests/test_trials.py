@@ -2,11 +2,13 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from s4g_drake.cli import main
 from s4g_drake.config import load_workcell_config
-from s4g_drake.detector import DetectorError
+from s4g_drake.detector import DetectionTiming, DetectorError
+from s4g_drake.grasp import GraspArray
 from s4g_drake.objects import default_library
 from s4g_drake.systems.planner import FAILURE_KINDS
 from s4g_drake.trials import TrialError, TrialOptions, run_trials
@@ -71,3 +73,30 @@ def test_cli_reports_bad_trial_input_in_one_line(tmp_path, capsys):
 def test_cli_refuses_an_unknown_method(tmp_path, capsys):
     code = main(["clear", "--method", "magic", "--report", str(tmp_path / "t.json")])
     assert code == 2 and "unknown method" in capsys.readouterr().err
+
+
+class _CrashOnce:
+    """A proposer whose first call raises like a solver failure, then finds nothing."""
+
+    min_quality = 0.0
+
+    def __init__(self):
+        self.calls, self.timing = 0, DetectionTiming()
+
+    def propose(self, points, camera_position, workspace):
+        self.calls += 1
+        if self.calls == 1:
+            raise RuntimeError("solver blew up")
+        return GraspArray(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0)), points
+
+
+def test_a_simulation_exception_fails_one_attempt_and_the_trial_goes_on(tmp_path, monkeypatch):
+    proposer = _CrashOnce()
+    monkeypatch.setattr("s4g_drake.trials.make_proposer", lambda *args, **kwargs: proposer)
+    library = [o for o in default_library() if o.name == "cylinder_001"]
+    report = run_trials(TrialOptions(objects=1, max_attempts=3, seed=1, method="antipodal"), library,
+                        load_workcell_config(), tmp_path / "t.json", progress=False)
+    outcomes = [a["outcome"] for a in report["attempt_log"]]
+    assert outcomes == ["simulation_error", "no_grasp", "no_grasp"]
+    assert "solver blew up" in report["attempt_log"][0]["cause"]
+    assert report["per_round"][0]["simulation_errors"] and json.loads((tmp_path / "t.json").read_text())["attempts"] == 3

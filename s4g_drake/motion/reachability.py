@@ -230,11 +230,16 @@ class ReachabilityChecker:
         return ik
 
     def _solve(self, ik: InverseKinematics) -> np.ndarray | None:
-        """The arm's joint values of a successful solve, else None."""
+        """The arm's joint values of a successful solve, else None.
+
+        They are clipped into the joint limits: SNOPT may end up to its feasibility tolerance (~1e-6)
+        outside, and the trajectory generator rightly refuses any waypoint beyond a limit.
+        """
         result = Solve(ik.prog(), None, self._solver_options)
         if not result.is_success():
             return None
-        return self.plant.GetPositionsFromArray(self._robot.arm, result.GetSolution(ik.q()))
+        q = self.plant.GetPositionsFromArray(self._robot.arm, result.GetSolution(ik.q()))
+        return np.clip(q, ARM.joint_lower, ARM.joint_upper)
 
     def _reaches(self, q: np.ndarray, pose: np.ndarray) -> bool:
         """Whether FK of `q` puts the grasp frame at `pose` within the tolerances (guards the solver's word)."""

@@ -10,6 +10,7 @@ from s4g_drake.config import load_workcell_config
 from s4g_drake.detector import DetectionTiming, DetectorError
 from s4g_drake.grasp import GraspArray
 from s4g_drake.objects import default_library
+from s4g_drake.replay import start_meshcat
 from s4g_drake.systems.planner import FAILURE_KINDS
 from s4g_drake.trials import TrialError, TrialOptions, run_trials
 
@@ -22,20 +23,21 @@ def one_object_trial(tmp_path_factory):
     """One round, one upright-cylinder object, the antipodal baseline (seed 1 succeeds at its first try)."""
     library = [o for o in default_library() if o.name == "cylinder_001"]
     path = tmp_path_factory.mktemp("trial") / "trial.json"
+    meshcat = start_meshcat()
     report = run_trials(TrialOptions(rounds=1, objects=1, max_attempts=3, seed=1, method="antipodal"),
-                        library, load_workcell_config(), path, progress=False)
-    return report, json.loads(path.read_text())
+                        library, load_workcell_config(), path, meshcat, progress=False)
+    return report, json.loads(path.read_text()), meshcat
 
 
 def test_the_object_ends_in_the_dropoff_bin(one_object_trial):
-    report, _ = one_object_trial
+    report, _, _ = one_object_trial
     assert report["successes"] >= 1
     assert report["completion_rate"] == 1.0
     assert report["per_round"][0]["objects_delivered"] == report["per_round"][0]["objects_placed"] == 1
 
 
 def test_the_report_keys_and_counts_are_consistent(one_object_trial):
-    report, written = one_object_trial
+    report, written, _ = one_object_trial
     assert REPORT_KEYS <= written.keys()
     assert written["method"] == "antipodal" and written["rounds"] == 1
     assert set(report["failures"]) == set(FAILURE_KINDS)
@@ -44,6 +46,15 @@ def test_the_report_keys_and_counts_are_consistent(one_object_trial):
     assert report["per_round"][0]["attempts"] == report["attempts"]
     assert all(report["timing_ms"][k]["median"] >= 0 for k in ("processing", "inference", "planning", "total"))
     assert report["per_round"][0]["sim_time_s"] > 0 and report["per_round"][0]["real_time_factor"] > 0
+
+
+def test_the_replay_holds_the_round_and_each_attempts_grasp(one_object_trial):
+    report, _, meshcat = one_object_trial
+    assert meshcat.HasPath("/drake/round_00")
+    for attempt in report["attempt_log"]:
+        assert meshcat.HasPath(f"/drake/grasps/round_00/attempt_{attempt['index']:02d}") == bool(attempt["grasp_pose"])
+    meshcat.PublishRecording()
+    assert len(meshcat.StaticHtml()) > 100_000
 
 
 def test_more_objects_than_the_set_is_refused_before_work(tmp_path):

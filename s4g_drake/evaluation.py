@@ -170,7 +170,8 @@ def _report(cells: dict, methods: dict, sigmas: Sequence[float]) -> dict:
     report: dict = {}
     for name in methods:
         for sigma in sigmas:
-            entry = cells.get((name, sigma, "all"), _Tally([], [], [])).summary()
+            cell = cells.get((name, sigma, "all"), _Tally([], [], []))
+            entry = cell.summary() | {"antipodal_values": [round(v, 4) for v in cell.antipodal]}
             entry["by_density"] = {d: cells[(name, sigma, d)].summary() for d in DENSITIES if (name, sigma, d) in cells}
             report.setdefault(name, {})[f"{sigma:g}"] = entry
     return report

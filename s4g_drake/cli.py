@@ -25,7 +25,8 @@ from s4g_drake.dataset.generate import generate, prepare
 from s4g_drake.dataset.store import DatasetError, write_json_atomic
 from s4g_drake.detector import DetectorError, S4GDetector, grasps_to_json, load_cloud
 from s4g_drake.evaluation import EvaluationError, check_seed, evaluate, make_scene
-from s4g_drake.methods import DEFAULT_CHECKPOINT, LEARNED, make_proposer, parse_methods
+from s4g_drake.baselines.classifier_data import SPECS, train_classifier
+from s4g_drake.methods import CHECKPOINTS, DEFAULT_CHECKPOINT, LEARNED, make_proposer, parse_methods
 from s4g_drake.scene_record import SceneFileError
 from s4g_drake.show_labels import show_labels
 from s4g_drake.train import TrainOptions, train
@@ -92,7 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
     _scene_arguments(clear, default_objects=10)
     clear.add_argument("--rounds", type=_positive_int, default=1)
     clear.add_argument("--max-attempts", type=_positive_int, default=15)
-    clear.add_argument("--method", default="s4g", help="s4g or antipodal")
+    clear.add_argument("--method", default="s4g", help="s4g, antipodal, gpd3, gpd12 or pointnetgpd")
     clear.add_argument("--checkpoint", type=Path, default=None, help=f"for --method s4g (default {DEFAULT_CHECKPOINT.name})")
     clear.add_argument("--report", type=Path, required=True, help="trial.json, rewritten after every round")
     clear.add_argument("--html", type=Path, default=None, help="a self-contained Meshcat replay of the whole run")
@@ -100,9 +101,10 @@ def build_parser() -> argparse.ArgumentParser:
     evaluation = commands.add_parser("evaluate", help="top-10 grasp quality on held-out scenes (the paper's Table 1)")
     evaluation.add_argument("--scenes", type=_positive_int, required=True)
     evaluation.add_argument("--seed", type=int, required=True, help="base seed of the held-out scenes (not a training seed)")
-    evaluation.add_argument("--methods", default="s4g,antipodal")
+    evaluation.add_argument("--methods", default="s4g,antipodal", help="comma-separated: s4g, antipodal, gpd3, gpd12, pointnetgpd")
     evaluation.add_argument("--noise-sigma", default="0,0.003", help="comma-separated depth-noise levels")
-    evaluation.add_argument("--checkpoint", type=Path, default=None)
+    evaluation.add_argument("--checkpoint", type=Path, default=None, help="the S4G checkpoint (default: the shipped one)")
+    evaluation.add_argument("--baseline-dir", type=Path, default=CHECKPOINTS, help="where gpd3.pt, gpd12.pt, pointnetgpd.pt are")
     evaluation.add_argument("--objects-from", type=Path, default=None)
     evaluation.add_argument("--objects-scale", type=_positive_float, default=1.0)
     evaluation.add_argument("--objects-mass", type=_positive_float, default=None)
@@ -123,6 +125,17 @@ def build_parser() -> argparse.ArgumentParser:
     generate.add_argument("--noise-sigma", type=_non_negative_float, default=0.003)
     generate.add_argument("--objects", type=Path, default=None, help="a folder of your own objects (default library otherwise)")
     generate.add_argument("--config", type=Path, default=WORKCELL_YAML)
+
+    baseline = commands.add_parser("train-baseline", help="train a GPD or PointNetGPD classifier on a generated dataset (resumable)")
+    baseline.add_argument("--kind", required=True, choices=sorted(SPECS), help="gpd3, gpd12 or pointnet")
+    baseline.add_argument("--data", type=Path, required=True, help="a folder made by `s4g-drake generate`")
+    baseline.add_argument("--out", type=Path, required=True, help="checkpoint (.pt), rewritten every epoch; examples cached beside it")
+    baseline.add_argument("--epochs", type=_positive_int, default=10)
+    baseline.add_argument("--scenes", type=_positive_int, default=None, help="first N training scenes (and ⌈N/9⌉ validation scenes)")
+    baseline.add_argument("--batch-size", type=_positive_int, default=64)
+    baseline.add_argument("--seed", type=int, default=0)
+    baseline.add_argument("--resume", action="store_true", help="continue from <out>.state.pt")
+    baseline.add_argument("--threads", type=_positive_int, default=1, help="torch CPU threads")
 
     training = commands.add_parser("train", help="train the S4G network on a generated dataset (resumable)")
     training.add_argument("--data", type=Path, required=True, help="a folder made by `s4g-drake generate`")
@@ -202,7 +215,8 @@ def run_evaluate(args: argparse.Namespace) -> str:
     sigmas = _sigmas(args.noise_sigma)
     config = load_workcell_config(args.config)
     library = _library(args)
-    proposers = {name: make_proposer(name, args.checkpoint) for name in methods}
+    proposers = {name: make_proposer(name, args.checkpoint if name == "s4g" else None, baseline_dir=args.baseline_dir)
+                 for name in methods}
     for name in methods:
         if name in LEARNED:
             check_seed(args.seed, [proposers[name].data_seed])
@@ -303,6 +317,9 @@ def main(argv: list[str] | None = None) -> int:
             print(json.dumps(train(options), indent=1))
         elif args.command == "detect":
             print(run_detect(args))
+        elif args.command == "train-baseline":
+            print(json.dumps(train_classifier(args.kind, args.data, args.out, args.epochs, args.seed, scenes=args.scenes,
+                                              batch_size=args.batch_size, resume=args.resume, threads=args.threads), indent=1))
         elif args.command == "report":
             line = shlex.join(["s4g-drake", *(argv if argv is not None else sys.argv[1:])])
             print(f"-> {write_results(args.eval, args.trials, args.out, [*args.commands, line])}")

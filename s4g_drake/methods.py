@@ -11,10 +11,13 @@ from pathlib import Path
 
 from s4g_drake import MODELS_DIR
 from s4g_drake.baselines import AntipodalSampler
+from s4g_drake.baselines.gpd import GPDGrasper
+from s4g_drake.baselines.pointnet_gpd import PointNetGPDGrasper
 from s4g_drake.detector import DetectorError, S4GDetector
 
-DEFAULT_CHECKPOINT = MODELS_DIR / "checkpoints" / "s4g_cpu.pt"
-LEARNED = ("s4g",)
+CHECKPOINTS = MODELS_DIR / "checkpoints"
+DEFAULT_CHECKPOINT = CHECKPOINTS / "s4g_cpu.pt"
+LEARNED = ("s4g", "gpd3", "gpd12", "pointnetgpd")
 SAMPLING = ("antipodal",)
 METHODS = LEARNED + SAMPLING
 
@@ -28,10 +31,15 @@ def parse_methods(text: str) -> list[str]:
     return names
 
 
-def make_proposer(name: str, checkpoint: Path | None = None, seed: int = 0):
-    """The proposer called `name`; `checkpoint` (default: the shipped one) for learned methods."""
+def make_proposer(name: str, checkpoint: Path | None = None, seed: int = 0, baseline_dir: Path = CHECKPOINTS):
+    """The proposer called `name`; `checkpoint` for a learned method (S4G: the shipped one by default;
+    a learned baseline: `<baseline_dir>/<name>.pt`, made by `s4g-drake train-baseline`)."""
     if name == "s4g":
         return S4GDetector.from_checkpoint(Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT, seed=seed)
+    if name in ("gpd3", "gpd12"):
+        return GPDGrasper(Path(checkpoint) if checkpoint else baseline_dir / f"{name}.pt", channels=int(name[3:]), seed=seed)
+    if name == "pointnetgpd":
+        return PointNetGPDGrasper(Path(checkpoint) if checkpoint else baseline_dir / f"{name}.pt", seed=seed)
     if name == "antipodal":
         return AntipodalSampler(seed=seed)
     raise DetectorError(f"unknown method {name!r}; choose from {', '.join(METHODS)}")

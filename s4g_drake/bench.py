@@ -11,6 +11,7 @@ import argparse
 import dataclasses
 import os
 import platform
+import resource
 import statistics
 import tempfile
 import time
@@ -138,6 +139,7 @@ def bench_detect(runs: int, configs: list[str]) -> list[str]:
         pre, fwd, nms, total = (statistics.median(c) for c in zip(*rows[1:]))
         p90 = float(np.percentile([r[3] for r in rows[1:]], 90))
         lines.append(f"  {name} ({net_config.num_points} points): total {total:.0f} ms p50, {p90:.0f} ms p90 = preprocessing {pre:.0f} + forward {fwd:.0f} + NMS {nms:.0f} ms")
+    lines.append(f"  peak memory of the process: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
     return lines
 
 

@@ -2,28 +2,10 @@
 
 import json
 
-import pytest
 import torch
 
 from s4g_drake.dataset.training import ViewSamples, split_scenes
 from s4g_drake.train import TrainOptions, state_path, train
-
-TINY = """num_points: 512
-sa_centroids: [128, 32, 8]
-sa_radii: [0.02, 0.08, 0.32]
-sa_neighbours: [8, 8, 8]
-sa_mlps: [[16, 16, 32], [32, 32, 64], [64, 64, 128]]
-fp_mlps: [[64, 64], [32, 32], [32, 32, 32]]
-head_mlp: [32, 16]
-"""
-
-
-@pytest.fixture
-def tiny_config(tmp_path):
-    path = tmp_path / "tiny.yaml"
-    path.write_text(TINY)
-    return str(path)
-
 
 def _weights(path):
     return torch.load(path, weights_only=False)["model"]

@@ -27,6 +27,24 @@ def make_box_object(folder: Path, size: tuple[float, float, float], name: str = 
     return ObjectModel(name, "box", path, (path,), mass, np.zeros(3), box_inertia(mass, np.asarray(size)), True)
 
 
+TINY_NETWORK = """num_points: 512
+sa_centroids: [128, 32, 8]
+sa_radii: [0.02, 0.08, 0.32]
+sa_neighbours: [8, 8, 8]
+sa_mlps: [[16, 16, 32], [32, 32, 64], [64, 64, 128]]
+fp_mlps: [[64, 64], [32, 32], [32, 32, 32]]
+head_mlp: [32, 16]
+"""
+
+
+@pytest.fixture
+def tiny_config(tmp_path: Path) -> str:
+    """Path of a network config small enough to train in seconds."""
+    path = tmp_path / "tiny.yaml"
+    path.write_text(TINY_NETWORK)
+    return str(path)
+
+
 @pytest.fixture
 def box_object(tmp_path: Path) -> ObjectModel:
     return make_box_object(tmp_path, (0.08, 0.06, 0.05))

@@ -13,14 +13,6 @@ from s4g_drake.network.config import load_network_config
 from s4g_drake.network.model import S4GNet
 from s4g_drake.training_report import MISMATCH_WARNING, ReportError, read_curves, write_training_report
 
-TINY = """num_points: 512
-sa_centroids: [128, 32, 8]
-sa_radii: [0.02, 0.08, 0.32]
-sa_neighbours: [8, 8, 8]
-sa_mlps: [[16, 16, 32], [32, 32, 64], [64, 64, 128]]
-fp_mlps: [[64, 64], [32, 32], [32, 32, 32]]
-head_mlp: [32, 16]
-"""
 EPOCHS = 3
 # The last epoch's metrics: values that print exactly with 4 significant digits.
 FINAL = {"loss/total": 1.25, "loss/rotation": 0.375, "loss/translation": 0.0625, "loss/score": 0.8125,
@@ -39,10 +31,9 @@ def _metrics(epoch: int) -> dict[str, float]:
 
 
 @pytest.fixture
-def run(tmp_path):
+def run(tmp_path, tiny_config):
     """A fake `s4g-drake train` output: checkpoint, TensorBoard run folder and dataset card."""
-    (tmp_path / "tiny.yaml").write_text(TINY)
-    config = load_network_config(tmp_path / "tiny.yaml")
+    config = load_network_config(tiny_config)
     data = tmp_path / "data"
     data.mkdir()
     (data / "card.json").write_text(json.dumps(CARD))

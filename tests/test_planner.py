@@ -134,6 +134,16 @@ def test_a_full_successful_attempt():
     assert rig.run(0.4) == "done"
 
 
+def test_closing_waits_for_the_fingers_to_stop():
+    rig = _at_approach()
+    rig.finish_motion()
+    rig.run(0.1)
+    rig.fix("finger_state", [0.02, 0.02, -0.05, -0.05])
+    assert rig.run(TIMING.min_close_time + 0.1) == "close"
+    rig.fix("finger_state", [0.02, 0.02, 0.0, 0.0])
+    assert rig.run(0.1) == "lift"
+
+
 def test_fingers_closing_on_nothing_is_an_empty_grasp():
     rig = _at_approach()
     rig.finish_motion()

@@ -41,6 +41,8 @@ class PlannerTiming:
     period: float = 0.05
     observe_settle: float = 0.3
     close_time: float = 0.8
+    min_close_time: float = 0.3
+    stopped_speed: float = 0.002
     release_time: float = 0.8
     motion_timeout: float = 25.0
     detect_timeout: float = 2.0
@@ -232,9 +234,12 @@ class BinPickingPlanner(LeafSystem):
         return int(np.argmin(np.linalg.norm(positions - centre, axis=1)))
 
     def _close(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
-        if elapsed < self.timing.close_time:
+        """Wait until the fingers stop (on an object, or closed on nothing), at most close_time."""
+        fingers = self._input(context, "finger_state")
+        stopped = np.abs(fingers[2:]).max() < self.timing.stopped_speed
+        if elapsed < self.timing.min_close_time or (not stopped and elapsed < self.timing.close_time):
             return s
-        opening = float(np.sum(self._input(context, "finger_state")[:2]))
+        opening = float(np.sum(fingers[:2]))
         if opening < self.timing.empty_opening:
             return self._fail_and_return(s, context, "empty_grasp", f"fingers closed to {1000 * opening:.1f} mm")
         return self._move(s, context, LIFT, s.attempt.plan.retreat)

@@ -221,6 +221,7 @@ class BinPickingPlanner(LeafSystem):
             positions = self._positions(context)
             near = self._nearest(positions, s.attempt.plan)
             moved = np.linalg.norm(positions - s.attempt.before, axis=1)
+            moved[~self._in_box(s.attempt.before, self.source_bin)] = 0.0  # only the clutter counts
             knocked = bool(np.delete(moved, near).max(initial=0.0) > self.timing.knocked_distance)
             return self._enter(s, context, CLOSE, gripper_open=False, attempt=replace(s.attempt, target=near, knocked=knocked))
         return self._timed_out(s, context, elapsed)

@@ -10,15 +10,13 @@ from s4g_drake.detector import DetectorError, S4GDetector
 from s4g_drake.network.config import load_network_config
 from s4g_drake.network.model import S4GNet
 from s4g_drake.selection import grasp_distance
-from tests.test_train import TINY
 
 CAMERA = np.array([-0.15, 0.0, 0.85])
 
 
 @pytest.fixture
-def checkpoint(tmp_path):
-    (tmp_path / "tiny.yaml").write_text(TINY)
-    config = load_network_config(tmp_path / "tiny.yaml")
+def checkpoint(tmp_path, tiny_config):
+    config = load_network_config(tiny_config)
     torch.manual_seed(0)
     model = S4GNet(config)
     path = tmp_path / "tiny.pt"

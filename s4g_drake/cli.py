@@ -146,6 +146,11 @@ def build_parser() -> argparse.ArgumentParser:
     training.add_argument("--seed", type=int, default=0)
     training.add_argument("--resume", action="store_true", help="continue from <out>.state.pt")
     training.add_argument("--threads", type=_positive_int, default=2, help="torch CPU threads")
+    training.add_argument("--lr", type=_positive_float, default=1e-3, help="Adam's initial learning rate")
+    training.add_argument("--halve-every", type=_positive_int, default=None,
+                          help="epochs between learning-rate halvings (default: epochs / 5)")
+    training.add_argument("--init", type=Path, default=None,
+                          help="start from this checkpoint's weights (fine-tuning; same network config)")
 
     report = commands.add_parser("training-report", help="curves and a README beside a trained checkpoint")
     report.add_argument("--checkpoint", type=Path, required=True)
@@ -312,7 +317,8 @@ def main(argv: list[str] | None = None) -> int:
             print(run_generate(args))
         elif args.command == "train":
             options = TrainOptions(
-                args.data, args.out, args.config, args.epochs, args.batch_size, seed=args.seed, resume=args.resume, threads=args.threads
+                args.data, args.out, args.config, args.epochs, args.batch_size, lr=args.lr, seed=args.seed,
+                resume=args.resume, threads=args.threads, init=args.init, halve_every=args.halve_every,
             )
             print(json.dumps(train(options), indent=1))
         elif args.command == "detect":

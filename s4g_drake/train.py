@@ -1,7 +1,9 @@
 """`s4g-drake train`: the S4G network on a generated dataset (Adam, halving schedule, resumable).
 
 - Adam at 1e-3, halved `HALVINGS` times over the run (the reference halves every 20 of ~100 epochs;
-  shorter or longer runs scale the step to the epoch count).
+  shorter or longer runs scale the step to the epoch count), or every `halve_every` epochs when given.
+- `init` starts from another checkpoint's weights (fine-tuning, e.g. the shipped model on your own
+  objects); its network config must equal the one being trained.
 - After every epoch: validation on held-out scenes, TensorBoard scalars, and an atomic save of the
   checkpoint (`--out`) and of the full training state (`<out>.state.pt`) that `--resume` continues from.
 - The checkpoint holds the weights, the network config, the dataset's score thresholds and card hash,
@@ -42,6 +44,8 @@ class TrainOptions:
     seed: int = 0
     resume: bool = False
     threads: int = 2
+    init: Path | None = None
+    halve_every: int | None = None
 
 
 def state_path(out: Path) -> Path:
@@ -50,8 +54,8 @@ def state_path(out: Path) -> Path:
 
 def train(opts: TrainOptions) -> dict:
     """Train (or resume) to `opts.epochs`; returns the last validation metrics."""
-    if opts.epochs < 1 or opts.batch_size < 1:
-        raise DatasetError("--epochs and --batch-size must be >= 1")
+    if opts.epochs < 1 or opts.batch_size < 1 or (opts.halve_every is not None and opts.halve_every < 1):
+        raise DatasetError("--epochs, --batch-size and --halve-every must be >= 1")
     torch.set_num_threads(opts.threads)
     torch.manual_seed(opts.seed)
     config = load_network_config(opts.config)
@@ -59,8 +63,11 @@ def train(opts: TrainOptions) -> dict:
     samples = ViewSamples(opts.data, train_scenes, config.num_points, augment=True, seed=opts.seed)
     held_out = ViewSamples(opts.data, val_scenes, config.num_points, augment=False, seed=opts.seed)
     model = S4GNet(config)
+    if opts.init is not None:
+        model.load_state_dict(_initial_weights(Path(opts.init), config))
     optimiser = torch.optim.Adam(model.parameters(), lr=opts.lr)
-    schedule = torch.optim.lr_scheduler.StepLR(optimiser, step_size=max(1, opts.epochs // HALVINGS), gamma=0.5)
+    step = opts.halve_every or max(1, opts.epochs // HALVINGS)
+    schedule = torch.optim.lr_scheduler.StepLR(optimiser, step_size=step, gamma=0.5)
     start, metrics = 0, {}
     if opts.resume and state_path(opts.out).is_file():
         state = torch.load(state_path(opts.out), weights_only=False)
@@ -71,7 +78,8 @@ def train(opts: TrainOptions) -> dict:
         start, metrics = state["epoch"], state["metrics"]
     data_params = DatasetStore(opts.data).params()
     meta = {"network_config": dataclasses.asdict(config), "thresholds": data_params["thresholds"],
-            "data_seed": data_params["seed"], "card_hash": card_hash(opts.data), "code_version": code_version()}
+            "data_seed": data_params["seed"], "card_hash": card_hash(opts.data), "code_version": code_version(),
+            "init": str(opts.init) if opts.init is not None else None}
     writer = SummaryWriter(str(Path(opts.out).parent / "runs" / Path(opts.out).stem))
     for epoch in range(start, opts.epochs):
         samples.set_epoch(epoch)
@@ -89,6 +97,20 @@ def train(opts: TrainOptions) -> dict:
                                      "epoch": epoch + 1, "metrics": metrics})
     writer.close()
     return metrics
+
+
+def _initial_weights(path: Path, config) -> dict:
+    """The weights of checkpoint `path`, which must hold an S4G network of exactly `config`."""
+    if not path.is_file():
+        raise DatasetError(f"--init checkpoint {path} does not exist")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=False)
+        stored, weights = payload["network_config"], payload["model"]
+    except (KeyError, TypeError, RuntimeError, OSError, EOFError) as error:
+        raise DatasetError(f"--init {path} is not an `s4g-drake train` checkpoint ({error})") from None
+    if stored != dataclasses.asdict(config):
+        raise DatasetError(f"--init {path} holds a different network config; train with the config it was trained with")
+    return {name: value.float() for name, value in weights.items()}
 
 
 def _train_epoch(model: S4GNet, optimiser, loader: DataLoader, config, epoch: int, epochs: int) -> dict:

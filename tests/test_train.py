@@ -2,8 +2,10 @@
 
 import json
 
+import pytest
 import torch
 
+from s4g_drake.dataset.store import DatasetError
 from s4g_drake.dataset.training import ViewSamples, split_scenes
 from s4g_drake.train import TrainOptions, state_path, train
 
@@ -41,3 +43,21 @@ def test_samples_hold_one_eighth_positives_and_jitter_moves_labels_rigidly(small
     assert not torch.allclose(jittered["points"], plain["points"])
     det = torch.linalg.det(jittered["rotation"][viable])
     torch.testing.assert_close(det, torch.ones_like(det), atol=1e-4, rtol=0)
+
+
+def test_init_starts_from_a_checkpoint_and_refuses_another_config(small_dataset, tiny_config, tmp_path):
+    first = tmp_path / "a" / "model.pt"
+    train(TrainOptions(small_dataset, first, tiny_config, epochs=1, batch_size=2))
+    tuned = tmp_path / "b" / "model.pt"
+    train(TrainOptions(small_dataset, tuned, tiny_config, epochs=1, batch_size=2, lr=1e-12, init=first, halve_every=1))
+    start, after = _weights(first), torch.load(tuned, weights_only=False)
+    assert after["init"] == str(first)
+    parameters = [n for n in start if not n.endswith(("running_mean", "running_var", "num_batches_tracked"))]
+    for name in parameters:
+        torch.testing.assert_close(after["model"][name], start[name], atol=1e-6, rtol=0, msg=name)
+    other = tmp_path / "other.yaml"
+    other.write_text(open(tiny_config).read() + "score_dropout: 0.25\n")
+    with pytest.raises(DatasetError, match="different network config"):
+        train(TrainOptions(small_dataset, tmp_path / "c.pt", str(other), epochs=1, init=first))
+    with pytest.raises(DatasetError, match="does not exist"):
+        train(TrainOptions(small_dataset, tmp_path / "d.pt", tiny_config, epochs=1, init=tmp_path / "none.pt"))

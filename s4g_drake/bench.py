@@ -28,6 +28,7 @@ from s4g_drake.detector import S4GDetector
 from s4g_drake.labels import build_object_grasps, class_thresholds, object_grasps
 from s4g_drake.network.config import load_network_config
 from s4g_drake.network.model import S4GNet
+from s4g_drake.network.precision import PRECISIONS
 from s4g_drake.trials import TrialOptions, run_trials
 from s4g_drake.objects import default_library
 from s4g_drake.scene_cloud import sample_complete_cloud
@@ -114,7 +115,7 @@ def bench_generate(scenes: int, workers: int, views: int) -> list[str]:
     ]
 
 
-def bench_detect(runs: int, configs: list[str]) -> list[str]:
+def bench_detect(runs: int, configs: list[str], precisions: list[str] = ("fp32", "bf16")) -> list[str]:
     """Detector latency from a raw viewed cloud to the executable set, per stage (median of `runs`).
 
     The weights are random (latency does not depend on them) and min_quality is 0, so NMS and the
@@ -125,20 +126,20 @@ def bench_detect(runs: int, configs: list[str]) -> list[str]:
     view = capture_view(scene.station, scene.context, config.camera.intrinsics)
     workspace = workspace_box(config.bin)
     lines = [f"machine: {machine_description()}", f"detect: raw cloud of {len(view.points)} points, 10-object scene, {runs} runs"]
-    for name in configs:
+    for name, precision in ((n, p) for n in configs for p in precisions):
         with tempfile.TemporaryDirectory() as folder:
             path = Path(folder) / "random.pt"
             net_config = load_network_config(name)
             torch.manual_seed(0)
             torch.save({"model": S4GNet(net_config).state_dict(), "network_config": dataclasses.asdict(net_config), "thresholds": [4.0]}, path)
-            detector = S4GDetector.from_checkpoint(path, min_quality=0.0)
+            detector = S4GDetector.from_checkpoint(path, min_quality=0.0, precision=precision)
         rows = []
         for _ in range(runs + 1):
             _, total = _timed(detector.detect, view.points, config.camera.position, workspace)
             rows.append((detector.timing.preprocessing, detector.timing.forward, detector.timing.nms, 1000 * total))
         pre, fwd, nms, total = (statistics.median(c) for c in zip(*rows[1:]))
         p90 = float(np.percentile([r[3] for r in rows[1:]], 90))
-        lines.append(f"  {name} ({net_config.num_points} points): total {total:.0f} ms p50, {p90:.0f} ms p90 = preprocessing {pre:.0f} + forward {fwd:.0f} + NMS {nms:.0f} ms")
+        lines.append(f"  {name} ({net_config.num_points} points, {detector.precision}): total {total:.0f} ms p50, {p90:.0f} ms p90 = preprocessing {pre:.0f} + forward {fwd:.0f} + NMS {nms:.0f} ms")
     lines.append(f"  peak memory of the process: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
     return lines
 
@@ -179,6 +180,7 @@ def main(argv: list[str] | None = None) -> None:
     det = commands.add_parser("detect", help="detector latency, raw cloud to executable set")
     det.add_argument("--runs", type=int, default=20)
     det.add_argument("--configs", nargs="+", default=["cpu", "paper"])
+    det.add_argument("--precisions", nargs="+", choices=PRECISIONS, default=["fp32", "bf16"])
     clear = commands.add_parser("clear", help="one bin-clearing round, timed by part")
     clear.add_argument("--method", default="antipodal")
     clear.add_argument("--objects", type=int, default=10)
@@ -191,7 +193,7 @@ def main(argv: list[str] | None = None) -> None:
         print("\n".join(bench_scene(args.seeds, args.objects, args.frames)))
     elif args.command == "detect":
         torch.set_num_threads(2)
-        print("\n".join(bench_detect(args.runs, args.configs)))
+        print("\n".join(bench_detect(args.runs, args.configs, args.precisions)))
     elif args.command == "generate":
         print("\n".join(bench_generate(args.scenes, args.workers, args.views)))
 

@@ -29,6 +29,7 @@ from s4g_drake.baselines.classifier_data import SPECS, train_classifier
 from s4g_drake.methods import CHECKPOINTS, DEFAULT_CHECKPOINT, LEARNED, make_proposer, parse_methods
 from s4g_drake.scene_record import SceneFileError
 from s4g_drake.show_labels import show_labels
+from s4g_drake.network.precision import PRECISIONS
 from s4g_drake.train import TrainOptions, train
 from s4g_drake.training_report import ReportError, write_training_report
 from s4g_drake.results_report import ReportInputError, write_results
@@ -149,6 +150,8 @@ def build_parser() -> argparse.ArgumentParser:
     training.add_argument("--lr", type=_positive_float, default=1e-3, help="Adam's initial learning rate")
     training.add_argument("--halve-every", type=_positive_int, default=None,
                           help="epochs between learning-rate halvings (default: epochs / 5)")
+    training.add_argument("--precision", choices=PRECISIONS, default="auto",
+                          help="bf16 autocast or fp32; auto = bf16 where the CPU/GPU has native bf16")
     training.add_argument("--init", type=Path, default=None,
                           help="start from this checkpoint's weights (fine-tuning; same network config)")
 
@@ -176,6 +179,8 @@ def build_parser() -> argparse.ArgumentParser:
     detect.add_argument("--out", type=Path, required=True, help="grasps.json")
     detect.add_argument("--camera-position", type=float, nargs=3, default=None, help="default: the workcell camera")
     detect.add_argument("--workspace", type=float, nargs=6, default=None, metavar=("XMIN", "YMIN", "ZMIN", "XMAX", "YMAX", "ZMAX"))
+    detect.add_argument("--precision", choices=PRECISIONS, default="fp32",
+                        help="bf16 runs the network under bf16 autocast (faster on CPUs with AMX/AVX512-BF16)")
 
     labels = commands.add_parser("show-labels", help="draw a dataset scene's labels in Meshcat")
     labels.add_argument("dataset", type=Path)
@@ -187,7 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run_detect(args: argparse.Namespace) -> str:
-    detector = S4GDetector.from_checkpoint(args.checkpoint)
+    detector = S4GDetector.from_checkpoint(args.checkpoint, precision=args.precision)
     camera = args.camera_position or load_workcell_config().camera.position
     workspace = None if args.workspace is None else (np.array(args.workspace[:3]), np.array(args.workspace[3:]))
     grasps = detector.detect(load_cloud(args.cloud), camera, workspace)
@@ -319,6 +324,7 @@ def main(argv: list[str] | None = None) -> int:
             options = TrainOptions(
                 args.data, args.out, args.config, args.epochs, args.batch_size, lr=args.lr, seed=args.seed,
                 resume=args.resume, threads=args.threads, init=args.init, halve_every=args.halve_every,
+                precision=args.precision,
             )
             print(json.dumps(train(options), indent=1))
         elif args.command == "detect":

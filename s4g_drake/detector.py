@@ -8,6 +8,11 @@ dropped, then a workspace crop (optional box), radius outlier removal, a 5 mm vo
 the network's input size. The network gives one grasp per point; its quality is the expected score class
 over the class probabilities, normalised to [0, 1]. Algorithm 1 (s4g_drake.selection) then keeps the
 collision-free, mutually distinct grasps among the best (`executable_set`), and `choose` draws the one to execute.
+
+`precision` "fp32" (the default) is exact. "bf16" runs the pass under bf16 autocast, and "auto" does so
+only on CPUs and GPUs with native bf16 (s4g_drake.network.precision): the paper config's pass drops from
+about 1.0 to 0.65 s on this project's machine, the cpu config's barely changes, and outputs move by a
+median 0.8° and 0.6 mm (tests/test_precision.py bounds them).
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from s4g_drake.dataset.training import centre_batch
 from s4g_drake.grasp import Grasp, GraspArray
 from s4g_drake.network.config import LossConfig, NetworkConfig
 from s4g_drake.network.model import S4GNet, fold_batch_norm
+from s4g_drake.network.precision import autocast, resolve_precision
 from s4g_drake.gripper import GRIPPER
 from s4g_drake.selection import CANDIDATES, MAX_GRASPS, Selection, executable_set, sampling_probabilities
 
@@ -64,6 +70,13 @@ class S4GDetector:
     checkpoint_path: Path | None = None
     checkpoint_sha256: str | None = None
     data_seed: int | None = None
+    precision: str = "fp32"
+
+    def __post_init__(self) -> None:
+        try:
+            self.precision = resolve_precision(self.precision)
+        except ValueError as error:
+            raise DetectorError(str(error)) from None
 
     @classmethod
     def from_checkpoint(cls, path: Path, **kwargs) -> S4GDetector:
@@ -85,10 +98,11 @@ class S4GDetector:
                    data_seed=payload.get("data_seed"), **kwargs)
 
     def propose(self, points_world: np.ndarray, camera_position: np.ndarray, workspace: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[GraspArray, np.ndarray]:
-        """The CANDIDATES best per-point grasps of one pass, qualities in [0, 1], and the network's input points.
+        """The CANDIDATES best per-point grasps of one pass, qualities in [0, 1], and the network's distinct input points.
 
-        The score head runs on every point and the pose heads on the CANDIDATES best only: in eval mode
-        the heads are per point, so this equals the full pass restricted to the grasps Algorithm 1 reads.
+        The score head runs on every distinct input point (copies from the draw with replacement would
+        get equal outputs) and the pose heads on the CANDIDATES best only: in eval mode the heads are
+        per point, so this equals the full pass restricted to the grasps Algorithm 1 reads.
         """
         start = time.perf_counter()
         cloud = self._preprocess(points_world, _check_position(camera_position), workspace)
@@ -96,18 +110,20 @@ class S4GDetector:
         if cloud is None:
             return GraspArray(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0)), np.zeros((0, 3))
         start = time.perf_counter()
-        with torch.inference_mode():
+        with torch.inference_mode(), autocast(self.precision):
             points, mean = centre_batch(torch.from_numpy(cloud[None].astype(np.float32)))
-            features = self.model.features(points)[0]
-            probabilities = torch.softmax(self.model.score_head(features), dim=-1)
-            quality = probabilities @ torch.arange(probabilities.shape[1], dtype=probabilities.dtype) / (probabilities.shape[1] - 1)
+            distinct = torch.from_numpy(np.unique(cloud, axis=0, return_index=True)[1])
+            features = self.model.features(points, distinct[None])[0]
+            probabilities = torch.softmax(self.model.score_head(features).float(), dim=-1)
+            quality = (probabilities * torch.arange(probabilities.shape[1])).sum(-1) / (probabilities.shape[1] - 1)
             best = torch.argsort(quality, descending=True, stable=True)[:CANDIDATES]
-            rotation, translation = self.model.poses_at(features[best], points[0, best])
+            rotation, translation = self.model.poses_at(features[best], points[0, distinct[best]])
         poses = np.tile(np.eye(4), (len(best), 1, 1))
         poses[:, :3, :3] = _orthonormal(rotation.numpy().astype(np.float64))
         poses[:, :3, 3] = (translation + mean[0]).numpy()
         self.timing.forward = 1000 * (time.perf_counter() - start)
-        return GraspArray(poses, quality[best].numpy().astype(np.float64), np.full(len(best), GRIPPER.max_opening)), cloud
+        grasps = GraspArray(poses, quality[best].numpy().astype(np.float64), np.full(len(best), GRIPPER.max_opening))
+        return grasps, cloud[distinct.numpy()]
 
     def detect(self, points_world: np.ndarray, camera_position: np.ndarray, workspace: tuple[np.ndarray, np.ndarray] | None = None) -> list[Grasp]:
         """The executable set, best first (empty when no grasp is found)."""

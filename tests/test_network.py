@@ -433,3 +433,25 @@ def test_folded_batch_norm_and_pose_heads_on_chosen_points_match_the_full_pass()
         assert torch.allclose(a, b, atol=1e-5)
     assert torch.allclose(rotation, folded.rotation[0, chosen], atol=1e-6)
     assert torch.allclose(translation, folded.translation[0, chosen], atol=1e-6)
+
+
+def test_eval_pooling_over_distinct_members_and_features_at_points_match_the_plain_pass() -> None:
+    torch.manual_seed(5)
+    model = S4GNet(tiny_config())
+    base = scene_cloud(model.config.num_points // 2, seed=6)
+    draw = torch.from_numpy(np.random.default_rng(0).choice(base.shape[1], model.config.num_points))
+    points = base[:, draw]  # drawn with replacement: many copies, as the detector's input
+    model.train()
+    model(points)
+    model.eval()
+    with torch.no_grad():
+        distinct = model.features(points)
+        for layer in model.sa:
+            layer.training = True  # the plain gather-and-pool path; the MLPs' batch norms stay in eval mode
+        plain = model.features(points)
+        for layer in model.sa:
+            layer.training = False
+        at = torch.tensor([[3, 0, 11, 3]])
+        restricted = model.features(points, at)
+    torch.testing.assert_close(distinct, plain, atol=1e-5, rtol=0)
+    torch.testing.assert_close(restricted, plain[:, at[0]], atol=1e-5, rtol=0)

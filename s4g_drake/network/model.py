@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -56,7 +57,10 @@ class PointMLP(nn.Module):
 class SetAbstraction(nn.Module):
     """FPS centroids → ball query → shared MLP on [relative xyz / radius, features] → max-pool over the ball.
 
-    Relative coordinates are divided by the radius so they are O(1) at every level.
+    Relative coordinates are divided by the radius so they are O(1) at every level. In eval mode a
+    ball's repeated members (padding, or copies of one point when a cloud was drawn with replacement,
+    as the detector does to reach 25600 points) go through the MLP once: the max over a multiset is the
+    max over its set, so the output is the same and the first layer does about 40 % less work.
     """
 
     def __init__(self, in_channels: int, centroids: int, radius: float, neighbours: int, widths: list[int]):
@@ -68,10 +72,39 @@ class SetAbstraction(nn.Module):
         """(B, N, 3), (B, N, C) or None → centroids (B, S, 3) in FPS order, features (B, S, C')."""
         centres = gather(xyz, farthest_point_sample(xyz, self.centroids))
         ball = ball_query(xyz, centres, self.radius, self.neighbours)
+        if not self.training:
+            return centres, self._pool_distinct(xyz, feats, centres, ball)
         grouped = (gather(xyz, ball) - centres[:, :, None]) / self.radius
         if feats is not None:
             grouped = torch.cat([grouped, gather(feats, ball)], -1)
         return centres, self.mlp(grouped).amax(2)
+
+    def _pool_distinct(self, xyz: torch.Tensor, feats: torch.Tensor | None, centres: torch.Tensor, ball: torch.Tensor) -> torch.Tensor:
+        """The max-pooled MLP over each ball's distinct members.
+
+        At the first level (no features) points with equal coordinates count as one; deeper levels
+        hold FPS centroids, which are distinct points, so equal indices suffice there.
+        """
+        (b, n, _), s = xyz.shape, centres.shape[1]
+        members = ball if feats is not None else gather(_first_copies(xyz)[..., None], ball)[..., 0]
+        groups = torch.arange(b * s, device=xyz.device).view(b, s, 1)
+        pairs = torch.unique(groups * n + members, sorted=False)
+        group, member = pairs // n, pairs % n
+        rows = ((xyz.reshape(b * n, 3)[(group // s) * n + member] - centres.reshape(b * s, 3)[group]) / self.radius)
+        if feats is not None:
+            rows = torch.cat([rows, feats.reshape(b * n, -1)[(group // s) * n + member]], -1)
+        out = self.mlp(rows)
+        pooled = out.new_full((b * s, out.shape[-1]), float("-inf"))
+        return pooled.scatter_reduce_(0, group[:, None].expand_as(out), out, "amax").view(b, s, -1)
+
+
+def _first_copies(xyz: torch.Tensor) -> torch.Tensor:
+    """For each point of (B, N, 3) clouds, the index of the first point of its cloud with the same coordinates."""
+    index = []
+    for cloud in xyz.detach().to("cpu", torch.float32).numpy():
+        _, first, inverse = np.unique(cloud.view(np.uint32), axis=0, return_index=True, return_inverse=True)
+        index.append(first[inverse.reshape(-1)])
+    return torch.from_numpy(np.stack(index).astype(np.int64)).to(xyz.device)
 
 
 class FeaturePropagation(nn.Module):
@@ -140,16 +173,22 @@ class S4GNet(nn.Module):
     def forward(self, points: torch.Tensor) -> S4GOutput:
         """Predictions for clouds `points` (B, N, 3), N ≥ sa_centroids[0], centred as the module docstring says."""
         x = self.features(points)
-        return S4GOutput(self.score_head(x), rotation_from_6d(self.rotation_head(x)), points + self.translation_head(x))
+        return S4GOutput(self.score_head(x).float(), *self.poses_at(x, points))
 
-    def features(self, points: torch.Tensor) -> torch.Tensor:
-        """The backbone's per-point features (B, N, C) that the three heads read."""
+    def features(self, points: torch.Tensor, at: torch.Tensor | None = None) -> torch.Tensor:
+        """The backbone's per-point features (B, N, C) that the three heads read, or (B, M, C) at indices `at` (B, M).
+
+        `at` restricts the last feature propagation to those input points: the detector asks only for
+        the distinct points of a cloud drawn with replacement, whose copies would get equal features.
+        """
         self._check_points(points)
         xyz, feats = [points], [points]
         for layer in self.sa:
             centres, level_feats = layer(xyz[-1], None if len(xyz) == 1 else feats[-1])
             xyz.append(centres)
             feats.append(level_feats)
+        if at is not None:
+            xyz[0], feats[0] = gather(points, at), gather(points, at)
         x = feats[-1]
         for i, layer in enumerate(self.fp):
             x = layer(xyz[-2 - i], xyz[-1 - i], feats[-2 - i], x)
@@ -159,9 +198,11 @@ class S4GNet(nn.Module):
         """Rotation (..., 3, 3) and translation (..., 3) heads on chosen points' features (..., C) only.
 
         In eval mode every head is per point, so this equals `forward` restricted to those points: the
-        detector scores every point and runs the pose heads on the best few hundred.
+        detector scores every point and runs the pose heads on the best few hundred. Outputs are
+        float32 also under bf16 autocast (s4g_drake.network.precision).
         """
-        return rotation_from_6d(self.rotation_head(features)), points + self.translation_head(features)
+        rotation = rotation_from_6d(self.rotation_head(features).float())
+        return rotation, points + self.translation_head(features).float()
 
     def _check_points(self, points: torch.Tensor) -> None:
         """ValueError unless points is a finite (B, N, 3) tensor of the parameters' dtype with enough points."""

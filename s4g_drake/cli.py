@@ -150,8 +150,6 @@ def build_parser() -> argparse.ArgumentParser:
     training.add_argument("--lr", type=_positive_float, default=1e-3, help="Adam's initial learning rate")
     training.add_argument("--halve-every", type=_positive_int, default=None,
                           help="epochs between learning-rate halvings (default: epochs / 5)")
-    training.add_argument("--precision", choices=PRECISIONS, default="auto",
-                          help="bf16 autocast or fp32; auto = bf16 where the CPU/GPU has native bf16")
     training.add_argument("--init", type=Path, default=None,
                           help="start from this checkpoint's weights (fine-tuning; same network config)")
 
@@ -324,7 +322,6 @@ def main(argv: list[str] | None = None) -> int:
             options = TrainOptions(
                 args.data, args.out, args.config, args.epochs, args.batch_size, lr=args.lr, seed=args.seed,
                 resume=args.resume, threads=args.threads, init=args.init, halve_every=args.halve_every,
-                precision=args.precision,
             )
             print(json.dumps(train(options), indent=1))
         elif args.command == "detect":

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from s4g_drake import MODELS_DIR
-from s4g_drake.sdf_writer import RIGID_CONTACT, box_inertia, box_xml, inertial_xml
+from s4g_drake.sdf_writer import RIGID_CONTACT, box_inertia, box_xml, compliant_contact, inertial_xml
 
 GRIPPER_SDF_PATH = MODELS_DIR / "gripper" / "parallel_gripper.sdf"
 
@@ -39,6 +39,10 @@ class GripperGeometry:
     the simulation: SAP caps a contact's stiffness by the lighter body's effective mass over the time
     step squared, and with only the 50 g finger the pads sank 5 mm into a gripped box at 6 ms; 2 kg keeps
     the measured opening within 0.5 mm of the object's width.
+
+    The pads are compliant hydroelastic (`pad_modulus`, Pa), like a real gripper's rubber pads: a pad
+    pressed on an edge or a thin rim gets a contact patch, hence torsional friction. Rigid pads met
+    the rigid object pieces in one point each, so a pinched rim pivoted and slid out of the hand.
     """
 
     half_outer_width: float = 0.057
@@ -52,6 +56,7 @@ class GripperGeometry:
     grip_force: float = 40.0
     finger_speed: float = 0.1
     pad_friction: float = 1.0
+    pad_modulus: float = 1.0e7
     body_friction: float = 0.5
     finger_kp: float = 20000.0
     finger_kd: float = 100.0
@@ -164,7 +169,7 @@ class _GripperSdf:
         x = g.finger_length / 2
         return f"""    <link name="{side}_finger">
 {inertial_xml(g.finger_mass, com, box_inertia(g.finger_mass, size))}
-{self.box_geometry(f"{side}_pad", np.array([x, pad_y, 0]), half_pad, g.pad_friction, "0.1 0.1 0.1 1")}
+{box_xml(f"{side}_pad", np.array([x, pad_y, 0]), 2 * half_pad, "0.1 0.1 0.1 1", g.pad_friction, compliant_contact(g.pad_modulus, 0.0))}
 {self.box_geometry(f"{side}_finger", np.array([x, body_y, 0]), half_body, g.body_friction, "0.6 0.6 0.65 1")}
     </link>
     <joint name="{side}_finger_joint" type="prismatic">

@@ -4,8 +4,8 @@
   shorter or longer runs scale the step to the epoch count), or every `halve_every` epochs when given.
 - `init` starts from another checkpoint's weights (fine-tuning, e.g. the shipped model on your own
   objects); its network config must equal the one being trained.
-- `precision` "auto" trains under bf16 autocast where the CPU or GPU multiplies bf16 natively
-  (s4g_drake.network.precision), float32 elsewhere; the choice is stored in the checkpoint.
+- Training is float32 only: under bf16 autocast one batch's gradient had a cosine similarity of 0.24
+  with the float32 one (3× its norm), and a fine-tuning run diverged in its second epoch.
 - After every epoch: validation on held-out scenes, TensorBoard scalars, and an atomic save of the
   checkpoint (`--out`) and of the full training state (`<out>.state.pt`) that `--resume` continues from.
 - The checkpoint holds the weights, the network config, the dataset's score thresholds and card hash,
@@ -31,7 +31,6 @@ from s4g_drake.dataset.training import ViewSamples, card_hash, centre_batch, spl
 from s4g_drake.network.config import load_network_config
 from s4g_drake.network.losses import s4g_loss, symmetric_rotation_error_deg
 from s4g_drake.network.model import S4GNet
-from s4g_drake.network.precision import autocast, resolve_precision
 
 HALVINGS = 5
 
@@ -49,7 +48,6 @@ class TrainOptions:
     threads: int = 2
     init: Path | None = None
     halve_every: int | None = None
-    precision: str = "auto"
 
 
 def state_path(out: Path) -> Path:
@@ -60,7 +58,6 @@ def train(opts: TrainOptions) -> dict:
     """Train (or resume) to `opts.epochs`; returns the last validation metrics."""
     if opts.epochs < 1 or opts.batch_size < 1 or (opts.halve_every is not None and opts.halve_every < 1):
         raise DatasetError("--epochs, --batch-size and --halve-every must be >= 1")
-    precision = resolve_precision(opts.precision)
     torch.set_num_threads(opts.threads)
     torch.manual_seed(opts.seed)
     config = load_network_config(opts.config)
@@ -84,16 +81,15 @@ def train(opts: TrainOptions) -> dict:
     data_params = DatasetStore(opts.data).params()
     meta = {"network_config": dataclasses.asdict(config), "thresholds": data_params["thresholds"],
             "data_seed": data_params["seed"], "card_hash": card_hash(opts.data), "code_version": code_version(),
-            "init": str(opts.init) if opts.init is not None else None, "precision": precision}
+            "init": str(opts.init) if opts.init is not None else None}
     writer = SummaryWriter(str(Path(opts.out).parent / "runs" / Path(opts.out).stem))
     for epoch in range(start, opts.epochs):
         samples.set_epoch(epoch)
         loader = DataLoader(samples, opts.batch_size, shuffle=True, drop_last=len(samples) > opts.batch_size,
                             generator=torch.Generator().manual_seed(opts.seed * 1000 + epoch))
-        with autocast(precision):
-            losses = _train_epoch(model, optimiser, loader, config, epoch, opts.epochs)
-            metrics = {**losses, **validate(model, held_out, opts.batch_size)}
+        losses = _train_epoch(model, optimiser, loader, config, epoch, opts.epochs)
         schedule.step()
+        metrics = {**losses, **validate(model, held_out, opts.batch_size)}
         for name, value in metrics.items():
             writer.add_scalar(name, value, epoch + 1)
         writer.flush()

@@ -2,10 +2,18 @@
 
 import numpy as np
 import pytest
-from pydrake.geometry import AddContactMaterial, AddCompliantHydroelasticProperties, Box, ProximityProperties, Role
-from pydrake.math import RigidTransform
+from pydrake.geometry import (
+    AddCompliantHydroelasticProperties,
+    AddContactMaterial,
+    AddRigidHydroelasticProperties,
+    Box,
+    ProximityProperties,
+    Role,
+)
+from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, CoulombFriction, MultibodyPlantConfig
+from pydrake.multibody.tree import SpatialInertia
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
@@ -99,3 +107,31 @@ def test_closing_on_nothing_closes_fully():
     plant.get_desired_state_input_port(gripper).FixValue(plant_context, [0.0, 0.0, 0.0, 0.0])
     Simulator(diagram, context).AdvanceTo(1.0)
     np.testing.assert_allclose(plant.GetPositions(plant_context, gripper), 0.0, atol=1e-3)
+
+
+def test_a_plate_pinched_near_its_edge_hangs_on_the_pads_without_pivoting():
+    """The compliant pads give a contact patch with torsional friction; rigid pads met a rigid plate
+    in one point per pad, about which the pinched plate swung down and slid out."""
+    builder = DiagramBuilder()
+    plant, _ = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.006, discrete_contact_approximation="sap"), builder)
+    (gripper,) = Parser(plant).AddModels(str(GRIPPER_SDF_PATH))
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("palm", gripper))
+    thickness, size, mass = 0.004, 0.12, 0.3
+    plate = plant.AddRigidBody("plate", plant.AddModelInstance("plate"), SpatialInertia.SolidBoxWithMass(mass, size, thickness, size))
+    props = ProximityProperties()
+    AddContactMaterial(friction=CoulombFriction(0.5, 0.5), properties=props)
+    AddRigidHydroelasticProperties(properties=props)
+    plant.RegisterCollisionGeometry(plate, RigidTransform(), Box(size, thickness, size), "plate", props)
+    plant.Finalize()
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    plant_context = plant.GetMyContextFromRoot(context)
+    start = RigidTransform([GRIPPER.finger_length - 0.015 + size / 2, 0.0, 0.0])  # 15 mm of plate between the pads
+    plant.SetFreeBodyPose(plant_context, plate, start)
+    plant.SetPositions(plant_context, gripper, [thickness / 2 + 0.001] * 2)
+    plant.get_desired_state_input_port(gripper).FixValue(plant_context, [0.0, 0.0, 0.0, 0.0])
+    Simulator(diagram, context).AdvanceTo(1.5)
+    X = plant.EvalBodyPoseInWorld(plant_context, plate)
+    tilt = np.degrees(RotationMatrix(start.rotation().inverse() @ X.rotation()).ToAngleAxis().angle())
+    assert tilt < 5.0
+    assert np.linalg.norm(X.translation() - start.translation()) < 0.005

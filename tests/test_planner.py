@@ -116,7 +116,6 @@ def test_a_full_successful_attempt():
     rig = _at_approach()
     rig.finish_motion()
     assert rig.run(0.1) == "close"
-    assert rig.planner.GetOutputPort("gripper_command").Eval(rig.context)[0] == 0.0
     rig.fix("finger_state", [0.02, 0.02, 0.0, 0.0])
     assert rig.run(TIMING.close_time + 0.1) == "lift"
     np.testing.assert_array_equal(rig.planner.GetOutputPort("arm_command").Eval(rig.context).waypoints, rig.plan.retreat)
@@ -132,6 +131,21 @@ def test_a_full_successful_attempt():
     rig.finish_motion()
     assert rig.run(0.1) == "observe"
     assert rig.run(0.4) == "done"
+
+
+def test_the_fingers_close_along_a_ramp_at_the_gripper_speed():
+    rig = _at_approach()
+    rig.finish_motion()
+    rig.run(0.1)
+    rig.fix("finger_state", [0.03, 0.03, -GRIPPER.finger_speed, -GRIPPER.finger_speed])
+    start = rig.state.closed_at
+    for _ in range(3):
+        command = rig.planner.GetOutputPort("gripper_command").Eval(rig.context)
+        expected = GRIPPER.max_opening / 2 - GRIPPER.finger_speed * (rig.context.get_time() - start)
+        np.testing.assert_allclose(command, [expected, expected, -GRIPPER.finger_speed, -GRIPPER.finger_speed], atol=1e-12)
+        rig.run(0.1)
+    rig.run(GRIPPER.max_opening / 2 / GRIPPER.finger_speed)
+    np.testing.assert_array_equal(rig.planner.GetOutputPort("gripper_command").Eval(rig.context), [0.0, 0.0, 0.0, 0.0])
 
 
 def test_closing_waits_for_the_fingers_to_stop():

@@ -1,12 +1,13 @@
-"""Mixed precision for the grasp network: bf16 autocast where the hardware multiplies bf16 natively.
+"""Mixed precision for inference: bf16 autocast where the hardware multiplies bf16 natively.
 
 On CPUs with AVX512-BF16 or AMX (Intel Sapphire Rapids and later) and on CUDA
 GPUs with bf16 support, autocast runs the network's matrix products in
 bfloat16 with float32 weights: on this project's 2-vCPU Sapphire Rapids
-machine a 65536×256×256 product goes from 90 to 23 ms, a cpu-config training
-step from 2.3 to 1.0 s (docs/benchmarks.md). Elsewhere bf16 is emulated and
-slower, so "auto" falls back to float32. The model returns float32 outputs
-either way (S4GNet.forward), so losses and Gram–Schmidt stay in float32.
+machine a 65536×256×256 product goes from 90 to 23 ms, and the paper
+config's pass from about 1.0 to 0.65 s (docs/benchmarks.md). Elsewhere bf16
+is emulated and slower, so "auto" falls back to float32. The model returns
+float32 outputs either way (S4GNet.forward). Training stays float32
+(s4g_drake.train says why).
 """
 
 from __future__ import annotations

@@ -74,10 +74,11 @@ class ObjectModel:
     def sdf(self, model_name: str, *, mu_dynamic: float = MU_DYNAMIC, mu_static: float = MU_STATIC) -> str:
         """A complete SDF 1.9 model with one link ``body`` for Drake's Parser.
 
-        Collision pieces are declared convex and compliant-hydroelastic: a
-        resting object gets a contact patch rather than one point per piece,
-        so it settles instead of rocking. Mesh URIs are absolute ``file://``
-        URIs so the string parses from anywhere.
+        Collision pieces are declared convex and rigid-hydroelastic; the
+        workcell's surfaces and the gripper's pads are compliant, so an object
+        resting or pinched gets a contact patch rather than one point per
+        piece (object against object stays point contact). Mesh URIs are
+        absolute ``file://`` URIs so the string parses from anywhere.
         """
         i = self.inertia.tolist()
         friction = (f"<drake:proximity_properties><drake:rigid_hydroelastic/>"

@@ -96,6 +96,7 @@ class PlannerState:
     request: int = 0
     command: JointCommand | None = None
     gripper_open: bool = True
+    closed_at: float = 0.0
     attempt: _Attempt | None = None
     records: tuple[AttemptRecord, ...] = ()
 
@@ -145,8 +146,17 @@ class BinPickingPlanner(LeafSystem):
         output.set_value(command if command is not None else JointCommand(NO_COMMAND, self.q_home[None]))
 
     def _calc_gripper(self, context: Context, output: BasicVector) -> None:
-        half = GRIPPER.max_opening / 2 if self.planner_state(context).gripper_open else 0.0
-        output.SetFromVector([half, half, 0.0, 0.0])
+        """Open: both fingers at half the opening. Closing: a ramp at GRIPPER.finger_speed down to 0.
+
+        The ramp keeps the fingers at a real gripper's speed; a step to 0 let the PD drive slam them
+        shut at about 0.8 m/s, which knocked light objects out of the hand before it could squeeze.
+        """
+        s = self.planner_state(context)
+        half, speed = GRIPPER.max_opening / 2, 0.0
+        if not s.gripper_open:
+            half = max(0.0, half - GRIPPER.finger_speed * (context.get_time() - s.closed_at))
+            speed = -GRIPPER.finger_speed if half > 0.0 else 0.0
+        output.SetFromVector([half, half, speed, speed])
 
     def _update(self, context: Context, state: State) -> None:
         current = self.planner_state(context)
@@ -223,7 +233,8 @@ class BinPickingPlanner(LeafSystem):
             moved = np.linalg.norm(positions - s.attempt.before, axis=1)
             moved[~self._in_box(s.attempt.before, self.source_bin)] = 0.0  # only the clutter counts
             knocked = bool(np.delete(moved, near).max(initial=0.0) > self.timing.knocked_distance)
-            return self._enter(s, context, CLOSE, gripper_open=False, attempt=replace(s.attempt, target=near, knocked=knocked))
+            return self._enter(s, context, CLOSE, gripper_open=False, closed_at=context.get_time(),
+                               attempt=replace(s.attempt, target=near, knocked=knocked))
         return self._timed_out(s, context, elapsed)
 
     @staticmethod
@@ -235,10 +246,11 @@ class BinPickingPlanner(LeafSystem):
         return int(np.argmin(np.linalg.norm(positions - centre, axis=1)))
 
     def _close(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
-        """Wait until the fingers stop (on an object, or closed on nothing), at most close_time."""
+        """Wait until the fingers stop (on an object, or closed on nothing), at most the ramp plus close_time."""
         fingers = self._input(context, "finger_state")
         stopped = np.abs(fingers[2:]).max() < self.timing.stopped_speed
-        if elapsed < self.timing.min_close_time or (not stopped and elapsed < self.timing.close_time):
+        ramp = GRIPPER.max_opening / 2 / GRIPPER.finger_speed
+        if elapsed < self.timing.min_close_time or (not stopped and elapsed < ramp + self.timing.close_time):
             return s
         opening = float(np.sum(fingers[:2]))
         if opening < self.timing.empty_opening:

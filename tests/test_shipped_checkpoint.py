@@ -11,7 +11,7 @@ from s4g_drake.cloud_ops import workspace_box
 from s4g_drake.config import load_workcell_config
 from s4g_drake.dataset.training import card_hash
 from s4g_drake.detector import S4GDetector
-from s4g_drake.methods import DEFAULT_CHECKPOINT
+from s4g_drake.methods import CHECKPOINTS, DEFAULT_CHECKPOINT, make_proposer
 from s4g_drake.network.config import load_network_config
 from s4g_drake.objects import default_library
 from s4g_drake.selection import grasp_distance
@@ -48,3 +48,13 @@ def test_it_detects_distinct_proper_grasps_in_a_scene():
     assert [g.score for g in grasps] == sorted((g.score for g in grasps), reverse=True)
     for k in range(1, len(poses)):
         assert grasp_distance(poses[k], poses[:k]).min() >= 1.0
+
+
+def test_the_shipped_baselines_load_and_share_the_training_data_seed():
+    payload = torch.load(DEFAULT_CHECKPOINT, map_location="cpu", weights_only=False)
+    for name in ("gpd3", "gpd12", "pointnetgpd"):
+        path = CHECKPOINTS / f"{name}.pt"
+        assert path.stat().st_size < 10e6
+        proposer = make_proposer(name)
+        assert proposer.checkpoint.data_seed == payload["data_seed"]
+        assert proposer.checkpoint.card_hash == payload["card_hash"]

@@ -235,10 +235,16 @@ def train_classifier(
         metrics = {**_train_epoch(model, optimiser, training, batches), **validate(model, held_out),
                    "train/examples": len(training.labels), "train/positives": int(training.labels.sum())}
         record = {"epoch": epoch + 1, "metrics": metrics}
-        _save_atomic(out, replace(meta, model=model.state_dict()).payload(**record, code_version=code_version()))
+        _save_atomic(out, replace(meta, model=half_weights(model)).payload(**record, code_version=code_version()))
         _save_atomic(state_path(out), {"kind": kind, "card_hash": meta.card_hash, "sampler": meta.sampler, "model": model.state_dict(),
                                        "optimiser": optimiser.state_dict(), "torch_rng": torch.get_rng_state(), **record})
     return metrics
+
+
+def half_weights(model: torch.nn.Module) -> dict:
+    """The model's weights in float16, for the checkpoint: half the size (the GPD CNN's 14.5 MB become 7.3 MB,
+    small enough to ship) and loaded back into float32 layers by `load_state_dict`; `.state.pt` keeps float32."""
+    return {name: value.half() if value.is_floating_point() else value for name, value in model.state_dict().items()}
 
 
 def _resume(out: Path, meta: ClassifierCheckpoint, model: torch.nn.Module, optimiser: torch.optim.Optimizer) -> tuple[int, dict]:

@@ -95,7 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
     clear.add_argument("--rounds", type=_positive_int, default=1)
     clear.add_argument("--max-attempts", type=_positive_int, default=15)
     clear.add_argument("--method", default="s4g", help="s4g, antipodal, gpd3, gpd12 or pointnetgpd")
-    clear.add_argument("--checkpoint", type=Path, default=None, help=f"for --method s4g (default {DEFAULT_CHECKPOINT.name})")
+    clear.add_argument("--checkpoint", type=Path, default=None, help="the method's checkpoint (default: models/checkpoints/<method>.pt; s4g_cpu.pt for s4g)")
     clear.add_argument("--report", type=Path, required=True, help="trial.json, rewritten after every round")
     clear.add_argument("--html", type=Path, default=None, help="a self-contained Meshcat replay of the whole run")
 

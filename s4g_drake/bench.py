@@ -145,20 +145,32 @@ def bench_detect(runs: int, configs: list[str], precisions: list[str] = ("fp32",
 
 
 def bench_clear(method: str, objects: int, attempts: int, seed: int) -> list[str]:
-    """One bin-clearing round: wall time, real-time factor, and each attempt's wall time by part."""
+    """One bin-clearing round: wall time, real-time factor, and the median executed attempt's wall time by part.
+
+    Medians are over the attempts that executed a grasp; an unreachable or empty detection costs only its
+    perception, selection and IK time, which the second line gives for every attempt.
+    """
     config = load_workcell_config()
     with tempfile.TemporaryDirectory() as folder:
         report = run_trials(TrialOptions(1, objects, attempts, seed, method), default_library(), config,
                             Path(folder) / "trial.json", progress=False)
-    row, t = report["per_round"][0], report["timing_ms"]
-    wall, sim = report["wall_per_attempt_s"], report["simulation_per_attempt_s"]
+    row, log = report["per_round"][0], report["attempt_log"]
+    executed = [a for a in log if a["grasp_pose"]]
     return [
         f"machine: {machine_description()}",
         f"clear: {method}, {objects} objects, up to {attempts} attempts, seed {seed}: {row['wall_time_s']:.0f} s wall for "
-        f"{row['attempts']} attempts ({row['successes']} successes), {row['sim_time_s']:.0f} s simulated, real-time factor {row['real_time_factor']:.2f}",
-        f"  per attempt (median): wall {wall['median']:.1f} s = perception {(t['processing']['median'] + t['inference']['median']) / 1000:.2f} s "
-        f"+ selection {t['selection']['median'] / 1000:.2f} s + IK {t['planning']['median'] / 1000:.2f} s + simulation (incl. ruckig) {sim['median']:.1f} s",
+        f"{row['attempts']} attempts ({row['successes']} successes, {len(executed)} executed), {row['sim_time_s']:.0f} s simulated, "
+        f"real-time factor {row['real_time_factor']:.2f}",
+        f"  every attempt (median): perception {(_median(log, 'processing_ms') + _median(log, 'inference_ms')) / 1000:.2f} s "
+        f"+ selection {_median(log, 'selection_ms') / 1000:.2f} s + IK {_median(log, 'planning_ms') / 1000:.2f} s",
+        f"  executed attempt (median): wall {_median(executed, 'wall_s'):.1f} s, of which simulation "
+        f"{_median([{'sim': a['wall_s'] - a['total_ms'] / 1000} for a in executed], 'sim'):.1f} s",
     ]
+
+
+def _median(rows: list[dict], key: str) -> float:
+    """Median of rows[i][key] (NaN for no rows)."""
+    return statistics.median(r[key] for r in rows) if rows else float("nan")
 
 
 def _settled(library, n_objects, seed, config):

@@ -288,18 +288,27 @@ def density_rows(report: EvalReport) -> list[list[str]]:
     return rows
 
 
-TABLE2_HEADER = ["method", "source", "success rate", "completion rate", "attempts", "processing", "inference", "total"]
+TABLE2_HEADER = ["method", "source", "success rate", "completion rate", "attempts", "executed", "success / executed",
+                 "processing", "inference", "total"]
+NOT_EXECUTED = ("no_grasp", "unreachable")
 
 
 def table2_rows(trials: Sequence[TrialReport], paper: bool = True) -> list[list[str]]:
-    """Table 2: one row per trial report (median times per attempt), then (if `paper`) the paper's S4G row."""
-    rows = [[t.method, t.path.name, _percent(t.success_rate, 1), _percent(t.completion_rate, 1), str(t.attempts),
-             _ms(t.timing["processing"].median), _ms(t.timing["inference"].median), _ms(t.timing["total"].median)]
-            for t in trials]
+    """Table 2: one row per trial report (median times per attempt), then (if `paper`) the paper's S4G row.
+
+    "executed" counts the attempts that closed the gripper on a grasp: the others found no grasp or no
+    reachable one (`NOT_EXECUTED`), and the paper's real-robot attempts are all executed grasps.
+    """
+    rows = []
+    for t in trials:
+        executed = t.attempts - sum(t.failures.get(kind, 0) for kind in NOT_EXECUTED)
+        rows.append([t.method, t.path.name, _percent(t.success_rate, 1), _percent(t.completion_rate, 1), str(t.attempts),
+                     str(executed), _percent(t.successes / executed, 1) if executed else MISSING,
+                     _ms(t.timing["processing"].median), _ms(t.timing["inference"].median), _ms(t.timing["total"].median)])
     if paper:
         name, success, completion, processing, inference, total = PAPER_TABLE2
-        rows.append([name, "paper (real robot)", _percent(success, 1), _percent(completion, 1), MISSING,
-                     _ms(processing), _ms(inference), _ms(total)])
+        rows.append([name, "paper (real robot)", _percent(success, 1), _percent(completion, 1), MISSING, MISSING,
+                     _percent(success, 1), _ms(processing), _ms(inference), _ms(total)])
     return rows
 
 
@@ -393,6 +402,7 @@ def _table2_section(trials: Sequence[TrialReport], figures: Path, out_md: Path) 
              "4 scenes).", "", markdown_table(TABLE2_HEADER, table2_rows(trials)), ""]
     lines += [f"- `{t.path.name}`: {t.rounds} round(s), seed {t.seed}, commit {t.git_commit}, "
               f"checkpoint {t.checkpoint_path or 'none'}" + (f" (sha256 {t.checkpoint_sha256})" if t.checkpoint_sha256 else "")
+              + "; failures: " + (", ".join(f"{kind} {n}" for kind, n in t.failures.items() if n) or "none")
               for t in trials]
     if trials:
         plot_rounds(trials, figures / ROUNDS_PNG)

@@ -23,7 +23,7 @@ from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 from s4g_drake.arm import ARM
 from s4g_drake.cloud_ops import bin_interior
 from s4g_drake.config import WorkcellConfig
-from s4g_drake.motion.reachability import ReachabilityChecker
+from s4g_drake.motion.reachability import ApproachLimit, ReachabilityChecker
 from s4g_drake.objects.model import ObjectModel
 from s4g_drake.station import OBJECT_BODY, StationParts, add_station
 from s4g_drake.systems.gravity import GravityCompensation
@@ -96,7 +96,9 @@ def build_clearing_diagram(
                         noise_seed=seed, meshcat=meshcat, meshcat_prefix=meshcat_prefix)
     plant, robot = parts.plant, parts.robot
     perception = builder.AddNamedSystem("perception", GraspPerception(proposer, config.bin))
-    selector = builder.AddNamedSystem("selector", GraspSelector(proposer.min_quality, seed, region=bin_interior(config.bin)))
+    limit = ApproachLimit(tuple(config.arm_base_xyz[:2]))
+    selector = builder.AddNamedSystem("selector", GraspSelector(proposer.min_quality, seed, region=bin_interior(config.bin),
+                                                                admissible=limit.admissible))
     reachability = builder.AddNamedSystem("reachability", ReachabilityFilter(checker, seed=seed))
     trajectory = builder.AddNamedSystem("trajectory", JointTrajectorySource())
     gravity = builder.AddNamedSystem("gravity", GravityCompensation(plant, robot.arm))

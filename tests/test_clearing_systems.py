@@ -17,7 +17,7 @@ from s4g_drake.config import WorkcellConfig
 from s4g_drake.detector import DetectionTiming
 from s4g_drake.grasp import GraspArray
 from s4g_drake.gripper import GRIPPER, GRIPPER_SDF_PATH
-from s4g_drake.motion.reachability import ReachabilityChecker
+from s4g_drake.motion.reachability import ApproachLimit, ReachabilityChecker
 from s4g_drake.objects import default_library
 from s4g_drake.selection import MAX_GRASPS, grasp_distance
 from s4g_drake.station import add_robot
@@ -360,3 +360,33 @@ def test_proposer_waits_for_the_planners_first_request(checker):
     simulator.AdvanceTo(0.2)
     assert cell.planner.planner_state(cell.planner.GetMyContextFromRoot(simulator.get_context())).mode == "observe"
     assert proposer.calls == []
+
+
+def test_inadmissible_grasps_are_dropped_before_nms_and_others_take_their_place(proposal):
+    def away_from_box_0(grasps: GraspArray) -> np.ndarray:  # a robot that cannot reach box 0
+        return ~_near_box(grasps.poses, 0)
+
+    executable = _select(GraspSelector(MIN_QUALITY, admissible=away_from_box_0), proposal).executable
+    assert not _near_box(executable.poses, 0).any()
+    assert _near_box(executable.poses, 1).any() and _near_box(executable.poses, 2).any()
+    assert _select(GraspSelector(MIN_QUALITY, admissible=lambda g: np.zeros(len(g), bool)), proposal) is None
+
+
+def test_approach_limit_rejects_grasps_coming_back_toward_the_base():
+    def tilted(xy, approach_xy):
+        pose = np.eye(4)
+        x = np.array([*approach_xy, -1.0]) / np.linalg.norm([*approach_xy, -1.0])
+        y = np.cross(x, [0.0, 1.0, 0.0]) if abs(x[1]) < 0.9 else np.cross(x, [1.0, 0.0, 0.0])
+        y /= np.linalg.norm(y)
+        pose[:3, :3] = np.column_stack([x, y, np.cross(x, y)])
+        pose[:3, 3] = [*xy, 0.1]
+        return pose
+
+    limit = ApproachLimit((0.0, 0.0))
+    poses = np.array([tilted([0.5, 0.0], [0.0, 0.0]),    # straight down
+                      tilted([0.5, 0.0], [1.0, 0.0]),    # 45° away from the base
+                      tilted([0.5, 0.0], [-1.0, 0.0]),   # 45° back toward the base
+                      tilted([0.0, 0.5], [0.0, -1.0]),   # the same, on the base's side axis
+                      tilted([0.5, 0.0], [0.0, 1.0])])   # 45° sideways
+    mask = limit.admissible(GraspArray(poses, np.ones(5), np.full(5, 0.03)))
+    assert mask.tolist() == [True, True, False, False, True]

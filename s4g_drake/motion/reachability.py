@@ -28,7 +28,7 @@ from pydrake.systems.framework import DiagramBuilder
 
 from s4g_drake.arm import ARM
 from s4g_drake.config import WorkcellConfig
-from s4g_drake.grasp import Grasp
+from s4g_drake.grasp import Grasp, GraspArray
 from s4g_drake.gripper import GRIPPER
 from s4g_drake.station import add_robot
 from s4g_drake.workcell import add_workcell
@@ -67,6 +67,28 @@ class GraspPlan:
     @property
     def q_lift(self) -> np.ndarray:
         return self.retreat[-1]
+
+
+@dataclass(frozen=True)
+class ApproachLimit:
+    """Grasps the arm can come at: the approach may point back toward the arm's base only a little.
+
+    `admissible` keeps a grasp when its approach axis, projected on the floor, has a component of at least
+    `min_outward` along the direction from the base to the grasp (−0.2: up to about 12° of tilt back toward
+    the base). In the S4G executable sets of four 10-object scenes, 9 of 23 grasps had no IK solution even
+    without the clearance constraint, and each of them approached the object from the far side, with that
+    component between −0.25 and −0.89; the selector drops such grasps before NMS so that it keeps
+    reachable ones in their place. It is the arm's limit, not the detector's: Table 1 does not apply it.
+    """
+
+    base_xy: tuple[float, float]
+    min_outward: float = -0.2
+
+    def admissible(self, grasps: GraspArray) -> np.ndarray:
+        """Boolean mask (N,) of the grasps within the limit."""
+        outward = grasps.poses[:, :2, 3] - np.asarray(self.base_xy, float)
+        outward /= np.maximum(np.linalg.norm(outward, axis=1, keepdims=True), 1e-9)
+        return np.einsum("ij,ij->i", grasps.poses[:, :2, 0], outward) >= self.min_outward
 
 
 def within_tolerance(position_error: float, angle_error: float) -> bool:

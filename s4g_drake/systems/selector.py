@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, LeafSystem
 
+from s4g_drake.grasp import GraspArray
 from s4g_drake.selection import MAX_GRASPS, Selection, executable_set, sampling_probabilities
 from s4g_drake.systems.perception import Proposal
 
@@ -16,12 +19,16 @@ class GraspSelector(LeafSystem):
     The output is a pure function of the proposal (Drake caches it): the executable set of
     `selection.executable_set` (grasps centred inside `region` when given) and a draw p_k ∝ exp(5 s_k) from an RNG seeded by (seed, request id),
     so a run is reproducible and each new request draws afresh. None means "no grasp found".
+    `admissible` (a mask of a GraspArray, e.g. `ApproachLimit.admissible`) drops grasps the robot cannot
+    execute before NMS, so the executable set holds others in their place.
     """
 
     def __init__(self, min_quality: float, seed: int = 0, max_grasps: int = MAX_GRASPS,
-                 region: tuple[np.ndarray, np.ndarray] | None = None):
+                 region: tuple[np.ndarray, np.ndarray] | None = None,
+                 admissible: Callable[[GraspArray], np.ndarray] | None = None):
         super().__init__()
         self.min_quality, self.seed, self.max_grasps, self.region = float(min_quality), int(seed), int(max_grasps), region
+        self.admissible = admissible
         proposal = self.DeclareAbstractInputPort("proposal", AbstractValue.Make(Proposal()))
         self.DeclareAbstractOutputPort("selection", lambda: AbstractValue.Make(None), self._calc,
                                        {self.input_port_ticket(proposal.get_index())})
@@ -31,9 +38,12 @@ class GraspSelector(LeafSystem):
 
     def select(self, proposal: Proposal) -> Selection | None:
         """The selection for one proposal (the output's value)."""
-        if len(proposal.grasps) == 0:
+        grasps = proposal.grasps
+        if len(grasps) and self.admissible is not None:
+            grasps = grasps[np.asarray(self.admissible(grasps), bool)]
+        if len(grasps) == 0:
             return None
-        executable = executable_set(proposal.grasps, proposal.cloud, self.min_quality, self.max_grasps, self.region)
+        executable = executable_set(grasps, proposal.cloud, self.min_quality, self.max_grasps, self.region)
         if len(executable) == 0:
             return None
         p = sampling_probabilities(executable.scores)

@@ -288,7 +288,7 @@ def density_rows(report: EvalReport) -> list[list[str]]:
     return rows
 
 
-TABLE2_HEADER = ["method", "source", "success rate", "completion rate", "attempts", "executed", "success / executed",
+TABLE2_HEADER = ["method", "source", "success rate", "completion rate", "attempts", "detections without a grasp",
                  "processing", "inference", "total"]
 NOT_EXECUTED = ("no_grasp", "unreachable")
 
@@ -296,19 +296,17 @@ NOT_EXECUTED = ("no_grasp", "unreachable")
 def table2_rows(trials: Sequence[TrialReport], paper: bool = True) -> list[list[str]]:
     """Table 2: one row per trial report (median times per attempt), then (if `paper`) the paper's S4G row.
 
-    "executed" counts the attempts that closed the gripper on a grasp: the others found no grasp or no
-    reachable one (`NOT_EXECUTED`), and the paper's real-robot attempts are all executed grasps.
+    Attempts are executed grasps, as the paper's; detections that found no grasp or no reachable one
+    (`NOT_EXECUTED`) are counted beside them.
     """
-    rows = []
-    for t in trials:
-        executed = t.attempts - sum(t.failures.get(kind, 0) for kind in NOT_EXECUTED)
-        rows.append([t.method, t.path.name, _percent(t.success_rate, 1), _percent(t.completion_rate, 1), str(t.attempts),
-                     str(executed), _percent(t.successes / executed, 1) if executed else MISSING,
-                     _ms(t.timing["processing"].median), _ms(t.timing["inference"].median), _ms(t.timing["total"].median)])
+    rows = [[t.method, t.path.name, _percent(t.success_rate, 1), _percent(t.completion_rate, 1), str(t.attempts),
+             str(sum(t.failures.get(kind, 0) for kind in NOT_EXECUTED)),
+             _ms(t.timing["processing"].median), _ms(t.timing["inference"].median), _ms(t.timing["total"].median)]
+            for t in trials]
     if paper:
         name, success, completion, processing, inference, total = PAPER_TABLE2
         rows.append([name, "paper (real robot)", _percent(success, 1), _percent(completion, 1), MISSING, MISSING,
-                     _percent(success, 1), _ms(processing), _ms(inference), _ms(total)])
+                     _ms(processing), _ms(inference), _ms(total)])
     return rows
 
 
@@ -398,7 +396,9 @@ def _table1_section(report: EvalReport, figures: Path, out_md: Path) -> list[str
 def _table2_section(trials: Sequence[TrialReport], figures: Path, out_md: Path) -> list[str]:
     lines = ["## Table 2: bin clearing", "",
              "Success rate = successful attempts / attempts; completion rate = objects delivered / objects placed. "
-             "Times are medians per attempt. The paper's row is its real-robot result (10 objects, at most 15 attempts, "
+             "Attempts are executed grasps; detections without an executable grasp (none found, or none reachable) "
+             "spend no attempt, and a few of them in a row (`MAX_IDLE`, s4g_drake.systems.planner) end a round. "
+             "Times are medians per detection. The paper's row is its real-robot result (10 objects, at most 15 attempts, "
              "4 scenes).", "", markdown_table(TABLE2_HEADER, table2_rows(trials)), ""]
     lines += [f"- `{t.path.name}`: {t.rounds} round(s), seed {t.seed}, commit {t.git_commit}, "
               f"checkpoint {t.checkpoint_path or 'none'}" + (f" (sha256 {t.checkpoint_sha256})" if t.checkpoint_sha256 else "")

@@ -1,8 +1,9 @@
 """`s4g-drake clear`: simulated bin-clearing trials (the paper's robot protocol) and their report.
 
 Each round draws `objects` objects at random from the object set, drops and settles them in the bin
-(with the arm at home), and runs the clearing diagram (s4g_drake.clearing) until the bin is empty or
-`max_attempts` attempts are spent. The simulation advances in CHUNK-second pieces; after each piece
+(with the arm at home), and runs the clearing diagram (s4g_drake.clearing) until the bin is empty,
+`max_attempts` executed attempts are spent, or MAX_IDLE detections in a row found no executable grasp
+(the report's `attempts` are executed grasps, as the paper's; `detections_without_grasp` counts the rest). The simulation advances in CHUNK-second pieces; after each piece
 the object poses and the planner's log are kept, so a simulation exception (a solver failure, a
 penetration blow-up, a planner input a system refuses) ends only the attempt in progress: it is logged as `simulation_error` with its
 cause, the diagram is rebuilt from the last good poses, and the round goes on. The report is
@@ -32,7 +33,7 @@ from s4g_drake.motion.reachability import ReachabilityChecker
 from s4g_drake.objects.model import ObjectModel
 from s4g_drake.replay import add_grasp_marker
 from s4g_drake.scenes import SceneError, synthesize_scene
-from s4g_drake.systems.planner import FAILURE_KINDS, AttemptRecord, PlannerState
+from s4g_drake.systems.planner import FAILURE_KINDS, MAX_IDLE, AttemptRecord, PlannerState, executed_count, trailing_idle
 
 CHUNK = 1.0
 SIM_SECONDS_PER_ATTEMPT = 40.0
@@ -134,7 +135,7 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, offse
         except (RuntimeError, ValueError) as error:
             errors.append(f"{type(error).__name__}: {str(error).splitlines()[0]}")
             state = _after_error(state, context.get_time(), errors[-1])
-        if len(state.records) >= opts.max_attempts:
+        if executed_count(state.records) >= opts.max_attempts or trailing_idle(state.records) >= MAX_IDLE:
             break
     bar.close()
     end = context.get_time()
@@ -166,7 +167,7 @@ def _advance(cell: ClearingCell, simulator: Simulator, context, budget: float, b
     while not cell.planner.is_done(planner_context) and context.get_time() < budget:
         simulator.AdvanceTo(context.get_time() + CHUNK)
         clock.append((context.get_time(), time.perf_counter()))
-        bar.n = len(cell.planner.records(planner_context))
+        bar.n = executed_count(cell.planner.records(planner_context))
         bar.refresh()
     return cell.planner.planner_state(planner_context), cell.object_poses(context)
 
@@ -209,19 +210,21 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer) -> di
     records = [r for result in results for r in result.records]
     walls = [w for result in results for w in result.attempt_wall_seconds()]
     successes = sum(r.outcome == "success" for r in records)
+    attempts = sum(r.executed for r in records)
     placed, delivered = sum(r.placed for r in results), sum(r.delivered for r in results)
     failures = {kind: sum(r.outcome == kind for r in records) for kind in FAILURE_KINDS}
     perceived = [r for r in records if r.processing_ms > 0]
     checkpoint = getattr(proposer, "checkpoint_path", None)
     return {
-        "method": opts.method, "rounds": len(results), "attempts": len(records), "successes": successes,
-        "success_rate": successes / len(records) if records else 0.0,
+        "method": opts.method, "rounds": len(results), "attempts": attempts, "successes": successes,
+        "success_rate": successes / attempts if attempts else 0.0,
+        "detections_without_grasp": len(records) - attempts,
         "completion_rate": delivered / placed if placed else 0.0,
         "failures": failures,
         "timing_ms": {name: _stats([getattr(r, f"{name}_ms") for r in perceived])
                       for name in ("processing", "inference", "selection", "planning", "total")},
-        "wall_per_attempt_s": _stats(walls),
-        "simulation_per_attempt_s": _stats([w - r.total_ms / 1000 for w, r in zip(walls, records)]),
+        "wall_per_attempt_s": _stats([w for w, r in zip(walls, records) if r.executed]),
+        "simulation_per_attempt_s": _stats([w - r.total_ms / 1000 for w, r in zip(walls, records) if r.executed]),
         "per_round": [_round_row(r) for r in results],
         "seed": opts.seed, "objects": opts.objects, "max_attempts": opts.max_attempts, "noise_sigma": opts.noise_sigma,
         "git_commit": _git_commit(),
@@ -233,7 +236,8 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer) -> di
 def _round_row(r: RoundResult) -> dict:
     successes = sum(a.outcome == "success" for a in r.records)
     return {"round": r.index, "seed": r.seed, "objects_placed": r.placed, "objects_delivered": r.delivered,
-            "attempts": len(r.records), "successes": successes, "sim_time_s": r.sim_time, "wall_time_s": r.wall_time,
+            "attempts": executed_count(r.records), "detections_without_grasp": len(r.records) - executed_count(r.records),
+            "successes": successes, "sim_time_s": r.sim_time, "wall_time_s": r.wall_time,
             "real_time_factor": r.sim_time / r.wall_time if r.wall_time else 0.0, "simulation_errors": list(r.errors)}
 
 

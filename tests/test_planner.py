@@ -12,7 +12,7 @@ from s4g_drake.gripper import GRIPPER
 from s4g_drake.motion.reachability import GraspPlan
 from s4g_drake.selection import Selection
 from s4g_drake.systems.perception import Proposal
-from s4g_drake.systems.planner import BinPickingPlanner, PlannerTiming
+from s4g_drake.systems.planner import MAX_IDLE, BinPickingPlanner, PlannerTiming
 from s4g_drake.systems.reachability_filter import FilterResult
 
 CONFIG = WorkcellConfig()
@@ -194,11 +194,33 @@ def test_a_missing_perception_result_times_out():
     assert rig.planner.records(rig.context)[-1].outcome == "timeout"
 
 
-def test_max_attempts_ends_the_round():
+def test_max_idle_detections_in_a_row_end_the_round_without_spending_attempts():
     rig = Rig()
-    for _ in range(3):
-        rig.run(0.4)
+    for _ in range(MAX_IDLE):
+        assert rig.run(0.4) == "detect"
         rig.perceive(with_grasp=False)
         rig.run(0.1)
     assert rig.run(0.4) == "done"
-    assert len(rig.planner.records(rig.context)) == 3
+    records = rig.planner.records(rig.context)
+    assert len(records) == MAX_IDLE and not any(r.executed for r in records)
+
+
+def test_max_executed_attempts_end_the_round():
+    rig = Rig()
+    for _ in range(3):  # max_attempts: empty grasps, each followed by an idle detection
+        rig.run(0.4)
+        rig.perceive(with_grasp=False)
+        rig.run(0.1)
+        rig.run(0.4)
+        rig.perceive()
+        rig.run(0.1)
+        rig.finish_motion()
+        rig.run(0.1)
+        rig.fix("finger_state", [0.0, 0.0, 0.0, 0.0])
+        rig.run(TIMING.close_time + 0.1)
+        rig.finish_motion()
+        rig.run(0.1)
+        rig.fix("finger_state", [GRIPPER.max_opening / 2] * 2 + [0.0, 0.0])
+    assert rig.run(0.4) == "done"
+    outcomes = [r.outcome for r in rig.planner.records(rig.context)]
+    assert outcomes == ["no_grasp", "empty_grasp"] * 3

@@ -77,8 +77,8 @@ def test_table1_rows(inputs):
 
 def test_table2_rows(inputs):
     assert table2_rows([load_trial(inputs[1])]) == [
-        ["s4g", "trial-s4g.json", "75.0 %", "60.0 %", "8", "7", "85.7 %", "2500 ms", "40.12 ms", "2846 ms"],
-        ["S4G", "paper (real robot)", "77.1 %", "92.5 %", "—", "—", "77.1 %", "5804 ms", "12.60 ms", "5817 ms"],
+        ["s4g", "trial-s4g.json", "75.0 %", "60.0 %", "8", "1", "2500 ms", "40.12 ms", "2846 ms"],
+        ["S4G", "paper (real robot)", "77.1 %", "92.5 %", "—", "—", "5804 ms", "12.60 ms", "5817 ms"],
     ]
 
 
@@ -86,7 +86,7 @@ def test_write_results_without_score_values(inputs, tmp_path: Path):
     out = write_results(inputs[0], [inputs[1]], tmp_path / "docs" / "results.md", ["s4g-drake evaluate --scenes 3 --seed 1000"])
     text = out.read_text()
     assert "| s4g | eval.json | 0.7123 | 50.00 % | 0.6900 | 45.68 % | 3 | 812 ms |" in text
-    assert "| s4g | trial-s4g.json | 75.0 % | 60.0 % | 8 | 7 | 85.7 % | 2500 ms | 40.12 ms | 2846 ms |" in text
+    assert "| s4g | trial-s4g.json | 75.0 % | 60.0 % | 8 | 1 | 2500 ms | 40.12 ms | 2846 ms |" in text
     assert "failures: empty_grasp 1, unreachable 1" in text
     assert "Not plotted: the evaluation report carries no per-grasp `antipodal_values`." in text
     assert "![success and completion per round](results/success_per_round.png)" in text

@@ -11,10 +11,10 @@ from s4g_drake.detector import DetectionTiming, DetectorError
 from s4g_drake.grasp import GraspArray
 from s4g_drake.objects import default_library
 from s4g_drake.replay import start_meshcat
-from s4g_drake.systems.planner import FAILURE_KINDS
+from s4g_drake.systems.planner import FAILURE_KINDS, MAX_IDLE
 from s4g_drake.trials import TrialError, TrialOptions, run_trials
 
-REPORT_KEYS = {"method", "rounds", "attempts", "successes", "success_rate", "completion_rate", "failures",
+REPORT_KEYS = {"method", "rounds", "attempts", "successes", "success_rate", "completion_rate", "failures", "detections_without_grasp",
                "timing_ms", "per_round", "seed", "git_commit", "checkpoint"}
 
 
@@ -41,7 +41,9 @@ def test_the_report_keys_and_counts_are_consistent(one_object_trial):
     assert REPORT_KEYS <= written.keys()
     assert written["method"] == "antipodal" and written["rounds"] == 1
     assert set(report["failures"]) == set(FAILURE_KINDS)
-    assert report["attempts"] == len(report["attempt_log"]) == report["successes"] + sum(report["failures"].values())
+    idle = report["failures"]["no_grasp"] + report["failures"]["unreachable"]
+    assert report["detections_without_grasp"] == idle
+    assert report["attempts"] + idle == len(report["attempt_log"]) == report["successes"] + sum(report["failures"].values())
     assert report["success_rate"] == pytest.approx(report["successes"] / report["attempts"])
     assert report["per_round"][0]["attempts"] == report["attempts"]
     assert all(report["timing_ms"][k]["median"] >= 0 for k in ("processing", "inference", "planning", "total"))
@@ -108,6 +110,6 @@ def test_a_simulation_exception_fails_one_attempt_and_the_trial_goes_on(tmp_path
     report = run_trials(TrialOptions(objects=1, max_attempts=3, seed=1, method="antipodal"), library,
                         load_workcell_config(), tmp_path / "t.json", progress=False)
     outcomes = [a["outcome"] for a in report["attempt_log"]]
-    assert outcomes == ["simulation_error", "no_grasp", "no_grasp"]
+    assert outcomes == ["simulation_error"] + ["no_grasp"] * MAX_IDLE
     assert "solver blew up" in report["attempt_log"][0]["cause"]
-    assert report["per_round"][0]["simulation_errors"] and json.loads((tmp_path / "t.json").read_text())["attempts"] == 3
+    assert report["per_round"][0]["simulation_errors"] and json.loads((tmp_path / "t.json").read_text())["attempts"] == 1

@@ -9,6 +9,10 @@ and the gripper (`gripper_command`, finger desired state). Outcomes are judged f
 world (`body_poses`): an attempt succeeds when its object lies in the drop-off bin after release.
 Failures are classified (FAILURE_KINDS). Every state has a timeout that ends the attempt as a
 failure and sends the arm home, so the planner never hangs.
+
+`max_attempts` counts executed attempts, the paper's attempts: a detection that yields no grasp or no
+reachable one (IDLE_KINDS) is logged but spends none, and `max_idle` such detections in a row end the
+round, since the scene gives this method nothing more (each observation draws new sensor noise).
 """
 
 from __future__ import annotations
@@ -30,6 +34,8 @@ from s4g_drake.systems.perception import Proposal
 from s4g_drake.systems.reachability_filter import FilterResult
 
 FAILURE_KINDS = ("no_grasp", "unreachable", "empty_grasp", "slipped", "collision", "multiple_objects", "timeout", "simulation_error")
+IDLE_KINDS = ("no_grasp", "unreachable")
+MAX_IDLE = 3
 OBSERVE, DETECT, APPROACH, CLOSE, LIFT, CARRY, RELEASE, RETURN, DONE = (
     "observe", "detect", "approach", "close", "lift", "carry", "release", "return", "done")
 
@@ -72,6 +78,25 @@ class AttemptRecord:
     def total_ms(self) -> float:
         return self.processing_ms + self.inference_ms + self.selection_ms + self.planning_ms
 
+    @property
+    def executed(self) -> bool:
+        """Whether the attempt moved the arm to a grasp (not a detection without an executable grasp)."""
+        return self.outcome not in IDLE_KINDS
+
+
+def executed_count(records: tuple[AttemptRecord, ...]) -> int:
+    return sum(r.executed for r in records)
+
+
+def trailing_idle(records: tuple[AttemptRecord, ...]) -> int:
+    """How many of the last records in a row are detections without an executable grasp."""
+    count = 0
+    for record in reversed(records):
+        if record.executed:
+            break
+        count += 1
+    return count
+
 
 @dataclass(frozen=True)
 class _Attempt:
@@ -113,11 +138,11 @@ class BinPickingPlanner(LeafSystem):
     """
 
     def __init__(self, object_bodies: list[int], source_bin: BinConfig, dropoff_bin: BinConfig, q_home: np.ndarray,
-                 q_dropoff: np.ndarray, max_attempts: int, timing: PlannerTiming = PlannerTiming()):
+                 q_dropoff: np.ndarray, max_attempts: int, timing: PlannerTiming = PlannerTiming(), max_idle: int = MAX_IDLE):
         super().__init__()
         self.object_bodies, self.source_bin, self.dropoff_bin = list(object_bodies), source_bin, dropoff_bin
         self.q_home, self.q_dropoff = np.asarray(q_home, float), np.asarray(q_dropoff, float)
-        self.max_attempts, self.timing = int(max_attempts), timing
+        self.max_attempts, self.max_idle, self.timing = int(max_attempts), int(max_idle), timing
         self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
         self.DeclareVectorInputPort("finger_state", 4)
         self.DeclareAbstractInputPort("proposal", AbstractValue.Make(Proposal()))
@@ -203,7 +228,8 @@ class BinPickingPlanner(LeafSystem):
         if elapsed < self.timing.observe_settle:
             return s
         positions = self._positions(context)
-        if not self._in_box(positions, self.source_bin).any() or len(s.records) >= self.max_attempts:
+        if (not self._in_box(positions, self.source_bin).any() or executed_count(s.records) >= self.max_attempts
+                or trailing_idle(s.records) >= self.max_idle):
             return self._enter(s, context, DONE)
         delivered = frozenset(np.flatnonzero(self._in_box(positions, self.dropoff_bin)).tolist())
         attempt = _Attempt(context.get_time(), positions, delivered)

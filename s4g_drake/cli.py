@@ -29,6 +29,7 @@ from s4g_drake.baselines.classifier_data import SPECS, train_classifier
 from s4g_drake.methods import CHECKPOINTS, DEFAULT_CHECKPOINT, LEARNED, make_proposer, parse_methods
 from s4g_drake.scene_record import SceneFileError
 from s4g_drake.show_labels import show_labels
+from s4g_drake.labels import APPROACH_RULES
 from s4g_drake.network.precision import PRECISIONS
 from s4g_drake.train import TrainOptions, train
 from s4g_drake.training_report import ReportError, write_training_report
@@ -126,6 +127,8 @@ def build_parser() -> argparse.ArgumentParser:
     generate.add_argument("--noise-sigma", type=_non_negative_float, default=0.003)
     generate.add_argument("--objects", type=Path, default=None, help="a folder of your own objects (default library otherwise)")
     generate.add_argument("--config", type=Path, default=WORKCELL_YAML)
+    generate.add_argument("--approach-rule", choices=APPROACH_RULES, default="best",
+                          help="each point's label: the best-scored grasp, or the near-best one approaching along the camera ray")
 
     baseline = commands.add_parser("train-baseline", help="train a GPD or PointNetGPD classifier on a generated dataset (resumable)")
     baseline.add_argument("--kind", required=True, choices=sorted(SPECS), help="gpd3, gpd12 or pointnet")
@@ -261,7 +264,7 @@ def run_top_down(args: argparse.Namespace) -> str:
 def run_generate(args: argparse.Namespace) -> str:
     config = load_workcell_config(args.config)
     objects = "default" if args.objects is None else str(args.objects.resolve())
-    store, params = prepare(args.out, args.seed, args.views, args.noise_sigma, objects, config)
+    store, params = prepare(args.out, args.seed, args.views, args.noise_sigma, objects, config, args.approach_rule)
     card = generate(store, params, config, args.scenes, args.workers)
     return f"{card['scenes']} scenes, {card['viewed_points']} labelled points, classes {card['class_histogram']} -> {args.out}"
 

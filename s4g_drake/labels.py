@@ -10,7 +10,12 @@
    table), with the robustness minimum over the se(3) perturbations.
 3. **Association.** A viewed point of object k takes the best viable grasp of
    object k with a contact within ASSOCIATION_RADIUS of it; a point with none
-   is a negative (score 0, class 0).
+   is a negative (score 0, class 0). With a camera position (the "view" rule),
+   it takes instead, among those within APPROACH_TOLERANCE of the best score,
+   the grasp whose approach is nearest the camera ray through the point: one
+   contact pair admits many viable approaches about its closing axis, and the
+   best-scored one is an arbitrary pick among them, so the "best" rule gives the
+   network targets that visible geometry does not decide.
 4. **Score classes.** class 0 = no viable grasp, classes 1..K-1 split the
    viable scores at thresholds taken from the cache's score distribution.
 """
@@ -38,6 +43,8 @@ OBJECT_SPACING = 0.003
 MAX_PAIRS = 1500
 MAX_CACHED = 600
 N_CLASSES = 3
+APPROACH_TOLERANCE = 0.2
+APPROACH_RULES = ("best", "view")
 
 
 @dataclass(frozen=True, eq=False)
@@ -140,8 +147,13 @@ class PointLabels:
     grasp_index: np.ndarray
 
 
-def associate(points: np.ndarray, ids: np.ndarray, scene: SceneGrasps, thresholds: np.ndarray, radius: float = ASSOCIATION_RADIUS) -> PointLabels:
-    """Give each viewed point the best viable grasp of its own object with a contact within `radius`."""
+def associate(points: np.ndarray, ids: np.ndarray, scene: SceneGrasps, thresholds: np.ndarray, radius: float = ASSOCIATION_RADIUS,
+              camera: np.ndarray | None = None, tolerance: float = APPROACH_TOLERANCE) -> PointLabels:
+    """Give each viewed point a viable grasp of its own object with a contact within `radius`.
+
+    Without `camera`, the best-scored one; with it, the one nearest the camera ray among those scoring
+    at least (1 − `tolerance`) × the point's best (the module docstring's "view" rule).
+    """
     n = len(points)
     best = np.full(n, -1)
     if len(scene.grasps) and n:
@@ -151,7 +163,16 @@ def associate(points: np.ndarray, ids: np.ndarray, scene: SceneGrasps, threshold
         grasp = contact // 2
         same = ids[point] == scene.owner[grasp]
         point, grasp = point[same], grasp[same]
-        order = np.lexsort((-scene.grasps.scores[grasp], point))
+        score = scene.grasps.scores[grasp]
+        if camera is None:
+            order = np.lexsort((-score, point))
+        else:
+            best_score = np.zeros(n)
+            np.maximum.at(best_score, point, score)
+            ray = points[point] - np.asarray(camera, float)
+            alignment = np.einsum("ij,ij->i", scene.grasps.poses[grasp, :3, 0], ray) / np.linalg.norm(ray, axis=1)
+            eligible = score >= (1.0 - tolerance) * best_score[point]
+            order = np.lexsort((-alignment, ~eligible, point))
         point, grasp = point[order], grasp[order]
         first = np.flatnonzero(np.diff(point, prepend=-1))
         best[point[first]] = grasp[first]

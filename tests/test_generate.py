@@ -11,7 +11,9 @@ import pytest
 
 from s4g_drake import REPO_ROOT
 from s4g_drake.cli import main
-from s4g_drake.dataset.store import DatasetStore
+from s4g_drake.config import WorkcellConfig, load_workcell_config
+from s4g_drake.dataset.generate import GenerationParams, SceneMaker, prepare
+from s4g_drake.dataset.store import DatasetError, DatasetStore
 from tests.conftest import SCENES
 
 
@@ -75,9 +77,6 @@ def test_out_that_holds_something_else_is_refused(tmp_path, capsys):
 
 
 def test_a_failing_draw_is_redrawn_and_recorded(tmp_path):
-    from s4g_drake.config import WorkcellConfig
-    from s4g_drake.dataset.generate import GenerationParams, SceneMaker
-
     maker = SceneMaker(GenerationParams(seed=3, views=1, min_objects=2, max_objects=2, thresholds=(4.0,)), WorkcellConfig())
     real, seeds = maker._write, []
 
@@ -116,3 +115,10 @@ def test_workers_die_with_a_killed_parent(tmp_path):
     time.sleep(1.0)
     alive = [w for w in workers if os.path.exists(f"/proc/{w}") and "zombie" not in open(f"/proc/{w}/status").read()]
     assert workers and not alive, f"orphaned workers still running: {alive}"
+
+
+def test_the_approach_rule_is_recorded_only_when_it_is_not_the_default(tmp_path):
+    assert "approach_rule" not in GenerationParams(seed=1).as_dict()
+    assert GenerationParams(seed=1, approach_rule="view").as_dict()["approach_rule"] == "view"
+    with pytest.raises(DatasetError, match="--approach-rule must be one of best, view"):
+        prepare(tmp_path / "data", 1, 1, 0.0, "default", load_workcell_config(), approach_rule="nearest")

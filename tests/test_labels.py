@@ -113,3 +113,32 @@ def test_a_cloud_with_nan_is_refused():
     points[3] = np.nan
     with pytest.raises(ValueError, match="NaN|finite"):
         GraspEvaluator(points, normals, ids)
+
+
+def _pose_with_approach(approach: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    x = approach / np.linalg.norm(approach)
+    y = np.cross(x, [0.0, 1.0, 0.0]) if abs(x[1]) < 0.9 else np.cross(x, [1.0, 0.0, 0.0])
+    y /= np.linalg.norm(y)
+    pose = np.eye(4)
+    pose[:3, :3] = np.column_stack([x, y, np.cross(x, y)])
+    pose[:3, 3] = origin
+    return pose
+
+
+def test_the_view_rule_takes_the_near_best_grasp_approaching_along_the_camera_ray():
+    point = np.array([0.5, 0.0, 0.05])
+    camera = np.array([0.0, 0.0, 1.0])
+    ray = (point - camera) / np.linalg.norm(point - camera)
+    approaches = {"far side, best": ([-1.0, 0.0, 0.0], 5.0), "top-down, near-best": ([0.0, 0.0, -1.0], 4.5),
+                  "along the ray, poor": (ray, 3.0)}
+    poses = np.array([_pose_with_approach(np.asarray(a), point) for a, _ in approaches.values()])
+    scores = np.array([s for _, s in approaches.values()])
+    contacts = np.tile(point + [0.0, 0.003, 0.0], (3, 2, 1))
+    scene = SceneGrasps(GraspArray(poses, scores, np.full(3, 0.03)), contacts, np.zeros(3, int))
+    best = associate(point[None], np.zeros(1, int), scene, np.array([4.0]))
+    view = associate(point[None], np.zeros(1, int), scene, np.array([4.0]), camera=camera)
+    assert best.grasp_index.tolist() == [0] and view.grasp_index.tolist() == [1]
+    np.testing.assert_allclose(view.score, [4.5])
+    np.testing.assert_allclose(view.rotation[0], poses[1, :3, :3])
+    loose = associate(point[None], np.zeros(1, int), scene, np.array([4.0]), camera=camera, tolerance=0.5)
+    assert loose.grasp_index.tolist() == [2]

@@ -22,7 +22,7 @@ from s4g_drake.cloud_ops import crop, voxel_indices, workspace_box
 from s4g_drake.config import WorkcellConfig, config_as_dict
 from s4g_drake.contact import GraspEvaluator
 from s4g_drake.dataset.store import DatasetError, DatasetStore, write_json_atomic
-from s4g_drake.labels import N_CLASSES, analyse_scene, associate, class_thresholds, object_grasps
+from s4g_drake.labels import APPROACH_RULES, N_CLASSES, analyse_scene, associate, class_thresholds, object_grasps
 from s4g_drake.objects import default_library, load_object_folder
 from s4g_drake.objects.model import ObjectModel
 from s4g_drake.scene_cloud import sample_complete_cloud
@@ -49,9 +49,15 @@ class GenerationParams:
     max_objects: int = 15
     view_jitter: float = 0.05
     thresholds: tuple[float, ...] = ()
+    approach_rule: str = "best"
 
     def as_dict(self) -> dict:
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+        """JSON-ready fields. `approach_rule` came later: left out at its default, so datasets made before
+        it still match their params.json when resumed."""
+        fields = {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+        if fields["approach_rule"] == "best":
+            del fields["approach_rule"]
+        return fields
 
 
 def scene_seed(seed: int, index: int, attempt: int = 0) -> int:
@@ -118,7 +124,8 @@ class SceneMaker:
             clock.lap("rendering")
             keep = crop(view.points, lo, hi)
             keep = keep[voxel_indices(view.points[keep], VOXEL)]
-            labels = associate(view.points[keep], view.ids[keep], grasps, self.thresholds)
+            camera = np.asarray(view.X_WC)[:3, 3] if p.approach_rule == "view" else None
+            labels = associate(view.points[keep], view.ids[keep], grasps, self.thresholds, camera=camera)
             histogram += np.bincount(labels.score_class, minlength=N_CLASSES)
             np.savez_compressed(
                 folder / f"view_{v}.npz", points=view.points[keep], ids=view.ids[keep].astype(np.int16),
@@ -188,8 +195,15 @@ def code_version() -> str:
         return __version__
 
 
-def prepare(out: Path, seed: int, views: int, noise_sigma: float, objects: str, config: WorkcellConfig) -> tuple[DatasetStore, GenerationParams]:
-    """Validate the request, build the object caches, and open (or check) the dataset folder."""
+def prepare(out: Path, seed: int, views: int, noise_sigma: float, objects: str, config: WorkcellConfig,
+            approach_rule: str = "best") -> tuple[DatasetStore, GenerationParams]:
+    """Validate the request, build the object caches, and open (or check) the dataset folder.
+
+    `approach_rule` picks each point's label among its grasps (s4g_drake.labels): "best" scored, or
+    "view", the near-best one approaching along the camera ray.
+    """
+    if approach_rule not in APPROACH_RULES:
+        raise DatasetError(f"--approach-rule must be one of {', '.join(APPROACH_RULES)}, got {approach_rule!r}")
     if views < 1:
         raise DatasetError(f"--views must be >= 1, got {views}")
     if noise_sigma < 0:
@@ -197,7 +211,8 @@ def prepare(out: Path, seed: int, views: int, noise_sigma: float, objects: str, 
     library = load_objects(objects)
     caches = [object_grasps(o) for o in tqdm(library, desc="object grasp caches", leave=False)]
     thresholds = tuple(float(t) for t in class_thresholds(caches))
-    params = GenerationParams(seed=seed, views=views, noise_sigma=noise_sigma, objects=objects, thresholds=thresholds)
+    params = GenerationParams(seed=seed, views=views, noise_sigma=noise_sigma, objects=objects, thresholds=thresholds,
+                              approach_rule=approach_rule)
     store = DatasetStore(out)
     store.open({**params.as_dict(), "workcell": config_as_dict(config)})
     return store, params

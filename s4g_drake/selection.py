@@ -8,10 +8,14 @@ where θ is the smaller of the rotation angles of R1ᵀR2 and R1ᵀR2·diag(1, �
 180°-turned twin are at distance 0. Two grasps are "the same" when d < 1, i.e. within both 3 cm and
 30° (GraspNet-1Billion's NMS thresholds).
 
-The executable set of a proposer's per-point grasps (`executable_set`): the CANDIDATES best with quality
-≥ the proposer's `min_quality`, kept only if collision-free against the observed cloud (the contact model's
-s_c on the cloud, so the closing region must hold points too), then NMS down to MAX_GRASPS; optionally
-only grasps centred inside a region (the bin's interior).
+The executable set of a proposer's per-point grasps (`executable_set`): among the CANDIDATES best with
+quality ≥ the proposer's `min_quality`, in score order, a grasp is accepted when it is collision-free
+against the observed cloud (the contact model's s_c on the cloud, so the closing region must hold points
+too) and at distance ≥ 1 from every grasp accepted before it, up to MAX_GRASPS; optionally only grasps
+centred inside a region (the bin's interior). The collision test runs lazily, in score-ordered batches,
+only on grasps that NMS has not already ruled out, so CANDIDATES can cover most of a cloud: with 2,048
+instead of 400, four 10-object scenes gave 22 executable S4G grasps instead of 14, and 17 reachable
+instead of 11, because the best 400 crowd onto a few objects.
 
 Sampling: grasp k of the executable set is drawn with p_k = g(s_k) / Σ_l g(s_l), g(s) = exp(β·s),
 β = 5 on the detector's quality s ∈ [0, 1] (the S4G release's weight), so a grasp 0.2 better is
@@ -32,7 +36,8 @@ NMS_TRANSLATION = 0.03
 NMS_ROTATION = np.radians(30.0)
 SAMPLING_BETA = 5.0
 MAX_GRASPS = 10
-CANDIDATES = 400
+CANDIDATES = 2048
+_BATCH = 64
 _FLIP = np.diag([1.0, -1.0, -1.0])
 
 
@@ -79,6 +84,8 @@ def executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, ma
     outside it are dropped first: the observed cloud has no object ids, and a grasp centred on a bin
     wall is collision-free against it.
     """
+    if max_grasps < 1:
+        raise ValueError(f"max_grasps must be >= 1, got {max_grasps}")
     if region is not None:
         centres = grasps.poses[:, :3, 3] + grasps.poses[:, :3, 0] * GRIPPER.finger_length / 2
         grasps = grasps[np.all((centres >= region[0]) & (centres <= region[1]), axis=1)]
@@ -86,9 +93,21 @@ def executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, ma
     good = grasps[order[grasps.scores[order] >= min_quality]]
     if len(good) == 0:
         return good
-    ids = np.zeros(len(cloud), int)
-    free = GraspEvaluator(cloud, np.tile([0.0, 0.0, 1.0], (len(cloud), 1)), ids).evaluate(good.poses).collision_free
-    return good[non_maximum_suppression(good, max_grasps, free)]
+    evaluator = GraspEvaluator(cloud, np.tile([0.0, 0.0, 1.0], (len(cloud), 1)), np.zeros(len(cloud), int))
+    accepted: list[int] = []
+    for start in range(0, len(good), _BATCH):
+        batch = np.arange(start, min(start + _BATCH, len(good)))
+        if accepted:
+            batch = batch[[grasp_distance(good.poses[k], good.poses[accepted]).min() >= 1.0 for k in batch]]
+        if len(batch) == 0:
+            continue
+        free = batch[evaluator.evaluate(good.poses[batch]).collision_free]
+        for k in free:
+            if not accepted or grasp_distance(good.poses[k], good.poses[accepted]).min() >= 1.0:
+                accepted.append(int(k))
+                if len(accepted) == max_grasps:
+                    return good[np.array(accepted)]
+    return good[np.array(accepted, dtype=int)]
 
 
 @dataclass(frozen=True, eq=False)

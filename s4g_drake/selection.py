@@ -13,9 +13,9 @@ quality ≥ the proposer's `min_quality`, in score order, a grasp is accepted wh
 against the observed cloud (the contact model's s_c on the cloud, so the closing region must hold points
 too) and at distance ≥ 1 from every grasp accepted before it, up to MAX_GRASPS; optionally only grasps
 centred inside a region (the bin's interior). The collision test runs lazily, in score-ordered batches,
-only on grasps that NMS has not already ruled out, so CANDIDATES can cover most of a cloud: with 2,048
-instead of 400, four 10-object scenes gave 22 executable S4G grasps instead of 14, and 17 reachable
-instead of 11, because the best 400 crowd onto a few objects.
+only on grasps that NMS has not already ruled out, and at most MAX_CHECKS times (~0.15 ms each), so
+CANDIDATES can cover most of a cloud at a bounded cost: the best 400 crowd onto a few objects, and with
+2,048 candidates four 10-object scenes gave more executable and more reachable S4G grasps.
 
 Sampling: grasp k of the executable set is drawn with p_k = g(s_k) / Σ_l g(s_l), g(s) = exp(β·s),
 β = 5 on the detector's quality s ∈ [0, 1] (the S4G release's weight), so a grasp 0.2 better is
@@ -37,6 +37,7 @@ NMS_ROTATION = np.radians(30.0)
 SAMPLING_BETA = 5.0
 MAX_GRASPS = 10
 CANDIDATES = 2048
+MAX_CHECKS = 400
 _BATCH = 64
 _FLIP = np.diag([1.0, -1.0, -1.0])
 
@@ -49,9 +50,19 @@ def rotation_angle(R: np.ndarray) -> np.ndarray:
 
 def grasp_distance(pose: np.ndarray, others: np.ndarray) -> np.ndarray:
     """d(pose, others[k]) for one (4, 4) pose against (K, 4, 4) poses (see the module docstring)."""
-    dt = np.linalg.norm(others[:, :3, 3] - pose[:3, 3], axis=1)
-    relative = pose[:3, :3].T @ others[:, :3, :3]
-    theta = np.minimum(rotation_angle(relative), rotation_angle(relative @ _FLIP))
+    return grasp_distances(pose[None], others)[0]
+
+
+def grasp_distances(poses: np.ndarray, others: np.ndarray) -> np.ndarray:
+    """d(poses[i], others[k]) for (N, 4, 4) and (K, 4, 4) poses, shape (N, K).
+
+    tr(R_iᵀ R_k) is the elementwise sum of R_i ∘ R_k, and the flipped twin's trace flips the signs of
+    the last two columns' terms, so both angles come from two einsums without forming R_iᵀ R_k.
+    """
+    dt = np.linalg.norm(poses[:, None, :3, 3] - others[None, :, :3, 3], axis=-1)
+    columns = np.einsum("nij,kij->nkj", poses[:, :3, :3], others[:, :3, :3])
+    trace, flipped = columns.sum(-1), columns @ np.diag(_FLIP)[:3]
+    theta = np.arccos(np.clip((np.maximum(trace, flipped) - 1.0) / 2.0, -1.0, 1.0))
     return np.maximum(dt / NMS_TRANSLATION, theta / NMS_ROTATION)
 
 
@@ -94,20 +105,31 @@ def executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, ma
     if len(good) == 0:
         return good
     evaluator = GraspEvaluator(cloud, np.tile([0.0, 0.0, 1.0], (len(cloud), 1)), np.zeros(len(cloud), int))
+    return good[_accept_in_order(good, evaluator, max_grasps)]
+
+
+def _accept_in_order(good: GraspArray, evaluator: GraspEvaluator, max_grasps: int) -> np.ndarray:
+    """Indices of `good` (sorted best first) accepted by Algorithm 1, with lazy, budgeted collision tests.
+
+    Only grasps at distance ≥ 1 from every grasp accepted so far are tested, in batches of _BATCH, and
+    at most MAX_CHECKS in all; within a batch the acceptances are sequential, as in the plain loop.
+    """
     accepted: list[int] = []
+    checks = 0
     for start in range(0, len(good), _BATCH):
+        if checks == MAX_CHECKS or len(accepted) == max_grasps:
+            break
         batch = np.arange(start, min(start + _BATCH, len(good)))
         if accepted:
-            batch = batch[[grasp_distance(good.poses[k], good.poses[accepted]).min() >= 1.0 for k in batch]]
+            batch = batch[grasp_distances(good.poses[batch], good.poses[accepted]).min(axis=1) >= 1.0]
+        batch = batch[:MAX_CHECKS - checks]
+        checks += len(batch)
         if len(batch) == 0:
             continue
-        free = batch[evaluator.evaluate(good.poses[batch]).collision_free]
-        for k in free:
-            if not accepted or grasp_distance(good.poses[k], good.poses[accepted]).min() >= 1.0:
+        for k in batch[evaluator.evaluate(good.poses[batch]).collision_free]:
+            if len(accepted) < max_grasps and (not accepted or grasp_distance(good.poses[k], good.poses[accepted]).min() >= 1.0):
                 accepted.append(int(k))
-                if len(accepted) == max_grasps:
-                    return good[np.array(accepted)]
-    return good[np.array(accepted, dtype=int)]
+    return np.array(accepted, dtype=int)
 
 
 @dataclass(frozen=True, eq=False)

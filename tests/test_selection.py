@@ -4,9 +4,18 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from s4g_drake import selection
+from s4g_drake.contact import GraspEvaluator
 from s4g_drake.geometry import symmetric_poses
 from s4g_drake.grasp import GraspArray
-from s4g_drake.selection import grasp_distance, non_maximum_suppression, sampling_probabilities, select
+from s4g_drake.selection import (
+    executable_set,
+    grasp_distance,
+    grasp_distances,
+    non_maximum_suppression,
+    sampling_probabilities,
+    select,
+)
 
 
 def _random_grasps(n: int, seed: int = 0, spread: float = 0.1) -> GraspArray:
@@ -68,3 +77,47 @@ def test_same_seed_draws_the_same_grasp_and_nothing_gives_none():
     assert select(grasps, 10, np.random.default_rng(0), collision_free=np.zeros(50, bool)) is None
     with pytest.raises(ValueError, match="max_grasps"):
         select(grasps, 0, np.random.default_rng(0))
+
+
+def _box_scene(seed: int = 0):
+    """A plane and a 4 cm box, with 600 jittered grasps around the box (many colliding, many duplicates)."""
+    rng = np.random.default_rng(seed)
+    plane = np.column_stack([rng.uniform(-0.2, 0.2, 4000), rng.uniform(-0.2, 0.2, 4000), np.zeros(4000)])
+    box = rng.uniform([-0.02, -0.02, 0.0], [0.02, 0.02, 0.04], (3000, 3))
+    poses = np.tile(np.eye(4), (600, 1, 1))
+    poses[:, :3, :3] = Rotation.from_rotvec(rng.normal(0, 0.4, (600, 3))).as_matrix() @ np.array([[0, 1, 0], [1, 0, 0], [0, 0, -1.0]])
+    poses[:, :3, 3] = rng.normal([0, 0, 0.1], [0.04, 0.04, 0.02], (600, 3))
+    return GraspArray(poses, rng.uniform(0.3, 1.0, 600), np.full(600, 0.05)), np.vstack([plane, box])
+
+
+def test_the_lazy_executable_set_equals_the_plain_algorithm_1(monkeypatch):
+    grasps, cloud = _box_scene()
+    monkeypatch.setattr(selection, "MAX_CHECKS", len(grasps))
+    lazy = executable_set(grasps, cloud, 0.3, 8)
+    order = np.argsort(-grasps.scores, kind="stable")
+    free = GraspEvaluator(cloud, np.tile([0.0, 0.0, 1.0], (len(cloud), 1)), np.zeros(len(cloud), int)).evaluate(grasps.poses[order]).collision_free
+    plain = grasps[order][non_maximum_suppression(grasps[order], 8, free)]
+    assert len(lazy) >= 2
+    np.testing.assert_array_equal(lazy.poses, plain.poses)
+
+
+def test_collision_tests_stay_within_the_budget(monkeypatch):
+    grasps, cloud = _box_scene(1)
+    tested = []
+    real = GraspEvaluator.evaluate
+
+    def counting(self, poses):
+        tested.append(len(poses))
+        return real(self, poses)
+
+    monkeypatch.setattr(GraspEvaluator, "evaluate", counting)
+    monkeypatch.setattr(selection, "MAX_CHECKS", 50)
+    executable_set(grasps, cloud, 0.3, 100)
+    assert 0 < sum(tested) <= 50
+
+
+def test_pairwise_distances_match_the_one_to_many_distance():
+    a, b = _random_grasps(6, seed=3), _random_grasps(9, seed=4)
+    matrix = grasp_distances(a.poses, b.poses)
+    for i in range(6):
+        np.testing.assert_allclose(matrix[i], grasp_distance(a.poses[i], b.poses), atol=1e-12)

@@ -89,10 +89,11 @@ class SetAbstraction(nn.Module):
         members = ball if feats is not None else gather(_first_copies(xyz)[..., None], ball)[..., 0]
         groups = torch.arange(b * s, device=xyz.device).view(b, s, 1)
         pairs = torch.unique(groups * n + members, sorted=False)
-        group, member = pairs // n, pairs % n
-        rows = ((xyz.reshape(b * n, 3)[(group // s) * n + member] - centres.reshape(b * s, 3)[group]) / self.radius)
+        group = pairs // n
+        point = (group // s) * n + pairs % n  # index into the B·N stacked points
+        rows = (xyz.reshape(b * n, 3)[point] - centres.reshape(b * s, 3)[group]) / self.radius
         if feats is not None:
-            rows = torch.cat([rows, feats.reshape(b * n, -1)[(group // s) * n + member]], -1)
+            rows = torch.cat([rows, feats.reshape(b * n, -1)[point]], -1)
         out = self.mlp(rows)
         pooled = out.new_full((b * s, out.shape[-1]), float("-inf"))
         return pooled.scatter_reduce_(0, group[:, None].expand_as(out), out, "amax").view(b, s, -1)

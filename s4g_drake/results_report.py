@@ -74,6 +74,11 @@ class EvalReport:
     seed: int
     methods: dict[str, dict[float, EvalCell]]
     errors: tuple[str, ...]
+    sources: dict[str, str] | None = None
+
+    def source(self, method: str) -> str:
+        """The file a method's figures came from."""
+        return (self.sources or {}).get(method, self.path.name)
 
     def noise_levels(self) -> tuple[float | None, float | None]:
         """(σ = 0 if evaluated, the largest other evaluated σ): the paper's w/o and w/ noise settings."""
@@ -211,6 +216,22 @@ def load_eval(path: Path) -> EvalReport:
                       tuple(str(e) for e in reader.sequence(data, "errors")))
 
 
+def merge_evals(reports: Sequence[EvalReport]) -> EvalReport:
+    """One report from several evaluations of the same scenes (seed and count); a later report's method
+    replaces an earlier one's of the same name, and each method keeps its source file."""
+    first = reports[0]
+    for other in reports[1:]:
+        if (other.seed, other.scenes) != (first.seed, first.scenes):
+            raise ReportInputError(f"{other.path} evaluated {other.scenes} scenes of seed {other.seed}, but {first.path} "
+                                   f"{first.scenes} of seed {first.seed}: only reports of the same scenes merge")
+    methods, sources = {}, {}
+    for report in reports:
+        for name, cells in report.methods.items():
+            methods[name], sources[name] = cells, report.path.name
+    errors = tuple(e for report in reports for e in report.errors)
+    return EvalReport(first.path, first.scenes, first.seed, methods, errors, sources)
+
+
 def load_trial(path: Path) -> TrialReport:
     """Read and validate an `s4g-drake clear` report."""
     reader, data = _Reader(path), _read_json(path)
@@ -264,7 +285,7 @@ def table1_rows(report: EvalReport, paper: bool = True) -> list[list[str]]:
     rows = []
     for name, cells in report.methods.items():
         a, b = cells.get(clean), cells.get(noisy)
-        rows.append([name, report.path.name, *_quality(a), *_quality(b), *_scenes_and_time(a, b)])
+        rows.append([name, report.source(name), *_quality(a), *_quality(b), *_scenes_and_time(a, b)])
     if paper:
         rows += [[name, "paper", f"{a0:.4f}", _percent(c0, 2), f"{a1:.4f}", _percent(c1, 2), MISSING, MISSING]
                  for name, a0, c0, a1, c1 in PAPER_TABLE1]
@@ -422,13 +443,18 @@ def _commands_section(commands: Sequence[str]) -> list[str]:
     return ["## Commands", "", "```sh", *commands, "```", ""]
 
 
-def write_results(eval_path: Path, trial_paths: Sequence[Path], out_md: Path, commands: Sequence[str]) -> Path:
-    """Validate every input, draw the figures into out_md's sibling folder, then write the Markdown."""
-    report = load_eval(eval_path)
+def write_results(eval_path: Path, trial_paths: Sequence[Path], out_md: Path, commands: Sequence[str],
+                  more_evals: Sequence[Path] = ()) -> Path:
+    """Validate every input, draw the figures into out_md's sibling folder, then write the Markdown.
+
+    `more_evals` are further evaluations of the same scenes, merged in (`merge_evals`).
+    """
+    report = merge_evals([load_eval(p) for p in [eval_path, *more_evals]])
     trials = [load_trial(p) for p in trial_paths]
     out_md = Path(out_md)
     figures = out_md.parent / out_md.stem
-    lines = ["# Results", "", f"Made by `s4g-drake report` from `{report.path.name}` and {len(trials)} trial report(s).", "",
+    names = ", ".join(f"`{name}`" for name in dict.fromkeys(report.source(m) for m in report.methods))
+    lines = ["# Results", "", f"Made by `s4g-drake report` from {names} and {len(trials)} trial report(s).", "",
              *_table1_section(report, figures, out_md), *_table2_section(trials, figures, out_md), *_commands_section(commands)]
     out_md.parent.mkdir(parents=True, exist_ok=True)
     tmp = out_md.with_name(f".{out_md.name}.tmp-{os.getpid()}")

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from s4g_drake.results_report import (ReportInputError, density_rows, load_eval, load_trial, table1_header, table1_rows,
-                                      table2_rows, write_results)
+                                      merge_evals, table2_rows, write_results)
 
 
 def cell(antipodal: float, collision_free: float, scenes: int, time_ms: float, **extra) -> dict:
@@ -129,3 +129,16 @@ def test_missing_eval_key_names_file_and_key(tmp_path: Path):
     with pytest.raises(ReportInputError, match="trial-none.json: cannot be read"):
         write_results(write(path, EVAL), [tmp_path / "trial-none.json"], tmp_path / "results.md", [])
     assert not (tmp_path / "results.md").exists()
+
+
+def test_evaluations_of_the_same_scenes_merge_and_keep_their_sources(inputs, tmp_path: Path):
+    newer = write(tmp_path / "eval-new.json", {**EVAL, "methods": {"antipodal": {"0": cell(0.5, 0.75, 3, 90.0, by_density={})}}})
+    report = merge_evals([load_eval(inputs[0]), load_eval(newer)])
+    rows = table1_rows(report, paper=False)
+    assert rows == [["s4g", "eval.json", "0.7123", "50.00 %", "0.6900", "45.68 %", "3", "812 ms"],
+                    ["antipodal", "eval-new.json", "0.5000", "75.00 %", "—", "—", "3", "90.00 ms"]]
+    other = write(tmp_path / "eval-other.json", {**EVAL, "seed": 42})
+    with pytest.raises(ReportInputError, match="only reports of the same scenes merge"):
+        merge_evals([load_eval(inputs[0]), load_eval(other)])
+    text = write_results(inputs[0], [], tmp_path / "r.md", [], more_evals=[newer]).read_text()
+    assert "from `eval.json`, `eval-new.json` and 0 trial report(s)" in text

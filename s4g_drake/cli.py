@@ -218,7 +218,8 @@ def run_clear(args: argparse.Namespace, *, method: str, report: Path, html: Path
         save_html(meshcat, html)
     failures = ", ".join(f"{k} {v}" for k, v in result["failures"].items() if v) or "none"
     return (f"{method}: {result['successes']}/{result['attempts']} attempts succeeded ({result['success_rate']:.0%}), "
-            f"completion {result['completion_rate']:.0%}; failures: {failures}; "
+            f"completion {result['completion_rate']:.0%}, {result['detections_without_grasp']} detections without an "
+            f"executable grasp; failures: {failures}; "
             f"{time.perf_counter() - start:.0f} s wall -> {report}" + (f", replay {html}" if html else ""))
 
 

@@ -168,6 +168,7 @@ def build_parser() -> argparse.ArgumentParser:
     results.add_argument("trials", type=Path, nargs="*", help="trial.json files from `s4g-drake clear`")
     results.add_argument("--eval", dest="more_evals", type=Path, action="append", default=[],
                          help="another eval.json of the same scenes, its methods merged in (repeatable)")
+    results.add_argument("--top-down", type=Path, default=None, help="the JSON of `s4g-drake top-down --json` (Fig. 4)")
     results.add_argument("--out", type=Path, default=Path("docs/results.md"), help="Markdown; its figures go to the sibling folder <stem>/")
     results.add_argument("--command", dest="commands", action="append", default=[], help="a command that made the inputs (repeatable)")
 
@@ -337,7 +338,7 @@ def main(argv: list[str] | None = None) -> int:
                                               batch_size=args.batch_size, resume=args.resume, threads=args.threads), indent=1))
         elif args.command == "report":
             line = shlex.join(["s4g-drake", *(argv if argv is not None else sys.argv[1:])])
-            print(f"-> {write_results(args.eval, args.trials, args.out, [*args.commands, line], args.more_evals)}")
+            print(f"-> {write_results(args.eval, args.trials, args.out, [*args.commands, line], args.more_evals, args.top_down)}")
         elif args.command == "top-down":
             print(run_top_down(args))
         elif args.command == "training-report":

@@ -9,6 +9,9 @@
 * Figures beside the Markdown (docs/results/ for docs/results.md): per-method antipodal score
   distributions, when the evaluation report carries per-grasp values under the optional key
   "antipodal_values", and success / completion per round.
+* Fig. 4 (SE(3) against top-down grasping), when given the JSON of `s4g-drake top-down`: the fraction
+  of graspable objects reachable within θ of vertical per density, beside the paper's 63.38 % at 15°,
+  and the plot drawn beside that JSON (same stem, .png) when there is one.
 * The exact commands that produced the inputs, as given by the caller.
 
 Inputs are validated when loaded, before anything is written; a missing key raises
@@ -443,11 +446,47 @@ def _commands_section(commands: Sequence[str]) -> list[str]:
     return ["## Commands", "", "```sh", *commands, "```", ""]
 
 
+PAPER_TOP_DOWN_15 = 0.6338
+
+
+def top_down_rows(path: Path) -> tuple[list[str], list[list[str]]]:
+    """Fig. 4 as a table: header (thresholds) and one row per curve of a `s4g-drake top-down --json` file."""
+    reader, data = _Reader(path), _read_json(path)
+    thresholds = reader.sequence(data, "thresholds_deg")
+    if not all(isinstance(t, (int, float)) for t in thresholds):
+        raise ReportInputError(f"{reader.path}: ['thresholds_deg'] must hold numbers")
+    header = ["objects", *(f"≤ {t:g}°" for t in thresholds), "scenes", "graspable objects", "all objects"]
+    rows = []
+    for name, curve in reader.mapping(data, "curves").items():
+        where = f"['curves'][{name!r}]"
+        fractions = reader.sequence(curve, "fractions", where)
+        if len(fractions) != len(thresholds):
+            raise ReportInputError(f"{reader.path}: {where}['fractions'] needs one value per threshold")
+        rows.append([name, *(_percent(float(f), 1) for f in fractions), str(reader.integer(curve, "scenes", where)),
+                     str(reader.integer(curve, "viable_objects", where)), str(reader.integer(curve, "objects", where))])
+    rows.append(["paper (Fig. 4)", _percent(PAPER_TOP_DOWN_15, 2), *([MISSING] * (len(thresholds) + 2))])
+    return header, rows
+
+
+def _top_down_section(path: Path | None, out_md: Path) -> list[str]:
+    if path is None:
+        return []
+    header, rows = top_down_rows(path)
+    lines = ["## Fig. 4: SE(3) against top-down grasping", "",
+             f"From the training dataset's viable grasps (`{Path(path).name}`): the fraction of the objects with a viable grasp "
+             "that a grasp within θ of vertical can pick.", "", markdown_table(header, rows)]
+    plot = Path(path).with_suffix(".png")
+    if plot.is_file():
+        lines += ["", f"![objects graspable within θ of vertical]({_link(plot, out_md)})"]
+    return lines + [""]
+
+
 def write_results(eval_path: Path, trial_paths: Sequence[Path], out_md: Path, commands: Sequence[str],
-                  more_evals: Sequence[Path] = ()) -> Path:
+                  more_evals: Sequence[Path] = (), top_down: Path | None = None) -> Path:
     """Validate every input, draw the figures into out_md's sibling folder, then write the Markdown.
 
-    `more_evals` are further evaluations of the same scenes, merged in (`merge_evals`).
+    `more_evals` are further evaluations of the same scenes, merged in (`merge_evals`); `top_down` is
+    the JSON of `s4g-drake top-down` for Fig. 4.
     """
     report = merge_evals([load_eval(p) for p in [eval_path, *more_evals]])
     trials = [load_trial(p) for p in trial_paths]
@@ -455,7 +494,8 @@ def write_results(eval_path: Path, trial_paths: Sequence[Path], out_md: Path, co
     figures = out_md.parent / out_md.stem
     names = ", ".join(f"`{name}`" for name in dict.fromkeys(report.source(m) for m in report.methods))
     lines = ["# Results", "", f"Made by `s4g-drake report` from {names} and {len(trials)} trial report(s).", "",
-             *_table1_section(report, figures, out_md), *_table2_section(trials, figures, out_md), *_commands_section(commands)]
+             *_table1_section(report, figures, out_md), *_table2_section(trials, figures, out_md),
+             *_top_down_section(top_down, out_md), *_commands_section(commands)]
     out_md.parent.mkdir(parents=True, exist_ok=True)
     tmp = out_md.with_name(f".{out_md.name}.tmp-{os.getpid()}")
     tmp.write_text("\n".join(lines))

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from s4g_drake.results_report import (ReportInputError, density_rows, load_eval, load_trial, table1_header, table1_rows,
-                                      merge_evals, table2_rows, write_results)
+                                      merge_evals, table2_rows, top_down_rows, write_results)
 
 
 def cell(antipodal: float, collision_free: float, scenes: int, time_ms: float, **extra) -> dict:
@@ -142,3 +142,18 @@ def test_evaluations_of_the_same_scenes_merge_and_keep_their_sources(inputs, tmp
         merge_evals([load_eval(inputs[0]), load_eval(other)])
     text = write_results(inputs[0], [], tmp_path / "r.md", [], more_evals=[newer]).read_text()
     assert "from `eval.json`, `eval-new.json` and 0 trial report(s)" in text
+
+
+def test_fig4_table_from_a_top_down_json(tmp_path: Path):
+    curve = {"scenes": 2, "objects": 9, "viable_objects": 4, "fractions": [0.5, 0.75, 1.0]}
+    path = write(tmp_path / "top_down.json", {"thresholds_deg": [30, 60, 90], "curves": {"simple": curve, "overall": curve}})
+    header, rows = top_down_rows(path)
+    assert header == ["objects", "≤ 30°", "≤ 60°", "≤ 90°", "scenes", "graspable objects", "all objects"]
+    assert rows[0] == ["simple", "50.0 %", "75.0 %", "100.0 %", "2", "4", "9"]
+    assert rows[-1] == ["paper (Fig. 4)", "63.38 %", "—", "—", "—", "—", "—"]
+    (tmp_path / "top_down.png").write_bytes(b"\x89PNG")
+    text = write_results(write(tmp_path / "eval.json", EVAL), [], tmp_path / "r.md", [], top_down=path).read_text()
+    assert "## Fig. 4: SE(3) against top-down grasping" in text and "![objects graspable within θ of vertical](top_down.png)" in text
+    write(path, {"thresholds_deg": [30, 60], "curves": {"simple": curve}})
+    with pytest.raises(ReportInputError, match="one value per threshold"):
+        top_down_rows(path)

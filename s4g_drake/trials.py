@@ -117,31 +117,41 @@ def _round_objects(opts: TrialOptions, library: list[ObjectModel], config: Workc
     raise TrialError(f"round seed {seed}: the clutter could not be settled ({last})")
 
 
+@dataclass
+class _Progress:
+    """The round's last good point: the planner's state, finite object poses and the simulated time, kept
+    after every CHUNK so that a failure loses only the stretch since."""
+
+    state: PlannerState
+    poses: np.ndarray
+    time: float
+
+
 def _run_round(index, opts, library, config, proposer, checker, q_dropoff, offset, meshcat, progress) -> RoundResult:
     seed = scene_seed(opts.seed, index)
     objects, poses = _round_objects(opts, library, config, seed)
     wall = time.perf_counter()
-    state, errors, clock = PlannerState(entered=offset), [], []
+    good, errors, clock = _Progress(PlannerState(entered=offset), poses, offset), [], []
     bar = tqdm(total=opts.max_attempts, desc=f"round {index + 1}/{opts.rounds}", disable=not progress, leave=False)
     prefix = f"round_{index:02d}"
     budget = offset + SIM_SECONDS_PER_ATTEMPT * opts.max_attempts
     while True:
         cell = build_clearing_diagram(config, objects, proposer, checker, q_dropoff, max_attempts=opts.max_attempts,
                                       seed=seed, noise_sigma=opts.noise_sigma, meshcat=meshcat, meshcat_prefix=prefix)
-        simulator, context = _start(cell, poses, state)
         try:
-            state, poses = _advance(cell, simulator, context, budget, bar, clock)
+            simulator, context = _start(cell, good.poses, good.state)
+            _advance(cell, simulator, context, budget, bar, clock, good)
             break
         except (RuntimeError, ValueError) as error:
             errors.append(f"{type(error).__name__}: {str(error).splitlines()[0]}")
-            state = _after_error(state, context.get_time(), errors[-1])
-        if executed_count(state.records) >= opts.max_attempts or trailing_idle(state.records) >= MAX_IDLE:
+            good.state = _after_error(good.state, good.time, errors[-1])
+        records = good.state.records
+        if executed_count(records) >= opts.max_attempts or trailing_idle(records) >= MAX_IDLE or good.time >= budget:
             break
     bar.close()
-    end = context.get_time()
-    _finish_replay(meshcat, prefix, cell, offset, end, state.records, index)
-    delivered = int(_in_dropoff(poses, config).sum())
-    return RoundResult(index, seed, len(objects), delivered, state.records, end - offset, time.perf_counter() - wall,
+    _finish_replay(meshcat, prefix, cell, offset, good.time, good.state.records, index)
+    delivered = int(_in_dropoff(good.poses, config).sum())
+    return RoundResult(index, seed, len(objects), delivered, good.state.records, good.time - offset, time.perf_counter() - wall,
                        tuple(errors), tuple(clock))
 
 
@@ -157,19 +167,23 @@ def _start(cell: ClearingCell, poses: np.ndarray, state: PlannerState):
     return simulator, context
 
 
-def _advance(cell: ClearingCell, simulator: Simulator, context, budget: float, bar, clock: list) -> tuple[PlannerState, np.ndarray]:
-    """Simulate until the planner is done (or the sim-time budget is spent), CHUNK by CHUNK.
+def _advance(cell: ClearingCell, simulator: Simulator, context, budget: float, bar, clock: list, good: _Progress) -> None:
+    """Simulate until the planner is done (or the sim-time budget is spent), CHUNK by CHUNK, updating `good`.
 
-    `clock` gets a (sim time, wall time) sample per chunk, for the per-attempt wall times.
+    A chunk that leaves non-finite object poses (a blown-up simulation) raises, so `good` keeps the last
+    finite ones. `clock` gets a (sim time, wall time) sample per chunk, for the per-attempt wall times.
     """
     planner_context = cell.planner.GetMyContextFromRoot(context)
     clock.append((context.get_time(), time.perf_counter()))
     while not cell.planner.is_done(planner_context) and context.get_time() < budget:
         simulator.AdvanceTo(context.get_time() + CHUNK)
+        poses = cell.object_poses(context)
+        if not np.isfinite(poses).all():
+            raise RuntimeError(f"the simulation left non-finite object poses at t = {context.get_time():.2f} s")
+        good.state, good.poses, good.time = cell.planner.planner_state(planner_context), poses, context.get_time()
         clock.append((context.get_time(), time.perf_counter()))
-        bar.n = executed_count(cell.planner.records(planner_context))
+        bar.n = executed_count(good.state.records)
         bar.refresh()
-    return cell.planner.planner_state(planner_context), cell.object_poses(context)
 
 
 def _after_error(state: PlannerState, now: float, cause: str) -> PlannerState:

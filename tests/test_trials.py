@@ -12,6 +12,7 @@ from s4g_drake.grasp import GraspArray
 from s4g_drake.objects import default_library
 from s4g_drake.replay import start_meshcat
 from s4g_drake.systems.planner import FAILURE_KINDS, MAX_IDLE
+from s4g_drake import trials
 from s4g_drake.trials import TrialError, TrialOptions, run_trials
 
 REPORT_KEYS = {"method", "rounds", "attempts", "successes", "success_rate", "completion_rate", "failures", "detections_without_grasp",
@@ -113,3 +114,21 @@ def test_a_simulation_exception_fails_one_attempt_and_the_trial_goes_on(tmp_path
     assert outcomes == ["simulation_error"] + ["no_grasp"] * MAX_IDLE
     assert "solver blew up" in report["attempt_log"][0]["cause"]
     assert report["per_round"][0]["simulation_errors"] and json.loads((tmp_path / "t.json").read_text())["attempts"] == 1
+
+
+def test_a_failing_rebuild_is_isolated_too(tmp_path, monkeypatch):
+    real, calls = trials._start, []
+
+    def start_fails_once(*args):
+        calls.append(1)
+        if len(calls) == 1:
+            raise RuntimeError("Failure at multibody_plant.h: condition 'AllFinite(q)' failed.")
+        return real(*args)
+
+    monkeypatch.setattr(trials, "_start", start_fails_once)
+    library = [o for o in default_library() if o.name == "cylinder_001"]
+    report = run_trials(TrialOptions(objects=1, max_attempts=3, seed=1, method="antipodal"), library,
+                        load_workcell_config(), tmp_path / "t.json", progress=False)
+    outcomes = [a["outcome"] for a in report["attempt_log"]]
+    assert outcomes[0] == "simulation_error" and "AllFinite" in report["attempt_log"][0]["cause"]
+    assert len(calls) >= 2 and report["successes"] >= 1

@@ -99,6 +99,9 @@ def build_parser() -> argparse.ArgumentParser:
     clear.add_argument("--checkpoint", type=Path, default=None, help="the method's checkpoint (default: models/checkpoints/<method>.pt; s4g_cpu.pt for s4g)")
     clear.add_argument("--report", type=Path, required=True, help="trial.json, rewritten after every round")
     clear.add_argument("--html", type=Path, default=None, help="a self-contained Meshcat replay of the whole run")
+    clear.add_argument("--resume", action="store_true",
+                       help="keep the rounds already in --report (same options and checkpoint) and run the rest; "
+                            "a replay then holds only the new rounds")
 
     evaluation = commands.add_parser("evaluate", help="top-10 grasp quality on held-out scenes (the paper's Table 1)")
     evaluation.add_argument("--scenes", type=_positive_int, required=True)
@@ -213,7 +216,7 @@ def run_clear(args: argparse.Namespace, *, method: str, report: Path, html: Path
     options = TrialOptions(rounds, args.objects, max_attempts, args.seed, method, noise, getattr(args, "checkpoint", None))
     meshcat = start_meshcat() if html is not None else None
     start = time.perf_counter()
-    result = run_trials(options, library, config, report, meshcat)
+    result = run_trials(options, library, config, report, meshcat, resume=getattr(args, "resume", False))
     if meshcat is not None:
         meshcat.PublishRecording()
         save_html(meshcat, html)

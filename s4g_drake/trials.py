@@ -64,14 +64,16 @@ class RoundResult:
     sim_time: float
     wall_time: float
     errors: tuple[str, ...]
-    clock: tuple[tuple[float, float], ...] = ()
+    attempt_walls: tuple[float, ...]
+    git_commit: str
 
-    def attempt_wall_seconds(self) -> list[float]:
-        """Wall seconds each attempt took, interpolated from the (sim time, wall time) samples."""
-        if len(self.clock) < 2:
-            return [0.0] * len(self.records)
-        sim, wall = np.array(self.clock).T
-        return [float(np.interp(r.sim_end, sim, wall) - np.interp(r.sim_start, sim, wall)) for r in self.records]
+
+def attempt_wall_seconds(records: tuple[AttemptRecord, ...], clock: list[tuple[float, float]]) -> tuple[float, ...]:
+    """Wall seconds each attempt took, interpolated from the round's (sim time, wall time) samples."""
+    if len(clock) < 2:
+        return (0.0,) * len(records)
+    sim, wall = np.array(clock).T
+    return tuple(float(np.interp(r.sim_end, sim, wall) - np.interp(r.sim_start, sim, wall)) for r in records)
 
 
 def validate(opts: TrialOptions, library: list[ObjectModel]) -> None:
@@ -86,15 +88,20 @@ def validate(opts: TrialOptions, library: list[ObjectModel]) -> None:
 
 
 def run_trials(opts: TrialOptions, library: list[ObjectModel], config: WorkcellConfig, report_path: Path,
-               meshcat: Meshcat | None = None, progress: bool = True) -> dict:
-    """Run every round, rewriting the report after each; returns the final report."""
+               meshcat: Meshcat | None = None, progress: bool = True, resume: bool = False) -> dict:
+    """Run every round, rewriting the report after each; returns the final report.
+
+    With `resume`, the rounds already in `report_path` (written by the same request) are kept and the
+    trial goes on from the next one; a report from other options or another checkpoint is refused.
+    """
     validate(opts, library)
     proposer = make_proposer(opts.method, opts.checkpoint, seed=opts.seed)
+    results = load_rounds(report_path, opts, proposer) if resume and Path(report_path).exists() else []
     checker = ReachabilityChecker(config)
     q_dropoff = dropoff_configuration(checker, config)
-    results: list[RoundResult] = []
-    offset = 0.0
-    for r in range(opts.rounds):
+    offset = sum(r.sim_time for r in results)
+    report = build_report(opts, results, proposer)
+    for r in range(len(results), opts.rounds):
         result = _run_round(r, opts, library, config, proposer, checker, q_dropoff, offset, meshcat, progress)
         results.append(result)
         offset += result.sim_time
@@ -151,8 +158,9 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, offse
     bar.close()
     _finish_replay(meshcat, prefix, cell, offset, good.time, good.state.records, index)
     delivered = int(_in_dropoff(good.poses, config).sum())
-    return RoundResult(index, seed, len(objects), delivered, good.state.records, good.time - offset, time.perf_counter() - wall,
-                       tuple(errors), tuple(clock))
+    records = good.state.records
+    return RoundResult(index, seed, len(objects), delivered, records, good.time - offset, time.perf_counter() - wall,
+                       tuple(errors), attempt_wall_seconds(records, clock), _git_commit())
 
 
 def _start(cell: ClearingCell, poses: np.ndarray, state: PlannerState):
@@ -222,7 +230,7 @@ def _stats(values: list[float]) -> dict:
 def build_report(opts: TrialOptions, results: list[RoundResult], proposer) -> dict:
     """The trial report; its key names are fixed (scripts read them)."""
     records = [r for result in results for r in result.records]
-    walls = [w for result in results for w in result.attempt_wall_seconds()]
+    walls = [w for result in results for w in result.attempt_walls]
     successes = sum(r.outcome == "success" for r in records)
     attempts = sum(r.executed for r in records)
     placed, delivered = sum(r.placed for r in results), sum(r.delivered for r in results)
@@ -252,7 +260,49 @@ def _round_row(r: RoundResult) -> dict:
     return {"round": r.index, "seed": r.seed, "objects_placed": r.placed, "objects_delivered": r.delivered,
             "attempts": executed_count(r.records), "detections_without_grasp": len(r.records) - executed_count(r.records),
             "successes": successes, "sim_time_s": r.sim_time, "wall_time_s": r.wall_time,
-            "real_time_factor": r.sim_time / r.wall_time if r.wall_time else 0.0, "simulation_errors": list(r.errors)}
+            "real_time_factor": r.sim_time / r.wall_time if r.wall_time else 0.0, "simulation_errors": list(r.errors),
+            "git_commit": r.git_commit}
+
+
+RESUME_KEYS = ("method", "seed", "objects", "max_attempts", "noise_sigma")
+
+
+def load_rounds(report_path: Path, opts: TrialOptions, proposer) -> list[RoundResult]:
+    """The finished rounds of an earlier report of the same request (`run_trials(resume=True)`)."""
+    try:
+        report = json.loads(Path(report_path).read_text())
+        rows, log = report["per_round"], report["attempt_log"]
+        mismatched = [k for k in RESUME_KEYS if report[k] != getattr(opts, k)]
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        raise TrialError(f"cannot resume from {report_path}: not a trial report ({error})") from error
+    if mismatched:
+        theirs = ", ".join(f"{k} {report[k]!r} (asked {getattr(opts, k)!r})" for k in mismatched)
+        raise TrialError(f"cannot resume from {report_path}: it was run with {theirs}")
+    sha = getattr(proposer, "checkpoint_sha256", None)
+    if report.get("checkpoint", {}).get("sha256") != sha:
+        raise TrialError(f"cannot resume from {report_path}: it was run with another checkpoint "
+                         f"(sha256 {report.get('checkpoint', {}).get('sha256')}, this one {sha})")
+    if len(rows) > opts.rounds:
+        raise TrialError(f"cannot resume from {report_path}: it already holds {len(rows)} rounds, more than --rounds {opts.rounds}")
+    return _rounds_from_report(rows, log, report.get("git_commit", "unknown"))
+
+
+def _rounds_from_report(rows: list[dict], log: list[dict], commit: str) -> list[RoundResult]:
+    """RoundResults from a report's per-round rows and its attempt log (each round's entries in order)."""
+    fields = {f for f in AttemptRecord.__dataclass_fields__}
+    results, start = [], 0
+    for row in rows:
+        count = row["attempts"] + row["detections_without_grasp"]
+        entries = log[start:start + count]
+        start += count
+        records = tuple(AttemptRecord(**({k: v for k, v in e.items() if k in fields} | {"grasp_pose": tuple(map(tuple, e["grasp_pose"]))}))
+                        for e in entries)
+        results.append(RoundResult(row["round"], row["seed"], row["objects_placed"], row["objects_delivered"], records,
+                                   row["sim_time_s"], row["wall_time_s"], tuple(row["simulation_errors"]),
+                                   tuple(e["wall_s"] for e in entries), row.get("git_commit", commit)))
+    if start != len(log):
+        raise TrialError(f"the report's attempt log holds {len(log)} entries, its rounds {start}")
+    return results
 
 
 def _git_commit() -> str:

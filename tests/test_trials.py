@@ -132,3 +132,45 @@ def test_a_failing_rebuild_is_isolated_too(tmp_path, monkeypatch):
     outcomes = [a["outcome"] for a in report["attempt_log"]]
     assert outcomes[0] == "simulation_error" and "AllFinite" in report["attempt_log"][0]["cause"]
     assert len(calls) >= 2 and report["successes"] >= 1
+
+
+def _resume(tmp_path, monkeypatch, written, **changes):
+    """Resume the fixture's one-round report with `changes` to its options; returns (report, rounds run)."""
+    path = tmp_path / "trial.json"
+    path.write_text(json.dumps(written))
+    ran = []
+
+    def fake_round(index, opts, *args):
+        ran.append(index)
+        return trials.RoundResult(index, 0, 1, 0, (), 1.0, 1.0, (), (), "test")
+
+    monkeypatch.setattr(trials, "_run_round", fake_round)
+    opts = TrialOptions(**({"rounds": 1, "objects": 1, "max_attempts": 3, "seed": 1, "method": "antipodal"} | changes))
+    library = [o for o in default_library() if o.name == "cylinder_001"]
+    report = run_trials(opts, library, load_workcell_config(), path, progress=False, resume=True)
+    return json.loads(json.dumps(report)), ran
+
+
+def test_resume_keeps_the_finished_rounds_and_runs_the_rest(one_object_trial, tmp_path, monkeypatch):
+    _, written, _ = one_object_trial
+    same, ran = _resume(tmp_path, monkeypatch, written)
+    assert ran == [] and same["attempt_log"] == written["attempt_log"] and same["per_round"] == written["per_round"]
+    more, ran = _resume(tmp_path, monkeypatch, written, rounds=3)
+    assert ran == [1, 2] and more["rounds"] == 3 and more["per_round"][0] == written["per_round"][0]
+    assert more["attempts"] == written["attempts"] and more["successes"] == written["successes"]
+    assert json.loads((tmp_path / "trial.json").read_text())["rounds"] == 3
+
+
+@pytest.mark.parametrize("changes, message", [({"seed": 2}, "seed 1"), ({"max_attempts": 5}, "max_attempts 3"),
+                                              ({"method": "gpd12"}, "method 'antipodal'")])
+def test_resume_refuses_a_report_of_another_request(one_object_trial, tmp_path, monkeypatch, changes, message):
+    _, written, _ = one_object_trial
+    with pytest.raises(TrialError, match=message):
+        _resume(tmp_path, monkeypatch, written, **changes)
+
+
+def test_resume_refuses_a_file_that_is_not_a_trial_report(tmp_path):
+    path = tmp_path / "trial.json"
+    path.write_text('{"rounds": 2}')
+    with pytest.raises(TrialError, match="not a trial report"):
+        run_trials(TrialOptions(objects=1, method="antipodal"), default_library(), load_workcell_config(), path, resume=True)

@@ -31,7 +31,7 @@ from scipy.spatial import cKDTree
 from s4g_drake.cloud_ops import crop, voxel_indices
 from s4g_drake.dataset.training import centre_batch
 from s4g_drake.grasp import Grasp, GraspArray
-from s4g_drake.network.config import LossConfig, NetworkConfig
+from s4g_drake.network.config import config_from_dict
 from s4g_drake.network.model import S4GNet, fold_batch_norm
 from s4g_drake.network.precision import autocast, resolve_precision
 from s4g_drake.gripper import GRIPPER
@@ -86,7 +86,7 @@ class S4GDetector:
             raise DetectorError(f"checkpoint {path} does not exist")
         try:
             payload = torch.load(path, map_location="cpu", weights_only=False)
-            config = NetworkConfig(**_config_fields(payload["network_config"]))
+            config = config_from_dict(payload["network_config"])
             model = S4GNet(config)
             model.load_state_dict({k: v.float() for k, v in payload["model"].items()})
         except (KeyError, TypeError, RuntimeError, ValueError, OSError, pickle.UnpicklingError) as error:
@@ -157,10 +157,6 @@ class S4GDetector:
         rng = np.random.default_rng(self.seed)
         n = self.model.config.num_points
         return points[rng.choice(len(points), n, replace=len(points) < n)]
-
-
-def _config_fields(stored: dict) -> dict:
-    return {**stored, "loss": LossConfig(**stored["loss"])}
 
 
 def _orthonormal(R: np.ndarray) -> np.ndarray:

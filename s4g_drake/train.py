@@ -3,7 +3,8 @@
 - Adam at 1e-3, halved `HALVINGS` times over the run (the reference halves every 20 of ~100 epochs;
   shorter or longer runs scale the step to the epoch count), or every `halve_every` epochs when given.
 - `init` starts from another checkpoint's weights (fine-tuning, e.g. the shipped model on your own
-  objects); its network config must equal the one being trained.
+  objects); its network must have the shape of the one being trained (`NetworkConfig.weights_config`:
+  the translation anchor, dropout and loss weights may differ).
 - Training is float32 only: under bf16 autocast one batch's gradient had a cosine similarity of 0.24
   with the float32 one (3× its norm), and a fine-tuning run diverged in its second epoch.
 - After every epoch: validation on held-out scenes, TensorBoard scalars, and an atomic save of the
@@ -28,8 +29,8 @@ from tqdm import tqdm
 from s4g_drake.dataset.generate import code_version
 from s4g_drake.dataset.store import DatasetError, DatasetStore
 from s4g_drake.dataset.training import ViewSamples, card_hash, centre_batch, split_scenes
-from s4g_drake.network.config import load_network_config
-from s4g_drake.network.losses import s4g_loss, symmetric_rotation_error_deg
+from s4g_drake.network.config import config_from_dict, load_network_config
+from s4g_drake.network.losses import anchor_point, s4g_loss, symmetric_rotation_error_deg
 from s4g_drake.network.model import S4GNet
 
 HALVINGS = 5
@@ -102,7 +103,7 @@ def train(opts: TrainOptions) -> dict:
 
 
 def _initial_weights(path: Path, config) -> dict:
-    """The weights of checkpoint `path`, which must hold an S4G network of exactly `config`."""
+    """The weights of checkpoint `path`, which must hold an S4G network of `config`'s shape."""
     if not path.is_file():
         raise DatasetError(f"--init checkpoint {path} does not exist")
     try:
@@ -110,8 +111,8 @@ def _initial_weights(path: Path, config) -> dict:
         stored, weights = payload["network_config"], payload["model"]
     except (KeyError, TypeError, RuntimeError, OSError, EOFError) as error:
         raise DatasetError(f"--init {path} is not an `s4g-drake train` checkpoint ({error})") from None
-    if stored != dataclasses.asdict(config):
-        raise DatasetError(f"--init {path} holds a different network config; train with the config it was trained with")
+    if config_from_dict(stored).weights_config() != config.weights_config():
+        raise DatasetError(f"--init {path} holds a network of another shape; train with the config it was trained with")
     return {name: value.float() for name, value in weights.items()}
 
 
@@ -122,7 +123,7 @@ def _train_epoch(model: S4GNet, optimiser, loader: DataLoader, config, epoch: in
     for batch in bar:
         points, mean = centre_batch(batch["points"])
         output = model(points)
-        terms = s4g_loss(output, batch["score_class"], batch["rotation"], batch["translation"] - mean, config.loss)
+        terms = s4g_loss(output, batch["score_class"], batch["rotation"], batch["translation"] - mean, config.loss, model.anchor)
         optimiser.zero_grad()
         terms.total.backward()
         optimiser.step()
@@ -137,7 +138,7 @@ def validate(model: S4GNet, held_out: ViewSamples, batch_size: int) -> dict:
     """Score-class accuracy and top-class precision; rotation (deg) and translation (mm) errors on positives."""
     model.eval()
     correct = total = top_hit = top_called = 0
-    rot_errors, trans_errors = [], []
+    rot_errors, trans_errors, anchor_errors = [], [], []
     top = model.config.n_classes - 1
     for batch in DataLoader(held_out, batch_size):
         points, mean = centre_batch(batch["points"])
@@ -149,13 +150,17 @@ def validate(model: S4GNet, held_out: ViewSamples, batch_size: int) -> dict:
         top_hit += ((predicted == top) & (labels == top)).sum().item()
         viable = labels > 0
         rot_errors.append(symmetric_rotation_error_deg(output.rotation[viable], batch["rotation"][viable]))
-        trans_errors.append((output.translation - (batch["translation"] - mean))[viable].norm(dim=-1) * 1000)
-    rot, trans = torch.cat(rot_errors), torch.cat(trans_errors)
+        label_t = batch["translation"] - mean
+        trans_errors.append((output.translation - label_t)[viable].norm(dim=-1) * 1000)
+        offset = anchor_point(output.translation, output.rotation, model.anchor) - anchor_point(label_t, batch["rotation"], model.anchor)
+        anchor_errors.append(offset[viable].norm(dim=-1) * 1000)
+    rot, trans, anchor = torch.cat(rot_errors), torch.cat(trans_errors), torch.cat(anchor_errors)
     return {
         "val/score_accuracy": correct / max(total, 1),
         "val/top_class_precision": top_hit / max(top_called, 1),
         "val/rotation_error_deg": rot.mean().item() if len(rot) else float("nan"),
         "val/translation_error_mm": trans.mean().item() if len(trans) else float("nan"),
+        "val/anchor_error_mm": anchor.mean().item() if len(anchor) else float("nan"),
     }
 
 

@@ -14,6 +14,7 @@ from scipy.spatial import cKDTree
 from s4g_drake.config import ConfigError
 from s4g_drake.network.model import fold_batch_norm
 from s4g_drake.geometry import rotation_from_6d
+from s4g_drake.gripper import GRIPPER
 from s4g_drake.network import (
     LossConfig,
     NetworkConfig,
@@ -145,6 +146,37 @@ def test_loss_weights_its_terms_and_supervises_poses_only_at_viable_points() -> 
 
     gt_R[~viable], gt_t[~viable] = gt_R[~viable] * 0 + FLIP, gt_t[~viable] + 100
     assert torch.isclose(s4g_loss(out, labels, gt_R, gt_t).total, terms.total)
+
+
+def _turned_about_closing_axis(R: torch.Tensor, angle: float) -> torch.Tensor:
+    c, s = np.cos(angle), np.sin(angle)
+    return R @ torch.tensor([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]], dtype=R.dtype)
+
+
+def test_the_translation_term_compares_anchor_points() -> None:
+    """Two grasps of one contact pair, approaches 60° apart about the closing axis, share the anchor point
+    half a finger length ahead of the base: no translation loss at that anchor, a large one at the base."""
+    R = random_rotations(10).view(1, 10, 3, 3)
+    t, anchor = torch.randn(1, 10, 3) * 0.1, 0.045
+    turned = _turned_about_closing_axis(R, np.pi / 3)
+    same_anchor = t + anchor * (R[..., :, 0] - turned[..., :, 0])
+    out = fake_output(torch.randn(1, 10, 3), turned, same_anchor)
+    classes = torch.ones(1, 10, dtype=torch.long)
+    assert s4g_loss(out, classes, R, t, anchor=anchor).translation < 1e-5
+    assert s4g_loss(out, classes, R, t).translation == pytest.approx(anchor, rel=1e-4)
+
+
+def test_poses_at_turns_the_predicted_anchor_into_the_grasp_origin() -> None:
+    torch.manual_seed(0)
+    anchored = S4GNet(dataclasses.replace(tiny_config(), translation_anchor=0.5)).eval()
+    base = S4GNet(tiny_config()).eval()
+    base.load_state_dict(anchored.state_dict())
+    features, points = torch.randn(7, base.fp[-1].mlp.out_channels), torch.randn(7, 3)
+    R, t = anchored.poses_at(features, points)
+    R0, t0 = base.poses_at(features, points)
+    torch.testing.assert_close(R, R0)
+    torch.testing.assert_close(t + anchored.anchor * R[:, :, 0], t0)
+    assert anchored.anchor == pytest.approx(0.5 * GRIPPER.finger_length)
 
 
 def test_loss_pose_terms_vanish_without_viable_points() -> None:
@@ -282,6 +314,8 @@ def test_config_errors_name_the_problem(tmp_path: Path) -> None:
         load_network_config(bad)
     with pytest.raises(ConfigError, match="class_weights"):
         S4GNet(dataclasses.replace(tiny_config(), loss=LossConfig(class_weights=[1.0])))
+    with pytest.raises(ConfigError, match="translation_anchor must be in"):
+        S4GNet(dataclasses.replace(tiny_config(), translation_anchor=1.5))
 
 
 @pytest.mark.parametrize("name", ["cpu", "paper"])
@@ -439,8 +473,9 @@ def test_eval_pooling_over_distinct_members_and_features_at_points_match_the_pla
     torch.manual_seed(5)
     model = S4GNet(tiny_config())
     base = scene_cloud(model.config.num_points // 2, seed=6)
-    draw = torch.from_numpy(np.random.default_rng(0).choice(base.shape[1], model.config.num_points))
-    points = base[:, draw]  # drawn with replacement: many copies, as the detector's input
+    rng = np.random.default_rng(0)
+    draws = [torch.from_numpy(rng.choice(base.shape[1], model.config.num_points)) for _ in range(2)]
+    points = torch.cat([base[:, d] for d in draws])  # two clouds drawn with replacement, as the detector's input
     model.train()
     model(points)
     model.eval()
@@ -451,7 +486,7 @@ def test_eval_pooling_over_distinct_members_and_features_at_points_match_the_pla
         plain = model.features(points)
         for layer in model.sa:
             layer.training = False
-        at = torch.tensor([[3, 0, 11, 3]])
+        at = torch.tensor([[3, 0, 11, 3], [5, 5, 1, 2]])
         restricted = model.features(points, at)
     torch.testing.assert_close(distinct, plain, atol=1e-5, rtol=0)
-    torch.testing.assert_close(restricted, plain[:, at[0]], atol=1e-5, rtol=0)
+    torch.testing.assert_close(restricted, torch.stack([plain[i, at[i]] for i in range(2)]), atol=1e-5, rtol=0)

@@ -45,7 +45,7 @@ def test_samples_hold_one_eighth_positives_and_jitter_moves_labels_rigidly(small
     torch.testing.assert_close(det, torch.ones_like(det), atol=1e-4, rtol=0)
 
 
-def test_init_starts_from_a_checkpoint_and_refuses_another_config(small_dataset, tiny_config, tmp_path):
+def test_init_starts_from_a_checkpoint_and_refuses_another_shape(small_dataset, tiny_config, tmp_path):
     first = tmp_path / "a" / "model.pt"
     train(TrainOptions(small_dataset, first, tiny_config, epochs=1, batch_size=2))
     tuned = tmp_path / "b" / "model.pt"
@@ -55,9 +55,12 @@ def test_init_starts_from_a_checkpoint_and_refuses_another_config(small_dataset,
     parameters = [n for n in start if not n.endswith(("running_mean", "running_var", "num_batches_tracked"))]
     for name in parameters:
         torch.testing.assert_close(after["model"][name], start[name], atol=1e-6, rtol=0, msg=name)
+    anchored = tmp_path / "anchored.yaml"
+    anchored.write_text(open(tiny_config).read() + "translation_anchor: 0.5\nscore_dropout: 0.25\n")
+    train(TrainOptions(small_dataset, tmp_path / "e.pt", str(anchored), epochs=1, batch_size=2, init=first))
     other = tmp_path / "other.yaml"
-    other.write_text(open(tiny_config).read() + "score_dropout: 0.25\n")
-    with pytest.raises(DatasetError, match="different network config"):
+    other.write_text(open(tiny_config).read().replace("head_mlp: [32, 16]", "head_mlp: [32, 8]"))
+    with pytest.raises(DatasetError, match="another shape"):
         train(TrainOptions(small_dataset, tmp_path / "c.pt", str(other), epochs=1, init=first))
     with pytest.raises(DatasetError, match="does not exist"):
         train(TrainOptions(small_dataset, tmp_path / "d.pt", tiny_config, epochs=1, init=tmp_path / "none.pt"))

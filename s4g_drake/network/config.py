@@ -6,7 +6,7 @@ No `from __future__ import annotations` here: pydrake's YAML loader reads the
 real type annotations.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from s4g_drake import SIMS_DIR
@@ -34,6 +34,12 @@ class NetworkConfig:
     the network itself accepts any cloud of at least `sa_centroids[0]` points.
     Radii are in metres. `fp_mlps[0]` is the coarsest FP layer (from the last
     SA level up), `fp_mlps[-1]` the one that returns to the input points.
+
+    `translation_anchor` says which point of the grasp the translation head predicts: the point on
+    the approach axis this fraction of the finger length ahead of the finger base. 0 is the grasp
+    frame's origin, the finger base (the paper's frame, and checkpoints made before the field
+    existed). 0.5 is the middle of the closing region, which stays put when the approach turns about
+    the closing axis, so it is the same target for every approach a contact pair admits.
     """
 
     num_points: int = 25600
@@ -45,7 +51,17 @@ class NetworkConfig:
     head_mlp: list[int] = field(default_factory=lambda: [512, 256, 256, 128])
     score_dropout: float = 0.5
     n_classes: int = N_CLASSES
+    translation_anchor: float = 0.0
     loss: LossConfig = field(default_factory=LossConfig)
+
+    def weights_config(self) -> dict:
+        """The fields that shape the weights: two configs equal here can share a state dict."""
+        return {k: v for k, v in asdict(self).items() if k not in ("translation_anchor", "loss", "score_dropout")}
+
+
+def config_from_dict(stored: dict) -> NetworkConfig:
+    """The NetworkConfig a checkpoint stored (`dataclasses.asdict`); fields it predates keep their defaults."""
+    return NetworkConfig(**{**stored, "loss": LossConfig(**stored["loss"])})
 
 
 def load_network_config(name_or_path: str | Path) -> NetworkConfig:
@@ -79,6 +95,7 @@ def validate_network_config(config: NetworkConfig, source: str = "network config
         (bool(config.head_mlp) and min(config.head_mlp, default=0) >= 1, "head_mlp needs widths >= 1"),
         (0.0 <= config.score_dropout < 1.0, "score_dropout must be in [0, 1)"),
         (config.n_classes >= 2, "n_classes must be >= 2"),
+        (0.0 <= config.translation_anchor <= 1.0, "translation_anchor must be in [0, 1] (a fraction of the finger length)"),
         (len(config.loss.class_weights) == config.n_classes, "loss.class_weights needs one weight per class"),
         (min(config.loss.class_weights, default=0) > 0, "loss.class_weights must be > 0"),
         (

@@ -7,7 +7,9 @@ class-weighted cross-entropy, over every point (weighted mean, as torch does).
 L_t is the L2 distance ‖t̂ − t‖ in metres, not its square: grasp origins lie
 3–7 cm from their points, and squared metres (~2.5e-3) times λ_t = 20 gave the
 translation 0.5 % of the loss, so a first run never learned it (48 mm error
-after two epochs, the error of predicting no offset at all).
+after two epochs, the error of predicting no offset at all). It is taken at the network's anchor
+point (`anchor` metres along each grasp's approach axis from its origin, NetworkConfig.translation_anchor),
+the point the translation head predicts.
 """
 
 from __future__ import annotations
@@ -75,8 +77,12 @@ def s4g_loss(
     rotation: torch.Tensor,
     translation: torch.Tensor,
     config: LossConfig | None = None,
+    anchor: float = 0.0,
 ) -> LossTerms:
-    """The S4G loss of per-point predictions against labels score_class (B, N), rotation (B, N, 3, 3), translation (B, N, 3)."""
+    """The S4G loss of per-point predictions against labels score_class (B, N), rotation (B, N, 3, 3), translation (B, N, 3).
+
+    The translation term compares the anchor points, `anchor` metres along each approach axis.
+    """
     config = config or LossConfig()
     _check_labels(output, score_class, rotation, translation, len(config.class_weights))
     weights = torch.as_tensor(config.class_weights, dtype=output.logits.dtype, device=output.logits.device)
@@ -84,9 +90,15 @@ def s4g_loss(
     viable = score_class > 0
     count = viable.sum().clamp(min=1)
     rot = (symmetric_rotation_loss(output.rotation, rotation) * viable).sum() / count
-    trans = ((output.translation - translation).square().sum(-1).add(1e-12).sqrt() * viable).sum() / count
+    offset = anchor_point(output.translation, output.rotation, anchor) - anchor_point(translation, rotation, anchor)
+    trans = (offset.square().sum(-1).add(1e-12).sqrt() * viable).sum() / count
     total = config.rotation_weight * rot + config.translation_weight * trans + config.score_weight * score
     return LossTerms(total, rot.detach(), trans.detach(), score.detach())
+
+
+def anchor_point(translation: torch.Tensor, rotation: torch.Tensor, anchor: float) -> torch.Tensor:
+    """The point `anchor` metres along the approach axis (the rotation's first column) from the grasp origin."""
+    return translation + anchor * rotation[..., :, 0]
 
 
 def _check_labels(

@@ -1,7 +1,9 @@
 """S4GNet: the paper's single-shot grasp network (Sec. 5.1), a PointNet++ segmentation backbone with per-point heads.
 
 For every input point it predicts score-class logits, a rotation (6D → Gram–Schmidt)
-and a translation given as an offset from the point. Input is xyz only.
+and a translation given as an offset from the point. Input is xyz only. The translation head
+predicts the grasp's anchor point (`NetworkConfig.translation_anchor`, on the approach axis);
+`poses_at` turns it into the grasp frame's origin.
 
 Frame contract: the caller passes each cloud in the world frame (z up) minus
 the cloud's own mean, subtracts the same mean from the label translations for
@@ -19,6 +21,7 @@ import torch
 from torch import nn
 
 from s4g_drake.geometry import rotation_from_6d
+from s4g_drake.gripper import GRIPPER
 from s4g_drake.network.config import NetworkConfig, validate_network_config
 from s4g_drake.network.ops import (
     ball_query,
@@ -87,16 +90,30 @@ class SetAbstraction(nn.Module):
         """
         (b, n, _), s = xyz.shape, centres.shape[1]
         members = ball if feats is not None else gather(_first_copies(xyz)[..., None], ball)[..., 0]
-        groups = torch.arange(b * s, device=xyz.device).view(b, s, 1)
-        pairs = torch.unique(groups * n + members, sorted=False)
-        group = pairs // n
-        point = (group // s) * n + pairs % n  # index into the B·N stacked points
-        rows = (xyz.reshape(b * n, 3)[point] - centres.reshape(b * s, 3)[group]) / self.radius
-        if feats is not None:
-            rows = torch.cat([rows, feats.reshape(b * n, -1)[point]], -1)
-        out = self.mlp(rows)
+        members = members.sort(-1).values
+        keep = torch.ones_like(members, dtype=torch.bool)
+        keep[..., 1:] = members[..., 1:] != members[..., :-1]
+        group = torch.arange(b * s, device=xyz.device).view(b, s, 1).expand_as(members)[keep]
+        point = (torch.arange(b, device=xyz.device).view(b, 1, 1) * n + members)[keep]  # into the B·N stacked points
+        if feats is None:
+            out = self.mlp((xyz.reshape(b * n, 3)[point] - centres.reshape(b * s, 3)[group]) / self.radius)
+        else:
+            out = self._mlp_split_first(xyz.reshape(b * n, 3), feats.reshape(b * n, -1), centres.reshape(b * s, 3), point, group)
         pooled = out.new_full((b * s, out.shape[-1]), float("-inf"))
         return pooled.scatter_reduce_(0, group[:, None].expand_as(out), out, "amax").view(b, s, -1)
+
+    def _mlp_split_first(self, xyz, feats, centres, point, group) -> torch.Tensor:
+        """The MLP on rows [(xyz[point] − centres[group]) / r, feats[point]], its first (linear) layer split.
+
+        That layer is W_x·(x − c)/r + W_f·f = (W_x·x/r + W_f·f) − W_x·c/r: the first term is taken once
+        per point and the second once per centroid, instead of once per (centroid, member) row, which
+        removes about a quarter of the deeper levels' work.
+        """
+        first, rest = self.mlp.layers[0], self.mlp.layers[1:]
+        w_x, w_f = first.weight[:, :3] / self.radius, first.weight[:, 3:]
+        per_point = torch.addmm(first.bias, xyz, w_x.T) if first.bias is not None else xyz @ w_x.T
+        per_point = per_point + feats @ w_f.T
+        return rest(per_point[point] - (centres @ w_x.T)[group])
 
 
 def _first_copies(xyz: torch.Tensor) -> torch.Tensor:
@@ -170,6 +187,7 @@ class S4GNet(nn.Module):
         self.translation_head = _head(coarse, config.head_mlp, 3)
         nn.init.zeros_(self.translation_head[-1].weight)
         nn.init.zeros_(self.translation_head[-1].bias)
+        self.anchor = config.translation_anchor * GRIPPER.finger_length
 
     def forward(self, points: torch.Tensor) -> S4GOutput:
         """Predictions for clouds `points` (B, N, 3), N ≥ sa_centroids[0], centred as the module docstring says."""
@@ -203,7 +221,8 @@ class S4GNet(nn.Module):
         float32 also under bf16 autocast (s4g_drake.network.precision).
         """
         rotation = rotation_from_6d(self.rotation_head(features).float())
-        return rotation, points + self.translation_head(features).float()
+        anchor = points + self.translation_head(features).float()
+        return rotation, anchor - self.anchor * rotation[..., :, 0]
 
     def _check_points(self, points: torch.Tensor) -> None:
         """ValueError unless points is a finite (B, N, 3) tensor of the parameters' dtype with enough points."""

@@ -25,6 +25,7 @@ from s4g_drake.cloud_ops import bin_interior
 from s4g_drake.config import WorkcellConfig
 from s4g_drake.motion.reachability import ApproachLimit, ReachabilityChecker
 from s4g_drake.objects.model import ObjectModel
+from s4g_drake.scene_cloud import sample_workcell_cloud
 from s4g_drake.station import OBJECT_BODY, StationParts, add_station
 from s4g_drake.systems.gravity import GravityCompensation
 from s4g_drake.systems.joint_trajectory import JointTrajectorySource
@@ -89,8 +90,13 @@ def build_clearing_diagram(
     meshcat: Meshcat | None = None,
     meshcat_prefix: str = "workcell",
     timing: PlannerTiming = PlannerTiming(),
+    workcell_filter: bool = True,
 ) -> ClearingCell:
-    """Wire the clearing diagram of the module docstring around `proposer` (a methods.Proposer)."""
+    """Wire the clearing diagram of the module docstring around `proposer` (a methods.Proposer).
+
+    With `workcell_filter` the selector's collision filter also checks the bin and table
+    (`scene_cloud.sample_workcell_cloud`); without it, only the observed cloud, as the paper's Algorithm 1.
+    """
     builder = DiagramBuilder()
     parts = add_station(builder, config, objects, with_robot=True, hold_robot=False, noise_sigma=noise_sigma,
                         noise_seed=seed, meshcat=meshcat, meshcat_prefix=meshcat_prefix)
@@ -98,7 +104,8 @@ def build_clearing_diagram(
     perception = builder.AddNamedSystem("perception", GraspPerception(proposer, config.bin))
     limit = ApproachLimit(tuple(config.arm_base_xyz[:2]))
     selector = builder.AddNamedSystem("selector", GraspSelector(proposer.min_quality, seed, region=bin_interior(config.bin),
-                                                                admissible=limit.admissible))
+                                                                admissible=limit.admissible,
+                                                                environment=sample_workcell_cloud(config).points if workcell_filter else None))
     reachability = builder.AddNamedSystem("reachability", ReachabilityFilter(checker, seed=seed))
     trajectory = builder.AddNamedSystem("trajectory", JointTrajectorySource())
     gravity = builder.AddNamedSystem("gravity", GravityCompensation(plant, robot.arm))

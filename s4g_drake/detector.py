@@ -125,11 +125,18 @@ class S4GDetector:
         grasps = GraspArray(poses, quality[best].numpy().astype(np.float64), np.full(len(best), GRIPPER.max_opening))
         return grasps, cloud[distinct.numpy()]
 
-    def detect(self, points_world: np.ndarray, camera_position: np.ndarray, workspace: tuple[np.ndarray, np.ndarray] | None = None) -> list[Grasp]:
-        """The executable set, best first (empty when no grasp is found)."""
+    def detect(self, points_world: np.ndarray, camera_position: np.ndarray, workspace: tuple[np.ndarray, np.ndarray] | None = None,
+               environment: np.ndarray | None = None) -> list[Grasp]:
+        """The executable set, best first (empty when no grasp is found).
+
+        `environment` (M, 3), optional: points of the static scene the grasps must keep clear of (your
+        bin or table, e.g. sampled from its model), checked also where the camera does not see it.
+        """
+        if environment is not None:
+            environment = _check_cloud(environment, "environment")
         grasps, cloud = self.propose(points_world, camera_position, workspace)
         start = time.perf_counter()
-        executable = executable_set(grasps, cloud, self.min_quality, self.max_grasps) if len(grasps) else grasps
+        executable = executable_set(grasps, cloud, self.min_quality, self.max_grasps, environment=environment) if len(grasps) else grasps
         self.timing.nms = 1000 * (time.perf_counter() - start)
         return executable.to_grasps()
 
@@ -166,12 +173,12 @@ def _orthonormal(R: np.ndarray) -> np.ndarray:
     return u @ vt
 
 
-def _check_cloud(points) -> np.ndarray:
+def _check_cloud(points, name: str = "the cloud") -> np.ndarray:
     array = np.asarray(points)
     if array.ndim != 2 or array.shape[1] != 3 or not np.issubdtype(array.dtype, np.number):
-        raise DetectorError(f"the cloud must be a numeric (N, 3) array, got {array.dtype} {array.shape}")
+        raise DetectorError(f"{name} must be a numeric (N, 3) array, got {array.dtype} {array.shape}")
     if not np.isfinite(array).all():
-        raise DetectorError("the cloud holds NaN or inf values; drop invalid points first")
+        raise DetectorError(f"{name} holds NaN or inf values; drop invalid points first")
     return array.astype(np.float64)
 
 

@@ -3,8 +3,8 @@
 Each held-out scene is generated like the training data (1–15 objects dropped and settled) from seeds
 disjoint from the training set's, and viewed by the head camera at every requested noise level. Each
 method proposes grasps on the viewed cloud; its executable set (`selection.executable_set`: its own
-ranking, the collision filter on the observed cloud and NMS), at most TOP_K grasps, is judged by the
-contact model against the complete scene:
+ranking, the collision filter on the observed cloud and on the known bin and table, and NMS), at most
+TOP_K grasps, is judged by the contact model against the complete scene:
 
 * antipodal: the contact model's s_a (cos·cos at the two fingers), 0 when the grasp collides or its
   closing region spans anything but exactly one object (the reference evaluation's rule);
@@ -31,7 +31,7 @@ from s4g_drake.dataset.generate import scene_seed
 from s4g_drake.detector import DetectionTiming
 from s4g_drake.grasp import GraspArray
 from s4g_drake.objects.model import ObjectModel
-from s4g_drake.scene_cloud import sample_complete_cloud
+from s4g_drake.scene_cloud import sample_complete_cloud, sample_workcell_cloud
 from s4g_drake.scenes import DENSITIES, synthesize_scene
 from s4g_drake.selection import executable_set
 from s4g_drake.station import render_view
@@ -130,11 +130,12 @@ class _Tally:
         }
 
 
-def run_method(proposer: Proposer, scene: HeldOutScene, sigma: float, workspace) -> tuple[Judgement, float]:
+def run_method(proposer: Proposer, scene: HeldOutScene, sigma: float, workspace,
+               environment: np.ndarray | None = None) -> tuple[Judgement, float]:
     """One method on one scene at one noise level: its judged top-k and its wall time (ms)."""
     start = time.perf_counter()
     grasps, cloud = proposer.propose(scene.clouds[sigma], scene.camera_position, workspace)
-    top = executable_set(grasps, cloud, proposer.min_quality, TOP_K) if len(grasps) else grasps
+    top = executable_set(grasps, cloud, proposer.min_quality, TOP_K, environment=environment) if len(grasps) else grasps
     elapsed = 1000 * (time.perf_counter() - start)
     return judge_grasps(scene.judge, top), elapsed
 
@@ -145,9 +146,15 @@ def evaluate(
     sigmas: Sequence[float],
     config: WorkcellConfig,
     on_error: Callable[[str, int, Exception], None] = lambda *_: None,
+    workcell_filter: bool = True,
 ) -> dict:
-    """Per method and noise level: overall and per-density figures (see the module docstring)."""
+    """Per method and noise level: overall and per-density figures (see the module docstring).
+
+    `workcell_filter` False checks each method's grasps against the observed cloud only (the paper's
+    Algorithm 1), not also against the known bin and table.
+    """
     workspace = workspace_box(config.bin)
+    environment = sample_workcell_cloud(config).points if workcell_filter else None
     cells: dict[tuple[str, float, str], _Tally] = {}
     for scene in scenes:
         for name, proposer in methods.items():
@@ -155,7 +162,7 @@ def evaluate(
                 for density in ("all", scene.density):
                     cells.setdefault((name, sigma, density), _Tally([], [], []))
                 try:
-                    judgement, elapsed = run_method(proposer, scene, sigma, workspace)
+                    judgement, elapsed = run_method(proposer, scene, sigma, workspace, environment)
                 except (ValueError, RuntimeError) as error:
                     on_error(name, scene.seed, error)
                     for density in ("all", scene.density):

@@ -41,9 +41,21 @@ def sample_complete_cloud(
     the region a grasp into the bin can touch.
     """
     parts = [_sample(o.load_mesh(), X, k, spacing, rng) for k, (o, X) in enumerate(zip(objects, poses))]
-    parts.append(_sample(_bin_mesh(config), np.eye(4), BIN_ID, spacing, rng))
+    return _cloud(parts + _workcell_parts(config, spacing, rng))
+
+
+def sample_workcell_cloud(config: WorkcellConfig, spacing: float = 0.005, seed: int = 0) -> CompleteCloud:
+    """The bin and the table around it alone: the static geometry a grasp must keep clear of, which
+    the camera sees only in part (Algorithm 1's `environment`, s4g_drake.selection)."""
+    return _cloud(_workcell_parts(config, spacing, np.random.default_rng(seed)))
+
+
+def _workcell_parts(config: WorkcellConfig, spacing: float, rng: np.random.Generator) -> list[tuple]:
     table = _sample(_table_patch(config), np.eye(4), TABLE_ID, spacing, rng)
-    parts.append(tuple(a[~_under_bin(table[0], config)] for a in table))
+    return [_sample(_bin_mesh(config), np.eye(4), BIN_ID, spacing, rng), tuple(a[~_under_bin(table[0], config)] for a in table)]
+
+
+def _cloud(parts: list[tuple]) -> CompleteCloud:
     points, normals, ids = (np.concatenate(arrays) for arrays in zip(*parts))
     return CompleteCloud(points.astype(np.float32), normals.astype(np.float32), ids.astype(np.int32))
 

@@ -88,12 +88,15 @@ def non_maximum_suppression(grasps: GraspArray, max_grasps: int, collision_free:
 
 
 def executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int = MAX_GRASPS,
-                   region: tuple[np.ndarray, np.ndarray] | None = None) -> GraspArray:
+                   region: tuple[np.ndarray, np.ndarray] | None = None,
+                   environment: np.ndarray | None = None) -> GraspArray:
     """Algorithm 1 on a proposer's grasps: best candidates, collision filter on `cloud`, NMS; best first.
 
     With `region` (a box, e.g. `cloud_ops.bin_interior`), grasps whose closing-region centre lies
     outside it are dropped first: the observed cloud has no object ids, and a grasp centred on a bin
-    wall is collision-free against it.
+    wall is collision-free against it. `environment` (M, 3) are samples of the known static scene
+    (e.g. `scene_cloud.sample_workcell_cloud`: the bin and table, also where the camera does not see
+    them): a grasp is rejected when they enter a finger or the palm, or its closing region.
     """
     if max_grasps < 1:
         raise ValueError(f"max_grasps must be >= 1, got {max_grasps}")
@@ -104,8 +107,16 @@ def executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, ma
     good = grasps[order[grasps.scores[order] >= min_quality]]
     if len(good) == 0:
         return good
-    evaluator = GraspEvaluator(cloud, np.tile([0.0, 0.0, 1.0], (len(cloud), 1)), np.zeros(len(cloud), int))
-    return good[_accept_in_order(good, evaluator, max_grasps)]
+    return good[_accept_in_order(good, _collision_judge(cloud, environment), max_grasps)]
+
+
+def _collision_judge(cloud: np.ndarray, environment: np.ndarray | None) -> GraspEvaluator:
+    """The observed cloud as one object (id 0) and the environment as another (id -1): collision-free
+    then means no point in a finger or the palm, and no environment point in the closing region."""
+    static = np.zeros((0, 3)) if environment is None else np.asarray(environment, float).reshape(-1, 3)
+    points = np.concatenate([np.asarray(cloud, float), static])
+    ids = np.r_[np.zeros(len(cloud), int), np.full(len(static), -1)]
+    return GraspEvaluator(points, np.tile([0.0, 0.0, 1.0], (len(points), 1)), ids)
 
 
 def _accept_in_order(good: GraspArray, evaluator: GraspEvaluator, max_grasps: int) -> np.ndarray:

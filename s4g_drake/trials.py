@@ -7,7 +7,9 @@ Each round draws `objects` objects at random from the object set, drops and sett
 the object poses and the planner's log are kept, so a simulation exception (a solver failure, a
 penetration blow-up, a planner input a system refuses) ends only the attempt in progress: it is logged as `simulation_error` with its
 cause, the diagram is rebuilt from the last good poses, and the round goes on. The report is
-rewritten atomically after every round, so a killed trial leaves what it completed.
+rewritten atomically after every round, so a killed trial leaves what it completed, and
+`run_trials(resume=True)` (`clear --resume`) goes on from the next round of a report made with the
+same options and checkpoint. Each round records the commit that ran it.
 """
 
 from __future__ import annotations
@@ -52,6 +54,7 @@ class TrialOptions:
     method: str = "s4g"
     noise_sigma: float = 0.003
     checkpoint: Path | None = None
+    workcell_filter: bool = True
 
 
 @dataclass(frozen=True)
@@ -144,7 +147,8 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, offse
     budget = offset + SIM_SECONDS_PER_ATTEMPT * opts.max_attempts
     while True:
         cell = build_clearing_diagram(config, objects, proposer, checker, q_dropoff, max_attempts=opts.max_attempts,
-                                      seed=seed, noise_sigma=opts.noise_sigma, meshcat=meshcat, meshcat_prefix=prefix)
+                                      seed=seed, noise_sigma=opts.noise_sigma, meshcat=meshcat, meshcat_prefix=prefix,
+                                      workcell_filter=opts.workcell_filter)
         try:
             simulator, context = _start(cell, good.poses, good.state)
             _advance(cell, simulator, context, budget, bar, clock, good)
@@ -249,6 +253,7 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer) -> di
         "simulation_per_attempt_s": _stats([w - r.total_ms / 1000 for w, r in zip(walls, records) if r.executed]),
         "per_round": [_round_row(r) for r in results],
         "seed": opts.seed, "objects": opts.objects, "max_attempts": opts.max_attempts, "noise_sigma": opts.noise_sigma,
+        "workcell_filter": opts.workcell_filter,
         "git_commit": _git_commit(),
         "checkpoint": {"path": str(checkpoint) if checkpoint else None, "sha256": getattr(proposer, "checkpoint_sha256", None)},
         "attempt_log": [asdict(r) | {"total_ms": r.total_ms, "wall_s": w} for r, w in zip(records, walls)],
@@ -264,7 +269,8 @@ def _round_row(r: RoundResult) -> dict:
             "git_commit": r.git_commit}
 
 
-RESUME_KEYS = ("method", "seed", "objects", "max_attempts", "noise_sigma")
+RESUME_KEYS = ("method", "seed", "objects", "max_attempts", "noise_sigma", "workcell_filter")
+PREDATES = {"workcell_filter": False}  # what a report made before a key existed ran with
 
 
 def load_rounds(report_path: Path, opts: TrialOptions, proposer) -> list[RoundResult]:
@@ -272,6 +278,7 @@ def load_rounds(report_path: Path, opts: TrialOptions, proposer) -> list[RoundRe
     try:
         report = json.loads(Path(report_path).read_text())
         rows, log = report["per_round"], report["attempt_log"]
+        report = PREDATES | report
         mismatched = [k for k in RESUME_KEYS if report[k] != getattr(opts, k)]
     except (OSError, ValueError, KeyError, TypeError) as error:
         raise TrialError(f"cannot resume from {report_path}: not a trial report ({error})") from error

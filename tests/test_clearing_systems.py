@@ -286,6 +286,32 @@ def test_gravity_compensation_cuts_the_steady_state_error():
     assert with_compensation < without / 5
 
 
+def test_gravity_compensation_ignores_loose_objects_and_refuses_a_diverged_arm(tmp_path):
+    """A free object's state does not enter τ_g, so a blown-up object (NaN pose) leaves the output as
+    it was; a non-finite arm raises a RuntimeError the trial isolates, not Drake's process abort."""
+    plant = MultibodyPlant(CONFIG.settle.time_step)
+    robot = add_robot(plant, CONFIG)
+    Parser(plant).AddModelsFromString(make_box_object(tmp_path, (0.03, 0.03, 0.03)).sdf("box"), "sdf")
+    plant.Finalize()
+    gravity = GravityCompensation(plant, robot.arm)
+    context = gravity.CreateDefaultContext()
+    plant_context = plant.CreateDefaultContext()
+    plant.SetPositions(plant_context, robot.arm, HOME)
+    state = plant.GetPositionsAndVelocities(plant_context)
+    gravity.get_input_port(0).FixValue(context, state)
+    expected = gravity.get_output_port(0).Eval(context).copy()
+    assert np.abs(expected).max() > 0.1
+    (box,) = [plant.get_body(i) for i in plant.GetFloatingBaseBodies()]
+    blown = state.copy()
+    blown[box.floating_positions_start():box.floating_positions_start() + 7] = np.nan
+    gravity.get_input_port(0).FixValue(context, blown)
+    np.testing.assert_allclose(gravity.get_output_port(0).Eval(context), expected)
+    blown[plant.GetJointByName("joint_1", robot.arm).position_start()] = np.nan
+    gravity.get_input_port(0).FixValue(context, blown)
+    with pytest.raises(RuntimeError, match="not finite"):
+        gravity.get_output_port(0).Eval(context)
+
+
 # --- The gripper's grip ----------------------------------------------------------------------------
 
 BOX_WIDTH = 0.04

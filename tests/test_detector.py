@@ -68,6 +68,13 @@ def test_bad_clouds_get_a_clear_error(checkpoint, cloud, message):
         S4GDetector.from_checkpoint(checkpoint).detect(cloud, CAMERA)
 
 
+def test_a_bad_environment_gets_a_clear_error(checkpoint):
+    with pytest.raises(DetectorError, match="environment holds NaN"):
+        S4GDetector.from_checkpoint(checkpoint).detect(_cloud(), CAMERA, environment=np.full((10, 3), np.nan))
+    with pytest.raises(DetectorError, match=r"environment must be a numeric \(N, 3\)"):
+        S4GDetector.from_checkpoint(checkpoint).detect(_cloud(), CAMERA, environment=np.zeros(6))
+
+
 def test_bad_camera_position(checkpoint):
     with pytest.raises(DetectorError, match="camera_position"):
         S4GDetector.from_checkpoint(checkpoint).detect(_cloud(), [0.0, np.inf, 1.0])

@@ -92,8 +92,7 @@ def test_report_has_the_fixed_keys_and_counts_failures():
     good = _top_down([0, 0, BOX[2] + 0.01])
     proposer = _Fixed([good], fail_on=(2,))
     errors = []
-    config = WorkcellConfig()
-    config.bin.center_xy = [0.0, 0.0]
+    config = WorkcellConfig()  # its bin and table lie away from this box on z = 0, so they reject nothing
     report = evaluate({"fixed": proposer}, _scenes(judge, [1, 2, 3], cloud, proposer), [0.0], config,
                       on_error=lambda name, seed, e: errors.append((name, seed)))
     entry = report["fixed"]["0"]

@@ -7,6 +7,7 @@ from scipy.spatial.transform import Rotation
 from s4g_drake import selection
 from s4g_drake.contact import GraspEvaluator
 from s4g_drake.geometry import symmetric_poses
+from s4g_drake.gripper import GRIPPER
 from s4g_drake.grasp import GraspArray
 from s4g_drake.selection import (
     executable_set,
@@ -121,3 +122,25 @@ def test_pairwise_distances_match_the_one_to_many_distance():
     matrix = grasp_distances(a.poses, b.poses)
     for i in range(6):
         np.testing.assert_allclose(matrix[i], grasp_distance(a.poses[i], b.poses), atol=1e-12)
+
+
+def _top_down_grasp(z: float) -> GraspArray:
+    """A grasp approaching straight down with its finger base at height z (fingertips finger_length lower)."""
+    pose = np.eye(4)
+    pose[:3, :3] = np.column_stack([[0, 0, -1.0], [1.0, 0, 0], [0, -1.0, 0]])
+    pose[:3, 3] = [0, 0, z]
+    return GraspArray(pose[None], np.ones(1), np.full(1, 0.05))
+
+
+def test_the_known_environment_rejects_grasps_that_reach_into_it():
+    """A cube seen from above on an unseen floor: a grasp whose fingertips go through the floor is
+    collision-free against the cloud alone, and rejected once the floor is known; one that stops
+    short of the floor is kept."""
+    rng = np.random.default_rng(0)
+    cube = rng.uniform([-0.02, -0.02, 0.0], [0.02, 0.02, 0.04], (3000, 3))
+    floor = np.column_stack([rng.uniform(-0.2, 0.2, (8000, 2)), np.zeros(8000)])
+    finger = GRIPPER.finger_length
+    deep, shallow = _top_down_grasp(finger - 0.01), _top_down_grasp(finger + 0.015)
+    assert len(executable_set(deep, cube, 0.0)) == 1
+    assert len(executable_set(deep, cube, 0.0, environment=floor)) == 0
+    assert len(executable_set(shallow, cube, 0.0, environment=floor)) == 1

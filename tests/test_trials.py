@@ -162,7 +162,8 @@ def test_resume_keeps_the_finished_rounds_and_runs_the_rest(one_object_trial, tm
 
 
 @pytest.mark.parametrize("changes, message", [({"seed": 2}, "seed 1"), ({"max_attempts": 5}, "max_attempts 3"),
-                                              ({"method": "gpd12"}, "method 'antipodal'")])
+                                              ({"method": "gpd12"}, "method 'antipodal'"),
+                                              ({"workcell_filter": False}, "workcell_filter True")])
 def test_resume_refuses_a_report_of_another_request(one_object_trial, tmp_path, monkeypatch, changes, message):
     _, written, _ = one_object_trial
     with pytest.raises(TrialError, match=message):
@@ -174,3 +175,12 @@ def test_resume_refuses_a_file_that_is_not_a_trial_report(tmp_path):
     path.write_text('{"rounds": 2}')
     with pytest.raises(TrialError, match="not a trial report"):
         run_trials(TrialOptions(objects=1, method="antipodal"), default_library(), load_workcell_config(), path, resume=True)
+
+
+def test_a_report_from_before_the_workcell_filter_resumes_only_without_it(one_object_trial, tmp_path, monkeypatch):
+    _, written, _ = one_object_trial
+    older = {k: v for k, v in written.items() if k != "workcell_filter"}
+    with pytest.raises(TrialError, match="workcell_filter False"):
+        _resume(tmp_path, monkeypatch, older)
+    report, ran = _resume(tmp_path, monkeypatch, older, workcell_filter=False, rounds=2)
+    assert ran == [1] and report["workcell_filter"] is False

@@ -21,6 +21,8 @@ class GravityCompensation(LeafSystem):
         self._plant, self._arm = plant, arm
         self._plant_context = plant.CreateDefaultContext()
         self._columns = self._actuated_velocity_indices()
+        self._q = plant.GetPositions(self._plant_context)
+        self._jointed = self._jointed_position_indices()
         self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
         self.DeclareVectorOutputPort("actuation", plant.num_actuated_dofs(arm), self._calc)
 
@@ -29,7 +31,17 @@ class GravityCompensation(LeafSystem):
         actuators = [plant.get_joint_actuator(i) for i in plant.GetJointActuatorIndices(arm)]
         return np.array([a.joint().velocity_start() for a in actuators], dtype=int)
 
+    def _jointed_position_indices(self) -> np.ndarray:
+        """The positions of every joint but the free bodies' (loose objects exert no force on the arm)."""
+        free = [np.arange(b.floating_positions_start(), b.floating_positions_start() + 7)
+                for b in (self._plant.get_body(i) for i in self._plant.GetFloatingBaseBodies())]
+        return np.setdiff1d(np.arange(self._plant.num_positions()), np.concatenate([np.zeros(0, int), *free]))
+
     def _calc(self, context: Context, output: BasicVector) -> None:
-        self._plant.SetPositions(self._plant_context, self.get_input_port(0).Eval(context)[: self._plant.num_positions()])
+        """τ_g at the robot's joint positions; a RuntimeError (not Drake's process abort) if they are not finite."""
+        self._q[self._jointed] = self.get_input_port(0).Eval(context)[self._jointed]
+        if not np.isfinite(self._q).all():
+            raise RuntimeError("GravityCompensation: the robot's joint positions are not finite (the simulation diverged)")
+        self._plant.SetPositions(self._plant_context, self._q)
         tau_g = self._plant.CalcGravityGeneralizedForces(self._plant_context)
         output.SetFromVector(-tau_g[self._columns])

@@ -20,15 +20,16 @@ class GraspSelector(LeafSystem):
     `selection.executable_set` (grasps centred inside `region` when given) and a draw p_k ∝ exp(5 s_k) from an RNG seeded by (seed, request id),
     so a run is reproducible and each new request draws afresh. None means "no grasp found".
     `admissible` (a mask of a GraspArray, e.g. `ApproachLimit.admissible`) drops grasps the robot cannot
-    execute before NMS, so the executable set holds others in their place.
+    execute before NMS, so the executable set holds others in their place. `environment` (M, 3) samples
+    the known static scene (bin, table) for the collision filter, where the camera does not see it too.
     """
 
     def __init__(self, min_quality: float, seed: int = 0, max_grasps: int = MAX_GRASPS,
                  region: tuple[np.ndarray, np.ndarray] | None = None,
-                 admissible: Callable[[GraspArray], np.ndarray] | None = None):
+                 admissible: Callable[[GraspArray], np.ndarray] | None = None, environment: np.ndarray | None = None):
         super().__init__()
         self.min_quality, self.seed, self.max_grasps, self.region = float(min_quality), int(seed), int(max_grasps), region
-        self.admissible = admissible
+        self.admissible, self.environment = admissible, environment
         proposal = self.DeclareAbstractInputPort("proposal", AbstractValue.Make(Proposal()))
         self.DeclareAbstractOutputPort("selection", lambda: AbstractValue.Make(None), self._calc,
                                        {self.input_port_ticket(proposal.get_index())})
@@ -43,7 +44,7 @@ class GraspSelector(LeafSystem):
             grasps = grasps[np.asarray(self.admissible(grasps), bool)]
         if len(grasps) == 0:
             return None
-        executable = executable_set(grasps, proposal.cloud, self.min_quality, self.max_grasps, self.region)
+        executable = executable_set(grasps, proposal.cloud, self.min_quality, self.max_grasps, self.region, self.environment)
         if len(executable) == 0:
             return None
         p = sampling_probabilities(executable.scores)

@@ -39,6 +39,7 @@ ROUND_KEYS = ("round", "attempts", "successes", "objects_placed", "objects_deliv
 VALUES_KEY = "antipodal_values"
 SCORES_PNG, ROUNDS_PNG = "antipodal_scores.png", "success_per_round.png"
 MISSING = "—"
+FILTER_MARK = "(+ workcell filter)"  # Algorithm 1 also checked the known bin and table (--no-workcell-filter: not)
 
 PAPER_TABLE1 = (  # method, antipodal w/o noise, collision-free w/o noise, antipodal w/ noise, collision-free w/ noise
     ("GPD (3 channels)", 0.5947, 0.4707, 0.5802, 0.4000),
@@ -78,10 +79,12 @@ class EvalReport:
     methods: dict[str, dict[float, EvalCell]]
     errors: tuple[str, ...]
     sources: dict[str, str] | None = None
+    filtered: dict[str, bool] | None = None
 
     def source(self, method: str) -> str:
-        """The file a method's figures came from."""
-        return (self.sources or {}).get(method, self.path.name)
+        """The file a method's figures came from, marked when its grasps were also checked against the workcell."""
+        name = (self.sources or {}).get(method, self.path.name)
+        return name + (f" {FILTER_MARK}" if (self.filtered or {}).get(method) else "")
 
     def noise_levels(self) -> tuple[float | None, float | None]:
         """(σ = 0 if evaluated, the largest other evaluated σ): the paper's w/o and w/ noise settings."""
@@ -127,6 +130,7 @@ class TrialReport:
     git_commit: str
     checkpoint_path: str | None
     checkpoint_sha256: str | None
+    workcell_filter: bool = False
 
 
 def _read_json(path: Path) -> dict:
@@ -215,8 +219,9 @@ def load_eval(path: Path) -> EvalReport:
                for s, cell in reader.mapping(methods, name, "['methods']").items()}
         for name in methods
     }
+    filtered = bool(data.get("workcell_filter", False))  # reports before the filter existed ran without it
     return EvalReport(reader.path, reader.integer(data, "scenes"), reader.integer(data, "seed"), cells,
-                      tuple(str(e) for e in reader.sequence(data, "errors")))
+                      tuple(str(e) for e in reader.sequence(data, "errors")), filtered={name: filtered for name in cells})
 
 
 def merge_evals(reports: Sequence[EvalReport]) -> EvalReport:
@@ -227,12 +232,13 @@ def merge_evals(reports: Sequence[EvalReport]) -> EvalReport:
         if (other.seed, other.scenes) != (first.seed, first.scenes):
             raise ReportInputError(f"{other.path} evaluated {other.scenes} scenes of seed {other.seed}, but {first.path} "
                                    f"{first.scenes} of seed {first.seed}: only reports of the same scenes merge")
-    methods, sources = {}, {}
+    methods, sources, filtered = {}, {}, {}
     for report in reports:
         for name, cells in report.methods.items():
             methods[name], sources[name] = cells, report.path.name
+            filtered[name] = bool((report.filtered or {}).get(name))
     errors = tuple(e for report in reports for e in report.errors)
-    return EvalReport(first.path, first.scenes, first.seed, methods, errors, sources)
+    return EvalReport(first.path, first.scenes, first.seed, methods, errors, sources, filtered)
 
 
 def load_trial(path: Path) -> TrialReport:
@@ -253,6 +259,7 @@ def load_trial(path: Path) -> TrialReport:
         reader.integer(data, "successes"), reader.number(data, "success_rate"), reader.number(data, "completion_rate"),
         {str(k): reader.integer(failures, k, "['failures']") for k in failures}, timing, rounds, reader.integer(data, "seed"),
         str(data["git_commit"]), reader.get(checkpoint, "path", "['checkpoint']"), reader.get(checkpoint, "sha256", "['checkpoint']"),
+        bool(data.get("workcell_filter", False)),
     )
 
 
@@ -323,7 +330,7 @@ def table2_rows(trials: Sequence[TrialReport], paper: bool = True) -> list[list[
     Attempts are executed grasps, as the paper's; detections that found no grasp or no reachable one
     (`NOT_EXECUTED`) are counted beside them.
     """
-    rows = [[t.method, t.path.name, _percent(t.success_rate, 1), _percent(t.completion_rate, 1), str(t.attempts),
+    rows = [[t.method, t.path.name + (f" {FILTER_MARK}" if t.workcell_filter else ""), _percent(t.success_rate, 1), _percent(t.completion_rate, 1), str(t.attempts),
              str(sum(t.failures.get(kind, 0) for kind in NOT_EXECUTED)),
              _ms(t.timing["processing"].median), _ms(t.timing["inference"].median), _ms(t.timing["total"].median)]
             for t in trials]

@@ -157,3 +157,13 @@ def test_fig4_table_from_a_top_down_json(tmp_path: Path):
     write(path, {"thresholds_deg": [30, 60], "curves": {"simple": curve}})
     with pytest.raises(ReportInputError, match="one value per threshold"):
         top_down_rows(path)
+
+
+def test_rows_checked_against_the_workcell_are_marked(inputs, tmp_path: Path):
+    filtered = write(tmp_path / "eval-wf.json", {**EVAL, "workcell_filter": True,
+                                                  "methods": {"antipodal": {"0": cell(0.5, 0.75, 3, 90.0, by_density={})}}})
+    rows = table1_rows(merge_evals([load_eval(inputs[0]), load_eval(filtered)]), paper=False)
+    assert [r[1] for r in rows] == ["eval.json", "eval-wf.json (+ workcell filter)"]
+    trial = write(tmp_path / "trial-wf.json", {**TRIAL, "workcell_filter": True})
+    assert [r[1] for r in table2_rows([load_trial(inputs[1]), load_trial(trial)], paper=False)] == [
+        "trial-s4g.json", "trial-wf.json (+ workcell filter)"]

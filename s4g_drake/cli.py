@@ -192,6 +192,8 @@ def build_parser() -> argparse.ArgumentParser:
     detect.add_argument("--workspace", type=float, nargs=6, default=None, metavar=("XMIN", "YMIN", "ZMIN", "XMAX", "YMAX", "ZMAX"))
     detect.add_argument("--precision", choices=PRECISIONS, default="fp32",
                         help="bf16 runs the network under bf16 autocast (faster on CPUs with AMX/AVX512-BF16)")
+    detect.add_argument("--environment", type=Path, default=None,
+                        help="a cloud (.npy, .ply, .pcd) of the static scene (bin, table) the grasps must keep clear of")
 
     labels = commands.add_parser("show-labels", help="draw a dataset scene's labels in Meshcat")
     labels.add_argument("dataset", type=Path)
@@ -206,7 +208,8 @@ def run_detect(args: argparse.Namespace) -> str:
     detector = S4GDetector.from_checkpoint(args.checkpoint, precision=args.precision)
     camera = args.camera_position or load_workcell_config().camera.position
     workspace = None if args.workspace is None else (np.array(args.workspace[:3]), np.array(args.workspace[3:]))
-    grasps = detector.detect(load_cloud(args.cloud), camera, workspace)
+    environment = None if args.environment is None else load_cloud(args.environment)
+    grasps = detector.detect(load_cloud(args.cloud), camera, workspace, environment)
     write_json_atomic(args.out, grasps_to_json(grasps))
     t = detector.timing
     return f"{len(grasps)} grasps -> {args.out} ({t.preprocessing:.0f} + {t.forward:.0f} + {t.nms:.0f} ms)"

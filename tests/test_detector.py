@@ -105,6 +105,29 @@ def test_detect_cli_writes_plain_json(checkpoint, tmp_path, capsys):
     assert "grasps ->" in capsys.readouterr().out
 
 
+def test_the_environment_reaches_algorithm_1(checkpoint, tmp_path, monkeypatch):
+    """detect() and `detect --environment` hand the environment to the collision filter
+    (tests/test_selection.py shows the filter dropping grasps that reach into it)."""
+    from s4g_drake import detector as module
+    from s4g_drake.cli import main
+
+    seen, real = [], module.executable_set
+
+    def spy(*args, environment=None, **kwargs):
+        seen.append(environment)
+        return real(*args, environment=environment, **kwargs)
+
+    monkeypatch.setattr(module, "executable_set", spy)
+    bin_points = np.random.default_rng(1).uniform(0, 1, (50, 3))
+    S4GDetector.from_checkpoint(checkpoint, min_quality=0.0).detect(_cloud(), CAMERA, environment=bin_points)
+    np.testing.assert_array_equal(seen[-1], bin_points)
+    np.save(tmp_path / "cloud.npy", _cloud())
+    np.save(tmp_path / "bin.npy", bin_points)
+    args = ["detect", str(tmp_path / "cloud.npy"), "--checkpoint", str(checkpoint), "--out", str(tmp_path / "g.json")]
+    assert main(args + ["--environment", str(tmp_path / "bin.npy")]) == 0
+    np.testing.assert_allclose(seen[-1], bin_points)
+
+
 def test_detect_cli_without_a_checkpoint_is_a_clear_error(tmp_path, capsys):
     from s4g_drake.cli import main
 

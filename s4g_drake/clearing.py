@@ -91,11 +91,13 @@ def build_clearing_diagram(
     meshcat_prefix: str = "workcell",
     timing: PlannerTiming = PlannerTiming(),
     workcell_filter: bool = True,
+    occlusion_filter: bool = False,
 ) -> ClearingCell:
     """Wire the clearing diagram of the module docstring around `proposer` (a methods.Proposer).
 
     With `workcell_filter` the selector's collision filter also checks the bin and table
-    (`scene_cloud.sample_workcell_cloud`); without it, only the observed cloud, as the paper's Algorithm 1.
+    (`scene_cloud.sample_workcell_cloud`), and with `occlusion_filter` the space the camera could not see
+    (s4g_drake.visibility); without both, only the observed cloud, as the paper's Algorithm 1.
     """
     builder = DiagramBuilder()
     parts = add_station(builder, config, objects, with_robot=True, hold_robot=False, noise_sigma=noise_sigma,
@@ -105,7 +107,8 @@ def build_clearing_diagram(
     limit = ApproachLimit(tuple(config.arm_base_xyz[:2]))
     selector = builder.AddNamedSystem("selector", GraspSelector(proposer.min_quality, seed, region=bin_interior(config.bin),
                                                                 admissible=limit.admissible,
-                                                                environment=sample_workcell_cloud(config).points if workcell_filter else None))
+                                                                environment=sample_workcell_cloud(config).points if workcell_filter else None,
+                                                                occlusion_filter=occlusion_filter))
     reachability = builder.AddNamedSystem("reachability", ReachabilityFilter(checker, seed=seed))
     trajectory = builder.AddNamedSystem("trajectory", JointTrajectorySource())
     gravity = builder.AddNamedSystem("gravity", GravityCompensation(plant, robot.arm))

@@ -94,6 +94,8 @@ def build_parser() -> argparse.ArgumentParser:
     clear = commands.add_parser("clear", help="simulated bin-clearing trials (the paper's robot protocol)")
     _scene_arguments(clear, default_objects=10)
     clear.add_argument("--rounds", type=_positive_int, default=1)
+    clear.add_argument("--occlusion-filter", action="store_true",
+                        help="also drop grasps whose hand reaches into the space hidden behind the observed surface")
     clear.add_argument("--no-workcell-filter", dest="workcell_filter", action="store_false",
                         help="check grasps against the observed cloud only (the paper's Algorithm 1), not also the known bin and table")
     clear.add_argument("--max-attempts", type=_positive_int, default=15)
@@ -117,6 +119,8 @@ def build_parser() -> argparse.ArgumentParser:
     evaluation.add_argument("--objects-mass", type=_positive_float, default=None)
     evaluation.add_argument("--config", type=Path, default=WORKCELL_YAML)
     evaluation.add_argument("--report", type=Path, required=True, help="eval.json")
+    evaluation.add_argument("--occlusion-filter", action="store_true",
+                        help="also drop grasps whose hand reaches into the space hidden behind the observed surface")
     evaluation.add_argument("--no-workcell-filter", dest="workcell_filter", action="store_false",
                         help="check grasps against the observed cloud only (the paper's Algorithm 1), not also the known bin and table")
 
@@ -221,7 +225,7 @@ def run_clear(args: argparse.Namespace, *, method: str, report: Path, html: Path
     library = _library(args)
     noise = config.camera.noise_sigma if args.noise_sigma is None else args.noise_sigma
     options = TrialOptions(rounds, args.objects, max_attempts, args.seed, method, noise, getattr(args, "checkpoint", None),
-                           getattr(args, "workcell_filter", True))
+                           getattr(args, "workcell_filter", True), getattr(args, "occlusion_filter", False))
     meshcat = start_meshcat() if html is not None else None
     start = time.perf_counter()
     result = run_trials(options, library, config, report, meshcat, resume=getattr(args, "resume", False))
@@ -250,8 +254,9 @@ def run_evaluate(args: argparse.Namespace) -> str:
     scenes = (make_scene(i, args.seed, library, config, sigmas) for i in range(args.scenes))
     report = evaluate(proposers, tqdm(scenes, total=args.scenes, desc="held-out scenes"), sigmas, config,
                       on_error=lambda name, seed, e: errors.append(f"{name} on scene {seed}: {e}"),
-                      workcell_filter=args.workcell_filter)
-    report = {"scenes": args.scenes, "seed": args.seed, "workcell_filter": args.workcell_filter, "methods": report, "errors": errors}
+                      workcell_filter=args.workcell_filter, occlusion_filter=args.occlusion_filter)
+    report = {"scenes": args.scenes, "seed": args.seed, "workcell_filter": args.workcell_filter,
+              "occlusion_filter": args.occlusion_filter, "methods": report, "errors": errors}
     write_json_atomic(args.report, report)
     lines = [f"{name} σ={sigma}: antipodal {r['antipodal_mean']:.3f}, collision-free {r['collision_free_rate']:.1%}, "
              f"{r['time_ms']:.0f} ms/scene" for name, by in report["methods"].items() for sigma, r in by.items()]

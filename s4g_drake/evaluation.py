@@ -3,7 +3,8 @@
 Each held-out scene is generated like the training data (1–15 objects dropped and settled) from seeds
 disjoint from the training set's, and viewed by the head camera at every requested noise level. Each
 method proposes grasps on the viewed cloud; its executable set (`selection.executable_set`: its own
-ranking, the collision filter on the observed cloud and on the known bin and table, and NMS), at most
+ranking, the collision filter on the observed cloud, the known bin and table and the space the view
+left unknown, and NMS), at most
 TOP_K grasps, is judged by the contact model against the complete scene:
 
 * antipodal: the contact model's s_a (cos·cos at the two fingers), 0 when the grasp collides or its
@@ -131,11 +132,12 @@ class _Tally:
 
 
 def run_method(proposer: Proposer, scene: HeldOutScene, sigma: float, workspace,
-               environment: np.ndarray | None = None) -> tuple[Judgement, float]:
+               environment: np.ndarray | None = None, occlusion_filter: bool = False) -> tuple[Judgement, float]:
     """One method on one scene at one noise level: its judged top-k and its wall time (ms)."""
     start = time.perf_counter()
     grasps, cloud = proposer.propose(scene.clouds[sigma], scene.camera_position, workspace)
-    top = executable_set(grasps, cloud, proposer.min_quality, TOP_K, environment=environment) if len(grasps) else grasps
+    viewpoint = scene.camera_position if occlusion_filter else None
+    top = executable_set(grasps, cloud, proposer.min_quality, TOP_K, environment=environment, viewpoint=viewpoint) if len(grasps) else grasps
     elapsed = 1000 * (time.perf_counter() - start)
     return judge_grasps(scene.judge, top), elapsed
 
@@ -147,11 +149,13 @@ def evaluate(
     config: WorkcellConfig,
     on_error: Callable[[str, int, Exception], None] = lambda *_: None,
     workcell_filter: bool = True,
+    occlusion_filter: bool = False,
 ) -> dict:
     """Per method and noise level: overall and per-density figures (see the module docstring).
 
-    `workcell_filter` False checks each method's grasps against the observed cloud only (the paper's
-    Algorithm 1), not also against the known bin and table.
+    `workcell_filter` and `occlusion_filter` False check each method's grasps against the observed
+    cloud only (the paper's Algorithm 1), not also against the known bin and table and the space the
+    camera could not see.
     """
     workspace = workspace_box(config.bin)
     environment = sample_workcell_cloud(config).points if workcell_filter else None
@@ -162,7 +166,7 @@ def evaluate(
                 for density in ("all", scene.density):
                     cells.setdefault((name, sigma, density), _Tally([], [], []))
                 try:
-                    judgement, elapsed = run_method(proposer, scene, sigma, workspace, environment)
+                    judgement, elapsed = run_method(proposer, scene, sigma, workspace, environment, occlusion_filter)
                 except (ValueError, RuntimeError) as error:
                     on_error(name, scene.seed, error)
                     for density in ("all", scene.density):

@@ -24,6 +24,7 @@ e ≈ 2.7 times likelier.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +32,7 @@ import numpy as np
 from s4g_drake.contact import GraspEvaluator
 from s4g_drake.grasp import GraspArray
 from s4g_drake.gripper import GRIPPER
+from s4g_drake.visibility import OcclusionTest
 
 NMS_TRANSLATION = 0.03
 NMS_ROTATION = np.radians(30.0)
@@ -89,14 +91,16 @@ def non_maximum_suppression(grasps: GraspArray, max_grasps: int, collision_free:
 
 def executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int = MAX_GRASPS,
                    region: tuple[np.ndarray, np.ndarray] | None = None,
-                   environment: np.ndarray | None = None) -> GraspArray:
+                   environment: np.ndarray | None = None, viewpoint: np.ndarray | None = None) -> GraspArray:
     """Algorithm 1 on a proposer's grasps: best candidates, collision filter on `cloud`, NMS; best first.
 
     With `region` (a box, e.g. `cloud_ops.bin_interior`), grasps whose closing-region centre lies
     outside it are dropped first: the observed cloud has no object ids, and a grasp centred on a bin
     wall is collision-free against it. `environment` (M, 3) are samples of the known static scene
     (e.g. `scene_cloud.sample_workcell_cloud`: the bin and table, also where the camera does not see
-    them): a grasp is rejected when they enter a finger or the palm, or its closing region.
+    them): a grasp is rejected when they enter a finger or the palm, or its closing region. With the
+    camera's `viewpoint`, a grasp is also rejected when its hand reaches into the space hidden behind
+    the observed surface (s4g_drake.visibility).
     """
     if max_grasps < 1:
         raise ValueError(f"max_grasps must be >= 1, got {max_grasps}")
@@ -107,7 +111,14 @@ def executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, ma
     good = grasps[order[grasps.scores[order] >= min_quality]]
     if len(good) == 0:
         return good
-    return good[_accept_in_order(good, _collision_judge(cloud, environment), max_grasps)]
+    judge = _collision_judge(cloud, environment)
+    occlusion = OcclusionTest.of(cloud, viewpoint) if viewpoint is not None and len(cloud) else None
+
+    def clear(poses: np.ndarray) -> np.ndarray:
+        free = judge.evaluate(poses).collision_free
+        return free & occlusion.passes(poses) if occlusion is not None else free
+
+    return good[_accept_in_order(good, clear, max_grasps)]
 
 
 def _collision_judge(cloud: np.ndarray, environment: np.ndarray | None) -> GraspEvaluator:
@@ -119,8 +130,9 @@ def _collision_judge(cloud: np.ndarray, environment: np.ndarray | None) -> Grasp
     return GraspEvaluator(points, np.tile([0.0, 0.0, 1.0], (len(points), 1)), ids)
 
 
-def _accept_in_order(good: GraspArray, evaluator: GraspEvaluator, max_grasps: int) -> np.ndarray:
-    """Indices of `good` (sorted best first) accepted by Algorithm 1, with lazy, budgeted collision tests.
+def _accept_in_order(good: GraspArray, clear: Callable[[np.ndarray], np.ndarray], max_grasps: int) -> np.ndarray:
+    """Indices of `good` (sorted best first) accepted by Algorithm 1, with lazy, budgeted collision tests
+    (`clear` maps poses to the mask of the collision-free ones).
 
     Only grasps at distance ≥ 1 from every grasp accepted so far are tested, in batches of _BATCH, and
     at most MAX_CHECKS in all; within a batch the acceptances are sequential, as in the plain loop.
@@ -137,7 +149,7 @@ def _accept_in_order(good: GraspArray, evaluator: GraspEvaluator, max_grasps: in
         checks += len(batch)
         if len(batch) == 0:
             continue
-        for k in batch[evaluator.evaluate(good.poses[batch]).collision_free]:
+        for k in batch[clear(good.poses[batch])]:
             if len(accepted) < max_grasps and (not accepted or grasp_distance(good.poses[k], good.poses[accepted]).min() >= 1.0):
                 accepted.append(int(k))
     return np.array(accepted, dtype=int)

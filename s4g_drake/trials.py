@@ -55,6 +55,7 @@ class TrialOptions:
     noise_sigma: float = 0.003
     checkpoint: Path | None = None
     workcell_filter: bool = True
+    occlusion_filter: bool = False
 
 
 @dataclass(frozen=True)
@@ -148,7 +149,7 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, offse
     while True:
         cell = build_clearing_diagram(config, objects, proposer, checker, q_dropoff, max_attempts=opts.max_attempts,
                                       seed=seed, noise_sigma=opts.noise_sigma, meshcat=meshcat, meshcat_prefix=prefix,
-                                      workcell_filter=opts.workcell_filter)
+                                      workcell_filter=opts.workcell_filter, occlusion_filter=opts.occlusion_filter)
         try:
             simulator, context = _start(cell, good.poses, good.state)
             _advance(cell, simulator, context, budget, bar, clock, good)
@@ -253,7 +254,7 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer) -> di
         "simulation_per_attempt_s": _stats([w - r.total_ms / 1000 for w, r in zip(walls, records) if r.executed]),
         "per_round": [_round_row(r) for r in results],
         "seed": opts.seed, "objects": opts.objects, "max_attempts": opts.max_attempts, "noise_sigma": opts.noise_sigma,
-        "workcell_filter": opts.workcell_filter,
+        "workcell_filter": opts.workcell_filter, "occlusion_filter": opts.occlusion_filter,
         "git_commit": _git_commit(),
         "checkpoint": {"path": str(checkpoint) if checkpoint else None, "sha256": getattr(proposer, "checkpoint_sha256", None)},
         "attempt_log": [asdict(r) | {"total_ms": r.total_ms, "wall_s": w} for r, w in zip(records, walls)],
@@ -269,8 +270,8 @@ def _round_row(r: RoundResult) -> dict:
             "git_commit": r.git_commit}
 
 
-RESUME_KEYS = ("method", "seed", "objects", "max_attempts", "noise_sigma", "workcell_filter")
-PREDATES = {"workcell_filter": False}  # what a report made before a key existed ran with
+RESUME_KEYS = ("method", "seed", "objects", "max_attempts", "noise_sigma", "workcell_filter", "occlusion_filter")
+PREDATES = {"workcell_filter": False, "occlusion_filter": False}  # what a report made before a key existed ran with
 
 
 def load_rounds(report_path: Path, opts: TrialOptions, proposer) -> list[RoundResult]:

@@ -210,6 +210,14 @@ def test_occupancy_is_zero_when_empty_and_grows_with_the_points_inside():
     assert occupancy[-1] == 6.0 and np.all(np.diff(occupancy) >= 0)
 
 
+
+def test_no_poses_give_empty_scores():
+    points = np.random.default_rng(0).uniform(-0.05, 0.05, (100, 3))
+    evaluator = GraspEvaluator(points, np.tile([0.0, 0.0, 1.0], (100, 1)), np.zeros(100, int))
+    for scores in (evaluator.evaluate(np.zeros((0, 4, 4))), evaluator.evaluate_robust(np.zeros((0, 4, 4)))):
+        assert len(scores) == 0 and scores.score.shape == (0,)
+
+
 # Robustness, symmetry, sampling
 
 

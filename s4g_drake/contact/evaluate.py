@@ -221,7 +221,7 @@ class GraspEvaluator:
         slack = float(np.linalg.norm(moved - corners, axis=2).max())
         centres = poses[:, :3, :3] @ self._regions.centre + poses[:, :3, 3]
         radius = float(np.linalg.norm(self._regions.half + slack))
-        blocks = list(self._blocks(centres, radius))
+        blocks = list(self._blocks(centres, radius)) if len(poses) else []
         if not blocks:
             return GraspScores(*(np.zeros(0, dtype) for dtype in (float, float, bool, int, float, float, bool)))
         parts = [self._evaluate_block(poses[grasps], near, moves, slack) for grasps, near in blocks]

@@ -26,7 +26,8 @@ POLL_PERIOD = 0.02
 
 @dataclass(frozen=True, eq=False)
 class Proposal:
-    """One perception result: the ranked grasps, the cloud they came from, and what they cost (ms)."""
+    """One perception result: the ranked grasps, the cloud they came from and the camera position it was
+    seen from, and what they cost (ms)."""
 
     request_id: int = -1
     grasps: GraspArray = field(default_factory=lambda: GraspArray(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0)))
@@ -34,6 +35,7 @@ class Proposal:
     processing_ms: float = 0.0
     inference_ms: float = 0.0
     error: str = ""
+    viewpoint: np.ndarray | None = None
 
 
 def finite_points(cloud: PointCloud) -> np.ndarray:
@@ -77,4 +79,4 @@ class GraspPerception(LeafSystem):
         except ValueError as error:
             return Proposal(request, error=str(error))
         timing = self.proposer.timing
-        return Proposal(request, grasps, cloud, convert_ms + timing.preprocessing, timing.forward)
+        return Proposal(request, grasps, cloud, convert_ms + timing.preprocessing, timing.forward, viewpoint=camera)

@@ -22,14 +22,17 @@ class GraspSelector(LeafSystem):
     `admissible` (a mask of a GraspArray, e.g. `ApproachLimit.admissible`) drops grasps the robot cannot
     execute before NMS, so the executable set holds others in their place. `environment` (M, 3) samples
     the known static scene (bin, table) for the collision filter, where the camera does not see it too.
+    With `occlusion_filter`, grasps whose hand reaches into the space hidden behind the observed surface
+    (from the proposal's viewpoint, s4g_drake.visibility) are dropped too.
     """
 
     def __init__(self, min_quality: float, seed: int = 0, max_grasps: int = MAX_GRASPS,
                  region: tuple[np.ndarray, np.ndarray] | None = None,
-                 admissible: Callable[[GraspArray], np.ndarray] | None = None, environment: np.ndarray | None = None):
+                 admissible: Callable[[GraspArray], np.ndarray] | None = None, environment: np.ndarray | None = None,
+                 occlusion_filter: bool = False):
         super().__init__()
         self.min_quality, self.seed, self.max_grasps, self.region = float(min_quality), int(seed), int(max_grasps), region
-        self.admissible, self.environment = admissible, environment
+        self.admissible, self.environment, self.occlusion_filter = admissible, environment, occlusion_filter
         proposal = self.DeclareAbstractInputPort("proposal", AbstractValue.Make(Proposal()))
         self.DeclareAbstractOutputPort("selection", lambda: AbstractValue.Make(None), self._calc,
                                        {self.input_port_ticket(proposal.get_index())})
@@ -44,7 +47,8 @@ class GraspSelector(LeafSystem):
             grasps = grasps[np.asarray(self.admissible(grasps), bool)]
         if len(grasps) == 0:
             return None
-        executable = executable_set(grasps, proposal.cloud, self.min_quality, self.max_grasps, self.region, self.environment)
+        viewpoint = proposal.viewpoint if self.occlusion_filter else None
+        executable = executable_set(grasps, proposal.cloud, self.min_quality, self.max_grasps, self.region, self.environment, viewpoint)
         if len(executable) == 0:
             return None
         p = sampling_probabilities(executable.scores)

@@ -1,0 +1,79 @@
+"""The space one view leaves unknown, and the occlusion test of Algorithm 1."""
+
+import numpy as np
+
+from s4g_drake.gripper import GRIPPER
+from s4g_drake.selection import executable_set
+from s4g_drake.grasp import GraspArray
+from s4g_drake.visibility import HIDDEN_LIMIT, MARGIN, OcclusionTest, RangeImage, hand_samples
+
+CAMERA = np.array([0.0, 0.0, 1.0])
+
+
+def _wall(x: float = 0.0, half: float = 0.15, step: float = 0.004) -> np.ndarray:
+    """A square grid of points in the plane z = `x`, facing a camera above it."""
+    u = np.arange(-half, half, step)
+    a, b = np.meshgrid(u, u)
+    return np.column_stack([a.ravel(), b.ravel(), np.full(a.size, x)])
+
+
+def test_points_behind_the_surface_are_hidden_and_in_front_are_not():
+    image = RangeImage.of(_wall(), CAMERA)
+    probes = np.array([[0.0, 0.0, 0.5], [0.0, 0.0, -MARGIN / 2], [0.0, 0.0, -2 * MARGIN], [0.05, -0.03, -0.1], [2.0, 0.0, -0.1]])
+    np.testing.assert_array_equal(image.hidden(probes), [False, False, True, True, False])
+
+
+def test_hand_samples_fill_the_fingers_and_the_palm():
+    samples = hand_samples()
+    centres, halves = GRIPPER.finger_boxes()
+    palm_centre, palm_half = GRIPPER.palm_box()
+    boxes = [*zip(centres, halves), (palm_centre, palm_half)]
+    inside = [np.all(np.abs(samples - c) <= h + 1e-9, axis=1) for c, h in boxes]
+    assert np.logical_or.reduce(inside).all() and all(m.sum() > 20 for m in inside)
+
+
+def _top_down(z: float, x: float = 0.0) -> np.ndarray:
+    pose = np.eye(4)
+    pose[:3, :3] = np.column_stack([[0, 0, -1.0], [1.0, 0, 0], [0, -1.0, 0]])
+    pose[:3, 3] = [x, 0.0, z]
+    return pose
+
+
+def test_a_hand_reaching_under_the_seen_surface_fails_and_one_above_passes():
+    test = OcclusionTest.of(_wall(), CAMERA)
+    above, through = _top_down(GRIPPER.finger_length + 0.02), _top_down(0.03)
+    fractions = test.hidden_fraction(np.stack([above, through]))
+    assert fractions[0] == 0.0 and fractions[1] > HIDDEN_LIMIT
+    np.testing.assert_array_equal(test.passes(np.stack([above, through])), [True, False])
+
+
+def _box_seen_from_above() -> np.ndarray:
+    """A 12 cm box, 8 cm tall, on a table, as a camera right above sees it: its top and the table around."""
+    top = _wall(0.08, half=0.06, step=0.004)
+    table = _wall(0.0, half=0.2, step=0.004)
+    return np.concatenate([top, table[np.abs(table[:, :2]).max(axis=1) > 0.06]])
+
+
+def test_algorithm_1_with_a_viewpoint_drops_a_finger_inside_the_unseen_box():
+    """A side grasp closing vertically on the box's top edge: its lower finger runs through the box's
+    body, which the camera cannot see, so the observed cloud alone passes it and the viewpoint drops it."""
+    pose = np.eye(4)
+    pose[:3, :3] = np.column_stack([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
+    pose[:3, 3] = [-0.065, 0.0, 0.07]
+    grasps = GraspArray(pose[None], np.ones(1), np.full(1, 0.05))
+    cloud = _box_seen_from_above()
+    assert len(executable_set(grasps, cloud, 0.0)) == 1
+    assert len(executable_set(grasps, cloud, 0.0, viewpoint=CAMERA)) == 0
+    assert OcclusionTest.of(cloud, CAMERA).hidden_fraction(pose[None])[0] > 0.1
+
+
+def test_the_selector_applies_the_occlusion_filter_from_the_proposals_viewpoint():
+    from s4g_drake.systems.perception import Proposal
+    from s4g_drake.systems.selector import GraspSelector
+
+    pose = np.eye(4)
+    pose[:3, :3] = np.column_stack([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
+    pose[:3, 3] = [-0.065, 0.0, 0.07]
+    proposal = Proposal(1, GraspArray(pose[None], np.ones(1), np.full(1, 0.05)), _box_seen_from_above(), viewpoint=CAMERA)
+    assert GraspSelector(0.0).select(proposal) is not None
+    assert GraspSelector(0.0, occlusion_filter=True).select(proposal) is None

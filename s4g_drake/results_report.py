@@ -39,7 +39,13 @@ ROUND_KEYS = ("round", "attempts", "successes", "objects_placed", "objects_deliv
 VALUES_KEY = "antipodal_values"
 SCORES_PNG, ROUNDS_PNG = "antipodal_scores.png", "success_per_round.png"
 MISSING = "—"
-FILTER_MARK = "(+ workcell filter)"  # Algorithm 1 also checked the known bin and table (--no-workcell-filter: not)
+FILTERS = {"workcell_filter": "workcell", "occlusion_filter": "occlusion"}  # Algorithm 1's extra tests (docs/architecture.md)
+
+
+def filter_mark(data: dict) -> str:
+    """" (+ workcell filter)" etc. for a report whose grasps passed extra tests; reports before a key existed ran without it."""
+    names = [label for key, label in FILTERS.items() if data.get(key, False)]
+    return f" (+ {' and '.join(names)} filter{'s' if len(names) > 1 else ''})" if names else ""
 
 PAPER_TABLE1 = (  # method, antipodal w/o noise, collision-free w/o noise, antipodal w/ noise, collision-free w/ noise
     ("GPD (3 channels)", 0.5947, 0.4707, 0.5802, 0.4000),
@@ -79,12 +85,10 @@ class EvalReport:
     methods: dict[str, dict[float, EvalCell]]
     errors: tuple[str, ...]
     sources: dict[str, str] | None = None
-    filtered: dict[str, bool] | None = None
 
     def source(self, method: str) -> str:
-        """The file a method's figures came from, marked when its grasps were also checked against the workcell."""
-        name = (self.sources or {}).get(method, self.path.name)
-        return name + (f" {FILTER_MARK}" if (self.filtered or {}).get(method) else "")
+        """The file a method's figures came from."""
+        return (self.sources or {}).get(method, self.path.name)
 
     def noise_levels(self) -> tuple[float | None, float | None]:
         """(σ = 0 if evaluated, the largest other evaluated σ): the paper's w/o and w/ noise settings."""
@@ -130,7 +134,7 @@ class TrialReport:
     git_commit: str
     checkpoint_path: str | None
     checkpoint_sha256: str | None
-    workcell_filter: bool = False
+    mark: str = ""
 
 
 def _read_json(path: Path) -> dict:
@@ -219,9 +223,9 @@ def load_eval(path: Path) -> EvalReport:
                for s, cell in reader.mapping(methods, name, "['methods']").items()}
         for name in methods
     }
-    filtered = bool(data.get("workcell_filter", False))  # reports before the filter existed ran without it
-    return EvalReport(reader.path, reader.integer(data, "scenes"), reader.integer(data, "seed"), cells,
-                      tuple(str(e) for e in reader.sequence(data, "errors")), filtered={name: filtered for name in cells})
+    mark = filter_mark(data)  # a method run with extra tests is another row: "s4g (+ workcell filter)"
+    return EvalReport(reader.path, reader.integer(data, "scenes"), reader.integer(data, "seed"),
+                      {name + mark: c for name, c in cells.items()}, tuple(str(e) for e in reader.sequence(data, "errors")))
 
 
 def merge_evals(reports: Sequence[EvalReport]) -> EvalReport:
@@ -232,13 +236,12 @@ def merge_evals(reports: Sequence[EvalReport]) -> EvalReport:
         if (other.seed, other.scenes) != (first.seed, first.scenes):
             raise ReportInputError(f"{other.path} evaluated {other.scenes} scenes of seed {other.seed}, but {first.path} "
                                    f"{first.scenes} of seed {first.seed}: only reports of the same scenes merge")
-    methods, sources, filtered = {}, {}, {}
+    methods, sources = {}, {}
     for report in reports:
         for name, cells in report.methods.items():
             methods[name], sources[name] = cells, report.path.name
-            filtered[name] = bool((report.filtered or {}).get(name))
     errors = tuple(e for report in reports for e in report.errors)
-    return EvalReport(first.path, first.scenes, first.seed, methods, errors, sources, filtered)
+    return EvalReport(first.path, first.scenes, first.seed, methods, errors, sources)
 
 
 def load_trial(path: Path) -> TrialReport:
@@ -259,7 +262,7 @@ def load_trial(path: Path) -> TrialReport:
         reader.integer(data, "successes"), reader.number(data, "success_rate"), reader.number(data, "completion_rate"),
         {str(k): reader.integer(failures, k, "['failures']") for k in failures}, timing, rounds, reader.integer(data, "seed"),
         str(data["git_commit"]), reader.get(checkpoint, "path", "['checkpoint']"), reader.get(checkpoint, "sha256", "['checkpoint']"),
-        bool(data.get("workcell_filter", False)),
+        filter_mark(data),
     )
 
 
@@ -282,11 +285,16 @@ def _scenes_and_time(*cells: EvalCell | None) -> list[str]:
     return [MISSING, MISSING] if cell is None else [str(cell.scenes), _ms(cell.time_ms)]
 
 
+def _grasps(*cells: EvalCell | None) -> str:
+    """Grasps judged per noise level: fewer than 10 per scene when a method's executable set runs short."""
+    return " · ".join(MISSING if c is None else str(c.grasps) for c in cells)
+
+
 def table1_header(report: EvalReport) -> list[str]:
     _, noisy = report.noise_levels()
     noise = f"σ = {noisy:g}" if noisy is not None else "not evaluated"
     return ["method", "source", "antipodal (w/o noise)", "collision-free (w/o noise)", f"antipodal (w/ noise, {noise})",
-            "collision-free (w/ noise)", "scenes", "time / scene"]
+            "collision-free (w/ noise)", "scenes", "time / scene", "grasps judged (w/o · w/ noise)"]
 
 
 def table1_rows(report: EvalReport, paper: bool = True) -> list[list[str]]:
@@ -295,9 +303,9 @@ def table1_rows(report: EvalReport, paper: bool = True) -> list[list[str]]:
     rows = []
     for name, cells in report.methods.items():
         a, b = cells.get(clean), cells.get(noisy)
-        rows.append([name, report.source(name), *_quality(a), *_quality(b), *_scenes_and_time(a, b)])
+        rows.append([name, report.source(name), *_quality(a), *_quality(b), *_scenes_and_time(a, b), _grasps(a, b)])
     if paper:
-        rows += [[name, "paper", f"{a0:.4f}", _percent(c0, 2), f"{a1:.4f}", _percent(c1, 2), MISSING, MISSING]
+        rows += [[name, "paper", f"{a0:.4f}", _percent(c0, 2), f"{a1:.4f}", _percent(c1, 2), MISSING, MISSING, MISSING]
                  for name, a0, c0, a1, c1 in PAPER_TABLE1]
     return rows
 
@@ -315,7 +323,7 @@ def density_rows(report: EvalReport) -> list[list[str]]:
         densities = dict.fromkeys([*(a.by_density if a else {}), *(b.by_density if b else {})])
         for d in densities:
             da, db = (a.by_density.get(d) if a else None), (b.by_density.get(d) if b else None)
-            rows.append([name, d, *_quality(da), *_quality(db), *_scenes_and_time(da, db)])
+            rows.append([name, d, *_quality(da), *_quality(db), *_scenes_and_time(da, db), _grasps(da, db)])
     return rows
 
 
@@ -330,7 +338,7 @@ def table2_rows(trials: Sequence[TrialReport], paper: bool = True) -> list[list[
     Attempts are executed grasps, as the paper's; detections that found no grasp or no reachable one
     (`NOT_EXECUTED`) are counted beside them.
     """
-    rows = [[t.method, t.path.name + (f" {FILTER_MARK}" if t.workcell_filter else ""), _percent(t.success_rate, 1), _percent(t.completion_rate, 1), str(t.attempts),
+    rows = [[t.method + t.mark, t.path.name, _percent(t.success_rate, 1), _percent(t.completion_rate, 1), str(t.attempts),
              str(sum(t.failures.get(kind, 0) for kind in NOT_EXECUTED)),
              _ms(t.timing["processing"].median), _ms(t.timing["inference"].median), _ms(t.timing["total"].median)]
             for t in trials]
@@ -384,7 +392,7 @@ def plot_rounds(trials: Sequence[TrialReport], path: Path) -> Path:
     success, completion = figure.subplots(1, 2)
     for t in trials:
         rounds = [r.round + 1 for r in t.per_round]
-        label = f"{t.method} ({t.path.name})"
+        label = f"{t.method}{t.mark} ({t.path.name})"
         success.plot(rounds, [100 * r.successes / r.attempts if r.attempts else 0.0 for r in t.per_round], marker="o", label=label)
         completion.plot(rounds, [100 * r.objects_delivered / r.objects_placed if r.objects_placed else 0.0 for r in t.per_round],
                         marker="o", label=label)

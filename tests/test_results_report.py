@@ -42,10 +42,10 @@ TRIAL = {
 }
 
 PAPER_ROWS = [
-    ["GPD (3 channels)", "paper", "0.5947", "47.07 %", "0.5802", "40.00 %", "—", "—"],
-    ["GPD (12 channels)", "paper", "0.5883", "45.27 %", "0.5946", "40.44 %", "—", "—"],
-    ["PointNetGPD", "paper", "0.5718", "42.41 %", "0.6376", "41.17 %", "—", "—"],
-    ["S4G", "paper", "0.7364", "47.02 %", "0.7354", "53.32 %", "—", "—"],
+    ["GPD (3 channels)", "paper", "0.5947", "47.07 %", "0.5802", "40.00 %", "—", "—", "—"],
+    ["GPD (12 channels)", "paper", "0.5883", "45.27 %", "0.5946", "40.44 %", "—", "—", "—"],
+    ["PointNetGPD", "paper", "0.5718", "42.41 %", "0.6376", "41.17 %", "—", "—", "—"],
+    ["S4G", "paper", "0.7364", "47.02 %", "0.7354", "53.32 %", "—", "—", "—"],
 ]
 
 
@@ -63,15 +63,15 @@ def test_table1_rows(inputs):
     report = load_eval(inputs[0])
     assert table1_header(report)[4] == "antipodal (w/ noise, σ = 0.003)"
     assert table1_rows(report) == [
-        ["s4g", "eval.json", "0.7123", "50.00 %", "0.6900", "45.68 %", "3", "812 ms"],
-        ["antipodal", "eval.json", "0.4000", "25.00 %", "—", "—", "3", "95.50 ms"],
+        ["s4g", "eval.json", "0.7123", "50.00 %", "0.6900", "45.68 %", "3", "812 ms", "30 · 30"],
+        ["antipodal", "eval.json", "0.4000", "25.00 %", "—", "—", "3", "95.50 ms", "30 · —"],
         *PAPER_ROWS,
     ]
     assert len(table1_rows(report, paper=False)) == 2
     assert density_rows(report) == [
-        ["s4g", "simple", "0.8000", "60.00 %", "0.7500", "55.00 %", "2", "700 ms"],
-        ["s4g", "dense", "0.5000", "30.00 %", "—", "—", "1", "990 ms"],
-        ["antipodal", "simple", "0.4000", "25.00 %", "—", "—", "3", "95.50 ms"],
+        ["s4g", "simple", "0.8000", "60.00 %", "0.7500", "55.00 %", "2", "700 ms", "20 · 20"],
+        ["s4g", "dense", "0.5000", "30.00 %", "—", "—", "1", "990 ms", "10 · —"],
+        ["antipodal", "simple", "0.4000", "25.00 %", "—", "—", "3", "95.50 ms", "30 · —"],
     ]
 
 
@@ -85,7 +85,7 @@ def test_table2_rows(inputs):
 def test_write_results_without_score_values(inputs, tmp_path: Path):
     out = write_results(inputs[0], [inputs[1]], tmp_path / "docs" / "results.md", ["s4g-drake evaluate --scenes 3 --seed 1000"])
     text = out.read_text()
-    assert "| s4g | eval.json | 0.7123 | 50.00 % | 0.6900 | 45.68 % | 3 | 812 ms |" in text
+    assert "| s4g | eval.json | 0.7123 | 50.00 % | 0.6900 | 45.68 % | 3 | 812 ms | 30 · 30 |" in text
     assert "| s4g | trial-s4g.json | 75.0 % | 60.0 % | 8 | 1 | 2500 ms | 40.12 ms | 2846 ms |" in text
     assert "failures: empty_grasp 1, unreachable 1" in text
     assert "Not plotted: the evaluation report carries no per-grasp `antipodal_values`." in text
@@ -135,8 +135,8 @@ def test_evaluations_of_the_same_scenes_merge_and_keep_their_sources(inputs, tmp
     newer = write(tmp_path / "eval-new.json", {**EVAL, "methods": {"antipodal": {"0": cell(0.5, 0.75, 3, 90.0, by_density={})}}})
     report = merge_evals([load_eval(inputs[0]), load_eval(newer)])
     rows = table1_rows(report, paper=False)
-    assert rows == [["s4g", "eval.json", "0.7123", "50.00 %", "0.6900", "45.68 %", "3", "812 ms"],
-                    ["antipodal", "eval-new.json", "0.5000", "75.00 %", "—", "—", "3", "90.00 ms"]]
+    assert rows == [["s4g", "eval.json", "0.7123", "50.00 %", "0.6900", "45.68 %", "3", "812 ms", "30 · 30"],
+                    ["antipodal", "eval-new.json", "0.5000", "75.00 %", "—", "—", "3", "90.00 ms", "30 · —"]]
     other = write(tmp_path / "eval-other.json", {**EVAL, "seed": 42})
     with pytest.raises(ReportInputError, match="only reports of the same scenes merge"):
         merge_evals([load_eval(inputs[0]), load_eval(other)])
@@ -159,11 +159,11 @@ def test_fig4_table_from_a_top_down_json(tmp_path: Path):
         top_down_rows(path)
 
 
-def test_rows_checked_against_the_workcell_are_marked(inputs, tmp_path: Path):
+def test_rows_checked_against_the_workcell_are_other_rows(inputs, tmp_path: Path):
     filtered = write(tmp_path / "eval-wf.json", {**EVAL, "workcell_filter": True,
-                                                  "methods": {"antipodal": {"0": cell(0.5, 0.75, 3, 90.0, by_density={})}}})
+                                                  "methods": {"s4g": {"0": cell(0.5, 0.75, 3, 90.0, by_density={})}}})
     rows = table1_rows(merge_evals([load_eval(inputs[0]), load_eval(filtered)]), paper=False)
-    assert [r[1] for r in rows] == ["eval.json", "eval-wf.json (+ workcell filter)"]
-    trial = write(tmp_path / "trial-wf.json", {**TRIAL, "workcell_filter": True})
-    assert [r[1] for r in table2_rows([load_trial(inputs[1]), load_trial(trial)], paper=False)] == [
-        "trial-s4g.json", "trial-wf.json (+ workcell filter)"]
+    assert [r[:2] for r in rows] == [["s4g", "eval.json"], ["antipodal", "eval.json"], ["s4g (+ workcell filter)", "eval-wf.json"]]
+    trial = write(tmp_path / "trial-wf.json", {**TRIAL, "workcell_filter": True, "occlusion_filter": True})
+    assert [r[0] for r in table2_rows([load_trial(inputs[1]), load_trial(trial)], paper=False)] == [
+        "s4g", "s4g (+ workcell and occlusion filters)"]

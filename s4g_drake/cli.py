@@ -94,6 +94,7 @@ def build_parser() -> argparse.ArgumentParser:
     clear = commands.add_parser("clear", help="simulated bin-clearing trials (the paper's robot protocol)")
     _scene_arguments(clear, default_objects=10)
     clear.add_argument("--rounds", type=_positive_int, default=1)
+    clear.add_argument("--turns", type=_positive_int, default=1, help="S4G: passes on the cloud turned about the vertical, grasps pooled")
     clear.add_argument("--occlusion-filter", action="store_true",
                         help="also drop grasps whose hand reaches into the space hidden behind the observed surface")
     clear.add_argument("--no-workcell-filter", dest="workcell_filter", action="store_false",
@@ -119,6 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluation.add_argument("--objects-mass", type=_positive_float, default=None)
     evaluation.add_argument("--config", type=Path, default=WORKCELL_YAML)
     evaluation.add_argument("--report", type=Path, required=True, help="eval.json")
+    evaluation.add_argument("--turns", type=_positive_int, default=1, help="S4G: passes on the cloud turned about the vertical, grasps pooled")
     evaluation.add_argument("--occlusion-filter", action="store_true",
                         help="also drop grasps whose hand reaches into the space hidden behind the observed surface")
     evaluation.add_argument("--no-workcell-filter", dest="workcell_filter", action="store_false",
@@ -196,6 +198,7 @@ def build_parser() -> argparse.ArgumentParser:
     detect.add_argument("--workspace", type=float, nargs=6, default=None, metavar=("XMIN", "YMIN", "ZMIN", "XMAX", "YMAX", "ZMAX"))
     detect.add_argument("--precision", choices=PRECISIONS, default="fp32",
                         help="bf16 runs the network under bf16 autocast (faster on CPUs with AMX/AVX512-BF16)")
+    detect.add_argument("--turns", type=_positive_int, default=1, help="passes on the cloud turned about the vertical, grasps pooled")
     detect.add_argument("--environment", type=Path, default=None,
                         help="a cloud (.npy, .ply, .pcd) of the static scene (bin, table) the grasps must keep clear of")
 
@@ -209,7 +212,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run_detect(args: argparse.Namespace) -> str:
-    detector = S4GDetector.from_checkpoint(args.checkpoint, precision=args.precision)
+    detector = S4GDetector.from_checkpoint(args.checkpoint, precision=args.precision, turns=args.turns)
     camera = args.camera_position or load_workcell_config().camera.position
     workspace = None if args.workspace is None else (np.array(args.workspace[:3]), np.array(args.workspace[3:]))
     environment = None if args.environment is None else load_cloud(args.environment)
@@ -225,7 +228,7 @@ def run_clear(args: argparse.Namespace, *, method: str, report: Path, html: Path
     library = _library(args)
     noise = config.camera.noise_sigma if args.noise_sigma is None else args.noise_sigma
     options = TrialOptions(rounds, args.objects, max_attempts, args.seed, method, noise, getattr(args, "checkpoint", None),
-                           getattr(args, "workcell_filter", True), getattr(args, "occlusion_filter", False))
+                           getattr(args, "workcell_filter", True), getattr(args, "occlusion_filter", False), getattr(args, "turns", 1))
     meshcat = start_meshcat() if html is not None else None
     start = time.perf_counter()
     result = run_trials(options, library, config, report, meshcat, resume=getattr(args, "resume", False))
@@ -245,7 +248,7 @@ def run_evaluate(args: argparse.Namespace) -> str:
     sigmas = _sigmas(args.noise_sigma)
     config = load_workcell_config(args.config)
     library = _library(args)
-    proposers = {name: make_proposer(name, args.checkpoint if name == "s4g" else None, baseline_dir=args.baseline_dir)
+    proposers = {name: make_proposer(name, args.checkpoint if name == "s4g" else None, baseline_dir=args.baseline_dir, turns=args.turns)
                  for name in methods}
     for name in methods:
         if name in LEARNED:
@@ -256,7 +259,7 @@ def run_evaluate(args: argparse.Namespace) -> str:
                       on_error=lambda name, seed, e: errors.append(f"{name} on scene {seed}: {e}"),
                       workcell_filter=args.workcell_filter, occlusion_filter=args.occlusion_filter)
     report = {"scenes": args.scenes, "seed": args.seed, "workcell_filter": args.workcell_filter,
-              "occlusion_filter": args.occlusion_filter, "methods": report, "errors": errors}
+              "occlusion_filter": args.occlusion_filter, "turns": args.turns, "methods": report, "errors": errors}
     write_json_atomic(args.report, report)
     lines = [f"{name} σ={sigma}: antipodal {r['antipodal_mean']:.3f}, collision-free {r['collision_free_rate']:.1%}, "
              f"{r['time_ms']:.0f} ms/scene" for name, by in report["methods"].items() for sigma, r in by.items()]

@@ -71,8 +71,11 @@ class S4GDetector:
     checkpoint_sha256: str | None = None
     data_seed: int | None = None
     precision: str = "fp32"
+    turns: int = 1
 
     def __post_init__(self) -> None:
+        if self.turns < 1:
+            raise DetectorError(f"turns must be >= 1, got {self.turns}")
         try:
             self.precision = resolve_precision(self.precision)
         except ValueError as error:
@@ -98,11 +101,14 @@ class S4GDetector:
                    data_seed=payload.get("data_seed"), **kwargs)
 
     def propose(self, points_world: np.ndarray, camera_position: np.ndarray, workspace: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[GraspArray, np.ndarray]:
-        """The CANDIDATES best per-point grasps of one pass, qualities in [0, 1], and the network's distinct input points.
+        """The CANDIDATES best per-point grasps of each pass, qualities in [0, 1], and the network's distinct input points.
 
         The score head runs on every distinct input point (copies from the draw with replacement would
         get equal outputs) and the pose heads on the CANDIDATES best only: in eval mode the heads are
-        per point, so this equals the full pass restricted to the grasps Algorithm 1 reads.
+        per point, so this equals the full pass restricted to the grasps Algorithm 1 reads. With
+        `turns` > 1 the pass runs on the cloud turned about the vertical through its centre by
+        360°/turns steps (one batch), and the grasps of every turn, turned back, are pooled: the network
+        is not invariant to that turn, so each proposes other approaches for the same points.
         """
         start = time.perf_counter()
         cloud = self._preprocess(points_world, _check_position(camera_position), workspace)
@@ -110,19 +116,24 @@ class S4GDetector:
         if cloud is None:
             return GraspArray(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0)), np.zeros((0, 3))
         start = time.perf_counter()
+        turns = vertical_turns(self.turns)
         with torch.inference_mode(), autocast(self.precision):
-            points, mean = centre_batch(torch.from_numpy(cloud[None].astype(np.float32)))
+            centred, mean = centre_batch(torch.from_numpy(cloud[None].astype(np.float32)))
+            points = centred @ torch.from_numpy(turns.astype(np.float32)).transpose(1, 2)
             distinct = torch.from_numpy(np.unique(cloud, axis=0, return_index=True)[1])
-            features = self.model.features(points, distinct[None])[0]
+            features = self.model.features(points, distinct.expand(len(turns), -1))
             probabilities = torch.softmax(self.model.score_head(features).float(), dim=-1)
-            quality = (probabilities * torch.arange(probabilities.shape[1])).sum(-1) / (probabilities.shape[1] - 1)
-            best = torch.argsort(quality, descending=True, stable=True)[:CANDIDATES]
-            rotation, translation = self.model.poses_at(features[best], points[0, distinct[best]])
-        poses = np.tile(np.eye(4), (len(best), 1, 1))
-        poses[:, :3, :3] = _orthonormal(rotation.numpy().astype(np.float64))
-        poses[:, :3, 3] = (translation + mean[0]).numpy()
+            quality = (probabilities * torch.arange(probabilities.shape[-1])).sum(-1) / (probabilities.shape[-1] - 1)
+            best = torch.argsort(quality, dim=1, descending=True, stable=True)[:, :CANDIDATES]
+            rows = torch.arange(len(turns))[:, None]
+            rotation, translation = self.model.poses_at(features[rows, best], points[rows, distinct[best]])
+        back = turns.transpose(0, 2, 1)[:, None]
+        poses = np.tile(np.eye(4), (*best.shape, 1, 1))
+        poses[..., :3, :3] = _orthonormal((back @ rotation.numpy().astype(np.float64)).reshape(-1, 3, 3)).reshape(*best.shape, 3, 3)
+        poses[..., :3, 3] = (back @ translation.numpy().astype(np.float64)[..., None])[..., 0] + mean[0].numpy()
         self.timing.forward = 1000 * (time.perf_counter() - start)
-        grasps = GraspArray(poses, quality[best].numpy().astype(np.float64), np.full(len(best), GRIPPER.max_opening))
+        scores = quality[rows, best].numpy().astype(np.float64).reshape(-1)
+        grasps = GraspArray(poses.reshape(-1, 4, 4), scores, np.full(len(scores), GRIPPER.max_opening))
         return grasps, cloud[distinct.numpy()]
 
     def detect(self, points_world: np.ndarray, camera_position: np.ndarray, workspace: tuple[np.ndarray, np.ndarray] | None = None,
@@ -164,6 +175,15 @@ class S4GDetector:
         rng = np.random.default_rng(self.seed)
         n = self.model.config.num_points
         return points[rng.choice(len(points), n, replace=len(points) < n)]
+
+
+def vertical_turns(count: int) -> np.ndarray:
+    """(count, 3, 3) rotations about the vertical by 360°/count steps, the identity first."""
+    angles = 2 * np.pi * np.arange(count) / count
+    c, s = np.cos(angles), np.sin(angles)
+    turns = np.tile(np.eye(3), (count, 1, 1))
+    turns[:, 0, 0], turns[:, 0, 1], turns[:, 1, 0], turns[:, 1, 1] = c, -s, s, c
+    return turns
 
 
 def _orthonormal(R: np.ndarray) -> np.ndarray:

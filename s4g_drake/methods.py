@@ -31,11 +31,12 @@ def parse_methods(text: str) -> list[str]:
     return names
 
 
-def make_proposer(name: str, checkpoint: Path | None = None, seed: int = 0, baseline_dir: Path = CHECKPOINTS):
+def make_proposer(name: str, checkpoint: Path | None = None, seed: int = 0, baseline_dir: Path = CHECKPOINTS, turns: int = 1):
     """The proposer called `name`; `checkpoint` for a learned method (S4G: the shipped one by default;
-    a learned baseline: `<baseline_dir>/<name>.pt`, made by `s4g-drake train-baseline`)."""
+    a learned baseline: `<baseline_dir>/<name>.pt`, made by `s4g-drake train-baseline`); `turns` for S4G
+    (S4GDetector.turns: passes on the cloud turned about the vertical, pooled)."""
     if name == "s4g":
-        return S4GDetector.from_checkpoint(Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT, seed=seed)
+        return S4GDetector.from_checkpoint(Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT, seed=seed, turns=turns)
     if name in ("gpd3", "gpd12"):
         return GPDGrasper(Path(checkpoint) if checkpoint else baseline_dir / f"{name}.pt", channels=int(name[3:]), seed=seed)
     if name == "pointnetgpd":

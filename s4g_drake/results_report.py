@@ -42,10 +42,12 @@ MISSING = "—"
 FILTERS = {"workcell_filter": "workcell", "occlusion_filter": "occlusion"}  # Algorithm 1's extra tests (docs/architecture.md)
 
 
-def filter_mark(data: dict) -> str:
-    """" (+ workcell filter)" etc. for a report whose grasps passed extra tests; reports before a key existed ran without it."""
+def filter_mark(data: dict, method: str) -> str:
+    """" (+ workcell filter)" etc. for a report whose grasps passed extra tests, and " (4 turns)" for S4G's
+    pooled turned passes; reports from before a key existed ran without it."""
     names = [label for key, label in FILTERS.items() if data.get(key, False)]
-    return f" (+ {' and '.join(names)} filter{'s' if len(names) > 1 else ''})" if names else ""
+    mark = f" (+ {' and '.join(names)} filter{'s' if len(names) > 1 else ''})" if names else ""
+    return mark + (f" ({data['turns']} turns)" if method == "s4g" and data.get("turns", 1) > 1 else "")
 
 PAPER_TABLE1 = (  # method, antipodal w/o noise, collision-free w/o noise, antipodal w/ noise, collision-free w/ noise
     ("GPD (3 channels)", 0.5947, 0.4707, 0.5802, 0.4000),
@@ -223,9 +225,8 @@ def load_eval(path: Path) -> EvalReport:
                for s, cell in reader.mapping(methods, name, "['methods']").items()}
         for name in methods
     }
-    mark = filter_mark(data)  # a method run with extra tests is another row: "s4g (+ workcell filter)"
-    return EvalReport(reader.path, reader.integer(data, "scenes"), reader.integer(data, "seed"),
-                      {name + mark: c for name, c in cells.items()}, tuple(str(e) for e in reader.sequence(data, "errors")))
+    return EvalReport(reader.path, reader.integer(data, "scenes"), reader.integer(data, "seed"),  # variants are other rows
+                      {name + filter_mark(data, name): c for name, c in cells.items()}, tuple(str(e) for e in reader.sequence(data, "errors")))
 
 
 def merge_evals(reports: Sequence[EvalReport]) -> EvalReport:
@@ -262,7 +263,7 @@ def load_trial(path: Path) -> TrialReport:
         reader.integer(data, "successes"), reader.number(data, "success_rate"), reader.number(data, "completion_rate"),
         {str(k): reader.integer(failures, k, "['failures']") for k in failures}, timing, rounds, reader.integer(data, "seed"),
         str(data["git_commit"]), reader.get(checkpoint, "path", "['checkpoint']"), reader.get(checkpoint, "sha256", "['checkpoint']"),
-        filter_mark(data),
+        filter_mark(data, str(data["method"])),
     )
 
 

@@ -56,6 +56,7 @@ class TrialOptions:
     checkpoint: Path | None = None
     workcell_filter: bool = True
     occlusion_filter: bool = False
+    turns: int = 1
 
 
 @dataclass(frozen=True)
@@ -99,7 +100,7 @@ def run_trials(opts: TrialOptions, library: list[ObjectModel], config: WorkcellC
     trial goes on from the next one; a report from other options or another checkpoint is refused.
     """
     validate(opts, library)
-    proposer = make_proposer(opts.method, opts.checkpoint, seed=opts.seed)
+    proposer = make_proposer(opts.method, opts.checkpoint, seed=opts.seed, turns=opts.turns)
     results = load_rounds(report_path, opts, proposer) if resume and Path(report_path).exists() else []
     checker = ReachabilityChecker(config)
     q_dropoff = dropoff_configuration(checker, config)
@@ -254,7 +255,7 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer) -> di
         "simulation_per_attempt_s": _stats([w - r.total_ms / 1000 for w, r in zip(walls, records) if r.executed]),
         "per_round": [_round_row(r) for r in results],
         "seed": opts.seed, "objects": opts.objects, "max_attempts": opts.max_attempts, "noise_sigma": opts.noise_sigma,
-        "workcell_filter": opts.workcell_filter, "occlusion_filter": opts.occlusion_filter,
+        "workcell_filter": opts.workcell_filter, "occlusion_filter": opts.occlusion_filter, "turns": opts.turns,
         "git_commit": _git_commit(),
         "checkpoint": {"path": str(checkpoint) if checkpoint else None, "sha256": getattr(proposer, "checkpoint_sha256", None)},
         "attempt_log": [asdict(r) | {"total_ms": r.total_ms, "wall_s": w} for r, w in zip(records, walls)],
@@ -270,8 +271,8 @@ def _round_row(r: RoundResult) -> dict:
             "git_commit": r.git_commit}
 
 
-RESUME_KEYS = ("method", "seed", "objects", "max_attempts", "noise_sigma", "workcell_filter", "occlusion_filter")
-PREDATES = {"workcell_filter": False, "occlusion_filter": False}  # what a report made before a key existed ran with
+RESUME_KEYS = ("method", "seed", "objects", "max_attempts", "noise_sigma", "workcell_filter", "occlusion_filter", "turns")
+PREDATES = {"workcell_filter": False, "occlusion_filter": False, "turns": 1}  # what a report made before a key existed ran with
 
 
 def load_rounds(report_path: Path, opts: TrialOptions, proposer) -> list[RoundResult]:

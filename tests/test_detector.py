@@ -135,3 +135,17 @@ def test_detect_cli_without_a_checkpoint_is_a_clear_error(tmp_path, capsys):
     assert main(["detect", str(tmp_path / "cloud.npy"), "--checkpoint", str(tmp_path / "no.pt"), "--out", str(tmp_path / "g.json")]) == 2
     assert "does not exist" in capsys.readouterr().err
     assert not (tmp_path / "g.json").exists()
+
+
+def test_turned_passes_pool_their_grasps_with_the_plain_pass_first(checkpoint):
+    plain, cloud = S4GDetector.from_checkpoint(checkpoint).propose(_cloud(), CAMERA)
+    pooled, same_cloud = S4GDetector.from_checkpoint(checkpoint, turns=3).propose(_cloud(), CAMERA)
+    np.testing.assert_array_equal(cloud, same_cloud)
+    assert len(pooled) == 3 * len(plain)
+    np.testing.assert_allclose(pooled.poses[:len(plain)], plain.poses, atol=1e-6)
+    np.testing.assert_allclose(pooled.scores[:len(plain)], plain.scores, atol=1e-6)
+    R = pooled.poses[:, :3, :3]
+    np.testing.assert_allclose(R @ R.transpose(0, 2, 1), np.tile(np.eye(3), (len(R), 1, 1)), atol=1e-6)
+    assert not np.allclose(pooled.poses[len(plain):2 * len(plain)], plain.poses, atol=1e-3)
+    with pytest.raises(DetectorError, match="turns must be >= 1"):
+        S4GDetector.from_checkpoint(checkpoint, turns=0)

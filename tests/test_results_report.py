@@ -164,6 +164,8 @@ def test_rows_checked_against_the_workcell_are_other_rows(inputs, tmp_path: Path
                                                   "methods": {"s4g": {"0": cell(0.5, 0.75, 3, 90.0, by_density={})}}})
     rows = table1_rows(merge_evals([load_eval(inputs[0]), load_eval(filtered)]), paper=False)
     assert [r[:2] for r in rows] == [["s4g", "eval.json"], ["antipodal", "eval.json"], ["s4g (+ workcell filter)", "eval-wf.json"]]
-    trial = write(tmp_path / "trial-wf.json", {**TRIAL, "workcell_filter": True, "occlusion_filter": True})
+    trial = write(tmp_path / "trial-wf.json", {**TRIAL, "workcell_filter": True, "occlusion_filter": True, "turns": 4})
     assert [r[0] for r in table2_rows([load_trial(inputs[1]), load_trial(trial)], paper=False)] == [
-        "s4g", "s4g (+ workcell and occlusion filters)"]
+        "s4g", "s4g (+ workcell and occlusion filters) (4 turns)"]
+    turned = write(tmp_path / "eval-turns.json", {**EVAL, "turns": 4})
+    assert [r[0] for r in table1_rows(load_eval(turned), paper=False)] == ["s4g (4 turns)", "antipodal"]

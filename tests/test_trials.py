@@ -163,7 +163,8 @@ def test_resume_keeps_the_finished_rounds_and_runs_the_rest(one_object_trial, tm
 
 @pytest.mark.parametrize("changes, message", [({"seed": 2}, "seed 1"), ({"max_attempts": 5}, "max_attempts 3"),
                                               ({"method": "gpd12"}, "method 'antipodal'"),
-                                              ({"workcell_filter": False}, "workcell_filter True")])
+                                              ({"workcell_filter": False}, "workcell_filter True"),
+                                              ({"turns": 2}, "turns 1")])
 def test_resume_refuses_a_report_of_another_request(one_object_trial, tmp_path, monkeypatch, changes, message):
     _, written, _ = one_object_trial
     with pytest.raises(TrialError, match=message):

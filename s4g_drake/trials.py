@@ -100,17 +100,18 @@ def run_trials(opts: TrialOptions, library: list[ObjectModel], config: WorkcellC
     trial goes on from the next one; a report from other options or another checkpoint is refused.
     """
     validate(opts, library)
+    commit = _git_commit()  # the code that runs, read before the rounds (HEAD may move while they run)
     proposer = make_proposer(opts.method, opts.checkpoint, seed=opts.seed, turns=opts.turns)
     results = load_rounds(report_path, opts, proposer) if resume and Path(report_path).exists() else []
     checker = ReachabilityChecker(config)
     q_dropoff = dropoff_configuration(checker, config)
     offset = sum(r.sim_time for r in results)
-    report = build_report(opts, results, proposer)
+    report = build_report(opts, results, proposer, commit)
     for r in range(len(results), opts.rounds):
-        result = _run_round(r, opts, library, config, proposer, checker, q_dropoff, offset, meshcat, progress)
+        result = _run_round(r, opts, library, config, proposer, checker, q_dropoff, offset, meshcat, progress, commit)
         results.append(result)
         offset += result.sim_time
-        report = build_report(opts, results, proposer)
+        report = build_report(opts, results, proposer, commit)
         _write_json(report_path, report)
     return report
 
@@ -139,7 +140,7 @@ class _Progress:
     time: float
 
 
-def _run_round(index, opts, library, config, proposer, checker, q_dropoff, offset, meshcat, progress) -> RoundResult:
+def _run_round(index, opts, library, config, proposer, checker, q_dropoff, offset, meshcat, progress, commit: str) -> RoundResult:
     seed = scene_seed(opts.seed, index)
     objects, poses = _round_objects(opts, library, config, seed)
     wall = time.perf_counter()
@@ -166,7 +167,7 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, offse
     delivered = int(_in_dropoff(good.poses, config).sum())
     records = good.state.records
     return RoundResult(index, seed, len(objects), delivered, records, good.time - offset, time.perf_counter() - wall,
-                       tuple(errors), attempt_wall_seconds(records, clock), _git_commit())
+                       tuple(errors), attempt_wall_seconds(records, clock), commit)
 
 
 def _start(cell: ClearingCell, poses: np.ndarray, state: PlannerState):
@@ -233,7 +234,7 @@ def _stats(values: list[float]) -> dict:
     return {"median": float(np.median(values)), "p90": float(np.percentile(values, 90))} if values else {"median": 0.0, "p90": 0.0}
 
 
-def build_report(opts: TrialOptions, results: list[RoundResult], proposer) -> dict:
+def build_report(opts: TrialOptions, results: list[RoundResult], proposer, commit: str) -> dict:
     """The trial report; its key names are fixed (scripts read them)."""
     records = [r for result in results for r in result.records]
     walls = [w for result in results for w in result.attempt_walls]
@@ -256,7 +257,7 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer) -> di
         "per_round": [_round_row(r) for r in results],
         "seed": opts.seed, "objects": opts.objects, "max_attempts": opts.max_attempts, "noise_sigma": opts.noise_sigma,
         "workcell_filter": opts.workcell_filter, "occlusion_filter": opts.occlusion_filter, "turns": opts.turns,
-        "git_commit": _git_commit(),
+        "git_commit": commit,
         "checkpoint": {"path": str(checkpoint) if checkpoint else None, "sha256": getattr(proposer, "checkpoint_sha256", None)},
         "attempt_log": [asdict(r) | {"total_ms": r.total_ms, "wall_s": w} for r, w in zip(records, walls)],
     }

@@ -117,9 +117,9 @@ class S4GDetector:
             return GraspArray(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0)), np.zeros((0, 3))
         start = time.perf_counter()
         turns = vertical_turns(self.turns)
+        centred, mean = centre_batch(torch.from_numpy(cloud[None].astype(np.float32)))
+        points = centred @ torch.from_numpy(turns.astype(np.float32)).transpose(1, 2)  # float32, outside autocast
         with torch.inference_mode(), autocast(self.precision):
-            centred, mean = centre_batch(torch.from_numpy(cloud[None].astype(np.float32)))
-            points = centred @ torch.from_numpy(turns.astype(np.float32)).transpose(1, 2)
             distinct = torch.from_numpy(np.unique(cloud, axis=0, return_index=True)[1])
             features = self.model.features(points, distinct.expand(len(turns), -1))
             probabilities = torch.softmax(self.model.score_head(features).float(), dim=-1)

@@ -54,3 +54,13 @@ def test_bf16_outputs_agree_with_fp32_on_the_shipped_model():
     assert probability_gap.median() < 0.002 and probability_gap.quantile(0.95) < 0.03
     assert rotation_gap.median() < 2.0 and rotation_gap.quantile(0.95) < 8.0
     assert translation_gap.median() < 0.0015 and translation_gap.quantile(0.95) < 0.005
+
+
+def test_the_detector_proposes_in_bf16_with_turns_like_in_fp32():
+    config = load_workcell_config()
+    record = capture_scene(default_library(), 6, 11, config)
+    camera, workspace = np.asarray(config.camera.position), workspace_box(config.bin)
+    exact, _ = S4GDetector.from_checkpoint(SHIPPED, precision="fp32", turns=2).propose(record.viewed_points, camera, workspace)
+    fast, _ = S4GDetector.from_checkpoint(SHIPPED, precision="bf16", turns=2).propose(record.viewed_points, camera, workspace)
+    assert len(fast) == len(exact) and np.isfinite(fast.poses).all()
+    assert np.median(np.abs(np.sort(fast.scores) - np.sort(exact.scores))) < 0.01

@@ -72,6 +72,31 @@ def _plate(y: float = 0.01) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return points, np.tile([0.0, 1.0, 0.0], (len(points), 1)), np.eye(4)[None]
 
 
+def test_the_search_places_the_hand_as_deep_as_it_is_free():
+    """A 6 cm box top seen from above, on a table: a top-down hand over its middle goes down until its
+    fingertips would reach the table, so the top sits at the smallest free depth past the finger base."""
+    step = 0.004
+    u = np.arange(-0.2, 0.2, step)
+    a, b = np.meshgrid(u, u)
+    table = np.column_stack([a.ravel(), b.ravel(), np.zeros(a.size)])
+    top = table[np.abs(table[:, :2]).max(axis=1) <= 0.03] + [0.0, 0.0, 0.05]
+    cloud = np.concatenate([top, table[np.abs(table[:, :2]).max(axis=1) > 0.03]])
+    normals = np.tile([0.0, 0.0, 1.0], (len(cloud), 1))
+    middle = np.flatnonzero(np.linalg.norm(cloud - [0.0, 0.0, 0.05], axis=1) < 0.003)
+    sampler = DarbouxSampler(samples=len(cloud), angles=2, offsets=1)
+
+    class Chosen:  # the sampler draws its sample points from this rng: give it the middle of the top
+        def choice(self, n, k, replace):
+            return middle[:1]
+
+    found = sampler.candidates(cloud, normals, Chosen())
+    down = found.poses[np.abs(found.poses[:, 2, 0] + 1) < 1e-6]
+    assert len(down) == 1
+    depth = down[0, 2, 3] - 0.05  # the finger base above the top
+    free = [d for d in sampler.depths if 0.05 + d - GRIPPER.finger_length > 0.005]
+    assert depth == pytest.approx(min(free), abs=1e-6) and depth < max(sampler.depths)
+
+
 def test_projection_images_have_the_documented_shapes_and_channels():
     points, normals, poses = _plate()
     inside = closing_points(points, normals, np.concatenate([poses, poses]))

@@ -24,7 +24,10 @@ z axis, for each θ of `angles` evenly spaced over [−90°, 90°) (GPD: 8):
 o off the centre line, i.e. origin = p − d·x + o·y. The grid: `offsets` values of o evenly spaced over
 ±(max_opening/2 − pad_gap) (GPD's finger placements along the closing direction), and the `depths`.
 
-**Search** (GPD's finger placement and hand deepening). Depths are tried deepest first; every offset
+**Search** (GPD's finger placement and hand deepening). Depths are tried deepest first, i.e. smallest d
+first: at θ = 0 the sample point lies on the surface facing the hand, so the smaller d, the more of the
+object is between the fingers (trying the largest d first, as an earlier version did, picked fingertip
+grasps: a median contact depth of 90 % of the finger length for GPD-12's top-10); every offset
 at a depth is judged by the contact model on the cloud itself (GraspEvaluator, every id 0):
 `collision_free` means no point inside a finger or the palm and points in the closing region. For each
 (sample, θ) the deepest depth with a free offset wins, and among its free offsets the middle one (GPD's
@@ -128,7 +131,7 @@ class DarbouxSampler:
     samples: cloud points drawn at random as sample points (the paper's protocol: 1000).
     angles: hand orientations about the curvature axis, over [−90°, 90°).
     offsets: placements of the sample point along the closing direction.
-    depths: how far past the finger base the sample point may sit (m), tried deepest first.
+    depths: how far past the finger base the sample point may sit (m), tried smallest (deepest grasp) first.
     frame_radius: the neighbourhood of a Darboux frame (m).
     normal_radius: the neighbourhood of the per-point PCA normals (m).
     voxel: the voxel grid of the preprocessing and the contact model (m), the dataset's.
@@ -138,7 +141,7 @@ class DarbouxSampler:
     samples: int = 1000
     angles: int = 8
     offsets: int = 5
-    depths: tuple[float, ...] = (0.075, 0.055, 0.035, 0.015)
+    depths: tuple[float, ...] = (0.015, 0.035, 0.055, 0.075)
     frame_radius: float = 0.02
     normal_radius: float = 0.015
     voxel: float = 0.005
@@ -155,7 +158,7 @@ class DarbouxSampler:
         for ok, message in checks:
             if not ok:
                 raise ValueError(f"DarbouxSampler: {message}")
-        object.__setattr__(self, "depths", tuple(sorted((float(d) for d in self.depths), reverse=True)))
+        object.__setattr__(self, "depths", tuple(sorted(float(d) for d in self.depths)))
 
     def settings(self) -> dict:
         """The fields other than the gripper, as plain values for a checkpoint."""

@@ -245,6 +245,8 @@ def run_clear(args: argparse.Namespace, *, method: str, report: Path, html: Path
 def run_evaluate(args: argparse.Namespace) -> str:
     """Held-out grasp-quality evaluation of the named methods; returns the summary lines."""
     methods = parse_methods(args.methods)
+    if args.turns != 1 and "s4g" not in methods:
+        raise EvaluationError("--turns applies to the s4g method only; add s4g to --methods")
     sigmas = _sigmas(args.noise_sigma)
     config = load_workcell_config(args.config)
     library = _library(args)

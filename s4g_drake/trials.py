@@ -86,6 +86,8 @@ def validate(opts: TrialOptions, library: list[ObjectModel]) -> None:
     for name in ("rounds", "objects", "max_attempts"):
         if getattr(opts, name) < 1:
             raise TrialError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(opts, name)}")
+    if opts.turns != 1 and opts.method != "s4g":
+        raise TrialError(f"--turns applies to the s4g method only, not {opts.method}")
     if not library:
         raise TrialError("the object set holds no usable object")
     if opts.objects > len(library):

@@ -164,7 +164,7 @@ def test_resume_keeps_the_finished_rounds_and_runs_the_rest(one_object_trial, tm
 @pytest.mark.parametrize("changes, message", [({"seed": 2}, "seed 1"), ({"max_attempts": 5}, "max_attempts 3"),
                                               ({"method": "gpd12"}, "method 'antipodal'"),
                                               ({"workcell_filter": False}, "workcell_filter True"),
-                                              ({"turns": 2}, "turns 1")])
+                                              ({"noise_sigma": 0.0}, "noise_sigma 0.003")])
 def test_resume_refuses_a_report_of_another_request(one_object_trial, tmp_path, monkeypatch, changes, message):
     _, written, _ = one_object_trial
     with pytest.raises(TrialError, match=message):
@@ -185,3 +185,10 @@ def test_a_report_from_before_the_workcell_filter_resumes_only_without_it(one_ob
         _resume(tmp_path, monkeypatch, older)
     report, ran = _resume(tmp_path, monkeypatch, older, workcell_filter=False, rounds=2)
     assert ran == [1] and report["workcell_filter"] is False
+
+
+def test_turns_for_a_method_other_than_s4g_are_refused(tmp_path, capsys):
+    with pytest.raises(TrialError, match="--turns applies to the s4g method only"):
+        run_trials(TrialOptions(objects=1, method="antipodal", turns=4), default_library(), load_workcell_config(), tmp_path / "t.json")
+    code = main(["evaluate", "--scenes", "1", "--seed", "5000", "--methods", "antipodal", "--turns", "4", "--report", str(tmp_path / "e.json")])
+    assert code == 2 and "--turns applies to the s4g method only" in capsys.readouterr().err

@@ -166,6 +166,8 @@ def build_parser() -> argparse.ArgumentParser:
     training.add_argument("--lr", type=_positive_float, default=1e-3, help="Adam's initial learning rate")
     training.add_argument("--halve-every", type=_positive_int, default=None,
                           help="epochs between learning-rate halvings (default: epochs / 5)")
+    training.add_argument("--targets", type=_positive_int, default=1,
+                          help="target-set size: each point's label and up to K-1 other viable grasps near it, the pose loss taking the nearest (1: the paper's loss)")
     training.add_argument("--init", type=Path, default=None,
                           help="start from this checkpoint's weights (fine-tuning; same network config)")
 
@@ -260,8 +262,11 @@ def run_evaluate(args: argparse.Namespace) -> str:
     report = evaluate(proposers, tqdm(scenes, total=args.scenes, desc="held-out scenes"), sigmas, config,
                       on_error=lambda name, seed, e: errors.append(f"{name} on scene {seed}: {e}"),
                       workcell_filter=args.workcell_filter, occlusion_filter=args.occlusion_filter)
+    checkpoints = {name: {"path": str(p.checkpoint_path), "sha256": p.checkpoint_sha256}
+                   for name, p in proposers.items() if getattr(p, "checkpoint_sha256", None)}
     report = {"scenes": args.scenes, "seed": args.seed, "workcell_filter": args.workcell_filter,
-              "occlusion_filter": args.occlusion_filter, "turns": args.turns, "methods": report, "errors": errors}
+              "occlusion_filter": args.occlusion_filter, "turns": args.turns, "methods": report, "errors": errors,
+              "checkpoints": checkpoints}
     write_json_atomic(args.report, report)
     lines = [f"{name} σ={sigma}: antipodal {r['antipodal_mean']:.3f}, collision-free {r['collision_free_rate']:.1%}, "
              f"{r['time_ms']:.0f} ms/scene" for name, by in report["methods"].items() for sigma, r in by.items()]
@@ -350,7 +355,7 @@ def main(argv: list[str] | None = None) -> int:
         elif args.command == "train":
             options = TrainOptions(
                 args.data, args.out, args.config, args.epochs, args.batch_size, lr=args.lr, seed=args.seed,
-                resume=args.resume, threads=args.threads, init=args.init, halve_every=args.halve_every,
+                resume=args.resume, threads=args.threads, init=args.init, halve_every=args.halve_every, targets=args.targets,
             )
             print(json.dumps(train(options), indent=1))
         elif args.command == "detect":

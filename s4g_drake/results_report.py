@@ -87,6 +87,7 @@ class EvalReport:
     methods: dict[str, dict[float, EvalCell]]
     errors: tuple[str, ...]
     sources: dict[str, str] | None = None
+    checkpoints: dict[str, str] | None = None
 
     def source(self, method: str) -> str:
         """The file a method's figures came from."""
@@ -225,8 +226,12 @@ def load_eval(path: Path) -> EvalReport:
                for s, cell in reader.mapping(methods, name, "['methods']").items()}
         for name in methods
     }
+    stored = data.get("checkpoints", {})
+    checkpoints = {name + filter_mark(data, name): str(stored[name]["sha256"]) for name in cells
+                   if isinstance(stored.get(name), dict) and stored[name].get("sha256")}
     return EvalReport(reader.path, reader.integer(data, "scenes"), reader.integer(data, "seed"),  # variants are other rows
-                      {name + filter_mark(data, name): c for name, c in cells.items()}, tuple(str(e) for e in reader.sequence(data, "errors")))
+                      {name + filter_mark(data, name): c for name, c in cells.items()}, tuple(str(e) for e in reader.sequence(data, "errors")),
+                      checkpoints=checkpoints)
 
 
 def merge_evals(reports: Sequence[EvalReport]) -> EvalReport:
@@ -237,12 +242,15 @@ def merge_evals(reports: Sequence[EvalReport]) -> EvalReport:
         if (other.seed, other.scenes) != (first.seed, first.scenes):
             raise ReportInputError(f"{other.path} evaluated {other.scenes} scenes of seed {other.seed}, but {first.path} "
                                    f"{first.scenes} of seed {first.seed}: only reports of the same scenes merge")
-    methods, sources = {}, {}
+    methods, sources, checkpoints = {}, {}, {}
     for report in reports:
         for name, cells in report.methods.items():
             methods[name], sources[name] = cells, report.path.name
+            checkpoints.pop(name, None)
+            if name in (report.checkpoints or {}):
+                checkpoints[name] = report.checkpoints[name]
     errors = tuple(e for report in reports for e in report.errors)
-    return EvalReport(first.path, first.scenes, first.seed, methods, errors, sources)
+    return EvalReport(first.path, first.scenes, first.seed, methods, errors, sources, checkpoints)
 
 
 def load_trial(path: Path) -> TrialReport:
@@ -420,6 +428,9 @@ def _table1_section(report: EvalReport, figures: Path, out_md: Path) -> list[str
     notes += [f"- error: {e}" for e in report.errors]
     if notes:
         lines += ["Scenes that add no grasp to the means:", "", *notes, ""]
+    if report.checkpoints:
+        lines += ["Checkpoints (sha256) of the rows whose report records one:", "",
+                  *[f"- {name} (`{report.source(name)}`): `{sha[:16]}`" for name, sha in report.checkpoints.items()], ""]
     lines += ["### Score distributions", ""]
     with_values = report.methods_with_values()
     if with_values:

@@ -2,6 +2,9 @@
 
 - Adam at 1e-3, halved `HALVINGS` times over the run (the reference halves every 20 of ~100 epochs;
   shorter or longer runs scale the step to the epoch count), or every `halve_every` epochs when given.
+- `targets` K > 1 trains the pose heads with the multiple-choice loss over each point's target set
+  (s4g_drake.dataset.targets: the other viable grasps near the point, not only the best-scored one);
+  validation then also reports the error to the nearest target. K = 1 is the paper's loss.
 - `init` starts from another checkpoint's weights (fine-tuning, e.g. the shipped model on your own
   objects); its network must have the shape of the one being trained (`NetworkConfig.weights_config`:
   the translation anchor, dropout and loss weights may differ).
@@ -30,7 +33,7 @@ from s4g_drake.dataset.generate import code_version
 from s4g_drake.dataset.store import DatasetError, DatasetStore
 from s4g_drake.dataset.training import ViewSamples, card_hash, centre_batch, split_scenes
 from s4g_drake.network.config import config_from_dict, load_network_config
-from s4g_drake.network.losses import anchor_point, s4g_loss, symmetric_rotation_error_deg
+from s4g_drake.network.losses import anchor_point, nearest_target, pose_terms, s4g_loss, symmetric_rotation_error_deg
 from s4g_drake.network.model import S4GNet
 
 HALVINGS = 5
@@ -49,6 +52,7 @@ class TrainOptions:
     threads: int = 2
     init: Path | None = None
     halve_every: int | None = None
+    targets: int = 1
 
 
 def state_path(out: Path) -> Path:
@@ -57,14 +61,14 @@ def state_path(out: Path) -> Path:
 
 def train(opts: TrainOptions) -> dict:
     """Train (or resume) to `opts.epochs`; returns the last validation metrics."""
-    if opts.epochs < 1 or opts.batch_size < 1 or (opts.halve_every is not None and opts.halve_every < 1):
-        raise DatasetError("--epochs, --batch-size and --halve-every must be >= 1")
+    if opts.epochs < 1 or opts.batch_size < 1 or opts.targets < 1 or (opts.halve_every is not None and opts.halve_every < 1):
+        raise DatasetError("--epochs, --batch-size, --targets and --halve-every must be >= 1")
     torch.set_num_threads(opts.threads)
     torch.manual_seed(opts.seed)
     config = load_network_config(opts.config)
     train_scenes, val_scenes = split_scenes(opts.data)
-    samples = ViewSamples(opts.data, train_scenes, config.num_points, augment=True, seed=opts.seed)
-    held_out = ViewSamples(opts.data, val_scenes, config.num_points, augment=False, seed=opts.seed)
+    samples = ViewSamples(opts.data, train_scenes, config.num_points, augment=True, seed=opts.seed, targets=opts.targets)
+    held_out = ViewSamples(opts.data, val_scenes, config.num_points, augment=False, seed=opts.seed, targets=opts.targets)
     model = S4GNet(config)
     if opts.init is not None:
         model.load_state_dict(_initial_weights(Path(opts.init), config))
@@ -82,7 +86,7 @@ def train(opts: TrainOptions) -> dict:
     data_params = DatasetStore(opts.data).params()
     meta = {"network_config": dataclasses.asdict(config), "thresholds": data_params["thresholds"],
             "data_seed": data_params["seed"], "card_hash": card_hash(opts.data), "code_version": code_version(),
-            "init": str(opts.init) if opts.init is not None else None}
+            "init": str(opts.init) if opts.init is not None else None, "targets": opts.targets}
     writer = SummaryWriter(str(Path(opts.out).parent / "runs" / Path(opts.out).stem))
     for epoch in range(start, opts.epochs):
         samples.set_epoch(epoch)
@@ -123,7 +127,8 @@ def _train_epoch(model: S4GNet, optimiser, loader: DataLoader, config, epoch: in
     for batch in bar:
         points, mean = centre_batch(batch["points"])
         output = model(points)
-        terms = s4g_loss(output, batch["score_class"], batch["rotation"], batch["translation"] - mean, config.loss, model.anchor)
+        terms = s4g_loss(output, batch["score_class"], batch["rotation"], _centred(batch["translation"], mean), config.loss,
+                         model.anchor, batch.get("target_mask"))
         optimiser.zero_grad()
         terms.total.backward()
         optimiser.step()
@@ -133,12 +138,21 @@ def _train_epoch(model: S4GNet, optimiser, loader: DataLoader, config, epoch: in
     return dict(zip(("loss/total", "loss/rotation", "loss/translation", "loss/score"), totals.tolist()))
 
 
+def _centred(translation: torch.Tensor, mean: torch.Tensor) -> torch.Tensor:
+    """Translation labels (B, N, 3) or target sets (B, N, K, 3) minus each cloud's mean (B, 1, 3)."""
+    return translation - (mean[:, :, None] if translation.dim() == 4 else mean)
+
+
 @torch.no_grad()
 def validate(model: S4GNet, held_out: ViewSamples, batch_size: int) -> dict:
-    """Score-class accuracy and top-class precision; rotation (deg) and translation (mm) errors on positives."""
+    """Score-class accuracy and top-class precision; rotation (deg) and translation (mm) errors on positives.
+
+    The errors are to the stored (best-scored) label; with target sets, `val/nearest_*` are to the
+    target the multiple-choice loss picks.
+    """
     model.eval()
     correct = total = top_hit = top_called = 0
-    rot_errors, trans_errors, anchor_errors = [], [], []
+    errors: dict[str, list[torch.Tensor]] = {"rotation": [], "translation": [], "anchor": [], "nearest_rotation": [], "nearest_translation": []}
     top = model.config.n_classes - 1
     for batch in DataLoader(held_out, batch_size):
         points, mean = centre_batch(batch["points"])
@@ -149,19 +163,30 @@ def validate(model: S4GNet, held_out: ViewSamples, batch_size: int) -> dict:
         top_called += (predicted == top).sum().item()
         top_hit += ((predicted == top) & (labels == top)).sum().item()
         viable = labels > 0
-        rot_errors.append(symmetric_rotation_error_deg(output.rotation[viable], batch["rotation"][viable]))
-        label_t = batch["translation"] - mean
-        trans_errors.append((output.translation - label_t)[viable].norm(dim=-1) * 1000)
-        offset = anchor_point(output.translation, output.rotation, model.anchor) - anchor_point(label_t, batch["rotation"], model.anchor)
-        anchor_errors.append(offset[viable].norm(dim=-1) * 1000)
-    rot, trans, anchor = torch.cat(rot_errors), torch.cat(trans_errors), torch.cat(anchor_errors)
-    return {
-        "val/score_accuracy": correct / max(total, 1),
-        "val/top_class_precision": top_hit / max(top_called, 1),
-        "val/rotation_error_deg": rot.mean().item() if len(rot) else float("nan"),
-        "val/translation_error_mm": trans.mean().item() if len(trans) else float("nan"),
-        "val/anchor_error_mm": anchor.mean().item() if len(anchor) else float("nan"),
-    }
+        label_r, label_t = batch["rotation"], _centred(batch["translation"], mean)
+        if "target_mask" in batch:
+            nearest = _nearest_target(model, output, label_r, label_t, batch["target_mask"])
+            errors["nearest_rotation"].append(symmetric_rotation_error_deg(output.rotation[viable], nearest[0][viable]))
+            errors["nearest_translation"].append((output.translation - nearest[1])[viable].norm(dim=-1) * 1000)
+            label_r, label_t = label_r[:, :, 0], label_t[:, :, 0]
+        errors["rotation"].append(symmetric_rotation_error_deg(output.rotation[viable], label_r[viable]))
+        errors["translation"].append((output.translation - label_t)[viable].norm(dim=-1) * 1000)
+        offset = anchor_point(output.translation, output.rotation, model.anchor) - anchor_point(label_t, label_r, model.anchor)
+        errors["anchor"].append(offset[viable].norm(dim=-1) * 1000)
+    metrics = {"val/score_accuracy": correct / max(total, 1), "val/top_class_precision": top_hit / max(top_called, 1)}
+    units = {"rotation": "deg", "translation": "mm", "anchor": "mm", "nearest_rotation": "deg", "nearest_translation": "mm"}
+    for name, parts in errors.items():
+        if parts:
+            values = torch.cat(parts)
+            metrics[f"val/{name}_error_{units[name]}"] = values.mean().item() if len(values) else float("nan")
+    return metrics
+
+
+def _nearest_target(model: S4GNet, output, rotations: torch.Tensor, translations: torch.Tensor, mask: torch.Tensor):
+    """Per point, the (rotation, translation) of its target set that the multiple-choice loss picks."""
+    pick = nearest_target(*pose_terms(output, rotations, translations, model.anchor), mask, model.config.loss)
+    rows = torch.arange(len(pick))[:, None], torch.arange(pick.shape[1])[None]
+    return rotations[(*rows, pick)], translations[(*rows, pick)]
 
 
 def _save(path: Path, payload: dict) -> None:

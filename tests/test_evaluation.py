@@ -1,14 +1,19 @@
 """Held-out grasp-quality evaluation: judging, seeds, the report's shape, a failing method."""
 
+import hashlib
+import json
+
 import numpy as np
 import pytest
 import trimesh
 
+from s4g_drake.cli import main
 from s4g_drake.config import WorkcellConfig
 from s4g_drake.contact import GraspEvaluator
 from s4g_drake.detector import DetectionTiming
 from s4g_drake.evaluation import EvaluationError, HeldOutScene, check_seed, evaluate, judge_grasps
 from s4g_drake.grasp import GraspArray
+from s4g_drake.methods import DEFAULT_CHECKPOINT
 from s4g_drake.scene_record import TABLE_ID
 
 BOX = (0.04, 0.06, 0.08)
@@ -100,3 +105,12 @@ def test_report_has_the_fixed_keys_and_counts_failures():
     assert entry["scenes"] == 2 and entry["failures"] == 1 and errors == [("fixed", 2)]
     assert entry["by_density"]["simple"]["scenes"] == 2
     assert entry["grasps"] == 2 and entry["antipodal_mean"] > 0.95 and entry["collision_free_rate"] == 1.0
+
+
+def test_the_evaluate_command_writes_the_fixed_keys_and_the_checkpoint_it_ran(tmp_path):
+    out = tmp_path / "eval.json"
+    assert main(["evaluate", "--scenes", "1", "--seed", "5000", "--methods", "s4g", "--noise-sigma", "0.003", "--report", str(out)]) == 0
+    report = json.loads(out.read_text())
+    cell = report["methods"]["s4g"]["0.003"]
+    assert {"antipodal_mean", "collision_free_rate", "scenes", "time_ms"} <= set(cell) and cell["scenes"] == 1
+    assert report["checkpoints"]["s4g"]["sha256"] == hashlib.sha256(DEFAULT_CHECKPOINT.read_bytes()).hexdigest()

@@ -148,6 +148,29 @@ def test_loss_weights_its_terms_and_supervises_poses_only_at_viable_points() -> 
     assert torch.isclose(s4g_loss(out, labels, gt_R, gt_t).total, terms.total)
 
 
+def test_target_sets_take_each_points_nearest_target_and_ignore_masked_ones() -> None:
+    B, N, K = 1, 40, 3
+    g = torch.Generator().manual_seed(1)
+    labels = torch.ones(B, N, dtype=torch.long)
+    out = fake_output(torch.randn(B, N, 3, generator=g), random_rotations(N, seed=3).view(B, N, 3, 3), torch.randn(B, N, 3, generator=g))
+    R = random_rotations(B * N * K, seed=4).view(B, N, K, 3, 3).clone()
+    t = torch.randn(B, N, K, 3, generator=g)
+    hit = torch.randint(0, K, (B, N), generator=g)
+    rows = torch.arange(B)[:, None], torch.arange(N)[None]
+    R[(*rows, hit)], t[(*rows, hit)] = out.rotation, out.translation
+    mask = torch.ones(B, N, K, dtype=torch.bool)
+    exact = s4g_loss(out, labels, R, t, target_mask=mask)
+    assert exact.rotation < 1e-6 and exact.translation < 1e-5
+    mask[(*rows, hit)] = False
+    mask[..., 0] |= ~mask.any(-1)
+    assert s4g_loss(out, labels, R, t, target_mask=mask).rotation > 0.1
+    single = s4g_loss(out, labels, R[:, :, 0], t[:, :, 0])
+    one_set = s4g_loss(out, labels, R[:, :, :1], t[:, :, :1], target_mask=torch.ones(B, N, 1, dtype=torch.bool))
+    assert torch.isclose(single.total, one_set.total)
+    with pytest.raises(ValueError, match="at least one target"):
+        s4g_loss(out, labels, R, t, target_mask=torch.zeros(B, N, K, dtype=torch.bool))
+
+
 def _turned_about_closing_axis(R: torch.Tensor, angle: float) -> torch.Tensor:
     c, s = np.cos(angle), np.sin(angle)
     return R @ torch.tensor([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]], dtype=R.dtype)

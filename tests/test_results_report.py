@@ -169,3 +169,12 @@ def test_rows_checked_against_the_workcell_are_other_rows(inputs, tmp_path: Path
         "s4g", "s4g (+ workcell and occlusion filters) (4 turns)"]
     turned = write(tmp_path / "eval-turns.json", {**EVAL, "turns": 4})
     assert [r[0] for r in table1_rows(load_eval(turned), paper=False)] == ["s4g (4 turns)", "antipodal"]
+
+
+def test_the_checkpoint_of_each_row_is_listed_and_a_later_report_replaces_it(inputs, tmp_path: Path):
+    first = write(tmp_path / "eval-a.json", {**EVAL, "checkpoints": {"s4g": {"path": "a.pt", "sha256": "aa" * 32}}})
+    later = write(tmp_path / "eval-b.json", {**EVAL, "methods": {"s4g": EVAL["methods"]["s4g"]}, "checkpoints": {"s4g": {"path": "b.pt", "sha256": "bb" * 32}}})
+    assert merge_evals([load_eval(first), load_eval(later)]).checkpoints == {"s4g": "bb" * 32}
+    assert merge_evals([load_eval(first), load_eval(inputs[0])]).checkpoints == {}
+    text = write_results(first, [], tmp_path / "r.md", [], more_evals=[later]).read_text()
+    assert f"- s4g (`eval-b.json`): `{'bb' * 8}`" in text and "aa" * 8 not in text

@@ -4,7 +4,9 @@ Each item draws `n_points` points of one view: a `positive_fraction` (the
 paper's 1/8) from points with a viable grasp, the rest from the others, with
 replacement when a view has too few. Augmentation is a small rigid jitter — a
 turn about the vertical and a shift — applied to the points and their grasp
-labels alike. Points are returned in the world frame; the model wants them
+labels alike. With `targets` K > 1 each point's labels are its target set
+(s4g_drake.dataset.targets): rotation (N, K, 3, 3), translation (N, K, 3) and
+target_mask (N, K), padded with copies of the stored label. Points are returned in the world frame; the model wants them
 centred on the cloud's mean (see s4g_drake.network.model), which
 `centre_batch` does.
 """
@@ -21,7 +23,10 @@ import torch
 from scipy.spatial.transform import Rotation
 from torch.utils.data import Dataset
 
+from s4g_drake.dataset.generate import load_objects
 from s4g_drake.dataset.store import DatasetError, DatasetStore
+from s4g_drake.dataset.targets import SceneTargets, label_indices, point_targets, scene_targets
+from s4g_drake.labels import object_grasps
 
 POSITIVE_FRACTION = 1 / 8
 JITTER_DEGREES = 5.0
@@ -41,11 +46,16 @@ def split_scenes(root: Path) -> tuple[list[int], list[int]]:
 class ViewSamples(Dataset):
     """(scene, view) items of a dataset folder, sampled and jittered as the module docstring says."""
 
-    def __init__(self, root: Path, scenes: Sequence[int], n_points: int, *, augment: bool, seed: int = 0):
-        self.root, self.n_points, self.augment, self.seed = Path(root), n_points, augment, seed
+    def __init__(self, root: Path, scenes: Sequence[int], n_points: int, *, augment: bool, seed: int = 0, targets: int = 1):
+        if targets < 1:
+            raise DatasetError(f"targets must be >= 1, got {targets}")
+        self.root, self.n_points, self.augment, self.seed, self.targets = Path(root), n_points, augment, seed, targets
         params = DatasetStore(self.root).params()
         self.items = [(i, v) for i in scenes for v in range(params["views"])]
         self.epoch = 0
+        self._objects = params["objects"]
+        self._library: dict | None = None
+        self._scenes: dict[int, SceneTargets] = {}
 
     def set_epoch(self, epoch: int) -> None:
         """New draws and jitter each epoch, reproducible from the seed."""
@@ -61,7 +71,10 @@ class ViewSamples(Dataset):
         with np.load(path) as data:
             pick = self._draw(data["score_class"], rng)
             points, rotation, translation = data["points"][pick], data["rotation"][pick], data["translation"][pick]
-            score_class = data["score_class"][pick]
+            score_class, ids = data["score_class"][pick], data["ids"][pick]
+        item = {}
+        if self.targets > 1:
+            rotation, translation, item["target_mask"] = self._target_sets(scene, points, ids, rotation, translation, score_class)
         if self.augment:
             points, rotation, translation = _jitter(points, rotation, translation, rng)
         return {
@@ -69,7 +82,38 @@ class ViewSamples(Dataset):
             "score_class": torch.from_numpy(score_class.astype(np.int64)),
             "rotation": torch.from_numpy(rotation.astype(np.float32)),
             "translation": torch.from_numpy(translation.astype(np.float32)),
+            **{name: torch.from_numpy(value) for name, value in item.items()},
         }
+
+    def _target_sets(self, scene: int, points, ids, rotation, translation, score_class):
+        """(N, K, 3, 3) rotations, (N, K, 3) translations and the (N, K) mask of the points' target sets."""
+        targets = self._scene_targets(scene)
+        best = label_indices(targets.poses, rotation, translation, score_class)
+        index = point_targets(points, ids, best, targets, self.targets)
+        alternative = index >= 0
+        alternative[:, 0] = False  # column 0 is the stored label itself (or a negative's unused one)
+        rotations = np.repeat(rotation[:, None], self.targets, axis=1)
+        translations = np.repeat(translation[:, None], self.targets, axis=1)
+        rotations[alternative] = targets.poses[index[alternative], :3, :3]
+        translations[alternative] = targets.poses[index[alternative], :3, 3]
+        mask = alternative
+        mask[:, 0] = True
+        return rotations, translations, mask
+
+    def _scene_targets(self, scene: int) -> SceneTargets:
+        """The scene's viable grasps with their contacts, recovered once per scene."""
+        if scene not in self._scenes:
+            folder = self.root / "scenes" / f"scene_{scene:06d}"
+            if self._library is None:
+                self._library = {o.name: o for o in load_objects(self._objects)}
+            names = json.loads((folder / "scene.json").read_text())["object_names"]
+            missing = [n for n in names if n not in self._library]
+            if missing:
+                raise DatasetError(f"{folder}: objects {missing} are not in the dataset's object set {self._objects!r}")
+            with np.load(folder / "scene.npz") as data:
+                self._scenes[scene] = scene_targets(data["object_poses"], [object_grasps(self._library[n]) for n in names],
+                                                    data["grasp_poses"], data["grasp_scores"], data["grasp_owner"], str(folder))
+        return self._scenes[scene]
 
     def _draw(self, score_class: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         positive, negative = np.flatnonzero(score_class > 0), np.flatnonzero(score_class == 0)

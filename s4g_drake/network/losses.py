@@ -10,6 +10,11 @@ translation 0.5 % of the loss, so a first run never learned it (48 mm error
 after two epochs, the error of predicting no offset at all). It is taken at the network's anchor
 point (`anchor` metres along each grasp's approach axis from its origin, NetworkConfig.translation_anchor),
 the point the translation head predicts.
+
+With target sets (rotation (B, N, K, 3, 3), translation (B, N, K, 3) and a target_mask (B, N, K);
+s4g_drake.dataset.targets) each point's pose terms are those of the target with the least
+λ_rot·L_rot + λ_t·L_t, a multiple-choice loss: a point whose viable grasps differ is pulled toward the
+nearest of them, not toward their mean. K = 1 is the paper's loss.
 """
 
 from __future__ import annotations
@@ -78,22 +83,48 @@ def s4g_loss(
     translation: torch.Tensor,
     config: LossConfig | None = None,
     anchor: float = 0.0,
+    target_mask: torch.Tensor | None = None,
 ) -> LossTerms:
     """The S4G loss of per-point predictions against labels score_class (B, N), rotation (B, N, 3, 3), translation (B, N, 3).
 
-    The translation term compares the anchor points, `anchor` metres along each approach axis.
+    Target sets (see the module docstring) come as rotation (B, N, K, 3, 3), translation (B, N, K, 3) and
+    `target_mask` (B, N, K). The translation term compares the anchor points, `anchor` metres along each
+    approach axis.
     """
     config = config or LossConfig()
-    _check_labels(output, score_class, rotation, translation, len(config.class_weights))
+    rotation, translation, target_mask = _as_target_sets(rotation, translation, target_mask)
+    _check_labels(output, score_class, rotation, translation, target_mask, len(config.class_weights))
     weights = torch.as_tensor(config.class_weights, dtype=output.logits.dtype, device=output.logits.device)
     score = F.cross_entropy(output.logits.flatten(0, 1), score_class.flatten().long(), weight=weights)
     viable = score_class > 0
     count = viable.sum().clamp(min=1)
-    rot = (symmetric_rotation_loss(output.rotation, rotation) * viable).sum() / count
-    offset = anchor_point(output.translation, output.rotation, anchor) - anchor_point(translation, rotation, anchor)
-    trans = (offset.square().sum(-1).add(1e-12).sqrt() * viable).sum() / count
+    rot_k, trans_k = pose_terms(output, rotation, translation, anchor)
+    nearest = nearest_target(rot_k, trans_k, target_mask, config)[..., None]
+    rot = (rot_k.gather(-1, nearest)[..., 0] * viable).sum() / count
+    trans = (trans_k.gather(-1, nearest)[..., 0] * viable).sum() / count
     total = config.rotation_weight * rot + config.translation_weight * trans + config.score_weight * score
     return LossTerms(total, rot.detach(), trans.detach(), score.detach())
+
+
+def pose_terms(output: S4GOutput, rotation: torch.Tensor, translation: torch.Tensor, anchor: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
+    """L_rot and L_t (B, N, K) of each point's prediction against each of its targets (B, N, K, 3, 3), (B, N, K, 3)."""
+    predicted_r, predicted_t = output.rotation[:, :, None], output.translation[:, :, None]
+    offset = anchor_point(predicted_t, predicted_r, anchor) - anchor_point(translation, rotation, anchor)
+    return symmetric_rotation_loss(predicted_r, rotation), offset.square().sum(-1).add(1e-12).sqrt()
+
+
+def nearest_target(rot_k: torch.Tensor, trans_k: torch.Tensor, target_mask: torch.Tensor, config: LossConfig) -> torch.Tensor:
+    """Index (B, N) of each point's target with the least λ_rot·L_rot + λ_t·L_t among those in `target_mask`."""
+    cost = config.rotation_weight * rot_k + config.translation_weight * trans_k
+    return cost.masked_fill(~target_mask, float("inf")).argmin(-1)
+
+
+def _as_target_sets(rotation: torch.Tensor, translation: torch.Tensor, target_mask: torch.Tensor | None):
+    """Single labels (B, N, 3, 3), (B, N, 3) as one-target sets; target sets, with their mask, pass through."""
+    if target_mask is None:
+        rotation, translation = rotation.unsqueeze(2), translation.unsqueeze(2)
+        target_mask = torch.ones(rotation.shape[:3], dtype=torch.bool, device=rotation.device)
+    return rotation, translation, target_mask
 
 
 def anchor_point(translation: torch.Tensor, rotation: torch.Tensor, anchor: float) -> torch.Tensor:
@@ -101,9 +132,8 @@ def anchor_point(translation: torch.Tensor, rotation: torch.Tensor, anchor: floa
     return translation + anchor * rotation[..., :, 0]
 
 
-def _check_labels(
-    output: S4GOutput, score_class: torch.Tensor, rotation: torch.Tensor, translation: torch.Tensor, n_classes: int
-) -> None:
+def _check_labels(output: S4GOutput, score_class: torch.Tensor, rotation: torch.Tensor, translation: torch.Tensor,
+                  target_mask: torch.Tensor, n_classes: int) -> None:
     """ValueError unless the labels match the predictions' shapes and hold valid, finite values."""
     batch = output.logits.shape[:2]
     if output.logits.shape[-1] != n_classes:
@@ -114,10 +144,14 @@ def _check_labels(
         raise ValueError(
             f"score_class must be an integer tensor of shape {tuple(batch)}, got {score_class.dtype} {tuple(score_class.shape)}"
         )
-    if rotation.shape != (*batch, 3, 3) or translation.shape != (*batch, 3):
+    k = rotation.shape[2] if rotation.dim() == 5 else -1
+    if rotation.shape != (*batch, k, 3, 3) or translation.shape != (*batch, k, 3) or target_mask.shape != (*batch, k):
         raise ValueError(
-            f"rotation and translation labels must have shapes {(*batch, 3, 3)} and {(*batch, 3)}, got {tuple(rotation.shape)} and {tuple(translation.shape)}"
+            f"rotation and translation labels must have shapes {(*batch, 3, 3)} and {(*batch, 3)} (or target sets "
+            f"{(*batch, 'K', 3, 3)}, {(*batch, 'K', 3)} with a mask {(*batch, 'K')}), got {tuple(rotation.shape)} and {tuple(translation.shape)}"
         )
+    if target_mask.dtype != torch.bool or not target_mask.any(-1).all():
+        raise ValueError("target_mask must be boolean with at least one target per point")
     if score_class.numel() and (score_class.min() < 0 or score_class.max() >= n_classes):
         raise ValueError(f"score_class values must lie in [0, {n_classes})")
     if not (torch.isfinite(rotation).all() and torch.isfinite(translation).all()):

@@ -35,6 +35,7 @@ REQUIRED_KEYS = ("model", "epoch", "metrics", "network_config", "thresholds", "c
 LOSS_TAGS = ("loss/total", "loss/rotation", "loss/translation", "loss/score")
 SCORE_TAGS = ("val/score_accuracy", "val/top_class_precision")
 ROTATION_TAG, TRANSLATION_TAG = "val/rotation_error_deg", "val/translation_error_mm"
+NEAREST_TAGS = ("val/nearest_rotation_error_deg", "val/nearest_translation_error_mm")  # target-set runs only
 CURVES_NAME, README_NAME = "curves.png", "README.md"
 MISMATCH_WARNING = "**Warning: card hash mismatch.**"
 
@@ -155,6 +156,8 @@ def plot_curves(curves: Curves, title: str, path: Path) -> None:
     _lines(scores, curves, SCORE_TAGS, "fraction")
     scores.set_ylim(-0.02, 1.02)
     translation = errors.twinx()
+    _lines(errors, curves, NEAREST_TAGS[:1], "rotation error (deg)", colour="tab:orange")
+    _lines(translation, curves, NEAREST_TAGS[1:], "translation error (mm)", colour="tab:cyan", style="--")
     _lines(errors, curves, (ROTATION_TAG,), "rotation error (deg)", colour="tab:red")
     _lines(translation, curves, (TRANSLATION_TAG,), "translation error (mm)", colour="tab:blue", style="--")
     handles = errors.get_legend_handles_labels()[0] + translation.get_legend_handles_labels()[0]
@@ -202,9 +205,11 @@ def _header(checkpoint: Path, payload: dict, curves: Curves) -> str:
         f"# Training report: {checkpoint.name}\n",
         f"- checkpoint: `{checkpoint.name}`, {size_mb:.2f} MB",
         f"- sha256: `{file_sha256(checkpoint)}`",
-        f"- epochs trained: {payload['epoch']}",
+        f"- epochs trained: {payload['epoch']}" + (f", starting from the weights of `{payload['init']}`" if payload.get("init") else ""),
         f"- code version: `{payload.get('code_version', 'not recorded')}`",
     ]
+    if payload.get("targets", 1) > 1:
+        lines.append(f"- pose loss: multiple-choice over target sets of up to {payload['targets']} grasps (`--targets`)")
     if last_step != payload["epoch"]:
         lines.append(f"- note: the TensorBoard curves end at epoch {last_step}, the checkpoint at epoch {payload['epoch']}")
     return "\n".join(lines) + "\n"

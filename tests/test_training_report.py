@@ -109,3 +109,11 @@ def test_bad_inputs_raise_report_error(run, tmp_path):
     with pytest.raises(ReportError, match="no TensorBoard event files.*pass one"):
         write_training_report(run["checkpoint"], run["runs"].parent, None, run["out"], [])
     assert issubclass(ReportError, ValueError) and not run["out"].exists()
+
+
+def test_a_fine_tuned_checkpoint_names_its_start_and_its_target_sets(run):
+    payload = torch.load(run["checkpoint"], weights_only=False)
+    torch.save({**payload, "init": "models/base.pt", "targets": 8}, run["checkpoint"])
+    text = write_training_report(run["checkpoint"], run["runs"], run["data"], run["out"], COMMANDS).read_text()
+    assert "epochs trained: 3, starting from the weights of `models/base.pt`" in text
+    assert "target sets of up to 8 grasps" in text

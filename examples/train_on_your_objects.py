@@ -3,8 +3,8 @@
     .venv/bin/python examples/train_on_your_objects.py OBJECTS_FOLDER --out out/my_training --scenes 200
 
 The same as `s4g-drake generate --objects OBJECTS_FOLDER ...` followed by `s4g-drake train ...
---init models/checkpoints/s4g_cpu.pt`; both steps resume when rerun. `--from-scratch` trains from random
-weights instead.
+--init models/checkpoints/s4g_cpu.pt --targets 8` (the shipped model's pose loss over target sets,
+docs/labels.md); both steps resume when rerun. `--from-scratch` trains from random weights instead.
 """
 
 import argparse
@@ -14,6 +14,8 @@ from s4g_drake.config import load_workcell_config
 from s4g_drake.dataset.generate import generate, prepare
 from s4g_drake.methods import DEFAULT_CHECKPOINT
 from s4g_drake.train import TrainOptions, train
+
+TARGETS = 8
 
 
 def main() -> None:
@@ -30,7 +32,8 @@ def main() -> None:
     card = generate(store, params, config, scenes=args.scenes, workers=2)
     print(f"dataset: {card['scenes']} scenes, classes {card['class_histogram']}")
     init = None if args.from_scratch else DEFAULT_CHECKPOINT
-    metrics = train(TrainOptions(args.out / "data", args.out / "s4g_cpu.pt", "cpu", epochs=args.epochs, resume=True, init=init))
+    metrics = train(TrainOptions(args.out / "data", args.out / "s4g_cpu.pt", "cpu", epochs=args.epochs, resume=True, init=init,
+                                 targets=TARGETS))
     print(metrics)
 
 

@@ -33,6 +33,7 @@ from s4g_drake.trials import TrialOptions, run_trials
 from s4g_drake.objects import default_library
 from s4g_drake.scene_cloud import sample_complete_cloud
 from s4g_drake.scenes import synthesize_scene
+from s4g_drake.selection import repair
 from s4g_drake.station import capture_view
 
 
@@ -119,7 +120,8 @@ def bench_detect(runs: int, configs: list[str], precisions: list[str] = ("fp32",
     """Detector latency from a raw viewed cloud to the executable set, per stage (median of `runs`).
 
     The weights are random (latency does not depend on them) and min_quality is 0, so NMS and the
-    collision filter always work through the full CANDIDATES set: the slowest case.
+    collision filter always work through the full CANDIDATES set: the slowest case. The repair fallback
+    (selection.repair) is off in the timed calls and timed on its own, on the same candidates.
     """
     config = load_workcell_config()
     scene = synthesize_scene(default_library(), 10, 7, config)
@@ -132,14 +134,17 @@ def bench_detect(runs: int, configs: list[str], precisions: list[str] = ("fp32",
             net_config = load_network_config(name)
             torch.manual_seed(0)
             torch.save({"model": S4GNet(net_config).state_dict(), "network_config": dataclasses.asdict(net_config), "thresholds": [4.0]}, path)
-            detector = S4GDetector.from_checkpoint(path, min_quality=0.0, precision=precision)
+            detector = S4GDetector.from_checkpoint(path, min_quality=0.0, precision=precision, repair=False)
         rows = []
         for _ in range(runs + 1):
             _, total = _timed(detector.detect, view.points, config.camera.position, workspace)
             rows.append((detector.timing.preprocessing, detector.timing.forward, detector.timing.nms, 1000 * total))
         pre, fwd, nms, total = (statistics.median(c) for c in zip(*rows[1:]))
         p90 = float(np.percentile([r[3] for r in rows[1:]], 90))
-        lines.append(f"  {name} ({net_config.num_points} points, {detector.precision}): total {total:.0f} ms p50, {p90:.0f} ms p90 = preprocessing {pre:.0f} + forward {fwd:.0f} + NMS {nms:.0f} ms")
+        grasps, cloud = detector.propose(view.points, config.camera.position, workspace)
+        fix = statistics.median(_timed(repair, grasps, cloud, config.camera.position)[1] for _ in range(5))
+        lines.append(f"  {name} ({net_config.num_points} points, {detector.precision}): total {total:.0f} ms p50, {p90:.0f} ms p90 = "
+                     f"preprocessing {pre:.0f} + forward {fwd:.0f} + NMS {nms:.0f} ms; repair fallback {1000 * fix:.0f} ms")
     lines.append(f"  peak memory of the process: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
     return lines
 

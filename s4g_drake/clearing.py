@@ -92,12 +92,15 @@ def build_clearing_diagram(
     timing: PlannerTiming = PlannerTiming(),
     workcell_filter: bool = True,
     occlusion_filter: bool = False,
+    repair: bool = False,
 ) -> ClearingCell:
     """Wire the clearing diagram of the module docstring around `proposer` (a methods.Proposer).
 
     With `workcell_filter` the selector's collision filter also checks the bin and table
     (`scene_cloud.sample_workcell_cloud`), and with `occlusion_filter` the space the camera could not see
-    (s4g_drake.visibility); without both, only the observed cloud, as the paper's Algorithm 1.
+    (s4g_drake.visibility); without both, only the observed cloud, as the paper's Algorithm 1. With
+    `repair`, a detection whose executable set would be empty takes its repaired candidates
+    (`selection.repair`) instead.
     """
     builder = DiagramBuilder()
     parts = add_station(builder, config, objects, with_robot=True, hold_robot=False, noise_sigma=noise_sigma,
@@ -108,7 +111,7 @@ def build_clearing_diagram(
     selector = builder.AddNamedSystem("selector", GraspSelector(proposer.min_quality, seed, region=bin_interior(config.bin),
                                                                 admissible=limit.admissible,
                                                                 environment=sample_workcell_cloud(config).points if workcell_filter else None,
-                                                                occlusion_filter=occlusion_filter))
+                                                                occlusion_filter=occlusion_filter, repair=repair))
     reachability = builder.AddNamedSystem("reachability", ReachabilityFilter(checker, seed=seed))
     trajectory = builder.AddNamedSystem("trajectory", JointTrajectorySource())
     gravity = builder.AddNamedSystem("gravity", GravityCompensation(plant, robot.arm))

@@ -99,6 +99,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="also drop grasps whose hand reaches into the space hidden behind the observed surface")
     clear.add_argument("--no-workcell-filter", dest="workcell_filter", action="store_false",
                         help="check grasps against the observed cloud only (the paper's Algorithm 1), not also the known bin and table")
+    clear.add_argument("--no-repair", dest="repair", action="store_false",
+                       help="do not fall back to repaired candidates when a detection has no executable grasp")
     clear.add_argument("--max-attempts", type=_positive_int, default=15)
     clear.add_argument("--method", default="s4g", help="s4g, antipodal, gpd3, gpd12 or pointnetgpd")
     clear.add_argument("--checkpoint", type=Path, default=None, help="the method's checkpoint (default: models/checkpoints/<method>.pt; s4g_cpu.pt for s4g)")
@@ -125,6 +127,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="also drop grasps whose hand reaches into the space hidden behind the observed surface")
     evaluation.add_argument("--no-workcell-filter", dest="workcell_filter", action="store_false",
                         help="check grasps against the observed cloud only (the paper's Algorithm 1), not also the known bin and table")
+    evaluation.add_argument("--repair", action="store_true",
+                            help="as the clearing does: a scene without an executable grasp takes its repaired candidates")
 
     scene = commands.add_parser("scene", help="synthesise, settle and render one clutter scene")
     _scene_arguments(scene, default_objects=10)
@@ -203,6 +207,8 @@ def build_parser() -> argparse.ArgumentParser:
     detect.add_argument("--turns", type=_positive_int, default=1, help="passes on the cloud turned about the vertical, grasps pooled")
     detect.add_argument("--environment", type=Path, default=None,
                         help="a cloud (.npy, .ply, .pcd) of the static scene (bin, table) the grasps must keep clear of")
+    detect.add_argument("--no-repair", dest="repair", action="store_false",
+                        help="return an empty set, not repaired candidates, when Algorithm 1 accepts no grasp")
 
     labels = commands.add_parser("show-labels", help="draw a dataset scene's labels in Meshcat")
     labels.add_argument("dataset", type=Path)
@@ -214,7 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run_detect(args: argparse.Namespace) -> str:
-    detector = S4GDetector.from_checkpoint(args.checkpoint, precision=args.precision, turns=args.turns)
+    detector = S4GDetector.from_checkpoint(args.checkpoint, precision=args.precision, turns=args.turns, repair=args.repair)
     camera = args.camera_position or load_workcell_config().camera.position
     workspace = None if args.workspace is None else (np.array(args.workspace[:3]), np.array(args.workspace[3:]))
     environment = None if args.environment is None else load_cloud(args.environment)
@@ -230,7 +236,8 @@ def run_clear(args: argparse.Namespace, *, method: str, report: Path, html: Path
     library = _library(args)
     noise = config.camera.noise_sigma if args.noise_sigma is None else args.noise_sigma
     options = TrialOptions(rounds, args.objects, max_attempts, args.seed, method, noise, getattr(args, "checkpoint", None),
-                           getattr(args, "workcell_filter", True), getattr(args, "occlusion_filter", False), getattr(args, "turns", 1))
+                           getattr(args, "workcell_filter", True), getattr(args, "occlusion_filter", False), getattr(args, "turns", 1),
+                           getattr(args, "repair", True))
     meshcat = start_meshcat() if html is not None else None
     start = time.perf_counter()
     result = run_trials(options, library, config, report, meshcat, resume=getattr(args, "resume", False))
@@ -261,11 +268,11 @@ def run_evaluate(args: argparse.Namespace) -> str:
     scenes = (make_scene(i, args.seed, library, config, sigmas) for i in range(args.scenes))
     report = evaluate(proposers, tqdm(scenes, total=args.scenes, desc="held-out scenes"), sigmas, config,
                       on_error=lambda name, seed, e: errors.append(f"{name} on scene {seed}: {e}"),
-                      workcell_filter=args.workcell_filter, occlusion_filter=args.occlusion_filter)
+                      workcell_filter=args.workcell_filter, occlusion_filter=args.occlusion_filter, repair=args.repair)
     checkpoints = {name: {"path": str(p.checkpoint_path), "sha256": p.checkpoint_sha256}
                    for name, p in proposers.items() if getattr(p, "checkpoint_sha256", None)}
     report = {"scenes": args.scenes, "seed": args.seed, "workcell_filter": args.workcell_filter,
-              "occlusion_filter": args.occlusion_filter, "turns": args.turns, "methods": report, "errors": errors,
+              "occlusion_filter": args.occlusion_filter, "turns": args.turns, "repair": args.repair, "methods": report, "errors": errors,
               "checkpoints": checkpoints}
     write_json_atomic(args.report, report)
     lines = [f"{name} σ={sigma}: antipodal {r['antipodal_mean']:.3f}, collision-free {r['collision_free_rate']:.1%}, "

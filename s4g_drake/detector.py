@@ -26,9 +26,8 @@ from pathlib import Path
 import numpy as np
 import open3d
 import torch
-from scipy.spatial import cKDTree
 
-from s4g_drake.cloud_ops import crop, voxel_indices
+from s4g_drake.cloud_ops import crop, dense_points, voxel_indices
 from s4g_drake.dataset.training import centre_batch
 from s4g_drake.grasp import Grasp, GraspArray
 from s4g_drake.network.config import config_from_dict
@@ -59,7 +58,11 @@ class DetectionTiming:
 
 @dataclass
 class S4GDetector:
-    """The trained network with the settings it was trained with."""
+    """The trained network with the settings it was trained with.
+
+    With `repair` (the default), a cloud where Algorithm 1 accepts no grasp gets the executable set of its
+    repaired candidates (`selection.repair`) rather than an empty one.
+    """
 
     model: S4GNet
     thresholds: list[float]
@@ -72,6 +75,7 @@ class S4GDetector:
     data_seed: int | None = None
     precision: str = "fp32"
     turns: int = 1
+    repair: bool = True
 
     def __post_init__(self) -> None:
         if self.turns < 1:
@@ -147,7 +151,9 @@ class S4GDetector:
             environment = _check_cloud(environment, "environment")
         grasps, cloud = self.propose(points_world, camera_position, workspace)
         start = time.perf_counter()
-        executable = executable_set(grasps, cloud, self.min_quality, self.max_grasps, environment=environment) if len(grasps) else grasps
+        camera = _check_position(camera_position) if self.repair else None
+        executable = executable_set(grasps, cloud, self.min_quality, self.max_grasps, environment=environment,
+                                    repair_camera=camera) if len(grasps) else grasps
         self.timing.nms = 1000 * (time.perf_counter() - start)
         return executable.to_grasps()
 
@@ -162,13 +168,12 @@ class S4GDetector:
     def _preprocess(self, points: np.ndarray, camera: np.ndarray, workspace) -> np.ndarray | None:
         """Sensor range and workspace crops, outlier removal, voxel grid, and the draw of the input size."""
         points = _check_cloud(points)
-        points = points[np.linalg.norm(points - camera, axis=1) <= MAX_RANGE]
+        offset = points - camera
+        points = points[np.einsum("ij,ij->i", offset, offset) <= MAX_RANGE**2]
         if workspace is not None:
             points = points[crop(points, np.asarray(workspace[0]), np.asarray(workspace[1]))]
-        if len(points) > OUTLIER_NEIGHBOURS:
-            counts = cKDTree(points).query_ball_point(points, OUTLIER_RADIUS, return_length=True)
-            points = points[counts > OUTLIER_NEIGHBOURS]
-        points = points[voxel_indices(points, VOXEL)] if len(points) else points
+        points = points[dense_points(points, OUTLIER_RADIUS, OUTLIER_NEIGHBOURS)]
+        points = points[voxel_indices(points, VOXEL)]
         needed = self.model.config.sa_centroids[0]
         if len(points) < needed:
             return None

@@ -43,11 +43,13 @@ FILTERS = {"workcell_filter": "workcell", "occlusion_filter": "occlusion"}  # Al
 
 
 def filter_mark(data: dict, method: str) -> str:
-    """" (+ workcell filter)" etc. for a report whose grasps passed extra tests, and " (4 turns)" for S4G's
-    pooled turned passes; reports from before a key existed ran without it."""
+    """" (+ workcell filter)" etc. for a report whose grasps passed extra tests, " (4 turns)" for S4G's
+    pooled turned passes, " (+ repair)" with the repair fallback; reports from before a key existed ran
+    without it."""
     names = [label for key, label in FILTERS.items() if data.get(key, False)]
     mark = f" (+ {' and '.join(names)} filter{'s' if len(names) > 1 else ''})" if names else ""
-    return mark + (f" ({data['turns']} turns)" if method == "s4g" and data.get("turns", 1) > 1 else "")
+    mark += f" ({data['turns']} turns)" if method == "s4g" and data.get("turns", 1) > 1 else ""
+    return mark + (" (+ repair)" if data.get("repair", False) else "")
 
 PAPER_TABLE1 = (  # method, antipodal w/o noise, collision-free w/o noise, antipodal w/ noise, collision-free w/ noise
     ("GPD (3 channels)", 0.5947, 0.4707, 0.5802, 0.4000),
@@ -138,6 +140,7 @@ class TrialReport:
     checkpoint_path: str | None
     checkpoint_sha256: str | None
     mark: str = ""
+    repaired: tuple[int, int] | None = None
 
 
 def _read_json(path: Path) -> dict:
@@ -271,8 +274,20 @@ def load_trial(path: Path) -> TrialReport:
         reader.integer(data, "successes"), reader.number(data, "success_rate"), reader.number(data, "completion_rate"),
         {str(k): reader.integer(failures, k, "['failures']") for k in failures}, timing, rounds, reader.integer(data, "seed"),
         str(data["git_commit"]), reader.get(checkpoint, "path", "['checkpoint']"), reader.get(checkpoint, "sha256", "['checkpoint']"),
-        filter_mark(data, str(data["method"])),
+        filter_mark(data, str(data["method"])), _repaired(reader, data),
     )
+
+
+def _repaired(reader: _Reader, data: dict) -> tuple[int, int] | None:
+    """(attempts, successes) with repaired grasps, for a report made with the repair fallback."""
+    if not data.get("repair", False) or "repaired" not in data:
+        return None
+    counts = reader.mapping(data, "repaired")
+    return reader.integer(counts, "attempts", "['repaired']"), reader.integer(counts, "successes", "['repaired']")
+
+
+def _attempts(t: TrialReport) -> str:
+    return str(t.attempts) + (f" ({t.repaired[0]} repaired, {t.repaired[1]} succeeded)" if t.repaired else "")
 
 
 def _percent(value: float, digits: int) -> str:
@@ -345,9 +360,10 @@ def table2_rows(trials: Sequence[TrialReport], paper: bool = True) -> list[list[
     """Table 2: one row per trial report (median times per attempt), then (if `paper`) the paper's S4G row.
 
     Attempts are executed grasps, as the paper's; detections that found no grasp or no reachable one
-    (`NOT_EXECUTED`) are counted beside them.
+    (`NOT_EXECUTED`) are counted beside them. With the repair fallback, the attempts with repaired grasps
+    and how many of them succeeded follow in brackets.
     """
-    rows = [[t.method + t.mark, t.path.name, _percent(t.success_rate, 1), _percent(t.completion_rate, 1), str(t.attempts),
+    rows = [[t.method + t.mark, t.path.name, _percent(t.success_rate, 1), _percent(t.completion_rate, 1), _attempts(t),
              str(sum(t.failures.get(kind, 0) for kind in NOT_EXECUTED)),
              _ms(t.timing["processing"].median), _ms(t.timing["inference"].median), _ms(t.timing["total"].median)]
             for t in trials]

@@ -17,6 +17,20 @@ only on grasps that NMS has not already ruled out, and at most MAX_CHECKS times 
 CANDIDATES can cover most of a cloud at a bounded cost: the best 400 crowd onto a few objects, and with
 2,048 candidates four 10-object scenes gave more executable and more reachable S4G grasps.
 
+Repair (`repair`, used by `executable_set` when given the camera position and Algorithm 1 accepts
+nothing): the regressed pose is often a few centimetres too deep, off-centre or tilted, so its palm or a
+finger meets the cloud. Each of the REPAIR_BUDGET best candidates is tried under REPAIR_MOVES (moves in
+its own frame: along the approach from +1 to −3 cm, along the closing axis by ±1 cm, turns of ±20° about
+the closing axis). Among its collision-free moves it takes the one with the best s_a·s_o on the observed
+cloud (normals facing the camera); where one view shows no antipodal contacts (s_a = 0, the far side
+unseen) the fullest closing region, then the smallest move: the network chose what to grasp, the repair
+only clears the hand. Candidates without a collision-free move are dropped, the others keep their network
+score and go through Algorithm 1 again, with the occlusion test always on: a move that clears the seen
+surface often pushes a finger into the unseen space behind it. On 30 held-out scenes in the clearing's
+configuration, the 10 scenes without an executable grasp got 30 repaired grasps without the occlusion
+test (antipodal 0.27, 47 % collision-free against the complete scene) and 16 with it (0.44, 81 %). It is
+a fallback: a scene where Algorithm 1 finds grasps keeps them unchanged.
+
 Sampling: grasp k of the executable set is drawn with p_k = g(s_k) / Σ_l g(s_l), g(s) = exp(β·s),
 β = 5 on the detector's quality s ∈ [0, 1] (the S4G release's weight), so a grasp 0.2 better is
 e ≈ 2.7 times likelier.
@@ -30,6 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from s4g_drake.contact import GraspEvaluator
+from s4g_drake.contact.normals import estimate_normals
 from s4g_drake.grasp import GraspArray
 from s4g_drake.gripper import GRIPPER
 from s4g_drake.visibility import OcclusionTest
@@ -40,7 +55,10 @@ SAMPLING_BETA = 5.0
 MAX_GRASPS = 10
 CANDIDATES = 2048
 MAX_CHECKS = 400
+REPAIR_BUDGET = 300
+REPAIR_NORMAL_RADIUS = 0.01
 _BATCH = 64
+_TIE = 1e-6
 _FLIP = np.diag([1.0, -1.0, -1.0])
 
 
@@ -89,9 +107,45 @@ def non_maximum_suppression(grasps: GraspArray, max_grasps: int, collision_free:
     return np.array(accepted, dtype=int)
 
 
+def _repair_moves() -> np.ndarray:
+    """(45, 4, 4) moves in the grasp frame: approach offsets × closing-axis shifts × turns about the closing axis."""
+    moves = []
+    for depth in (0.0, 0.01, -0.01, -0.02, -0.03):
+        for shift in (0.0, -0.01, 0.01):
+            for turn in np.radians([0.0, -20.0, 20.0]):
+                move = np.eye(4)
+                c, s = np.cos(turn), np.sin(turn)
+                move[:3, :3] = [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]
+                move[:3, 3] = (depth, shift, 0.0)
+                moves.append(move)
+    return np.array(moves)
+
+
+REPAIR_MOVES = _repair_moves()
+
+
+def repair(grasps: GraspArray, cloud: np.ndarray, camera: np.ndarray, environment: np.ndarray | None = None,
+           budget: int = REPAIR_BUDGET) -> GraspArray:
+    """The `budget` best grasps, each under its best collision-free move of REPAIR_MOVES on `cloud` (see
+    the module docstring), best first; grasps without a collision-free move are dropped."""
+    if len(grasps) == 0 or len(cloud) < 3:
+        return grasps[np.zeros(0, int)]
+    top = grasps[np.argsort(-grasps.scores, kind="stable")[:budget]]
+    normals = estimate_normals(np.asarray(cloud, float), REPAIR_NORMAL_RADIUS, viewpoint=np.asarray(camera, float))
+    judge = _collision_judge(cloud, environment, normals)
+    moved = top.poses[:, None] @ REPAIR_MOVES[None]
+    judged = judge.evaluate(moved.reshape(-1, 4, 4))
+    merit = judged.collision_free * (judged.antipodal * judged.occupancy + _TIE * (1.0 + judged.occupancy))
+    merit = merit.reshape(len(top), len(REPAIR_MOVES))
+    best = merit.argmax(axis=1)
+    keep = merit[np.arange(len(top)), best] > 0.0
+    return GraspArray(moved[np.arange(len(top)), best][keep], top.scores[keep], top.widths[keep])
+
+
 def executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int = MAX_GRASPS,
                    region: tuple[np.ndarray, np.ndarray] | None = None,
-                   environment: np.ndarray | None = None, viewpoint: np.ndarray | None = None) -> GraspArray:
+                   environment: np.ndarray | None = None, viewpoint: np.ndarray | None = None,
+                   repair_camera: np.ndarray | None = None) -> GraspArray:
     """Algorithm 1 on a proposer's grasps: best candidates, collision filter on `cloud`, NMS; best first.
 
     With `region` (a box, e.g. `cloud_ops.bin_interior`), grasps whose closing-region centre lies
@@ -100,13 +154,33 @@ def executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, ma
     (e.g. `scene_cloud.sample_workcell_cloud`: the bin and table, also where the camera does not see
     them): a grasp is rejected when they enter a finger or the palm, or its closing region. With the
     camera's `viewpoint`, a grasp is also rejected when its hand reaches into the space hidden behind
-    the observed surface (s4g_drake.visibility).
+    the observed surface (s4g_drake.visibility). With `repair_camera` (the camera position), a set that
+    would be empty is taken instead from the repaired candidates (`repair`), occlusion-tested from there.
     """
     if max_grasps < 1:
         raise ValueError(f"max_grasps must be >= 1, got {max_grasps}")
-    if region is not None:
-        centres = grasps.poses[:, :3, 3] + grasps.poses[:, :3, 0] * GRIPPER.finger_length / 2
-        grasps = grasps[np.all((centres >= region[0]) & (centres <= region[1]), axis=1)]
+    plain = _algorithm_1(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint)
+    if len(plain) or repair_camera is None:
+        return plain
+    candidates = _in_region(grasps, region)
+    candidates = candidates[candidates.scores >= min_quality]
+    fixed = repair(candidates, cloud, repair_camera, environment)
+    return _algorithm_1(fixed, cloud, min_quality, max_grasps, region, environment, repair_camera)
+
+
+def _in_region(grasps: GraspArray, region: tuple[np.ndarray, np.ndarray] | None) -> GraspArray:
+    """The grasps whose closing-region centre lies in the box `region` (all of them without one)."""
+    if region is None:
+        return grasps
+    centres = grasps.poses[:, :3, 3] + grasps.poses[:, :3, 0] * GRIPPER.finger_length / 2
+    return grasps[np.all((centres >= region[0]) & (centres <= region[1]), axis=1)]
+
+
+def _algorithm_1(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int,
+                 region: tuple[np.ndarray, np.ndarray] | None, environment: np.ndarray | None,
+                 viewpoint: np.ndarray | None) -> GraspArray:
+    """executable_set without the repair."""
+    grasps = _in_region(grasps, region)
     order = np.argsort(-grasps.scores, kind="stable")[:CANDIDATES]
     good = grasps[order[grasps.scores[order] >= min_quality]]
     if len(good) == 0:
@@ -121,13 +195,17 @@ def executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, ma
     return good[_accept_in_order(good, clear, max_grasps)]
 
 
-def _collision_judge(cloud: np.ndarray, environment: np.ndarray | None) -> GraspEvaluator:
+def _collision_judge(cloud: np.ndarray, environment: np.ndarray | None, normals: np.ndarray | None = None) -> GraspEvaluator:
     """The observed cloud as one object (id 0) and the environment as another (id -1): collision-free
-    then means no point in a finger or the palm, and no environment point in the closing region."""
+    then means no point in a finger or the palm, and no environment point in the closing region. Without
+    the cloud's `normals` only the collision test is meaningful."""
     static = np.zeros((0, 3)) if environment is None else np.asarray(environment, float).reshape(-1, 3)
     points = np.concatenate([np.asarray(cloud, float), static])
     ids = np.r_[np.zeros(len(cloud), int), np.full(len(static), -1)]
-    return GraspEvaluator(points, np.tile([0.0, 0.0, 1.0], (len(points), 1)), ids)
+    up = np.tile([0.0, 0.0, 1.0], (len(points), 1))
+    if normals is not None:
+        up[:len(cloud)] = normals
+    return GraspEvaluator(points, up, ids)
 
 
 def _accept_in_order(good: GraspArray, clear: Callable[[np.ndarray], np.ndarray], max_grasps: int) -> np.ndarray:
@@ -157,11 +235,13 @@ def _accept_in_order(good: GraspArray, clear: Callable[[np.ndarray], np.ndarray]
 
 @dataclass(frozen=True, eq=False)
 class Selection:
-    """The executable set (NMS survivors, best first), the sampling probabilities and the drawn index."""
+    """The executable set (NMS survivors, best first), the sampling probabilities, the drawn index, and
+    whether the set came from the repair fallback."""
 
     executable: GraspArray
     probabilities: np.ndarray
     chosen: int
+    repaired: bool = False
 
 
 def sampling_probabilities(scores: np.ndarray, beta: float = SAMPLING_BETA) -> np.ndarray:

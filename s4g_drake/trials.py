@@ -57,6 +57,7 @@ class TrialOptions:
     workcell_filter: bool = True
     occlusion_filter: bool = False
     turns: int = 1
+    repair: bool = True
 
 
 @dataclass(frozen=True)
@@ -153,7 +154,8 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, offse
     while True:
         cell = build_clearing_diagram(config, objects, proposer, checker, q_dropoff, max_attempts=opts.max_attempts,
                                       seed=seed, noise_sigma=opts.noise_sigma, meshcat=meshcat, meshcat_prefix=prefix,
-                                      workcell_filter=opts.workcell_filter, occlusion_filter=opts.occlusion_filter)
+                                      workcell_filter=opts.workcell_filter, occlusion_filter=opts.occlusion_filter,
+                                      repair=opts.repair)
         try:
             simulator, context = _start(cell, good.poses, good.state)
             _advance(cell, simulator, context, budget, bar, clock, good)
@@ -252,13 +254,15 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer, commi
         "detections_without_grasp": len(records) - attempts,
         "completion_rate": delivered / placed if placed else 0.0,
         "failures": failures,
+        "repaired": {"attempts": sum(r.executed and r.repaired for r in records),
+                     "successes": sum(r.outcome == "success" and r.repaired for r in records)},
         "timing_ms": {name: _stats([getattr(r, f"{name}_ms") for r in perceived])
                       for name in ("processing", "inference", "selection", "planning", "total")},
         "wall_per_attempt_s": _stats([w for w, r in zip(walls, records) if r.executed]),
         "simulation_per_attempt_s": _stats([w - r.total_ms / 1000 for w, r in zip(walls, records) if r.executed]),
         "per_round": [_round_row(r) for r in results],
         "seed": opts.seed, "objects": opts.objects, "max_attempts": opts.max_attempts, "noise_sigma": opts.noise_sigma,
-        "workcell_filter": opts.workcell_filter, "occlusion_filter": opts.occlusion_filter, "turns": opts.turns,
+        "workcell_filter": opts.workcell_filter, "occlusion_filter": opts.occlusion_filter, "turns": opts.turns, "repair": opts.repair,
         "git_commit": commit,
         "checkpoint": {"path": str(checkpoint) if checkpoint else None, "sha256": getattr(proposer, "checkpoint_sha256", None)},
         "attempt_log": [asdict(r) | {"total_ms": r.total_ms, "wall_s": w} for r, w in zip(records, walls)],
@@ -274,8 +278,8 @@ def _round_row(r: RoundResult) -> dict:
             "git_commit": r.git_commit}
 
 
-RESUME_KEYS = ("method", "seed", "objects", "max_attempts", "noise_sigma", "workcell_filter", "occlusion_filter", "turns")
-PREDATES = {"workcell_filter": False, "occlusion_filter": False, "turns": 1}  # what a report made before a key existed ran with
+RESUME_KEYS = ("method", "seed", "objects", "max_attempts", "noise_sigma", "workcell_filter", "occlusion_filter", "turns", "repair")
+PREDATES = {"workcell_filter": False, "occlusion_filter": False, "turns": 1, "repair": False}  # what a report made before a key existed ran with
 
 
 def load_rounds(report_path: Path, opts: TrialOptions, proposer) -> list[RoundResult]:

@@ -82,6 +82,14 @@ def test_table2_rows(inputs):
     ]
 
 
+def test_a_trial_with_the_repair_fallback_is_marked_and_counts_its_repaired_attempts(tmp_path: Path):
+    trial = load_trial(write(tmp_path / "trial-r.json", TRIAL | {"repair": True, "repaired": {"attempts": 3, "successes": 1}}))
+    row = table2_rows([trial], paper=False)[0]
+    assert row[0] == "s4g (+ repair)" and row[4] == "8 (3 repaired, 1 succeeded)"
+    with pytest.raises(ReportInputError, match="successes"):
+        load_trial(write(tmp_path / "trial-bad.json", TRIAL | {"repair": True, "repaired": {"attempts": 3}}))
+
+
 def test_write_results_without_score_values(inputs, tmp_path: Path):
     out = write_results(inputs[0], [inputs[1]], tmp_path / "docs" / "results.md", ["s4g-drake evaluate --scenes 3 --seed 1000"])
     text = out.read_text()

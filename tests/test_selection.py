@@ -144,3 +144,73 @@ def test_the_known_environment_rejects_grasps_that_reach_into_it():
     assert len(executable_set(deep, cube, 0.0)) == 1
     assert len(executable_set(deep, cube, 0.0, environment=floor)) == 0
     assert len(executable_set(shallow, cube, 0.0, environment=floor)) == 1
+
+
+def _cube_on_unseen_floor() -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(0)
+    cube = rng.uniform([-0.02, -0.02, 0.0], [0.02, 0.02, 0.04], (3000, 3))
+    floor = np.column_stack([rng.uniform(-0.2, 0.2, (8000, 2)), np.zeros(8000)])
+    return cube, floor
+
+
+CAMERA = np.array([0.0, 0.0, 1.0])
+
+
+def test_repair_backs_a_grasp_out_of_the_floor_and_keeps_its_score():
+    """Fingertips 1 cm into the floor: Algorithm 1 accepts nothing; the repair retreats the grasp along its
+    approach (one of REPAIR_MOVES, in the grasp's frame) and keeps the network's score."""
+    cube, floor = _cube_on_unseen_floor()
+    deep = _top_down_grasp(GRIPPER.finger_length - 0.01)
+    assert len(executable_set(deep, cube, 0.0, environment=floor)) == 0
+    repaired = executable_set(deep, cube, 0.0, environment=floor, repair_camera=CAMERA)
+    assert len(repaired) == 1 and repaired.scores[0] == deep.scores[0]
+    move = np.linalg.inv(deep.poses[0]) @ repaired.poses[0]
+    matches = [k for k, m in enumerate(selection.REPAIR_MOVES) if np.allclose(m, move, atol=1e-9)]
+    assert len(matches) == 1 and selection.REPAIR_MOVES[matches[0]][0, 3] < 0
+    judge = GraspEvaluator(np.concatenate([cube, floor]), np.tile([0, 0, 1.0], (len(cube) + len(floor), 1)),
+                           np.r_[np.zeros(len(cube), int), np.full(len(floor), -1)])
+    assert judge.evaluate(repaired.poses).collision_free[0]
+
+
+def test_repair_leaves_a_set_that_algorithm_1_found_unchanged():
+    cube, floor = _cube_on_unseen_floor()
+    shallow = _top_down_grasp(GRIPPER.finger_length + 0.015)
+    plain = executable_set(shallow, cube, 0.0, environment=floor)
+    fallback = executable_set(shallow, cube, 0.0, environment=floor, repair_camera=CAMERA)
+    assert len(plain) == 1
+    np.testing.assert_array_equal(fallback.poses, plain.poses)
+
+
+def test_repair_drops_grasps_no_move_makes_collision_free():
+    """A grasp 20 cm above the cube closes on nothing under every move, and one buried in the cube's middle
+    keeps points in its palm under every move: neither survives."""
+    cube, floor = _cube_on_unseen_floor()
+    far, buried = _top_down_grasp(0.3), _top_down_grasp(0.0)
+    for grasps in (far, buried):
+        assert len(selection.repair(grasps, cube, CAMERA, floor)) == 0
+        assert len(executable_set(grasps, cube, 0.0, environment=floor, repair_camera=CAMERA)) == 0
+
+
+def test_repair_takes_the_collision_free_move_with_the_best_antipodal_contacts():
+    """A top-down grasp 1.5 cm too deep and 8 mm off the axis of an upright cylinder, seen from one side:
+    the move chosen is collision-free and has the best s_a·s_o of all collision-free moves on that view,
+    better than the smallest collision-free move's."""
+    rng = np.random.default_rng(1)
+    angle, z = rng.uniform(np.pi, 2 * np.pi, 4000), rng.uniform(0.0, 0.06, 4000)
+    side = np.column_stack([0.015 * np.cos(angle), 0.015 * np.sin(angle), z])
+    radius, turn = 0.015 * np.sqrt(rng.uniform(0, 1, 800)), rng.uniform(0, 2 * np.pi, 800)
+    top = np.column_stack([radius * np.cos(turn), radius * np.sin(turn), np.full(800, 0.06)])
+    cloud, camera = np.concatenate([side, top]), np.array([0.0, -0.6, 0.4])
+    pose = _top_down_grasp(0.045).poses[0].copy()
+    pose[0, 3] = 0.008
+    grasp = GraspArray(pose[None], np.ones(1), np.full(1, 0.05))
+    from s4g_drake.contact.normals import estimate_normals
+    judge = GraspEvaluator(cloud, estimate_normals(cloud, 0.01, viewpoint=camera), np.zeros(len(cloud), int))
+    assert not judge.evaluate(grasp.poses).collision_free[0]
+    every = judge.evaluate(pose @ selection.REPAIR_MOVES)
+    repaired = selection.repair(grasp, cloud, camera)
+    chosen = judge.evaluate(repaired.poses)
+    assert len(repaired) == 1 and chosen.collision_free[0] and chosen.antipodal[0] > 0.3
+    merit = (every.antipodal * every.occupancy)[every.collision_free]
+    assert merit[0] < merit.max()
+    assert chosen.antipodal[0] * chosen.occupancy[0] == pytest.approx(merit.max())

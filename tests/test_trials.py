@@ -16,7 +16,7 @@ from s4g_drake import trials
 from s4g_drake.trials import TrialError, TrialOptions, run_trials
 
 REPORT_KEYS = {"method", "rounds", "attempts", "successes", "success_rate", "completion_rate", "failures", "detections_without_grasp",
-               "timing_ms", "per_round", "seed", "git_commit", "checkpoint"}
+               "timing_ms", "per_round", "seed", "git_commit", "checkpoint", "repair", "repaired"}
 
 
 @pytest.fixture(scope="module")
@@ -46,6 +46,9 @@ def test_the_report_keys_and_counts_are_consistent(one_object_trial):
     assert report["detections_without_grasp"] == idle
     assert report["attempts"] + idle == len(report["attempt_log"]) == report["successes"] + sum(report["failures"].values())
     assert report["success_rate"] == pytest.approx(report["successes"] / report["attempts"])
+    repaired = [a for a in report["attempt_log"] if a["repaired"]]
+    assert report["repaired"]["attempts"] == sum(a["outcome"] not in ("no_grasp", "unreachable") for a in repaired)
+    assert report["repaired"]["successes"] == sum(a["outcome"] == "success" for a in repaired) <= report["successes"]
     assert report["per_round"][0]["attempts"] == report["attempts"]
     assert all(report["timing_ms"][k]["median"] >= 0 for k in ("processing", "inference", "planning", "total"))
     assert report["per_round"][0]["sim_time_s"] > 0 and report["per_round"][0]["real_time_factor"] > 0
@@ -164,7 +167,8 @@ def test_resume_keeps_the_finished_rounds_and_runs_the_rest(one_object_trial, tm
 @pytest.mark.parametrize("changes, message", [({"seed": 2}, "seed 1"), ({"max_attempts": 5}, "max_attempts 3"),
                                               ({"method": "gpd12"}, "method 'antipodal'"),
                                               ({"workcell_filter": False}, "workcell_filter True"),
-                                              ({"noise_sigma": 0.0}, "noise_sigma 0.003")])
+                                              ({"noise_sigma": 0.0}, "noise_sigma 0.003"),
+                                              ({"repair": False}, "repair True")])
 def test_resume_refuses_a_report_of_another_request(one_object_trial, tmp_path, monkeypatch, changes, message):
     _, written, _ = one_object_trial
     with pytest.raises(TrialError, match=message):

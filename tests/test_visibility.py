@@ -77,3 +77,19 @@ def test_the_selector_applies_the_occlusion_filter_from_the_proposals_viewpoint(
     proposal = Proposal(1, GraspArray(pose[None], np.ones(1), np.full(1, 0.05)), _box_seen_from_above(), viewpoint=CAMERA)
     assert GraspSelector(0.0).select(proposal) is not None
     assert GraspSelector(0.0, occlusion_filter=True).select(proposal) is None
+
+
+def test_repaired_grasps_are_occlusion_tested():
+    """The side grasp above, 1 cm deeper, so its palm meets the box's top edge: the repair backs it out to
+    moves that are collision-free on the cloud, all with the lower finger inside the unseen box, so the
+    fallback's occlusion test leaves none."""
+    from s4g_drake.selection import repair
+
+    pose = np.eye(4)
+    pose[:3, :3] = np.column_stack([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
+    pose[:3, 3] = [-0.055, 0.0, 0.07]
+    deeper = GraspArray(pose[None], np.ones(1), np.full(1, 0.05))
+    cloud = _box_seen_from_above()
+    assert len(executable_set(deeper, cloud, 0.0)) == 0
+    assert len(repair(deeper, cloud, CAMERA)) == 1
+    assert len(executable_set(deeper, cloud, 0.0, repair_camera=CAMERA)) == 0

@@ -73,6 +73,7 @@ class AttemptRecord:
     unreachable: int = 0
     grasp_pose: tuple = ()
     grasp_score: float = 0.0
+    repaired: bool = False
 
     @property
     def total_ms(self) -> float:
@@ -110,6 +111,7 @@ class _Attempt:
     plan: GraspPlan | None = None
     target: int = -1
     knocked: bool = False
+    repaired: bool = False
 
 
 @dataclass(frozen=True)
@@ -221,7 +223,8 @@ class BinPickingPlanner(LeafSystem):
         plan = a.plan if a else None
         record = AttemptRecord(
             len(s.records), outcome, cause, a.start if a else context.get_time(), context.get_time(), *(a.timing if a else (0.0,) * 4),
-            a.unreachable if a else 0, tuple(map(tuple, plan.grasp.as_matrix())) if plan else (), plan.grasp.score if plan else 0.0)
+            a.unreachable if a else 0, tuple(map(tuple, plan.grasp.as_matrix())) if plan else (), plan.grasp.score if plan else 0.0,
+            a.repaired if a else False)
         return replace(s, attempt=None, records=s.records + (record,))
 
     def _observe(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
@@ -244,7 +247,7 @@ class BinPickingPlanner(LeafSystem):
         selection_ms = 1000 * (time.perf_counter() - start)
         result: FilterResult = self._input(context, "plan")
         attempt = replace(s.attempt, timing=(proposal.processing_ms, proposal.inference_ms, selection_ms, result.planning_ms),
-                          unreachable=result.unreachable, plan=result.plan)
+                          unreachable=result.unreachable, plan=result.plan, repaired=selection is not None and selection.repaired)
         s = replace(s, attempt=attempt)
         if selection is None:
             return self._enter(self._end(s, context, "no_grasp", proposal.error), context, OBSERVE)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import partial
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -23,16 +24,18 @@ class GraspSelector(LeafSystem):
     execute before NMS, so the executable set holds others in their place. `environment` (M, 3) samples
     the known static scene (bin, table) for the collision filter, where the camera does not see it too.
     With `occlusion_filter`, grasps whose hand reaches into the space hidden behind the observed surface
-    (from the proposal's viewpoint, s4g_drake.visibility) are dropped too.
+    (from the proposal's viewpoint, s4g_drake.visibility) are dropped too. With `repair`, a proposal whose
+    executable set would be empty gets the set of its repaired candidates (`selection.repair`).
     """
 
     def __init__(self, min_quality: float, seed: int = 0, max_grasps: int = MAX_GRASPS,
                  region: tuple[np.ndarray, np.ndarray] | None = None,
                  admissible: Callable[[GraspArray], np.ndarray] | None = None, environment: np.ndarray | None = None,
-                 occlusion_filter: bool = False):
+                 occlusion_filter: bool = False, repair: bool = False):
         super().__init__()
         self.min_quality, self.seed, self.max_grasps, self.region = float(min_quality), int(seed), int(max_grasps), region
         self.admissible, self.environment, self.occlusion_filter = admissible, environment, occlusion_filter
+        self.repair = repair
         proposal = self.DeclareAbstractInputPort("proposal", AbstractValue.Make(Proposal()))
         self.DeclareAbstractOutputPort("selection", lambda: AbstractValue.Make(None), self._calc,
                                        {self.input_port_ticket(proposal.get_index())})
@@ -48,9 +51,14 @@ class GraspSelector(LeafSystem):
         if len(grasps) == 0:
             return None
         viewpoint = proposal.viewpoint if self.occlusion_filter else None
-        executable = executable_set(grasps, proposal.cloud, self.min_quality, self.max_grasps, self.region, self.environment, viewpoint)
+        pick = partial(executable_set, cloud=proposal.cloud, min_quality=self.min_quality, max_grasps=self.max_grasps,
+                       region=self.region, environment=self.environment, viewpoint=viewpoint)
+        executable = pick(grasps)
+        repaired = len(executable) == 0 and self.repair and proposal.viewpoint is not None
+        if repaired:
+            executable = pick(grasps, repair_camera=proposal.viewpoint)
         if len(executable) == 0:
             return None
         p = sampling_probabilities(executable.scores)
         rng = np.random.default_rng([self.seed, max(proposal.request_id, 0)])
-        return Selection(executable, p, int(rng.choice(len(executable), p=p)))
+        return Selection(executable, p, int(rng.choice(len(executable), p=p)), repaired)

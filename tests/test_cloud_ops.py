@@ -1,0 +1,28 @@
+"""Point-cloud preprocessing: the voxel grid and the radius outlier test against their plain definitions."""
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from s4g_drake.cloud_ops import dense_points, voxel_indices
+
+
+def test_voxel_indices_keep_the_first_point_of_every_occupied_voxel():
+    rng = np.random.default_rng(0)
+    points = rng.uniform(-0.3, 0.4, (20000, 3))
+    keys = np.floor(points / 0.005).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    np.testing.assert_array_equal(voxel_indices(points, 0.005), np.sort(first))
+    assert len(voxel_indices(np.zeros((0, 3)), 0.005)) == 0
+    with pytest.raises(ValueError, match="voxel size"):
+        voxel_indices(points, 0.0)
+
+
+def test_dense_points_are_those_with_more_than_k_others_in_the_ball():
+    rng = np.random.default_rng(1)
+    points = np.concatenate([rng.normal(0.0, 0.01, (3000, 3)), rng.uniform(-0.5, 0.5, (300, 3))])
+    counts = cKDTree(points).query_ball_point(points, 0.01, return_length=True)
+    mask = dense_points(points, 0.01, 3)
+    np.testing.assert_array_equal(mask, counts > 3)
+    assert 0 < (~mask).sum() < 400 and mask[:3000].mean() > 0.9
+    assert not dense_points(points[:3], 0.01, 3).any()

@@ -136,9 +136,7 @@ def test_the_known_environment_rejects_grasps_that_reach_into_it():
     """A cube seen from above on an unseen floor: a grasp whose fingertips go through the floor is
     collision-free against the cloud alone, and rejected once the floor is known; one that stops
     short of the floor is kept."""
-    rng = np.random.default_rng(0)
-    cube = rng.uniform([-0.02, -0.02, 0.0], [0.02, 0.02, 0.04], (3000, 3))
-    floor = np.column_stack([rng.uniform(-0.2, 0.2, (8000, 2)), np.zeros(8000)])
+    cube, floor = _cube_on_unseen_floor()
     finger = GRIPPER.finger_length
     deep, shallow = _top_down_grasp(finger - 0.01), _top_down_grasp(finger + 0.015)
     assert len(executable_set(deep, cube, 0.0)) == 1

@@ -54,13 +54,19 @@ def _box_seen_from_above() -> np.ndarray:
     return np.concatenate([top, table[np.abs(table[:, :2]).max(axis=1) > 0.06]])
 
 
+def _side_grasp(x: float) -> GraspArray:
+    """A grasp approaching along +x with its finger base at (x, 0, 0.07), closing vertically."""
+    pose = np.eye(4)
+    pose[:3, :3] = np.column_stack([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
+    pose[:3, 3] = [x, 0.0, 0.07]
+    return GraspArray(pose[None], np.ones(1), np.full(1, 0.05))
+
+
 def test_algorithm_1_with_a_viewpoint_drops_a_finger_inside_the_unseen_box():
     """A side grasp closing vertically on the box's top edge: its lower finger runs through the box's
     body, which the camera cannot see, so the observed cloud alone passes it and the viewpoint drops it."""
-    pose = np.eye(4)
-    pose[:3, :3] = np.column_stack([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
-    pose[:3, 3] = [-0.065, 0.0, 0.07]
-    grasps = GraspArray(pose[None], np.ones(1), np.full(1, 0.05))
+    grasps = _side_grasp(-0.065)
+    pose = grasps.poses[0]
     cloud = _box_seen_from_above()
     assert len(executable_set(grasps, cloud, 0.0)) == 1
     assert len(executable_set(grasps, cloud, 0.0, viewpoint=CAMERA)) == 0
@@ -71,10 +77,7 @@ def test_the_selector_applies_the_occlusion_filter_from_the_proposals_viewpoint(
     from s4g_drake.systems.perception import Proposal
     from s4g_drake.systems.selector import GraspSelector
 
-    pose = np.eye(4)
-    pose[:3, :3] = np.column_stack([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
-    pose[:3, 3] = [-0.065, 0.0, 0.07]
-    proposal = Proposal(1, GraspArray(pose[None], np.ones(1), np.full(1, 0.05)), _box_seen_from_above(), viewpoint=CAMERA)
+    proposal = Proposal(1, _side_grasp(-0.065), _box_seen_from_above(), viewpoint=CAMERA)
     assert GraspSelector(0.0).select(proposal) is not None
     assert GraspSelector(0.0, occlusion_filter=True).select(proposal) is None
 
@@ -85,10 +88,7 @@ def test_repaired_grasps_are_occlusion_tested():
     fallback's occlusion test leaves none."""
     from s4g_drake.selection import repair
 
-    pose = np.eye(4)
-    pose[:3, :3] = np.column_stack([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
-    pose[:3, 3] = [-0.055, 0.0, 0.07]
-    deeper = GraspArray(pose[None], np.ones(1), np.full(1, 0.05))
+    deeper = _side_grasp(-0.055)
     cloud = _box_seen_from_above()
     assert len(executable_set(deeper, cloud, 0.0)) == 0
     assert len(repair(deeper, cloud, CAMERA)) == 1

@@ -99,8 +99,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="also drop grasps whose hand reaches into the space hidden behind the observed surface")
     clear.add_argument("--no-workcell-filter", dest="workcell_filter", action="store_false",
                         help="check grasps against the observed cloud only (the paper's Algorithm 1), not also the known bin and table")
-    clear.add_argument("--no-repair", dest="repair", action="store_false",
-                       help="do not fall back to repaired candidates when a detection has no executable grasp")
+    clear.add_argument("--repair", action="store_true",
+                       help="a detection without an executable grasp falls back to repaired candidates (selection.repair)")
     clear.add_argument("--max-attempts", type=_positive_int, default=15)
     clear.add_argument("--method", default="s4g", help="s4g, antipodal, gpd3, gpd12 or pointnetgpd")
     clear.add_argument("--checkpoint", type=Path, default=None, help="the method's checkpoint (default: models/checkpoints/<method>.pt; s4g_cpu.pt for s4g)")
@@ -207,8 +207,8 @@ def build_parser() -> argparse.ArgumentParser:
     detect.add_argument("--turns", type=_positive_int, default=1, help="passes on the cloud turned about the vertical, grasps pooled")
     detect.add_argument("--environment", type=Path, default=None,
                         help="a cloud (.npy, .ply, .pcd) of the static scene (bin, table) the grasps must keep clear of")
-    detect.add_argument("--no-repair", dest="repair", action="store_false",
-                        help="return an empty set, not repaired candidates, when Algorithm 1 accepts no grasp")
+    detect.add_argument("--repair", action="store_true",
+                        help="when Algorithm 1 accepts no grasp, return repaired candidates (selection.repair), not an empty set")
 
     labels = commands.add_parser("show-labels", help="draw a dataset scene's labels in Meshcat")
     labels.add_argument("dataset", type=Path)
@@ -237,7 +237,7 @@ def run_clear(args: argparse.Namespace, *, method: str, report: Path, html: Path
     noise = config.camera.noise_sigma if args.noise_sigma is None else args.noise_sigma
     options = TrialOptions(rounds, args.objects, max_attempts, args.seed, method, noise, getattr(args, "checkpoint", None),
                            getattr(args, "workcell_filter", True), getattr(args, "occlusion_filter", False), getattr(args, "turns", 1),
-                           getattr(args, "repair", True))
+                           getattr(args, "repair", False))
     meshcat = start_meshcat() if html is not None else None
     start = time.perf_counter()
     result = run_trials(options, library, config, report, meshcat, resume=getattr(args, "resume", False))

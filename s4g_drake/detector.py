@@ -60,8 +60,9 @@ class DetectionTiming:
 class S4GDetector:
     """The trained network with the settings it was trained with.
 
-    With `repair` (the default), a cloud where Algorithm 1 accepts no grasp gets the executable set of its
-    repaired candidates (`selection.repair`) rather than an empty one.
+    With `repair`, a cloud where Algorithm 1 accepts no grasp gets the executable set of its repaired
+    candidates (`selection.repair`) rather than an empty one; off by default, since repaired grasps
+    succeeded far less often in bin clearing (docs/benchmarks.md).
     """
 
     model: S4GNet
@@ -75,7 +76,7 @@ class S4GDetector:
     data_seed: int | None = None
     precision: str = "fp32"
     turns: int = 1
-    repair: bool = True
+    repair: bool = False
 
     def __post_init__(self) -> None:
         if self.turns < 1:

@@ -57,7 +57,7 @@ class TrialOptions:
     workcell_filter: bool = True
     occlusion_filter: bool = False
     turns: int = 1
-    repair: bool = True
+    repair: bool = False
 
 
 @dataclass(frozen=True)

@@ -168,7 +168,7 @@ def test_resume_keeps_the_finished_rounds_and_runs_the_rest(one_object_trial, tm
                                               ({"method": "gpd12"}, "method 'antipodal'"),
                                               ({"workcell_filter": False}, "workcell_filter True"),
                                               ({"noise_sigma": 0.0}, "noise_sigma 0.003"),
-                                              ({"repair": False}, "repair True")])
+                                              ({"repair": True}, "repair False")])
 def test_resume_refuses_a_report_of_another_request(one_object_trial, tmp_path, monkeypatch, changes, message):
     _, written, _ = one_object_trial
     with pytest.raises(TrialError, match=message):

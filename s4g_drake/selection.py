@@ -21,7 +21,9 @@ Repair (`repair`, used by `executable_set` when given the camera position and Al
 nothing): the regressed pose is often a few centimetres too deep, off-centre or tilted, so its palm or a
 finger meets the cloud. Each of the REPAIR_BUDGET best candidates is tried under REPAIR_MOVES (moves in
 its own frame: along the approach from +1 to −3 cm, along the closing axis by ±1 cm, turns of ±20° about
-the closing axis). Among its collision-free moves it takes the one with the best s_a·s_o on the observed
+the closing axis). Among its collision-free moves that hold at least REPAIR_MIN_VOXELS 5 mm voxels of the
+cloud between the fingers (a sliver is not a grasp: on 30 held-out scenes the network's own executable
+grasps held a median 36, and over 95 % more than 10) it takes the one with the best s_a·s_o on the observed
 cloud (normals facing the camera); where one view shows no antipodal contacts (s_a = 0, the far side
 unseen) the fullest closing region, then the smallest move: the network chose what to grasp, the repair
 only clears the hand. Candidates without a collision-free move are dropped, the others keep their network
@@ -57,6 +59,7 @@ MAX_GRASPS = 10
 CANDIDATES = 2048
 MAX_CHECKS = 400
 REPAIR_BUDGET = 300
+REPAIR_MIN_VOXELS = 10
 REPAIR_NORMAL_RADIUS = 0.01
 _BATCH = 64
 _TIE = 1e-6
@@ -127,8 +130,8 @@ REPAIR_MOVES = _repair_moves()
 
 def repair(grasps: GraspArray, cloud: np.ndarray, camera: np.ndarray, environment: np.ndarray | None = None,
            budget: int = REPAIR_BUDGET) -> GraspArray:
-    """The `budget` best grasps, each under its best collision-free move of REPAIR_MOVES on `cloud` (see
-    the module docstring), best first; grasps without a collision-free move are dropped."""
+    """The `budget` best grasps, each under its best collision-free, well-filled move of REPAIR_MOVES on
+    `cloud` (see the module docstring), best first; grasps without such a move are dropped."""
     if len(grasps) == 0 or len(cloud) < 3:
         return grasps[np.zeros(0, int)]
     top = grasps[np.argsort(-grasps.scores, kind="stable")[:budget]]
@@ -136,7 +139,8 @@ def repair(grasps: GraspArray, cloud: np.ndarray, camera: np.ndarray, environmen
     judge = _collision_judge(cloud, environment, normals)
     moved = top.poses[:, None] @ REPAIR_MOVES[None]
     judged = judge.evaluate(moved.reshape(-1, 4, 4))
-    merit = judged.collision_free * (judged.antipodal * judged.occupancy + _TIE * (1.0 + judged.occupancy))
+    full = judged.collision_free & (judged.occupancy >= np.log(REPAIR_MIN_VOXELS))
+    merit = full * (judged.antipodal * judged.occupancy + _TIE * (1.0 + judged.occupancy))
     merit = merit.reshape(len(top), len(REPAIR_MOVES))
     best = merit.argmax(axis=1)
     keep = merit[np.arange(len(top)), best] > 0.0

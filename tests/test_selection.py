@@ -212,3 +212,17 @@ def test_repair_takes_the_collision_free_move_with_the_best_antipodal_contacts()
     merit = (every.antipodal * every.occupancy)[every.collision_free]
     assert merit[0] < merit.max()
     assert chosen.antipodal[0] * chosen.occupancy[0] == pytest.approx(merit.max())
+
+
+def test_repair_drops_grasps_that_would_hold_only_a_sliver():
+    """A 1 cm speck (a few voxels) under a top-down grasp whose palm touches it: a move clears the palm, but
+    no move holds REPAIR_MIN_VOXELS voxels, so nothing is kept; a 4 cm cube in its place is repaired."""
+    rng = np.random.default_rng(3)
+    speck = rng.uniform([-0.005, -0.005, 0.03], [0.005, 0.005, 0.04], (400, 3))
+    grasp = _top_down_grasp(0.035)
+    judge = GraspEvaluator(speck, np.tile([0, 0, 1.0], (len(speck), 1)), np.zeros(len(speck), int))
+    every = judge.evaluate(grasp.poses[0] @ selection.REPAIR_MOVES)
+    assert every.collision_free.any() and every.occupancy[every.collision_free].max() < np.log(selection.REPAIR_MIN_VOXELS)
+    assert len(selection.repair(grasp, speck, CAMERA)) == 0
+    cube, _ = _cube_on_unseen_floor()
+    assert len(selection.repair(_top_down_grasp(0.035), cube, CAMERA)) == 1

@@ -32,7 +32,7 @@ surface often pushes a finger into the unseen space behind it. On 30 held-out sc
 configuration, the 10 scenes without an executable grasp got 30 repaired grasps without the occlusion
 test (antipodal 0.27, 47 % collision-free against the complete scene) and 16 with it (0.44, 81 %). It is
 a fallback: a scene where Algorithm 1 finds grasps keeps them unchanged. Every entry point leaves it off
-by default: in bin clearing 3 of 12 repaired grasps succeeded (docs/architecture.md).
+by default: in bin clearing 2 of 11 repaired grasps succeeded (docs/architecture.md).
 
 Sampling: grasp k of the executable set is drawn with p_k = g(s_k) / Σ_l g(s_l), g(s) = exp(β·s),
 β = 5 on the detector's quality s ∈ [0, 1] (the S4G release's weight), so a grasp 0.2 better is

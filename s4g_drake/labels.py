@@ -33,6 +33,8 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from s4g_drake.contact import GraspEvaluator, sample_grasps
+from s4g_drake.contact.candidates import DEFAULT_APPROACHES, DEFAULT_DEPTH_FRACTIONS
+from s4g_drake.contact.evaluate import lowest_hand_point
 from s4g_drake.grasp import GraspArray
 from s4g_drake.gripper import GRIPPER, GripperGeometry
 from s4g_drake.objects.model import ObjectModel
@@ -41,7 +43,8 @@ CACHE_NAME = "grasps.npz"
 ASSOCIATION_RADIUS = 0.01
 OBJECT_SPACING = 0.003
 MAX_PAIRS = 1500
-MAX_CACHED = 600
+MAX_CACHED = 3000
+GROUND_MARGIN = 0.005
 N_CLASSES = 3
 APPROACH_TOLERANCE = 0.2
 APPROACH_RULES = ("best", "view")
@@ -72,9 +75,10 @@ class ObjectGrasps:
 
 
 def cache_key(obj: ObjectModel, gripper: GripperGeometry = GRIPPER) -> str:
-    """Hash of the object's mesh bytes, the gripper's dimensions and the cache parameters."""
+    """Hash of the object's mesh bytes, the gripper's dimensions and the cache and candidate parameters."""
     h = hashlib.sha256(obj.visual_mesh.read_bytes())
-    h.update(json.dumps([gripper.geometry_key(), OBJECT_SPACING, MAX_PAIRS, MAX_CACHED]).encode())
+    h.update(json.dumps([gripper.geometry_key(), OBJECT_SPACING, MAX_PAIRS, MAX_CACHED, DEFAULT_APPROACHES,
+                         list(DEFAULT_DEPTH_FRACTIONS)]).encode())
     return h.hexdigest()[:20]
 
 
@@ -116,11 +120,14 @@ def analyse_scene(
     poses: np.ndarray,
     caches: Sequence[ObjectGrasps],
     evaluator: GraspEvaluator,
+    ground_z: float | None = None,
 ) -> SceneGrasps:
     """Move each object's cached grasps to its pose and re-score them against the complete scene.
 
     A grasp stays viable only if its robust score is > 0 and its closing region
-    holds the points of its own object alone.
+    holds the points of its own object alone. With `ground_z` (the table top, below which nothing
+    is free), grasps whose hand reaches more than GROUND_MARGIN below it are dropped unscored: a
+    settled object rules out most of its cached approaches that way, and the test costs nothing.
     """
     world, contacts, owner = [], [], []
     for k, (X, cache) in enumerate(zip(poses, caches)):
@@ -128,12 +135,21 @@ def analyse_scene(
         contacts.append(cache.contacts @ X[:3, :3].T + X[:3, 3])
         owner.append(np.full(len(cache.grasps), k))
     if not world or not sum(len(w) for w in world):
-        return SceneGrasps(GraspArray(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0)), np.zeros((0, 2, 3)), np.zeros(0, int))
+        return _no_grasps()
     world_poses, contacts, owner = np.concatenate(world), np.concatenate(contacts), np.concatenate(owner)
+    if ground_z is not None:
+        above = lowest_hand_point(world_poses, evaluator.gripper) >= ground_z - GROUND_MARGIN
+        world_poses, contacts, owner = world_poses[above], contacts[above], owner[above]
+        if not above.any():
+            return _no_grasps()
     scores = evaluator.evaluate_robust(world_poses)
     viable = (scores.score > 0) & (scores.object_id == owner)
     grasps = GraspArray(world_poses[viable], scores.score[viable], scores.width[viable])
     return SceneGrasps(grasps, contacts[viable], owner[viable])
+
+
+def _no_grasps() -> SceneGrasps:
+    return SceneGrasps(GraspArray(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0)), np.zeros((0, 2, 3)), np.zeros(0, int))
 
 
 @dataclass(frozen=True, eq=False)

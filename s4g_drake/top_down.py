@@ -11,6 +11,11 @@ here is the objects with at least one viable grasp within 90° of vertical; obje
 (buried, too large, or graspable only from below) are counted separately in `DensityCurve.objects`
 and left out of the fractions. As in the paper, the overall curve pools the objects of every
 density, which is the object-weighted average of the per-density curves.
+
+That denominator hides how many objects the labels cover at all, so `by_family` counts, per object
+family, the objects and those with any viable grasp (the label coverage): an object without one is
+never a positive for the network, and no grasp the labels would call viable can clear it. Scenes
+whose scene.json predates `object_families` count their objects under UNRECORDED.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from s4g_drake.scenes import DENSITIES
 THRESHOLDS_DEG = (15.0, 30.0, 45.0, 60.0, 75.0, 90.0)
 BIN_EDGES_DEG = np.linspace(0.0, 90.0, 7)
 OVERALL = "overall"
+UNRECORDED = "(not recorded)"
 SCENE_ARRAYS = ("grasp_poses", "grasp_owner", "object_poses")
 
 
@@ -55,6 +61,21 @@ class DensityCurve:
                 "histogram": self.histogram.tolist(), "grasps": self.grasps}
 
 
+@dataclass(frozen=True)
+class FamilyCoverage:
+    """Label coverage of one object family: its objects over all scenes, and those with any viable grasp."""
+
+    objects: int
+    viable_objects: int
+
+    @property
+    def fraction(self) -> float:
+        return self.viable_objects / self.objects if self.objects else 0.0
+
+    def as_dict(self) -> dict:
+        return {"objects": self.objects, "viable_objects": self.viable_objects, "fraction": self.fraction}
+
+
 @dataclass(frozen=True, eq=False)
 class TopDownCurve:
     """Fig. 4: recall per threshold for each density class present and for all scenes pooled."""
@@ -62,6 +83,7 @@ class TopDownCurve:
     thresholds_deg: tuple[float, ...]
     by_density: dict[str, DensityCurve]
     overall: DensityCurve
+    by_family: dict[str, FamilyCoverage]
 
     def curves(self) -> dict[str, DensityCurve]:
         """Every curve by label, densities first (in the paper's order), then the overall one."""
@@ -69,7 +91,8 @@ class TopDownCurve:
 
     def as_dict(self) -> dict:
         return {"thresholds_deg": list(self.thresholds_deg), "bin_edges_deg": BIN_EDGES_DEG.tolist(),
-                "curves": {name: curve.as_dict() for name, curve in self.curves().items()}}
+                "curves": {name: curve.as_dict() for name, curve in self.curves().items()},
+                "families": {name: family.as_dict() for name, family in self.by_family.items()}}
 
 
 @dataclass(frozen=True, eq=False)
@@ -79,6 +102,8 @@ class _SceneAngles:
     density: str
     angles: np.ndarray
     object_min_angles: np.ndarray
+    families: list[str]
+    has_grasp: np.ndarray
 
 
 def approach_angles(poses: np.ndarray) -> np.ndarray:
@@ -122,8 +147,19 @@ def _read_scene(folder: Path) -> _SceneAngles:
         raise DatasetError(f"{folder} cannot be read as a labelled scene: {error}") from error
     if "density" not in meta:
         raise DatasetError(f"{folder / 'scene.json'} has no 'density'")
+    families = meta.get("object_families", [UNRECORDED] * len(objects))
+    if len(families) != len(objects):
+        raise DatasetError(f"{folder / 'scene.json'} names {len(families)} object families for {len(objects)} objects")
     angles = approach_angles(poses)
-    return _SceneAngles(meta["density"], angles, object_min_angles(angles, owner, len(objects)))
+    has_grasp = np.bincount(np.asarray(owner, int), minlength=len(objects)) > 0
+    return _SceneAngles(meta["density"], angles, object_min_angles(angles, owner, len(objects)), list(families), has_grasp)
+
+
+def _coverage(scenes: list[_SceneAngles]) -> dict[str, FamilyCoverage]:
+    """Per family (sorted by name): objects and objects with any viable grasp, over `scenes`."""
+    families = np.concatenate([s.families for s in scenes]) if scenes else np.zeros(0, str)
+    covered = np.concatenate([s.has_grasp for s in scenes]) if scenes else np.zeros(0, bool)
+    return {str(f): FamilyCoverage(int(np.sum(families == f)), int(np.sum(covered[families == f]))) for f in np.unique(families)}
 
 
 def _curve(scenes: list[_SceneAngles], thresholds: np.ndarray) -> DensityCurve:
@@ -143,7 +179,7 @@ def graspable_fractions(data_dir: Path, thresholds_deg: tuple[float, ...] = THRE
     present = {s.density for s in scenes}
     order = [d for d in DENSITIES if d in present] + sorted(present - set(DENSITIES))
     by_density = {d: _curve([s for s in scenes if s.density == d], thresholds) for d in order}
-    return TopDownCurve(tuple(float(t) for t in thresholds), by_density, _curve(scenes, thresholds))
+    return TopDownCurve(tuple(float(t) for t in thresholds), by_density, _curve(scenes, thresholds), _coverage(scenes))
 
 
 def format_curve(curve: TopDownCurve) -> str:
@@ -151,7 +187,9 @@ def format_curve(curve: TopDownCurve) -> str:
     header = f"{'':<12}" + "".join(f"{f'≤{t:g}°':>8}" for t in curve.thresholds_deg) + "   scenes  objects  viable"
     rows = [f"{name:<12}" + "".join(f"{100 * f:7.2f}%" for f in c.fractions) + f"{c.scenes:>9}{c.objects:>9}{c.viable_objects:>8}"
             for name, c in curve.curves().items()]
-    return "\n".join([header, *rows])
+    coverage = [f"{'family':<16}{'objects':>9}{'with a viable grasp':>22}"] + [
+        f"{name:<16}{c.objects:>9}{c.viable_objects:>13} ({100 * c.fraction:5.1f}%)" for name, c in curve.by_family.items()]
+    return "\n".join([header, *rows, "", "label coverage:", *coverage])
 
 
 def plot_top_down(curve: TopDownCurve, path: Path) -> Path:

@@ -317,3 +317,20 @@ def test_bad_input_is_rejected_with_a_clear_message(box_cloud, call, message):
     points, normals = box_cloud
     with pytest.raises(ValueError, match=message):
         call(points, normals, np.zeros(len(points), int))
+
+
+def test_a_small_cylinder_lying_on_the_table_has_fingertip_grasps():
+    """Its antipodal contacts are about 21 mm up, so from above only a grasp holding them near the
+    fingertips keeps the fingers off the table. With the midpoint at most 3/4 of the finger length
+    down (the depths before the fingertip one) 3 top-down grasps of 400 pairs passed; now 26 do."""
+    radius = 0.021
+    cylinder = trimesh.creation.cylinder(radius, 0.08, sections=64)
+    cylinder.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+    cylinder.apply_translation([0, 0, radius])
+    points, normals, ids = _cloud((cylinder, 6000, 0), (_box((0.3, 0.3, 0.002), (0, 0, -0.001)), 12000, TABLE_ID))
+    grasps = sample_grasps(points, normals, ids, np.random.default_rng(3), max_pairs=400).grasps
+    assert len(grasps) > 0
+    down = grasps.poses[:, :3, 0] @ [0.0, 0.0, -1.0] > np.cos(np.radians(20))
+    assert down.sum() >= 10
+    tips = grasps.poses[down, 2, 3] - L * (grasps.poses[down, :3, 0] @ [0.0, 0.0, -1.0])
+    assert np.all(tips > 0.0)

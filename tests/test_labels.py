@@ -5,9 +5,10 @@ import pytest
 import trimesh
 
 from s4g_drake.contact import GraspEvaluator
+from s4g_drake.contact.evaluate import lowest_hand_point
 from s4g_drake.grasp import GraspArray
 from s4g_drake.gripper import GRIPPER
-from s4g_drake.labels import ObjectGrasps, SceneGrasps, analyse_scene, associate, class_thresholds, object_grasps, score_classes
+from s4g_drake.labels import GROUND_MARGIN, ObjectGrasps, SceneGrasps, analyse_scene, associate, class_thresholds, object_grasps, score_classes
 from tests.conftest import make_box_object
 
 BOX = np.array([0.05, 0.04, 0.06])
@@ -45,6 +46,36 @@ def test_grasp_survives_alone_and_dies_when_a_neighbour_blocks_a_finger():
     neighbour = centre + [0, BOX[1] + 0.01, 0]
     blocked = analyse_scene(poses, [_box_cache()], GraspEvaluator(*_cloud([centre, neighbour], [0, 1])))
     assert len(blocked.grasps) == 0
+
+
+def test_lowest_hand_point_is_the_fingertip_or_palm_corner():
+    down = _top_down_grasp(np.zeros(3))
+    assert lowest_hand_point(down[None])[0] == pytest.approx(down[2, 3] - GRIPPER.finger_length)
+    sideways = np.eye(4)
+    sideways[2, 3] = 0.1
+    assert lowest_hand_point(sideways[None])[0] == pytest.approx(0.1 - GRIPPER.half_thickness)
+
+
+def test_grasps_reaching_below_the_ground_are_dropped_before_scoring():
+    """The ground test removes only grasps the full judge rejects too, and keeps the others' scores."""
+    centre = np.array([0.5, 0.0, BOX[2] / 2])
+    poses = np.array([np.eye(4)])
+    poses[0, :3, 3] = centre
+    deep = _top_down_grasp(np.zeros(3))
+    deep[2, 3] -= 0.03 + GROUND_MARGIN  # the same grasp pushed down until its fingertips are in the table
+    cache = _box_cache()
+    cache = ObjectGrasps(GraspArray(np.concatenate([cache.grasps.poses, deep[None]]), np.array([4.0, 4.0]), np.full(2, BOX[1])),
+                         np.concatenate([cache.contacts, cache.contacts]))
+    points, normals, ids = _cloud([centre], [0])
+    table = np.column_stack([np.random.default_rng(1).uniform([0.35, -0.15], [0.65, 0.15], (20000, 2)), np.zeros(20000)])
+    judge = GraspEvaluator(np.concatenate([points, table]), np.concatenate([normals, np.tile([0, 0, 1.0], (len(table), 1))]),
+                           np.concatenate([ids, np.full(len(table), -1)]))
+    assert lowest_hand_point((poses[0] @ deep)[None])[0] < -GROUND_MARGIN
+    plain, pruned = analyse_scene(poses, [cache], judge), analyse_scene(poses, [cache], judge, ground_z=0.0)
+    assert len(pruned.grasps) == len(plain.grasps) == 1
+    np.testing.assert_allclose(pruned.grasps.poses, plain.grasps.poses)
+    np.testing.assert_allclose(pruned.grasps.scores, plain.grasps.scores)
+    assert len(analyse_scene(poses, [ObjectGrasps(GraspArray(deep[None], [4.0], [BOX[1]]), cache.contacts[:1])], judge, ground_z=0.0).grasps) == 0
 
 
 def test_association_gives_each_point_its_own_objects_grasp():

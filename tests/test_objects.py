@@ -199,10 +199,27 @@ def test_build_library_is_deterministic_and_resumes(tmp_path, monkeypatch):
     (tmp_path / "a" / "index.json").unlink()
     resumed = library_module.build_procedural_library(tmp_path / "a", per_family=1, seed=3)
     assert [m.collision_meshes for m in resumed] == [m.collision_meshes for m in first]
-    with pytest.raises(ObjectError, match="built with seed 3, not 4"):
+    with pytest.raises(ObjectError, match="built with seed 3 and scale 1.0, not 4 and 1.0"):
         library_module.build_procedural_library(tmp_path / "a", per_family=1, seed=4)
     with pytest.raises(ObjectError, match="per_family must be a positive integer"):
         library_module.build_procedural_library(tmp_path / "c", per_family=0, seed=0)
+
+
+def test_scaled_library_halves_every_shape(tmp_path, monkeypatch):
+    monkeypatch.setattr(decomposition.coacd, "run_coacd", _hull_only_coacd)
+    full = library_module.build_procedural_library(tmp_path / "full", per_family=1, seed=3)
+    half = library_module.build_procedural_library(tmp_path / "half", per_family=1, seed=3, scale=0.5)
+    for a, b in zip(full, half):
+        np.testing.assert_allclose(b.load_mesh().extents, 0.5 * a.load_mesh().extents, rtol=1e-6)
+        assert b.mass <= a.mass
+    loaded = load_object_folder(tmp_path / "half")
+    assert [(m.name, m.family) for m in loaded] == [(m.name, m.family) for m in half]
+    with pytest.raises(ObjectError, match="is a built object library"):
+        load_object_folder(tmp_path / "half", scale=2.0)
+    with pytest.raises(ObjectError, match="scale 0.5, not 3 and 1.0"):
+        library_module.build_procedural_library(tmp_path / "half", per_family=1, seed=3)
+    with pytest.raises(ObjectError, match=r"scale must be a number in \[0.1, 10\]"):
+        library_module.build_procedural_library(tmp_path / "other", per_family=1, seed=3, scale=0.0)
 
 
 def test_object_model_rejects_invalid_values(library):

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from s4g_drake.dataset.store import SCENES_DIR, DatasetError, DatasetStore, scene_name
-from s4g_drake.top_down import (approach_angles, approach_histogram, format_curve, graspable_fractions,
-                                object_min_angles, plot_top_down)
+from s4g_drake.top_down import (UNRECORDED, FamilyCoverage, approach_angles, approach_histogram, format_curve,
+                                graspable_fractions, object_min_angles, plot_top_down)
 
 
 def pose_at(angle_deg: float) -> np.ndarray:
@@ -23,12 +23,16 @@ def pose_at(angle_deg: float) -> np.ndarray:
     return pose
 
 
-def write_scene_files(folder: Path, density: str, n_objects: int, grasps: list[tuple[int, float]]) -> dict:
+def write_scene_files(folder: Path, density: str, n_objects: int, grasps: list[tuple[int, float]],
+                      families: list[str] | None = None) -> dict:
     """scene.npz and scene.json in the dataset layout; `grasps` is (owner, approach angle) pairs."""
     poses = np.array([pose_at(angle) for _, angle in grasps], np.float32).reshape(-1, 4, 4)
     np.savez_compressed(folder / "scene.npz", object_poses=np.tile(np.eye(4), (n_objects, 1, 1)), grasp_poses=poses,
                         grasp_scores=np.ones(len(grasps), np.float32), grasp_owner=np.array([o for o, _ in grasps], np.int16))
-    (folder / "scene.json").write_text(json.dumps({"density": density, "object_names": [f"obj_{i}" for i in range(n_objects)]}))
+    meta = {"density": density, "object_names": [f"obj_{i}" for i in range(n_objects)]}
+    if families is not None:
+        meta["object_families"] = families
+    (folder / "scene.json").write_text(json.dumps(meta))
     return {"objects": n_objects, "density": density, "grasps": len(grasps)}
 
 
@@ -74,7 +78,8 @@ def test_known_fractions(dataset: Path):
 def test_text_and_plot(dataset: Path, tmp_path: Path):
     curve = graspable_fractions(dataset)
     lines = format_curve(curve).splitlines()
-    assert [line.split()[0] for line in lines[1:]] == ["simple", "dense", "overall"]
+    assert [line.split()[0] for line in lines[1:4]] == ["simple", "dense", "overall"]
+    assert lines[5] == "label coverage:"
     assert "75.00%" in lines[3]
     path = plot_top_down(curve, tmp_path / "figs" / "top_down.png")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -84,3 +89,25 @@ def test_text_and_plot(dataset: Path, tmp_path: Path):
 def test_folder_without_scenes(tmp_path: Path):
     with pytest.raises(DatasetError, match="no finished scenes"):
         graspable_fractions(tmp_path)
+
+
+def test_label_coverage_by_family(tmp_path: Path):
+    """Objects without any viable grasp count against their family, whatever the approach of the others."""
+    store = DatasetStore(tmp_path / "data")
+    store.open({"seed": 0})
+    store.write_scene(0, lambda f: write_scene_files(f, "simple", 3, [(0, 10.0), (1, 120.0)], ["fruit", "box", "box"]))
+    store.write_scene(1, lambda f: write_scene_files(f, "simple", 1, [(0, 30.0)]))
+    curve = graspable_fractions(tmp_path / "data")
+    assert curve.by_family == {UNRECORDED: FamilyCoverage(1, 1), "box": FamilyCoverage(2, 1), "fruit": FamilyCoverage(1, 1)}
+    assert curve.by_family["box"].fraction == 0.5
+    assert json.loads(json.dumps(curve.as_dict()))["families"]["box"] == {"objects": 2, "viable_objects": 1, "fraction": 0.5}
+    rows = {line.split()[0]: line.split()[1:] for line in format_curve(curve).split("label coverage:")[1].splitlines()[2:]}
+    assert rows["box"] == ["2", "1", "(", "50.0%)"]
+
+
+def test_family_list_must_match_the_objects(tmp_path: Path):
+    store = DatasetStore(tmp_path / "data")
+    store.open({"seed": 0})
+    store.write_scene(0, lambda f: write_scene_files(f, "simple", 2, [(0, 10.0)], ["fruit"]))
+    with pytest.raises(DatasetError, match="1 object families for 2 objects"):
+        graspable_fractions(tmp_path / "data")

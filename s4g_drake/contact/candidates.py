@@ -4,7 +4,12 @@ Each pair fixes the closing axis y (from p_i to p_j). The approach axis x is
 swept around y at `n_approaches` evenly spaced angles over 360° (default 12,
 every 30°), and the gripper is set at a few depths along x: the pair's midpoint
 sits at x = depth in the grasp frame, so the origin is midpoint − depth·x. The
-default depths put the midpoint at 1/4, 1/2 and 3/4 of the finger length.
+default depths put the midpoint 2, 4, 6 and 8 cm from the finger base of the
+9 cm fingers (the S4G release's local search, as fractions of the finger
+length). The deepest one is the fingertip grasp: the only one whose fingers stay
+off the floor under an object lying low in the bin (a 43 mm cylinder on its side
+has its contacts 21 mm up; with the midpoint at 3/4 of the finger length the
+tips reach 22 mm below them).
 
 Pairs are unordered (i < j), so sweeping x over the full circle with y fixed
 yields no duplicates: the 180° symmetry maps (x, y) to (x, −y), which is the
@@ -24,7 +29,7 @@ from s4g_drake.grasp import GraspArray
 from s4g_drake.gripper import GRIPPER, GripperGeometry
 
 DEFAULT_APPROACHES = 12
-DEFAULT_DEPTH_FRACTIONS = (0.25, 0.5, 0.75)
+DEFAULT_DEPTH_FRACTIONS = (2 / 9, 4 / 9, 6 / 9, 8 / 9)
 
 
 @dataclass(frozen=True, eq=False)

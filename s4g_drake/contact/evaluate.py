@@ -317,6 +317,17 @@ class GraspEvaluator:
         return np.bincount(g[contact], weights=facing[contact] ** 2, minlength=n) / np.maximum(weight, 1e-12)
 
 
+def lowest_hand_point(poses: np.ndarray, gripper: GripperGeometry = GRIPPER) -> np.ndarray:
+    """World height (N,) of the lowest point of each pose's hand (fingers at full opening and palm).
+
+    The lowest point of a union of boxes is a corner of its bounding box, whose 8 corners are all
+    finger or palm corners, so this is exact.
+    """
+    corners = _Regions.of(gripper).corners()
+    poses = np.asarray(poses, float).reshape(-1, 4, 4)
+    return (poses[:, 2, 3:4] + poses[:, 2, :3] @ corners.T).min(axis=1)
+
+
 @dataclass(frozen=True, eq=False)
 class SampledGrasps:
     """Viable grasps and, per grasp, its two contact points (N, 2, 3): the antipodal pair it came from."""

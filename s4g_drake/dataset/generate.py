@@ -37,6 +37,9 @@ VOXEL = 0.005
 COMPLETE_SPACING = 0.004
 
 
+TABLE_TOP_Z = 0.0  # the world's z = 0 plane (config.TableConfig)
+
+
 @dataclass(frozen=True)
 class GenerationParams:
     """Everything that decides a dataset's content; a resumed run must match it (except `scenes`)."""
@@ -110,7 +113,7 @@ class SceneMaker:
         clock.lap("synthesis")
         caches = [self.caches[o.name] for o in scene.objects]
         clock.lap("cache_lookup")
-        grasps = analyse_scene(scene.poses, caches, GraspEvaluator(cloud.points, cloud.normals, cloud.ids))
+        grasps = analyse_scene(scene.poses, caches, GraspEvaluator(cloud.points, cloud.normals, cloud.ids), ground_z=TABLE_TOP_Z)
         clock.lap("scene_analysis")
         np.savez_compressed(
             folder / "scene.npz", object_poses=scene.poses, complete_points=cloud.points, complete_normals=cloud.normals,

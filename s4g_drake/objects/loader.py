@@ -20,7 +20,7 @@ import trimesh
 
 from s4g_drake.objects.decomposition import decompose, to_open3d
 from s4g_drake.objects.model import (
-    ObjectError, ObjectModel, inertial_properties, read_json, write_json, write_obj,
+    INDEX_FILE, ObjectError, ObjectModel, inertial_properties, load_library, read_json, write_json, write_obj,
 )
 
 MESH_SUFFIXES = (".obj", ".stl", ".ply")
@@ -54,7 +54,9 @@ def load_object_folder(path: Path | str, *, scale: float = 1.0, mass: float | No
                        ) -> list[ObjectModel]:
     """Load every object in a folder.
 
-    Objects are top-level OBJ/STL/PLY files, top-level URDF/SDF files (their
+    A library folder (an ``index.json``, as ``python -m s4g_drake.objects.library`` builds) loads as
+    that library, its objects as built: ``scale`` and ``mass`` are for meshes and refused there.
+    Otherwise objects are top-level OBJ/STL/PLY files, top-level URDF/SDF files (their
     first visual mesh, its scale and the link mass), and subfolders holding
     one object each (a URDF/SDF, else ``google_16k/textured.obj``, else their
     only mesh). ``scale`` multiplies every mesh; ``mass`` overrides every
@@ -65,6 +67,11 @@ def load_object_folder(path: Path | str, *, scale: float = 1.0, mass: float | No
         raise ObjectError(f"object folder not found: {folder}")
     if not scale > 0 or not density > 0 or (mass is not None and not mass > 0):
         raise ObjectError(f"scale, density and mass must be positive, got {scale}, {density}, {mass}")
+    if (folder / INDEX_FILE).is_file():
+        if scale != 1.0 or mass is not None:
+            raise ObjectError(f"{folder} is a built object library: its objects keep their sizes and masses "
+                              f"(rebuild it with --scale instead of scaling or weighing it on load)")
+        return load_library(folder)
     sources = _find_sources(folder)
     if not sources:
         raise ObjectError(f"no meshes ({', '.join(MESH_SUFFIXES + DESCRIPTION_SUFFIXES)}) found in {folder}")

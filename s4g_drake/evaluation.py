@@ -96,6 +96,12 @@ def make_scene(index: int, seed: int, library: Sequence[ObjectModel], config: Wo
     return HeldOutScene(draw, scene.density, len(scene.objects), clouds, X_WC.translation(), judge)
 
 
+def scene_judge(objects: Sequence[ObjectModel], poses: np.ndarray, config: WorkcellConfig, seed: int) -> GraspEvaluator:
+    """The complete-scene judge of objects at poses (N, 4, 4) in the workcell, its cloud drawn from `seed`."""
+    cloud = sample_complete_cloud(objects, poses, config, np.random.default_rng(seed), spacing=COMPLETE_SPACING)
+    return GraspEvaluator(cloud.points, cloud.normals, cloud.ids)
+
+
 def judge_grasps(judge: GraspEvaluator, grasps: GraspArray) -> Judgement:
     """The two Table 1 figures of each grasp against the complete scene."""
     if len(grasps) == 0:

@@ -24,7 +24,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -141,6 +141,7 @@ class TrialReport:
     checkpoint_sha256: str | None
     mark: str = ""
     repaired: tuple[int, int] | None = None
+    judged: dict[str, tuple[int, int]] = field(default_factory=dict)
 
 
 def _read_json(path: Path) -> dict:
@@ -274,8 +275,19 @@ def load_trial(path: Path) -> TrialReport:
         reader.integer(data, "successes"), reader.number(data, "success_rate"), reader.number(data, "completion_rate"),
         {str(k): reader.integer(failures, k, "['failures']") for k in failures}, timing, rounds, reader.integer(data, "seed"),
         str(data["git_commit"]), reader.get(checkpoint, "path", "['checkpoint']"), reader.get(checkpoint, "sha256", "['checkpoint']"),
-        filter_mark(data, str(data["method"])), _repaired(reader, data),
+        filter_mark(data, str(data["method"])), _repaired(reader, data), _judged(reader, data),
     )
+
+
+def _judged(reader: _Reader, data: dict) -> dict[str, tuple[int, int]]:
+    """Per outcome, (executed grasps, those the contact model accepts); empty for a report from before the judging."""
+    if "judged" not in data:
+        return {}
+    rows, counts = reader.mapping(data, "judged"), {}
+    for outcome in rows:
+        row, where = reader.mapping(rows, outcome, "['judged']"), f"['judged'][{outcome!r}]"
+        counts[str(outcome)] = reader.integer(row, "attempts", where), reader.integer(row, "judged_viable", where)
+    return counts
 
 
 def _repaired(reader: _Reader, data: dict) -> tuple[int, int] | None:
@@ -470,6 +482,8 @@ def _table2_section(trials: Sequence[TrialReport], figures: Path, out_md: Path) 
     lines += [f"- `{t.path.name}`: {t.rounds} round(s), seed {t.seed}, commit {t.git_commit}, "
               f"checkpoint {t.checkpoint_path or 'none'}" + (f" (sha256 {t.checkpoint_sha256})" if t.checkpoint_sha256 else "")
               + "; failures: " + (", ".join(f"{kind} {n}" for kind, n in t.failures.items() if n) or "none")
+              + ("; grasps the contact model accepts, by outcome: " + ", ".join(f"{k} {v} of {n}" for k, (n, v) in t.judged.items())
+                 if t.judged else "")
               for t in trials]
     if trials:
         plot_rounds(trials, figures / ROUNDS_PNG)

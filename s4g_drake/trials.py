@@ -10,6 +10,11 @@ cause, the diagram is rebuilt from the last good poses, and the round goes on. T
 rewritten atomically after every round, so a killed trial leaves what it completed, and
 `run_trials(resume=True)` (`clear --resume`) goes on from the next round of a report made with the
 same options and checkpoint. Each round records the commit that ran it.
+
+After a round every executed grasp is judged against the complete scene its attempt observed, by
+Table 1's rule (`judge_attempts`): the report's `judged` counts, per outcome, the grasps the contact
+model accepts, so a slip of a grasp the labels call good (the simulated grip is stricter than the
+model) is told from a slip of a bad one.
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ import json
 import os
 import subprocess
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +35,8 @@ from s4g_drake import REPO_ROOT
 from s4g_drake.clearing import ClearingCell, build_clearing_diagram, dropoff_configuration
 from s4g_drake.config import WorkcellConfig
 from s4g_drake.dataset.generate import scene_seed
+from s4g_drake.evaluation import judge_grasps, scene_judge
+from s4g_drake.grasp import GraspArray
 from s4g_drake.methods import make_proposer
 from s4g_drake.motion.reachability import ReachabilityChecker
 from s4g_drake.objects.model import ObjectModel
@@ -169,9 +176,37 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, offse
     bar.close()
     _finish_replay(meshcat, prefix, cell, offset, good.time, good.state.records, index)
     delivered = int(_in_dropoff(good.poses, config).sum())
-    records = good.state.records
+    records = judge_attempts(objects, good.state.records, config, seed)
     return RoundResult(index, seed, len(objects), delivered, records, good.time - offset, time.perf_counter() - wall,
                        tuple(errors), attempt_wall_seconds(records, clock), commit)
+
+
+def judge_attempts(objects: list[ObjectModel], records: tuple[AttemptRecord, ...], config: WorkcellConfig,
+                   seed: int) -> tuple[AttemptRecord, ...]:
+    """Each executed grasp judged by Table 1's rule against the complete scene its attempt observed.
+
+    A slipped grasp the judge scores > 0 is a gap between the contact model and the simulated grip; one
+    it scores 0 (colliding, empty, or spanning two objects) was a bad grasp.
+    """
+    judged = []
+    for record in records:
+        if record.executed and record.grasp_pose and record.scene_poses:
+            judge = scene_judge(objects, np.array(record.scene_poses), config, scene_seed(seed, record.index))
+            verdict = judge_grasps(judge, GraspArray(np.array(record.grasp_pose)[None], [record.grasp_score], [0.0]))
+            record = replace(record, judged_antipodal=float(verdict.antipodal[0]),
+                             judged_collision_free=bool(verdict.collision_free[0]))
+        judged.append(record)
+    return tuple(judged)
+
+
+def judged_by_outcome(records: list[AttemptRecord]) -> dict:
+    """Per outcome of the judged attempts: how many, their mean judged antipodal score, and how many the judge accepts."""
+    rows = {}
+    for outcome in sorted({r.outcome for r in records if r.judged_antipodal is not None}):
+        scores = [r.judged_antipodal for r in records if r.outcome == outcome and r.judged_antipodal is not None]
+        rows[outcome] = {"attempts": len(scores), "antipodal_mean": float(np.mean(scores)),
+                         "judged_viable": sum(s > 0 for s in scores)}
+    return rows
 
 
 def _start(cell: ClearingCell, poses: np.ndarray, state: PlannerState):
@@ -265,8 +300,16 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer, commi
         "workcell_filter": opts.workcell_filter, "occlusion_filter": opts.occlusion_filter, "turns": opts.turns, "repair": opts.repair,
         "git_commit": commit,
         "checkpoint": {"path": str(checkpoint) if checkpoint else None, "sha256": getattr(proposer, "checkpoint_sha256", None)},
-        "attempt_log": [asdict(r) | {"total_ms": r.total_ms, "wall_s": w} for r, w in zip(records, walls)],
+        "judged": judged_by_outcome(records),
+        "attempt_log": [_log_entry(r) | {"total_ms": r.total_ms, "wall_s": w} for r, w in zip(records, walls)],
     }
+
+
+def _log_entry(record: AttemptRecord) -> dict:
+    """An attempt as the report logs it (without the scene poses, which only the judging needs)."""
+    entry = asdict(record)
+    del entry["scene_poses"]
+    return entry
 
 
 def _round_row(r: RoundResult) -> dict:

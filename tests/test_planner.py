@@ -128,6 +128,7 @@ def test_a_full_successful_attempt():
     assert rig.run(TIMING.release_time + 0.1) == "return"
     (record,) = rig.planner.records(rig.context)
     assert record.outcome == "success"
+    np.testing.assert_allclose(np.array(record.scene_poses)[:, :3, 3], [IN_BIN])  # where it lay when observed
     rig.finish_motion()
     assert rig.run(0.1) == "observe"
     assert rig.run(0.4) == "done"

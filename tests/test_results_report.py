@@ -90,6 +90,18 @@ def test_a_trial_with_the_repair_fallback_is_marked_and_counts_its_repaired_atte
         load_trial(write(tmp_path / "trial-bad.json", TRIAL | {"repair": True, "repaired": {"attempts": 3}}))
 
 
+def test_a_trial_lists_the_grasps_the_contact_model_accepts_per_outcome(tmp_path: Path):
+    judged = {"success": {"attempts": 6, "antipodal_mean": 0.71, "judged_viable": 5},
+              "slipped": {"attempts": 2, "antipodal_mean": 0.0, "judged_viable": 0}}
+    trial = write(tmp_path / "trial-j.json", TRIAL | {"judged": judged})
+    assert load_trial(trial).judged == {"success": (6, 5), "slipped": (2, 0)}
+    text = write_results(write(tmp_path / "eval.json", EVAL), [trial], tmp_path / "results.md", []).read_text()
+    assert "grasps the contact model accepts, by outcome: success 5 of 6, slipped 0 of 2" in text
+    assert load_trial(write(tmp_path / "trial-old.json", TRIAL)).judged == {}
+    with pytest.raises(ReportInputError, match=r"\['judged'\]\['slipped'\]"):
+        load_trial(write(tmp_path / "trial-bad.json", TRIAL | {"judged": {"slipped": {"attempts": 2}}}))
+
+
 def test_write_results_without_score_values(inputs, tmp_path: Path):
     out = write_results(inputs[0], [inputs[1]], tmp_path / "docs" / "results.md", ["s4g-drake evaluate --scenes 3 --seed 1000"])
     text = out.read_text()

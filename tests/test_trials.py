@@ -11,7 +11,7 @@ from s4g_drake.detector import DetectionTiming, DetectorError
 from s4g_drake.grasp import GraspArray
 from s4g_drake.objects import default_library
 from s4g_drake.replay import start_meshcat
-from s4g_drake.systems.planner import FAILURE_KINDS, MAX_IDLE
+from s4g_drake.systems.planner import FAILURE_KINDS, MAX_IDLE, AttemptRecord
 from s4g_drake import trials
 from s4g_drake.trials import TrialError, TrialOptions, run_trials
 
@@ -196,3 +196,40 @@ def test_turns_for_a_method_other_than_s4g_are_refused(tmp_path, capsys):
         run_trials(TrialOptions(objects=1, method="antipodal", turns=4), default_library(), load_workcell_config(), tmp_path / "t.json")
     code = main(["evaluate", "--scenes", "1", "--seed", "5000", "--methods", "antipodal", "--turns", "4", "--report", str(tmp_path / "e.json")])
     assert code == 2 and "--turns applies to the s4g method only" in capsys.readouterr().err
+
+
+def _top_down(xyz, closing) -> tuple:
+    """A grasp pose approaching straight down, closing along `closing`, as the attempt log holds it."""
+    x, y = np.array([0.0, 0.0, -1.0]), np.asarray(closing, float)
+    pose = np.eye(4)
+    pose[:3, :3] = np.column_stack([x, y, np.cross(x, y)])
+    pose[:3, 3] = xyz
+    return tuple(map(tuple, pose))
+
+
+def test_executed_grasps_are_judged_against_the_scene_they_observed():
+    config = load_workcell_config()
+    box = next(o for o in default_library() if o.name == "box_000")  # 12 x 3.8 x 6.6 cm
+    top = config.bin.floor_z + 0.066
+    lying = np.eye(4)
+    lying[:3, 3] = [*config.bin.center_xy, config.bin.floor_z + 0.033]
+    centre = [*config.bin.center_xy, top + 0.03]
+    records = (AttemptRecord(0, "slipped", "", 0.0, 1.0, grasp_pose=_top_down(centre, (0, 1, 0)), scene_poses=(tuple(map(tuple, lying)),)),
+               AttemptRecord(1, "collision", "", 1.0, 2.0, grasp_pose=_top_down(centre, (1, 0, 0)), scene_poses=(tuple(map(tuple, lying)),)),
+               AttemptRecord(2, "no_grasp", "", 2.0, 2.5))
+    across, along, idle = trials.judge_attempts([box], records, config, seed=0)
+    assert across.judged_antipodal > 0.9 and across.judged_collision_free
+    assert along.judged_antipodal == 0.0 and not along.judged_collision_free  # the fingers close inside the 12 cm side
+    assert idle.judged_antipodal is None and idle.judged_collision_free is None
+    assert trials.judged_by_outcome([across, along, idle]) == {
+        "collision": {"attempts": 1, "antipodal_mean": 0.0, "judged_viable": 0},
+        "slipped": {"attempts": 1, "antipodal_mean": pytest.approx(across.judged_antipodal), "judged_viable": 1}}
+
+
+def test_the_trial_judges_each_executed_grasp(one_object_trial):
+    report, written, _ = one_object_trial
+    executed = [a for a in written["attempt_log"] if a["outcome"] not in ("no_grasp", "unreachable")]
+    assert executed and all(a["judged_antipodal"] is not None for a in executed)
+    assert "scene_poses" not in written["attempt_log"][0]
+    assert sum(row["attempts"] for row in written["judged"].values()) == len(executed)
+    assert written["judged"]["success"]["attempts"] == report["successes"]

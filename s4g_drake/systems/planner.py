@@ -59,7 +59,12 @@ class PlannerTiming:
 
 @dataclass(frozen=True)
 class AttemptRecord:
-    """One grasp attempt: its outcome ('success' or a failure kind) and what it cost."""
+    """One grasp attempt: its outcome ('success' or a failure kind) and what it cost.
+
+    `scene_poses` are the objects' poses (N, 4, 4) when the attempt observed the scene; a trial judges
+    the executed grasp against that complete scene afterwards (`judged_*`, s4g_drake.trials), which
+    tells a grasp the contact model rejects from one the simulated grip loses.
+    """
 
     index: int
     outcome: str
@@ -74,6 +79,9 @@ class AttemptRecord:
     grasp_pose: tuple = ()
     grasp_score: float = 0.0
     repaired: bool = False
+    scene_poses: tuple = ()
+    judged_antipodal: float | None = None
+    judged_collision_free: bool | None = None
 
     @property
     def total_ms(self) -> float:
@@ -83,6 +91,10 @@ class AttemptRecord:
     def executed(self) -> bool:
         """Whether the attempt moved the arm to a grasp (not a detection without an executable grasp)."""
         return self.outcome not in IDLE_KINDS
+
+
+def _nested(matrix: np.ndarray) -> tuple:
+    return tuple(map(tuple, matrix.tolist()))
 
 
 def executed_count(records: tuple[AttemptRecord, ...]) -> int:
@@ -106,6 +118,7 @@ class _Attempt:
     start: float
     before: np.ndarray
     delivered_before: frozenset
+    scene_poses: np.ndarray
     timing: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     unreachable: int = 0
     plan: GraspPlan | None = None
@@ -210,6 +223,10 @@ class BinPickingPlanner(LeafSystem):
         poses = self._input(context, "body_poses")
         return np.array([poses[b].translation() for b in self.object_bodies]).reshape(-1, 3)
 
+    def _object_poses(self, context: Context) -> np.ndarray:
+        poses = self._input(context, "body_poses")
+        return np.array([poses[b].GetAsMatrix4() for b in self.object_bodies]).reshape(-1, 4, 4)
+
     def _in_box(self, positions: np.ndarray, b: BinConfig) -> np.ndarray:
         half = 0.5 * np.asarray(b.inner_size) + b.wall_thickness
         inside = np.all(np.abs(positions[:, :2] - np.asarray(b.center_xy)) <= half, axis=1)
@@ -224,7 +241,7 @@ class BinPickingPlanner(LeafSystem):
         record = AttemptRecord(
             len(s.records), outcome, cause, a.start if a else context.get_time(), context.get_time(), *(a.timing if a else (0.0,) * 4),
             a.unreachable if a else 0, tuple(map(tuple, plan.grasp.as_matrix())) if plan else (), plan.grasp.score if plan else 0.0,
-            a.repaired if a else False)
+            a.repaired if a else False, tuple(map(_nested, a.scene_poses)) if a else ())
         return replace(s, attempt=None, records=s.records + (record,))
 
     def _observe(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
@@ -235,7 +252,7 @@ class BinPickingPlanner(LeafSystem):
                 or trailing_idle(s.records) >= self.max_idle):
             return self._enter(s, context, DONE)
         delivered = frozenset(np.flatnonzero(self._in_box(positions, self.dropoff_bin)).tolist())
-        attempt = _Attempt(context.get_time(), positions, delivered)
+        attempt = _Attempt(context.get_time(), positions, delivered, self._object_poses(context))
         return self._enter(s, context, DETECT, request=s.request + 1, attempt=attempt)
 
     def _detect(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:

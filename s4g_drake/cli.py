@@ -276,7 +276,7 @@ def run_evaluate(args: argparse.Namespace) -> str:
               "checkpoints": checkpoints}
     write_json_atomic(args.report, report)
     lines = [f"{name} σ={sigma}: antipodal {r['antipodal_mean']:.3f}, collision-free {r['collision_free_rate']:.1%}, "
-             f"{r['time_ms']:.0f} ms/scene" for name, by in report["methods"].items() for sigma, r in by.items()]
+             f"antipodal without the collision mask {r['antipodal_unmasked_mean']:.3f}, {r['time_ms']:.0f} ms/scene" for name, by in report["methods"].items() for sigma, r in by.items()]
     return "\n".join(lines + [f"-> {args.report}"])
 
 

@@ -9,7 +9,11 @@ TOP_K grasps, is judged by the contact model against the complete scene:
 
 * antipodal: the contact model's s_a (cos·cos at the two fingers), 0 when the grasp collides or its
   closing region spans anything but exactly one object (the reference evaluation's rule);
-* collision-free: no complete-scene point inside a finger or the palm.
+* collision-free: no complete-scene point inside a finger or the palm;
+* antipodal without the collision mask (`antipodal_unmasked_mean`): s_a when the closing region holds
+  exactly one object, colliding or not. This is the figure the paper's Table 1 can have reported: its
+  S4G row pairs an antipodal score of 0.7364 with 47.02 % collision-free grasps, which a mean that
+  counts colliding grasps as 0 cannot reach (it would be at most 0.4702).
 
 A scene where a method returns no grasp counts as no grasp (it adds nothing to the means but is
 reported); a method that raises on a scene is recorded as a failure for that scene.
@@ -70,10 +74,12 @@ class HeldOutScene:
 
 @dataclass(frozen=True, eq=False)
 class Judgement:
-    """Per judged grasp: antipodal score (0 if colliding or not on one object) and collision-free flag."""
+    """Per judged grasp: antipodal score (0 if colliding or not on one object), collision-free flag, and
+    the antipodal score on one object without the collision mask."""
 
     antipodal: np.ndarray
     collision_free: np.ndarray
+    unmasked: np.ndarray
 
 
 def check_seed(seed: int, training_seeds: Sequence[int | None]) -> None:
@@ -103,11 +109,13 @@ def scene_judge(objects: Sequence[ObjectModel], poses: np.ndarray, config: Workc
 
 
 def judge_grasps(judge: GraspEvaluator, grasps: GraspArray) -> Judgement:
-    """The two Table 1 figures of each grasp against the complete scene."""
+    """The Table 1 figures of each grasp against the complete scene."""
     if len(grasps) == 0:
-        return Judgement(np.zeros(0), np.zeros(0, bool))
+        return Judgement(np.zeros(0), np.zeros(0, bool), np.zeros(0))
     scores = judge.evaluate(grasps.poses)
-    return Judgement(np.where(scores.collision_free, scores.antipodal, 0.0), ~scores.collided)
+    one_object = scores.object_id >= 0
+    return Judgement(np.where(scores.collision_free, scores.antipodal, 0.0), ~scores.collided,
+                     np.where(one_object, scores.antipodal, 0.0))
 
 
 @dataclass
@@ -116,6 +124,7 @@ class _Tally:
 
     antipodal: list[float]
     collision_free: list[bool]
+    unmasked: list[float]
     times_ms: list[float]
     scenes: int = 0
     empty: int = 0
@@ -126,12 +135,14 @@ class _Tally:
         self.empty += len(judgement.antipodal) == 0
         self.antipodal += judgement.antipodal.tolist()
         self.collision_free += judgement.collision_free.tolist()
+        self.unmasked += judgement.unmasked.tolist()
         self.times_ms.append(time_ms)
 
     def summary(self) -> dict:
         return {
             "antipodal_mean": float(np.mean(self.antipodal)) if self.antipodal else 0.0,
             "collision_free_rate": float(np.mean(self.collision_free)) if self.collision_free else 0.0,
+            "antipodal_unmasked_mean": float(np.mean(self.unmasked)) if self.unmasked else 0.0,
             "scenes": self.scenes, "grasps": len(self.antipodal), "scenes_without_grasps": self.empty,
             "failures": self.failures, "time_ms": float(np.median(self.times_ms)) if self.times_ms else 0.0,
         }
@@ -174,7 +185,7 @@ def evaluate(
         for name, proposer in methods.items():
             for sigma in sigmas:
                 for density in ("all", scene.density):
-                    cells.setdefault((name, sigma, density), _Tally([], [], []))
+                    cells.setdefault((name, sigma, density), _Tally([], [], [], []))
                 try:
                     judgement, elapsed = run_method(proposer, scene, sigma, workspace, environment, occlusion_filter, repair)
                 except (ValueError, RuntimeError) as error:
@@ -191,7 +202,7 @@ def _report(cells: dict, methods: dict, sigmas: Sequence[float]) -> dict:
     report: dict = {}
     for name in methods:
         for sigma in sigmas:
-            cell = cells.get((name, sigma, "all"), _Tally([], [], []))
+            cell = cells.get((name, sigma, "all"), _Tally([], [], [], []))
             entry = cell.summary() | {"antipodal_values": [round(v, 4) for v in cell.antipodal]}
             entry["by_density"] = {d: cells[(name, sigma, d)].summary() for d in DENSITIES if (name, sigma, d) in cells}
             report.setdefault(name, {})[f"{sigma:g}"] = entry

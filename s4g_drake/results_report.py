@@ -37,6 +37,7 @@ TRIAL_KEYS = ("method", "rounds", "attempts", "successes", "success_rate", "comp
 TIMING_NAMES = ("processing", "inference", "selection", "planning", "total")
 ROUND_KEYS = ("round", "attempts", "successes", "objects_placed", "objects_delivered")
 VALUES_KEY = "antipodal_values"
+UNMASKED_KEY = "antipodal_unmasked_mean"
 SCORES_PNG, ROUNDS_PNG = "antipodal_scores.png", "success_per_round.png"
 MISSING = "—"
 FILTERS = {"workcell_filter": "workcell", "occlusion_filter": "occlusion"}  # Algorithm 1's extra tests (docs/architecture.md)
@@ -77,6 +78,7 @@ class EvalCell:
     time_ms: float
     by_density: dict[str, EvalCell]
     antipodal_values: np.ndarray | None
+    antipodal_unmasked_mean: float | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -207,6 +209,7 @@ def _cell(reader: _Reader, data: Any, where: str, nested: bool) -> EvalCell:
         int(n["failures"]), n["time_ms"],
         {d: _cell(reader, c, f"{where}['by_density'][{d!r}]", nested=False) for d, c in by_density.items()},
         reader.values(data, where),
+        reader.number(data, UNMASKED_KEY, where) if UNMASKED_KEY in data else None,
     )
 
 
@@ -363,6 +366,29 @@ def density_rows(report: EvalReport) -> list[list[str]]:
     return rows
 
 
+UNMASKED_HEADER = ["method", "source", "antipodal, collisions not zeroed (w/o noise)", "antipodal, collisions not zeroed (w/ noise)",
+                   "collision-free (w/o noise)", "collision-free (w/ noise)"]
+
+
+def unmasked_rows(report: EvalReport, paper: bool = True) -> list[list[str]]:
+    """The antipodal score without the collision mask beside the collision-free rate, for the methods whose
+    report has it, then (if `paper`) the paper's rows, whose antipodal figures this definition matches."""
+    clean, noisy = report.noise_levels()
+    rows = []
+    for name, cells in report.methods.items():
+        a, b = cells.get(clean), cells.get(noisy)
+        if any(c is not None and c.antipodal_unmasked_mean is not None for c in (a, b)):
+            rows.append([name, report.source(name), *(_unmasked(c) for c in (a, b)),
+                         *(_percent(c.collision_free_rate, 2) if c else MISSING for c in (a, b))])
+    if rows and paper:
+        rows += [[name, "paper", f"{a0:.4f}", f"{a1:.4f}", _percent(c0, 2), _percent(c1, 2)] for name, a0, c0, a1, c1 in PAPER_TABLE1]
+    return rows
+
+
+def _unmasked(cell: EvalCell | None) -> str:
+    return f"{cell.antipodal_unmasked_mean:.4f}" if cell is not None and cell.antipodal_unmasked_mean is not None else MISSING
+
+
 TABLE2_HEADER = ["method", "source", "success rate", "completion rate", "attempts", "detections without a grasp",
                  "processing", "inference", "total"]
 NOT_EXECUTED = ("no_grasp", "unreachable")
@@ -451,6 +477,14 @@ def _table1_section(report: EvalReport, figures: Path, out_md: Path) -> list[str
              "are the noise-free run's (the noisy one's when σ = 0 was not evaluated). Rows marked \"paper\" are the paper's published figures, for reference.", "",
              markdown_table(table1_header(report), table1_rows(report)), "", "### By density", "",
              markdown_table(density_header(report), density_rows(report)), ""]
+    unmasked = unmasked_rows(report)
+    if unmasked:
+        lines += ["### The antipodal score as the paper's table can have counted it", "",
+                  "Above, a grasp that collides with the complete scene scores 0 (the reference evaluation's rule). The paper's "
+                  "S4G row pairs an antipodal score of 0.7364 with 47.02 % collision-free grasps, which such a mean cannot reach "
+                  "(it would be at most 0.4702), so its antipodal column cannot have zeroed collisions. Here the antipodal score is "
+                  "kept for colliding grasps whose closing region holds exactly one object, beside the collision-free rate:", "",
+                  markdown_table(UNMASKED_HEADER, unmasked), ""]
     notes = [f"- {name}, σ = {s:g}: {c.failures} scene(s) failed, {c.scenes_without_grasps} scene(s) without a grasp"
              for name, cells in report.methods.items() for s, c in sorted(cells.items()) if c.failures or c.scenes_without_grasps]
     notes += [f"- error: {e}" for e in report.errors]

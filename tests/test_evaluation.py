@@ -59,9 +59,19 @@ def test_a_grasp_through_the_box_scores_zero_and_collides():
     assert not judged.collision_free[0]
 
 
+def test_a_colliding_grasp_on_one_object_keeps_its_antipodal_score_unmasked():
+    box = trimesh.creation.box(BOX)
+    points, faces = trimesh.sample.sample_surface_even(box, 6000, seed=1)
+    alone = GraspEvaluator(points, box.face_normals[faces], np.zeros(len(points), int))  # no table under it
+    judged = judge_grasps(alone, _grasps(_top_down([0, 0, BOX[2] / 2 + 0.01]), _top_down([0, 0, BOX[2] / 2 - 0.005])))
+    assert judged.unmasked[0] == pytest.approx(judged.antipodal[0]) == pytest.approx(1.0, abs=0.02)
+    assert not judged.collision_free[1] and judged.antipodal[1] == 0.0  # the palm dips 5 mm into the box's top
+    assert judged.unmasked[1] == pytest.approx(1.0, abs=0.02)
+
+
 def test_a_grasp_of_empty_air_is_not_antipodal():
     judged = judge_grasps(_box_scene(), _grasps(_top_down([0.5, 0.5, 0.3])))
-    assert judged.antipodal[0] == 0.0 and judged.collision_free[0]
+    assert judged.antipodal[0] == judged.unmasked[0] == 0.0 and judged.collision_free[0]
 
 
 def test_training_seeds_are_refused():

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from s4g_drake.results_report import (ReportInputError, density_rows, load_eval, load_trial, table1_header, table1_rows,
+from s4g_drake.results_report import (ReportInputError, density_rows, load_eval, load_trial, table1_header, table1_rows, unmasked_rows,
                                       merge_evals, table2_rows, top_down_rows, write_results)
 
 
@@ -88,6 +88,19 @@ def test_a_trial_with_the_repair_fallback_is_marked_and_counts_its_repaired_atte
     assert row[0] == "s4g (+ repair)" and row[4] == "8 (3 repaired, 1 succeeded)"
     with pytest.raises(ReportInputError, match="successes"):
         load_trial(write(tmp_path / "trial-bad.json", TRIAL | {"repair": True, "repaired": {"attempts": 3}}))
+
+
+def test_the_unmasked_antipodal_score_gets_its_own_table_beside_the_papers_rows(tmp_path: Path):
+    data = json.loads(json.dumps(EVAL))
+    data["methods"]["s4g"]["0"]["antipodal_unmasked_mean"] = 0.81
+    data["methods"]["s4g"]["0.003"]["antipodal_unmasked_mean"] = 0.7777
+    rows = unmasked_rows(load_eval(write(tmp_path / "eval-u.json", data)))
+    assert rows[0] == ["s4g", "eval-u.json", "0.8100", "0.7777", "50.00 %", "45.68 %"]
+    assert rows[-1] == ["S4G", "paper", "0.7364", "0.7354", "47.02 %", "53.32 %"] and len(rows) == 1 + 4  # antipodal has no such figure
+    assert unmasked_rows(load_eval(write(tmp_path / "eval.json", EVAL))) == []
+    text = write_results(tmp_path / "eval-u.json", [], tmp_path / "results.md", []).read_text()
+    assert "cannot have zeroed collisions" in text and "| s4g | eval-u.json | 0.8100 | 0.7777 |" in text
+    assert "cannot have zeroed" not in write_results(tmp_path / "eval.json", [], tmp_path / "r2.md", []).read_text()
 
 
 def test_a_trial_lists_the_grasps_the_contact_model_accepts_per_outcome(tmp_path: Path):

@@ -1,10 +1,11 @@
-"""The training report that ships beside a trained checkpoint: `README.md` and `curves.png`.
+"""The training report that ships beside a trained checkpoint: `README.md`, `curves.png` and `card.json`.
 
 `write_training_report` reads a checkpoint written by `s4g-drake train`, the
 TensorBoard scalars of its run (`<out dir>/runs/<out stem>`) and, optionally,
 the dataset folder it was trained on, and writes a Markdown report (file,
 sha256, epochs, network, final metrics, dataset card, the commands that made
-it) and a figure of the training curves. Each file is written atomically.
+it) and a figure of the training curves, and copies the dataset's card (so the card hash stored in the
+checkpoint can be checked without the dataset). Each file is written atomically.
 A dataset whose card hash differs from the checkpoint's is reported with a
 warning line, not refused: the report documents the checkpoint as it is.
 matplotlib and tensorboard are imported where used, so importing this module
@@ -89,6 +90,8 @@ def write_training_report(checkpoint: Path, runs_dir: Path, data_dir: Path | Non
     _write_atomic(out_dir / CURVES_NAME, lambda tmp: plot_curves(curves, title, tmp))
     text = render_readme(checkpoint, payload, config, n_parameters, curves, data_dir, card, commands)
     _write_atomic(out_dir / README_NAME, lambda tmp: tmp.write_text(text))
+    if card is not None:
+        _write_atomic(out_dir / CARD_NAME, lambda tmp: tmp.write_text((Path(data_dir) / CARD_NAME).read_text()))
     return out_dir / README_NAME
 
 

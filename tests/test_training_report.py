@@ -81,6 +81,7 @@ def test_report_lists_file_metrics_network_card_and_commands(run):
     assert "![training curves](curves.png)" in text
     assert "scenes: 30" in text and "seed: 5" in text and "1: 150 (12.5%)" in text
     assert "it matches the checkpoint" in text and MISMATCH_WARNING not in text
+    assert card_hash(run["out"]) == torch.load(run["checkpoint"], weights_only=False)["card_hash"]  # the card travels with the report
     png = (run["out"] / "curves.png").read_bytes()
     assert png.startswith(b"\x89PNG\r\n\x1a\n") and len(png) > 10_000
     assert not [p for p in run["out"].iterdir() if p.name.startswith(".")]

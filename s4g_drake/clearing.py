@@ -116,8 +116,10 @@ def build_clearing_diagram(
     trajectory = builder.AddNamedSystem("trajectory", JointTrajectorySource())
     gravity = builder.AddNamedSystem("gravity", GravityCompensation(plant, robot.arm))
     bodies = [int(plant.GetBodyByName(OBJECT_BODY, i).index()) for i in parts.instances]
+    grasp_frame = plant.GetFrameByName("grasp_frame", robot.gripper)
+    hand = (int(grasp_frame.body().index()), grasp_frame.GetFixedPoseInBodyFrame().GetAsMatrix4())
     planner = builder.AddNamedSystem("planner", BinPickingPlanner(
-        bodies, config.bin, config.dropoff_bin, np.asarray(ARM.home), q_dropoff, max_attempts, timing))
+        bodies, config.bin, config.dropoff_bin, np.asarray(ARM.home), q_dropoff, max_attempts, timing, hand_frame=hand))
     connect = builder.Connect
     connect(parts.to_cloud.point_cloud_output_port(), perception.GetInputPort("point_cloud"))
     connect(parts.camera.body_pose_in_world_output_port(), perception.GetInputPort("camera_pose"))

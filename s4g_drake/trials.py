@@ -14,7 +14,8 @@ same options and checkpoint. Each round records the commit that ran it.
 After a round every executed grasp is judged against the complete scene its attempt observed, by
 Table 1's rule (`judge_attempts`): the report's `judged` counts, per outcome, the grasps the contact
 model accepts, so a slip of a grasp the labels call good (the simulated grip is stricter than the
-model) is told from a slip of a bad one.
+model) is told from a slip of a bad one. `hand_error` gives how far the hand stood from its planned
+grasp when the approach ended (median and p90, mm and degrees).
 """
 
 from __future__ import annotations
@@ -301,6 +302,8 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer, commi
         "git_commit": commit,
         "checkpoint": {"path": str(checkpoint) if checkpoint else None, "sha256": getattr(proposer, "checkpoint_sha256", None)},
         "judged": judged_by_outcome(records),
+        "hand_error": {unit: _stats([getattr(r, f"hand_error_{unit}") for r in records if getattr(r, f"hand_error_{unit}") is not None])
+                       for unit in ("mm", "deg")},
         "attempt_log": [_log_entry(r) | {"total_ms": r.total_ms, "wall_s": w} for r, w in zip(records, walls)],
     }
 

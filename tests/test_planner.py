@@ -32,8 +32,10 @@ def _grasp_at(xyz: np.ndarray) -> Grasp:
 class Rig:
     """The planner alone in a simulator, every input fixed and re-fixable between steps."""
 
-    def __init__(self, object_xyz: np.ndarray = IN_BIN):
-        self.planner = BinPickingPlanner([1], CONFIG.bin, CONFIG.dropoff_bin, HOME, HOME + 0.1, max_attempts=3, timing=TIMING)
+    def __init__(self, object_xyz: np.ndarray = IN_BIN, hand_frame=None):
+        self.planner = BinPickingPlanner([1], CONFIG.bin, CONFIG.dropoff_bin, HOME, HOME + 0.1, max_attempts=3, timing=TIMING,
+                                         hand_frame=hand_frame)
+        self.hand = RigidTransform()
         self.simulator = Simulator(self.planner)
         self.context = self.simulator.get_mutable_context()
         self.plan = GraspPlan(_grasp_at(IN_BIN), np.vstack([HOME + 0.05, HOME + 0.06]), np.vstack([HOME + 0.05, HOME + 0.04]))
@@ -48,7 +50,7 @@ class Rig:
         self.planner.GetInputPort(name).FixValue(self.context, value)
 
     def move_object(self, xyz: np.ndarray) -> None:
-        self.fix("body_poses", [RigidTransform(), RigidTransform(np.asarray(xyz, float))])
+        self.fix("body_poses", [self.hand, RigidTransform(np.asarray(xyz, float))])
 
     def trajectory(self, done: bool, command_id: int) -> None:
         self.fix("trajectory_done", [float(done)])
@@ -73,8 +75,8 @@ class Rig:
         self.trajectory(done=True, command_id=self.state.command.id)
 
 
-def _at_approach() -> Rig:
-    rig = Rig()
+def _at_approach(hand_frame=None) -> Rig:
+    rig = Rig(hand_frame=hand_frame)
     assert rig.run(0.4) == "detect"
     rig.trajectory(done=False, command_id=-1)
     rig.perceive()
@@ -225,3 +227,30 @@ def test_max_executed_attempts_end_the_round():
     assert rig.run(0.4) == "done"
     outcomes = [r.outcome for r in rig.planner.records(rig.context)]
     assert outcomes == ["no_grasp", "empty_grasp"] * 3
+
+
+def test_the_record_says_how_far_the_hand_was_from_its_grasp_before_closing():
+    offset = np.eye(4)
+    offset[:3, 3] = [0.0, 0.0, 0.01]  # the grasp frame 1 cm along body 0's z
+    rig = _at_approach(hand_frame=(0, offset))
+    twin = rig.plan.grasp.as_matrix() @ np.diag([1.0, -1.0, -1.0, 1.0])  # the symmetric grasp: the same one
+    twin[:3, 3] += [0.003, 0.0, 0.0]
+    rig.hand = RigidTransform(twin @ np.linalg.inv(offset))
+    rig.move_object(IN_BIN)
+    rig.finish_motion()
+    assert rig.run(0.1) == "close"
+    rig.fix("finger_state", [0.0, 0.0, 0.0, 0.0])
+    rig.run(TIMING.close_time + 0.1)
+    (record,) = rig.planner.records(rig.context)
+    assert record.outcome == "empty_grasp"
+    assert record.hand_error_mm == pytest.approx(3.0, abs=1e-6) and record.hand_error_deg == pytest.approx(0.0, abs=1e-4)
+
+
+def test_without_a_hand_frame_the_hand_error_is_not_recorded():
+    rig = _at_approach()
+    rig.finish_motion()
+    rig.run(0.1)
+    rig.fix("finger_state", [0.0, 0.0, 0.0, 0.0])
+    rig.run(TIMING.close_time + 0.1)
+    (record,) = rig.planner.records(rig.context)
+    assert record.hand_error_mm is None and record.hand_error_deg is None

@@ -232,4 +232,7 @@ def test_the_trial_judges_each_executed_grasp(one_object_trial):
     assert executed and all(a["judged_antipodal"] is not None for a in executed)
     assert "scene_poses" not in written["attempt_log"][0]
     assert sum(row["attempts"] for row in written["judged"].values()) == len(executed)
+    closed = [a for a in executed if a["hand_error_mm"] is not None]
+    assert closed and all(0 <= a["hand_error_mm"] < 50 and 0 <= a["hand_error_deg"] < 30 for a in closed)
+    assert written["hand_error"]["mm"]["median"] == pytest.approx(np.median([a["hand_error_mm"] for a in closed]))
     assert written["judged"]["success"]["attempts"] == report["successes"]

@@ -27,6 +27,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
 
 from s4g_drake.config import BinConfig
+from s4g_drake.geometry import SYMMETRY_FLIP
 from s4g_drake.gripper import GRIPPER
 from s4g_drake.motion.reachability import GraspPlan
 from s4g_drake.systems.joint_trajectory import NO_COMMAND, JointCommand
@@ -63,7 +64,9 @@ class AttemptRecord:
 
     `scene_poses` are the objects' poses (N, 4, 4) when the attempt observed the scene; a trial judges
     the executed grasp against that complete scene afterwards (`judged_*`, s4g_drake.trials), which
-    tells a grasp the contact model rejects from one the simulated grip loses.
+    tells a grasp the contact model rejects from one the simulated grip loses. `hand_error_*` are how far
+    the grasp frame was from the planned grasp when the approach ended, before closing (position in mm,
+    rotation in degrees, the nearer of the grasp and its symmetric twin; None if the approach never ended).
     """
 
     index: int
@@ -82,6 +85,8 @@ class AttemptRecord:
     scene_poses: tuple = ()
     judged_antipodal: float | None = None
     judged_collision_free: bool | None = None
+    hand_error_mm: float | None = None
+    hand_error_deg: float | None = None
 
     @property
     def total_ms(self) -> float:
@@ -125,6 +130,7 @@ class _Attempt:
     target: int = -1
     knocked: bool = False
     repaired: bool = False
+    hand_error: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -149,13 +155,16 @@ class BinPickingPlanner(LeafSystem):
 
     Inputs: body_poses (plant body poses), finger_state (gripper [q; v]), proposal, selection, plan,
     trajectory_done (1), trajectory_id (1). Outputs: request (1), arm_command (JointCommand),
-    gripper_command (finger desired state, 4).
+    gripper_command (finger desired state, 4). `hand_frame` (body index, pose X_BG of the grasp frame in
+    that body), when given, lets each record say how far the hand was from its grasp before closing.
     """
 
     def __init__(self, object_bodies: list[int], source_bin: BinConfig, dropoff_bin: BinConfig, q_home: np.ndarray,
-                 q_dropoff: np.ndarray, max_attempts: int, timing: PlannerTiming = PlannerTiming(), max_idle: int = MAX_IDLE):
+                 q_dropoff: np.ndarray, max_attempts: int, timing: PlannerTiming = PlannerTiming(), max_idle: int = MAX_IDLE,
+                 hand_frame: tuple[int, np.ndarray] | None = None):
         super().__init__()
         self.object_bodies, self.source_bin, self.dropoff_bin = list(object_bodies), source_bin, dropoff_bin
+        self.hand_frame = (int(hand_frame[0]), np.asarray(hand_frame[1], float)) if hand_frame is not None else None
         self.q_home, self.q_dropoff = np.asarray(q_home, float), np.asarray(q_dropoff, float)
         self.max_attempts, self.max_idle, self.timing = int(max_attempts), int(max_idle), timing
         self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
@@ -238,10 +247,11 @@ class BinPickingPlanner(LeafSystem):
         if outcome not in ("success", "no_grasp", "unreachable") and a is not None and a.knocked:
             outcome, cause = "collision", f"scene knocked before closing; then {outcome}"
         plan = a.plan if a else None
+        hand = a.hand_error if a and a.hand_error else (None, None)
         record = AttemptRecord(
             len(s.records), outcome, cause, a.start if a else context.get_time(), context.get_time(), *(a.timing if a else (0.0,) * 4),
             a.unreachable if a else 0, tuple(map(tuple, plan.grasp.as_matrix())) if plan else (), plan.grasp.score if plan else 0.0,
-            a.repaired if a else False, tuple(map(_nested, a.scene_poses)) if a else ())
+            a.repaired if a else False, tuple(map(_nested, a.scene_poses)) if a else (), None, None, *hand)
         return replace(s, attempt=None, records=s.records + (record,))
 
     def _observe(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
@@ -280,8 +290,19 @@ class BinPickingPlanner(LeafSystem):
             moved[~self._in_box(s.attempt.before, self.source_bin)] = 0.0  # only the clutter counts
             knocked = bool(np.delete(moved, near).max(initial=0.0) > self.timing.knocked_distance)
             return self._enter(s, context, CLOSE, gripper_open=False, closed_at=context.get_time(),
-                               attempt=replace(s.attempt, target=near, knocked=knocked))
+                               attempt=replace(s.attempt, target=near, knocked=knocked, hand_error=self._hand_error(context, s.attempt.plan)))
         return self._timed_out(s, context, elapsed)
+
+    def _hand_error(self, context: Context, plan: GraspPlan) -> tuple[float, float] | None:
+        """(mm, degrees) between the grasp frame now and the planned grasp, the nearer of its two symmetric twins."""
+        if self.hand_frame is None:
+            return None
+        body, X_BG = self.hand_frame
+        X_WG = self._input(context, "body_poses")[body].GetAsMatrix4() @ X_BG
+        target = plan.grasp.as_matrix()
+        cosines = [(np.trace(X_WG[:3, :3].T @ R) - 1) / 2 for R in (target[:3, :3], target[:3, :3] @ SYMMETRY_FLIP[:3, :3])]
+        angle = np.degrees(np.arccos(np.clip(max(cosines), -1.0, 1.0)))
+        return 1000 * float(np.linalg.norm(X_WG[:3, 3] - target[:3, 3])), float(angle)
 
     @staticmethod
     def _nearest(positions: np.ndarray, plan: GraspPlan) -> int:

@@ -251,7 +251,8 @@ class BinPickingPlanner(LeafSystem):
         record = AttemptRecord(
             len(s.records), outcome, cause, a.start if a else context.get_time(), context.get_time(), *(a.timing if a else (0.0,) * 4),
             a.unreachable if a else 0, tuple(map(tuple, plan.grasp.as_matrix())) if plan else (), plan.grasp.score if plan else 0.0,
-            a.repaired if a else False, tuple(map(_nested, a.scene_poses)) if a else (), None, None, *hand)
+            a.repaired if a else False, scene_poses=tuple(map(_nested, a.scene_poses)) if a else (),
+            hand_error_mm=hand[0], hand_error_deg=hand[1])
         return replace(s, attempt=None, records=s.records + (record,))
 
     def _observe(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:

@@ -93,6 +93,7 @@ def build_clearing_diagram(
     workcell_filter: bool = True,
     occlusion_filter: bool = False,
     repair: bool = False,
+    cone_filter: bool = True,
 ) -> ClearingCell:
     """Wire the clearing diagram of the module docstring around `proposer` (a methods.Proposer).
 
@@ -100,7 +101,8 @@ def build_clearing_diagram(
     (`scene_cloud.sample_workcell_cloud`), and with `occlusion_filter` the space the camera could not see
     (s4g_drake.visibility); without both, only the observed cloud, as the paper's Algorithm 1. With
     `repair`, a detection whose executable set would be empty takes its repaired candidates
-    (`selection.repair`) instead.
+    (`selection.repair`) instead. With `cone_filter`, grasps whose seen contacts lie inside the friction
+    cone are preferred (`selection.executable_set`).
     """
     builder = DiagramBuilder()
     parts = add_station(builder, config, objects, with_robot=True, hold_robot=False, noise_sigma=noise_sigma,
@@ -111,7 +113,8 @@ def build_clearing_diagram(
     selector = builder.AddNamedSystem("selector", GraspSelector(proposer.min_quality, seed, region=bin_interior(config.bin),
                                                                 admissible=limit.admissible,
                                                                 environment=sample_workcell_cloud(config).points if workcell_filter else None,
-                                                                occlusion_filter=occlusion_filter, repair=repair))
+                                                                occlusion_filter=occlusion_filter, repair=repair,
+                                                                cone_filter=cone_filter))
     reachability = builder.AddNamedSystem("reachability", ReachabilityFilter(checker, seed=seed))
     trajectory = builder.AddNamedSystem("trajectory", JointTrajectorySource())
     gravity = builder.AddNamedSystem("gravity", GravityCompensation(plant, robot.arm))

@@ -99,6 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="also drop grasps whose hand reaches into the space hidden behind the observed surface")
     clear.add_argument("--no-workcell-filter", dest="workcell_filter", action="store_false",
                         help="check grasps against the observed cloud only (the paper's Algorithm 1), not also the known bin and table")
+    clear.add_argument("--no-cone-filter", dest="cone_filter", action="store_false", help="grasps as the paper's plain Algorithm 1: no preference for contacts inside the friction cone")
     clear.add_argument("--repair", action="store_true",
                        help="a detection without an executable grasp falls back to repaired candidates (selection.repair)")
     clear.add_argument("--max-attempts", type=_positive_int, default=15)
@@ -127,6 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="also drop grasps whose hand reaches into the space hidden behind the observed surface")
     evaluation.add_argument("--no-workcell-filter", dest="workcell_filter", action="store_false",
                         help="check grasps against the observed cloud only (the paper's Algorithm 1), not also the known bin and table")
+    evaluation.add_argument("--no-cone-filter", dest="cone_filter", action="store_false", help="grasps as the paper's plain Algorithm 1: no preference for contacts inside the friction cone")
     evaluation.add_argument("--repair", action="store_true",
                             help="as the clearing does: a scene without an executable grasp takes its repaired candidates")
 
@@ -207,6 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
     detect.add_argument("--turns", type=_positive_int, default=1, help="passes on the cloud turned about the vertical, grasps pooled")
     detect.add_argument("--environment", type=Path, default=None,
                         help="a cloud (.npy, .ply, .pcd) of the static scene (bin, table) the grasps must keep clear of")
+    detect.add_argument("--no-cone-filter", dest="cone_filter", action="store_false", help="grasps as the paper's plain Algorithm 1: no preference for contacts inside the friction cone")
     detect.add_argument("--repair", action="store_true",
                         help="when Algorithm 1 accepts no grasp, return repaired candidates (selection.repair), not an empty set")
 
@@ -220,7 +223,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run_detect(args: argparse.Namespace) -> str:
-    detector = S4GDetector.from_checkpoint(args.checkpoint, precision=args.precision, turns=args.turns, repair=args.repair)
+    detector = S4GDetector.from_checkpoint(args.checkpoint, precision=args.precision, turns=args.turns, repair=args.repair,
+                                              cone_filter=args.cone_filter)
     camera = args.camera_position or load_workcell_config().camera.position
     workspace = None if args.workspace is None else (np.array(args.workspace[:3]), np.array(args.workspace[3:]))
     environment = None if args.environment is None else load_cloud(args.environment)
@@ -237,7 +241,7 @@ def run_clear(args: argparse.Namespace, *, method: str, report: Path, html: Path
     noise = config.camera.noise_sigma if args.noise_sigma is None else args.noise_sigma
     options = TrialOptions(rounds, args.objects, max_attempts, args.seed, method, noise, getattr(args, "checkpoint", None),
                            getattr(args, "workcell_filter", True), getattr(args, "occlusion_filter", False), getattr(args, "turns", 1),
-                           getattr(args, "repair", False))
+                           getattr(args, "repair", False), getattr(args, "cone_filter", True))
     meshcat = start_meshcat() if html is not None else None
     start = time.perf_counter()
     result = run_trials(options, library, config, report, meshcat, resume=getattr(args, "resume", False))
@@ -268,11 +272,13 @@ def run_evaluate(args: argparse.Namespace) -> str:
     scenes = (make_scene(i, args.seed, library, config, sigmas) for i in range(args.scenes))
     report = evaluate(proposers, tqdm(scenes, total=args.scenes, desc="held-out scenes"), sigmas, config,
                       on_error=lambda name, seed, e: errors.append(f"{name} on scene {seed}: {e}"),
-                      workcell_filter=args.workcell_filter, occlusion_filter=args.occlusion_filter, repair=args.repair)
+                      workcell_filter=args.workcell_filter, occlusion_filter=args.occlusion_filter, repair=args.repair,
+                      cone_filter=args.cone_filter)
     checkpoints = {name: {"path": str(p.checkpoint_path), "sha256": p.checkpoint_sha256}
                    for name, p in proposers.items() if getattr(p, "checkpoint_sha256", None)}
     report = {"scenes": args.scenes, "seed": args.seed, "workcell_filter": args.workcell_filter,
-              "occlusion_filter": args.occlusion_filter, "turns": args.turns, "repair": args.repair, "methods": report, "errors": errors,
+              "occlusion_filter": args.occlusion_filter, "turns": args.turns, "repair": args.repair,
+              "cone_filter": args.cone_filter, "methods": report, "errors": errors,
               "checkpoints": checkpoints}
     write_json_atomic(args.report, report)
     lines = [f"{name} σ={sigma}: antipodal {r['antipodal_mean']:.3f}, collision-free {r['collision_free_rate']:.1%}, "

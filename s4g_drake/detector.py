@@ -7,7 +7,8 @@ Preprocessing: points beyond the sensor's range from `camera_position` (4.5 m, a
 dropped, then a workspace crop (optional box), radius outlier removal, a 5 mm voxel grid, and a draw of
 the network's input size. The network gives one grasp per point; its quality is the expected score class
 over the class probabilities, normalised to [0, 1]. Algorithm 1 (s4g_drake.selection) then keeps the
-collision-free, mutually distinct grasps among the best (`executable_set`), and `choose` draws the one to execute.
+collision-free, mutually distinct grasps among the best (`executable_set`), preferring those whose seen
+contacts lie inside the simulated friction cone (`cone_filter`, on by default), and `choose` draws the one to execute.
 
 `precision` "fp32" (the default) is exact. "bf16" runs the pass under bf16 autocast, and "auto" does so
 only on CPUs and GPUs with native bf16 (s4g_drake.network.precision): the paper config's pass drops from
@@ -60,7 +61,9 @@ class DetectionTiming:
 class S4GDetector:
     """The trained network with the settings it was trained with.
 
-    With `repair`, a cloud where Algorithm 1 accepts no grasp gets the executable set of its repaired
+    With `cone_filter` (the default), grasps whose contacts on the observed cloud lie inside the friction
+    cone are preferred (`selection.executable_set`'s `cone_camera`); off, the set is the paper's plain
+    Algorithm 1. With `repair`, a cloud where Algorithm 1 accepts no grasp gets the executable set of its repaired
     candidates (`selection.repair`) rather than an empty one; off by default, since repaired grasps
     succeeded far less often in bin clearing (docs/benchmarks.md).
     """
@@ -77,6 +80,7 @@ class S4GDetector:
     precision: str = "fp32"
     turns: int = 1
     repair: bool = False
+    cone_filter: bool = True
 
     def __post_init__(self) -> None:
         if self.turns < 1:
@@ -152,9 +156,10 @@ class S4GDetector:
             environment = _check_cloud(environment, "environment")
         grasps, cloud = self.propose(points_world, camera_position, workspace)
         start = time.perf_counter()
-        camera = _check_position(camera_position) if self.repair else None
+        camera = _check_position(camera_position)
         executable = executable_set(grasps, cloud, self.min_quality, self.max_grasps, environment=environment,
-                                    repair_camera=camera) if len(grasps) else grasps
+                                    repair_camera=camera if self.repair else None,
+                                    cone_camera=camera if self.cone_filter else None) if len(grasps) else grasps
         self.timing.nms = 1000 * (time.perf_counter() - start)
         return executable.to_grasps()
 

@@ -34,6 +34,18 @@ test (antipodal 0.27, 47 % collision-free against the complete scene) and 16 wit
 a fallback: a scene where Algorithm 1 finds grasps keeps them unchanged. Every entry point leaves it off
 by default: in bin clearing 2 of 11 repaired grasps succeeded (docs/architecture.md).
 
+Friction cone (`executable_set` given `cone_camera`): the simulated grasp holds only when each pad's
+contact normal lies inside its friction cone, tan α ≤ μ with Drake's combined μ = 2 μ_pad μ_obj /
+(μ_pad + μ_obj) = 0.75 (pad 1.0, objects' dynamic 0.6), so cos α ≥ 0.8 (`friction_cone_cos`). With the
+camera position, the observed cloud gets PCA normals facing the camera, and a grasp is accepted only when
+at least one finger has seen contacts and every finger with seen contacts has a contact cosine (the
+contact model's per-finger cos α) ≥ that bound. The far side is often unseen, so one seen finger must
+do; its contacts still tell a grasp across a face from one at 40° to it. A cloud where no grasp passes
+gets the plain executable set instead: a grasp outside the cone still holds now and then, and none
+ends the attempt. In bin clearing, executed grasps whose complete-scene s_a was inside the cone held 5
+times in 7, the others 11 in 38; on 30 held-out scenes (σ = 0.003) the test lifts S4G's top-10 antipodal
+mean from 0.616 to 0.744 and its collision-free rate from 81.5 to 90.0 % (docs/benchmarks.md).
+
 Sampling: grasp k of the executable set is drawn with p_k = g(s_k) / Σ_l g(s_l), g(s) = exp(β·s),
 β = 5 on the detector's quality s ∈ [0, 1] (the S4G release's weight), so a grasp 0.2 better is
 e ≈ 2.7 times likelier.
@@ -46,10 +58,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from s4g_drake.contact import GraspEvaluator
+from s4g_drake.contact import GraspEvaluator, GraspScores
 from s4g_drake.contact.normals import estimate_normals
 from s4g_drake.grasp import GraspArray
 from s4g_drake.gripper import GRIPPER
+from s4g_drake.objects.model import MU_DYNAMIC
 from s4g_drake.visibility import OcclusionTest
 
 NMS_TRANSLATION = 0.03
@@ -64,6 +77,21 @@ REPAIR_NORMAL_RADIUS = 0.01
 _BATCH = 64
 _TIE = 1e-6
 _FLIP = np.diag([1.0, -1.0, -1.0])
+CONE_NORMAL_RADIUS = 0.01
+
+
+def friction_cone_cos(pad_mu: float = GRIPPER.pad_friction, object_mu: float = MU_DYNAMIC) -> float:
+    """cos of the friction cone's half-angle for Drake's combined μ = 2 μ₁μ₂ / (μ₁ + μ₂)."""
+    mu = 2.0 * pad_mu * object_mu / (pad_mu + object_mu)
+    return float(1.0 / np.sqrt(1.0 + mu**2))
+
+
+def inside_cone(scores: GraspScores, min_cos: float) -> np.ndarray:
+    """Mask of grasps with a seen contact on at least one finger and every seen finger's cos α ≥ `min_cos`
+    (a finger's cos is 0 when it has no seen contact)."""
+    left, right = scores.left_cos, scores.right_cos
+    seen = (left > 0) | (right > 0)
+    return seen & ((left == 0) | (left >= min_cos)) & ((right == 0) | (right >= min_cos))
 
 
 def rotation_angle(R: np.ndarray) -> np.ndarray:
@@ -150,7 +178,7 @@ def repair(grasps: GraspArray, cloud: np.ndarray, camera: np.ndarray, environmen
 def executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int = MAX_GRASPS,
                    region: tuple[np.ndarray, np.ndarray] | None = None,
                    environment: np.ndarray | None = None, viewpoint: np.ndarray | None = None,
-                   repair_camera: np.ndarray | None = None) -> GraspArray:
+                   repair_camera: np.ndarray | None = None, cone_camera: np.ndarray | None = None) -> GraspArray:
     """Algorithm 1 on a proposer's grasps: best candidates, collision filter on `cloud`, NMS; best first.
 
     With `region` (a box, e.g. `cloud_ops.bin_interior`), grasps whose closing-region centre lies
@@ -161,10 +189,14 @@ def executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, ma
     camera's `viewpoint`, a grasp is also rejected when its hand reaches into the space hidden behind
     the observed surface (s4g_drake.visibility). With `repair_camera` (the camera position), a set that
     would be empty is taken instead from the repaired candidates (`repair`), occlusion-tested from there.
+    With `cone_camera` (the camera position), grasps whose seen contacts lie inside the friction cone
+    are taken, and the plain set only when there are none (see the module docstring).
     """
     if max_grasps < 1:
         raise ValueError(f"max_grasps must be >= 1, got {max_grasps}")
-    plain = _algorithm_1(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint)
+    plain = _algorithm_1(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, cone_camera)
+    if len(plain) == 0 and cone_camera is not None:
+        plain = _algorithm_1(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint)
     if len(plain) or repair_camera is None:
         return plain
     candidates = _in_region(grasps, region)
@@ -183,18 +215,22 @@ def _in_region(grasps: GraspArray, region: tuple[np.ndarray, np.ndarray] | None)
 
 def _algorithm_1(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int,
                  region: tuple[np.ndarray, np.ndarray] | None, environment: np.ndarray | None,
-                 viewpoint: np.ndarray | None) -> GraspArray:
+                 viewpoint: np.ndarray | None, cone_camera: np.ndarray | None = None) -> GraspArray:
     """executable_set without the repair."""
     grasps = _in_region(grasps, region)
     order = np.argsort(-grasps.scores, kind="stable")[:CANDIDATES]
     good = grasps[order[grasps.scores[order] >= min_quality]]
     if len(good) == 0:
         return good
-    judge = _collision_judge(cloud, environment)
+    with_normals = cone_camera is not None and len(cloud) >= 3
+    normals = estimate_normals(np.asarray(cloud, float), CONE_NORMAL_RADIUS, viewpoint=np.asarray(cone_camera, float)) if with_normals else None
+    judge = _collision_judge(cloud, environment, normals)
     occlusion = OcclusionTest.of(cloud, viewpoint) if viewpoint is not None and len(cloud) else None
+    min_cos = friction_cone_cos()
 
     def clear(poses: np.ndarray) -> np.ndarray:
-        free = judge.evaluate(poses).collision_free
+        scores = judge.evaluate(poses)
+        free = scores.collision_free & inside_cone(scores, min_cos) if cone_camera is not None else scores.collision_free
         return free & occlusion.passes(poses) if occlusion is not None else free
 
     return good[_accept_in_order(good, clear, max_grasps)]

@@ -66,6 +66,7 @@ class TrialOptions:
     occlusion_filter: bool = False
     turns: int = 1
     repair: bool = False
+    cone_filter: bool = True
 
 
 @dataclass(frozen=True)
@@ -163,7 +164,7 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, offse
         cell = build_clearing_diagram(config, objects, proposer, checker, q_dropoff, max_attempts=opts.max_attempts,
                                       seed=seed, noise_sigma=opts.noise_sigma, meshcat=meshcat, meshcat_prefix=prefix,
                                       workcell_filter=opts.workcell_filter, occlusion_filter=opts.occlusion_filter,
-                                      repair=opts.repair)
+                                      repair=opts.repair, cone_filter=opts.cone_filter)
         try:
             simulator, context = _start(cell, good.poses, good.state)
             _advance(cell, simulator, context, budget, bar, clock, good)
@@ -299,6 +300,7 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer, commi
         "per_round": [_round_row(r) for r in results],
         "seed": opts.seed, "objects": opts.objects, "max_attempts": opts.max_attempts, "noise_sigma": opts.noise_sigma,
         "workcell_filter": opts.workcell_filter, "occlusion_filter": opts.occlusion_filter, "turns": opts.turns, "repair": opts.repair,
+        "cone_filter": opts.cone_filter,
         "git_commit": commit,
         "checkpoint": {"path": str(checkpoint) if checkpoint else None, "sha256": getattr(proposer, "checkpoint_sha256", None)},
         "judged": judged_by_outcome(records),
@@ -324,8 +326,8 @@ def _round_row(r: RoundResult) -> dict:
             "git_commit": r.git_commit}
 
 
-RESUME_KEYS = ("method", "seed", "objects", "max_attempts", "noise_sigma", "workcell_filter", "occlusion_filter", "turns", "repair")
-PREDATES = {"workcell_filter": False, "occlusion_filter": False, "turns": 1, "repair": False}  # what a report made before a key existed ran with
+RESUME_KEYS = ("method", "seed", "objects", "max_attempts", "noise_sigma", "workcell_filter", "occlusion_filter", "turns", "repair", "cone_filter")
+PREDATES = {"workcell_filter": False, "occlusion_filter": False, "turns": 1, "repair": False, "cone_filter": False}  # what a report made before a key existed ran with
 
 
 def load_rounds(report_path: Path, opts: TrialOptions, proposer) -> list[RoundResult]:

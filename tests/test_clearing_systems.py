@@ -3,6 +3,7 @@ gripper's grip, and the whole diagram's wiring. No checkpoint: a stub proposer s
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, DiscreteContactApproximation, MultibodyPlant, MultibodyPlantConfig
@@ -434,3 +435,23 @@ def test_the_selector_repairs_a_proposal_without_an_executable_grasp_through_its
     assert selection.executable.poses[0, 2, 3] > pose[2, 3]
     assert selection.repaired
     assert not _select(GraspSelector(0.3), proposal).repaired
+
+
+def test_the_selector_prefers_grasps_inside_the_friction_cone_through_its_ports():
+    """A cube whose top and +x faces the camera sees; a better-scored top-down grasp closing 40° off the
+    seen face and a worse one closing across it. With the default cone filter the selector offers only
+    the one across the face; without it, both, the oblique one first."""
+    rng = np.random.default_rng(2)
+    top = np.column_stack([rng.uniform(-0.02, 0.02, (2000, 2)), np.full(2000, 0.04)])
+    side = np.column_stack([np.full(2000, 0.02), rng.uniform(-0.02, 0.02, 2000), rng.uniform(0.0, 0.04, 2000)])
+    across = np.eye(4)
+    across[:3, :3] = np.column_stack([[0, 0, -1.0], [1.0, 0, 0], [0, -1.0, 0]])
+    across[:3, 3] = [0.0, 0.0, 0.05]
+    turn = np.eye(4)
+    turn[:3, :3] = Rotation.from_euler("z", 40, degrees=True).as_matrix()
+    grasps = GraspArray(np.stack([turn @ across, across]), np.array([0.9, 0.5]), np.full(2, 0.05))
+    proposal = Proposal(3, grasps, np.concatenate([top, side]), viewpoint=np.array([0.6, 0.0, 0.6]))
+    coned = _select(GraspSelector(0.3), proposal).executable
+    assert len(coned) == 1 and coned.scores[0] == 0.5
+    plain = _select(GraspSelector(0.3, cone_filter=False), proposal).executable
+    np.testing.assert_array_equal(plain.scores, [0.9, 0.5])

@@ -9,10 +9,13 @@ from s4g_drake.contact import GraspEvaluator
 from s4g_drake.geometry import symmetric_poses
 from s4g_drake.gripper import GRIPPER
 from s4g_drake.grasp import GraspArray
+from s4g_drake.contact.normals import estimate_normals
 from s4g_drake.selection import (
     executable_set,
+    friction_cone_cos,
     grasp_distance,
     grasp_distances,
+    inside_cone,
     non_maximum_suppression,
     sampling_probabilities,
     select,
@@ -202,7 +205,6 @@ def test_repair_takes_the_collision_free_move_with_the_best_antipodal_contacts()
     pose = _top_down_grasp(0.045).poses[0].copy()
     pose[0, 3] = 0.008
     grasp = GraspArray(pose[None], np.ones(1), np.full(1, 0.05))
-    from s4g_drake.contact.normals import estimate_normals
     judge = GraspEvaluator(cloud, estimate_normals(cloud, 0.01, viewpoint=camera), np.zeros(len(cloud), int))
     assert not judge.evaluate(grasp.poses).collision_free[0]
     every = judge.evaluate(pose @ selection.REPAIR_MOVES)
@@ -226,3 +228,64 @@ def test_repair_drops_grasps_that_would_hold_only_a_sliver():
     assert len(selection.repair(grasp, speck, CAMERA)) == 0
     cube, _ = _cube_on_unseen_floor()
     assert len(selection.repair(_top_down_grasp(0.035), cube, CAMERA)) == 1
+
+
+def test_the_friction_cone_follows_drakes_combined_friction():
+    """Pad μ 1.0 and the objects' 0.6 combine to 0.75 (2μ₁μ₂/(μ₁+μ₂)): cos α = 0.8; equal μ gives cos(atan μ)."""
+    assert friction_cone_cos(1.0, 0.6) == pytest.approx(0.8)
+    assert friction_cone_cos(0.5, 0.5) == pytest.approx(np.cos(np.arctan(0.5)))
+
+
+OBLIQUE_CAMERA = np.array([0.6, 0.0, 0.6])
+
+
+def _cube_seen_from_the_side() -> np.ndarray:
+    """A 4 cm cube's top and +x faces: what the oblique camera sees (its −x and ±y faces are hidden)."""
+    rng = np.random.default_rng(2)
+    top = np.column_stack([rng.uniform(-0.02, 0.02, (2000, 2)), np.full(2000, 0.04)])
+    side = np.column_stack([np.full(2000, 0.02), rng.uniform(-0.02, 0.02, 2000), rng.uniform(0.0, 0.04, 2000)])
+    return np.concatenate([top, side])
+
+
+def _turned(grasps: GraspArray, degrees: float, score: float) -> GraspArray:
+    """The grasps turned about the vertical (their approach axis) by `degrees`, with `score`."""
+    turn = np.eye(4)
+    turn[:3, :3] = Rotation.from_euler("z", degrees, degrees=True).as_matrix()
+    return GraspArray(turn @ grasps.poses, np.full(len(grasps), score), grasps.widths)
+
+
+def test_the_cone_filter_prefers_a_grasp_across_the_seen_face():
+    """Top-down grasps on the cube, closing across its seen +x face (cos α ≈ 1 on that finger, the other
+    finger's face unseen) or 40° off it (cos α = 0.77 < 0.8): both pass Algorithm 1, the better-scored
+    oblique one first; with the cone filter only the one across the face is left."""
+    cloud, square = _cube_seen_from_the_side(), _top_down_grasp(0.05)
+    oblique = _turned(square, 40.0, 0.9)
+    across = _turned(square, 0.0, 0.5)
+    both = GraspArray(np.concatenate([oblique.poses, across.poses]), np.r_[0.9, 0.5], np.r_[oblique.widths, across.widths])
+    plain = executable_set(both, cloud, 0.0)
+    assert len(plain) == 2 and plain.scores[0] == 0.9
+    coned = executable_set(both, cloud, 0.0, cone_camera=OBLIQUE_CAMERA)
+    assert len(coned) == 1 and coned.scores[0] == 0.5
+    judge = GraspEvaluator(cloud, estimate_normals(cloud, 0.01, viewpoint=OBLIQUE_CAMERA), np.zeros(len(cloud), int))
+    scores = judge.evaluate(both.poses)
+    np.testing.assert_array_equal(inside_cone(scores, friction_cone_cos()), [False, True])
+    assert scores.right_cos[1] == 0.0 and scores.left_cos[1] > 0.9 and 0.7 < scores.left_cos[0] < 0.8
+    np.testing.assert_array_equal(scores.antipodal, scores.left_cos * scores.right_cos)
+
+
+def test_the_cone_filter_falls_back_to_the_plain_set_when_no_grasp_passes():
+    cloud = _cube_seen_from_the_side()
+    oblique = _turned(_top_down_grasp(0.05), 40.0, 0.9)
+    coned = executable_set(oblique, cloud, 0.0, cone_camera=OBLIQUE_CAMERA)
+    np.testing.assert_array_equal(coned.poses, executable_set(oblique, cloud, 0.0).poses)
+    assert len(coned) == 1
+
+
+def test_a_grasp_without_a_seen_contact_is_outside_the_cone():
+    """Both fingers' faces hidden (the cube seen from above only, closing along x): no seen contact, no pass."""
+    rng = np.random.default_rng(3)
+    top = np.column_stack([rng.uniform(-0.02, 0.02, (3000, 2)), np.full(3000, 0.04)])
+    judge = GraspEvaluator(top, np.tile([0.0, 0.0, 1.0], (len(top), 1)), np.zeros(len(top), int))
+    scores = judge.evaluate(_top_down_grasp(0.05).poses)
+    assert scores.left_cos[0] == 0.0 and scores.right_cos[0] == 0.0
+    assert not inside_cone(scores, 0.8)[0]

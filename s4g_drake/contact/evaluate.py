@@ -54,7 +54,9 @@ class GraspScores:
     """Per-grasp contact-model results, all (N,) arrays; `score` = antipodal · occupancy · collision_free.
 
     `collided` is the bare geometric test (a point inside a finger or the palm); `collision_free`
-    (s_c) also needs the closing region to hold points of exactly one object.
+    (s_c) also needs the closing region to hold points of exactly one object. `left_cos` and
+    `right_cos` are the two fingers' contact cosines (0 for a finger without contacts); s_a is their
+    product.
     """
 
     antipodal: np.ndarray
@@ -64,6 +66,8 @@ class GraspScores:
     width: np.ndarray
     score: np.ndarray
     collided: np.ndarray
+    left_cos: np.ndarray
+    right_cos: np.ndarray
 
     def __len__(self) -> int:
         return len(self.score)
@@ -223,7 +227,7 @@ class GraspEvaluator:
         radius = float(np.linalg.norm(self._regions.half + slack))
         blocks = list(self._blocks(centres, radius)) if len(poses) else []
         if not blocks:
-            return GraspScores(*(np.zeros(0, dtype) for dtype in (float, float, bool, int, float, float, bool)))
+            return GraspScores(*(np.zeros(0, dtype) for dtype in (float, float, bool, int, float, float, bool, float, float)))
         parts = [self._evaluate_block(poses[grasps], near, moves, slack) for grasps, near in blocks]
         order = np.concatenate([grasps for grasps, _ in blocks])
         return GraspScores.concatenate(parts)[np.argsort(order)]
@@ -296,10 +300,12 @@ class GraspEvaluator:
         span = _segment_extreme(close.grasp, y, n, np.maximum, -np.inf)
         span -= _segment_extreme(close.grasp, y, n, np.minimum, np.inf)
         normal_y = (cloud.normals[close.point] * poses[close.grasp, :3, 1]).sum(axis=1)
-        antipodal = self._side(close.grasp, y, normal_y, 1.0, n) * self._side(close.grasp, y, normal_y, -1.0, n)
+        left, right = self._side(close.grasp, y, normal_y, 1.0, n), self._side(close.grasp, y, normal_y, -1.0, n)
+        antipodal = left * right
         collision_free = single & ~collided
         return GraspScores(antipodal, occupancy, collision_free, np.where(single, lowest, OTHER_ID),
-                           np.where(np.isfinite(span), span, 0.0), antipodal * occupancy * collision_free, collided)
+                           np.where(np.isfinite(span), span, 0.0), antipodal * occupancy * collision_free, collided,
+                           left, right)
 
     def _side(self, g: np.ndarray, y: np.ndarray, normal_y: np.ndarray, sign: float, n: int) -> np.ndarray:
         """cos α over one finger's contacts (the facing points within contact_depth of the extreme one).

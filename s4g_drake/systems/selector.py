@@ -25,17 +25,19 @@ class GraspSelector(LeafSystem):
     the known static scene (bin, table) for the collision filter, where the camera does not see it too.
     With `occlusion_filter`, grasps whose hand reaches into the space hidden behind the observed surface
     (from the proposal's viewpoint, s4g_drake.visibility) are dropped too. With `repair`, a proposal whose
-    executable set would be empty gets the set of its repaired candidates (`selection.repair`).
+    executable set would be empty gets the set of its repaired candidates (`selection.repair`). With
+    `cone_filter` (the default), grasps whose contacts on the cloud, seen from the proposal's viewpoint,
+    lie inside the friction cone are preferred (`selection.executable_set`'s `cone_camera`).
     """
 
     def __init__(self, min_quality: float, seed: int = 0, max_grasps: int = MAX_GRASPS,
                  region: tuple[np.ndarray, np.ndarray] | None = None,
                  admissible: Callable[[GraspArray], np.ndarray] | None = None, environment: np.ndarray | None = None,
-                 occlusion_filter: bool = False, repair: bool = False):
+                 occlusion_filter: bool = False, repair: bool = False, cone_filter: bool = True):
         super().__init__()
         self.min_quality, self.seed, self.max_grasps, self.region = float(min_quality), int(seed), int(max_grasps), region
         self.admissible, self.environment, self.occlusion_filter = admissible, environment, occlusion_filter
-        self.repair = repair
+        self.repair, self.cone_filter = repair, cone_filter
         proposal = self.DeclareAbstractInputPort("proposal", AbstractValue.Make(Proposal()))
         self.DeclareAbstractOutputPort("selection", lambda: AbstractValue.Make(None), self._calc,
                                        {self.input_port_ticket(proposal.get_index())})
@@ -52,7 +54,8 @@ class GraspSelector(LeafSystem):
             return None
         viewpoint = proposal.viewpoint if self.occlusion_filter else None
         pick = partial(executable_set, cloud=proposal.cloud, min_quality=self.min_quality, max_grasps=self.max_grasps,
-                       region=self.region, environment=self.environment, viewpoint=viewpoint)
+                       region=self.region, environment=self.environment, viewpoint=viewpoint,
+                       cone_camera=proposal.viewpoint if self.cone_filter else None)
         executable = pick(grasps)
         repaired = len(executable) == 0 and self.repair and proposal.viewpoint is not None
         if repaired:

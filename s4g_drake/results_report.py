@@ -40,7 +40,7 @@ VALUES_KEY = "antipodal_values"
 UNMASKED_KEY = "antipodal_unmasked_mean"
 SCORES_PNG, ROUNDS_PNG = "antipodal_scores.png", "success_per_round.png"
 MISSING = "—"
-FILTERS = {"workcell_filter": "workcell", "occlusion_filter": "occlusion"}  # Algorithm 1's extra tests (docs/architecture.md)
+FILTERS = {"workcell_filter": "workcell", "occlusion_filter": "occlusion", "cone_filter": "friction-cone"}  # Algorithm 1's extra tests (docs/architecture.md)
 
 
 def filter_mark(data: dict, method: str) -> str:

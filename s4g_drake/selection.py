@@ -42,7 +42,8 @@ at least one finger has seen contacts and every finger with seen contacts has a 
 contact model's per-finger cos α) ≥ that bound. The far side is often unseen, so one seen finger must
 do; its contacts still tell a grasp across a face from one at 40° to it. A cloud where no grasp passes
 gets the plain executable set instead: a grasp outside the cone still holds now and then, and none
-ends the attempt. In bin clearing, executed grasps whose complete-scene s_a was inside the cone held 5
+ends the attempt. `tiered_executable_set` keeps both tiers, the in-cone set first, so that a robot that
+cannot reach any in-cone grasp falls back to the others (GraspSelector, `Selection.preferred`). In bin clearing, executed grasps whose complete-scene s_a was inside the cone held 5
 times in 7, the others 11 in 38; on 30 held-out scenes (σ = 0.003) the test lifts S4G's top-10 antipodal
 mean from 0.616 to 0.744 and its collision-free rate from 81.5 to 90.0 % (docs/benchmarks.md).
 
@@ -205,6 +206,20 @@ def executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, ma
     return _algorithm_1(fixed, cloud, min_quality, max_grasps, region, environment, repair_camera)
 
 
+def tiered_executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int,
+                          region: tuple[np.ndarray, np.ndarray] | None, environment: np.ndarray | None,
+                          viewpoint: np.ndarray | None, cone_camera: np.ndarray) -> tuple[GraspArray, int]:
+    """The executable set inside the friction cone, then the plain set's grasps at distance ≥ 1 from all
+    of those (each tier best first), and the first tier's size."""
+    inside = _algorithm_1(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, cone_camera)
+    plain = _algorithm_1(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint)
+    if len(inside) and len(plain):
+        plain = plain[grasp_distances(plain.poses, inside.poses).min(axis=1) >= 1.0]
+    both = GraspArray(np.concatenate([inside.poses, plain.poses]), np.concatenate([inside.scores, plain.scores]),
+                      np.concatenate([inside.widths, plain.widths]))
+    return both, len(inside)
+
+
 def _in_region(grasps: GraspArray, region: tuple[np.ndarray, np.ndarray] | None) -> GraspArray:
     """The grasps whose closing-region centre lies in the box `region` (all of them without one)."""
     if region is None:
@@ -277,12 +292,17 @@ def _accept_in_order(good: GraspArray, clear: Callable[[np.ndarray], np.ndarray]
 @dataclass(frozen=True, eq=False)
 class Selection:
     """The executable set (NMS survivors, best first), the sampling probabilities, the drawn index, and
-    whether the set came from the repair fallback."""
+    whether the set came from the repair fallback.
+
+    `preferred` (None: all) is the size of the leading tier (`tiered_executable_set`): the first draw and
+    its probabilities cover it alone, and the grasps after it are drawn only once it is spent.
+    """
 
     executable: GraspArray
     probabilities: np.ndarray
     chosen: int
     repaired: bool = False
+    preferred: int | None = None
 
 
 def sampling_probabilities(scores: np.ndarray, beta: float = SAMPLING_BETA) -> np.ndarray:

@@ -24,6 +24,7 @@ from s4g_drake.selection import MAX_GRASPS, grasp_distance
 from s4g_drake.station import add_robot
 from s4g_drake.systems.gravity import GravityCompensation
 from s4g_drake.systems.perception import POLL_PERIOD, GraspPerception, Proposal
+from s4g_drake.systems.reachability_filter import try_order
 from s4g_drake.systems.selector import GraspSelector
 from tests.conftest import make_box_object
 
@@ -440,7 +441,8 @@ def test_the_selector_repairs_a_proposal_without_an_executable_grasp_through_its
 def test_the_selector_prefers_grasps_inside_the_friction_cone_through_its_ports():
     """A cube whose top and +x faces the camera sees; a better-scored top-down grasp closing 40° off the
     seen face and a worse one closing across it. With the default cone filter the selector offers only
-    the one across the face; without it, both, the oblique one first."""
+    the one across the face first and draws only it; the oblique one follows, tried once the first is
+    spent. Without the filter, both in score order, the oblique one first."""
     rng = np.random.default_rng(2)
     top = np.column_stack([rng.uniform(-0.02, 0.02, (2000, 2)), np.full(2000, 0.04)])
     side = np.column_stack([np.full(2000, 0.02), rng.uniform(-0.02, 0.02, 2000), rng.uniform(0.0, 0.04, 2000)])
@@ -451,7 +453,10 @@ def test_the_selector_prefers_grasps_inside_the_friction_cone_through_its_ports(
     turn[:3, :3] = Rotation.from_euler("z", 40, degrees=True).as_matrix()
     grasps = GraspArray(np.stack([turn @ across, across]), np.array([0.9, 0.5]), np.full(2, 0.05))
     proposal = Proposal(3, grasps, np.concatenate([top, side]), viewpoint=np.array([0.6, 0.0, 0.6]))
-    coned = _select(GraspSelector(0.3), proposal).executable
-    assert len(coned) == 1 and coned.scores[0] == 0.5
+    selection = _select(GraspSelector(0.3), proposal)
+    np.testing.assert_array_equal(selection.executable.scores, [0.5, 0.9])
+    assert selection.preferred == 1 and selection.chosen == 0
+    np.testing.assert_array_equal(selection.probabilities, [1.0, 0.0])
+    assert list(try_order(selection, np.random.default_rng(0))) == [0, 1]
     plain = _select(GraspSelector(0.3, cone_filter=False), proposal).executable
     np.testing.assert_array_equal(plain.scores, [0.9, 0.5])

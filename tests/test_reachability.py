@@ -116,6 +116,16 @@ def test_try_order_starts_with_the_drawn_grasp_and_never_repeats():
     assert order == list(try_order(selection, np.random.default_rng(3)))
 
 
+def test_try_order_spends_the_preferred_tier_before_the_rest():
+    """Two preferred grasps (the in-cone tier) and three others: over many draws, the first two tried
+    are always the preferred ones, and the others then follow in every order."""
+    grasps = GraspArray.from_grasps([top_down([0.5, 0.0, 0.1])] * 5)
+    selection = Selection(grasps, np.array([0.5, 0.5, 0.0, 0.0, 0.0]), 1, preferred=2)
+    orders = {tuple(try_order(selection, np.random.default_rng(seed))) for seed in range(60)}
+    assert all(sorted(o[:2]) == [0, 1] and sorted(o[2:]) == [2, 3, 4] for o in orders)
+    assert len({o[2] for o in orders}) == 3
+
+
 def _evaluate(system: ReachabilityFilter, selection: Selection | None) -> FilterResult:
     context = system.CreateDefaultContext()
     system.GetInputPort("selection").FixValue(context, selection)

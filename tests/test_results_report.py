@@ -200,6 +200,8 @@ def test_rows_checked_against_the_workcell_are_other_rows(inputs, tmp_path: Path
     trial = write(tmp_path / "trial-wf.json", {**TRIAL, "workcell_filter": True, "occlusion_filter": True, "turns": 4})
     assert [r[0] for r in table2_rows([load_trial(inputs[1]), load_trial(trial)], paper=False)] == [
         "s4g", "s4g (+ workcell and occlusion filters) (4 turns)"]
+    coned = write(tmp_path / "trial-cone.json", {**TRIAL, "workcell_filter": True, "cone_filter": True})
+    assert table2_rows([load_trial(coned)], paper=False)[0][0] == "s4g (+ workcell and friction-cone filters)"
     turned = write(tmp_path / "eval-turns.json", {**EVAL, "turns": 4})
     assert [r[0] for r in table1_rows(load_eval(turned), paper=False)] == ["s4g (4 turns)", "antipodal"]
 

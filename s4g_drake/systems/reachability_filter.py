@@ -3,7 +3,8 @@
 The paper executes the drawn grasp and, when the arm cannot reach it, draws again. Here the drawn
 grasp is tried first, then grasps are re-drawn among those not yet tried with their sampling
 probabilities renormalised (sampling without replacement), until one has a joint plan or
-`max_tries` grasps have failed.
+`max_tries` grasps have failed. A selection with a leading tier (`Selection.preferred`, the grasps
+inside the friction cone) is drawn from the rest, p_k ∝ exp(5 s_k), only once that tier is spent.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from pydrake.systems.framework import Context, LeafSystem
 
 from s4g_drake.arm import ARM
 from s4g_drake.motion.reachability import GraspPlan, ReachabilityChecker
-from s4g_drake.selection import Selection
+from s4g_drake.selection import Selection, sampling_probabilities
 
 
 @dataclass(frozen=True)
@@ -41,11 +42,15 @@ def try_order(selection: Selection, rng: np.random.Generator) -> Iterator[int]:
     Draws happen lazily, so a consumer that stops early leaves the RNG where it stopped.
     """
     weights = np.array(selection.probabilities, float)
+    preferred = len(weights) if selection.preferred is None else selection.preferred
     index = selection.chosen
     while True:
         yield index
         weights[index] = 0.0
         total = weights.sum()
+        if total <= 0.0 and preferred < len(weights):
+            weights[preferred:] = sampling_probabilities(selection.executable.scores[preferred:])
+            preferred, total = len(weights), 1.0
         if total <= 0.0:
             return
         index = int(rng.choice(len(weights), p=weights / total))

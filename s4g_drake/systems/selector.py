@@ -10,7 +10,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, LeafSystem
 
 from s4g_drake.grasp import GraspArray
-from s4g_drake.selection import MAX_GRASPS, Selection, executable_set, sampling_probabilities
+from s4g_drake.selection import MAX_GRASPS, Selection, executable_set, sampling_probabilities, tiered_executable_set
 from s4g_drake.systems.perception import Proposal
 
 
@@ -27,7 +27,8 @@ class GraspSelector(LeafSystem):
     (from the proposal's viewpoint, s4g_drake.visibility) are dropped too. With `repair`, a proposal whose
     executable set would be empty gets the set of its repaired candidates (`selection.repair`). With
     `cone_filter` (the default), grasps whose contacts on the cloud, seen from the proposal's viewpoint,
-    lie inside the friction cone are preferred (`selection.executable_set`'s `cone_camera`).
+    lie inside the friction cone come first (`selection.tiered_executable_set`): the draw is among them,
+    and the other executable grasps follow for the reachability filter once none of them is reachable.
     """
 
     def __init__(self, min_quality: float, seed: int = 0, max_grasps: int = MAX_GRASPS,
@@ -54,14 +55,19 @@ class GraspSelector(LeafSystem):
             return None
         viewpoint = proposal.viewpoint if self.occlusion_filter else None
         pick = partial(executable_set, cloud=proposal.cloud, min_quality=self.min_quality, max_grasps=self.max_grasps,
-                       region=self.region, environment=self.environment, viewpoint=viewpoint,
-                       cone_camera=proposal.viewpoint if self.cone_filter else None)
-        executable = pick(grasps)
+                       region=self.region, environment=self.environment, viewpoint=viewpoint)
+        if self.cone_filter and proposal.viewpoint is not None:
+            executable, preferred = tiered_executable_set(grasps, proposal.cloud, self.min_quality, self.max_grasps, self.region,
+                                                          self.environment, viewpoint, proposal.viewpoint)
+        else:
+            executable = pick(grasps)
+            preferred = len(executable)
         repaired = len(executable) == 0 and self.repair and proposal.viewpoint is not None
         if repaired:
             executable = pick(grasps, repair_camera=proposal.viewpoint)
         if len(executable) == 0:
             return None
-        p = sampling_probabilities(executable.scores)
+        lead = preferred or len(executable)
+        p = np.r_[sampling_probabilities(executable.scores[:lead]), np.zeros(len(executable) - lead)]
         rng = np.random.default_rng([self.seed, max(proposal.request_id, 0)])
-        return Selection(executable, p, int(rng.choice(len(executable), p=p)), repaired)
+        return Selection(executable, p, int(rng.choice(len(executable), p=p)), repaired, lead)

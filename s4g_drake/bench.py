@@ -24,7 +24,7 @@ from s4g_drake.cloud_ops import workspace_box
 from s4g_drake.config import load_workcell_config
 from s4g_drake.dataset.generate import GenerationParams, generate
 from s4g_drake.dataset.store import DatasetStore
-from s4g_drake.detector import S4GDetector
+from s4g_drake.detector import DetectionTiming, S4GDetector
 from s4g_drake.labels import build_object_grasps, class_thresholds, object_grasps
 from s4g_drake.network.config import load_network_config
 from s4g_drake.network.model import S4GNet
@@ -121,7 +121,8 @@ def bench_detect(runs: int, configs: list[str], precisions: list[str] = ("fp32",
 
     The weights are random (latency does not depend on them) and min_quality is 0, so NMS and the
     collision filter always work through the full CANDIDATES set: the slowest case. The repair fallback
-    (selection.repair) is off in the timed calls and timed on its own, on the same candidates.
+    (selection.repair) is off in the timed calls and timed on its own, on the same candidates. The
+    cone filter is on, as by default; the NMS stage is timed without it too.
     """
     config = load_workcell_config()
     scene = synthesize_scene(default_library(), 10, 7, config)
@@ -141,12 +142,21 @@ def bench_detect(runs: int, configs: list[str], precisions: list[str] = ("fp32",
             rows.append((detector.timing.preprocessing, detector.timing.forward, detector.timing.nms, 1000 * total))
         pre, fwd, nms, total = (statistics.median(c) for c in zip(*rows[1:]))
         p90 = float(np.percentile([r[3] for r in rows[1:]], 90))
+        plain = dataclasses.replace(detector, cone_filter=False, timing=DetectionTiming())
+        plain_nms = statistics.median(_nms_ms(plain, view.points, config.camera.position, workspace) for _ in range(runs))
         grasps, cloud = detector.propose(view.points, config.camera.position, workspace)
         fix = statistics.median(_timed(repair, grasps, cloud, config.camera.position)[1] for _ in range(5))
         lines.append(f"  {name} ({net_config.num_points} points, {detector.precision}): total {total:.0f} ms p50, {p90:.0f} ms p90 = "
-                     f"preprocessing {pre:.0f} + forward {fwd:.0f} + NMS {nms:.0f} ms; repair fallback {1000 * fix:.0f} ms")
+                     f"preprocessing {pre:.0f} + forward {fwd:.0f} + NMS {nms:.0f} ms (without the cone filter {plain_nms:.0f} ms); "
+                     f"repair fallback {1000 * fix:.0f} ms")
     lines.append(f"  peak memory of the process: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
     return lines
+
+
+def _nms_ms(detector: S4GDetector, points: np.ndarray, camera: np.ndarray, workspace) -> float:
+    """The NMS stage's time (ms) of one `detect` call."""
+    detector.detect(points, camera, workspace)
+    return detector.timing.nms
 
 
 def bench_clear(method: str, objects: int, attempts: int, seed: int) -> list[str]:

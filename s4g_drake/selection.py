@@ -189,21 +189,35 @@ def executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, ma
     them): a grasp is rejected when they enter a finger or the palm, or its closing region. With the
     camera's `viewpoint`, a grasp is also rejected when its hand reaches into the space hidden behind
     the observed surface (s4g_drake.visibility). With `repair_camera` (the camera position), a set that
-    would be empty is taken instead from the repaired candidates (`repair`), occlusion-tested from there.
+    would be empty is taken instead from the repaired candidates (`repair`), occlusion-tested from there
+    (and cone-tested, with `cone_camera`).
     With `cone_camera` (the camera position), grasps whose seen contacts lie inside the friction cone
     are taken, and the plain set only when there are none (see the module docstring).
     """
     if max_grasps < 1:
         raise ValueError(f"max_grasps must be >= 1, got {max_grasps}")
-    plain = _algorithm_1(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, cone_camera)
-    if len(plain) == 0 and cone_camera is not None:
-        plain = _algorithm_1(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint)
+    plain = _preferred(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, cone_camera)
     if len(plain) or repair_camera is None:
         return plain
+    fixed = repair_candidates(grasps, cloud, min_quality, region, environment, repair_camera)
+    return _preferred(fixed, cloud, min_quality, max_grasps, region, environment, repair_camera, cone_camera)
+
+
+def repair_candidates(grasps: GraspArray, cloud: np.ndarray, min_quality: float, region: tuple[np.ndarray, np.ndarray] | None,
+                      environment: np.ndarray | None, camera: np.ndarray) -> GraspArray:
+    """The grasps centred in `region` with quality ≥ `min_quality`, each under its best move (`repair`)."""
     candidates = _in_region(grasps, region)
-    candidates = candidates[candidates.scores >= min_quality]
-    fixed = repair(candidates, cloud, repair_camera, environment)
-    return _algorithm_1(fixed, cloud, min_quality, max_grasps, region, environment, repair_camera)
+    return repair(candidates[candidates.scores >= min_quality], cloud, camera, environment)
+
+
+def _preferred(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int,
+               region: tuple[np.ndarray, np.ndarray] | None, environment: np.ndarray | None,
+               viewpoint: np.ndarray | None, cone_camera: np.ndarray | None) -> GraspArray:
+    """Algorithm 1 with the friction-cone test when given the camera; the plain one when that accepts none."""
+    chosen = _algorithm_1(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, cone_camera)
+    if len(chosen) == 0 and cone_camera is not None:
+        chosen = _algorithm_1(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint)
+    return chosen
 
 
 def tiered_executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int,

@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from functools import partial
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, LeafSystem
 
 from s4g_drake.grasp import GraspArray
-from s4g_drake.selection import MAX_GRASPS, Selection, executable_set, sampling_probabilities, tiered_executable_set
+from s4g_drake.selection import (MAX_GRASPS, Selection, executable_set, repair_candidates, sampling_probabilities,
+                                 tiered_executable_set)
 from s4g_drake.systems.perception import Proposal
 
 
@@ -53,21 +53,25 @@ class GraspSelector(LeafSystem):
             grasps = grasps[np.asarray(self.admissible(grasps), bool)]
         if len(grasps) == 0:
             return None
+        cone = proposal.viewpoint if self.cone_filter else None
         viewpoint = proposal.viewpoint if self.occlusion_filter else None
-        pick = partial(executable_set, cloud=proposal.cloud, min_quality=self.min_quality, max_grasps=self.max_grasps,
-                       region=self.region, environment=self.environment, viewpoint=viewpoint)
-        if self.cone_filter and proposal.viewpoint is not None:
-            executable, preferred = tiered_executable_set(grasps, proposal.cloud, self.min_quality, self.max_grasps, self.region,
-                                                          self.environment, viewpoint, proposal.viewpoint)
-        else:
-            executable = pick(grasps)
-            preferred = len(executable)
+        executable, preferred = self._tiers(grasps, proposal.cloud, viewpoint, cone)
         repaired = len(executable) == 0 and self.repair and proposal.viewpoint is not None
         if repaired:
-            executable = pick(grasps, repair_camera=proposal.viewpoint)
+            fixed = repair_candidates(grasps, proposal.cloud, self.min_quality, self.region, self.environment, proposal.viewpoint)
+            executable, preferred = self._tiers(fixed, proposal.cloud, proposal.viewpoint, cone)
         if len(executable) == 0:
             return None
         lead = preferred or len(executable)
         p = np.r_[sampling_probabilities(executable.scores[:lead]), np.zeros(len(executable) - lead)]
         rng = np.random.default_rng([self.seed, max(proposal.request_id, 0)])
         return Selection(executable, p, int(rng.choice(len(executable), p=p)), repaired, lead)
+
+    def _tiers(self, grasps: GraspArray, cloud: np.ndarray, viewpoint: np.ndarray | None,
+               cone: np.ndarray | None) -> tuple[GraspArray, int]:
+        """The executable set and its leading tier's size: the in-cone tier with `cone` (the camera), else all."""
+        if cone is not None and len(cloud):
+            return tiered_executable_set(grasps, cloud, self.min_quality, self.max_grasps, self.region, self.environment,
+                                         viewpoint, cone)
+        plain = executable_set(grasps, cloud, self.min_quality, self.max_grasps, self.region, self.environment, viewpoint)
+        return plain, len(plain)

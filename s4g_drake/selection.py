@@ -308,8 +308,9 @@ class Selection:
     """The executable set (NMS survivors, best first), the sampling probabilities, the drawn index, and
     whether the set came from the repair fallback.
 
-    `preferred` (None: all) is the size of the leading tier (`tiered_executable_set`): the first draw and
-    its probabilities cover it alone, and the grasps after it are drawn only once it is spent.
+    `preferred` (None: no tiers) is the size of the leading tier (`tiered_executable_set`, the grasps
+    inside the friction cone): the first draw and its probabilities cover it alone, and the grasps after
+    it are drawn only once it is spent. With 0 (no grasp in the cone) the draw covers them all.
     """
 
     executable: GraspArray

@@ -293,6 +293,9 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer, commi
         "failures": failures,
         "repaired": {"attempts": sum(r.executed and r.repaired for r in records),
                      "successes": sum(r.outcome == "success" and r.repaired for r in records)},
+        "cone_tier": {tier: {"attempts": sum(r.executed and r.in_cone is inside for r in records),
+                             "successes": sum(r.outcome == "success" and r.in_cone is inside for r in records)}
+                      for tier, inside in (("inside", True), ("outside", False))},
         "timing_ms": {name: _stats([getattr(r, f"{name}_ms") for r in perceived])
                       for name in ("processing", "inference", "selection", "planning", "total")},
         "wall_per_attempt_s": _stats([w for w, r in zip(walls, records) if r.executed]),

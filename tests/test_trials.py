@@ -16,7 +16,7 @@ from s4g_drake import trials
 from s4g_drake.trials import TrialError, TrialOptions, run_trials
 
 REPORT_KEYS = {"method", "rounds", "attempts", "successes", "success_rate", "completion_rate", "failures", "detections_without_grasp",
-               "timing_ms", "per_round", "seed", "git_commit", "checkpoint", "repair", "repaired"}
+               "timing_ms", "per_round", "seed", "git_commit", "checkpoint", "repair", "repaired", "cone_filter", "cone_tier"}
 
 
 @pytest.fixture(scope="module")
@@ -50,6 +50,11 @@ def test_the_report_keys_and_counts_are_consistent(one_object_trial):
     assert report["repaired"]["attempts"] == sum(a["outcome"] not in ("no_grasp", "unreachable") for a in repaired)
     assert report["repaired"]["successes"] == sum(a["outcome"] == "success" for a in repaired) <= report["successes"]
     assert report["per_round"][0]["attempts"] == report["attempts"]
+    executed = [a for a in report["attempt_log"] if a["outcome"] not in ("no_grasp", "unreachable")]
+    assert all(a["in_cone"] in (True, False) for a in executed), "the cone filter is on by default"
+    tiers = report["cone_tier"]
+    assert tiers["inside"]["attempts"] + tiers["outside"]["attempts"] == report["attempts"]
+    assert tiers["inside"]["successes"] + tiers["outside"]["successes"] == report["successes"]
     assert all(report["timing_ms"][k]["median"] >= 0 for k in ("processing", "inference", "planning", "total"))
     assert report["per_round"][0]["sim_time_s"] > 0 and report["per_round"][0]["real_time_factor"] > 0
 

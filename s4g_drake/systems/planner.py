@@ -30,6 +30,7 @@ from s4g_drake.config import BinConfig
 from s4g_drake.geometry import SYMMETRY_FLIP
 from s4g_drake.gripper import GRIPPER
 from s4g_drake.motion.reachability import GraspPlan
+from s4g_drake.selection import Selection
 from s4g_drake.systems.joint_trajectory import NO_COMMAND, JointCommand
 from s4g_drake.systems.perception import Proposal
 from s4g_drake.systems.reachability_filter import FilterResult
@@ -67,6 +68,8 @@ class AttemptRecord:
     tells a grasp the contact model rejects from one the simulated grip loses. `hand_error_*` are how far
     the grasp frame was from the planned grasp when the approach ended, before closing (position in mm,
     rotation in degrees, the nearer of the grasp and its symmetric twin; None if the approach never ended).
+    `in_cone` says whether the executed grasp came from the selection's friction-cone tier (None without
+    tiers or without an executed grasp).
     """
 
     index: int
@@ -87,6 +90,7 @@ class AttemptRecord:
     judged_collision_free: bool | None = None
     hand_error_mm: float | None = None
     hand_error_deg: float | None = None
+    in_cone: bool | None = None
 
     @property
     def total_ms(self) -> float:
@@ -96,6 +100,13 @@ class AttemptRecord:
     def executed(self) -> bool:
         """Whether the attempt moved the arm to a grasp (not a detection without an executable grasp)."""
         return self.outcome not in IDLE_KINDS
+
+
+def _in_cone(selection: Selection | None, result: FilterResult) -> bool | None:
+    """Whether the planned grasp is in the selection's friction-cone tier (None without tiers or a plan)."""
+    if selection is None or selection.preferred is None or result.plan is None:
+        return None
+    return result.index < selection.preferred
 
 
 def _nested(matrix: np.ndarray) -> tuple:
@@ -131,6 +142,7 @@ class _Attempt:
     knocked: bool = False
     repaired: bool = False
     hand_error: tuple[float, float] | None = None
+    in_cone: bool | None = None
 
 
 @dataclass(frozen=True)
@@ -252,7 +264,7 @@ class BinPickingPlanner(LeafSystem):
             len(s.records), outcome, cause, a.start if a else context.get_time(), context.get_time(), *(a.timing if a else (0.0,) * 4),
             a.unreachable if a else 0, tuple(map(tuple, plan.grasp.as_matrix())) if plan else (), plan.grasp.score if plan else 0.0,
             a.repaired if a else False, scene_poses=tuple(map(_nested, a.scene_poses)) if a else (),
-            hand_error_mm=hand[0], hand_error_deg=hand[1])
+            hand_error_mm=hand[0], hand_error_deg=hand[1], in_cone=a.in_cone if a else None)
         return replace(s, attempt=None, records=s.records + (record,))
 
     def _observe(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
@@ -275,7 +287,8 @@ class BinPickingPlanner(LeafSystem):
         selection_ms = 1000 * (time.perf_counter() - start)
         result: FilterResult = self._input(context, "plan")
         attempt = replace(s.attempt, timing=(proposal.processing_ms, proposal.inference_ms, selection_ms, result.planning_ms),
-                          unreachable=result.unreachable, plan=result.plan, repaired=selection is not None and selection.repaired)
+                          unreachable=result.unreachable, plan=result.plan, repaired=selection is not None and selection.repaired,
+                          in_cone=_in_cone(selection, result))
         s = replace(s, attempt=attempt)
         if selection is None:
             return self._enter(self._end(s, context, "no_grasp", proposal.error), context, OBSERVE)

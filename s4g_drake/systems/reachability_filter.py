@@ -25,12 +25,14 @@ from s4g_drake.selection import Selection, sampling_probabilities
 
 @dataclass(frozen=True)
 class FilterResult:
-    """The plan of the first reachable grasp (None if none), grasps tried, how many were unreachable, wall time."""
+    """The plan of the first reachable grasp (None if none), grasps tried, how many were unreachable, wall
+    time, and the planned grasp's index in the selection's executable set (-1 if none)."""
 
     plan: GraspPlan | None
     tried: int
     unreachable: int
     planning_ms: float
+    index: int = -1
 
 
 NO_SELECTION = FilterResult(None, 0, 0, 0.0)
@@ -42,7 +44,7 @@ def try_order(selection: Selection, rng: np.random.Generator) -> Iterator[int]:
     Draws happen lazily, so a consumer that stops early leaves the RNG where it stopped.
     """
     weights = np.array(selection.probabilities, float)
-    preferred = len(weights) if selection.preferred is None else selection.preferred
+    preferred = selection.preferred or len(weights)
     index = selection.chosen
     while True:
         yield index
@@ -61,15 +63,16 @@ def first_reachable(
 ) -> FilterResult:
     """Plan the grasps of `selection` in `try_order` until one is reachable or `max_tries` have failed."""
     start = time.perf_counter()
-    tried = 0
+    tried, planned = 0, -1
     plan = None
     for index in islice(try_order(selection, rng), max_tries):
         tried += 1
         plan = checker.plan(selection.executable[index], q_seed)
         if plan is not None:
+            planned = index
             break
     unreachable = tried - (plan is not None)
-    return FilterResult(plan, tried, unreachable, (time.perf_counter() - start) * 1e3)
+    return FilterResult(plan, tried, unreachable, (time.perf_counter() - start) * 1e3, planned)
 
 
 class ReachabilityFilter(LeafSystem):

@@ -65,7 +65,7 @@ class GraspSelector(LeafSystem):
         lead = preferred or len(executable)
         p = np.r_[sampling_probabilities(executable.scores[:lead]), np.zeros(len(executable) - lead)]
         rng = np.random.default_rng([self.seed, max(proposal.request_id, 0)])
-        return Selection(executable, p, int(rng.choice(len(executable), p=p)), repaired, lead)
+        return Selection(executable, p, int(rng.choice(len(executable), p=p)), repaired, preferred if cone is not None else None)
 
     def _tiers(self, grasps: GraspArray, cloud: np.ndarray, viewpoint: np.ndarray | None,
                cone: np.ndarray | None) -> tuple[GraspArray, int]:

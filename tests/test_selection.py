@@ -289,3 +289,13 @@ def test_a_grasp_without_a_seen_contact_is_outside_the_cone():
     scores = judge.evaluate(_top_down_grasp(0.05).poses)
     assert scores.left_cos[0] == 0.0 and scores.right_cos[0] == 0.0
     assert not inside_cone(scores, 0.8)[0]
+
+
+def test_repair_runs_under_the_cone_filter_too():
+    """The deep grasp into the unseen floor: with both the cone camera and the repair camera, the set that
+    Algorithm 1 leaves empty is still repaired (the cone test's fallback keeps the chain going)."""
+    cube, floor = _cube_on_unseen_floor()
+    deep = _top_down_grasp(GRIPPER.finger_length - 0.01)
+    assert len(executable_set(deep, cube, 0.0, environment=floor, cone_camera=CAMERA)) == 0
+    repaired = executable_set(deep, cube, 0.0, environment=floor, repair_camera=CAMERA, cone_camera=CAMERA)
+    assert len(repaired) == 1 and repaired.poses[0, 2, 3] > deep.poses[0, 2, 3]

@@ -214,10 +214,11 @@ def _preferred(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_gr
                region: tuple[np.ndarray, np.ndarray] | None, environment: np.ndarray | None,
                viewpoint: np.ndarray | None, cone_camera: np.ndarray | None) -> GraspArray:
     """Algorithm 1 with the friction-cone test when given the camera; the plain one when that accepts none."""
-    chosen = _algorithm_1(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, cone_camera)
-    if len(chosen) == 0 and cone_camera is not None:
-        chosen = _algorithm_1(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint)
-    return chosen
+    if cone_camera is None:
+        return _algorithm_1(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint)
+    inside, plain = _two_tiers(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, cone_camera,
+                               plain_only_while_empty=True)
+    return inside if len(inside) else plain
 
 
 def tiered_executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int,
@@ -225,8 +226,7 @@ def tiered_executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: fl
                           viewpoint: np.ndarray | None, cone_camera: np.ndarray) -> tuple[GraspArray, int]:
     """The executable set inside the friction cone, then the plain set's grasps at distance ≥ 1 from all
     of those (each tier best first), and the first tier's size."""
-    inside = _algorithm_1(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, cone_camera)
-    plain = _algorithm_1(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint)
+    inside, plain = _two_tiers(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, cone_camera)
     if len(inside) and len(plain):
         plain = plain[grasp_distances(plain.poses, inside.poses).min(axis=1) >= 1.0]
     both = GraspArray(np.concatenate([inside.poses, plain.poses]), np.concatenate([inside.scores, plain.scores]),
@@ -244,25 +244,39 @@ def _in_region(grasps: GraspArray, region: tuple[np.ndarray, np.ndarray] | None)
 
 def _algorithm_1(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int,
                  region: tuple[np.ndarray, np.ndarray] | None, environment: np.ndarray | None,
-                 viewpoint: np.ndarray | None, cone_camera: np.ndarray | None = None) -> GraspArray:
-    """executable_set without the repair."""
+                 viewpoint: np.ndarray | None) -> GraspArray:
+    """executable_set without the repair and the cone test."""
+    return _two_tiers(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, None)[1]
+
+
+def _two_tiers(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int,
+               region: tuple[np.ndarray, np.ndarray] | None, environment: np.ndarray | None,
+               viewpoint: np.ndarray | None, cone_camera: np.ndarray | None,
+               plain_only_while_empty: bool = False) -> tuple[GraspArray, GraspArray]:
+    """Algorithm 1 with the cone test (empty without `cone_camera`) and without it, from one pass that
+    evaluates each grasp once for both. With `plain_only_while_empty`, the plain tier stops taking
+    grasps once the cone tier has one (its caller then needs only the cone tier)."""
     grasps = _in_region(grasps, region)
     order = np.argsort(-grasps.scores, kind="stable")[:CANDIDATES]
     good = grasps[order[grasps.scores[order] >= min_quality]]
     if len(good) == 0:
-        return good
-    with_normals = cone_camera is not None and len(cloud) >= 3
-    normals = estimate_normals(np.asarray(cloud, float), CONE_NORMAL_RADIUS, viewpoint=np.asarray(cone_camera, float)) if with_normals else None
+        return good, good
+    coned = cone_camera is not None and len(cloud) >= 3
+    normals = estimate_normals(np.asarray(cloud, float), CONE_NORMAL_RADIUS, viewpoint=np.asarray(cone_camera, float)) if coned else None
     judge = _collision_judge(cloud, environment, normals)
     occlusion = OcclusionTest.of(cloud, viewpoint) if viewpoint is not None and len(cloud) else None
     min_cos = friction_cone_cos()
 
     def clear(poses: np.ndarray) -> np.ndarray:
         scores = judge.evaluate(poses)
-        free = scores.collision_free & inside_cone(scores, min_cos) if cone_camera is not None else scores.collision_free
-        return free & occlusion.passes(poses) if occlusion is not None else free
+        free = scores.collision_free & occlusion.passes(poses) if occlusion is not None else scores.collision_free
+        return np.column_stack([free & inside_cone(scores, min_cos) if coned else np.zeros(len(poses), bool), free])
 
-    return good[_accept_in_order(good, clear, max_grasps)]
+    def taking(accepted: list[list[int]]) -> list[bool]:
+        return [coned, not (plain_only_while_empty and accepted[0])]
+
+    inside, plain = _accept_in_order(good, clear, max_grasps, taking)
+    return good[inside], good[plain]
 
 
 def _collision_judge(cloud: np.ndarray, environment: np.ndarray | None, normals: np.ndarray | None = None) -> GraspEvaluator:
@@ -278,29 +292,44 @@ def _collision_judge(cloud: np.ndarray, environment: np.ndarray | None, normals:
     return GraspEvaluator(points, up, ids)
 
 
-def _accept_in_order(good: GraspArray, clear: Callable[[np.ndarray], np.ndarray], max_grasps: int) -> np.ndarray:
-    """Indices of `good` (sorted best first) accepted by Algorithm 1, with lazy, budgeted collision tests
-    (`clear` maps poses to the mask of the collision-free ones).
+def _accept_in_order(good: GraspArray, clear: Callable[[np.ndarray], np.ndarray], max_grasps: int,
+                     taking: Callable[[list[list[int]]], list[bool]]) -> list[np.ndarray]:
+    """Per tier, the indices of `good` (sorted best first) that Algorithm 1 accepts, with lazy, budgeted
+    tests: `clear` maps poses to an (n, tiers) mask (column t: passes tier t's test), and `taking(accepted)`
+    says which tiers still take grasps.
 
-    Only grasps at distance ≥ 1 from every grasp accepted so far are tested, in batches of _BATCH, and
-    at most MAX_CHECKS in all; within a batch the acceptances are sequential, as in the plain loop.
+    For each tier, only grasps at distance ≥ 1 from every grasp it accepted so far are tested, in batches
+    of _BATCH, and at most MAX_CHECKS in all; within a batch the acceptances are sequential, as in the
+    plain loop. Each tier so gets what it would alone, while a grasp two tiers test is evaluated once.
     """
-    accepted: list[int] = []
-    checks = 0
+    tiers = len(taking([[]]))
+    accepted: list[list[int]] = [[] for _ in range(tiers)]
+    checks = [0] * tiers
     for start in range(0, len(good), _BATCH):
-        if checks == MAX_CHECKS or len(accepted) == max_grasps:
+        open_ = [wanted and checks[t] < MAX_CHECKS and len(accepted[t]) < max_grasps for t, wanted in enumerate(taking(accepted))]
+        if not any(open_):
             break
         batch = np.arange(start, min(start + _BATCH, len(good)))
-        if accepted:
-            batch = batch[grasp_distances(good.poses[batch], good.poses[accepted]).min(axis=1) >= 1.0]
-        batch = batch[:MAX_CHECKS - checks]
-        checks += len(batch)
-        if len(batch) == 0:
+        tested = [_far(good, batch, accepted[t])[:MAX_CHECKS - checks[t]] if open_[t] else batch[:0] for t in range(tiers)]
+        for t in range(tiers):
+            checks[t] += len(tested[t])
+        union = np.unique(np.concatenate(tested))
+        if len(union) == 0:
             continue
-        for k in batch[clear(good.poses[batch])]:
-            if len(accepted) < max_grasps and (not accepted or grasp_distance(good.poses[k], good.poses[accepted]).min() >= 1.0):
-                accepted.append(int(k))
-    return np.array(accepted, dtype=int)
+        passes = clear(good.poses[union])
+        for row, k in enumerate(union):
+            for t in range(tiers):
+                if passes[row, t] and k in tested[t] and len(accepted[t]) < max_grasps and len(_far(good, [k], accepted[t])):
+                    accepted[t].append(int(k))
+    return [np.array(a, dtype=int) for a in accepted]
+
+
+def _far(good: GraspArray, indices, accepted: list[int]) -> np.ndarray:
+    """The `indices` of grasps at distance ≥ 1 from every accepted one."""
+    indices = np.asarray(indices, dtype=int)
+    if not accepted or len(indices) == 0:
+        return indices
+    return indices[grasp_distances(good.poses[indices], good.poses[accepted]).min(axis=1) >= 1.0]
 
 
 @dataclass(frozen=True, eq=False)

@@ -38,11 +38,27 @@ def voxel_indices(points: np.ndarray, size: float) -> np.ndarray:
         raise ValueError(f"voxel size must be > 0, got {size}")
     if len(points) == 0:
         return np.zeros(0, dtype=np.int64)
-    keys = np.floor(points / size).astype(np.int64)
-    keys -= keys.min(axis=0)
-    span = keys.max(axis=0) + 1
-    _, first = np.unique((keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2], return_index=True)
+    _, first = np.unique(packed_keys(np.floor(points / size).astype(np.int64)), return_index=True)
     return np.sort(first)
+
+
+def packed_keys(rows: np.ndarray) -> np.ndarray:
+    """One int64 per row of an (N, k) integer array, ordered as the rows are lexicographically, so a 1-D
+    `np.unique` of the keys groups and orders the rows exactly as the row-wise one does, several times
+    faster (voxel and cell grids, the contact model's point groups)."""
+    rows = np.asarray(rows)
+    if rows.ndim != 2 or not np.issubdtype(rows.dtype, np.integer):
+        raise ValueError(f"rows must be an (N, k) integer array, got {rows.dtype} {rows.shape}")
+    if len(rows) == 0:
+        return np.zeros(0, dtype=np.int64)
+    rows = rows.astype(np.int64) - rows.min(axis=0)
+    span = rows.max(axis=0) + 1
+    if np.prod(span.astype(float)) >= 2.0**63:
+        raise ValueError(f"rows spanning {span.tolist()} values per column do not fit one int64 key")
+    key = rows[:, 0].copy()
+    for column, size in zip(rows.T[1:], span[1:]):
+        key = key * size + column
+    return key
 
 
 def dense_points(points: np.ndarray, radius: float, neighbours: int) -> np.ndarray:

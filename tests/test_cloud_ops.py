@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from s4g_drake.cloud_ops import dense_points, voxel_indices
+from s4g_drake.cloud_ops import dense_points, packed_keys, voxel_indices
 
 
 def test_voxel_indices_keep_the_first_point_of_every_occupied_voxel():
@@ -26,3 +26,21 @@ def test_dense_points_are_those_with_more_than_k_others_in_the_ball():
     np.testing.assert_array_equal(mask, counts > 3)
     assert 0 < (~mask).sum() < 400 and mask[:3000].mean() > 0.9
     assert not dense_points(points[:3], 0.01, 3).any()
+
+
+def test_packed_keys_group_and_order_rows_as_the_row_wise_unique_does():
+    rng = np.random.default_rng(2)
+    rows = np.column_stack([rng.integers(-40, 40, 5000), rng.integers(-3, 90, 5000), rng.integers(0, 6, 5000)])
+    _, first, inverse, count = np.unique(rows, axis=0, return_index=True, return_inverse=True, return_counts=True)
+    _, first_1d, inverse_1d, count_1d = np.unique(packed_keys(rows), return_index=True, return_inverse=True, return_counts=True)
+    np.testing.assert_array_equal(first_1d, first)
+    np.testing.assert_array_equal(inverse_1d, inverse.reshape(-1))
+    np.testing.assert_array_equal(count_1d, count)
+    assert len(packed_keys(np.zeros((0, 3), int))) == 0
+
+
+def test_packed_keys_refuse_what_they_cannot_pack():
+    with pytest.raises(ValueError, match="integer array"):
+        packed_keys(np.zeros((4, 3)))
+    with pytest.raises(ValueError, match="do not fit"):
+        packed_keys(np.array([[0, 0, 0], [2**40, 2**40, 1]]))

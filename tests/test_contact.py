@@ -78,6 +78,30 @@ def test_noisy_plane_normals_smooth_to_the_plane_normal():
     assert np.all(flipped[:, 2] < 0)
 
 
+def test_estimated_normals_are_the_least_variance_directions_of_the_radius_balls():
+    """Against a per-point eigen decomposition: a curved patch's normals agree to 1e-6 rad and face the
+    viewpoint. Where the ball spans no plane the view direction is kept: a pair (fewer than 3 points,
+    itself included), 4 collinear points, and 4 points of a plane through the viewpoint (a scan line's)."""
+    rng = np.random.default_rng(4)
+    xy = rng.uniform(-0.04, 0.04, (1500, 2))
+    patch = np.column_stack([xy, 4.0 * (xy**2).sum(axis=1)])
+    viewpoint = np.array([0.0, 0.1, 0.5])
+    pair = np.array([[0.3, 0.3, 0.3], [0.3, 0.3, 0.305]])
+    line = np.array([-0.3, 0.3, 0.2]) + np.outer(np.arange(4) * 0.003, [1.0, 2.0, 2.0]) / 3.0
+    ray, across = np.array([0.4, -0.3, -0.2]) - viewpoint, np.array([0.0, 0.0, 1.0])
+    edge_on = viewpoint + np.outer([1.0, 1.0, 1.01, 1.01], ray) + np.outer([0.0, 0.004, 0.0, 0.004], across)
+    points = np.concatenate([patch, pair, line, edge_on])
+    normals = estimate_normals(points, 0.01, viewpoint=viewpoint)
+    for i in rng.choice(len(patch), 200, replace=False):
+        ball = points[np.linalg.norm(points - points[i], axis=1) <= 0.01]
+        expected = np.linalg.eigh(np.cov(ball.T, bias=True))[1][:, 0]
+        assert abs(expected @ normals[i]) > np.cos(1e-6)
+    toward = viewpoint - points
+    toward /= np.linalg.norm(toward, axis=1, keepdims=True)
+    assert np.all((normals * toward).sum(axis=1) > 0)
+    np.testing.assert_allclose(normals[len(patch):], toward[len(patch):])
+
+
 def test_box_edge_keeps_each_face_normal():
     points, normals = _surface(_box((0.06, 0.06, 0.06)), 8000, seed=2)
     top = normals[:, 2] > 0.9

@@ -289,6 +289,9 @@ def test_a_grasp_without_a_seen_contact_is_outside_the_cone():
     scores = judge.evaluate(_top_down_grasp(0.05).poses)
     assert scores.left_cos[0] == 0.0 and scores.right_cos[0] == 0.0
     assert not inside_cone(scores, 0.8)[0]
+    rounded = np.column_stack([rng.choice([-1e-13, 1e-13], (len(top), 2)), np.ones(len(top))])
+    scores = GraspEvaluator(top, rounded, np.zeros(len(top), int)).evaluate(_top_down_grasp(0.05).poses)
+    assert scores.left_cos[0] == 0.0 and scores.right_cos[0] == 0.0, "a normal across the closing axis up to rounding is no contact"
 
 
 def test_repair_runs_under_the_cone_filter_too():

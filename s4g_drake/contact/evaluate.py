@@ -22,7 +22,7 @@ Everything is judged on the voxel grid: the cloud is reduced to one point per
 contacts are resolved to about half a voxel (2.5 mm, within the pad's 3 mm
 deformation), while a thin wall keeps both faces and their opposite normals.
 
-Grasps are processed in blocks whose centres share a 2 cm cell: one ball query
+Grasps are processed in blocks whose centres share a 6 cm cell: one ball query
 gives the block's neighbourhood, one matrix product moves it into every grasp
 frame of the block, and per-grasp results come from bincount and ufunc.at.
 """
@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
+from s4g_drake.cloud_ops import packed_keys
 from s4g_drake.contact.candidates import grasp_candidates
 from s4g_drake.contact.normals import check_cloud, segment_sum, smooth_normals
 from s4g_drake.contact.pairs import antipodal_pairs
@@ -45,8 +46,9 @@ from s4g_drake.gripper import GRIPPER, GripperGeometry
 from s4g_drake.scene_record import OTHER_ID
 
 MAX_OCCUPANCY = 6.0
-_CELL = 0.02
+_CELL = 0.06
 _BLOCK_ENTRIES = 2_000_000
+_FACING = 1e-9
 
 
 @dataclass(frozen=True, eq=False)
@@ -137,13 +139,11 @@ class _VoxelCloud:
 
     @classmethod
     def of(cls, points: np.ndarray, normals: np.ndarray, ids: np.ndarray, size: float) -> _VoxelCloud:
-        _, voxel = np.unique(np.floor(points / size).astype(np.int64), axis=0, return_inverse=True)
-        voxel = voxel.reshape(-1)
+        _, voxel = np.unique(packed_keys(np.floor(points / size).astype(np.int64)), return_inverse=True)
         axis = np.argmax(np.abs(normals), axis=1)
         facing = 2 * axis + (normals[np.arange(len(normals)), axis] < 0)
-        keys = np.stack([voxel, ids, facing], axis=1)
-        _, first, group, count = np.unique(keys, axis=0, return_index=True, return_inverse=True, return_counts=True)
-        group = group.reshape(-1)
+        keys = packed_keys(np.stack([voxel, ids, facing], axis=1))
+        _, first, group, count = np.unique(keys, return_index=True, return_inverse=True, return_counts=True)
         mean_normal = segment_sum(group, normals, len(count))
         mean_normal /= np.maximum(np.linalg.norm(mean_normal, axis=1, keepdims=True), 1e-12)
         centroids = segment_sum(group, points, len(count)) / count[:, None]
@@ -234,9 +234,9 @@ class GraspEvaluator:
 
     def _blocks(self, centres: np.ndarray, radius: float) -> Iterator[tuple[np.ndarray, np.ndarray]]:
         """Blocks of grasps whose centres share a cell, each with the cloud points that can reach them."""
-        _, cell = np.unique(np.floor(centres / _CELL).astype(np.int64), axis=0, return_inverse=True)
-        order = np.argsort(cell.reshape(-1), kind="stable")
-        for group in np.split(order, np.flatnonzero(np.diff(cell.reshape(-1)[order])) + 1):
+        _, cell = np.unique(packed_keys(np.floor(centres / _CELL).astype(np.int64)), return_inverse=True)
+        order = np.argsort(cell, kind="stable")
+        for group in np.split(order, np.flatnonzero(np.diff(cell[order])) + 1):
             lo, hi = centres[group].min(axis=0), centres[group].max(axis=0)
             reach = radius + np.linalg.norm(hi - lo) / 2
             near = np.asarray(self._cloud.tree.query_ball_point((lo + hi) / 2, reach), dtype=np.intp)
@@ -312,10 +312,11 @@ class GraspEvaluator:
 
         Each contact is weighted by cos α, its area as projected onto the pad: a
         surface running along the closing axis, which the pad does not press,
-        barely counts.
+        barely counts. A point faces the finger when cos α > _FACING, so a normal
+        perpendicular to the closing axis up to rounding is no contact.
         """
         facing = sign * normal_y
-        front = facing > 0
+        front = facing > _FACING
         reach = sign * y
         extreme = _segment_extreme(g[front], reach[front], n, np.maximum, -np.inf)
         contact = front & (reach >= extreme[g] - self.contact_depth)

@@ -11,12 +11,14 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator
 
 import numpy as np
+import open3d
 from scipy import sparse
 from scipy.spatial import cKDTree
 
 from s4g_drake.gripper import GRIPPER
 
 PAIR_BUDGET = 500_000
+PLANE_TOLERANCE = 1e-6
 _SAMPLE = 64
 
 
@@ -89,22 +91,43 @@ def _neighbour_moments(
 
 
 def _pca_normals(sums: np.ndarray, toward: np.ndarray) -> np.ndarray:
-    """Least-variance direction of each neighbourhood, signed to agree with `toward`.
-
-    A point with fewer than 3 neighbours has no plane: it keeps `toward`.
-    """
+    """`_least_variance` of the neighbourhoods whose moments are `sums` (see `_neighbour_moments`)."""
     count = np.maximum(sums[:, :1], 1.0)
     mean = sums[:, 1:4] / count
     covariance = sums[:, 4:].reshape(-1, 3, 3) / count[:, :, None] - mean[:, :, None] * mean[:, None, :]
-    normals = np.linalg.eigh(covariance)[1][:, :, 0]
-    normals *= np.where((normals * toward).sum(axis=1) < 0, -1.0, 1.0)[:, None]
-    return np.where(sums[:, :1] >= 3, normals, toward)
+    return _least_variance(covariance, sums[:, 0] >= 3, toward)
+
+
+def _plain_pca_normals(points: np.ndarray, radius: float, toward: np.ndarray) -> np.ndarray:
+    """`_least_variance` of the plain radius neighbourhoods, their covariances from open3d (on an 8k-point
+    view about 3× faster than the moment sums, and equal to them within rounding)."""
+    cloud = open3d.geometry.PointCloud(open3d.utility.Vector3dVector(points))
+    cloud.estimate_covariances(open3d.geometry.KDTreeSearchParamRadius(radius))
+    third = cKDTree(points).query(points, k=3, distance_upper_bound=np.nextafter(radius, np.inf))[0][:, -1]
+    return _least_variance(np.asarray(cloud.covariances), np.isfinite(third), toward)
+
+
+def _least_variance(covariance: np.ndarray, enough: np.ndarray, toward: np.ndarray) -> np.ndarray:
+    """Least-variance direction of each (N, 3, 3) neighbourhood covariance, signed to agree with `toward`.
+
+    A neighbourhood without a usable plane keeps `toward`, where rounding would otherwise pick the answer:
+    fewer than 3 points (`enough` false); collinear points (middle eigenvalue ≤ PLANE_TOLERANCE × the
+    largest), whose least-variance direction is any direction across the line; a plane holding `toward`
+    (|n·toward| ≤ PLANE_TOLERANCE, such as a camera's scan line seen edge-on), which has no sign.
+    """
+    values, vectors = np.linalg.eigh(covariance)
+    normals = vectors[:, :, 0]
+    along = (normals * toward).sum(axis=1)
+    normals *= np.where(along < 0, -1.0, 1.0)[:, None]
+    planar = enough & (values[:, 1] > PLANE_TOLERANCE * values[:, 2]) & (np.abs(along) > PLANE_TOLERANCE)
+    return np.where(planar[:, None], normals, toward)
 
 
 def estimate_normals(
     points: np.ndarray, radius: float, viewpoint: np.ndarray | None = None, reference: np.ndarray | None = None
 ) -> np.ndarray:
-    """Unit PCA normals (N, 3) from the neighbours within `radius`.
+    """Unit PCA normals (N, 3) from the neighbours within `radius`; a point whose neighbours span no
+    plane (fewer than 3, or collinear) takes the orientation's direction.
 
     Give exactly one orientation: `viewpoint` (3,) — normals face it, as for a
     camera's cloud — or `reference` (N, 3) normals to agree with.
@@ -120,7 +143,7 @@ def estimate_normals(
             raise ValueError(f"viewpoint must be a finite (3,) point, got {viewpoint}")
         towards_view = viewpoint - points
         reference = towards_view / np.maximum(np.linalg.norm(towards_view, axis=1, keepdims=True), 1e-12)
-    return _pca_normals(_neighbour_moments(points, radius), reference)
+    return _plain_pca_normals(points, radius, reference)
 
 
 def smooth_normals(

@@ -94,6 +94,7 @@ def build_clearing_diagram(
     occlusion_filter: bool = False,
     repair: bool = False,
     cone_filter: bool = True,
+    align: bool = True,
 ) -> ClearingCell:
     """Wire the clearing diagram of the module docstring around `proposer` (a methods.Proposer).
 
@@ -102,7 +103,8 @@ def build_clearing_diagram(
     (s4g_drake.visibility); without both, only the observed cloud, as the paper's Algorithm 1. With
     `repair`, a detection whose executable set would be empty takes its repaired candidates
     (`selection.repair`) instead. With `cone_filter`, grasps whose seen contacts lie inside the friction
-    cone are preferred (`selection.executable_set`).
+    cone are preferred (`selection.executable_set`), and with `align` (the default) too, a detection without such a
+    grasp takes them from its candidates turned into the cone (`selection.align_to_cone`).
     """
     builder = DiagramBuilder()
     parts = add_station(builder, config, objects, with_robot=True, hold_robot=False, noise_sigma=noise_sigma,
@@ -114,7 +116,7 @@ def build_clearing_diagram(
                                                                 admissible=limit.admissible,
                                                                 environment=sample_workcell_cloud(config).points if workcell_filter else None,
                                                                 occlusion_filter=occlusion_filter, repair=repair,
-                                                                cone_filter=cone_filter))
+                                                                cone_filter=cone_filter, align=align))
     reachability = builder.AddNamedSystem("reachability", ReachabilityFilter(checker, seed=seed))
     trajectory = builder.AddNamedSystem("trajectory", JointTrajectorySource())
     gravity = builder.AddNamedSystem("gravity", GravityCompensation(plant, robot.arm))

@@ -102,6 +102,8 @@ def build_parser() -> argparse.ArgumentParser:
     clear.add_argument("--no-cone-filter", dest="cone_filter", action="store_false", help="grasps as the paper's plain Algorithm 1: no preference for contacts inside the friction cone")
     clear.add_argument("--repair", action="store_true",
                        help="a detection without an executable grasp falls back to repaired candidates (selection.repair)")
+    clear.add_argument("--no-align", dest="align", action="store_false",
+                       help="a detection without a grasp inside the friction cone does not take them from its candidates turned into it (selection.align_to_cone)")
     clear.add_argument("--max-attempts", type=_positive_int, default=15)
     clear.add_argument("--method", default="s4g", help="s4g, antipodal, gpd3, gpd12 or pointnetgpd")
     clear.add_argument("--checkpoint", type=Path, default=None, help="the method's checkpoint (default: models/checkpoints/<method>.pt; s4g_cpu.pt for s4g)")
@@ -131,6 +133,8 @@ def build_parser() -> argparse.ArgumentParser:
     evaluation.add_argument("--no-cone-filter", dest="cone_filter", action="store_false", help="grasps as the paper's plain Algorithm 1: no preference for contacts inside the friction cone")
     evaluation.add_argument("--repair", action="store_true",
                             help="as the clearing does: a scene without an executable grasp takes its repaired candidates")
+    evaluation.add_argument("--align", action="store_true",
+                            help="as the clearing does: a scene without a grasp in the friction cone takes its candidates turned into it")
 
     scene = commands.add_parser("scene", help="synthesise, settle and render one clutter scene")
     _scene_arguments(scene, default_objects=10)
@@ -212,6 +216,8 @@ def build_parser() -> argparse.ArgumentParser:
     detect.add_argument("--no-cone-filter", dest="cone_filter", action="store_false", help="grasps as the paper's plain Algorithm 1: no preference for contacts inside the friction cone")
     detect.add_argument("--repair", action="store_true",
                         help="when Algorithm 1 accepts no grasp, return repaired candidates (selection.repair), not an empty set")
+    detect.add_argument("--align", action="store_true",
+                        help="when no grasp lies in the friction cone, try the candidates turned into it first (selection.align_to_cone)")
 
     labels = commands.add_parser("show-labels", help="draw a dataset scene's labels in Meshcat")
     labels.add_argument("dataset", type=Path)
@@ -224,7 +230,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def run_detect(args: argparse.Namespace) -> str:
     detector = S4GDetector.from_checkpoint(args.checkpoint, precision=args.precision, turns=args.turns, repair=args.repair,
-                                              cone_filter=args.cone_filter)
+                                              cone_filter=args.cone_filter, align=args.align)
     camera = args.camera_position or load_workcell_config().camera.position
     workspace = None if args.workspace is None else (np.array(args.workspace[:3]), np.array(args.workspace[3:]))
     environment = None if args.environment is None else load_cloud(args.environment)
@@ -241,7 +247,8 @@ def run_clear(args: argparse.Namespace, *, method: str, report: Path, html: Path
     noise = config.camera.noise_sigma if args.noise_sigma is None else args.noise_sigma
     options = TrialOptions(rounds, args.objects, max_attempts, args.seed, method, noise, getattr(args, "checkpoint", None),
                            getattr(args, "workcell_filter", True), getattr(args, "occlusion_filter", False), getattr(args, "turns", 1),
-                           getattr(args, "repair", False), getattr(args, "cone_filter", True))
+                           getattr(args, "repair", False), getattr(args, "cone_filter", True),
+                           getattr(args, "align", True) and getattr(args, "cone_filter", True))
     meshcat = start_meshcat() if html is not None else None
     start = time.perf_counter()
     result = run_trials(options, library, config, report, meshcat, resume=getattr(args, "resume", False))
@@ -273,12 +280,12 @@ def run_evaluate(args: argparse.Namespace) -> str:
     report = evaluate(proposers, tqdm(scenes, total=args.scenes, desc="held-out scenes"), sigmas, config,
                       on_error=lambda name, seed, e: errors.append(f"{name} on scene {seed}: {e}"),
                       workcell_filter=args.workcell_filter, occlusion_filter=args.occlusion_filter, repair=args.repair,
-                      cone_filter=args.cone_filter)
+                      cone_filter=args.cone_filter, align=args.align and args.cone_filter)
     checkpoints = {name: {"path": str(p.checkpoint_path), "sha256": p.checkpoint_sha256}
                    for name, p in proposers.items() if getattr(p, "checkpoint_sha256", None)}
     report = {"scenes": args.scenes, "seed": args.seed, "workcell_filter": args.workcell_filter,
               "occlusion_filter": args.occlusion_filter, "turns": args.turns, "repair": args.repair,
-              "cone_filter": args.cone_filter, "methods": report, "errors": errors,
+              "cone_filter": args.cone_filter, "align": args.align and args.cone_filter, "methods": report, "errors": errors,
               "checkpoints": checkpoints}
     write_json_atomic(args.report, report)
     lines = [f"{name} σ={sigma}: antipodal {r['antipodal_mean']:.3f}, collision-free {r['collision_free_rate']:.1%}, "

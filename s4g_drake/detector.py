@@ -65,7 +65,9 @@ class S4GDetector:
     cone are preferred (`selection.executable_set`'s `cone_camera`); off, the set is the paper's plain
     Algorithm 1. With `repair`, a cloud where Algorithm 1 accepts no grasp gets the executable set of its repaired
     candidates (`selection.repair`) rather than an empty one; off by default, since repaired grasps
-    succeeded far less often in bin clearing (docs/benchmarks.md).
+    succeeded far less often in bin clearing (docs/benchmarks.md). With `align` (off by default, on in
+    bin clearing), a cloud without an in-cone grasp first tries its candidates turned into the cone
+    (`selection.align_to_cone`); it needs the cone filter.
     """
 
     model: S4GNet
@@ -81,10 +83,13 @@ class S4GDetector:
     turns: int = 1
     repair: bool = False
     cone_filter: bool = True
+    align: bool = False
 
     def __post_init__(self) -> None:
         if self.turns < 1:
             raise DetectorError(f"turns must be >= 1, got {self.turns}")
+        if self.align and not self.cone_filter:
+            raise DetectorError("align turns grasps into the friction cone: it needs the cone filter")
         try:
             self.precision = resolve_precision(self.precision)
         except ValueError as error:
@@ -159,7 +164,7 @@ class S4GDetector:
         camera = _check_position(camera_position)
         executable = executable_set(grasps, cloud, self.min_quality, self.max_grasps, environment=environment,
                                     repair_camera=camera if self.repair else None,
-                                    cone_camera=camera if self.cone_filter else None) if len(grasps) else grasps
+                                    cone_camera=camera if self.cone_filter else None, align=self.align) if len(grasps) else grasps
         self.timing.nms = 1000 * (time.perf_counter() - start)
         return executable.to_grasps()
 

@@ -150,14 +150,15 @@ class _Tally:
 
 def run_method(proposer: Proposer, scene: HeldOutScene, sigma: float, workspace,
                environment: np.ndarray | None = None, occlusion_filter: bool = False, repair: bool = False,
-               cone_filter: bool = False) -> tuple[Judgement, float]:
+               cone_filter: bool = False, align: bool = False) -> tuple[Judgement, float]:
     """One method on one scene at one noise level: its judged top-k and its wall time (ms)."""
     start = time.perf_counter()
     grasps, cloud = proposer.propose(scene.clouds[sigma], scene.camera_position, workspace)
     viewpoint = scene.camera_position if occlusion_filter else None
     camera = scene.camera_position if repair else None
     top = executable_set(grasps, cloud, proposer.min_quality, TOP_K, environment=environment, viewpoint=viewpoint,
-                         repair_camera=camera, cone_camera=scene.camera_position if cone_filter else None) if len(grasps) else grasps
+                         repair_camera=camera, cone_camera=scene.camera_position if cone_filter else None,
+                         align=align) if len(grasps) else grasps
     elapsed = 1000 * (time.perf_counter() - start)
     return judge_grasps(scene.judge, top), elapsed
 
@@ -172,6 +173,7 @@ def evaluate(
     occlusion_filter: bool = False,
     repair: bool = False,
     cone_filter: bool = True,
+    align: bool = False,
 ) -> dict:
     """Per method and noise level: overall and per-density figures (see the module docstring).
 
@@ -179,7 +181,8 @@ def evaluate(
     cloud only (the paper's Algorithm 1), not also against the known bin and table and the space the
     camera could not see. `repair` lets a scene without an executable grasp take its repaired candidates
     (`selection.repair`), as the clearing does. `cone_filter` (on by default, as in the detector and the
-    clearing) prefers each method's grasps whose seen contacts lie inside the friction cone.
+    clearing) prefers each method's grasps whose seen contacts lie inside the friction cone; `align`
+    (the clearing's default, off here) fills an empty in-cone set with candidates turned into the cone.
     """
     workspace = workspace_box(config.bin)
     environment = sample_workcell_cloud(config).points if workcell_filter else None
@@ -191,7 +194,7 @@ def evaluate(
                     cells.setdefault((name, sigma, density), _Tally([], [], [], []))
                 try:
                     judgement, elapsed = run_method(proposer, scene, sigma, workspace, environment, occlusion_filter, repair,
-                                                    cone_filter)
+                                                    cone_filter, align)
                 except (ValueError, RuntimeError) as error:
                     on_error(name, scene.seed, error)
                     for density in ("all", scene.density):

@@ -45,12 +45,13 @@ FILTERS = {"workcell_filter": "workcell", "occlusion_filter": "occlusion", "cone
 
 def filter_mark(data: dict, method: str) -> str:
     """" (+ workcell filter)" etc. for a report whose grasps passed extra tests, " (4 turns)" for S4G's
-    pooled turned passes, " (+ repair)" with the repair fallback; reports from before a key existed ran
-    without it."""
+    pooled turned passes, " (+ repair)" with the repair fallback, " (+ alignment)" with the turns into the
+    friction cone; reports from before a key existed ran without it."""
     names = [label for key, label in FILTERS.items() if data.get(key, False)]
     mark = f" (+ {' and '.join(names)} filter{'s' if len(names) > 1 else ''})" if names else ""
     mark += f" ({data['turns']} turns)" if method == "s4g" and data.get("turns", 1) > 1 else ""
-    return mark + (" (+ repair)" if data.get("repair", False) else "")
+    mark += " (+ repair)" if data.get("repair", False) else ""
+    return mark + (" (+ alignment)" if data.get("align", False) else "")
 
 PAPER_TABLE1 = (  # method, antipodal w/o noise, collision-free w/o noise, antipodal w/ noise, collision-free w/ noise
     ("GPD (3 channels)", 0.5947, 0.4707, 0.5802, 0.4000),

@@ -79,6 +79,7 @@ _BATCH = 64
 _TIE = 1e-6
 _FLIP = np.diag([1.0, -1.0, -1.0])
 CONE_NORMAL_RADIUS = 0.01
+ALIGN_BUDGET = 100
 
 
 def friction_cone_cos(pad_mu: float = GRIPPER.pad_friction, object_mu: float = MU_DYNAMIC) -> float:
@@ -157,6 +158,42 @@ def _repair_moves() -> np.ndarray:
 REPAIR_MOVES = _repair_moves()
 
 
+def _align_moves() -> np.ndarray:
+    """(10, 4, 4) turns about the grasp's approach axis: ±10°, ±20°, ... ±50°, smallest first."""
+    moves = []
+    for turn in np.radians([-10.0, 10.0, -20.0, 20.0, -30.0, 30.0, -40.0, 40.0, -50.0, 50.0]):
+        move = np.eye(4)
+        c, s = np.cos(turn), np.sin(turn)
+        move[1:3, 1:3] = [[c, -s], [s, c]]
+        moves.append(move)
+    return np.array(moves)
+
+
+ALIGN_MOVES = _align_moves()
+
+
+def align_to_cone(grasps: GraspArray, cloud: np.ndarray, camera: np.ndarray, environment: np.ndarray | None = None,
+                  budget: int = ALIGN_BUDGET) -> GraspArray:
+    """The `budget` best grasps, each under its move of ALIGN_MOVES that puts its seen contacts inside the
+    friction cone, collision-free on `cloud` and holding ≥ REPAIR_MIN_VOXELS voxels, with the best product
+    of the seen fingers' cosines; grasps without such a move are dropped (see the module docstring)."""
+    normals = _cone_normals(cloud, camera)
+    return grasps[np.zeros(0, int)] if normals is None else _aligned(grasps, cloud, normals, environment, budget)
+
+
+def _aligned(grasps: GraspArray, cloud: np.ndarray, normals: np.ndarray, environment: np.ndarray | None,
+             budget: int = ALIGN_BUDGET) -> GraspArray:
+    """`align_to_cone` with the cloud's camera-facing normals."""
+    if len(grasps) == 0:
+        return grasps
+    top = grasps[np.argsort(-grasps.scores, kind="stable")[:budget]]
+    moved = top.poses[:, None] @ ALIGN_MOVES[None]
+    judged = _collision_judge(cloud, environment, normals).evaluate(moved.reshape(-1, 4, 4))
+    fit = judged.collision_free & inside_cone(judged, friction_cone_cos()) & (judged.occupancy >= np.log(REPAIR_MIN_VOXELS))
+    seen = np.where(judged.left_cos > 0, judged.left_cos, 1.0) * np.where(judged.right_cos > 0, judged.right_cos, 1.0)
+    return _best_moves(top, moved, fit * (seen + _TIE))
+
+
 def repair(grasps: GraspArray, cloud: np.ndarray, camera: np.ndarray, environment: np.ndarray | None = None,
            budget: int = REPAIR_BUDGET) -> GraspArray:
     """The `budget` best grasps, each under its best collision-free, well-filled move of REPAIR_MOVES on
@@ -169,8 +206,13 @@ def repair(grasps: GraspArray, cloud: np.ndarray, camera: np.ndarray, environmen
     moved = top.poses[:, None] @ REPAIR_MOVES[None]
     judged = judge.evaluate(moved.reshape(-1, 4, 4))
     full = judged.collision_free & (judged.occupancy >= np.log(REPAIR_MIN_VOXELS))
-    merit = full * (judged.antipodal * judged.occupancy + _TIE * (1.0 + judged.occupancy))
-    merit = merit.reshape(len(top), len(REPAIR_MOVES))
+    return _best_moves(top, moved, full * (judged.antipodal * judged.occupancy + _TIE * (1.0 + judged.occupancy)))
+
+
+def _best_moves(top: GraspArray, moved: np.ndarray, merit: np.ndarray) -> GraspArray:
+    """Each grasp of `top` under its move (`moved`, (G, M, 4, 4)) of highest `merit` (G·M,), the first of
+    equal ones; grasps whose best merit is 0 are dropped."""
+    merit = merit.reshape(moved.shape[:2])
     best = merit.argmax(axis=1)
     keep = merit[np.arange(len(top)), best] > 0.0
     return GraspArray(moved[np.arange(len(top)), best][keep], top.scores[keep], top.widths[keep])
@@ -179,7 +221,8 @@ def repair(grasps: GraspArray, cloud: np.ndarray, camera: np.ndarray, environmen
 def executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int = MAX_GRASPS,
                    region: tuple[np.ndarray, np.ndarray] | None = None,
                    environment: np.ndarray | None = None, viewpoint: np.ndarray | None = None,
-                   repair_camera: np.ndarray | None = None, cone_camera: np.ndarray | None = None) -> GraspArray:
+                   repair_camera: np.ndarray | None = None, cone_camera: np.ndarray | None = None,
+                   align: bool = False) -> GraspArray:
     """Algorithm 1 on a proposer's grasps: best candidates, collision filter on `cloud`, NMS; best first.
 
     With `region` (a box, e.g. `cloud_ops.bin_interior`), grasps whose closing-region centre lies
@@ -192,41 +235,71 @@ def executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, ma
     would be empty is taken instead from the repaired candidates (`repair`), occlusion-tested from there
     (and cone-tested, with `cone_camera`).
     With `cone_camera` (the camera position), grasps whose seen contacts lie inside the friction cone
-    are taken, and the plain set only when there are none (see the module docstring).
+    are taken, and the plain set only when there are none (see the module docstring); with `align` too,
+    the candidates turned into the cone (`align_to_cone`) are tried before that plain set.
     """
     if max_grasps < 1:
         raise ValueError(f"max_grasps must be >= 1, got {max_grasps}")
-    plain = _preferred(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, cone_camera)
+    normals = _cone_normals(cloud, cone_camera)
+    plain = _preferred(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals, align)
     if len(plain) or repair_camera is None:
         return plain
     fixed = repair_candidates(grasps, cloud, min_quality, region, environment, repair_camera)
-    return _preferred(fixed, cloud, min_quality, max_grasps, region, environment, repair_camera, cone_camera)
+    return _preferred(fixed, cloud, min_quality, max_grasps, region, environment, repair_camera, normals, align)
 
 
 def repair_candidates(grasps: GraspArray, cloud: np.ndarray, min_quality: float, region: tuple[np.ndarray, np.ndarray] | None,
                       environment: np.ndarray | None, camera: np.ndarray) -> GraspArray:
     """The grasps centred in `region` with quality ≥ `min_quality`, each under its best move (`repair`)."""
+    return repair(_qualified(grasps, region, min_quality), cloud, camera, environment)
+
+
+def _qualified(grasps: GraspArray, region: tuple[np.ndarray, np.ndarray] | None, min_quality: float) -> GraspArray:
+    """The grasps centred in `region` with quality ≥ `min_quality`."""
     candidates = _in_region(grasps, region)
-    return repair(candidates[candidates.scores >= min_quality], cloud, camera, environment)
+    return candidates[candidates.scores >= min_quality]
 
 
 def _preferred(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int,
                region: tuple[np.ndarray, np.ndarray] | None, environment: np.ndarray | None,
-               viewpoint: np.ndarray | None, cone_camera: np.ndarray | None) -> GraspArray:
-    """Algorithm 1 with the friction-cone test when given the camera; the plain one when that accepts none."""
-    if cone_camera is None:
+               viewpoint: np.ndarray | None, normals: np.ndarray | None, align: bool) -> GraspArray:
+    """Algorithm 1 with the friction-cone test given the cloud's `normals` (then, with `align`, on the
+    turned candidates); the plain one when that accepts none."""
+    if normals is None:
         return _algorithm_1(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint)
-    inside, plain = _two_tiers(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, cone_camera,
+    inside, plain = _two_tiers(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals,
                                plain_only_while_empty=True)
+    if align and len(inside) == 0:
+        inside = _aligned_tier(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals)
     return inside if len(inside) else plain
+
+
+def _cone_normals(cloud: np.ndarray, camera: np.ndarray | None) -> np.ndarray | None:
+    """The cloud's normals facing `camera` for the cone test; None without a camera or a cloud to fit."""
+    if camera is None or len(cloud) < 3:
+        return None
+    return estimate_normals(np.asarray(cloud, float), CONE_NORMAL_RADIUS, viewpoint=np.asarray(camera, float))
+
+
+def _aligned_tier(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int,
+                  region: tuple[np.ndarray, np.ndarray] | None, environment: np.ndarray | None,
+                  viewpoint: np.ndarray | None, normals: np.ndarray) -> GraspArray:
+    """Algorithm 1 with the cone test on the qualified candidates turned into the cone (`align_to_cone`)."""
+    turned = _aligned(_qualified(grasps, region, min_quality), cloud, normals, environment)
+    return _two_tiers(turned, cloud, min_quality, max_grasps, region, environment, viewpoint, normals,
+                      plain_only_while_empty=True)[0]
 
 
 def tiered_executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int,
                           region: tuple[np.ndarray, np.ndarray] | None, environment: np.ndarray | None,
-                          viewpoint: np.ndarray | None, cone_camera: np.ndarray) -> tuple[GraspArray, int]:
+                          viewpoint: np.ndarray | None, cone_camera: np.ndarray, align: bool = False) -> tuple[GraspArray, int]:
     """The executable set inside the friction cone, then the plain set's grasps at distance ≥ 1 from all
-    of those (each tier best first), and the first tier's size."""
-    inside, plain = _two_tiers(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, cone_camera)
+    of those (each tier best first), and the first tier's size. With `align`, an empty first tier is
+    taken from the candidates turned into the cone (`align_to_cone`)."""
+    normals = _cone_normals(cloud, cone_camera)
+    inside, plain = _two_tiers(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals)
+    if align and len(inside) == 0 and normals is not None:
+        inside = _aligned_tier(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals)
     if len(inside) and len(plain):
         plain = plain[grasp_distances(plain.poses, inside.poses).min(axis=1) >= 1.0]
     both = GraspArray(np.concatenate([inside.poses, plain.poses]), np.concatenate([inside.scores, plain.scores]),
@@ -251,18 +324,17 @@ def _algorithm_1(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_
 
 def _two_tiers(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int,
                region: tuple[np.ndarray, np.ndarray] | None, environment: np.ndarray | None,
-               viewpoint: np.ndarray | None, cone_camera: np.ndarray | None,
+               viewpoint: np.ndarray | None, normals: np.ndarray | None,
                plain_only_while_empty: bool = False) -> tuple[GraspArray, GraspArray]:
-    """Algorithm 1 with the cone test (empty without `cone_camera`) and without it, from one pass that
-    evaluates each grasp once for both. With `plain_only_while_empty`, the plain tier stops taking
-    grasps once the cone tier has one (its caller then needs only the cone tier)."""
+    """Algorithm 1 with the cone test on the cloud's `normals` (empty without them) and without it, from
+    one pass that evaluates each grasp once for both. With `plain_only_while_empty`, the plain tier stops
+    taking grasps once the cone tier has one (its caller then needs only the cone tier)."""
     grasps = _in_region(grasps, region)
     order = np.argsort(-grasps.scores, kind="stable")[:CANDIDATES]
     good = grasps[order[grasps.scores[order] >= min_quality]]
     if len(good) == 0:
         return good, good
-    coned = cone_camera is not None and len(cloud) >= 3
-    normals = estimate_normals(np.asarray(cloud, float), CONE_NORMAL_RADIUS, viewpoint=np.asarray(cone_camera, float)) if coned else None
+    coned = normals is not None
     judge = _collision_judge(cloud, environment, normals)
     occlusion = OcclusionTest.of(cloud, viewpoint) if viewpoint is not None and len(cloud) else None
     min_cos = friction_cone_cos()

@@ -67,6 +67,7 @@ class TrialOptions:
     turns: int = 1
     repair: bool = False
     cone_filter: bool = True
+    align: bool = True
 
 
 @dataclass(frozen=True)
@@ -98,6 +99,8 @@ def validate(opts: TrialOptions, library: list[ObjectModel]) -> None:
             raise TrialError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(opts, name)}")
     if opts.turns != 1 and opts.method != "s4g":
         raise TrialError(f"--turns applies to the s4g method only, not {opts.method}")
+    if opts.align and not opts.cone_filter:
+        raise TrialError("--align turns grasps into the friction cone: it needs the cone filter (drop --no-cone-filter)")
     if not library:
         raise TrialError("the object set holds no usable object")
     if opts.objects > len(library):
@@ -164,7 +167,7 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, offse
         cell = build_clearing_diagram(config, objects, proposer, checker, q_dropoff, max_attempts=opts.max_attempts,
                                       seed=seed, noise_sigma=opts.noise_sigma, meshcat=meshcat, meshcat_prefix=prefix,
                                       workcell_filter=opts.workcell_filter, occlusion_filter=opts.occlusion_filter,
-                                      repair=opts.repair, cone_filter=opts.cone_filter)
+                                      repair=opts.repair, cone_filter=opts.cone_filter, align=opts.align)
         try:
             simulator, context = _start(cell, good.poses, good.state)
             _advance(cell, simulator, context, budget, bar, clock, good)
@@ -304,6 +307,7 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer, commi
         "seed": opts.seed, "objects": opts.objects, "max_attempts": opts.max_attempts, "noise_sigma": opts.noise_sigma,
         "workcell_filter": opts.workcell_filter, "occlusion_filter": opts.occlusion_filter, "turns": opts.turns, "repair": opts.repair,
         "cone_filter": opts.cone_filter,
+        "align": opts.align,
         "git_commit": commit,
         "checkpoint": {"path": str(checkpoint) if checkpoint else None, "sha256": getattr(proposer, "checkpoint_sha256", None)},
         "judged": judged_by_outcome(records),
@@ -329,8 +333,8 @@ def _round_row(r: RoundResult) -> dict:
             "git_commit": r.git_commit}
 
 
-RESUME_KEYS = ("method", "seed", "objects", "max_attempts", "noise_sigma", "workcell_filter", "occlusion_filter", "turns", "repair", "cone_filter")
-PREDATES = {"workcell_filter": False, "occlusion_filter": False, "turns": 1, "repair": False, "cone_filter": False}  # what a report made before a key existed ran with
+RESUME_KEYS = ("method", "seed", "objects", "max_attempts", "noise_sigma", "workcell_filter", "occlusion_filter", "turns", "repair", "cone_filter", "align")
+PREDATES = {"workcell_filter": False, "occlusion_filter": False, "turns": 1, "repair": False, "cone_filter": False, "align": False}  # what a report made before a key existed ran with
 
 
 def load_rounds(report_path: Path, opts: TrialOptions, proposer) -> list[RoundResult]:

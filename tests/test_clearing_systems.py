@@ -442,7 +442,8 @@ def test_the_selector_prefers_grasps_inside_the_friction_cone_through_its_ports(
     """A cube whose top and +x faces the camera sees; a better-scored top-down grasp closing 40° off the
     seen face and a worse one closing across it. With the default cone filter the selector offers only
     the one across the face first and draws only it; the oblique one follows, tried once the first is
-    spent. Without the filter, both in score order, the oblique one first."""
+    spent. Without the filter, both in score order, the oblique one first. The oblique one alone has no
+    in-cone tier without alignment; with it (the default), its turn across the face leads."""
     rng = np.random.default_rng(2)
     top = np.column_stack([rng.uniform(-0.02, 0.02, (2000, 2)), np.full(2000, 0.04)])
     side = np.column_stack([np.full(2000, 0.02), rng.uniform(-0.02, 0.02, 2000), rng.uniform(0.0, 0.04, 2000)])
@@ -460,3 +461,8 @@ def test_the_selector_prefers_grasps_inside_the_friction_cone_through_its_ports(
     assert list(try_order(selection, np.random.default_rng(0))) == [0, 1]
     plain = _select(GraspSelector(0.3, cone_filter=False), proposal).executable
     np.testing.assert_array_equal(plain.scores, [0.9, 0.5])
+    oblique = Proposal(4, grasps[np.array([0])], proposal.cloud, viewpoint=proposal.viewpoint)
+    assert _select(GraspSelector(0.3, align=False), oblique).preferred == 0
+    aligned = _select(GraspSelector(0.3), oblique)
+    assert aligned.preferred == 1 and len(aligned.executable) == 2 and aligned.chosen == 0
+    assert abs(aligned.executable.poses[0, 0, 1]) > 0.98, "the drawn grasp closes across the seen +x face"

@@ -149,3 +149,9 @@ def test_turned_passes_pool_their_grasps_with_the_plain_pass_first(checkpoint):
     assert not np.allclose(pooled.poses[len(plain):2 * len(plain)], plain.poses, atol=1e-3)
     with pytest.raises(DetectorError, match="turns must be >= 1"):
         S4GDetector.from_checkpoint(checkpoint, turns=0)
+
+
+def test_alignment_needs_the_cone_filter(checkpoint):
+    with pytest.raises(DetectorError, match="needs the cone filter"):
+        S4GDetector.from_checkpoint(checkpoint, cone_filter=False, align=True)
+    assert S4GDetector.from_checkpoint(checkpoint, align=True).align

@@ -202,6 +202,8 @@ def test_rows_checked_against_the_workcell_are_other_rows(inputs, tmp_path: Path
         "s4g", "s4g (+ workcell and occlusion filters) (4 turns)"]
     coned = write(tmp_path / "trial-cone.json", {**TRIAL, "workcell_filter": True, "cone_filter": True})
     assert table2_rows([load_trial(coned)], paper=False)[0][0] == "s4g (+ workcell and friction-cone filters)"
+    aligned = write(tmp_path / "trial-align.json", {**TRIAL, "cone_filter": True, "align": True})
+    assert table2_rows([load_trial(aligned)], paper=False)[0][0] == "s4g (+ friction-cone filter) (+ alignment)"
     turned = write(tmp_path / "eval-turns.json", {**EVAL, "turns": 4})
     assert [r[0] for r in table1_rows(load_eval(turned), paper=False)] == ["s4g (4 turns)", "antipodal"]
 

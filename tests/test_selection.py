@@ -302,3 +302,25 @@ def test_repair_runs_under_the_cone_filter_too():
     assert len(executable_set(deep, cube, 0.0, environment=floor, cone_camera=CAMERA)) == 0
     repaired = executable_set(deep, cube, 0.0, environment=floor, repair_camera=CAMERA, cone_camera=CAMERA)
     assert len(repaired) == 1 and repaired.poses[0, 2, 3] > deep.poses[0, 2, 3]
+
+
+def test_align_to_cone_turns_a_grasp_about_its_approach_until_its_seen_contacts_are_in_the_cone():
+    """The top-down grasp 40° off the cube's seen face comes back turned by 40° (within the 10° steps),
+    its seen finger across the face, and it leads the tiers once the first tier would be empty; a cloud
+    where no turn brings a seen contact (the top face only) gives nothing."""
+    cloud = _cube_seen_from_the_side()
+    oblique = _turned(_top_down_grasp(0.05), 40.0, 0.9)
+    turned = selection.align_to_cone(oblique, cloud, OBLIQUE_CAMERA)
+    assert len(turned) == 1 and turned.scores[0] == 0.9
+    closing = turned.poses[0, :3, 1]
+    assert abs(closing[0]) > np.cos(np.radians(10.5)) and np.allclose(turned.poses[0, :3, 0], oblique.poses[0, :3, 0])
+    judge = GraspEvaluator(cloud, estimate_normals(cloud, 0.01, viewpoint=OBLIQUE_CAMERA), np.zeros(len(cloud), int))
+    assert inside_cone(judge.evaluate(turned.poses), friction_cone_cos())[0]
+    tiers, lead = selection.tiered_executable_set(oblique, cloud, 0.0, 10, None, None, None, OBLIQUE_CAMERA, align=True)
+    assert lead == 1 and len(tiers) == 2
+    np.testing.assert_allclose(tiers.poses[0], turned.poses[0])
+    np.testing.assert_array_equal(tiers.poses[1], oblique.poses[0])
+    assert selection.tiered_executable_set(oblique, cloud, 0.0, 10, None, None, None, OBLIQUE_CAMERA)[1] == 0
+    rng = np.random.default_rng(3)
+    top = np.column_stack([rng.uniform(-0.02, 0.02, (3000, 2)), np.full(3000, 0.04)])
+    assert len(selection.align_to_cone(oblique, top, np.array([0.0, 0.0, 1.0]))) == 0

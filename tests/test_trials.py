@@ -75,6 +75,13 @@ def test_more_objects_than_the_set_is_refused_before_work(tmp_path):
     assert not (tmp_path / "t.json").exists()
 
 
+def test_align_without_the_cone_filter_is_refused_before_work(tmp_path):
+    with pytest.raises(TrialError, match="needs the cone filter"):
+        run_trials(TrialOptions(objects=1, method="antipodal", cone_filter=False, align=True), default_library(),
+                   load_workcell_config(), tmp_path / "t.json")
+    assert not (tmp_path / "t.json").exists()
+
+
 def test_an_empty_object_set_is_refused(tmp_path):
     with pytest.raises(TrialError, match="no usable object"):
         run_trials(TrialOptions(method="antipodal"), [], load_workcell_config(), tmp_path / "t.json")

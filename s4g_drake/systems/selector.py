@@ -29,16 +29,18 @@ class GraspSelector(LeafSystem):
     `cone_filter` (the default), grasps whose contacts on the cloud, seen from the proposal's viewpoint,
     lie inside the friction cone come first (`selection.tiered_executable_set`): the draw is among them,
     and the other executable grasps follow for the reachability filter once none of them is reachable.
+    With `align` (the default) too, a proposal without an in-cone grasp takes that tier from its
+    candidates turned into the cone (`selection.align_to_cone`).
     """
 
     def __init__(self, min_quality: float, seed: int = 0, max_grasps: int = MAX_GRASPS,
                  region: tuple[np.ndarray, np.ndarray] | None = None,
                  admissible: Callable[[GraspArray], np.ndarray] | None = None, environment: np.ndarray | None = None,
-                 occlusion_filter: bool = False, repair: bool = False, cone_filter: bool = True):
+                 occlusion_filter: bool = False, repair: bool = False, cone_filter: bool = True, align: bool = True):
         super().__init__()
         self.min_quality, self.seed, self.max_grasps, self.region = float(min_quality), int(seed), int(max_grasps), region
         self.admissible, self.environment, self.occlusion_filter = admissible, environment, occlusion_filter
-        self.repair, self.cone_filter = repair, cone_filter
+        self.repair, self.cone_filter, self.align = repair, cone_filter, align
         proposal = self.DeclareAbstractInputPort("proposal", AbstractValue.Make(Proposal()))
         self.DeclareAbstractOutputPort("selection", lambda: AbstractValue.Make(None), self._calc,
                                        {self.input_port_ticket(proposal.get_index())})
@@ -72,6 +74,6 @@ class GraspSelector(LeafSystem):
         """The executable set and its leading tier's size: the in-cone tier with `cone` (the camera), else all."""
         if cone is not None and len(cloud):
             return tiered_executable_set(grasps, cloud, self.min_quality, self.max_grasps, self.region, self.environment,
-                                         viewpoint, cone)
+                                         viewpoint, cone, self.align)
         plain = executable_set(grasps, cloud, self.min_quality, self.max_grasps, self.region, self.environment, viewpoint)
         return plain, len(plain)

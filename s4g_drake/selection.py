@@ -43,9 +43,18 @@ contact model's per-finger cos α) ≥ that bound. The far side is often unseen,
 do; its contacts still tell a grasp across a face from one at 40° to it. A cloud where no grasp passes
 gets the plain executable set instead: a grasp outside the cone still holds now and then, and none
 ends the attempt. `tiered_executable_set` keeps both tiers, the in-cone set first, so that a robot that
-cannot reach any in-cone grasp falls back to the others (GraspSelector, `Selection.preferred`). In bin clearing, executed grasps whose complete-scene s_a was inside the cone held 5
-times in 7, the others 11 in 38; on 30 held-out scenes (σ = 0.003) the test lifts S4G's top-10 antipodal
-mean from 0.616 to 0.744 and its collision-free rate from 81.5 to 90.0 % (docs/benchmarks.md).
+cannot reach any in-cone grasp falls back to the others (GraspSelector, `Selection.preferred`). In bin
+clearing, executed grasps whose complete-scene s_a was inside the cone held 5 times in 7, the others 11
+in 38; on 30 held-out scenes (σ = 0.003) the test lifts S4G's top-10 antipodal mean from 0.616 to 0.744
+and its collision-free rate from 81.5 to 90.0 % (docs/benchmarks.md).
+
+Alignment (`align_to_cone`, `align=True`; the clearing's default): the network's rotations are often
+tens of degrees off, so its grasps sit on the right object with the closing axis across the surface at
+an angle. Where no grasp is in the cone, each of the ALIGN_BUDGET best qualified candidates is turned
+about its own approach axis by up to ±50° and moved by up to ±1 cm along it (ALIGN_MOVES; the
+approach direction and the centre across it are the network's) and keeps the turn that is collision-free, holds ≥ REPAIR_MIN_VOXELS voxels and has its
+seen contacts in the cone, with the best product of its seen fingers' cosines; Algorithm 1 with the cone
+test on the turned candidates gives the first tier. It runs only when that tier would be empty.
 
 Sampling: grasp k of the executable set is drawn with p_k = g(s_k) / Σ_l g(s_l), g(s) = exp(β·s),
 β = 5 on the detector's quality s ∈ [0, 1] (the S4G release's weight), so a grasp 0.2 better is
@@ -79,7 +88,7 @@ _BATCH = 64
 _TIE = 1e-6
 _FLIP = np.diag([1.0, -1.0, -1.0])
 CONE_NORMAL_RADIUS = 0.01
-ALIGN_BUDGET = 100
+ALIGN_BUDGET = 300
 
 
 def friction_cone_cos(pad_mu: float = GRIPPER.pad_friction, object_mu: float = MU_DYNAMIC) -> float:
@@ -159,13 +168,16 @@ REPAIR_MOVES = _repair_moves()
 
 
 def _align_moves() -> np.ndarray:
-    """(10, 4, 4) turns about the grasp's approach axis: ±10°, ±20°, ... ±50°, smallest first."""
+    """(33, 4, 4) moves in the grasp frame: turns about the approach axis (0, ±10°, ... ±50°, smallest
+    first) × approach offsets 0, −1 and +1 cm."""
     moves = []
-    for turn in np.radians([-10.0, 10.0, -20.0, 20.0, -30.0, 30.0, -40.0, 40.0, -50.0, 50.0]):
-        move = np.eye(4)
-        c, s = np.cos(turn), np.sin(turn)
-        move[1:3, 1:3] = [[c, -s], [s, c]]
-        moves.append(move)
+    for depth in (0.0, -0.01, 0.01):
+        for turn in np.radians([0.0, -10.0, 10.0, -20.0, 20.0, -30.0, 30.0, -40.0, 40.0, -50.0, 50.0]):
+            move = np.eye(4)
+            c, s = np.cos(turn), np.sin(turn)
+            move[1:3, 1:3] = [[c, -s], [s, c]]
+            move[0, 3] = depth
+            moves.append(move)
     return np.array(moves)
 
 

@@ -421,8 +421,8 @@ def test_approach_limit_rejects_grasps_coming_back_toward_the_base():
 
 
 def test_the_selector_repairs_a_proposal_without_an_executable_grasp_through_its_ports():
-    """A grasp whose fingertips reach 1 cm into the known floor: no selection without the repair; with it,
-    one grasp, retreated along its approach."""
+    """A grasp whose fingertips reach 1 cm into the known floor: no selection without the repair (and
+    the alignment); with it, one grasp, retreated along its approach."""
     rng = np.random.default_rng(0)
     cube = rng.uniform([-0.02, -0.02, 0.0], [0.02, 0.02, 0.04], (3000, 3))
     floor = np.column_stack([rng.uniform(-0.2, 0.2, (8000, 2)), np.zeros(8000)])
@@ -430,12 +430,15 @@ def test_the_selector_repairs_a_proposal_without_an_executable_grasp_through_its
     pose[:3, :3] = np.column_stack([[0, 0, -1.0], [1.0, 0, 0], [0, -1.0, 0]])
     pose[:3, 3] = [0.0, 0.0, GRIPPER.finger_length - 0.01]
     proposal = Proposal(3, GraspArray(pose[None], np.full(1, 0.9), np.full(1, 0.05)), cube, viewpoint=np.array([0.0, 0.0, 1.0]))
-    assert _select(GraspSelector(0.3, environment=floor), proposal) is None
-    selection = _select(GraspSelector(0.3, environment=floor, repair=True), proposal)
+    assert _select(GraspSelector(0.3, environment=floor, align=False), proposal) is None
+    selection = _select(GraspSelector(0.3, environment=floor, repair=True, align=False), proposal)
     assert len(selection.executable) == 1 and selection.chosen == 0
     assert selection.executable.poses[0, 2, 3] > pose[2, 3]
     assert selection.repaired
     assert not _select(GraspSelector(0.3), proposal).repaired
+    aligned = _select(GraspSelector(0.3, environment=floor), proposal)
+    assert not aligned.repaired and aligned.executable.poses[0, 2, 3] == pytest.approx(pose[2, 3] + 0.01), \
+        "the default alignment's 1 cm retreat along the approach clears the floor too"
 
 
 def test_the_selector_prefers_grasps_inside_the_friction_cone_through_its_ports():

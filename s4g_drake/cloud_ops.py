@@ -45,7 +45,8 @@ def voxel_indices(points: np.ndarray, size: float) -> np.ndarray:
 def packed_keys(rows: np.ndarray) -> np.ndarray:
     """One int64 per row of an (N, k) integer array, ordered as the rows are lexicographically, so a 1-D
     `np.unique` of the keys groups and orders the rows exactly as the row-wise one does, several times
-    faster (voxel and cell grids, the contact model's point groups)."""
+    faster (voxel and cell grids, the contact model's point groups). Rows too spread out to pack (a
+    point thrown kilometres away) get their rank among the distinct rows instead, the row-wise way."""
     rows = np.asarray(rows)
     if rows.ndim != 2 or not np.issubdtype(rows.dtype, np.integer):
         raise ValueError(f"rows must be an (N, k) integer array, got {rows.dtype} {rows.shape}")
@@ -53,8 +54,8 @@ def packed_keys(rows: np.ndarray) -> np.ndarray:
         return np.zeros(0, dtype=np.int64)
     rows = rows.astype(np.int64) - rows.min(axis=0)
     span = rows.max(axis=0) + 1
-    if np.prod(span.astype(float)) >= 2.0**63:
-        raise ValueError(f"rows spanning {span.tolist()} values per column do not fit one int64 key")
+    if np.prod(span.astype(float)) >= 2.0**62:
+        return np.unique(rows, axis=0, return_inverse=True)[1].reshape(-1).astype(np.int64)
     key = rows[:, 0].copy()
     for column, size in zip(rows.T[1:], span[1:]):
         key = key * size + column

@@ -39,8 +39,13 @@ def test_packed_keys_group_and_order_rows_as_the_row_wise_unique_does():
     assert len(packed_keys(np.zeros((0, 3), int))) == 0
 
 
-def test_packed_keys_refuse_what_they_cannot_pack():
+def test_packed_keys_of_rows_too_spread_out_to_pack_still_follow_their_order():
+    """A cloud with one point thrown far away (a simulation blow-up in a trial's scene): the rows' span
+    overflows int64, and the keys are their ranks, still grouping and ordering as the row-wise unique."""
+    rows = np.array([[3, 1, 0], [2**40, 2**40, 1], [3, 1, 0], [-5, 7, 2], [3, 0, 9]])
+    _, first, inverse = np.unique(rows, axis=0, return_index=True, return_inverse=True)
+    _, first_1d, inverse_1d = np.unique(packed_keys(rows), return_index=True, return_inverse=True)
+    np.testing.assert_array_equal(first_1d, first)
+    np.testing.assert_array_equal(inverse_1d, inverse.reshape(-1))
     with pytest.raises(ValueError, match="integer array"):
         packed_keys(np.zeros((4, 3)))
-    with pytest.raises(ValueError, match="do not fit"):
-        packed_keys(np.array([[0, 0, 0], [2**40, 2**40, 1]]))

@@ -220,6 +220,18 @@ def test_two_objects_or_the_table_in_the_closing_region_make_no_single_object_gr
     assert low.object_id[0] == OTHER_ID and low.score[0] == 0
 
 
+def test_a_point_thrown_far_away_does_not_break_the_evaluator():
+    """A trial's complete scene once held an object blown 1e11 m away; the voxel grouping must still work
+    and the grasps near the others score as before."""
+    points, normals = _surface(_box((0.04, 0.03, 0.05)), 3000)
+    ids = np.zeros(len(points), int)
+    far = np.concatenate([points, [[1.3e11, 1e10, 6e10]]]), np.concatenate([normals, [[0.0, 0.0, 1.0]]]), np.r_[ids, 1]
+    poses = np.stack([_pose([0, 0, -1], [1, 0, 0], [0, dy, 0]) for dy in (-0.01, 0.0, 0.01)])
+    near = GraspEvaluator(points, normals, ids).evaluate(poses)
+    assert (near.score > 0).all()
+    np.testing.assert_array_equal(GraspEvaluator(*far).evaluate(poses).score, near.score)
+
+
 def test_occupancy_is_zero_when_empty_and_grows_with_the_points_inside():
     centre, half = GRIPPER.closing_region()
     axes = [np.arange(lo + 0.002, hi - 0.001, 0.0055) for lo, hi in zip(centre - half, centre + half)]

@@ -51,10 +51,12 @@ and its collision-free rate from 81.5 to 90.0 % (docs/benchmarks.md).
 Alignment (`align_to_cone`, `align=True`; the clearing's default): the network's rotations are often
 tens of degrees off, so its grasps sit on the right object with the closing axis across the surface at
 an angle. Where no grasp is in the cone, each of the ALIGN_BUDGET best qualified candidates is turned
-about its own approach axis by up to ±50° and moved by up to ±1 cm along it (ALIGN_MOVES; the
-approach direction and the centre across it are the network's) and keeps the turn that is collision-free, holds ≥ REPAIR_MIN_VOXELS voxels and has its
-seen contacts in the cone, with the best product of its seen fingers' cosines; Algorithm 1 with the cone
-test on the turned candidates gives the first tier. It runs only when that tier would be empty.
+about its own approach axis by up to ±50° and moved by up to ±1 cm along it (ALIGN_MOVES; the approach
+direction and the centre across it stay the network's). It keeps the move that is collision-free, holds
+≥ REPAIR_MIN_VOXELS voxels and has its seen contacts in the cone, with the best product of its seen
+fingers' cosines; Algorithm 1 with the cone test on the turned candidates gives the first tier. It runs
+only when that tier would be empty. In bin clearing it lifted S4G from 39.6 to 60 % success and from
+47.5 to 60 % completion (docs/benchmarks.md).
 
 Sampling: grasp k of the executable set is drawn with p_k = g(s_k) / Σ_l g(s_l), g(s) = exp(β·s),
 β = 5 on the detector's quality s ∈ [0, 1] (the S4G release's weight), so a grasp 0.2 better is

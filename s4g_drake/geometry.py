@@ -104,13 +104,21 @@ def se3_log(T: np.ndarray) -> np.ndarray:
     return np.concatenate([omega, (V_inv @ T[:, :3, 3:])[:, :, 0]], axis=1)
 
 
-def perturbations(translation: float = 0.005, rotation_deg: float = 5.0) -> np.ndarray:
+ROBUST_SHIFT = 0.005  # m: the S4G release's shifts along the closing and thickness axes
+ROBUST_TURN_DEG = 2.5  # the arm's orientation error: the IK's 2° tolerance, 2.5° at p90 in clearing
+
+
+def perturbations(translation: float = ROBUST_SHIFT, rotation_deg: float = ROBUST_TURN_DEG) -> np.ndarray:
     """The robustness set: (15, 6) twists in the grasp's own frame, the identity first.
 
     * the 3 × 3 grid of shifts {−t, 0, +t} along the closing (y, "width") and
       thickness (z, "height") axes — the S4G release's 9 poses, identity included;
-    * ±rotation_deg about the grasp's x, y and z axes, about the grasp origin.
+    * ±rotation_deg about the grasp's x, y and z axes, about the grasp origin (the finger base, the
+      point the IK places).
 
+    The turns are sized to the arm's orientation error, not larger: about the finger base a turn moves
+    a fingertip contact 8 cm away sideways by 8 cm · sin θ, and at 5° (7 mm, more than the 5 mm shifts)
+    no deep grasp on a 58 mm cylinder or fruit survives the 68 mm opening (docs/labels.md).
     A size of 0 drops its (then identical) twists.
 
     A perturbed pose is h_j = h · exp(ξ̂_j): the twist is expressed in the grasp

@@ -35,6 +35,7 @@ from scipy.spatial import cKDTree
 from s4g_drake.contact import GraspEvaluator, sample_grasps
 from s4g_drake.contact.candidates import DEFAULT_APPROACHES, DEFAULT_DEPTH_FRACTIONS
 from s4g_drake.contact.evaluate import lowest_hand_point
+from s4g_drake.geometry import perturbations
 from s4g_drake.grasp import GraspArray
 from s4g_drake.gripper import GRIPPER, GripperGeometry
 from s4g_drake.objects.model import ObjectModel
@@ -75,10 +76,10 @@ class ObjectGrasps:
 
 
 def cache_key(obj: ObjectModel, gripper: GripperGeometry = GRIPPER) -> str:
-    """Hash of the object's mesh bytes, the gripper's dimensions and the cache and candidate parameters."""
+    """Hash of the object's mesh bytes, the gripper's dimensions, the robustness set and the cache and candidate parameters."""
     h = hashlib.sha256(obj.visual_mesh.read_bytes())
     h.update(json.dumps([gripper.geometry_key(), OBJECT_SPACING, MAX_PAIRS, MAX_CACHED, DEFAULT_APPROACHES,
-                         list(DEFAULT_DEPTH_FRACTIONS)]).encode())
+                         list(DEFAULT_DEPTH_FRACTIONS), np.round(perturbations(), 12).tolist()]).encode())
     return h.hexdigest()[:20]
 
 

@@ -6,6 +6,7 @@ import trimesh
 
 from s4g_drake.contact import GraspEvaluator
 from s4g_drake.contact.evaluate import lowest_hand_point
+from s4g_drake.geometry import perturbations
 from s4g_drake.grasp import GraspArray
 from s4g_drake.gripper import GRIPPER
 from s4g_drake.labels import GROUND_MARGIN, ObjectGrasps, SceneGrasps, analyse_scene, associate, class_thresholds, object_grasps, score_classes
@@ -131,6 +132,15 @@ def test_object_cache_is_built_once_then_read_from_disk(tmp_path, monkeypatch):
     np.testing.assert_array_equal(again.grasps.poses, built.grasps.poses)
 
 
+def test_the_cache_key_covers_the_robustness_set(tmp_path, monkeypatch):
+    import s4g_drake.labels as labels
+
+    box = make_box_object(tmp_path, (0.05, 0.04, 0.06))
+    key = labels.cache_key(box)
+    monkeypatch.setattr(labels, "perturbations", lambda: perturbations(0.005, 5.0))
+    assert labels.cache_key(box) != key
+
+
 def test_an_empty_scene_has_no_grasps_and_only_negatives():
     points, normals, ids = _cloud([np.array([0.5, 0.0, 0.03])], [-2])
     scene = analyse_scene(np.zeros((0, 4, 4)), [], GraspEvaluator(points, normals, ids))
@@ -173,3 +183,24 @@ def test_the_view_rule_takes_the_near_best_grasp_approaching_along_the_camera_ra
     np.testing.assert_allclose(view.rotation[0], poses[1, :3, :3])
     loose = associate(point[None], np.zeros(1, int), scene, np.array([4.0]), camera=camera, tolerance=0.5)
     assert loose.grasp_index.tolist() == [2]
+
+
+def test_a_cylinder_lying_near_the_opening_keeps_its_deep_grasp_under_the_robustness_set():
+    """A 58 mm cylinder on its side, 5 mm from each open finger, grasped at the fingertips to clear the floor:
+    the default set (±5 mm, ±2.5°) keeps it; ±5° turns about the finger base push a fingertip 7 mm into it."""
+    radius = 0.029
+    cylinder = trimesh.creation.cylinder(radius, 0.12, sections=96, transform=trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+    cylinder.apply_translation([0.0, 0.0, radius])
+    floor = trimesh.creation.box([0.3, 0.3, 0.01], trimesh.transformations.translation_matrix([0, 0, -0.005]))
+    parts = []
+    for mesh, ident in ((cylinder, 0), (floor, -1)):
+        points, faces = trimesh.sample.sample_surface_even(mesh, 40000 if ident < 0 else 12000, seed=3)
+        parts.append((points, mesh.face_normals[faces], np.full(len(points), ident)))
+    evaluator = GraspEvaluator(*[np.concatenate(a) for a in zip(*parts)])
+    pose = np.eye(4)
+    pose[:3, :3] = np.column_stack([[0, 0, -1], [0, 1, 0], [1, 0, 0]])
+    pose[:3, 3] = [0.0, 0.0, radius + 8 / 9 * GRIPPER.finger_length]
+    assert lowest_hand_point(pose[None], GRIPPER)[0] > 0
+    assert evaluator.evaluate(pose[None]).score[0] > 0.9
+    assert evaluator.evaluate_robust(pose[None]).score[0] > 0.9
+    assert evaluator.evaluate_robust(pose[None], perturbations(0.005, 5.0)).score[0] == 0

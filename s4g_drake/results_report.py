@@ -145,6 +145,7 @@ class TrialReport:
     mark: str = ""
     repaired: tuple[int, int] | None = None
     judged: dict[str, tuple[int, int]] = field(default_factory=dict)
+    families: dict[str, tuple[int, int]] = field(default_factory=dict)
 
 
 def _read_json(path: Path) -> dict:
@@ -279,7 +280,7 @@ def load_trial(path: Path) -> TrialReport:
         reader.integer(data, "successes"), reader.number(data, "success_rate"), reader.number(data, "completion_rate"),
         {str(k): reader.integer(failures, k, "['failures']") for k in failures}, timing, rounds, reader.integer(data, "seed"),
         str(data["git_commit"]), reader.get(checkpoint, "path", "['checkpoint']"), reader.get(checkpoint, "sha256", "['checkpoint']"),
-        filter_mark(data, str(data["method"])), _repaired(reader, data), _judged(reader, data),
+        filter_mark(data, str(data["method"])), _repaired(reader, data), _judged(reader, data), _families(reader, data),
     )
 
 
@@ -292,6 +293,13 @@ def _judged(reader: _Reader, data: dict) -> dict[str, tuple[int, int]]:
         row, where = reader.mapping(rows, outcome, "['judged']"), f"['judged'][{outcome!r}]"
         counts[str(outcome)] = reader.integer(row, "attempts", where), reader.integer(row, "judged_viable", where)
     return counts
+
+
+def _families(reader: _Reader, data: dict) -> dict[str, tuple[int, int]]:
+    """Per object family, (placed, delivered); empty for a report from before the count."""
+    rows = reader.mapping(data, "families") if "families" in data else {}
+    return {str(family): (reader.integer(reader.mapping(rows, family, "['families']"), "placed", f"['families'][{family!r}]"),
+                          reader.integer(rows[family], "delivered", f"['families'][{family!r}]")) for family in rows}
 
 
 def _repaired(reader: _Reader, data: dict) -> tuple[int, int] | None:
@@ -519,6 +527,7 @@ def _table2_section(trials: Sequence[TrialReport], figures: Path, out_md: Path) 
               + "; failures: " + (", ".join(f"{kind} {n}" for kind, n in t.failures.items() if n) or "none")
               + ("; grasps the contact model accepts, by outcome: " + ", ".join(f"{k} {v} of {n}" for k, (n, v) in t.judged.items())
                  if t.judged else "")
+              + ("; delivered by family: " + ", ".join(f"{k} {d}/{n}" for k, (n, d) in t.families.items()) if t.families else "")
               for t in trials]
     if trials:
         plot_rounds(trials, figures / ROUNDS_PNG)

@@ -82,6 +82,7 @@ class RoundResult:
     errors: tuple[str, ...]
     attempt_walls: tuple[float, ...]
     git_commit: str
+    drawn: tuple[tuple[str, str, bool], ...] = ()  # (name, family, delivered) of each object; () in reports that predate it
 
 
 def attempt_wall_seconds(records: tuple[AttemptRecord, ...], clock: list[tuple[float, float]]) -> tuple[float, ...]:
@@ -180,10 +181,11 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, offse
             break
     bar.close()
     _finish_replay(meshcat, prefix, cell, offset, good.time, good.state.records, index)
-    delivered = int(_in_dropoff(good.poses, config).sum())
+    delivered = _in_dropoff(good.poses, config)
     records = judge_attempts(objects, good.state.records, config, seed)
-    return RoundResult(index, seed, len(objects), delivered, records, good.time - offset, time.perf_counter() - wall,
-                       tuple(errors), attempt_wall_seconds(records, clock), commit)
+    return RoundResult(index, seed, len(objects), int(delivered.sum()), records, good.time - offset, time.perf_counter() - wall,
+                       tuple(errors), attempt_wall_seconds(records, clock), commit,
+                       tuple((o.name, o.family, bool(d)) for o, d in zip(objects, delivered)))
 
 
 def judge_attempts(objects: list[ObjectModel], records: tuple[AttemptRecord, ...], config: WorkcellConfig,
@@ -311,10 +313,19 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer, commi
         "git_commit": commit,
         "checkpoint": {"path": str(checkpoint) if checkpoint else None, "sha256": getattr(proposer, "checkpoint_sha256", None)},
         "judged": judged_by_outcome(records),
+        "families": delivered_by_family(results),
         "hand_error": {unit: _stats([getattr(r, f"hand_error_{unit}") for r in records if getattr(r, f"hand_error_{unit}") is not None])
                        for unit in ("mm", "deg")},
         "attempt_log": [_log_entry(r) | {"total_ms": r.total_ms, "wall_s": w} for r, w in zip(records, walls)],
     }
+
+
+def delivered_by_family(results: list[RoundResult]) -> dict:
+    """Per object family, over the rounds that recorded their draw: objects placed and delivered (what the
+    method can clear, e.g. the families the labels cannot grasp)."""
+    drawn = [o for r in results for o in r.drawn]
+    return {family: {"placed": sum(f == family for _, f, _ in drawn), "delivered": sum(f == family and d for _, f, d in drawn)}
+            for family in sorted({f for _, f, _ in drawn})}
 
 
 def _log_entry(record: AttemptRecord) -> dict:
@@ -330,7 +341,8 @@ def _round_row(r: RoundResult) -> dict:
             "attempts": executed_count(r.records), "detections_without_grasp": len(r.records) - executed_count(r.records),
             "successes": successes, "sim_time_s": r.sim_time, "wall_time_s": r.wall_time,
             "real_time_factor": r.sim_time / r.wall_time if r.wall_time else 0.0, "simulation_errors": list(r.errors),
-            "git_commit": r.git_commit}
+            "git_commit": r.git_commit,
+            "objects_drawn": [{"name": n, "family": f, "delivered": d} for n, f, d in r.drawn]}
 
 
 RESUME_KEYS = ("method", "seed", "objects", "max_attempts", "noise_sigma", "workcell_filter", "occlusion_filter", "turns", "repair", "cone_filter", "align")
@@ -370,7 +382,8 @@ def _rounds_from_report(rows: list[dict], log: list[dict], commit: str) -> list[
                         for e in entries)
         results.append(RoundResult(row["round"], row["seed"], row["objects_placed"], row["objects_delivered"], records,
                                    row["sim_time_s"], row["wall_time_s"], tuple(row["simulation_errors"]),
-                                   tuple(e["wall_s"] for e in entries), row.get("git_commit", commit)))
+                                   tuple(e["wall_s"] for e in entries), row.get("git_commit", commit),
+                                   tuple((o["name"], o["family"], bool(o["delivered"])) for o in row.get("objects_drawn", []))))
     if start != len(log):
         raise TrialError(f"the report's attempt log holds {len(log)} entries, its rounds {start}")
     return results

@@ -115,6 +115,17 @@ def test_a_trial_lists_the_grasps_the_contact_model_accepts_per_outcome(tmp_path
         load_trial(write(tmp_path / "trial-bad.json", TRIAL | {"judged": {"slipped": {"attempts": 2}}}))
 
 
+def test_a_trial_lists_the_objects_delivered_per_family(tmp_path: Path):
+    families = {"box": {"placed": 4, "delivered": 4}, "fruit": {"placed": 3, "delivered": 1}}
+    trial = write(tmp_path / "trial-f.json", TRIAL | {"families": families})
+    assert load_trial(trial).families == {"box": (4, 4), "fruit": (3, 1)}
+    text = write_results(write(tmp_path / "eval.json", EVAL), [trial], tmp_path / "results.md", []).read_text()
+    assert "delivered by family: box 4/4, fruit 1/3" in text
+    assert load_trial(write(tmp_path / "trial-old.json", TRIAL)).families == {}
+    with pytest.raises(ReportInputError, match=r"\['families'\]\['fruit'\]"):
+        load_trial(write(tmp_path / "trial-bad.json", TRIAL | {"families": {"fruit": {"placed": 3}}}))
+
+
 def test_write_results_without_score_values(inputs, tmp_path: Path):
     out = write_results(inputs[0], [inputs[1]], tmp_path / "docs" / "results.md", ["s4g-drake evaluate --scenes 3 --seed 1000"])
     text = out.read_text()

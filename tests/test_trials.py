@@ -35,6 +35,8 @@ def test_the_object_ends_in_the_dropoff_bin(one_object_trial):
     assert report["successes"] >= 1
     assert report["completion_rate"] == 1.0
     assert report["per_round"][0]["objects_delivered"] == report["per_round"][0]["objects_placed"] == 1
+    assert report["per_round"][0]["objects_drawn"] == [{"name": "cylinder_001", "family": "cylinder", "delivered": True}]
+    assert report["families"] == {"cylinder": {"placed": 1, "delivered": 1}}
 
 
 def test_the_report_keys_and_counts_are_consistent(one_object_trial):
@@ -157,7 +159,7 @@ def _resume(tmp_path, monkeypatch, written, **changes):
 
     def fake_round(index, opts, *args):
         ran.append(index)
-        return trials.RoundResult(index, 0, 1, 0, (), 1.0, 1.0, (), (), "test")
+        return trials.RoundResult(index, 0, 1, 0, (), 1.0, 1.0, (), (), "test", (("cylinder_001", "cylinder", False),))
 
     monkeypatch.setattr(trials, "_run_round", fake_round)
     opts = TrialOptions(**({"rounds": 1, "objects": 1, "max_attempts": 3, "seed": 1, "method": "antipodal"} | changes))
@@ -173,6 +175,7 @@ def test_resume_keeps_the_finished_rounds_and_runs_the_rest(one_object_trial, tm
     more, ran = _resume(tmp_path, monkeypatch, written, rounds=3)
     assert ran == [1, 2] and more["rounds"] == 3 and more["per_round"][0] == written["per_round"][0]
     assert more["attempts"] == written["attempts"] and more["successes"] == written["successes"]
+    assert more["families"] == {"cylinder": {"placed": 3, "delivered": 1}}, "the resumed round's draw is read back"
     assert json.loads((tmp_path / "trial.json").read_text())["rounds"] == 3
 
 

@@ -96,7 +96,8 @@ def build_clearing_diagram(
     cone_filter: bool = True,
     align: bool = True,
 ) -> ClearingCell:
-    """Wire the clearing diagram of the module docstring around `proposer` (a methods.Proposer).
+    """Wire the clearing diagram of the module docstring around `proposer` (a methods.Proposer; one that
+    `needs_scene`, the label oracle, also gets the plant's true object poses).
 
     With `workcell_filter` the selector's collision filter also checks the bin and table
     (`scene_cloud.sample_workcell_cloud`), and with `occlusion_filter` the space the camera could not see
@@ -110,7 +111,8 @@ def build_clearing_diagram(
     parts = add_station(builder, config, objects, with_robot=True, hold_robot=False, noise_sigma=noise_sigma,
                         noise_seed=seed, meshcat=meshcat, meshcat_prefix=meshcat_prefix)
     plant, robot = parts.plant, parts.robot
-    perception = builder.AddNamedSystem("perception", GraspPerception(proposer, config.bin))
+    bodies = [int(plant.GetBodyByName(OBJECT_BODY, i).index()) for i in parts.instances]
+    perception = builder.AddNamedSystem("perception", GraspPerception(proposer, config.bin, objects, bodies))
     limit = ApproachLimit(tuple(config.arm_base_xyz[:2]))
     selector = builder.AddNamedSystem("selector", GraspSelector(proposer.min_quality, seed, region=bin_interior(config.bin),
                                                                 admissible=limit.admissible,
@@ -120,7 +122,6 @@ def build_clearing_diagram(
     reachability = builder.AddNamedSystem("reachability", ReachabilityFilter(checker, seed=seed))
     trajectory = builder.AddNamedSystem("trajectory", JointTrajectorySource())
     gravity = builder.AddNamedSystem("gravity", GravityCompensation(plant, robot.arm))
-    bodies = [int(plant.GetBodyByName(OBJECT_BODY, i).index()) for i in parts.instances]
     grasp_frame = plant.GetFrameByName("grasp_frame", robot.gripper)
     hand = (int(grasp_frame.body().index()), grasp_frame.GetFixedPoseInBodyFrame().GetAsMatrix4())
     planner = builder.AddNamedSystem("planner", BinPickingPlanner(
@@ -142,6 +143,8 @@ def build_clearing_diagram(
     connect(plant.get_state_output_port(), gravity.GetInputPort("plant_state"))
     connect(gravity.GetOutputPort("actuation"), plant.get_actuation_input_port(robot.arm))
     connect(plant.get_body_poses_output_port(), planner.GetInputPort("body_poses"))
+    if perception.num_input_ports() > 3:
+        connect(plant.get_body_poses_output_port(), perception.GetInputPort("body_poses"))
     connect(plant.get_state_output_port(robot.gripper), planner.GetInputPort("finger_state"))
     diagram = builder.Build()
     diagram.set_name("s4g_clearing")

@@ -26,7 +26,7 @@ from s4g_drake.dataset.store import DatasetError, write_json_atomic
 from s4g_drake.detector import DetectorError, S4GDetector, grasps_to_json, load_cloud
 from s4g_drake.evaluation import EvaluationError, check_seed, evaluate, make_scene
 from s4g_drake.baselines.classifier_data import SPECS, train_classifier
-from s4g_drake.methods import CHECKPOINTS, DEFAULT_CHECKPOINT, LEARNED, make_proposer, parse_methods
+from s4g_drake.methods import CHECKPOINTS, DEFAULT_CHECKPOINT, LEARNED, METHODS, ORACLES, make_proposer, parse_methods
 from s4g_drake.scene_record import SceneFileError
 from s4g_drake.show_labels import show_labels
 from s4g_drake.labels import APPROACH_RULES
@@ -105,7 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
     clear.add_argument("--no-align", dest="align", action="store_false",
                        help="a detection without a grasp inside the friction cone does not take them from its candidates turned into it (selection.align_to_cone)")
     clear.add_argument("--max-attempts", type=_positive_int, default=15)
-    clear.add_argument("--method", default="s4g", help="s4g, antipodal, gpd3, gpd12 or pointnetgpd")
+    clear.add_argument("--method", default="s4g", help="s4g, antipodal, gpd3, gpd12, pointnetgpd, or an oracle reading the true scene "
+                       "(s4g_drake.oracle): oracle (its labels) or oracle-plain (every grasp the contact model accepts)")
     clear.add_argument("--checkpoint", type=Path, default=None, help="the method's checkpoint (default: models/checkpoints/<method>.pt; s4g_cpu.pt for s4g)")
     clear.add_argument("--report", type=Path, required=True, help="trial.json, rewritten after every round")
     clear.add_argument("--html", type=Path, default=None, help="a self-contained Meshcat replay of the whole run")
@@ -365,7 +366,7 @@ def main(argv: list[str] | None = None) -> int:
             method = "s4g" if DEFAULT_CHECKPOINT.is_file() else "antipodal"
             print(run_clear(args, method=method, report=args.out / "trial.json", html=args.out / "replay.html", rounds=1, max_attempts=15))
         elif args.command == "clear":
-            print(run_clear(args, method=parse_methods(args.method)[0], report=args.report, html=args.html, rounds=args.rounds, max_attempts=args.max_attempts))
+            print(run_clear(args, method=parse_methods(args.method, METHODS + ORACLES)[0], report=args.report, html=args.html, rounds=args.rounds, max_attempts=args.max_attempts))
         elif args.command == "evaluate":
             print(run_evaluate(args))
         elif args.command == "scene":

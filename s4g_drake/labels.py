@@ -122,11 +122,12 @@ def analyse_scene(
     caches: Sequence[ObjectGrasps],
     evaluator: GraspEvaluator,
     ground_z: float | None = None,
+    robust: bool = True,
 ) -> SceneGrasps:
     """Move each object's cached grasps to its pose and re-score them against the complete scene.
 
     A grasp stays viable only if its robust score is > 0 and its closing region
-    holds the points of its own object alone. With `ground_z` (the table top, below which nothing
+    holds the points of its own object alone (`robust` False: its plain score, at its own pose only). With `ground_z` (the table top, below which nothing
     is free), grasps whose hand reaches more than GROUND_MARGIN below it are dropped unscored: a
     settled object rules out most of its cached approaches that way, and the test costs nothing.
     """
@@ -143,7 +144,7 @@ def analyse_scene(
         world_poses, contacts, owner = world_poses[above], contacts[above], owner[above]
         if not above.any():
             return _no_grasps()
-    scores = evaluator.evaluate_robust(world_poses)
+    scores = evaluator.evaluate_robust(world_poses) if robust else evaluator.evaluate(world_poses)
     viable = (scores.score > 0) & (scores.object_id == owner)
     grasps = GraspArray(world_poses[viable], scores.score[viable], scores.width[viable])
     return SceneGrasps(grasps, contacts[viable], owner[viable])

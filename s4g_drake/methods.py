@@ -13,28 +13,36 @@ from s4g_drake import MODELS_DIR
 from s4g_drake.baselines import AntipodalSampler
 from s4g_drake.baselines.gpd import GPDGrasper
 from s4g_drake.baselines.pointnet_gpd import PointNetGPDGrasper
+from s4g_drake.config import WorkcellConfig, load_workcell_config
 from s4g_drake.detector import DetectorError, S4GDetector
+from s4g_drake.oracle import LabelOracle
 
 CHECKPOINTS = MODELS_DIR / "checkpoints"
 DEFAULT_CHECKPOINT = CHECKPOINTS / "s4g_cpu.pt"
 LEARNED = ("s4g", "gpd3", "gpd12", "pointnetgpd")
 SAMPLING = ("antipodal",)
 METHODS = LEARNED + SAMPLING
+ORACLES = ("oracle", "oracle-plain")  # the complete scene's labels, or all its contact-model grasps (s4g_drake.oracle): clear only
 
 
-def parse_methods(text: str) -> list[str]:
-    """Comma-separated method names, checked against METHODS."""
+def parse_methods(text: str, allowed: tuple[str, ...] = METHODS) -> list[str]:
+    """Comma-separated method names, checked against `allowed`."""
     names = [n.strip() for n in text.split(",") if n.strip()]
-    unknown = [n for n in names if n not in METHODS]
+    unknown = [n for n in names if n not in allowed]
     if unknown or not names:
-        raise DetectorError(f"unknown method(s) {unknown or text!r}; choose from {', '.join(METHODS)}")
+        hint = " (the oracles read the true scene and run in clear only)" if set(unknown) & set(ORACLES) else ""
+        raise DetectorError(f"unknown method(s) {unknown or text!r}; choose from {', '.join(allowed)}{hint}")
     return names
 
 
-def make_proposer(name: str, checkpoint: Path | None = None, seed: int = 0, baseline_dir: Path = CHECKPOINTS, turns: int = 1):
+def make_proposer(name: str, checkpoint: Path | None = None, seed: int = 0, baseline_dir: Path = CHECKPOINTS, turns: int = 1,
+                  config: WorkcellConfig | None = None):
     """The proposer called `name`; `checkpoint` for a learned method (S4G: the shipped one by default;
     a learned baseline: `<baseline_dir>/<name>.pt`, made by `s4g-drake train-baseline`); `turns` for S4G
-    (S4GDetector.turns: passes on the cloud turned about the vertical, pooled)."""
+    (S4GDetector.turns: passes on the cloud turned about the vertical, pooled); `config`, the workcell, for
+    the oracles (the default workcell when None)."""
+    if name in ORACLES:
+        return LabelOracle(config if config is not None else load_workcell_config(), seed=seed, robust=name == "oracle")
     if name == "s4g":
         return S4GDetector.from_checkpoint(Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT, seed=seed, turns=turns)
     if name in ("gpd3", "gpd12"):

@@ -38,7 +38,7 @@ from s4g_drake.config import WorkcellConfig
 from s4g_drake.dataset.generate import scene_seed
 from s4g_drake.evaluation import judge_grasps, scene_judge
 from s4g_drake.grasp import GraspArray
-from s4g_drake.methods import make_proposer
+from s4g_drake.methods import ORACLES, make_proposer
 from s4g_drake.motion.reachability import ReachabilityChecker
 from s4g_drake.objects.model import ObjectModel
 from s4g_drake.replay import add_grasp_marker
@@ -100,6 +100,8 @@ def validate(opts: TrialOptions, library: list[ObjectModel]) -> None:
             raise TrialError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(opts, name)}")
     if opts.turns != 1 and opts.method != "s4g":
         raise TrialError(f"--turns applies to the s4g method only, not {opts.method}")
+    if opts.method in ORACLES and opts.checkpoint is not None:
+        raise TrialError(f"{opts.method} proposes the contact model's grasps on the true scene; it takes no --checkpoint")
     if opts.align and not opts.cone_filter:
         raise TrialError("--align turns grasps into the friction cone: it needs the cone filter (drop --no-cone-filter)")
     if not library:
@@ -117,7 +119,7 @@ def run_trials(opts: TrialOptions, library: list[ObjectModel], config: WorkcellC
     """
     validate(opts, library)
     commit = _git_commit()  # the code that runs, read before the rounds (HEAD may move while they run)
-    proposer = make_proposer(opts.method, opts.checkpoint, seed=opts.seed, turns=opts.turns)
+    proposer = make_proposer(opts.method, opts.checkpoint, seed=opts.seed, turns=opts.turns, config=config)
     results = load_rounds(report_path, opts, proposer) if resume and Path(report_path).exists() else []
     checker = ReachabilityChecker(config)
     q_dropoff = dropoff_configuration(checker, config)

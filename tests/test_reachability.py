@@ -90,6 +90,31 @@ def test_the_approach_is_a_straight_line(checker, workcell, forward_kinematics):
     assert np.all(np.diff((origins - start) @ along) > 0)
 
 
+def _pose_error(pose: np.ndarray, target: np.ndarray) -> tuple[float, float]:
+    """(mm, degrees) between two poses."""
+    cos = (np.trace(pose[:3, :3].T @ target[:3, :3]) - 1) / 2
+    return 1000 * np.linalg.norm(pose[:3, 3] - target[:3, 3]), np.degrees(np.arccos(np.clip(cos, -1, 1)))
+
+
+def test_the_hand_goes_to_the_grasp_not_to_the_edge_of_the_tolerance(workcell, forward_kinematics):
+    """A tilted grasp away from home: with the pose costs the grasp configuration is nearly exact; priced at
+    nothing, the pull towards the seed leaves it at the tolerance's edge (2 mm, 2°)."""
+    tilt = np.radians(30.0)
+    R = np.column_stack([[np.sin(tilt), 0.0, -np.cos(tilt)], [0.0, 1.0, 0.0], [np.cos(tilt), 0.0, np.sin(tilt)]])
+    pose = np.eye(4)
+    pose[:3, :3], pose[:3, 3] = R, [workcell.bin.center_xy[0] + 0.05, workcell.bin.center_xy[1] - 0.05, workcell.bin.floor_z + 0.12]
+    grasp = Grasp(pose, 1.0, 0.04)
+    errors = {}
+    for weights in ((0.0, 0.0), None):
+        checker = ReachabilityChecker(workcell) if weights is None else ReachabilityChecker(workcell, pose_weights=weights)
+        plan = checker.plan(grasp, HOME)
+        assert plan is not None
+        errors[weights] = _pose_error(forward_kinematics(plan.q_grasp), plan.grasp.pose)
+    mm, deg = errors[None]
+    assert mm < 0.5 and deg < 0.5
+    assert max(errors[(0.0, 0.0)]) > 1.0
+
+
 def test_grasp_far_outside_the_workspace_is_rejected(checker):
     assert checker.plan(top_down([2.0, 0.0, 0.12]), HOME) is None
 

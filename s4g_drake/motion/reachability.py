@@ -38,6 +38,7 @@ LIFT_HEIGHT = 0.15
 POSITION_TOLERANCE = 0.002
 ANGLE_TOLERANCE = np.radians(2.0)
 SOLVER_SLACK = 1e-6
+POSE_WEIGHTS = (1.0e5, 1.0e3)
 DOWN = np.array([0.0, 0.0, -1.0])
 APPROACH_AXIS = np.array([1.0, 0.0, 0.0])
 SEED_HEIGHT = 0.25
@@ -120,6 +121,12 @@ class ReachabilityChecker:
     gripper's own clearance at the grasp is the detector's business (its collision filter sees the bin
     and table in the cloud): fingertips a few mm above the bin floor are a good grasp of a low object.
 
+    The tolerances bound the pose error; `pose_weights` (per m² of position error, per unit of 1 − cos of the
+    angle error) price it against the pull towards the seed configuration, so the hand goes where the
+    grasp is, not to the edge of the tolerance nearest the seed: without them the executed grasps of a
+    clearing trial stood a median 2.0 mm and 2.0° off (every one at the tolerance); with (1e5, 1e3),
+    0.07 mm and 0.23° on 145 executed grasps of three trials, of which 142 stay reachable.
+
     SNOPT stops after `max_iterations` major iterations (default 200). In a sweep of 60 random bin
     grasps, 200 kept all but one of the 30 reachable grasps and cut the mean time spent on an
     unreachable one from 0.31 s to 0.09 s.
@@ -135,12 +142,14 @@ class ReachabilityChecker:
         max_line_step: float = 0.025,
         max_joint_step: float = 0.3,
         max_iterations: int = 200,
+        pose_weights: tuple[float, float] = POSE_WEIGHTS,
     ):
         self.min_distance = float(min_distance)
         self.approach_distance = float(approach_distance)
         self.lift_height = float(lift_height)
         self.max_line_step = float(max_line_step)
         self.max_joint_step = float(max_joint_step)
+        self.pose_weights = (float(pose_weights[0]), float(pose_weights[1]))
         self._solver_options = SolverOptions()
         self._solver_options.SetOption(SnoptSolver.id(), "Major iterations limit", int(max_iterations))
         builder = DiagramBuilder()
@@ -236,6 +245,8 @@ class ReachabilityChecker:
         world = self.plant.world_frame()
         ik.AddPositionConstraint(self._grasp_frame, np.zeros(3), world, *self._position_box(pose[:3, 3]))
         ik.AddOrientationConstraint(world, RotationMatrix(pose[:3, :3]), self._grasp_frame, RotationMatrix(), ANGLE_TOLERANCE)
+        ik.AddPositionCost(world, pose[:3, 3], self._grasp_frame, np.zeros(3), self.pose_weights[0] * np.eye(3))
+        ik.AddOrientationCost(world, RotationMatrix(pose[:3, :3]), self._grasp_frame, RotationMatrix(), self.pose_weights[1])
         q = self._solve(ik)
         return q if q is not None and self._reaches(q, pose) else None
 

@@ -9,6 +9,7 @@ the `proposal` output until the next request.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -49,15 +50,28 @@ class GraspPerception(LeafSystem):
 
     Request ids start at 1 (0, the planner's initial value, asks for nothing). A proposer error (a bad cloud, say) gives an empty Proposal whose `error` says why, so the planner
     can count a failure instead of the simulation dying.
+
+    A proposer with `needs_scene` (s4g_drake.oracle.LabelOracle) also reads the true scene: give
+    `scene_objects` (the ObjectModels) and `object_bodies` (their bodies' indices in the plant), and a
+    fourth input, `body_poses` (the plant's body poses), is declared; the objects' poses go to
+    `proposer.observe` before each proposal.
     """
 
-    def __init__(self, proposer, bin_config: BinConfig):
+    def __init__(self, proposer, bin_config: BinConfig, scene_objects: Sequence | None = None,
+                 object_bodies: Sequence[int] | None = None):
         super().__init__()
         self.proposer = proposer
         self.workspace = workspace_box(bin_config)
+        self._scene = None
+        if getattr(proposer, "needs_scene", False):
+            if scene_objects is None or object_bodies is None or len(scene_objects) != len(object_bodies):
+                raise ValueError("this proposer reads the true scene: give GraspPerception scene_objects and as many object_bodies")
+            self._scene = (tuple(scene_objects), [int(b) for b in object_bodies])
         self.DeclareAbstractInputPort("point_cloud", AbstractValue.Make(PointCloud()))
         self.DeclareAbstractInputPort("camera_pose", AbstractValue.Make(RigidTransform()))
         self.DeclareVectorInputPort("request", 1)
+        if self._scene is not None:
+            self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
         self._state = self.DeclareAbstractState(AbstractValue.Make(Proposal()))
         self.DeclareStateOutputPort("proposal", self._state)
         self.DeclarePeriodicUnrestrictedUpdateEvent(POLL_PERIOD, 0.0, self._update)
@@ -75,6 +89,10 @@ class GraspPerception(LeafSystem):
         camera = self.get_input_port(1).Eval(context).translation()
         convert_ms = 1000 * (time.perf_counter() - start)
         try:
+            if self._scene is not None:
+                objects, bodies = self._scene
+                poses = self.get_input_port(3).Eval(context)
+                self.proposer.observe(objects, np.array([poses[b].GetAsMatrix4() for b in bodies]).reshape(-1, 4, 4))
             grasps, cloud = self.proposer.propose(points, camera, self.workspace)
         except ValueError as error:
             return Proposal(request, error=str(error))

@@ -266,3 +266,25 @@ def test_the_record_says_whether_the_grasp_came_from_the_friction_cone_tier(pref
     rig.fix("finger_state", [0.0005, 0.0005, 0.0, 0.0])
     rig.run(TIMING.close_time + 0.1)
     assert rig.planner.records(rig.context)[-1].in_cone is in_cone
+
+
+@pytest.mark.parametrize("at_carry_end, cause", [
+    (IN_DROPOFF + [0.0, 0.0, 0.2], "released over the drop-off bin but landed outside it"),
+    (np.array([0.3, -0.45, 0.02]), "dropped during the carry"),
+])
+def test_an_object_lost_after_the_lift_says_whether_it_was_still_held_over_the_dropoff(at_carry_end, cause):
+    rig = _at_approach()
+    rig.finish_motion()
+    rig.run(0.1)
+    rig.fix("finger_state", [0.02, 0.02, 0.0, 0.0])
+    rig.run(TIMING.close_time + 0.1)
+    rig.move_object(IN_BIN + [0, 0, 0.15])
+    rig.finish_motion()
+    assert rig.run(0.1) == "carry"
+    rig.move_object(at_carry_end)
+    rig.finish_motion()
+    assert rig.run(0.1) == "release"
+    rig.move_object(np.array([0.3, -0.45, 0.02]))  # beside the drop-off bin, on the table
+    assert rig.run(TIMING.release_time + 0.1) == "return"
+    record = rig.planner.records(rig.context)[-1]
+    assert (record.outcome, record.cause) == ("slipped", cause)

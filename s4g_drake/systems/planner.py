@@ -143,6 +143,7 @@ class _Attempt:
     repaired: bool = False
     hand_error: tuple[float, float] | None = None
     in_cone: bool | None = None
+    held: bool = False
 
 
 @dataclass(frozen=True)
@@ -350,8 +351,11 @@ class BinPickingPlanner(LeafSystem):
         return self._move(replace(s, attempt=replace(s.attempt, target=target)), context, CARRY, self.q_dropoff)
 
     def _carry(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
+        """At the end of the carry, note whether the object is still in the hand (risen with it), then release."""
         if self._motion_finished(context, s):
-            return self._enter(s, context, RELEASE, gripper_open=True)
+            height = self._positions(context)[s.attempt.target, 2]
+            held = bool(height > self.dropoff_bin.floor_z + self.dropoff_bin.wall_height)
+            return self._enter(s, context, RELEASE, gripper_open=True, attempt=replace(s.attempt, held=held))
         return self._timed_out(s, context, elapsed)
 
     def _release(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
@@ -363,7 +367,8 @@ class BinPickingPlanner(LeafSystem):
             outcome = "multiple_objects" if len(new) > 1 else "success"
             s = self._end(s, context, outcome, f"{len(new)} objects delivered" if len(new) > 1 else "")
         else:
-            s = self._end(s, context, "slipped", "object not in the drop-off bin after release")
+            cause = "released over the drop-off bin but landed outside it" if s.attempt.held else "dropped during the carry"
+            s = self._end(s, context, "slipped", cause)
         return self._move(s, context, RETURN, self.q_home)
 
     def _return(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:

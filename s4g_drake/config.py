@@ -92,9 +92,11 @@ class WorkcellConfig:
 
     table: TableConfig = field(default_factory=TableConfig)
     bin: BinConfig = field(default_factory=BinConfig)
+    # The drop-off bin is as large as the clutter bin: in a 0.26 × 0.22 m one, plates and bowls (up to 0.20 m
+    # across) released over its centre landed on its rim or the pile and bounced out (docs/benchmarks.md).
     dropoff_bin: BinConfig = field(
         default_factory=lambda: BinConfig(
-            center_xy=[0.05, -0.45], inner_size=[0.26, 0.22], wall_height=0.08, capacity=30
+            center_xy=[0.05, -0.42], inner_size=[0.40, 0.30], wall_height=0.08, capacity=30
         )
     )
     arm_base_xyz: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])

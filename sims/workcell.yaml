@@ -11,8 +11,9 @@ bin:
   floor_thickness: 0.01
   capacity: 15
 dropoff_bin:
-  center_xy: [0.05, -0.45]
-  inner_size: [0.26, 0.22]
+  # As large as the clutter bin: plates and bowls bounced out of a 0.26 × 0.22 m one (docs/benchmarks.md).
+  center_xy: [0.05, -0.42]
+  inner_size: [0.40, 0.30]
   wall_height: 0.08
   wall_thickness: 0.01
   floor_thickness: 0.01

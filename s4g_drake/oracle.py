@@ -39,7 +39,7 @@ class LabelOracle:
     > 0 on one object), a far larger set in clutter, where a neighbour within 5 mm of a finger rules a label out.
 
     `config` is the workcell (its bin, table and walls are part of the complete scene). A grasp's quality
-    is its robust score over the score's ceiling (s_a ≤ 1 times s_o ≤ MAX_OCCUPANCY), in (0, 1] like the
+    is its score (robust or plain) over the score's ceiling (s_a ≤ 1 times s_o ≤ MAX_OCCUPANCY), in (0, 1] like the
     network's; `min_quality` 0 keeps every viable grasp, and Algorithm 1's draw (p ∝ exp(5 s)) favours the
     robust ones. `seed` draws the complete cloud's sample points.
     """
@@ -50,10 +50,10 @@ class LabelOracle:
     min_quality: float = 0.0
     needs_scene: bool = True
     timing: DetectionTiming = field(default_factory=DetectionTiming)
-    _objects: tuple[ObjectModel, ...] = ()
-    _poses: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
-    _caches: dict[str, ObjectGrasps] = field(default_factory=dict)
-    _calls: int = 0
+    _objects: tuple[ObjectModel, ...] = field(default=(), init=False, repr=False)
+    _poses: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)), init=False, repr=False)
+    _caches: dict[str, ObjectGrasps] = field(default_factory=dict, init=False, repr=False)
+    _calls: int = field(default=0, init=False, repr=False)
 
     def observe(self, objects: Sequence[ObjectModel], poses: np.ndarray) -> None:
         """The scene the next `propose` labels: the objects and their world poses (n, 4, 4)."""

@@ -112,6 +112,7 @@ def test_failed_detections_are_counted_and_observed_again(with_grasp, reachable,
     assert rig.run(0.1) == "observe"
     (record,) = rig.planner.records(rig.context)
     assert record.outcome == outcome and record.processing_ms == 1.0 and record.planning_ms == 3.0
+    assert record.target == -1  # the arm never went for an object
 
 
 def test_a_full_successful_attempt():
@@ -129,7 +130,7 @@ def test_a_full_successful_attempt():
     assert rig.run(0.1) == "release"
     assert rig.run(TIMING.release_time + 0.1) == "return"
     (record,) = rig.planner.records(rig.context)
-    assert record.outcome == "success"
+    assert record.outcome == "success" and record.target == 0  # the first (only) of the object bodies
     np.testing.assert_allclose(np.array(record.scene_poses)[:, :3, 3], [IN_BIN])  # where it lay when observed
     rig.finish_motion()
     assert rig.run(0.1) == "observe"

@@ -69,7 +69,9 @@ class AttemptRecord:
     the grasp frame was from the planned grasp when the approach ended, before closing (position in mm,
     rotation in degrees, the nearer of the grasp and its symmetric twin; None if the approach never ended).
     `in_cone` says whether the executed grasp came from the selection's friction-cone tier (None without
-    tiers or without an executed grasp).
+    tiers or without an executed grasp). `target` is the object the grasp went for, an index into the
+    planner's `object_bodies` (the object nearest the closing region when the approach ended, or the one
+    lifted; -1 when the arm never reached a grasp), so a report can tell which objects fail.
     """
 
     index: int
@@ -91,6 +93,7 @@ class AttemptRecord:
     hand_error_mm: float | None = None
     hand_error_deg: float | None = None
     in_cone: bool | None = None
+    target: int = -1
 
     @property
     def total_ms(self) -> float:
@@ -265,7 +268,7 @@ class BinPickingPlanner(LeafSystem):
             len(s.records), outcome, cause, a.start if a else context.get_time(), context.get_time(), *(a.timing if a else (0.0,) * 4),
             a.unreachable if a else 0, tuple(map(tuple, plan.grasp.as_matrix())) if plan else (), plan.grasp.score if plan else 0.0,
             a.repaired if a else False, scene_poses=tuple(map(_nested, a.scene_poses)) if a else (),
-            hand_error_mm=hand[0], hand_error_deg=hand[1], in_cone=a.in_cone if a else None)
+            hand_error_mm=hand[0], hand_error_deg=hand[1], in_cone=a.in_cone if a else None, target=a.target if a else -1)
         return replace(s, attempt=None, records=s.records + (record,))
 
     def _observe(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:

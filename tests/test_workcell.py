@@ -43,15 +43,34 @@ def test_missing_config_file_is_reported(tmp_path):
         load_workcell_config(tmp_path / "nope.yaml")
 
 
-def test_bins_are_within_the_arms_reach():
+SCENARIOS = sorted((REPO_ROOT / "sims").glob("workcell*.yaml"))
+
+
+def _footprint(b) -> np.ndarray:
+    """[[x_min, y_min], [x_max, y_max]] of a bin's outer walls."""
+    half = np.array(b.inner_size) / 2 + b.wall_thickness
+    return np.array([np.array(b.center_xy) - half, np.array(b.center_xy) + half])
+
+
+@pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.name)
+def test_every_scenario_has_its_bins_apart_and_within_the_arms_reach(path):
     from s4g_drake.arm import ARM
 
-    config = WorkcellConfig()
+    config = load_workcell_config(path)
     reach = ARM.reach - ARM.d1
     base = np.array(config.arm_base_xyz[:2])
     for b in (config.bin, config.dropoff_bin):
         corners = np.array(b.center_xy) + np.array([[sx, sy] for sx in (-1, 1) for sy in (-1, 1)]) * np.array(b.inner_size) / 2
         assert np.linalg.norm(corners - base, axis=1).max() < 0.85 * reach
+    source, dropoff = _footprint(config.bin), _footprint(config.dropoff_bin)
+    assert (source[0] >= dropoff[1]).any() or (dropoff[0] >= source[1]).any(), "the bins' walls overlap"
+
+
+def test_the_large_bin_scenario_changes_only_the_clutter_bins_floor():
+    reference, large = load_workcell_config(), load_workcell_config(REPO_ROOT / "sims" / "workcell_large_bin.yaml")
+    assert large.bin.inner_size == [0.50, 0.40] and reference.bin.inner_size == [0.40, 0.30]
+    large.bin.inner_size = reference.bin.inner_size
+    assert large == reference
 
 
 def test_no_model_needs_drake_models():

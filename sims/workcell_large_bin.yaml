@@ -1,0 +1,35 @@
+# The reference workcell with a larger clutter bin (0.50 × 0.40 m instead of 0.40 × 0.30 m): ten objects
+# settle less packed, nearer the paper's robot scenes (ten objects put on a table). docs/benchmarks.md, session 13.
+table:
+  center_xy: [0.3, 0.0]
+  size: [1.4, 1.2, 0.04]
+bin:
+  center_xy: [0.5, 0.0]
+  inner_size: [0.50, 0.40]
+  wall_height: 0.10
+  wall_thickness: 0.01
+  floor_thickness: 0.01
+  capacity: 15
+dropoff_bin:
+  # As large as the clutter bin: plates and bowls bounced out of a 0.26 × 0.22 m one (docs/benchmarks.md).
+  center_xy: [0.05, -0.42]
+  inner_size: [0.40, 0.30]
+  wall_height: 0.08
+  wall_thickness: 0.01
+  floor_thickness: 0.01
+  capacity: 30
+arm_base_xyz: [0.0, 0.0, 0.0]
+camera:
+  # Head-like mount above and behind the arm, looking down into the bin (~50° below horizontal).
+  position: [-0.15, 0.0, 0.85]
+  target: [0.5, 0.0, 0.05]
+  intrinsics: {width: 512, height: 424, fx: 365.5, fy: 365.5, cx: 255.5, cy: 211.5}
+  depth_range: [0.5, 4.5]
+  noise_sigma: 0.003
+settle:
+  time_step: 0.006
+  velocity_threshold: 0.03
+  max_time: 6.0
+  check_interval: 0.05
+  drop_gap: 0.01
+  placement_attempts: 20

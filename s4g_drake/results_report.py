@@ -30,6 +30,8 @@ from typing import Any
 
 import numpy as np
 
+from s4g_drake.config import WorkcellConfig
+
 EVAL_KEYS = ("scenes", "seed", "methods", "errors")
 CELL_KEYS = ("antipodal_mean", "collision_free_rate", "scenes", "grasps", "scenes_without_grasps", "failures", "time_ms")
 TRIAL_KEYS = ("method", "rounds", "attempts", "successes", "success_rate", "completion_rate", "failures", "timing_ms",
@@ -52,6 +54,16 @@ def filter_mark(data: dict, method: str) -> str:
     mark += f" ({data['turns']} turns)" if method == "s4g" and data.get("turns", 1) > 1 else ""
     mark += " (+ repair)" if data.get("repair", False) else ""
     return mark + (" (+ alignment)" if data.get("align", False) else "")
+
+
+def workcell_mark(data: dict) -> str:
+    """" (bin 0.50 × 0.40 m)" for a trial whose clutter bin is not the reference workcell's; a report from
+    before trials recorded their workcell ran in the reference one."""
+    workcell = data.get("workcell")
+    size = workcell.get("bin", {}).get("inner_size") if isinstance(workcell, dict) else None
+    if size is None or [float(v) for v in size] == WorkcellConfig().bin.inner_size:
+        return ""
+    return f" (bin {float(size[0]):.2f} × {float(size[1]):.2f} m)"
 
 PAPER_TABLE1 = (  # method, antipodal w/o noise, collision-free w/o noise, antipodal w/ noise, collision-free w/ noise
     ("GPD (3 channels)", 0.5947, 0.4707, 0.5802, 0.4000),
@@ -280,7 +292,7 @@ def load_trial(path: Path) -> TrialReport:
         reader.integer(data, "successes"), reader.number(data, "success_rate"), reader.number(data, "completion_rate"),
         {str(k): reader.integer(failures, k, "['failures']") for k in failures}, timing, rounds, reader.integer(data, "seed"),
         str(data["git_commit"]), reader.get(checkpoint, "path", "['checkpoint']"), reader.get(checkpoint, "sha256", "['checkpoint']"),
-        filter_mark(data, str(data["method"])), _repaired(reader, data), _judged(reader, data), _families(reader, data),
+        filter_mark(data, str(data["method"])) + workcell_mark(data), _repaired(reader, data), _judged(reader, data), _families(reader, data),
     )
 
 

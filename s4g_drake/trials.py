@@ -120,16 +120,16 @@ def run_trials(opts: TrialOptions, library: list[ObjectModel], config: WorkcellC
     validate(opts, library)
     commit = _git_commit()  # the code that runs, read before the rounds (HEAD may move while they run)
     proposer = make_proposer(opts.method, opts.checkpoint, seed=opts.seed, turns=opts.turns, config=config)
-    results = load_rounds(report_path, opts, proposer) if resume and Path(report_path).exists() else []
+    results = load_rounds(report_path, opts, proposer, config) if resume and Path(report_path).exists() else []
     checker = ReachabilityChecker(config)
     q_dropoff = dropoff_configuration(checker, config)
     offset = sum(r.sim_time for r in results)
-    report = build_report(opts, results, proposer, commit)
+    report = build_report(opts, results, proposer, commit, config)
     for r in range(len(results), opts.rounds):
         result = _run_round(r, opts, library, config, proposer, checker, q_dropoff, offset, meshcat, progress, commit)
         results.append(result)
         offset += result.sim_time
-        report = build_report(opts, results, proposer, commit)
+        report = build_report(opts, results, proposer, commit, config)
         _write_json(report_path, report)
     return report
 
@@ -282,8 +282,13 @@ def _stats(values: list[float]) -> dict:
     return {"median": float(np.median(values)), "p90": float(np.percentile(values, 90))} if values else {"median": 0.0, "p90": 0.0}
 
 
-def build_report(opts: TrialOptions, results: list[RoundResult], proposer, commit: str) -> dict:
-    """The trial report; its key names are fixed (scripts read them)."""
+def workcell_record(config: WorkcellConfig) -> dict:
+    """The workcell as a report records it (the config's fields, as JSON reads them back)."""
+    return json.loads(json.dumps(asdict(config)))
+
+
+def build_report(opts: TrialOptions, results: list[RoundResult], proposer, commit: str, config: WorkcellConfig) -> dict:
+    """The trial report; its key names are fixed (scripts read them). `workcell` is the scenario it ran in."""
     records = [r for result in results for r in result.records]
     walls = [w for result in results for w in result.attempt_walls]
     successes = sum(r.outcome == "success" for r in records)
@@ -313,6 +318,7 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer, commi
         "cone_filter": opts.cone_filter,
         "align": opts.align,
         "git_commit": commit,
+        "workcell": workcell_record(config),
         "checkpoint": {"path": str(checkpoint) if checkpoint else None, "sha256": getattr(proposer, "checkpoint_sha256", None)},
         "judged": judged_by_outcome(records),
         "families": delivered_by_family(results),
@@ -351,8 +357,9 @@ RESUME_KEYS = ("method", "seed", "objects", "max_attempts", "noise_sigma", "work
 PREDATES = {"workcell_filter": False, "occlusion_filter": False, "turns": 1, "repair": False, "cone_filter": False, "align": False}  # what a report made before a key existed ran with
 
 
-def load_rounds(report_path: Path, opts: TrialOptions, proposer) -> list[RoundResult]:
-    """The finished rounds of an earlier report of the same request (`run_trials(resume=True)`)."""
+def load_rounds(report_path: Path, opts: TrialOptions, proposer, config: WorkcellConfig) -> list[RoundResult]:
+    """The finished rounds of an earlier report of the same request (`run_trials(resume=True)`); a report
+    that records another workcell is refused (one from before reports recorded it is taken as this one's)."""
     try:
         report = json.loads(Path(report_path).read_text())
         rows, log = report["per_round"], report["attempt_log"]
@@ -367,6 +374,8 @@ def load_rounds(report_path: Path, opts: TrialOptions, proposer) -> list[RoundRe
     if report.get("checkpoint", {}).get("sha256") != sha:
         raise TrialError(f"cannot resume from {report_path}: it was run with another checkpoint "
                          f"(sha256 {report.get('checkpoint', {}).get('sha256')}, this one {sha})")
+    if report.get("workcell", workcell_record(config)) != workcell_record(config):
+        raise TrialError(f"cannot resume from {report_path}: it was run in another workcell (pass its --config)")
     if len(rows) > opts.rounds:
         raise TrialError(f"cannot resume from {report_path}: it already holds {len(rows)} rounds, more than --rounds {opts.rounds}")
     return _rounds_from_report(rows, log, report.get("git_commit", "unknown"))

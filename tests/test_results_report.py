@@ -219,6 +219,16 @@ def test_rows_checked_against_the_workcell_are_other_rows(inputs, tmp_path: Path
     assert [r[0] for r in table1_rows(load_eval(turned), paper=False)] == ["s4g (4 turns)", "antipodal"]
 
 
+def test_a_trial_in_another_clutter_bin_says_so_in_its_row(tmp_path: Path):
+    def row(workcell: dict | None) -> str:
+        data = TRIAL if workcell is None else TRIAL | {"workcell": workcell}
+        return table2_rows([load_trial(write(tmp_path / "trial.json", data))], paper=False)[0][0]
+
+    assert row(None) == "s4g", "a report from before trials recorded their workcell ran in the reference one"
+    assert row({"bin": {"inner_size": [0.4, 0.3]}}) == "s4g"
+    assert row({"bin": {"inner_size": [0.5, 0.4]}}) == "s4g (bin 0.50 × 0.40 m)"
+
+
 def test_the_checkpoint_of_each_row_is_listed_and_a_later_report_replaces_it(inputs, tmp_path: Path):
     first = write(tmp_path / "eval-a.json", {**EVAL, "checkpoints": {"s4g": {"path": "a.pt", "sha256": "aa" * 32}}})
     later = write(tmp_path / "eval-b.json", {**EVAL, "methods": {"s4g": EVAL["methods"]["s4g"]}, "checkpoints": {"s4g": {"path": "b.pt", "sha256": "bb" * 32}}})

@@ -16,7 +16,7 @@ from s4g_drake import trials
 from s4g_drake.trials import TrialError, TrialOptions, run_trials
 
 REPORT_KEYS = {"method", "rounds", "attempts", "successes", "success_rate", "completion_rate", "failures", "detections_without_grasp",
-               "timing_ms", "per_round", "seed", "git_commit", "checkpoint", "repair", "repaired", "cone_filter", "cone_tier"}
+               "timing_ms", "per_round", "seed", "git_commit", "checkpoint", "repair", "repaired", "cone_filter", "cone_tier", "workcell"}
 
 
 @pytest.fixture(scope="module")
@@ -43,6 +43,8 @@ def test_the_report_keys_and_counts_are_consistent(one_object_trial):
     report, written, _ = one_object_trial
     assert REPORT_KEYS <= written.keys()
     assert written["method"] == "antipodal" and written["rounds"] == 1
+    assert written["workcell"] == trials.workcell_record(load_workcell_config())
+    assert written["workcell"]["bin"]["inner_size"] == [0.40, 0.30]
     assert set(report["failures"]) == set(FAILURE_KINDS)
     idle = report["failures"]["no_grasp"] + report["failures"]["unreachable"]
     assert report["detections_without_grasp"] == idle
@@ -188,6 +190,17 @@ def test_resume_refuses_a_report_of_another_request(one_object_trial, tmp_path, 
     _, written, _ = one_object_trial
     with pytest.raises(TrialError, match=message):
         _resume(tmp_path, monkeypatch, written, **changes)
+
+
+def test_resume_refuses_a_report_from_another_workcell_and_stamps_an_older_one(one_object_trial, tmp_path, monkeypatch):
+    _, written, _ = one_object_trial
+    other = json.loads(json.dumps(written))
+    other["workcell"]["bin"]["inner_size"] = [0.5, 0.4]
+    with pytest.raises(TrialError, match="another workcell"):
+        _resume(tmp_path, monkeypatch, other)
+    older = {k: v for k, v in written.items() if k != "workcell"}
+    report, ran = _resume(tmp_path, monkeypatch, older)
+    assert ran == [] and report["workcell"] == written["workcell"]
 
 
 def test_resume_refuses_a_file_that_is_not_a_trial_report(tmp_path):

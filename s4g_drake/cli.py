@@ -35,6 +35,7 @@ from s4g_drake.train import TrainOptions, train
 from s4g_drake.training_report import ReportError, write_training_report
 from s4g_drake.results_report import ReportInputError, write_results
 from s4g_drake.top_down import format_curve, graspable_fractions, plot_top_down
+from s4g_drake.label_coverage import coverage_report, format_coverage
 from s4g_drake.scenes import SceneError
 from s4g_drake.trials import TrialError, TrialOptions, run_trials
 
@@ -73,13 +74,14 @@ _positive_float = _float_at_least(0.0, inclusive=False)
 _non_negative_float = _float_at_least(0.0, inclusive=True)
 
 
-def _scene_arguments(parser: argparse.ArgumentParser, default_objects: int) -> None:
+def _scene_arguments(parser: argparse.ArgumentParser, default_objects: int, noise: bool = True) -> None:
     parser.add_argument("--objects", type=_positive_int, default=default_objects, help="number of objects to drop")
     parser.add_argument("--seed", type=int, default=0, help="reproduces the scene exactly")
     parser.add_argument("--objects-from", type=Path, default=None, help="a folder of your own object meshes")
     parser.add_argument("--objects-scale", type=_positive_float, default=1.0, help="scale applied to your meshes (e.g. 0.001 for mm)")
     parser.add_argument("--objects-mass", type=_positive_float, default=None, help="mass of each of your objects, kg (default: from volume)")
-    parser.add_argument("--noise-sigma", type=_non_negative_float, default=None, help="depth noise σ (config default 0.003)")
+    if noise:
+        parser.add_argument("--noise-sigma", type=_non_negative_float, default=None, help="depth noise σ (config default 0.003)")
     parser.add_argument("--config", type=Path, default=WORKCELL_YAML, help="workcell scenario YAML")
 
 
@@ -203,6 +205,12 @@ def build_parser() -> argparse.ArgumentParser:
     top_down.add_argument("--plot", type=Path, default=None, help="PNG of the curve and the approach-angle histogram")
     top_down.add_argument("--json", type=Path, default=None, help="the curve and its counts as JSON")
 
+    coverage = commands.add_parser("label-coverage", help="per object family, the objects whose labels survive each test, "
+                                   "in the starting clutter of a trial's rounds (s4g_drake.label_coverage)")
+    coverage.add_argument("--rounds", type=_positive_int, default=4, help="the rounds of `clear --seed SEED` to probe")
+    _scene_arguments(coverage, default_objects=10, noise=False)
+    coverage.add_argument("--json", type=Path, default=None, help="the counts per stage, family and object as JSON")
+
     detect = commands.add_parser("detect", help="S4G grasps on a point cloud (.npy, .ply, .pcd)")
     detect.add_argument("cloud", type=Path)
     detect.add_argument("--checkpoint", type=Path, default=DEFAULT_CHECKPOINT)
@@ -313,6 +321,13 @@ def run_top_down(args: argparse.Namespace) -> str:
     return format_curve(curve)
 
 
+def run_label_coverage(args: argparse.Namespace) -> str:
+    report = coverage_report(_library(args), args.objects, args.rounds, args.seed, load_workcell_config(args.config))
+    if args.json is not None:
+        write_json_atomic(args.json, report)
+    return format_coverage(report)
+
+
 def run_generate(args: argparse.Namespace) -> str:
     config = load_workcell_config(args.config)
     objects = "default" if args.objects is None else str(args.objects.resolve())
@@ -389,6 +404,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"-> {write_results(args.eval, args.trials, args.out, [*args.commands, line], args.more_evals, args.top_down)}")
         elif args.command == "top-down":
             print(run_top_down(args))
+        elif args.command == "label-coverage":
+            print(run_label_coverage(args))
         elif args.command == "training-report":
             print(write_training_report(args.checkpoint, args.runs, args.data, args.out, args.commands))
         elif args.command == "show-labels":

@@ -134,14 +134,17 @@ def run_trials(opts: TrialOptions, library: list[ObjectModel], config: WorkcellC
     return report
 
 
-def _round_objects(opts: TrialOptions, library: list[ObjectModel], config: WorkcellConfig, seed: int):
-    """The round's settled clutter: objects drawn without replacement (re-drawn once if settling fails)."""
+def round_clutter(library: list[ObjectModel], n_objects: int, config: WorkcellConfig, seed: int) -> tuple[list[ObjectModel], np.ndarray]:
+    """A round's settled clutter and its objects' poses: `n_objects` drawn without replacement (re-drawn
+    once if settling fails). A trial's round `r` starts from `round_clutter(..., scene_seed(opts.seed, r))`."""
+    if n_objects > len(library):
+        raise TrialError(f"{n_objects} objects asked for but the set holds {len(library)}")
     for attempt in range(2):
         draw = scene_seed(seed, attempt)
         rng = np.random.default_rng(draw)
-        chosen = [library[i] for i in rng.choice(len(library), opts.objects, replace=False)]
+        chosen = [library[i] for i in rng.choice(len(library), n_objects, replace=False)]
         try:
-            scene = synthesize_scene(chosen, opts.objects, draw, config, with_robot=True)
+            scene = synthesize_scene(chosen, n_objects, draw, config, with_robot=True)
             return scene.objects, scene.poses
         except (SceneError, RuntimeError) as error:
             last = error
@@ -160,7 +163,7 @@ class _Progress:
 
 def _run_round(index, opts, library, config, proposer, checker, q_dropoff, offset, meshcat, progress, commit: str) -> RoundResult:
     seed = scene_seed(opts.seed, index)
-    objects, poses = _round_objects(opts, library, config, seed)
+    objects, poses = round_clutter(library, opts.objects, config, seed)
     wall = time.perf_counter()
     good, errors, clock = _Progress(PlannerState(entered=offset), poses, offset), [], []
     bar = tqdm(total=opts.max_attempts, desc=f"round {index + 1}/{opts.rounds}", disable=not progress, leave=False)

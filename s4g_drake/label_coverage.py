@@ -1,0 +1,112 @@
+"""Where a clutter's labels go: per object, the cached grasps that survive each test of the labels.
+
+A clearing round ends when three detections in a row find no executable grasp; for the label oracle,
+and for a network that regresses the labels, that is when no object left keeps a label. This breaks
+the labels of a trial round's starting clutter (`trials.round_clutter`) down by stage, each stage
+applied to the survivors of the one before, in the order s4g_drake.labels applies them:
+
+1. `above_ground`: the object's cached grasps whose hand stays above the table (GROUND_MARGIN);
+2. `alone`: accepted by the contact model on the object's own points (s_a · s_o · s_c > 0, one object);
+3. `workcell`: also with the bin and the table;
+4. `clutter`: also with every other object (the plain score on the complete scene, Table 1's judge);
+5. `robust`: also at every perturbed pose (the labels);
+6. `admissible`: those the arm can come at (`ApproachLimit`, as the clearing's selector).
+
+An object is covered at a stage when it keeps at least one grasp there.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from s4g_drake.config import WorkcellConfig
+from s4g_drake.contact import GraspEvaluator
+from s4g_drake.contact.evaluate import lowest_hand_point
+from s4g_drake.dataset.generate import TABLE_TOP_Z, scene_seed
+from s4g_drake.evaluation import COMPLETE_SPACING
+from s4g_drake.grasp import GraspArray
+from s4g_drake.gripper import GRIPPER
+from s4g_drake.labels import GROUND_MARGIN, object_grasps
+from s4g_drake.motion.reachability import ApproachLimit
+from s4g_drake.objects.model import ObjectModel
+from s4g_drake.scene_cloud import CompleteCloud, sample_complete_cloud
+from s4g_drake.trials import TrialError, round_clutter, workcell_record
+
+STAGES = ("above_ground", "alone", "workcell", "clutter", "robust", "admissible")
+
+
+@dataclass(frozen=True)
+class ObjectCoverage:
+    """One object of a clutter: how many of its cached grasps each stage keeps (STAGES order)."""
+
+    name: str
+    family: str
+    kept: tuple[int, ...]
+
+    def covered(self, stage: str) -> bool:
+        return self.kept[STAGES.index(stage)] > 0
+
+
+def clutter_coverage(objects: Sequence[ObjectModel], poses: np.ndarray, config: WorkcellConfig,
+                     rng: np.random.Generator) -> list[ObjectCoverage]:
+    """Each object's grasps kept at each stage, on a complete cloud of the scene sampled with `rng`."""
+    cloud = sample_complete_cloud(objects, poses, config, rng, spacing=COMPLETE_SPACING)
+    scene = GraspEvaluator(cloud.points, cloud.normals, cloud.ids)
+    limit = ApproachLimit(tuple(config.arm_base_xyz[:2]))
+    rows = []
+    for k, (obj, X) in enumerate(zip(objects, poses)):
+        grasps = X @ object_grasps(obj).grasps.poses
+        kept = [grasps[lowest_hand_point(grasps, GRIPPER) >= TABLE_TOP_Z - GROUND_MARGIN]]
+        for evaluator, robust in ((_subset(cloud, cloud.ids == k), False), (_subset(cloud, (cloud.ids == k) | (cloud.ids < 0)), False),
+                                  (scene, False), (scene, True)):
+            kept.append(_accepted(evaluator, kept[-1], k, robust))
+        last = kept[-1]
+        kept.append(last[limit.admissible(GraspArray(last, np.zeros(len(last)), np.zeros(len(last))))] if len(last) else last)
+        rows.append(ObjectCoverage(obj.name, obj.family, tuple(len(g) for g in kept)))
+    return rows
+
+
+def _subset(cloud: CompleteCloud, mask: np.ndarray) -> GraspEvaluator:
+    return GraspEvaluator(cloud.points[mask], cloud.normals[mask], cloud.ids[mask])
+
+
+def _accepted(evaluator: GraspEvaluator, poses: np.ndarray, owner: int, robust: bool) -> np.ndarray:
+    """The poses whose (robust) score is > 0 with the closing region on `owner` alone."""
+    if not len(poses):
+        return poses
+    scores = evaluator.evaluate_robust(poses) if robust else evaluator.evaluate(poses)
+    return poses[(scores.score > 0) & (scores.object_id == owner)]
+
+
+def coverage_report(library: list[ObjectModel], n_objects: int, rounds: int, seed: int, config: WorkcellConfig) -> dict:
+    """The stages over the starting clutter of a trial's `rounds` rounds (`clear --seed seed`): per object, and
+    per family the objects covered at each stage."""
+    if rounds < 1 or n_objects < 1:
+        raise TrialError(f"--rounds and --objects must be >= 1, got {rounds} and {n_objects}")
+    per_object = []
+    for r in range(rounds):
+        objects, poses = round_clutter(library, n_objects, config, scene_seed(seed, r))
+        per_object += [(r, row) for row in clutter_coverage(objects, poses, config, np.random.default_rng([seed, r]))]
+    families = {}
+    for family in sorted({row.family for _, row in per_object}):
+        rows = [row for _, row in per_object if row.family == family]
+        families[family] = {"objects": len(rows)} | {stage: sum(row.covered(stage) for row in rows) for stage in STAGES}
+    total = Counter({"objects": len(per_object)} | {stage: sum(row.covered(stage) for _, row in per_object) for stage in STAGES})
+    return {"rounds": rounds, "objects": n_objects, "seed": seed, "stages": list(STAGES), "workcell": workcell_record(config),
+            "covered": dict(total), "families": families,
+            "per_object": [{"round": r, "name": row.name, "family": row.family, "kept": dict(zip(STAGES, row.kept))}
+                           for r, row in per_object]}
+
+
+def format_coverage(report: dict) -> str:
+    """A table of the objects covered per family and stage."""
+    header = f"{'family':<12}{'objects':>8}" + "".join(f"{stage:>14}" for stage in STAGES)
+    lines = [f"objects with a grasp left after each stage ({report['rounds']} round(s) of {report['objects']} objects, seed {report['seed']}):",
+             header]
+    for name, row in [*report["families"].items(), ("all", report["covered"])]:
+        lines.append(f"{name:<12}{row['objects']:>8}" + "".join(f"{row[stage]:>14}" for stage in STAGES))
+    return "\n".join(lines)

@@ -1,0 +1,66 @@
+"""Label coverage by stage: each stage keeps a subset of the one before, and neighbours take grasps away."""
+
+import numpy as np
+import pytest
+
+from s4g_drake.cli import main
+from s4g_drake.config import WorkcellConfig
+from s4g_drake.label_coverage import STAGES, clutter_coverage, coverage_report, format_coverage
+from s4g_drake.objects import default_library
+
+CONFIG = WorkcellConfig()
+
+
+def _cylinder():
+    return next(o for o in default_library() if o.name == "cylinder_001")
+
+
+def _standing(obj, y: float) -> np.ndarray:
+    """The object upright on the bin floor at (bin centre x, y)."""
+    pose = np.eye(4)
+    pose[:3, 3] = [CONFIG.bin.center_xy[0], y, CONFIG.bin.floor_z - obj.load_mesh().bounds[0, 2] + 1e-4]
+    return pose
+
+
+def test_an_object_alone_keeps_grasps_at_every_stage_and_no_neighbour_takes_any():
+    obj = _cylinder()
+    (row,) = clutter_coverage([obj], _standing(obj, 0.0)[None], CONFIG, np.random.default_rng(0))
+    assert row.name == "cylinder_001" and row.family == "cylinder"
+    assert all(a >= b for a, b in zip(row.kept, row.kept[1:])), "each stage keeps a subset of the one before"
+    assert all(row.covered(stage) for stage in STAGES)
+    kept = dict(zip(STAGES, row.kept))
+    assert kept["clutter"] == kept["workcell"], "with no other object the clutter stage removes nothing"
+
+
+def test_a_neighbour_standing_close_takes_grasps_away():
+    obj = _cylinder()
+    radius = obj.load_mesh().bounds[1, 0]
+    alone, = clutter_coverage([obj], _standing(obj, 0.0)[None], CONFIG, np.random.default_rng(0))
+    pair = clutter_coverage([obj, obj], np.stack([_standing(obj, -radius - 0.003), _standing(obj, radius + 0.003)]), CONFIG,
+                            np.random.default_rng(0))
+    for row in pair:
+        kept = dict(zip(STAGES, row.kept))
+        assert kept["clutter"] < kept["workcell"], "grasps whose fingers pass through the neighbour are gone"
+        assert kept["clutter"] < dict(zip(STAGES, alone.kept))["clutter"]
+
+
+def test_the_report_counts_objects_per_family_and_stage():
+    library = [o for o in default_library() if o.name in ("cylinder_001", "box_000")]
+    report = coverage_report(library, 2, 1, 0, CONFIG)
+    assert report["covered"]["objects"] == 2 and sorted(report["families"]) == ["box", "cylinder"]
+    assert [report["covered"][s] for s in STAGES] == sorted((report["covered"][s] for s in STAGES), reverse=True)
+    assert {o["name"] for o in report["per_object"]} == {"cylinder_001", "box_000"}
+    assert report["workcell"]["bin"]["inner_size"] == CONFIG.bin.inner_size
+    lines = format_coverage(report).splitlines()
+    assert lines[1].split() == ["family", "objects", *STAGES] and lines[-1].split()[:2] == ["all", "2"]
+
+
+def test_more_objects_than_the_set_get_one_clear_error(capsys):
+    assert main(["label-coverage", "--objects", "99", "--rounds", "1"]) == 2
+    assert "99 objects asked for but the set holds 32" in capsys.readouterr().err
+
+
+def test_zero_rounds_are_refused_by_the_parser(capsys):
+    with pytest.raises(SystemExit):
+        main(["label-coverage", "--rounds", "0"])
+    assert "expected a positive integer" in capsys.readouterr().err

@@ -77,6 +77,26 @@ def dropoff_configuration(checker: ReachabilityChecker, config: WorkcellConfig) 
     return q
 
 
+def clearing_selector(config: WorkcellConfig, min_quality: float, seed: int = 0, *, workcell_filter: bool = True,
+                      occlusion_filter: bool = False, repair: bool = False, cone_filter: bool = True,
+                      align: bool = True) -> GraspSelector:
+    """Algorithm 1 as the clearing runs it: the arm's `ApproachLimit`, and either the workcell filter
+    (the bin and table sampled as the known environment) or, without it, grasps centred inside the bin's
+    walls only.
+
+    The region test exists because the observed cloud has no object ids: a grasp pinching a wall looks
+    like one on an object. The environment rejects such a grasp itself (wall points in its closing
+    region), so with it the region goes: it would also drop the top of a tall object leaning over a
+    wall, whose grasps are centred above the wall and clear of it (the boxes' labels in session 13's
+    probes, docs/benchmarks.md), and Table 1's evaluation has no region either.
+    """
+    limit = ApproachLimit(tuple(config.arm_base_xyz[:2]))
+    environment = sample_workcell_cloud(config).points if workcell_filter else None
+    return GraspSelector(min_quality, seed, region=None if workcell_filter else bin_interior(config.bin), admissible=limit.admissible,
+                         environment=environment, occlusion_filter=occlusion_filter, repair=repair, cone_filter=cone_filter,
+                         align=align)
+
+
 def build_clearing_diagram(
     config: WorkcellConfig,
     objects: Sequence[ObjectModel],
@@ -113,12 +133,9 @@ def build_clearing_diagram(
     plant, robot = parts.plant, parts.robot
     bodies = [int(plant.GetBodyByName(OBJECT_BODY, i).index()) for i in parts.instances]
     perception = builder.AddNamedSystem("perception", GraspPerception(proposer, config.bin, objects, bodies))
-    limit = ApproachLimit(tuple(config.arm_base_xyz[:2]))
-    selector = builder.AddNamedSystem("selector", GraspSelector(proposer.min_quality, seed, region=bin_interior(config.bin),
-                                                                admissible=limit.admissible,
-                                                                environment=sample_workcell_cloud(config).points if workcell_filter else None,
-                                                                occlusion_filter=occlusion_filter, repair=repair,
-                                                                cone_filter=cone_filter, align=align))
+    selector = builder.AddNamedSystem("selector", clearing_selector(config, proposer.min_quality, seed, workcell_filter=workcell_filter,
+                                                                    occlusion_filter=occlusion_filter, repair=repair,
+                                                                    cone_filter=cone_filter, align=align))
     reachability = builder.AddNamedSystem("reachability", ReachabilityFilter(checker, seed=seed))
     trajectory = builder.AddNamedSystem("trajectory", JointTrajectorySource())
     gravity = builder.AddNamedSystem("gravity", GravityCompensation(plant, robot.arm))

@@ -13,13 +13,14 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from s4g_drake.arm import ARM
-from s4g_drake.clearing import ClearingCell, build_clearing_diagram, dropoff_configuration
+from s4g_drake.clearing import ClearingCell, build_clearing_diagram, clearing_selector, dropoff_configuration
 from s4g_drake.config import WorkcellConfig
 from s4g_drake.detector import DetectionTiming
 from s4g_drake.grasp import GraspArray
 from s4g_drake.gripper import GRIPPER, GRIPPER_SDF_PATH
 from s4g_drake.motion.reachability import ApproachLimit, ReachabilityChecker
 from s4g_drake.objects import default_library
+from s4g_drake.scene_cloud import sample_workcell_cloud
 from s4g_drake.selection import MAX_GRASPS, grasp_distance
 from s4g_drake.station import add_robot
 from s4g_drake.systems.gravity import GravityCompensation
@@ -219,6 +220,30 @@ def test_grasps_centred_outside_the_region_are_dropped(proposal):
     executable = _select(GraspSelector(MIN_QUALITY, region=region), proposal).executable
     assert _near_box(executable.poses, 0).any() and _near_box(executable.poses, 1).any()
     assert not _near_box(executable.poses, 2).any()
+
+
+def _over_wall(xy, yaw: float, fingertip_z: float) -> np.ndarray:
+    pose = _top_down(xy, yaw)
+    pose[2, 3] = fingertip_z + GRIPPER.finger_length
+    return pose
+
+
+def test_with_the_workcell_filter_the_top_of_an_object_over_a_wall_is_graspable_and_the_wall_is_not():
+    """A tall object leaning over the bin's +y wall shows its top 4-8 cm above the wall: a grasp there,
+    fingertips 1 cm above the wall, is centred outside the bin's interior but clear of it; a grasp whose
+    closing region straddles the wall's top edge pinches the wall. Without the filter, only grasps
+    centred inside the interior count."""
+    b = CONFIG.bin
+    xy = np.array([b.center_xy[0], b.center_xy[1] + b.inner_size[1] / 2 + b.wall_thickness / 2])
+    top = b.floor_z + b.wall_height
+    wall = sample_workcell_cloud(CONFIG).points
+    cloud = np.vstack([_surface_points(np.r_[xy - 0.02, top + 0.04], np.r_[xy + 0.02, top + 0.08]),
+                       wall[np.linalg.norm(wall[:, :2] - xy, axis=1) < 0.08]])
+    over, pinch = _over_wall(xy, 0.0, top + 0.01), _over_wall(xy, np.pi / 2, top - 0.03)
+    proposal = Proposal(1, GraspArray(np.stack([over, pinch]), [0.9, 0.8], [0.04, 0.01]), cloud)
+    selection = _select(clearing_selector(CONFIG, MIN_QUALITY), proposal)
+    np.testing.assert_allclose(selection.executable.poses, over[None])
+    assert _select(clearing_selector(CONFIG, MIN_QUALITY, workcell_filter=False), proposal) is None
 
 
 @pytest.fixture(scope="module")

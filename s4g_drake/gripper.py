@@ -130,6 +130,12 @@ class _GripperSdf:
     pad face, so q = opening / 2 and q ∈ [0, max_opening / 2]. The actuators'
     effort limit is the grip force: commanding q = 0 squeezes an object with at
     most that force, which is what "force-limited position control" means here.
+
+    The right finger mimics the left (a coupler constraint, `drake:mimic`), as the linkage or belt of
+    a real parallel-jaw gripper does: the fingers stay symmetric about the grasp frame, so closing
+    centres the object between them. Uncoupled, the two force-saturated fingers were in neutral
+    equilibrium: the gripped pair drifted until one finger sat at its open stop, and on release the
+    object dragged on the other pad (session 14, docs/benchmarks.md).
     """
 
     def __init__(self, g: GripperGeometry):
@@ -157,7 +163,7 @@ class _GripperSdf:
         return self.g.palm_box()[1]
 
     def finger(self, side: str, sign: float) -> str:
-        """One finger link (structure box + friction pad) and its prismatic joint."""
+        """One finger link (structure box + friction pad) and its prismatic joint (the right one mimics the left)."""
         g = self.g
         pad_y = sign * g.pad_thickness / 2
         body_w = g.finger_width - g.pad_thickness
@@ -185,10 +191,15 @@ class _GripperSdf:
         </limit>
         <dynamics><damping>1.0</damping></dynamics>
       </axis>
-      <drake:controller_gains p="{g.finger_kp}" d="{g.finger_kd}"/>
+      {self.mimic(side)}<drake:controller_gains p="{g.finger_kp}" d="{g.finger_kd}"/>
       <drake:rotor_inertia>{g.finger_reflected_inertia}</drake:rotor_inertia>
       <drake:gear_ratio>1</drake:gear_ratio>
     </joint>"""
+
+    @staticmethod
+    def mimic(side: str) -> str:
+        """The right finger joint's coupler to the left one (q_right = q_left); nothing for the left."""
+        return '<drake:mimic joint="left_finger_joint" multiplier="1" offset="0"/>\n      ' if side == "right" else ""
 
     @staticmethod
     def box_geometry(name: str, centre: np.ndarray, half: np.ndarray, mu: float, rgba: str) -> str:

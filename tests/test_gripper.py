@@ -135,3 +135,29 @@ def test_a_plate_pinched_near_its_edge_hangs_on_the_pads_without_pivoting():
     tilt = np.degrees(RotationMatrix(start.rotation().inverse() @ X.rotation()).ToAngleAxis().angle())
     assert tilt < 5.0
     assert np.linalg.norm(X.translation() - start.translation()) < 0.005
+
+
+def test_coupled_fingers_centre_an_off_centre_object_and_stay_symmetric():
+    """The right finger mimics the left, as a parallel-jaw linkage does: closing on a free box 12 mm off
+    the centre line pushes it onto the centre line, and the fingers stay equal while they squeeze."""
+    builder = DiagramBuilder()
+    plant, _ = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.006, discrete_contact_approximation="sap"), builder)
+    (gripper,) = Parser(plant).AddModels(str(GRIPPER_SDF_PATH))
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("palm", gripper))
+    plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, 0.0])
+    width = 0.03
+    box = plant.AddRigidBody("box", plant.AddModelInstance("box"), SpatialInertia.SolidBoxWithMass(0.2, 0.04, width, 0.04))
+    plant.RegisterCollisionGeometry(box, RigidTransform(), Box(0.04, width, 0.04), "box", _friction())
+    plant.Finalize()
+    assert plant.num_constraints() == 1
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    plant_context = plant.GetMyContextFromRoot(context)
+    plant.SetFreeBodyPose(plant_context, box, RigidTransform([0.05, 0.012, 0.0]))
+    plant.SetPositions(plant_context, gripper, [0.034, 0.034])
+    plant.get_desired_state_input_port(gripper).FixValue(plant_context, [0.0, 0.0, 0.0, 0.0])
+    Simulator(diagram, context).AdvanceTo(1.5)
+    left, right = plant.GetPositions(plant_context, gripper)
+    assert left == pytest.approx(right, abs=5e-4)
+    assert left + right == pytest.approx(width, abs=2e-3)
+    assert abs(plant.EvalBodyPoseInWorld(plant_context, box).translation()[1]) < 2e-3

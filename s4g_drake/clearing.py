@@ -79,7 +79,7 @@ def dropoff_configuration(checker: ReachabilityChecker, config: WorkcellConfig) 
 
 def clearing_selector(config: WorkcellConfig, min_quality: float, seed: int = 0, *, workcell_filter: bool = True,
                       occlusion_filter: bool = False, repair: bool = False, cone_filter: bool = True,
-                      align: bool = True) -> GraspSelector:
+                      align: bool = True, push_allowance: float = 0.0) -> GraspSelector:
     """Algorithm 1 as the clearing runs it: the arm's `ApproachLimit`, and either the workcell filter
     (the bin and table sampled as the known environment) or, without it, grasps centred inside the bin's
     walls only.
@@ -88,13 +88,14 @@ def clearing_selector(config: WorkcellConfig, min_quality: float, seed: int = 0,
     like one on an object. The environment rejects such a grasp itself (wall points in its closing
     region), so with it the region goes: it would also drop the top of a tall object leaning over a
     wall, whose grasps are centred above the wall and clear of it (the boxes' labels in session 13's
-    probes, docs/benchmarks.md), and Table 1's evaluation has no region either.
+    probes, docs/benchmarks.md), and Table 1's evaluation has no region either. `push_allowance` is
+    the selector's last tier (GraspSelector).
     """
     limit = ApproachLimit(tuple(config.arm_base_xyz[:2]))
     environment = sample_workcell_cloud(config).points if workcell_filter else None
     return GraspSelector(min_quality, seed, region=None if workcell_filter else bin_interior(config.bin), admissible=limit.admissible,
                          environment=environment, occlusion_filter=occlusion_filter, repair=repair, cone_filter=cone_filter,
-                         align=align)
+                         align=align, push_allowance=push_allowance)
 
 
 def build_clearing_diagram(
@@ -115,6 +116,7 @@ def build_clearing_diagram(
     repair: bool = False,
     cone_filter: bool = True,
     align: bool = True,
+    push_allowance: float = 0.0,
 ) -> ClearingCell:
     """Wire the clearing diagram of the module docstring around `proposer` (a methods.Proposer; one that
     `needs_scene`, the label oracle, also gets the plant's true object poses).
@@ -125,7 +127,9 @@ def build_clearing_diagram(
     `repair`, a detection whose executable set would be empty takes its repaired candidates
     (`selection.repair`) instead. With `cone_filter`, grasps whose seen contacts lie inside the friction
     cone are preferred (`selection.executable_set`), and with `align` (the default) too, a detection without such a
-    grasp takes them from its candidates turned into the cone (`selection.align_to_cone`).
+    grasp takes them from its candidates turned into the cone (`selection.align_to_cone`). With a
+    `push_allowance` (m), a detection that still has no executable grasp takes the grasps whose fingers
+    press observed points at most that far (`selection.push_hand`).
     """
     builder = DiagramBuilder()
     parts = add_station(builder, config, objects, with_robot=True, hold_robot=False, noise_sigma=noise_sigma,
@@ -135,7 +139,8 @@ def build_clearing_diagram(
     perception = builder.AddNamedSystem("perception", GraspPerception(proposer, config.bin, objects, bodies))
     selector = builder.AddNamedSystem("selector", clearing_selector(config, proposer.min_quality, seed, workcell_filter=workcell_filter,
                                                                     occlusion_filter=occlusion_filter, repair=repair,
-                                                                    cone_filter=cone_filter, align=align))
+                                                                    cone_filter=cone_filter, align=align,
+                                                                    push_allowance=push_allowance))
     reachability = builder.AddNamedSystem("reachability", ReachabilityFilter(checker, seed=seed))
     trajectory = builder.AddNamedSystem("trajectory", JointTrajectorySource())
     gravity = builder.AddNamedSystem("gravity", GravityCompensation(plant, robot.arm))

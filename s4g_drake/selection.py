@@ -58,6 +58,13 @@ fingers' cosines; Algorithm 1 with the cone test on the turned candidates gives 
 only when that tier would be empty. In bin clearing it lifted S4G from 39.6 to 60 % success and from
 47.5 to 60 % completion (docs/benchmarks.md).
 
+Push allowance (`allowance` > 0, the selector's last tier): in dense clutter most objects keep no grasp
+whose hand clears every neighbour (docs/labels.md), yet a real hand may press a loose neighbour a few
+millimetres aside. With an allowance a, observed points may sit up to a inside the fingers' outer faces,
+their sides and their tips (`push_hand`: the hand the cloud is judged against is that much thinner and
+shorter; the opening is unchanged), while the known environment (bin, table) is still judged against the
+full hand. A ≤ 10 mm allowance is all the geometry allows (the finger's half-thickness is 12 mm).
+
 Sampling: grasp k of the executable set is drawn with p_k = g(s_k) / Σ_l g(s_l), g(s) = exp(β·s),
 β = 5 on the detector's quality s ∈ [0, 1] (the S4G release's weight), so a grasp 0.2 better is
 e ≈ 2.7 times likelier.
@@ -66,14 +73,14 @@ e ≈ 2.7 times likelier.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from s4g_drake.contact import GraspEvaluator, GraspScores
 from s4g_drake.contact.normals import estimate_normals
 from s4g_drake.grasp import GraspArray
-from s4g_drake.gripper import GRIPPER
+from s4g_drake.gripper import GRIPPER, GripperGeometry
 from s4g_drake.objects.model import MU_DYNAMIC
 from s4g_drake.visibility import OcclusionTest
 
@@ -91,6 +98,16 @@ _TIE = 1e-6
 _FLIP = np.diag([1.0, -1.0, -1.0])
 CONE_NORMAL_RADIUS = 0.01
 ALIGN_BUDGET = 300
+MAX_ALLOWANCE = 0.01
+
+
+def push_hand(allowance: float, gripper: GripperGeometry = GRIPPER) -> GripperGeometry:
+    """The hand the observed cloud is judged against under a push allowance (m): outer faces, sides and
+    tips `allowance` further in, the same opening (see the module docstring)."""
+    if not 0.0 <= allowance <= MAX_ALLOWANCE:
+        raise ValueError(f"push allowance must be in [0, {MAX_ALLOWANCE}] m, got {allowance}")
+    return replace(gripper, half_outer_width=gripper.half_outer_width - allowance, finger_width=gripper.finger_width - allowance,
+                   half_thickness=gripper.half_thickness - allowance, finger_length=gripper.finger_length - allowance)
 
 
 def friction_cone_cos(pad_mu: float = GRIPPER.pad_friction, object_mu: float = MU_DYNAMIC) -> float:
@@ -196,13 +213,13 @@ def align_to_cone(grasps: GraspArray, cloud: np.ndarray, camera: np.ndarray, env
 
 
 def _aligned(grasps: GraspArray, cloud: np.ndarray, normals: np.ndarray, environment: np.ndarray | None,
-             budget: int = ALIGN_BUDGET) -> GraspArray:
-    """`align_to_cone` with the cloud's camera-facing normals."""
+             budget: int = ALIGN_BUDGET, allowance: float = 0.0) -> GraspArray:
+    """`align_to_cone` with the cloud's camera-facing normals (and a push allowance on the cloud)."""
     if len(grasps) == 0:
         return grasps
     top = grasps[np.argsort(-grasps.scores, kind="stable")[:budget]]
     moved = top.poses[:, None] @ ALIGN_MOVES[None]
-    judged = _collision_judge(cloud, environment, normals).evaluate(moved.reshape(-1, 4, 4))
+    judged = _collision_judge(cloud, environment, normals, allowance).evaluate(moved.reshape(-1, 4, 4))
     fit = judged.collision_free & inside_cone(judged, friction_cone_cos()) & (judged.occupancy >= np.log(REPAIR_MIN_VOXELS))
     seen = np.where(judged.left_cos > 0, judged.left_cos, 1.0) * np.where(judged.right_cos > 0, judged.right_cos, 1.0)
     return _best_moves(top, moved, fit * (seen + _TIE))
@@ -236,7 +253,7 @@ def executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, ma
                    region: tuple[np.ndarray, np.ndarray] | None = None,
                    environment: np.ndarray | None = None, viewpoint: np.ndarray | None = None,
                    repair_camera: np.ndarray | None = None, cone_camera: np.ndarray | None = None,
-                   align: bool = False) -> GraspArray:
+                   align: bool = False, allowance: float = 0.0) -> GraspArray:
     """Algorithm 1 on a proposer's grasps: best candidates, collision filter on `cloud`, NMS; best first.
 
     With `region` (a box, e.g. `cloud_ops.bin_interior`), grasps whose closing-region centre lies
@@ -250,12 +267,13 @@ def executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, ma
     (and cone-tested, with `cone_camera`).
     With `cone_camera` (the camera position), grasps whose seen contacts lie inside the friction cone
     are taken, and the plain set only when there are none (see the module docstring); with `align` too,
-    the candidates turned into the cone (`align_to_cone`) are tried before that plain set.
+    the candidates turned into the cone (`align_to_cone`) are tried before that plain set. With an
+    `allowance` (m), observed points may sit that far inside the hand (`push_hand`).
     """
     if max_grasps < 1:
         raise ValueError(f"max_grasps must be >= 1, got {max_grasps}")
     normals = _cone_normals(cloud, cone_camera)
-    plain = _preferred(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals, align)
+    plain = _preferred(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals, align, allowance)
     if len(plain) or repair_camera is None:
         return plain
     fixed = repair_candidates(grasps, cloud, min_quality, region, environment, repair_camera)
@@ -276,15 +294,15 @@ def _qualified(grasps: GraspArray, region: tuple[np.ndarray, np.ndarray] | None,
 
 def _preferred(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int,
                region: tuple[np.ndarray, np.ndarray] | None, environment: np.ndarray | None,
-               viewpoint: np.ndarray | None, normals: np.ndarray | None, align: bool) -> GraspArray:
+               viewpoint: np.ndarray | None, normals: np.ndarray | None, align: bool, allowance: float = 0.0) -> GraspArray:
     """Algorithm 1 with the friction-cone test given the cloud's `normals` (then, with `align`, on the
     turned candidates); the plain one when that accepts none."""
     if normals is None:
-        return _algorithm_1(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint)
+        return _two_tiers(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, None, allowance=allowance)[1]
     inside, plain = _two_tiers(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals,
-                               plain_only_while_empty=True)
+                               plain_only_while_empty=True, allowance=allowance)
     if align and len(inside) == 0:
-        inside = _aligned_tier(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals)
+        inside = _aligned_tier(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals, allowance)
     return inside if len(inside) else plain
 
 
@@ -297,23 +315,25 @@ def _cone_normals(cloud: np.ndarray, camera: np.ndarray | None) -> np.ndarray | 
 
 def _aligned_tier(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int,
                   region: tuple[np.ndarray, np.ndarray] | None, environment: np.ndarray | None,
-                  viewpoint: np.ndarray | None, normals: np.ndarray) -> GraspArray:
+                  viewpoint: np.ndarray | None, normals: np.ndarray, allowance: float = 0.0) -> GraspArray:
     """Algorithm 1 with the cone test on the qualified candidates turned into the cone (`align_to_cone`)."""
-    turned = _aligned(_qualified(grasps, region, min_quality), cloud, normals, environment)
+    turned = _aligned(_qualified(grasps, region, min_quality), cloud, normals, environment, allowance=allowance)
     return _two_tiers(turned, cloud, min_quality, max_grasps, region, environment, viewpoint, normals,
-                      plain_only_while_empty=True)[0]
+                      plain_only_while_empty=True, allowance=allowance)[0]
 
 
 def tiered_executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int,
                           region: tuple[np.ndarray, np.ndarray] | None, environment: np.ndarray | None,
-                          viewpoint: np.ndarray | None, cone_camera: np.ndarray, align: bool = False) -> tuple[GraspArray, int]:
+                          viewpoint: np.ndarray | None, cone_camera: np.ndarray, align: bool = False,
+                          allowance: float = 0.0) -> tuple[GraspArray, int]:
     """The executable set inside the friction cone, then the plain set's grasps at distance ≥ 1 from all
     of those (each tier best first), and the first tier's size. With `align`, an empty first tier is
-    taken from the candidates turned into the cone (`align_to_cone`)."""
+    taken from the candidates turned into the cone (`align_to_cone`); with an `allowance`, observed
+    points may sit that far inside the hand (`push_hand`)."""
     normals = _cone_normals(cloud, cone_camera)
-    inside, plain = _two_tiers(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals)
+    inside, plain = _two_tiers(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals, allowance=allowance)
     if align and len(inside) == 0 and normals is not None:
-        inside = _aligned_tier(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals)
+        inside = _aligned_tier(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals, allowance)
     if len(inside) and len(plain):
         plain = plain[grasp_distances(plain.poses, inside.poses).min(axis=1) >= 1.0]
     both = GraspArray(np.concatenate([inside.poses, plain.poses]), np.concatenate([inside.scores, plain.scores]),
@@ -329,27 +349,21 @@ def _in_region(grasps: GraspArray, region: tuple[np.ndarray, np.ndarray] | None)
     return grasps[np.all((centres >= region[0]) & (centres <= region[1]), axis=1)]
 
 
-def _algorithm_1(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int,
-                 region: tuple[np.ndarray, np.ndarray] | None, environment: np.ndarray | None,
-                 viewpoint: np.ndarray | None) -> GraspArray:
-    """executable_set without the repair and the cone test."""
-    return _two_tiers(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, None)[1]
-
-
 def _two_tiers(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int,
                region: tuple[np.ndarray, np.ndarray] | None, environment: np.ndarray | None,
                viewpoint: np.ndarray | None, normals: np.ndarray | None,
-               plain_only_while_empty: bool = False) -> tuple[GraspArray, GraspArray]:
+               plain_only_while_empty: bool = False, allowance: float = 0.0) -> tuple[GraspArray, GraspArray]:
     """Algorithm 1 with the cone test on the cloud's `normals` (empty without them) and without it, from
     one pass that evaluates each grasp once for both. With `plain_only_while_empty`, the plain tier stops
-    taking grasps once the cone tier has one (its caller then needs only the cone tier)."""
+    taking grasps once the cone tier has one (its caller then needs only the cone tier); with an
+    `allowance`, the cloud is judged against `push_hand(allowance)`."""
     grasps = _in_region(grasps, region)
     order = np.argsort(-grasps.scores, kind="stable")[:CANDIDATES]
     good = grasps[order[grasps.scores[order] >= min_quality]]
     if len(good) == 0:
         return good, good
     coned = normals is not None
-    judge = _collision_judge(cloud, environment, normals)
+    judge = _collision_judge(cloud, environment, normals, allowance)
     occlusion = OcclusionTest.of(cloud, viewpoint) if viewpoint is not None and len(cloud) else None
     min_cos = friction_cone_cos()
 
@@ -365,17 +379,37 @@ def _two_tiers(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_gr
     return good[inside], good[plain]
 
 
-def _collision_judge(cloud: np.ndarray, environment: np.ndarray | None, normals: np.ndarray | None = None) -> GraspEvaluator:
+def _collision_judge(cloud: np.ndarray, environment: np.ndarray | None, normals: np.ndarray | None = None,
+                     allowance: float = 0.0) -> GraspEvaluator | _PushJudge:
     """The observed cloud as one object (id 0) and the environment as another (id -1): collision-free
     then means no point in a finger or the palm, and no environment point in the closing region. Without
-    the cloud's `normals` only the collision test is meaningful."""
+    the cloud's `normals` only the collision test is meaningful. With an `allowance`, both are judged
+    against `push_hand(allowance)` and the environment also against the full hand (`_PushJudge`)."""
     static = np.zeros((0, 3)) if environment is None else np.asarray(environment, float).reshape(-1, 3)
     points = np.concatenate([np.asarray(cloud, float), static])
     ids = np.r_[np.zeros(len(cloud), int), np.full(len(static), -1)]
     up = np.tile([0.0, 0.0, 1.0], (len(points), 1))
     if normals is not None:
         up[:len(cloud)] = normals
-    return GraspEvaluator(points, up, ids)
+    if allowance == 0.0:
+        return GraspEvaluator(points, up, ids)
+    walls = GraspEvaluator(static, up[len(cloud):], ids[len(cloud):]) if len(static) else None
+    return _PushJudge(GraspEvaluator(points, up, ids, push_hand(allowance)), walls)
+
+
+@dataclass(frozen=True)
+class _PushJudge:
+    """A thinner hand's scores with the known environment still kept out of the full hand."""
+
+    thin: GraspEvaluator
+    walls: GraspEvaluator | None
+
+    def evaluate(self, poses: np.ndarray) -> GraspScores:
+        scores = self.thin.evaluate(poses)
+        if self.walls is None:
+            return scores
+        free = scores.collision_free & ~self.walls.evaluate(poses).collided
+        return replace(scores, collision_free=free, score=scores.score * free)
 
 
 def _accept_in_order(good: GraspArray, clear: Callable[[np.ndarray], np.ndarray], max_grasps: int,
@@ -426,6 +460,7 @@ class Selection:
     `preferred` (None: no tiers) is the size of the leading tier (`tiered_executable_set`, the grasps
     inside the friction cone): the first draw and its probabilities cover it alone, and the grasps after
     it are drawn only once it is spent. With 0 (no grasp in the cone) the draw covers them all.
+    `allowance` (m) is the push allowance the set needed (`push_hand`; 0: clear of every observed point).
     """
 
     executable: GraspArray
@@ -433,6 +468,7 @@ class Selection:
     chosen: int
     repaired: bool = False
     preferred: int | None = None
+    allowance: float = 0.0
 
 
 def sampling_probabilities(scores: np.ndarray, beta: float = SAMPLING_BETA) -> np.ndarray:

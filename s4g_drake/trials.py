@@ -43,6 +43,7 @@ from s4g_drake.motion.reachability import ReachabilityChecker
 from s4g_drake.objects.model import ObjectModel
 from s4g_drake.replay import add_grasp_marker
 from s4g_drake.scenes import SceneError, synthesize_scene
+from s4g_drake.selection import MAX_ALLOWANCE
 from s4g_drake.systems.planner import FAILURE_KINDS, MAX_IDLE, AttemptRecord, PlannerState, executed_count, trailing_idle
 
 CHUNK = 1.0
@@ -68,6 +69,7 @@ class TrialOptions:
     repair: bool = False
     cone_filter: bool = True
     align: bool = True
+    push_allowance: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -104,6 +106,8 @@ def validate(opts: TrialOptions, library: list[ObjectModel]) -> None:
         raise TrialError(f"{opts.method} proposes the contact model's grasps on the true scene; it takes no --checkpoint")
     if opts.align and not opts.cone_filter:
         raise TrialError("--align turns grasps into the friction cone: it needs the cone filter (drop --no-cone-filter)")
+    if not 0.0 <= opts.push_allowance <= MAX_ALLOWANCE:
+        raise TrialError(f"--push-allowance must be between 0 and {MAX_ALLOWANCE} m, got {opts.push_allowance}")
     if not library:
         raise TrialError("the object set holds no usable object")
     if opts.objects > len(library):
@@ -173,7 +177,8 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, offse
         cell = build_clearing_diagram(config, objects, proposer, checker, q_dropoff, max_attempts=opts.max_attempts,
                                       seed=seed, noise_sigma=opts.noise_sigma, meshcat=meshcat, meshcat_prefix=prefix,
                                       workcell_filter=opts.workcell_filter, occlusion_filter=opts.occlusion_filter,
-                                      repair=opts.repair, cone_filter=opts.cone_filter, align=opts.align)
+                                      repair=opts.repair, cone_filter=opts.cone_filter, align=opts.align,
+                                      push_allowance=opts.push_allowance)
         try:
             simulator, context = _start(cell, good.poses, good.state)
             _advance(cell, simulator, context, budget, bar, clock, good)
@@ -311,6 +316,8 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer, commi
         "cone_tier": {tier: {"attempts": sum(r.executed and r.in_cone is inside for r in records),
                              "successes": sum(r.outcome == "success" and r.in_cone is inside for r in records)}
                       for tier, inside in (("inside", True), ("outside", False))},
+        "pushing": {"attempts": sum(r.executed and r.allowance > 0 for r in records),
+                    "successes": sum(r.outcome == "success" and r.allowance > 0 for r in records)},
         "timing_ms": {name: _stats([getattr(r, f"{name}_ms") for r in perceived])
                       for name in ("processing", "inference", "selection", "planning", "total")},
         "wall_per_attempt_s": _stats([w for w, r in zip(walls, records) if r.executed]),
@@ -320,6 +327,7 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer, commi
         "workcell_filter": opts.workcell_filter, "occlusion_filter": opts.occlusion_filter, "turns": opts.turns, "repair": opts.repair,
         "cone_filter": opts.cone_filter,
         "align": opts.align,
+        "push_allowance": opts.push_allowance,
         "git_commit": commit,
         "workcell": workcell_record(config),
         "checkpoint": {"path": str(checkpoint) if checkpoint else None, "sha256": getattr(proposer, "checkpoint_sha256", None)},
@@ -356,8 +364,10 @@ def _round_row(r: RoundResult) -> dict:
             "objects_drawn": [{"name": n, "family": f, "delivered": d} for n, f, d in r.drawn]}
 
 
-RESUME_KEYS = ("method", "seed", "objects", "max_attempts", "noise_sigma", "workcell_filter", "occlusion_filter", "turns", "repair", "cone_filter", "align")
-PREDATES = {"workcell_filter": False, "occlusion_filter": False, "turns": 1, "repair": False, "cone_filter": False, "align": False}  # what a report made before a key existed ran with
+RESUME_KEYS = ("method", "seed", "objects", "max_attempts", "noise_sigma", "workcell_filter", "occlusion_filter", "turns", "repair", "cone_filter", "align",
+               "push_allowance")
+PREDATES = {"workcell_filter": False, "occlusion_filter": False, "turns": 1, "repair": False, "cone_filter": False, "align": False,
+            "push_allowance": 0.0}  # what a report made before a key existed ran with
 
 
 def load_rounds(report_path: Path, opts: TrialOptions, proposer, config: WorkcellConfig) -> list[RoundResult]:

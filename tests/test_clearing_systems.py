@@ -494,3 +494,33 @@ def test_the_selector_prefers_grasps_inside_the_friction_cone_through_its_ports(
     aligned = _select(GraspSelector(0.3), oblique)
     assert aligned.preferred == 1 and len(aligned.executable) == 2 and aligned.chosen == 0
     assert abs(aligned.executable.poses[0, 0, 1]) > 0.98, "the drawn grasp closes across the seen +x face"
+
+
+def test_the_selector_pushes_a_neighbour_only_within_its_allowance_and_never_into_the_workcell():
+    """A top-down grasp across a 40 mm cube whose neighbour's face sits 5 mm inside the left finger's
+    outer face. With the hand kept clear of the cloud there is no selection; with a 10 mm push
+    allowance the grasp is taken and its Selection records the allowance. The same points given as
+    the known workcell (a bin wall) stay out of the full hand, allowance or not."""
+    rng = np.random.default_rng(3)
+    cube = rng.uniform([-0.02, -0.02, 0.0], [0.02, 0.02, 0.04], (3000, 3))
+    face = GRIPPER.half_outer_width - 0.005
+    neighbour = rng.uniform([face, -0.03, 0.0], [face + 0.03, 0.03, 0.04], (2000, 3))
+    pose = np.eye(4)
+    pose[:3, :3] = np.column_stack([[0, 0, -1.0], [1.0, 0, 0], [0, -1.0, 0]])
+    pose[:3, 3] = [0.0, 0.0, 0.06]
+    grasps = GraspArray(pose[None], np.full(1, 0.9), np.full(1, 0.04))
+    crowded = Proposal(3, grasps, np.concatenate([cube, neighbour]), viewpoint=np.array([0.0, 0.0, 1.0]))
+    plain = dict(cone_filter=False, align=False)
+    assert _select(GraspSelector(0.3, **plain), crowded) is None
+    pushed = _select(GraspSelector(0.3, push_allowance=0.01, **plain), crowded)
+    assert len(pushed.executable) == 1 and pushed.allowance == 0.01
+    clear = Proposal(4, grasps, cube, viewpoint=crowded.viewpoint)
+    assert _select(GraspSelector(0.3, push_allowance=0.01, **plain), clear).allowance == 0.0
+    walled = Proposal(5, grasps, cube, viewpoint=crowded.viewpoint)
+    assert _select(GraspSelector(0.3, environment=neighbour, push_allowance=0.01, **plain), walled) is None
+
+
+@pytest.mark.parametrize("allowance", [-0.001, 0.011])
+def test_a_push_allowance_outside_the_fingers_thickness_is_refused(allowance):
+    with pytest.raises(ValueError, match="push allowance"):
+        GraspSelector(0.3, push_allowance=allowance)

@@ -64,22 +64,22 @@ class Rig:
     def state(self):
         return self.planner.planner_state(self.context)
 
-    def perceive(self, with_grasp: bool = True, reachable: bool = True, preferred: int | None = None) -> None:
+    def perceive(self, with_grasp: bool = True, reachable: bool = True, preferred: int | None = None, allowance: float = 0.0) -> None:
         request = int(self.planner.GetOutputPort("request").Eval(self.context)[0])
         grasps = GraspArray.from_grasps([self.plan.grasp])
         self.fix("proposal", Proposal(request, grasps, np.zeros((0, 3)), 1.0, 2.0))
-        self.fix("selection", Selection(grasps, np.ones(1), 0, preferred=preferred) if with_grasp else None)
+        self.fix("selection", Selection(grasps, np.ones(1), 0, preferred=preferred, allowance=allowance) if with_grasp else None)
         self.fix("plan", FilterResult(self.plan if reachable else None, 1, 0 if reachable else 1, 3.0, 0 if reachable else -1))
 
     def finish_motion(self) -> None:
         self.trajectory(done=True, command_id=self.state.command.id)
 
 
-def _at_approach(hand_frame=None, preferred: int | None = None) -> Rig:
+def _at_approach(hand_frame=None, preferred: int | None = None, allowance: float = 0.0) -> Rig:
     rig = Rig(hand_frame=hand_frame)
     assert rig.run(0.4) == "detect"
     rig.trajectory(done=False, command_id=-1)
-    rig.perceive(preferred=preferred)
+    rig.perceive(preferred=preferred, allowance=allowance)
     assert rig.run(0.1) == "approach"
     return rig
 
@@ -267,6 +267,16 @@ def test_the_record_says_whether_the_grasp_came_from_the_friction_cone_tier(pref
     rig.fix("finger_state", [0.0005, 0.0005, 0.0, 0.0])
     rig.run(TIMING.close_time + 0.1)
     assert rig.planner.records(rig.context)[-1].in_cone is in_cone
+
+
+@pytest.mark.parametrize("allowance", [0.0, 0.01])
+def test_the_record_carries_the_push_allowance_its_selection_needed(allowance):
+    rig = _at_approach(allowance=allowance)
+    rig.finish_motion()
+    rig.run(0.1)
+    rig.fix("finger_state", [0.0, 0.0, 0.0, 0.0])
+    rig.run(TIMING.close_time + 0.1)
+    assert rig.planner.records(rig.context)[-1].allowance == allowance
 
 
 @pytest.mark.parametrize("at_carry_end, cause", [

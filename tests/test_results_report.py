@@ -215,6 +215,8 @@ def test_rows_checked_against_the_workcell_are_other_rows(inputs, tmp_path: Path
     assert table2_rows([load_trial(coned)], paper=False)[0][0] == "s4g (+ workcell and friction-cone filters)"
     aligned = write(tmp_path / "trial-align.json", {**TRIAL, "cone_filter": True, "align": True})
     assert table2_rows([load_trial(aligned)], paper=False)[0][0] == "s4g (+ friction-cone filter) (+ alignment)"
+    pushing = write(tmp_path / "trial-push.json", {**TRIAL, "cone_filter": True, "align": True, "push_allowance": 0.01})
+    assert table2_rows([load_trial(pushing)], paper=False)[0][0] == "s4g (+ friction-cone filter) (+ alignment) (+ push 10 mm)"
     turned = write(tmp_path / "eval-turns.json", {**EVAL, "turns": 4})
     assert [r[0] for r in table1_rows(load_eval(turned), paper=False)] == ["s4g (4 turns)", "antipodal"]
 

@@ -16,7 +16,8 @@ from s4g_drake import trials
 from s4g_drake.trials import TrialError, TrialOptions, run_trials
 
 REPORT_KEYS = {"method", "rounds", "attempts", "successes", "success_rate", "completion_rate", "failures", "detections_without_grasp",
-               "timing_ms", "per_round", "seed", "git_commit", "checkpoint", "repair", "repaired", "cone_filter", "cone_tier", "workcell"}
+               "timing_ms", "per_round", "seed", "git_commit", "checkpoint", "repair", "repaired", "cone_filter", "cone_tier", "workcell",
+               "push_allowance", "pushing"}
 
 
 @pytest.fixture(scope="module")
@@ -59,6 +60,7 @@ def test_the_report_keys_and_counts_are_consistent(one_object_trial):
     tiers = report["cone_tier"]
     assert tiers["inside"]["attempts"] + tiers["outside"]["attempts"] == report["attempts"]
     assert tiers["inside"]["successes"] + tiers["outside"]["successes"] == report["successes"]
+    assert report["push_allowance"] == 0.0 and report["pushing"] == {"attempts": 0, "successes": 0}
     assert all(report["timing_ms"][k]["median"] >= 0 for k in ("processing", "inference", "planning", "total"))
     assert report["per_round"][0]["sim_time_s"] > 0 and report["per_round"][0]["real_time_factor"] > 0
 
@@ -82,6 +84,14 @@ def test_more_objects_than_the_set_is_refused_before_work(tmp_path):
 def test_align_without_the_cone_filter_is_refused_before_work(tmp_path):
     with pytest.raises(TrialError, match="needs the cone filter"):
         run_trials(TrialOptions(objects=1, method="antipodal", cone_filter=False, align=True), default_library(),
+                   load_workcell_config(), tmp_path / "t.json")
+    assert not (tmp_path / "t.json").exists()
+
+
+@pytest.mark.parametrize("allowance", [-0.001, 0.02])
+def test_a_push_allowance_outside_the_fingers_thickness_is_refused_before_work(tmp_path, allowance):
+    with pytest.raises(TrialError, match="--push-allowance must be between 0 and 0.01 m"):
+        run_trials(TrialOptions(objects=1, method="antipodal", push_allowance=allowance), default_library(),
                    load_workcell_config(), tmp_path / "t.json")
     assert not (tmp_path / "t.json").exists()
 
@@ -185,7 +195,8 @@ def test_resume_keeps_the_finished_rounds_and_runs_the_rest(one_object_trial, tm
                                               ({"method": "gpd12"}, "method 'antipodal'"),
                                               ({"workcell_filter": False}, "workcell_filter True"),
                                               ({"noise_sigma": 0.0}, "noise_sigma 0.003"),
-                                              ({"repair": True}, "repair False")])
+                                              ({"repair": True}, "repair False"),
+                                              ({"push_allowance": 0.01}, "push_allowance 0.0")])
 def test_resume_refuses_a_report_of_another_request(one_object_trial, tmp_path, monkeypatch, changes, message):
     _, written, _ = one_object_trial
     with pytest.raises(TrialError, match=message):

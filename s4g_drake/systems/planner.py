@@ -71,7 +71,9 @@ class AttemptRecord:
     `in_cone` says whether the executed grasp came from the selection's friction-cone tier (None without
     tiers or without an executed grasp). `target` is the object the grasp went for, an index into the
     planner's `object_bodies` (the object nearest the closing region when the approach ended, or the one
-    lifted; -1 when the arm never reached a grasp), so a report can tell which objects fail.
+    lifted; -1 when the arm never reached a grasp), so a report can tell which objects fail. `allowance`
+    (m) is the push allowance the executed grasp's selection needed (`Selection.allowance`; 0: clear of
+    the observed cloud).
     """
 
     index: int
@@ -94,6 +96,7 @@ class AttemptRecord:
     hand_error_deg: float | None = None
     in_cone: bool | None = None
     target: int = -1
+    allowance: float = 0.0
 
     @property
     def total_ms(self) -> float:
@@ -147,6 +150,7 @@ class _Attempt:
     hand_error: tuple[float, float] | None = None
     in_cone: bool | None = None
     held: bool = False
+    allowance: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -268,7 +272,8 @@ class BinPickingPlanner(LeafSystem):
             len(s.records), outcome, cause, a.start if a else context.get_time(), context.get_time(), *(a.timing if a else (0.0,) * 4),
             a.unreachable if a else 0, tuple(map(tuple, plan.grasp.as_matrix())) if plan else (), plan.grasp.score if plan else 0.0,
             a.repaired if a else False, scene_poses=tuple(map(_nested, a.scene_poses)) if a else (),
-            hand_error_mm=hand[0], hand_error_deg=hand[1], in_cone=a.in_cone if a else None, target=a.target if a else -1)
+            hand_error_mm=hand[0], hand_error_deg=hand[1], in_cone=a.in_cone if a else None, target=a.target if a else -1,
+            allowance=a.allowance if a else 0.0)
         return replace(s, attempt=None, records=s.records + (record,))
 
     def _observe(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
@@ -292,7 +297,7 @@ class BinPickingPlanner(LeafSystem):
         result: FilterResult = self._input(context, "plan")
         attempt = replace(s.attempt, timing=(proposal.processing_ms, proposal.inference_ms, selection_ms, result.planning_ms),
                           unreachable=result.unreachable, plan=result.plan, repaired=selection is not None and selection.repaired,
-                          in_cone=_in_cone(selection, result))
+                          in_cone=_in_cone(selection, result), allowance=selection.allowance if selection is not None else 0.0)
         s = replace(s, attempt=attempt)
         if selection is None:
             return self._enter(self._end(s, context, "no_grasp", proposal.error), context, OBSERVE)

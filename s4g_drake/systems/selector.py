@@ -9,8 +9,8 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, LeafSystem
 
 from s4g_drake.grasp import GraspArray
-from s4g_drake.selection import (MAX_GRASPS, Selection, executable_set, repair_candidates, sampling_probabilities,
-                                 tiered_executable_set)
+from s4g_drake.selection import (MAX_GRASPS, Selection, executable_set, push_hand, repair_candidates,
+                                 sampling_probabilities, tiered_executable_set)
 from s4g_drake.systems.perception import Proposal
 
 
@@ -30,17 +30,22 @@ class GraspSelector(LeafSystem):
     lie inside the friction cone come first (`selection.tiered_executable_set`): the draw is among them,
     and the other executable grasps follow for the reachability filter once none of them is reachable.
     With `align` (the default) too, a proposal without an in-cone grasp takes that tier from its
-    candidates turned into the cone (`selection.align_to_cone`).
+    candidates turned into the cone (`selection.align_to_cone`). With a `push_allowance` (m), a proposal
+    that still has no executable grasp takes the set found with observed points allowed that far inside
+    the hand (`selection.push_hand`: a neighbour the fingers press aside), the workcell still kept out of
+    the full hand; its Selection records the allowance.
     """
 
     def __init__(self, min_quality: float, seed: int = 0, max_grasps: int = MAX_GRASPS,
                  region: tuple[np.ndarray, np.ndarray] | None = None,
                  admissible: Callable[[GraspArray], np.ndarray] | None = None, environment: np.ndarray | None = None,
-                 occlusion_filter: bool = False, repair: bool = False, cone_filter: bool = True, align: bool = True):
+                 occlusion_filter: bool = False, repair: bool = False, cone_filter: bool = True, align: bool = True,
+                 push_allowance: float = 0.0):
         super().__init__()
+        push_hand(push_allowance)  # validates the allowance before the system is built
         self.min_quality, self.seed, self.max_grasps, self.region = float(min_quality), int(seed), int(max_grasps), region
         self.admissible, self.environment, self.occlusion_filter = admissible, environment, occlusion_filter
-        self.repair, self.cone_filter, self.align = repair, cone_filter, align
+        self.repair, self.cone_filter, self.align, self.push_allowance = repair, cone_filter, align, float(push_allowance)
         proposal = self.DeclareAbstractInputPort("proposal", AbstractValue.Make(Proposal()))
         self.DeclareAbstractOutputPort("selection", lambda: AbstractValue.Make(None), self._calc,
                                        {self.input_port_ticket(proposal.get_index())})
@@ -62,18 +67,23 @@ class GraspSelector(LeafSystem):
         if repaired:
             fixed = repair_candidates(grasps, proposal.cloud, self.min_quality, self.region, self.environment, proposal.viewpoint)
             executable, preferred = self._tiers(fixed, proposal.cloud, proposal.viewpoint, cone)
+        allowance = self.push_allowance if len(executable) == 0 else 0.0
+        if allowance > 0.0:
+            executable, preferred = self._tiers(grasps, proposal.cloud, viewpoint, cone, allowance)
         if len(executable) == 0:
             return None
         lead = preferred or len(executable)
         p = np.r_[sampling_probabilities(executable.scores[:lead]), np.zeros(len(executable) - lead)]
         rng = np.random.default_rng([self.seed, max(proposal.request_id, 0)])
-        return Selection(executable, p, int(rng.choice(len(executable), p=p)), repaired, preferred if cone is not None else None)
+        return Selection(executable, p, int(rng.choice(len(executable), p=p)), repaired, preferred if cone is not None else None,
+                         allowance)
 
     def _tiers(self, grasps: GraspArray, cloud: np.ndarray, viewpoint: np.ndarray | None,
-               cone: np.ndarray | None) -> tuple[GraspArray, int]:
+               cone: np.ndarray | None, allowance: float = 0.0) -> tuple[GraspArray, int]:
         """The executable set and its leading tier's size: the in-cone tier with `cone` (the camera), else all."""
         if cone is not None and len(cloud):
             return tiered_executable_set(grasps, cloud, self.min_quality, self.max_grasps, self.region, self.environment,
-                                         viewpoint, cone, self.align)
-        plain = executable_set(grasps, cloud, self.min_quality, self.max_grasps, self.region, self.environment, viewpoint)
+                                         viewpoint, cone, self.align, allowance)
+        plain = executable_set(grasps, cloud, self.min_quality, self.max_grasps, self.region, self.environment, viewpoint,
+                               allowance=allowance)
         return plain, len(plain)

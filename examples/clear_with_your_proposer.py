@@ -14,7 +14,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from s4g_drake.baselines import AntipodalSampler
-from s4g_drake.clearing import build_clearing_diagram, dropoff_configuration
+from s4g_drake.clearing import build_clearing_diagram, dropoff_configurations
 from s4g_drake.config import load_workcell_config
 from s4g_drake.motion.reachability import ReachabilityChecker
 from s4g_drake.objects import default_library
@@ -42,7 +42,7 @@ args = parser.parse_args()
 config = load_workcell_config()
 scene = synthesize_scene(default_library(), args.objects, args.seed, config, with_robot=True)
 checker = ReachabilityChecker(config)
-cell = build_clearing_diagram(config, scene.objects, TopDownOnly(), checker, dropoff_configuration(checker, config),
+cell = build_clearing_diagram(config, scene.objects, TopDownOnly(), checker, dropoff_configurations(checker, config),
                               max_attempts=2 * args.objects, seed=args.seed)
 simulator = Simulator(cell.diagram)
 context = simulator.get_mutable_context()

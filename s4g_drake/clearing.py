@@ -35,6 +35,7 @@ from s4g_drake.systems.reachability_filter import ReachabilityFilter
 from s4g_drake.systems.selector import GraspSelector
 
 DROPOFF_HEIGHT = 0.25
+DROPOFF_SPOTS = (0.0, -0.2, 0.2)  # release points along the drop-off bin's long (x) side, as fractions of its inner length
 
 
 class ClearingError(ValueError):
@@ -68,13 +69,26 @@ class ClearingCell:
                          for i in self.parts.instances]).reshape(-1, 4, 4)
 
 
-def dropoff_configuration(checker: ReachabilityChecker, config: WorkcellConfig) -> np.ndarray:
-    """Arm joints holding the gripper pointing down DROPOFF_HEIGHT above the drop-off bin's floor."""
+def dropoff_spots(config: WorkcellConfig) -> np.ndarray:
+    """(k, 3) release points DROPOFF_HEIGHT above the drop-off bin's floor, spread along its long side
+    (DROPOFF_SPOTS): objects all released over the centre piled up there, and the last ones slid off the
+    pile over the wall or came to rest above the height that counts as delivered (docs/benchmarks.md,
+    session 14)."""
     b = config.dropoff_bin
-    q = checker.configuration_above(np.array([*b.center_xy, b.floor_z + DROPOFF_HEIGHT]), np.asarray(ARM.home))
-    if q is None:
-        raise ClearingError(f"no IK solution above the drop-off bin at {b.center_xy}; move it within the arm's reach")
-    return q
+    x = b.center_xy[0] + np.asarray(DROPOFF_SPOTS) * b.inner_size[0]
+    return np.column_stack([x, np.full(len(x), b.center_xy[1]), np.full(len(x), b.floor_z + DROPOFF_HEIGHT)])
+
+
+def dropoff_configurations(checker: ReachabilityChecker, config: WorkcellConfig) -> np.ndarray:
+    """(k, 7) arm joints holding the gripper pointing down over each of `dropoff_spots`, in that order."""
+    configurations = []
+    for spot in dropoff_spots(config):
+        q = checker.configuration_above(spot, np.asarray(ARM.home))
+        if q is None:
+            raise ClearingError(f"no IK solution {DROPOFF_HEIGHT} m above the drop-off bin at {spot[:2].round(3).tolist()}; "
+                                "move the bin within the arm's reach")
+        configurations.append(q)
+    return np.array(configurations)
 
 
 def clearing_selector(config: WorkcellConfig, min_quality: float, seed: int = 0, *, workcell_filter: bool = True,

@@ -96,7 +96,7 @@ class WorkcellConfig:
     # across) released over its centre landed on its rim or the pile and bounced out (docs/benchmarks.md).
     dropoff_bin: BinConfig = field(
         default_factory=lambda: BinConfig(
-            center_xy=[0.05, -0.42], inner_size=[0.40, 0.30], wall_height=0.08, capacity=30
+            center_xy=[0.05, -0.41], inner_size=[0.56, 0.34], wall_height=0.10, capacity=30
         )
     )
     arm_base_xyz: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])

@@ -33,7 +33,7 @@ from pydrake.systems.analysis import Simulator
 from tqdm import tqdm
 
 from s4g_drake import REPO_ROOT
-from s4g_drake.clearing import ClearingCell, build_clearing_diagram, dropoff_configuration
+from s4g_drake.clearing import ClearingCell, build_clearing_diagram, dropoff_configurations
 from s4g_drake.config import WorkcellConfig
 from s4g_drake.dataset.generate import scene_seed
 from s4g_drake.evaluation import judge_grasps, scene_judge
@@ -126,7 +126,7 @@ def run_trials(opts: TrialOptions, library: list[ObjectModel], config: WorkcellC
     proposer = make_proposer(opts.method, opts.checkpoint, seed=opts.seed, turns=opts.turns, config=config)
     results = load_rounds(report_path, opts, proposer, config) if resume and Path(report_path).exists() else []
     checker = ReachabilityChecker(config)
-    q_dropoff = dropoff_configuration(checker, config)
+    q_dropoff = dropoff_configurations(checker, config)
     offset = sum(r.sim_time for r in results)
     report = build_report(opts, results, proposer, commit, config)
     for r in range(len(results), opts.rounds):

@@ -11,10 +11,12 @@ bin:
   floor_thickness: 0.01
   capacity: 15
 dropoff_bin:
-  # As large as the clutter bin: plates and bowls bounced out of a 0.26 × 0.22 m one (docs/benchmarks.md).
-  center_xy: [0.05, -0.42]
-  inner_size: [0.40, 0.30]
-  wall_height: 0.08
+  # A tote with three release spots along its long side (clearing.DROPOFF_SPOTS): plates bounced out of a
+  # 0.26 × 0.22 m bin, and objects all released over the centre of a 0.40 × 0.30 × 0.08 m one piled up
+  # and slid off over its walls (docs/benchmarks.md, sessions 12 and 14).
+  center_xy: [0.05, -0.41]
+  inner_size: [0.56, 0.34]
+  wall_height: 0.10
   wall_thickness: 0.01
   floor_thickness: 0.01
   capacity: 30

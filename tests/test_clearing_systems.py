@@ -13,7 +13,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from s4g_drake.arm import ARM
-from s4g_drake.clearing import ClearingCell, build_clearing_diagram, clearing_selector, dropoff_configuration
+from s4g_drake.clearing import ClearingCell, build_clearing_diagram, clearing_selector, dropoff_configurations
 from s4g_drake.config import WorkcellConfig
 from s4g_drake.detector import DetectionTiming
 from s4g_drake.grasp import GraspArray
@@ -384,7 +384,7 @@ def checker() -> ReachabilityChecker:
 
 def _clearing_simulator(proposer: StubProposer, checker: ReachabilityChecker) -> tuple[ClearingCell, Simulator]:
     """The clearing diagram with one library object resting over the bin's centre, initialised."""
-    cell = build_clearing_diagram(CONFIG, default_library()[:1], proposer, checker, dropoff_configuration(checker, CONFIG),
+    cell = build_clearing_diagram(CONFIG, default_library()[:1], proposer, checker, dropoff_configurations(checker, CONFIG),
                                   max_attempts=1)
     simulator = Simulator(cell.diagram)
     cell.set_object_poses(simulator.get_mutable_context(), RigidTransform([*CONFIG.bin.center_xy, 0.1]).GetAsMatrix4()[None])

@@ -32,8 +32,9 @@ def _grasp_at(xyz: np.ndarray) -> Grasp:
 class Rig:
     """The planner alone in a simulator, every input fixed and re-fixable between steps."""
 
-    def __init__(self, object_xyz: np.ndarray = IN_BIN, hand_frame=None):
-        self.planner = BinPickingPlanner([1], CONFIG.bin, CONFIG.dropoff_bin, HOME, HOME + 0.1, max_attempts=3, timing=TIMING,
+    def __init__(self, object_xyz: np.ndarray = IN_BIN, hand_frame=None, q_dropoff: np.ndarray = HOME + 0.1):
+        bodies = list(range(1, len(np.atleast_2d(object_xyz)) + 1))
+        self.planner = BinPickingPlanner(bodies, CONFIG.bin, CONFIG.dropoff_bin, HOME, q_dropoff, max_attempts=3, timing=TIMING,
                                          hand_frame=hand_frame)
         self.hand = RigidTransform()
         self.simulator = Simulator(self.planner)
@@ -50,7 +51,8 @@ class Rig:
         self.planner.GetInputPort(name).FixValue(self.context, value)
 
     def move_object(self, xyz: np.ndarray) -> None:
-        self.fix("body_poses", [self.hand, RigidTransform(np.asarray(xyz, float))])
+        """Place the object (3,), or each of the objects (n, 3)."""
+        self.fix("body_poses", [self.hand, *(RigidTransform(p) for p in np.atleast_2d(np.asarray(xyz, float)))])
 
     def trajectory(self, done: bool, command_id: int) -> None:
         self.fix("trajectory_done", [float(done)])
@@ -279,9 +281,29 @@ def test_the_record_carries_the_push_allowance_its_selection_needed(allowance):
     assert rig.planner.records(rig.context)[-1].allowance == allowance
 
 
+@pytest.mark.parametrize("delivered", [0, 1, 2, 3])
+def test_the_carry_goes_to_the_next_release_spot_after_the_objects_already_delivered(delivered):
+    """Three release configurations: with n objects already in the drop-off bin, the carry goes to spot n mod 3."""
+    spots = HOME + np.array([[0.1], [0.2], [0.3]])
+    dropped = [IN_DROPOFF + [0.05 * k, 0.0, 0.0] for k in range(delivered)]
+    rig = Rig(np.array([IN_BIN, *dropped]), q_dropoff=spots)
+    assert rig.run(0.4) == "detect"
+    rig.trajectory(done=False, command_id=-1)
+    rig.perceive()
+    assert rig.run(0.1) == "approach"
+    rig.finish_motion()
+    assert rig.run(0.1) == "close"
+    rig.fix("finger_state", [0.02, 0.02, 0.0, 0.0])
+    rig.run(TIMING.close_time + 0.1)
+    rig.move_object(np.array([IN_BIN + [0, 0, 0.15], *dropped]))
+    rig.finish_motion()
+    assert rig.run(0.1) == "carry"
+    np.testing.assert_array_equal(rig.state.command.waypoints, spots[delivered % 3][None])
+
+
 @pytest.mark.parametrize("at_carry_end, cause", [
     (IN_DROPOFF + [0.0, 0.0, 0.2], "released over the drop-off bin but landed outside it"),
-    (np.array([0.3, -0.45, 0.02]), "dropped during the carry"),
+    (np.array([0.45, -0.45, 0.02]), "dropped during the carry"),
 ])
 def test_an_object_lost_after_the_lift_says_whether_it_was_still_held_over_the_dropoff(at_carry_end, cause):
     rig = _at_approach()
@@ -295,7 +317,7 @@ def test_an_object_lost_after_the_lift_says_whether_it_was_still_held_over_the_d
     rig.move_object(at_carry_end)
     rig.finish_motion()
     assert rig.run(0.1) == "release"
-    rig.move_object(np.array([0.3, -0.45, 0.02]))  # beside the drop-off bin, on the table
+    rig.move_object(np.array([0.45, -0.45, 0.02]))  # beside the drop-off bin, on the table
     assert rig.run(TIMING.release_time + 0.1) == "return"
     record = rig.planner.records(rig.context)[-1]
     assert (record.outcome, record.cause) == ("slipped", cause)

@@ -175,3 +175,17 @@ def test_filter_gives_up_after_max_tries(checker):
 
 def test_no_selection_gives_no_plan(checker):
     assert _evaluate(ReachabilityFilter(checker), None) == FilterResult(None, 0, 0, 0.0)
+
+
+def test_each_release_spot_is_reached_pointing_down_well_inside_the_dropoff_bin(checker, workcell, forward_kinematics):
+    from s4g_drake.clearing import DROPOFF_SPOTS, dropoff_configurations, dropoff_spots
+
+    spots, configurations = dropoff_spots(workcell), dropoff_configurations(checker, workcell)
+    assert spots.shape == (len(DROPOFF_SPOTS), 3) and configurations.shape == (len(DROPOFF_SPOTS), 7)
+    b = workcell.dropoff_bin
+    margin = np.array(b.inner_size) / 2 - np.abs(spots[:, :2] - b.center_xy)
+    assert margin.min() >= 0.1, "a toppling object must not reach the walls"
+    for xyz, q in zip(spots, configurations):
+        pose = forward_kinematics(q)
+        assert np.linalg.norm(pose[:3, 3] - xyz) <= POSITION_TOLERANCE + SOLVER_SLACK
+        assert pose[:3, 0] @ [0.0, 0.0, -1.0] >= np.cos(ANGLE_TOLERANCE + SOLVER_SLACK)

@@ -177,6 +177,8 @@ class BinPickingPlanner(LeafSystem):
     trajectory_done (1), trajectory_id (1). Outputs: request (1), arm_command (JointCommand),
     gripper_command (finger desired state, 4). `hand_frame` (body index, pose X_BG of the grasp frame in
     that body), when given, lets each record say how far the hand was from its grasp before closing.
+    `q_dropoff` is one release configuration (7,) or several (k, 7): the carry goes to the n-th mod k,
+    n the objects already in the drop-off bin, so they do not pile up on one spot.
     """
 
     def __init__(self, object_bodies: list[int], source_bin: BinConfig, dropoff_bin: BinConfig, q_home: np.ndarray,
@@ -185,7 +187,7 @@ class BinPickingPlanner(LeafSystem):
         super().__init__()
         self.object_bodies, self.source_bin, self.dropoff_bin = list(object_bodies), source_bin, dropoff_bin
         self.hand_frame = (int(hand_frame[0]), np.asarray(hand_frame[1], float)) if hand_frame is not None else None
-        self.q_home, self.q_dropoff = np.asarray(q_home, float), np.asarray(q_dropoff, float)
+        self.q_home, self.q_dropoff = np.asarray(q_home, float), np.atleast_2d(np.asarray(q_dropoff, float))
         self.max_attempts, self.max_idle, self.timing = int(max_attempts), int(max_idle), timing
         self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
         self.DeclareVectorInputPort("finger_state", 4)
@@ -356,7 +358,8 @@ class BinPickingPlanner(LeafSystem):
         if not len(risen):
             return self._fail_and_return(s, context, "slipped", "object not lifted")
         target = int(risen[self._nearest(positions[risen], s.attempt.plan)])
-        return self._move(replace(s, attempt=replace(s.attempt, target=target)), context, CARRY, self.q_dropoff)
+        spot = self.q_dropoff[len(s.attempt.delivered_before) % len(self.q_dropoff)]
+        return self._move(replace(s, attempt=replace(s.attempt, target=target)), context, CARRY, spot)
 
     def _carry(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
         """At the end of the carry, note whether the object is still in the hand (risen with it), then release."""

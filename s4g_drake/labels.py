@@ -123,8 +123,12 @@ def analyse_scene(
     evaluator: GraspEvaluator,
     ground_z: float | None = None,
     robust: bool = True,
+    include: np.ndarray | None = None,
 ) -> SceneGrasps:
     """Move each object's cached grasps to its pose and re-score them against the complete scene.
+
+    With `include` (a mask over the objects), only those objects' grasps are scored; the others stay
+    in the scene as obstacles, and each grasp's owner is still its object's index in `poses`.
 
     A grasp stays viable only if its robust score is > 0 and its closing region
     holds the points of its own object alone (`robust` False: its plain score, at its own pose only). With `ground_z` (the table top, below which nothing
@@ -133,6 +137,8 @@ def analyse_scene(
     """
     world, contacts, owner = [], [], []
     for k, (X, cache) in enumerate(zip(poses, caches)):
+        if include is not None and not include[k]:
+            continue
         world.append(X @ cache.grasps.poses)
         contacts.append(cache.contacts @ X[:3, :3].T + X[:3, 3])
         owner.append(np.full(len(cache.grasps), k))

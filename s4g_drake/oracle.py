@@ -63,8 +63,12 @@ class LabelOracle:
         self._objects, self._poses = tuple(objects), poses
 
     def propose(self, points_world: np.ndarray, camera_position: np.ndarray, workspace) -> tuple[GraspArray, np.ndarray]:
-        """The viable grasps of the observed scene (world frame), and the viewed cloud cropped to `workspace` on
-        the labels' voxel grid (what Algorithm 1's collision and friction-cone tests read)."""
+        """The viable grasps of the objects inside `workspace` (world frame), and the viewed cloud cropped to
+        it on the labels' voxel grid (what Algorithm 1's collision and friction-cone tests read).
+
+        Objects whose origin lies outside `workspace` (those already in the drop-off bin, say) are
+        obstacles only: a detector sees the workspace alone, and their grasps would take Algorithm 1's
+        bounded checks (`selection.MAX_CHECKS`) from the objects still to pick."""
         if not self._objects:
             raise DetectorError("oracle: no scene observed; it runs inside a clearing trial, which passes the true poses")
         start = time.perf_counter()
@@ -73,8 +77,9 @@ class LabelOracle:
                                       spacing=COMPLETE_SPACING)
         self._calls += 1
         prepared = time.perf_counter()
+        inside = None if workspace is None else _inside(self._poses, workspace)
         scene = analyse_scene(self._poses, caches, GraspEvaluator(cloud.points, cloud.normals, cloud.ids), ground_z=TABLE_TOP_Z,
-                              robust=self.robust)
+                              robust=self.robust, include=inside)
         done = time.perf_counter()
         self.timing = DetectionTiming(preprocessing=1000 * (prepared - start), forward=1000 * (done - prepared))
         points = _check_cloud(points_world)
@@ -87,3 +92,10 @@ class LabelOracle:
         if obj.name not in self._caches:
             self._caches[obj.name] = object_grasps(obj)
         return self._caches[obj.name]
+
+
+def _inside(poses: np.ndarray, workspace) -> np.ndarray:
+    """Mask of the poses (n, 4, 4) whose origin lies in the box `workspace` (lo, hi)."""
+    mask = np.zeros(len(poses), bool)
+    mask[crop(poses[:, :3, 3], np.asarray(workspace[0]), np.asarray(workspace[1]))] = True
+    return mask

@@ -10,7 +10,7 @@ from pydrake.perception import BaseField, Fields, PointCloud
 from pydrake.systems.analysis import Simulator
 
 from s4g_drake.cli import main
-from s4g_drake.cloud_ops import bin_interior
+from s4g_drake.cloud_ops import bin_interior, workspace_box
 from s4g_drake.config import load_workcell_config
 from s4g_drake.detector import DetectionTiming, DetectorError
 from s4g_drake.evaluation import judge_grasps, scene_judge
@@ -136,3 +136,22 @@ def test_an_oracle_trial_clears_a_lone_cylinder(tmp_path):
 def test_the_cli_refuses_the_oracle_in_evaluate(capsys):
     assert main(["evaluate", "--methods", "oracle", "--scenes", "1", "--seed", "123457", "--report", "/dev/null"]) == 2
     assert "run in clear only" in capsys.readouterr().err
+
+
+def test_the_oracle_proposes_only_for_objects_inside_the_workspace():
+    obj, pose = _resting("box_003")
+    delivered = pose.copy()
+    delivered[:2, 3] = CONFIG.dropoff_bin.center_xy
+    workspace = workspace_box(CONFIG.bin)
+    counts = {}
+    for name, poses in (("bin", pose[None]), ("both", np.stack([pose, delivered]))):
+        oracle = LabelOracle(CONFIG)
+        oracle.observe([obj] * len(poses), poses)
+        grasps, _ = oracle.propose(np.array([[*CONFIG.bin.center_xy, 0.1]]), np.array([0.0, 0.0, 1.0]), workspace)
+        counts[name] = len(grasps)
+        assert np.all((grasps.poses[:, :2, 3] > workspace[0][:2] - 0.1) & (grasps.poses[:, :2, 3] < workspace[1][:2] + 0.1))
+    assert counts["both"] > 10 and counts["bin"] > 10
+    oracle = LabelOracle(CONFIG)
+    oracle.observe([obj, obj], np.stack([pose, delivered]))
+    everywhere = oracle.propose(np.array([[*CONFIG.bin.center_xy, 0.1]]), np.array([0.0, 0.0, 1.0]), None)[0]
+    assert np.any(np.linalg.norm(everywhere.poses[:, :2, 3] - CONFIG.dropoff_bin.center_xy, axis=1) < 0.15)

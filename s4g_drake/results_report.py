@@ -446,6 +446,9 @@ def _save_png(figure, path: Path) -> None:
     os.replace(tmp, path)
 
 
+LEGEND_ROW_INCHES = 0.19  # the height of one legend row at fontsize 8, with its spacing
+
+
 def plot_score_distributions(report: EvalReport, path: Path) -> Path:
     """Histograms of the judged top-10 grasps' antipodal scores, one panel per noise level, one line per method."""
     from matplotlib.figure import Figure
@@ -470,22 +473,27 @@ def plot_score_distributions(report: EvalReport, path: Path) -> Path:
 
 
 def plot_rounds(trials: Sequence[TrialReport], path: Path) -> Path:
-    """Success rate and completion rate per round, one line per trial report."""
+    """Success rate and completion rate per round, one line per trial report, with one legend below both
+    panels (the figure grows with it, so thirty reports stay readable) and colours and dash styles
+    cycled together so that no two of the first 80 lines look alike."""
+    from matplotlib import colormaps
     from matplotlib.figure import Figure
 
-    figure = Figure(figsize=(10, 3.6), layout="constrained")
+    figure = Figure(figsize=(10, 3.6 + LEGEND_ROW_INCHES * len(trials)), layout="constrained")
     success, completion = figure.subplots(1, 2)
-    for t in trials:
+    colours, dashes = colormaps["tab20"].colors, ("-", "--", ":", "-.")
+    for k, t in enumerate(trials):
         rounds = [r.round + 1 for r in t.per_round]
-        label = f"{t.method}{t.mark} ({t.path.name})"
-        success.plot(rounds, [100 * r.successes / r.attempts if r.attempts else 0.0 for r in t.per_round], marker="o", label=label)
+        style = {"marker": "o", "color": colours[k % len(colours)], "linestyle": dashes[(k // len(colours)) % len(dashes)],
+                 "label": f"{t.method}{t.mark} ({t.path.name})"}
+        success.plot(rounds, [100 * r.successes / r.attempts if r.attempts else 0.0 for r in t.per_round], **style)
         completion.plot(rounds, [100 * r.objects_delivered / r.objects_placed if r.objects_placed else 0.0 for r in t.per_round],
-                        marker="o", label=label)
+                        **style)
     for axes, what in ((success, "success rate"), (completion, "completion rate")):
         axes.set(title=f"{what} per round", xlabel="round", ylabel=f"{what} (%)", ylim=(0, 101))
         axes.xaxis.get_major_locator().set_params(integer=True)
         axes.grid(alpha=0.3)
-        axes.legend(fontsize=8)
+    figure.legend(*success.get_legend_handles_labels(), loc="outside lower center", fontsize=8)
     _save_png(figure, path)
     return path
 

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from s4g_drake.results_report import (ReportInputError, density_rows, load_eval, load_trial, table1_header, table1_rows, unmasked_rows,
-                                      merge_evals, table2_rows, top_down_rows, write_results)
+from s4g_drake.results_report import (LEGEND_ROW_INCHES, ReportInputError, density_rows, load_eval, load_trial, merge_evals, plot_rounds,
+                                      table1_header, table1_rows, table2_rows, top_down_rows, unmasked_rows, write_results)
 
 
 def cell(antipodal: float, collision_free: float, scenes: int, time_ms: float, **extra) -> dict:
@@ -238,3 +238,15 @@ def test_the_checkpoint_of_each_row_is_listed_and_a_later_report_replaces_it(inp
     assert merge_evals([load_eval(first), load_eval(inputs[0])]).checkpoints == {}
     text = write_results(first, [], tmp_path / "r.md", [], more_evals=[later]).read_text()
     assert f"- s4g (`eval-b.json`): `{'bb' * 8}`" in text and "aa" * 8 not in text
+
+
+def _png_size(path: Path) -> tuple[int, int]:
+    header = path.read_bytes()[16:24]
+    return int.from_bytes(header[:4], "big"), int.from_bytes(header[4:], "big")
+
+
+def test_the_round_plot_keeps_many_reports_readable(tmp_path: Path):
+    trials = [load_trial(write(tmp_path / f"trial-{k}.json", TRIAL)) for k in range(30)]
+    few, many = plot_rounds(trials[:3], tmp_path / "few.png"), plot_rounds(trials, tmp_path / "many.png")
+    (width_few, height_few), (width_many, height_many) = _png_size(few), _png_size(many)
+    assert width_few == width_many and height_many - height_few >= 0.9 * 120 * LEGEND_ROW_INCHES * 27

@@ -80,13 +80,18 @@ def dropoff_spots(config: WorkcellConfig) -> np.ndarray:
 
 
 def dropoff_configurations(checker: ReachabilityChecker, config: WorkcellConfig) -> np.ndarray:
-    """(k, 7) arm joints holding the gripper pointing down over each of `dropoff_spots`, in that order."""
+    """(k, 7) arm joints holding the gripper pointing down over each of `dropoff_spots`, in that order,
+    each reached from home along a clear straight joint line (a carry falls back on that route)."""
+    home = np.asarray(ARM.home)
     configurations = []
     for spot in dropoff_spots(config):
-        q = checker.configuration_above(spot, np.asarray(ARM.home))
+        q = checker.configuration_above(spot, home)
         if q is None:
             raise ClearingError(f"no IK solution {DROPOFF_HEIGHT} m above the drop-off bin at {spot[:2].round(3).tolist()}; "
                                 "move the bin within the arm's reach")
+        if not (checker.motion_is_clear(home, q) and checker.motion_is_clear(q, home)):
+            raise ClearingError(f"the arm cannot move between home and its release over {spot[:2].round(3).tolist()} "
+                                "without hitting the workcell; move the drop-off bin")
         configurations.append(q)
     return np.array(configurations)
 
@@ -155,7 +160,7 @@ def build_clearing_diagram(
                                                                     occlusion_filter=occlusion_filter, repair=repair,
                                                                     cone_filter=cone_filter, align=align,
                                                                     push_allowance=push_allowance))
-    reachability = builder.AddNamedSystem("reachability", ReachabilityFilter(checker, seed=seed))
+    reachability = builder.AddNamedSystem("reachability", ReachabilityFilter(checker, seed=seed, releases=q_dropoff))
     trajectory = builder.AddNamedSystem("trajectory", JointTrajectorySource())
     gravity = builder.AddNamedSystem("gravity", GravityCompensation(plant, robot.arm))
     grasp_frame = plant.GetFrameByName("grasp_frame", robot.gripper)

@@ -1,5 +1,7 @@
 """BinPickingPlanner through its ports, on fixed inputs: each state's transition and its timeout."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from pydrake.math import RigidTransform
@@ -12,7 +14,7 @@ from s4g_drake.gripper import GRIPPER
 from s4g_drake.motion.reachability import GraspPlan
 from s4g_drake.selection import Selection
 from s4g_drake.systems.perception import Proposal
-from s4g_drake.systems.planner import MAX_IDLE, BinPickingPlanner, PlannerTiming
+from s4g_drake.systems.planner import LOST_CAUSES, MAX_IDLE, BinPickingPlanner, PlannerTiming
 from s4g_drake.systems.reachability_filter import FilterResult
 
 CONFIG = WorkcellConfig()
@@ -301,12 +303,39 @@ def test_the_carry_goes_to_the_next_release_spot_after_the_objects_already_deliv
     np.testing.assert_array_equal(rig.state.command.waypoints, spots[delivered % 3][None])
 
 
+@pytest.mark.parametrize("delivered", [0, 1])
+def test_the_carry_follows_the_plans_route_to_the_release_spot(delivered):
+    """A plan made with releases carries its own routes (one by way of home); the planner takes route n mod k."""
+    spots = HOME + np.array([[0.1], [0.2]])
+    dropped = [IN_DROPOFF + [0.05 * k, 0.0, 0.0] for k in range(delivered)]
+    rig = Rig(np.array([IN_BIN, *dropped]), q_dropoff=spots)
+    routes = (spots[0][None], np.vstack([HOME, spots[1]]))
+    rig.plan = replace(rig.plan, carries=routes)
+    assert rig.run(0.4) == "detect"
+    rig.trajectory(done=False, command_id=-1)
+    rig.perceive()
+    assert rig.run(0.1) == "approach"
+    rig.finish_motion()
+    assert rig.run(0.1) == "close"
+    rig.fix("finger_state", [0.02, 0.02, 0.0, 0.0])
+    rig.run(TIMING.close_time + 0.1)
+    rig.move_object(np.array([IN_BIN + [0, 0, 0.15], *dropped]))
+    rig.finish_motion()
+    assert rig.run(0.1) == "carry"
+    np.testing.assert_array_equal(rig.state.command.waypoints, routes[delivered])
+
+
+HAND_AT = np.array([-0.33, -0.22, 0.37])  # where an arm stopped against the camera pole held its object (session 16)
+
+
 @pytest.mark.parametrize("at_carry_end, cause", [
-    (IN_DROPOFF + [0.0, 0.0, 0.2], "released over the drop-off bin but landed outside it"),
-    (np.array([0.45, -0.45, 0.02]), "dropped during the carry"),
+    (IN_DROPOFF + [0.0, 0.0, 0.2], LOST_CAUSES["over"]),
+    (np.array([0.45, -0.45, 0.02]), LOST_CAUSES["dropped"]),
+    (IN_BIN + [0.1, 0.1, 0.07], LOST_CAUSES["dropped"]),  # fell back onto the clutter, above the drop-off bin's rim height
+    (HAND_AT + [-0.04, 0.0, -0.12], LOST_CAUSES["short"]),  # in the hand, but the hand never got over the drop-off bin
 ])
-def test_an_object_lost_after_the_lift_says_whether_it_was_still_held_over_the_dropoff(at_carry_end, cause):
-    rig = _at_approach()
+def test_an_object_lost_after_the_lift_says_where_the_carry_left_it(at_carry_end, cause):
+    rig = _at_approach(hand_frame=(0, np.eye(4)))
     rig.finish_motion()
     rig.run(0.1)
     rig.fix("finger_state", [0.02, 0.02, 0.0, 0.0])
@@ -314,6 +343,7 @@ def test_an_object_lost_after_the_lift_says_whether_it_was_still_held_over_the_d
     rig.move_object(IN_BIN + [0, 0, 0.15])
     rig.finish_motion()
     assert rig.run(0.1) == "carry"
+    rig.hand = RigidTransform(HAND_AT)
     rig.move_object(at_carry_end)
     rig.finish_motion()
     assert rig.run(0.1) == "release"

@@ -189,3 +189,39 @@ def test_each_release_spot_is_reached_pointing_down_well_inside_the_dropoff_bin(
         pose = forward_kinematics(q)
         assert np.linalg.norm(pose[:3, 3] - xyz) <= POSITION_TOLERANCE + SOLVER_SLACK
         assert pose[:3, 0] @ [0.0, 0.0, -1.0] >= np.cos(ANGLE_TOLERANCE + SOLVER_SLACK)
+
+
+# Session 16: a carry from a grasp solved on the far IK branch (base at -1.72 rad) to the first release
+# (base at +0.93 rad) swept links 3-4 through the camera pole; the arm stalled there, object in hand.
+FAR_BRANCH_LIFT = np.array([-1.7174, -0.699, 0.6906, 2.2115, -2.1707, -1.0916, 1.8882])
+
+
+def test_a_motion_through_the_camera_pole_is_not_clear(checker, workcell):
+    from s4g_drake.clearing import dropoff_configurations
+
+    release = dropoff_configurations(checker, workcell)[0]
+    assert checker.motion_is_clear(FAR_BRANCH_LIFT, FAR_BRANCH_LIFT) and checker.motion_is_clear(release, release)
+    assert not checker.motion_is_clear(FAR_BRANCH_LIFT, release)
+    # home is behind the pole from there too, so `plan` refuses such a grasp (its lift must reach home)
+    assert not checker.motion_is_clear(FAR_BRANCH_LIFT, HOME) and checker.motion_is_clear(HOME, release)
+
+
+def test_a_plan_with_releases_carries_to_each_along_clear_lines(checker, workcell):
+    from s4g_drake.clearing import dropoff_configurations
+
+    releases = dropoff_configurations(checker, workcell)
+    plan = checker.plan(bin_grasp(workcell), HOME, releases)
+    assert plan is not None and len(plan.carries) == len(releases)
+    for route, release in zip(plan.carries, releases):
+        np.testing.assert_array_equal(route[-1], release)
+        legs = np.vstack([plan.q_lift, route])
+        assert all(checker.motion_is_clear(a, b) for a, b in zip(legs[:-1], legs[1:]))
+    assert checker.plan(bin_grasp(workcell), HOME).carries == ()
+
+
+def test_the_carry_goes_by_way_of_home_when_the_straight_line_is_blocked(checker, workcell):
+    from s4g_drake.clearing import dropoff_configurations
+
+    releases = dropoff_configurations(checker, workcell)
+    routes = checker.carry_routes(FAR_BRANCH_LIFT, HOME, releases)
+    np.testing.assert_array_equal(routes[0], np.vstack([HOME, releases[0]]))

@@ -55,6 +55,16 @@ def test_plan_reaches_the_target_at_rest_within_every_limit():
     assert trajectory.duration >= np.max(np.abs(target - HOME) / V_MAX)
 
 
+def test_a_motion_from_rest_to_rest_is_a_straight_line_in_joint_space():
+    """Phase synchronisation: every joint covers the same fraction of its travel at every instant, so
+    the line the reachability checker samples is the path the arm takes."""
+    target = HOME + np.array([1.2, 0.5, -0.8, -0.6, 1.0, -0.4, 0.3])
+    trajectory = plan_through(target[None], HOME)
+    q, _, _ = _dense(trajectory)
+    fraction = (q - HOME) / (target - HOME)
+    np.testing.assert_allclose(fraction, fraction[:, :1].repeat(7, axis=1), atol=1e-6)
+
+
 def test_plan_from_a_moving_start_is_continuous_and_within_limits():
     v0 = np.array([0.6, -0.6, 0.5, 0.4, -0.8, 0.7, 0.9]) * V_MAX
     a0 = np.array([-0.5, 0.5, 0.3, -0.2, 0.6, -0.4, 0.1]) * A_MAX

@@ -9,6 +9,11 @@ The IK scene holds the arm, the open gripper and the static workcell only. Colli
 with the objects are judged from the point cloud by the grasp detector (Algorithm 1's collision
 filter); the objects' true shapes are unknown to a real robot, so they do not belong here.
 
+The free motions between those paths (home to the pre-grasp, the lift back home, the carry to a release
+configuration) are single ruckig segments, straight lines in joint space; `motion_is_clear` samples each
+line at most `PATH_STEP` apart. A carry whose straight line would sweep the arm through the workcell (an
+IK branch change that swings the base past the camera pole) goes by way of home instead.
+
 Straight lines are enforced by solving IK at evenly spaced poses along them (at most `max_line_step`
 apart), each seeded from (and pulled towards) the previous solution, and rejecting any path whose
 consecutive configurations jump by more than `max_joint_step` in a joint: such a jump is an IK branch
@@ -17,7 +22,7 @@ flip, not a straight-line motion.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
@@ -42,6 +47,7 @@ POSE_WEIGHTS = (1.0e5, 1.0e3)
 DOWN = np.array([0.0, 0.0, -1.0])
 APPROACH_AXIS = np.array([1.0, 0.0, 0.0])
 SEED_HEIGHT = 0.25
+PATH_STEP = 0.03  # rad: the largest joint move between two configurations checked along a free motion
 
 
 @dataclass(frozen=True, eq=False)
@@ -50,12 +56,14 @@ class GraspPlan:
 
     `grasp` is the grasp actually executed: the one asked for or its symmetric twin.
     `approach` runs from the pre-grasp to the grasp; `retreat` from the grasp back along the
-    approach line to the pre-grasp distance, then up to the lift pose.
+    approach line to the pre-grasp distance, then up to the lift pose. `carries[k]` are the waypoints from
+    the lift pose to release configuration k, clear of the workcell (empty when planned without releases).
     """
 
     grasp: Grasp
     approach: np.ndarray
     retreat: np.ndarray
+    carries: tuple[np.ndarray, ...] = ()
 
     @property
     def q_pregrasp(self) -> np.ndarray:
@@ -167,11 +175,13 @@ class ReachabilityChecker:
         over_bin = np.array([*config.bin.center_xy, config.bin.floor_z + SEED_HEIGHT])
         self._extra_seeds = [q for q in [self.configuration_above(over_bin, np.asarray(ARM.home))] if q is not None]
 
-    def plan(self, grasp: Grasp, q_seed: np.ndarray) -> GraspPlan | None:
+    def plan(self, grasp: Grasp, q_seed: np.ndarray, releases: np.ndarray | None = None) -> GraspPlan | None:
         """The joint paths for `grasp` or its symmetric twin, or None when neither is reachable.
 
-        Both twins' grasp configurations are solved; the one closer to `q_seed` is tried first and
-        the other when its approach or lift fails.
+        `q_seed` is where the arm starts and returns to (home): the motions from it to the pre-grasp and
+        from the lift back to it must be clear. Both twins' grasp configurations are solved; the one
+        closer to `q_seed` is tried first and the other when its paths fail. With `releases` (k, 7), the
+        plan holds a clear carry to each of them.
         """
         q_seed = np.asarray(q_seed, float)
         solved = []
@@ -181,9 +191,28 @@ class ReachabilityChecker:
                 solved.append((float(np.linalg.norm(q - q_seed)), candidate, q))
         for _, candidate, q_grasp in sorted(solved, key=lambda item: item[0]):
             plan = self._plan_paths(candidate, q_grasp)
-            if plan is not None:
-                return plan
+            if plan is not None and self.motion_is_clear(q_seed, plan.q_pregrasp) and self.motion_is_clear(plan.q_lift, q_seed):
+                return replace(plan, carries=self.carry_routes(plan.q_lift, q_seed, releases))
         return None
+
+    def motion_is_clear(self, q_from: np.ndarray, q_to: np.ndarray) -> bool:
+        """Whether the straight joint-space motion keeps the arm and the open gripper out of the workcell
+        and of themselves (sampled at most PATH_STEP apart in every joint)."""
+        q_from, q_to = np.asarray(q_from, float), np.asarray(q_to, float)
+        steps = max(1, int(np.ceil(np.abs(q_to - q_from).max() / PATH_STEP)))
+        query = self.plant.get_geometry_query_input_port()
+        for fraction in np.linspace(0.0, 1.0, steps + 1):
+            self.plant.SetPositions(self._context, self._full_positions(q_from + fraction * (q_to - q_from)))
+            if query.Eval(self._context).HasCollisions():
+                return False
+        return True
+
+    def carry_routes(self, q_lift: np.ndarray, q_home: np.ndarray, releases: np.ndarray | None) -> tuple[np.ndarray, ...]:
+        """Each release straight from the lift when that line is clear, else by way of home (the lift to
+        home is checked by `plan`, home to each release by `clearing.dropoff_configurations`)."""
+        if releases is None:
+            return ()
+        return tuple(r[None] if self.motion_is_clear(q_lift, r) else np.vstack([q_home, r]) for r in np.atleast_2d(releases))
 
     def _solve_from_seeds(self, pose: np.ndarray, q_seed: np.ndarray) -> np.ndarray | None:
         """`_solve_pose` from `q_seed`, then from a configuration over the bin: SNOPT is local, and a

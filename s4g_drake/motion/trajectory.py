@@ -3,7 +3,8 @@
 The open-source ruckig plans one state-to-state motion at a time (intermediate waypoints are a
 Ruckig Pro feature), so a path through K waypoints is K segments, each ending at rest on its
 waypoint. Every segment is time-optimal under the arm's velocity, acceleration and jerk limits,
-with all joints synchronised to finish together.
+with all joints phase-synchronised: they start, brake and finish together, so a segment from rest to
+rest is a straight line in joint space, the line `ReachabilityChecker.motion_is_clear` checks.
 
 A ruckig profile has constant jerk between its phase switches, so the trajectory is stored as
 plain numpy data: the exact (q, v, a) at every switch of any joint, from which a constant-jerk
@@ -18,7 +19,7 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
-from ruckig import InputParameter, Result, Ruckig, RuckigError, Trajectory
+from ruckig import InputParameter, Result, Ruckig, RuckigError, Synchronization, Trajectory
 
 from s4g_drake.arm import ARM, ArmSpec
 
@@ -183,6 +184,7 @@ def _ruckig_segment(
     parameters.max_velocity = spec.velocity_limits
     parameters.max_acceleration = spec.acceleration_limits
     parameters.max_jerk = spec.jerk_limits
+    parameters.synchronization = Synchronization.Phase
     trajectory = Trajectory(len(target))
     try:
         result = Ruckig(len(target)).calculate(parameters, trajectory)

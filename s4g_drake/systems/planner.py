@@ -38,6 +38,12 @@ from s4g_drake.systems.reachability_filter import FilterResult
 FAILURE_KINDS = ("no_grasp", "unreachable", "empty_grasp", "slipped", "collision", "multiple_objects", "timeout", "simulation_error")
 IDLE_KINDS = ("no_grasp", "unreachable")
 MAX_IDLE = 3
+HELD_RADIUS = 0.15  # m: an object whose origin is this near the grasp frame is still in the hand (objects ≤ 0.2 m across)
+LOST_CAUSES = {
+    "over": "released over the drop-off bin but landed outside it",
+    "short": "still held where the carry stopped, outside the drop-off bin",
+    "dropped": "dropped during the carry",
+}
 OBSERVE, DETECT, APPROACH, CLOSE, LIFT, CARRY, RELEASE, RETURN, DONE = (
     "observe", "detect", "approach", "close", "lift", "carry", "release", "return", "done")
 
@@ -149,7 +155,7 @@ class _Attempt:
     repaired: bool = False
     hand_error: tuple[float, float] | None = None
     in_cone: bool | None = None
-    held: bool = False
+    carried: str = "dropped"
     allowance: float = 0.0
 
 
@@ -358,16 +364,40 @@ class BinPickingPlanner(LeafSystem):
         if not len(risen):
             return self._fail_and_return(s, context, "slipped", "object not lifted")
         target = int(risen[self._nearest(positions[risen], s.attempt.plan)])
-        spot = self.q_dropoff[len(s.attempt.delivered_before) % len(self.q_dropoff)]
-        return self._move(replace(s, attempt=replace(s.attempt, target=target)), context, CARRY, spot)
+        return self._move(replace(s, attempt=replace(s.attempt, target=target)), context, CARRY, self._carry_route(s.attempt))
+
+    def _carry_route(self, attempt: _Attempt) -> np.ndarray:
+        """To release spot n mod k (n objects already delivered): the plan's clear route there, or
+        straight to it for a plan made without releases."""
+        k = len(attempt.delivered_before) % len(self.q_dropoff)
+        carries = attempt.plan.carries
+        if not carries:
+            return self.q_dropoff[k][None]
+        if len(carries) != len(self.q_dropoff):
+            raise ValueError(f"the plan has carries to {len(carries)} releases, the planner {len(self.q_dropoff)}")
+        return carries[k]
 
     def _carry(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
-        """At the end of the carry, note whether the object is still in the hand (risen with it), then release."""
+        """At the end of the carry, note where the object is (`LOST_CAUSES`), then release."""
         if self._motion_finished(context, s):
-            height = self._positions(context)[s.attempt.target, 2]
-            held = bool(height > self.dropoff_bin.floor_z + self.dropoff_bin.wall_height)
-            return self._enter(s, context, RELEASE, gripper_open=True, attempt=replace(s.attempt, held=held))
+            carried = self._where_carried(context, self._positions(context)[s.attempt.target])
+            return self._enter(s, context, RELEASE, gripper_open=True, attempt=replace(s.attempt, carried=carried))
         return self._timed_out(s, context, elapsed)
+
+    def _where_carried(self, context: Context, xyz: np.ndarray) -> str:
+        """"over" the drop-off bin above its rim, "short" when still in the hand elsewhere (the arm stopped
+        before the release spot; needs `hand_frame`), else "dropped". Height alone cannot tell: an object
+        dropped back onto the clutter can rest above the drop-off bin's rim height."""
+        b = self.dropoff_bin
+        inside = np.all(np.abs(xyz[:2] - np.asarray(b.center_xy)) <= 0.5 * np.asarray(b.inner_size))
+        if inside and xyz[2] > b.floor_z + b.wall_height:
+            return "over"
+        if self.hand_frame is not None:
+            body, X_BG = self.hand_frame
+            X_WG = self._input(context, "body_poses")[body].GetAsMatrix4() @ X_BG
+            if np.linalg.norm(xyz - X_WG[:3, 3]) <= HELD_RADIUS:
+                return "short"
+        return "dropped"
 
     def _release(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
         if elapsed < self.timing.release_time:
@@ -378,8 +408,7 @@ class BinPickingPlanner(LeafSystem):
             outcome = "multiple_objects" if len(new) > 1 else "success"
             s = self._end(s, context, outcome, f"{len(new)} objects delivered" if len(new) > 1 else "")
         else:
-            cause = "released over the drop-off bin but landed outside it" if s.attempt.held else "dropped during the carry"
-            s = self._end(s, context, "slipped", cause)
+            s = self._end(s, context, "slipped", LOST_CAUSES[s.attempt.carried])
         return self._move(s, context, RETURN, self.q_home)
 
     def _return(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:

@@ -59,15 +59,17 @@ def try_order(selection: Selection, rng: np.random.Generator) -> Iterator[int]:
 
 
 def first_reachable(
-    checker: ReachabilityChecker, selection: Selection, rng: np.random.Generator, max_tries: int, q_seed: np.ndarray
+    checker: ReachabilityChecker, selection: Selection, rng: np.random.Generator, max_tries: int, q_seed: np.ndarray,
+    releases: np.ndarray | None = None,
 ) -> FilterResult:
-    """Plan the grasps of `selection` in `try_order` until one is reachable or `max_tries` have failed."""
+    """Plan the grasps of `selection` in `try_order` until one is reachable or `max_tries` have failed
+    (`ReachabilityChecker.plan`: from and back to `q_seed`, with carries to `releases`)."""
     start = time.perf_counter()
     tried, planned = 0, -1
     plan = None
     for index in islice(try_order(selection, rng), max_tries):
         tried += 1
-        plan = checker.plan(selection.executable[index], q_seed)
+        plan = checker.plan(selection.executable[index], q_seed, releases)
         if plan is not None:
             planned = index
             break
@@ -80,10 +82,11 @@ class ReachabilityFilter(LeafSystem):
 
     The output is a function of the input alone (the RNG restarts from `seed` at every evaluation),
     so Drake's output cache holds it until the selection changes. A None selection gives
-    FilterResult(None, 0, 0, 0.0).
+    FilterResult(None, 0, 0, 0.0). With `releases` (k, 7), each plan carries its clear routes to them.
     """
 
-    def __init__(self, checker: ReachabilityChecker, seed: int = 0, max_tries: int = 10, q_seed: Sequence[float] = ARM.home):
+    def __init__(self, checker: ReachabilityChecker, seed: int = 0, max_tries: int = 10, q_seed: Sequence[float] = ARM.home,
+                 releases: np.ndarray | None = None):
         super().__init__()
         if max_tries < 1:
             raise ValueError(f"ReachabilityFilter: max_tries must be >= 1, got {max_tries}")
@@ -91,6 +94,7 @@ class ReachabilityFilter(LeafSystem):
         self.seed = int(seed)
         self.max_tries = int(max_tries)
         self.q_seed = np.array(q_seed, float)
+        self.releases = None if releases is None else np.atleast_2d(np.asarray(releases, float))
         self.DeclareAbstractInputPort("selection", Value[object](None))
         self.DeclareAbstractOutputPort("plan", lambda: Value[object](NO_SELECTION), self._calc_plan)
 
@@ -100,4 +104,4 @@ class ReachabilityFilter(LeafSystem):
             output.set_value(NO_SELECTION)
             return
         rng = np.random.default_rng(self.seed)
-        output.set_value(first_reachable(self.checker, selection, rng, self.max_tries, self.q_seed))
+        output.set_value(first_reachable(self.checker, selection, rng, self.max_tries, self.q_seed, self.releases))

@@ -40,13 +40,16 @@ def compliant_contact(modulus: float, margin: float) -> str:
     )
 
 
-def box_xml(name: str, centre: np.ndarray, size: np.ndarray, rgba: str, friction: float, contact: str, rpy: np.ndarray | None = None) -> str:
-    """A box as both a visual and a collision geometry with friction and hydroelastic `contact` tags."""
+def box_xml(name: str, centre: np.ndarray, size: np.ndarray, rgba: str, friction: float, contact: str, rpy: np.ndarray | None = None,
+            accepting_renderer: str | None = None) -> str:
+    """A box as both a visual and a collision geometry with friction and hydroelastic `contact` tags.
+    `accepting_renderer` limits the visual's perception role to the renderer of that name."""
     box = f"<geometry><box><size>{' '.join(f'{v:.6g}' for v in size)}</size></box></geometry>"
     pose = pose_xml(centre, rpy)
+    renderer = f"\n        <drake:accepting_renderer>{accepting_renderer}</drake:accepting_renderer>" if accepting_renderer else ""
     return f"""      <visual name="{name}_visual">{pose}
         {box}
-        <material><diffuse>{rgba}</diffuse></material>
+        <material><diffuse>{rgba}</diffuse></material>{renderer}
       </visual>
       <collision name="{name}_collision">{pose}
         {box}

@@ -1,4 +1,4 @@
-"""The static workcell: table, clutter bin, drop-off bin and the camera's head mount.
+"""The static workcell: table, clutter bin, drop-off bin, the camera's head mount and the floor.
 
 Their SDF models are generated from a WorkcellConfig, so the YAML scenario is
 the one source of their dimensions; models/workcell/*.sdf are the default
@@ -123,6 +123,21 @@ def camera_mount_sdf(camera: CameraConfig) -> str:
     return _static_model_sdf("camera_mount", [pole, boom], "0.2 0.2 0.2 1", TABLE_FRICTION, extra)
 
 
+FLOOR_DEPTH = 0.75  # m: the room's floor below the table top
+FLOOR_SIZE = (6.0, 6.0, 0.1)
+NO_RENDERER = "none"  # no camera renders under this name: the floor is for Meshcat and contact only
+
+
+def floor_sdf() -> str:
+    """The room's floor, FLOOR_DEPTH below the table top (its model frame): an object knocked off the table
+    comes to rest there instead of falling until its pose overflows, which ended 6 of 136 reported
+    rounds in a simulation error. The camera does not render it, so its images are unchanged."""
+    size = np.asarray(FLOOR_SIZE)
+    slab = box_xml("floor", np.array([0.0, 0.0, -FLOOR_DEPTH - size[2] / 2]), size, "0.8 0.8 0.78 1", TABLE_FRICTION,
+                   compliant_contact(SURFACE_MODULUS, SURFACE_MARGIN), accepting_renderer=NO_RENDERER)
+    return _static_model_sdf("floor", [], "", TABLE_FRICTION, slab)
+
+
 def workcell_sdfs(config: WorkcellConfig) -> dict[str, str]:
     """Model name → SDF text of every static workcell model."""
     return {
@@ -130,6 +145,7 @@ def workcell_sdfs(config: WorkcellConfig) -> dict[str, str]:
         "bin": bin_sdf(config.bin, "bin"),
         "dropoff_bin": bin_sdf(config.dropoff_bin, "dropoff_bin"),
         "camera_mount": camera_mount_sdf(config.camera),
+        "floor": floor_sdf(),
     }
 
 
@@ -140,11 +156,12 @@ def workcell_placements(config: WorkcellConfig) -> dict[str, RigidTransform]:
         "bin": RigidTransform([*config.bin.center_xy, 0.0]),
         "dropoff_bin": RigidTransform([*config.dropoff_bin.center_xy, 0.0]),
         "camera_mount": RigidTransform(),
+        "floor": RigidTransform([*config.table.center_xy, 0.0]),
     }
 
 
 def add_workcell(plant: MultibodyPlant, config: WorkcellConfig) -> dict[str, ModelInstanceIndex]:
-    """Add and weld the table, the bins and the camera mount; returns their model instances."""
+    """Add and weld the table, the bins, the camera mount and the floor; returns their model instances."""
     parser = Parser(plant)
     placements = workcell_placements(config)
     instances = {}

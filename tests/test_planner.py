@@ -283,12 +283,11 @@ def test_the_record_carries_the_push_allowance_its_selection_needed(allowance):
     assert rig.planner.records(rig.context)[-1].allowance == allowance
 
 
-@pytest.mark.parametrize("delivered", [0, 1, 2, 3])
-def test_the_carry_goes_to_the_next_release_spot_after_the_objects_already_delivered(delivered):
-    """Three release configurations: with n objects already in the drop-off bin, the carry goes to spot n mod 3."""
-    spots = HOME + np.array([[0.1], [0.2], [0.3]])
+def _carry_command(spots: np.ndarray, delivered: int, carries: tuple = ()) -> np.ndarray:
+    """The arm command's waypoints at the start of the carry, `delivered` objects already in the drop-off bin."""
     dropped = [IN_DROPOFF + [0.05 * k, 0.0, 0.0] for k in range(delivered)]
     rig = Rig(np.array([IN_BIN, *dropped]), q_dropoff=spots)
+    rig.plan = replace(rig.plan, carries=carries)
     assert rig.run(0.4) == "detect"
     rig.trajectory(done=False, command_id=-1)
     rig.perceive()
@@ -300,29 +299,27 @@ def test_the_carry_goes_to_the_next_release_spot_after_the_objects_already_deliv
     rig.move_object(np.array([IN_BIN + [0, 0, 0.15], *dropped]))
     rig.finish_motion()
     assert rig.run(0.1) == "carry"
-    np.testing.assert_array_equal(rig.state.command.waypoints, spots[delivered % 3][None])
+    return rig.state.command.waypoints
+
+
+@pytest.mark.parametrize("delivered", [0, 1, 2, 3])
+def test_the_carry_goes_to_the_next_release_spot_after_the_objects_already_delivered(delivered):
+    """Three release configurations: with n objects already in the drop-off bin, the carry goes to spot n mod 3."""
+    spots = HOME + np.array([[0.1], [0.2], [0.3]])
+    np.testing.assert_array_equal(_carry_command(spots, delivered), spots[delivered % 3][None])
 
 
 @pytest.mark.parametrize("delivered", [0, 1])
 def test_the_carry_follows_the_plans_route_to_the_release_spot(delivered):
     """A plan made with releases carries its own routes (one by way of home); the planner takes route n mod k."""
     spots = HOME + np.array([[0.1], [0.2]])
-    dropped = [IN_DROPOFF + [0.05 * k, 0.0, 0.0] for k in range(delivered)]
-    rig = Rig(np.array([IN_BIN, *dropped]), q_dropoff=spots)
     routes = (spots[0][None], np.vstack([HOME, spots[1]]))
-    rig.plan = replace(rig.plan, carries=routes)
-    assert rig.run(0.4) == "detect"
-    rig.trajectory(done=False, command_id=-1)
-    rig.perceive()
-    assert rig.run(0.1) == "approach"
-    rig.finish_motion()
-    assert rig.run(0.1) == "close"
-    rig.fix("finger_state", [0.02, 0.02, 0.0, 0.0])
-    rig.run(TIMING.close_time + 0.1)
-    rig.move_object(np.array([IN_BIN + [0, 0, 0.15], *dropped]))
-    rig.finish_motion()
-    assert rig.run(0.1) == "carry"
-    np.testing.assert_array_equal(rig.state.command.waypoints, routes[delivered])
+    np.testing.assert_array_equal(_carry_command(spots, delivered, routes), routes[delivered])
+
+
+def test_a_plan_with_carries_to_other_releases_is_refused():
+    with pytest.raises(ValueError, match="carries to 1 releases"):
+        _carry_command(HOME + np.array([[0.1], [0.2]]), 0, (HOME[None],))
 
 
 HAND_AT = np.array([-0.33, -0.22, 0.37])  # where an arm stopped against the camera pole held its object (session 16)

@@ -60,3 +60,29 @@ def test_ik_reaches_a_top_down_pre_grasp_above_the_bin(station):
     q = plant.GetPositions(plant_context, station.robot.arm)
     assert np.all(q >= np.asarray(ARM.joint_lower) - 1e-6) and np.all(q <= np.asarray(ARM.joint_upper) + 1e-6)
     assert _min_distance(station, context) > 0.005
+
+
+def test_an_object_knocked_off_the_table_comes_to_rest_on_the_floor_unseen_by_the_camera():
+    """Objects used to fall without end until their poses overflowed (6 of 136 reported rounds)."""
+    from pydrake.geometry import RenderLabel
+    from pydrake.math import RigidTransform
+
+    from s4g_drake.objects import default_library
+    from s4g_drake.station import OBJECT_BODY
+    from s4g_drake.workcell import FLOOR_DEPTH
+
+    config = WorkcellConfig()
+    station = build_station(config, default_library()[:1])
+    plant = station.plant
+    context = station.diagram.CreateDefaultContext()
+    beside = np.array([config.table.center_xy[0], config.table.center_xy[1] - config.table.size[1] / 2 - 0.2, 0.1])
+    body = plant.GetBodyByName(OBJECT_BODY, station.object_instances[0])
+    plant.SetFreeBodyPose(plant.GetMyMutableContextFromRoot(context), body, RigidTransform(beside))
+    Simulator(station.diagram, context).AdvanceTo(1.5)
+    X = plant.EvalBodyPoseInWorld(plant.GetMyContextFromRoot(context), body)
+    assert -FLOOR_DEPTH - 0.01 < X.translation()[2] < -FLOOR_DEPTH + 0.1
+    assert np.linalg.norm(plant.EvalBodySpatialVelocityInWorld(plant.GetMyContextFromRoot(context), body).translational()) < 0.05
+    labels = station.diagram.GetOutputPort("label_image").Eval(context).data[:, :, 0]
+    floor = plant.GetBodyByName("base", station.workcell_instances["floor"]).index()
+    assert (labels == int(RenderLabel.kEmpty)).any(), "the camera sees past the table, where the floor lies"
+    assert not (labels == int(floor)).any()

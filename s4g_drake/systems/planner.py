@@ -328,8 +328,7 @@ class BinPickingPlanner(LeafSystem):
         """(mm, degrees) between the grasp frame now and the planned grasp, the nearer of its two symmetric twins."""
         if self.hand_frame is None:
             return None
-        body, X_BG = self.hand_frame
-        X_WG = self._input(context, "body_poses")[body].GetAsMatrix4() @ X_BG
+        X_WG = self._grasp_frame(context)
         target = plan.grasp.as_matrix()
         cosines = [(np.trace(X_WG[:3, :3].T @ R) - 1) / 2 for R in (target[:3, :3], target[:3, :3] @ SYMMETRY_FLIP[:3, :3])]
         angle = np.degrees(np.arccos(np.clip(max(cosines), -1.0, 1.0)))
@@ -392,12 +391,14 @@ class BinPickingPlanner(LeafSystem):
         inside = np.all(np.abs(xyz[:2] - np.asarray(b.center_xy)) <= 0.5 * np.asarray(b.inner_size))
         if inside and xyz[2] > b.floor_z + b.wall_height:
             return "over"
-        if self.hand_frame is not None:
-            body, X_BG = self.hand_frame
-            X_WG = self._input(context, "body_poses")[body].GetAsMatrix4() @ X_BG
-            if np.linalg.norm(xyz - X_WG[:3, 3]) <= HELD_RADIUS:
-                return "short"
+        if self.hand_frame is not None and np.linalg.norm(xyz - self._grasp_frame(context)[:3, 3]) <= HELD_RADIUS:
+            return "short"
         return "dropped"
+
+    def _grasp_frame(self, context: Context) -> np.ndarray:
+        """X_W(grasp frame) (4, 4) from `body_poses` and `hand_frame`."""
+        body, X_BG = self.hand_frame
+        return self._input(context, "body_poses")[body].GetAsMatrix4() @ X_BG
 
     def _release(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
         if elapsed < self.timing.release_time:

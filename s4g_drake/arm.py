@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from s4g_drake import MODELS_DIR
@@ -111,6 +111,15 @@ class ArmSpec:
     design_payload_extent: tuple[float, ...] = (0.03, 0.12, 0.17)
     friction: float = 0.5
     rgba: tuple[float, ...] = (0.16, 0.18, 0.24, 1.0)
+
+    def slowed(self, speed: float) -> ArmSpec:
+        """The arm with its velocity, acceleration and jerk limits scaled by speed, speed² and speed³: a
+        time-optimal motion under them follows the same path, 1/speed times slower."""
+        if not 0.0 < speed <= 1.0:
+            raise ValueError(f"speed must be in (0, 1], got {speed}")
+        v, a, j = (tuple(float(x) * speed**k for x in limits) for k, limits in
+                   enumerate((self.velocity_limits, self.acceleration_limits, self.jerk_limits), start=1))
+        return replace(self, velocity_limits=v, acceleration_limits=a, jerk_limits=j)
 
     @property
     def link_names(self) -> tuple[str, ...]:

@@ -299,6 +299,7 @@ def _carry_command(spots: np.ndarray, delivered: int, carries: tuple = ()) -> np
     rig.move_object(np.array([IN_BIN + [0, 0, 0.15], *dropped]))
     rig.finish_motion()
     assert rig.run(0.1) == "carry"
+    assert rig.state.command.speed == TIMING.carry_speed < 1.0
     return rig.state.command.waypoints
 
 

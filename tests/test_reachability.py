@@ -225,3 +225,14 @@ def test_the_carry_goes_by_way_of_home_when_the_straight_line_is_blocked(checker
     releases = dropoff_configurations(checker, workcell)
     routes = checker.carry_routes(FAR_BRANCH_LIFT, HOME, releases)
     np.testing.assert_array_equal(routes[0], np.vstack([HOME, releases[0]]))
+
+
+def test_a_release_the_arm_cannot_reach_from_home_along_a_clear_line_is_refused(workcell):
+    from s4g_drake.clearing import ClearingError, dropoff_configurations
+
+    class Blocked(ReachabilityChecker):
+        def motion_is_clear(self, q_from, q_to) -> bool:
+            return False
+
+    with pytest.raises(ClearingError, match="without hitting the workcell; move the drop-off bin"):
+        dropoff_configurations(Blocked(workcell), workcell)

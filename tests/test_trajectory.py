@@ -219,6 +219,28 @@ def test_a_command_drives_the_desired_state_to_its_target_and_signals_done():
     assert done == 1.0 and command_id == 7
 
 
+def test_a_slower_command_follows_the_same_path_in_proportion_more_time():
+    system = JointTrajectorySource()
+    simulator = _simulator(system)
+    context = simulator.get_mutable_context()
+    target = HOME + np.array([0.4, -0.3, 0.2, -0.4, 0.3, -0.2, 0.1])
+    full = plan_through(target[None], HOME)
+    system.GetInputPort("command").FixValue(context, JointCommand(3, target[None], speed=0.5))
+    simulator.AdvanceTo(0.8 * full.duration)
+    q, _, done, _ = _outputs(system, context)
+    np.testing.assert_allclose(q, full.sample(0.4 * full.duration)[0], atol=1e-9)
+    simulator.AdvanceTo(2 * full.duration - 0.01)
+    assert _outputs(system, context)[2] == 0.0
+    simulator.AdvanceTo(2 * full.duration + 0.01)
+    assert _outputs(system, context)[2] == 1.0
+
+
+@pytest.mark.parametrize("speed", [0.0, -0.5, 1.5])
+def test_a_speed_outside_zero_to_one_is_refused(speed):
+    with pytest.raises(ValueError, match="speed must be in"):
+        ARM.slowed(speed)
+
+
 def test_a_new_command_mid_motion_takes_over_smoothly_and_the_same_id_is_ignored():
     system = JointTrajectorySource()
     simulator = _simulator(system)

@@ -17,10 +17,12 @@ NO_COMMAND = -1
 
 @dataclass(frozen=True)
 class JointCommand:
-    """Move through ``waypoints`` (K, n) in turn, stopping at each; only a new ``id`` starts a motion."""
+    """Move through ``waypoints`` (K, n) in turn, stopping at each; only a new ``id`` starts a motion.
+    ``speed`` (0, 1] slows the motion along the same path (`ArmSpec.slowed`)."""
 
     id: int
     waypoints: np.ndarray
+    speed: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -78,7 +80,7 @@ class JointTrajectorySource(LeafSystem):
         command = self._command.Eval(context)
         if command.id == self._current(context).command_id:
             return EventStatus.DidNothing()
-        trajectory = plan_through(command.waypoints, *self._desired(context), spec=self.spec)
+        trajectory = plan_through(command.waypoints, *self._desired(context), spec=self.spec.slowed(command.speed))
         motion = _Motion(command.id, trajectory, context.get_time())
         state.get_mutable_abstract_state(self._motion).set_value(motion)
         return EventStatus.Succeeded()

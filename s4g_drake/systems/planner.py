@@ -50,7 +50,10 @@ OBSERVE, DETECT, APPROACH, CLOSE, LIFT, CARRY, RELEASE, RETURN, DONE = (
 
 @dataclass(frozen=True)
 class PlannerTiming:
-    """Seconds of simulated time the planner waits, and the timeouts of each state."""
+    """Seconds of simulated time the planner waits, and the timeouts of each state; `carry_speed`, the
+    fraction of the arm's limits a carry moves at (`ArmSpec.slowed`), as a robot slows with a payload:
+    carries and releases lost 12 of the oracle's 145 attempts in the reports at full speed, and a replayed
+    drop held at 0.6 (docs/benchmarks.md, session 16)."""
 
     period: float = 0.05
     observe_settle: float = 0.3
@@ -63,6 +66,7 @@ class PlannerTiming:
     empty_opening: float = 0.004
     lifted_height: float = 0.04
     knocked_distance: float = 0.03
+    carry_speed: float = 0.6
 
 
 @dataclass(frozen=True)
@@ -248,9 +252,9 @@ class BinPickingPlanner(LeafSystem):
     def _enter(self, s: PlannerState, context: Context, mode: str, **changes) -> PlannerState:
         return replace(s, mode=mode, entered=context.get_time(), **changes)
 
-    def _move(self, s: PlannerState, context: Context, mode: str, waypoints: np.ndarray, **changes) -> PlannerState:
+    def _move(self, s: PlannerState, context: Context, mode: str, waypoints: np.ndarray, speed: float = 1.0, **changes) -> PlannerState:
         command_id = (s.command.id + 1) if s.command is not None else 0
-        return self._enter(s, context, mode, command=JointCommand(command_id, np.atleast_2d(waypoints)), **changes)
+        return self._enter(s, context, mode, command=JointCommand(command_id, np.atleast_2d(waypoints), speed), **changes)
 
     def _motion_finished(self, context: Context, s: PlannerState) -> bool:
         done = self._input(context, "trajectory_done")[0] > 0.5
@@ -363,7 +367,8 @@ class BinPickingPlanner(LeafSystem):
         if not len(risen):
             return self._fail_and_return(s, context, "slipped", "object not lifted")
         target = int(risen[self._nearest(positions[risen], s.attempt.plan)])
-        return self._move(replace(s, attempt=replace(s.attempt, target=target)), context, CARRY, self._carry_route(s.attempt))
+        return self._move(replace(s, attempt=replace(s.attempt, target=target)), context, CARRY, self._carry_route(s.attempt),
+                          speed=self.timing.carry_speed)
 
     def _carry_route(self, attempt: _Attempt) -> np.ndarray:
         """To release spot n mod k (n objects already delivered): the plan's clear route there, or

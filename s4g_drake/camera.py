@@ -54,14 +54,19 @@ def color_camera(camera: CameraConfig) -> ColorRenderCamera:
 
 
 def apply_depth_noise(depth: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
-    """D̃ = (1 + N(0, σ²)) · D on every valid pixel; σ = 0 returns an identical copy."""
+    """D̃ = (1 + N(0, σ²)) · D on every valid pixel; σ = 0 returns an identical copy.
+
+    Every pixel has its own draw, taken whether or not it sees anything, so the noise on the clutter does
+    not depend on what else the camera sees: one draw per valid pixel in raster order let the drop-off
+    bin's size change the clutter's noise, and Table 1 with it (docs/benchmarks.md, session 16)."""
     if sigma < 0:
         raise ValueError(f"depth noise sigma must be >= 0, got {sigma}")
     noisy = np.array(depth, dtype=np.float32, copy=True)
     if sigma == 0:
         return noisy
     valid = np.isfinite(noisy) & (noisy > 0)
-    noisy[valid] *= (1.0 + sigma * rng.standard_normal(int(valid.sum()))).astype(np.float32)
+    draws = rng.standard_normal(noisy.shape)
+    noisy[valid] *= (1.0 + sigma * draws[valid]).astype(np.float32)
     return noisy
 
 

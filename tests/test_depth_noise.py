@@ -54,3 +54,15 @@ def test_negative_sigma_is_rejected():
         DepthNoise(sigma=-0.1)
     with pytest.raises(ValueError, match="sigma must be >= 0"):
         apply_depth_noise(np.ones((2, 2)), -1.0, np.random.default_rng())
+
+
+def test_a_pixels_noise_does_not_depend_on_what_the_other_pixels_see():
+    """The clutter's noise must not change when the camera sees more or less elsewhere (a larger drop-off
+    bin shifted every later pixel's draw, and Table 1 with it)."""
+    depth = np.full((40, 50), 1.5, np.float32)
+    elsewhere = depth.copy()
+    elsewhere[:10] = np.inf  # the top rows see nothing now
+    system = DepthNoise(0.003, seed=4)
+    a, b = _run(system, depth), _run(system, elsewhere)
+    np.testing.assert_array_equal(a[10:], b[10:])
+    assert np.isinf(b[:10]).all()

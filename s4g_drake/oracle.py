@@ -12,6 +12,7 @@ input, wired when a proposer has `needs_scene`). Held-out evaluation (Table 1) h
 from __future__ import annotations
 
 import time
+import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -41,7 +42,8 @@ class LabelOracle:
     `config` is the workcell (its bin, table and walls are part of the complete scene). A grasp's quality
     is its score (robust or plain) over the score's ceiling (s_a ≤ 1 times s_o ≤ MAX_OCCUPANCY), in (0, 1] like the
     network's; `min_quality` 0 keeps every viable grasp, and Algorithm 1's draw (p ∝ exp(5 s)) favours the
-    robust ones. `seed` draws the complete cloud's sample points.
+    robust ones. `seed` and the observed poses draw the complete cloud's sample points, so the same scene gets
+    the same labels however many proposals came before it (a round rerun alone repeats its report).
     """
 
     config: WorkcellConfig
@@ -53,7 +55,6 @@ class LabelOracle:
     _objects: tuple[ObjectModel, ...] = field(default=(), init=False, repr=False)
     _poses: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)), init=False, repr=False)
     _caches: dict[str, ObjectGrasps] = field(default_factory=dict, init=False, repr=False)
-    _calls: int = field(default=0, init=False, repr=False)
 
     def observe(self, objects: Sequence[ObjectModel], poses: np.ndarray) -> None:
         """The scene the next `propose` labels: the objects and their world poses (n, 4, 4)."""
@@ -73,9 +74,7 @@ class LabelOracle:
             raise DetectorError("oracle: no scene observed; it runs inside a clearing trial, which passes the true poses")
         start = time.perf_counter()
         caches = [self._cache(o) for o in self._objects]
-        cloud = sample_complete_cloud(self._objects, self._poses, self.config, np.random.default_rng([self.seed, self._calls]),
-                                      spacing=COMPLETE_SPACING)
-        self._calls += 1
+        cloud = sample_complete_cloud(self._objects, self._poses, self.config, self._scene_rng(), spacing=COMPLETE_SPACING)
         prepared = time.perf_counter()
         inside = None if workspace is None else _inside(self._poses, workspace)
         scene = analyse_scene(self._poses, caches, GraspEvaluator(cloud.points, cloud.normals, cloud.ids), ground_z=TABLE_TOP_Z,
@@ -87,6 +86,10 @@ class LabelOracle:
             points = points[crop(points, np.asarray(workspace[0]), np.asarray(workspace[1]))]
         grasps = GraspArray(scene.grasps.poses, scene.grasps.scores / MAX_OCCUPANCY, scene.grasps.widths)
         return grasps, points[voxel_indices(points, VOXEL)]
+
+    def _scene_rng(self) -> np.random.Generator:
+        """A generator keyed by `seed` and the observed poses' bytes: one draw per scene state."""
+        return np.random.default_rng([self.seed, zlib.crc32(np.ascontiguousarray(self._poses).tobytes())])
 
     def _cache(self, obj: ObjectModel) -> ObjectGrasps:
         if obj.name not in self._caches:

@@ -66,6 +66,25 @@ def test_the_plain_oracle_keeps_the_grasps_the_robustness_minimum_drops():
     assert not make_proposer("oracle-plain", config=CONFIG).robust and make_proposer("oracle", config=CONFIG).robust
 
 
+def test_the_oracle_labels_a_scene_the_same_whatever_it_proposed_before():
+    """The complete cloud is drawn from the seed and the scene, so a clearing round rerun alone repeats its labels."""
+    obj, pose = _resting("box_003")
+    moved = pose.copy()
+    moved[:2, 3] += 0.05
+    view = np.array([[*CONFIG.bin.center_xy, 0.1]]), np.array([0.0, 0.0, 1.0]), None
+    fresh, after_another = LabelOracle(CONFIG), LabelOracle(CONFIG)
+    after_another.observe([obj], moved[None])
+    after_another.propose(*view)
+    for oracle in (fresh, after_another):
+        oracle.observe([obj], pose[None])
+    first, second = fresh.propose(*view)[0], after_another.propose(*view)[0]
+    np.testing.assert_array_equal(first.poses, second.poses)
+    np.testing.assert_array_equal(first.scores, second.scores)
+    other_seed = LabelOracle(CONFIG, seed=1)
+    other_seed.observe([obj], pose[None])
+    assert not np.array_equal(other_seed.propose(*view)[0].scores, first.scores)
+
+
 def test_the_oracle_refuses_to_propose_without_a_scene():
     with pytest.raises(DetectorError, match="no scene observed"):
         LabelOracle(CONFIG).propose(np.zeros((3, 3)), np.zeros(3), None)

@@ -76,7 +76,7 @@ _non_negative_float = _float_at_least(0.0, inclusive=True)
 
 def _scene_arguments(parser: argparse.ArgumentParser, default_objects: int, noise: bool = True) -> None:
     parser.add_argument("--objects", type=_positive_int, default=default_objects, help="number of objects to drop")
-    parser.add_argument("--seed", type=int, default=0, help="reproduces the scene exactly")
+    parser.add_argument("--seed", type=int, default=0, help="reproduces the scene exactly on the same machine and software (another machine may settle and render it slightly differently)")
     parser.add_argument("--objects-from", type=Path, default=None, help="a folder of your own object meshes")
     parser.add_argument("--objects-scale", type=_positive_float, default=1.0, help="scale applied to your meshes (e.g. 0.001 for mm)")
     parser.add_argument("--objects-mass", type=_positive_float, default=None, help="mass of each of your objects, kg (default: from volume)")

@@ -17,13 +17,18 @@ TOP_K grasps, is judged by the contact model against the complete scene:
 
 A scene where a method returns no grasp counts as no grasp (it adds nothing to the means but is
 reported); a method that raises on a scene is recorded as a failure for that scene.
+
+Both means pool grasps, and grasps in one scene are not independent: 20 scenes leave the antipodal
+mean uncertain by about ±0.06 (docs/benchmarks.md, session 17). So each cell also gives a 95 % interval
+from a bootstrap over its scenes (`antipodal_ci95`, `collision_free_ci95`): scenes, not grasps, are
+resampled, with a fixed seed so a report is reproducible.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -43,6 +48,7 @@ from s4g_drake.station import render_view
 from s4g_drake.workcell import camera_pose
 
 TOP_K = 10
+BOOTSTRAP_RESAMPLES = 2000
 MIN_OBJECTS, MAX_OBJECTS = 1, 15
 COMPLETE_SPACING = 0.004
 
@@ -126,6 +132,7 @@ class _Tally:
     collision_free: list[bool]
     unmasked: list[float]
     times_ms: list[float]
+    per_scene: list[tuple[int, float, int]] = field(default_factory=list)  # (grasps, Σ antipodal, collision-free)
     scenes: int = 0
     empty: int = 0
     failures: int = 0
@@ -137,15 +144,33 @@ class _Tally:
         self.collision_free += judgement.collision_free.tolist()
         self.unmasked += judgement.unmasked.tolist()
         self.times_ms.append(time_ms)
+        self.per_scene.append((len(judgement.antipodal), float(judgement.antipodal.sum()), int(judgement.collision_free.sum())))
 
     def summary(self) -> dict:
+        counts, antipodal, free = (np.array(column, float) for column in zip(*self.per_scene)) if self.per_scene else [np.zeros(0)] * 3
         return {
             "antipodal_mean": float(np.mean(self.antipodal)) if self.antipodal else 0.0,
             "collision_free_rate": float(np.mean(self.collision_free)) if self.collision_free else 0.0,
             "antipodal_unmasked_mean": float(np.mean(self.unmasked)) if self.unmasked else 0.0,
             "scenes": self.scenes, "grasps": len(self.antipodal), "scenes_without_grasps": self.empty,
             "failures": self.failures, "time_ms": float(np.median(self.times_ms)) if self.times_ms else 0.0,
+            "antipodal_ci95": scene_bootstrap_ci(antipodal, counts), "collision_free_ci95": scene_bootstrap_ci(free, counts),
         }
+
+
+def scene_bootstrap_ci(sums: np.ndarray, counts: np.ndarray, resamples: int = BOOTSTRAP_RESAMPLES,
+                       seed: int = 0) -> list[float] | None:
+    """95 % interval of the pooled mean Σ sums / Σ counts over scenes, by resampling the scenes.
+
+    `sums` and `counts` are per scene (a scene's total and its number of grasps). None without a grasp.
+    """
+    sums, counts = np.asarray(sums, float), np.asarray(counts, float)
+    if counts.sum() == 0:
+        return None
+    draws = np.random.default_rng(seed).integers(0, len(counts), size=(resamples, len(counts)))
+    totals = counts[draws].sum(axis=1)
+    means = sums[draws].sum(axis=1)[totals > 0] / totals[totals > 0]
+    return [float(q) for q in np.percentile(means, [2.5, 97.5])]
 
 
 def run_method(proposer: Proposer, scene: HeldOutScene, sigma: float, workspace,

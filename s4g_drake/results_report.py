@@ -40,6 +40,7 @@ TIMING_NAMES = ("processing", "inference", "selection", "planning", "total")
 ROUND_KEYS = ("round", "attempts", "successes", "objects_placed", "objects_delivered")
 VALUES_KEY = "antipodal_values"
 UNMASKED_KEY = "antipodal_unmasked_mean"
+CI_KEYS = ("antipodal_ci95", "collision_free_ci95")  # optional: scene-bootstrap 95 % intervals (s4g_drake.evaluation)
 SCORES_PNG, ROUNDS_PNG = "antipodal_scores.png", "success_per_round.png"
 MISSING = "—"
 FILTERS = {"workcell_filter": "workcell", "occlusion_filter": "occlusion", "cone_filter": "friction-cone"}  # Algorithm 1's extra tests (docs/architecture.md)
@@ -93,6 +94,8 @@ class EvalCell:
     by_density: dict[str, EvalCell]
     antipodal_values: np.ndarray | None
     antipodal_unmasked_mean: float | None = None
+    antipodal_ci95: tuple[float, float] | None = None
+    collision_free_ci95: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -215,6 +218,16 @@ class _Reader:
         except (TypeError, ValueError):
             raise ReportInputError(f"{self.path}: {where}[{VALUES_KEY!r}] is not a list of numbers") from None
 
+    def interval(self, data: dict, key: str, where: str) -> tuple[float, float] | None:
+        """An optional [low, high] pair (None when absent or null: a cell without grasps)."""
+        value = data.get(key)
+        if value is None:
+            return None
+        if not (isinstance(value, list) and len(value) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                                    for v in value)):
+            raise ReportInputError(f"{self.path}: {where}[{key!r}] is not a [low, high] pair of numbers: {value!r}")
+        return float(value[0]), float(value[1])
+
 
 def _cell(reader: _Reader, data: Any, where: str, nested: bool) -> EvalCell:
     n = {key: reader.number(data, key, where) for key in CELL_KEYS}
@@ -225,6 +238,7 @@ def _cell(reader: _Reader, data: Any, where: str, nested: bool) -> EvalCell:
         {d: _cell(reader, c, f"{where}['by_density'][{d!r}]", nested=False) for d, c in by_density.items()},
         reader.values(data, where),
         reader.number(data, UNMASKED_KEY, where) if UNMASKED_KEY in data else None,
+        *(reader.interval(data, key, where) for key in CI_KEYS),
     )
 
 
@@ -336,8 +350,13 @@ def _ms(value: float) -> str:
 
 
 def _quality(cell: EvalCell | None) -> list[str]:
-    """Antipodal score and collision-free rate in the paper's precision."""
-    return [MISSING, MISSING] if cell is None else [f"{cell.antipodal_mean:.4f}", _percent(cell.collision_free_rate, 2)]
+    """Antipodal score and collision-free rate in the paper's precision, each with its scene-bootstrap 95 %
+    interval where the report has one."""
+    if cell is None:
+        return [MISSING, MISSING]
+    a, c = cell.antipodal_ci95, cell.collision_free_ci95
+    return [f"{cell.antipodal_mean:.4f}" + (f" ({a[0]:.2f}–{a[1]:.2f})" if a else ""),
+            _percent(cell.collision_free_rate, 2) + (f" ({100 * c[0]:.0f}–{100 * c[1]:.0f} %)" if c else "")]
 
 
 def _scenes_and_time(*cells: EvalCell | None) -> list[str]:

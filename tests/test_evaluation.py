@@ -11,7 +11,7 @@ from s4g_drake.cli import main
 from s4g_drake.config import WorkcellConfig
 from s4g_drake.contact import GraspEvaluator
 from s4g_drake.detector import DetectionTiming
-from s4g_drake.evaluation import EvaluationError, HeldOutScene, check_seed, evaluate, judge_grasps
+from s4g_drake.evaluation import EvaluationError, HeldOutScene, check_seed, evaluate, judge_grasps, scene_bootstrap_ci
 from s4g_drake.grasp import GraspArray
 from s4g_drake.methods import DEFAULT_CHECKPOINT
 from s4g_drake.scene_record import TABLE_ID
@@ -115,6 +115,20 @@ def test_report_has_the_fixed_keys_and_counts_failures():
     assert entry["scenes"] == 2 and entry["failures"] == 1 and errors == [("fixed", 2)]
     assert entry["by_density"]["simple"]["scenes"] == 2
     assert entry["grasps"] == 2 and entry["antipodal_mean"] > 0.95 and entry["collision_free_rate"] == 1.0
+    assert entry["collision_free_ci95"] == [1.0, 1.0]  # two identical scenes: nothing to resample
+    assert entry["antipodal_ci95"][0] == pytest.approx(entry["antipodal_mean"])
+
+
+def test_the_scene_bootstrap_resamples_scenes_not_grasps():
+    """One scene of 10 zeros and nine of one grasp scoring 1: the pooled mean is 9 / 19."""
+    sums, counts = np.array([0.0] + [1.0] * 9), np.array([10] + [1] * 9)
+    low, high = scene_bootstrap_ci(sums, counts)
+    assert low < 9 / 19 < high
+    assert low < 0.2 and high == 1.0  # a resample without the zero scene scores 1; per grasp it could not
+    assert scene_bootstrap_ci(sums, counts) == [low, high]  # seeded: a report is reproducible
+    narrow = scene_bootstrap_ci(np.tile(sums, 16), np.tile(counts, 16))
+    assert narrow[0] < 9 / 19 < narrow[1] and narrow[1] - narrow[0] < (high - low) / 2.5
+    assert scene_bootstrap_ci(np.zeros(3), np.zeros(3)) is None
 
 
 def test_the_evaluate_command_writes_the_fixed_keys_and_the_checkpoint_it_ran(tmp_path):

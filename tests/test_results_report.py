@@ -90,6 +90,18 @@ def test_a_trial_with_the_repair_fallback_is_marked_and_counts_its_repaired_atte
         load_trial(write(tmp_path / "trial-bad.json", TRIAL | {"repair": True, "repaired": {"attempts": 3}}))
 
 
+def test_a_cell_with_scene_bootstrap_intervals_shows_them_beside_its_means(tmp_path: Path):
+    data = copy.deepcopy(EVAL)
+    data["methods"]["s4g"]["0.003"] |= {"antipodal_ci95": [0.6123, 0.7456], "collision_free_ci95": [0.3, 0.6]}
+    data["methods"]["antipodal"]["0"]["antipodal_ci95"] = None  # a cell without grasps has no interval
+    rows = table1_rows(load_eval(write(tmp_path / "eval-ci.json", data)), paper=False)
+    assert rows[0][2:6] == ["0.7123", "50.00 %", "0.6900 (0.61–0.75)", "45.68 % (30–60 %)"]
+    assert rows[1][2:4] == ["0.4000", "25.00 %"]
+    data["methods"]["s4g"]["0.003"]["antipodal_ci95"] = [0.6]
+    with pytest.raises(ReportInputError, match="antipodal_ci95.*pair"):
+        load_eval(write(tmp_path / "eval-bad.json", data))
+
+
 def test_the_unmasked_antipodal_score_gets_its_own_table_beside_the_papers_rows(tmp_path: Path):
     data = json.loads(json.dumps(EVAL))
     data["methods"]["s4g"]["0"]["antipodal_unmasked_mean"] = 0.81

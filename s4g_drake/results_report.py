@@ -271,20 +271,27 @@ def load_eval(path: Path) -> EvalReport:
 
 
 def merge_evals(reports: Sequence[EvalReport]) -> EvalReport:
-    """One report from several evaluations of the same scenes (seed and count); a later report's method
-    replaces an earlier one's of the same name, and each method keeps its source file."""
+    """One report from several evaluations of the same scenes (seed and count); each method keeps its source
+    files. A later report's noise levels join an earlier one's of the same method when both ran the same
+    checkpoint (or none), replacing a level evaluated twice; with another checkpoint the later method replaces
+    the earlier one whole."""
     first = reports[0]
     for other in reports[1:]:
         if (other.seed, other.scenes) != (first.seed, first.scenes):
             raise ReportInputError(f"{other.path} evaluated {other.scenes} scenes of seed {other.seed}, but {first.path} "
                                    f"{first.scenes} of seed {first.seed}: only reports of the same scenes merge")
-    methods, sources, checkpoints = {}, {}, {}
+    methods, origins, checkpoints = {}, {}, {}
     for report in reports:
         for name, cells in report.methods.items():
-            methods[name], sources[name] = cells, report.path.name
+            checkpoint = (report.checkpoints or {}).get(name)
+            if name not in methods or checkpoints.get(name) != checkpoint:
+                methods[name], origins[name] = {}, {}
+            methods[name] |= cells
+            origins[name] |= dict.fromkeys(cells, report.path.name)
             checkpoints.pop(name, None)
-            if name in (report.checkpoints or {}):
-                checkpoints[name] = report.checkpoints[name]
+            if checkpoint is not None:
+                checkpoints[name] = checkpoint
+    sources = {name: ", ".join(dict.fromkeys(origin[sigma] for sigma in sorted(origin))) for name, origin in origins.items()}
     errors = tuple(e for report in reports for e in report.errors)
     return EvalReport(first.path, first.scenes, first.seed, methods, errors, sources, checkpoints)
 

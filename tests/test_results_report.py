@@ -200,6 +200,17 @@ def test_evaluations_of_the_same_scenes_merge_and_keep_their_sources(inputs, tmp
     assert "from `eval.json`, `eval-new.json` and 0 trial report(s)" in text
 
 
+def test_noise_levels_of_one_checkpoint_join_across_reports_and_another_checkpoint_replaces(tmp_path: Path):
+    noisy = {**EVAL, "methods": {"antipodal": {"0.003": cell(0.3, 0.4, 3, 80.0, by_density={})}}}
+    report = merge_evals([load_eval(write(tmp_path / "eval-a.json", EVAL)), load_eval(write(tmp_path / "eval-b.json", noisy))])
+    row = next(r for r in table1_rows(report, paper=False) if r[0] == "antipodal")
+    assert row[1] == "eval-a.json, eval-b.json" and row[2:6] == ["0.4000", "25.00 %", "0.3000", "40.00 %"]
+    retrained = {**noisy, "checkpoints": {"antipodal": {"path": "x.pt", "sha256": "beef"}}}
+    report = merge_evals([load_eval(tmp_path / "eval-a.json"), load_eval(write(tmp_path / "eval-c.json", retrained))])
+    row = next(r for r in table1_rows(report, paper=False) if r[0] == "antipodal")
+    assert row[1] == "eval-c.json" and row[2:4] == ["—", "—"]
+
+
 def test_fig4_table_from_a_top_down_json(tmp_path: Path):
     curve = {"scenes": 2, "objects": 9, "viable_objects": 4, "fractions": [0.5, 0.75, 1.0]}
     path = write(tmp_path / "top_down.json", {"thresholds_deg": [30, 60, 90], "curves": {"simple": curve, "overall": curve}})

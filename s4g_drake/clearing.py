@@ -176,6 +176,7 @@ def build_clearing_diagram(
     connect(selector.GetOutputPort("selection"), reachability.GetInputPort("selection"))
     connect(selector.GetOutputPort("selection"), planner.GetInputPort("selection"))
     connect(reachability.GetOutputPort("plan"), planner.GetInputPort("plan"))
+    connect(planner.GetOutputPort("failed_grasps"), selector.GetInputPort("avoid"))
     connect(planner.GetOutputPort("arm_command"), trajectory.GetInputPort("command"))
     connect(trajectory.GetOutputPort("desired_state"), plant.get_desired_state_input_port(robot.arm))
     connect(trajectory.GetOutputPort("done"), planner.GetInputPort("trajectory_done"))

@@ -21,7 +21,7 @@ from s4g_drake.gripper import GRIPPER, GRIPPER_SDF_PATH
 from s4g_drake.motion.reachability import ApproachLimit, ReachabilityChecker
 from s4g_drake.objects import default_library
 from s4g_drake.scene_cloud import sample_workcell_cloud
-from s4g_drake.selection import MAX_GRASPS, grasp_distance
+from s4g_drake.selection import MAX_GRASPS, grasp_distance, grasp_distances
 from s4g_drake.station import add_robot
 from s4g_drake.systems.gravity import GravityCompensation
 from s4g_drake.systems.perception import POLL_PERIOD, GraspPerception, Proposal
@@ -423,6 +423,20 @@ def test_inadmissible_grasps_are_dropped_before_nms_and_others_take_their_place(
     assert not _near_box(executable.poses, 0).any()
     assert _near_box(executable.poses, 1).any() and _near_box(executable.poses, 2).any()
     assert _select(GraspSelector(MIN_QUALITY, admissible=lambda g: np.zeros(len(g), bool)), proposal) is None
+
+
+def test_a_grasp_that_failed_is_not_drawn_again_and_others_take_its_place(proposal):
+    selector = GraspSelector(MIN_QUALITY)
+    before = _select(selector, proposal)
+    failed = before.executable.poses[before.chosen][None]
+    context = selector.CreateDefaultContext()
+    selector.GetInputPort("proposal").FixValue(context, proposal)
+    selector.GetInputPort("avoid").FixValue(context, failed)
+    after = selector.GetOutputPort("selection").Eval(context)
+    assert grasp_distances(after.executable.poses, failed).min() >= 1.0
+    assert len(after.executable) >= len(before.executable) - 1 and all(_near_box(after.executable.poses, k).any() for k in range(3))
+    selector.GetInputPort("avoid").FixValue(context, proposal.grasps.poses)
+    assert selector.GetOutputPort("selection").Eval(context) is None
 
 
 def test_approach_limit_rejects_grasps_coming_back_toward_the_base():

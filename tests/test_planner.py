@@ -14,7 +14,7 @@ from s4g_drake.gripper import GRIPPER
 from s4g_drake.motion.reachability import GraspPlan
 from s4g_drake.selection import Selection
 from s4g_drake.systems.perception import Proposal
-from s4g_drake.systems.planner import LOST_CAUSES, MAX_IDLE, BinPickingPlanner, PlannerTiming
+from s4g_drake.systems.planner import LOST_CAUSES, MAX_IDLE, NOT_LIFTED, AttemptRecord, BinPickingPlanner, PlannerTiming, _nested
 from s4g_drake.systems.reachability_filter import FilterResult
 
 CONFIG = WorkcellConfig()
@@ -185,6 +185,21 @@ def test_an_object_left_behind_on_lift_slipped():
     rig.finish_motion()
     assert rig.run(0.1) == "return"
     assert rig.planner.records(rig.context)[-1].outcome == "slipped"
+
+
+def test_the_grasps_that_closed_on_nothing_or_lifted_nothing_are_the_failed_grasps_output():
+    rig = Rig()
+    assert rig.planner.GetOutputPort("failed_grasps").Eval(rig.context).shape == (0, 4, 4)
+    poses = [np.eye(4) for _ in range(4)]
+    for k, pose in enumerate(poses):
+        pose[0, 3] = 0.1 * k
+    outcomes = [("success", ""), ("empty_grasp", "fingers closed to 0.0 mm"), ("slipped", NOT_LIFTED),
+                ("slipped", "dropped during the carry")]
+    records = tuple(AttemptRecord(k, outcome, cause, 0.0, 1.0, grasp_pose=_nested(pose))
+                    for k, ((outcome, cause), pose) in enumerate(zip(outcomes, poses)))
+    rig.planner.set_planner_state(rig.context, replace(rig.state, records=records))
+    failed = rig.planner.GetOutputPort("failed_grasps").Eval(rig.context)
+    np.testing.assert_array_equal(failed, np.stack(poses[1:3]))
 
 
 def test_a_stuck_motion_times_out_and_goes_home():

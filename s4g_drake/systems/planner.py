@@ -13,6 +13,10 @@ failure and sends the arm home, so the planner never hangs.
 `max_attempts` counts executed attempts, the paper's attempts: a detection that yields no grasp or no
 reachable one (IDLE_KINDS) is logged but spends none, and `max_idle` such detections in a row end the
 round, since the scene gives this method nothing more (each observation draws new sensor noise).
+
+`failed_grasps` (K, 4, 4) lists the grasps this planner executed that closed on nothing or did not lift
+their object (UNLIFTED): the selector leaves out grasps that NMS would call the same as one of them, so a
+round does not spend its attempts on one grasp that the simulated world has already refused.
 """
 
 from __future__ import annotations
@@ -35,6 +39,8 @@ from s4g_drake.systems.joint_trajectory import NO_COMMAND, JointCommand
 from s4g_drake.systems.perception import Proposal
 from s4g_drake.systems.reachability_filter import FilterResult
 
+NOT_LIFTED = "object not lifted"
+UNLIFTED = (("empty_grasp", None), ("slipped", NOT_LIFTED))  # (outcome, cause or None for any): the grasp itself failed
 FAILURE_KINDS = ("no_grasp", "unreachable", "empty_grasp", "slipped", "collision", "multiple_objects", "timeout", "simulation_error")
 IDLE_KINDS = ("no_grasp", "unreachable")
 MAX_IDLE = 3
@@ -185,7 +191,7 @@ class BinPickingPlanner(LeafSystem):
 
     Inputs: body_poses (plant body poses), finger_state (gripper [q; v]), proposal, selection, plan,
     trajectory_done (1), trajectory_id (1). Outputs: request (1), arm_command (JointCommand),
-    gripper_command (finger desired state, 4). `hand_frame` (body index, pose X_BG of the grasp frame in
+    gripper_command (finger desired state, 4), failed_grasps ((K, 4, 4), the module docstring). `hand_frame` (body index, pose X_BG of the grasp frame in
     that body), when given, lets each record say how far the hand was from its grasp before closing.
     `q_dropoff` is one release configuration (7,) or several (k, 7): the carry goes to the n-th mod k,
     n the objects already in the drop-off bin, so they do not pile up on one spot.
@@ -210,6 +216,8 @@ class BinPickingPlanner(LeafSystem):
         self.DeclareVectorOutputPort("request", 1, self._calc_request)
         self.DeclareAbstractOutputPort("arm_command", lambda: AbstractValue.Make(JointCommand(NO_COMMAND, self.q_home[None])), self._calc_arm)
         self.DeclareVectorOutputPort("gripper_command", 4, self._calc_gripper)
+        self.DeclareAbstractOutputPort("failed_grasps", lambda: AbstractValue.Make(np.zeros((0, 4, 4))), self._calc_failed,
+                                       {self.abstract_state_ticket(self._state)})
         self.DeclarePeriodicUnrestrictedUpdateEvent(timing.period, 0.0, self._update)
 
     def planner_state(self, context: Context) -> PlannerState:
@@ -225,6 +233,11 @@ class BinPickingPlanner(LeafSystem):
     def _calc_arm(self, context: Context, output: AbstractValue) -> None:
         command = self.planner_state(context).command
         output.set_value(command if command is not None else JointCommand(NO_COMMAND, self.q_home[None]))
+
+    def _calc_failed(self, context: Context, output: AbstractValue) -> None:
+        records = self.planner_state(context).records
+        poses = [r.grasp_pose for r in records if any(r.outcome == o and c in (None, r.cause) for o, c in UNLIFTED)]
+        output.set_value(np.array(poses, float).reshape(-1, 4, 4))
 
     def _calc_gripper(self, context: Context, output: BasicVector) -> None:
         """Open: both fingers at half the opening. Closing: a ramp at GRIPPER.finger_speed down to 0.
@@ -365,7 +378,7 @@ class BinPickingPlanner(LeafSystem):
         positions = self._positions(context)
         risen = np.flatnonzero(positions[:, 2] - s.attempt.before[:, 2] >= self.timing.lifted_height)
         if not len(risen):
-            return self._fail_and_return(s, context, "slipped", "object not lifted")
+            return self._fail_and_return(s, context, "slipped", NOT_LIFTED)
         target = int(risen[self._nearest(positions[risen], s.attempt.plan)])
         return self._move(replace(s, attempt=replace(s.attempt, target=target)), context, CARRY, self._carry_route(s.attempt),
                           speed=self.timing.carry_speed)

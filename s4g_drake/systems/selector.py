@@ -9,7 +9,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, LeafSystem
 
 from s4g_drake.grasp import GraspArray
-from s4g_drake.selection import (MAX_GRASPS, Selection, executable_set, push_hand, repair_candidates,
+from s4g_drake.selection import (MAX_GRASPS, Selection, executable_set, grasp_distances, push_hand, repair_candidates,
                                  sampling_probabilities, tiered_executable_set)
 from s4g_drake.systems.perception import Proposal
 
@@ -33,7 +33,9 @@ class GraspSelector(LeafSystem):
     candidates turned into the cone (`selection.align_to_cone`). With a `push_allowance` (m), a proposal
     that still has no executable grasp takes the set found with observed points allowed that far inside
     the hand (`selection.push_hand`: a neighbour the fingers press aside), the workcell still kept out of
-    the full hand; its Selection records the allowance.
+    the full hand; its Selection records the allowance. The optional `avoid` input ((K, 4, 4) grasp
+    poses, the planner's `failed_grasps`) drops every grasp within NMS distance (< 1, `selection.grasp_distances`)
+    of one of them first: a grasp that already failed is not drawn again.
     """
 
     def __init__(self, min_quality: float, seed: int = 0, max_grasps: int = MAX_GRASPS,
@@ -47,15 +49,18 @@ class GraspSelector(LeafSystem):
         self.admissible, self.environment, self.occlusion_filter = admissible, environment, occlusion_filter
         self.repair, self.cone_filter, self.align, self.push_allowance = repair, cone_filter, align, float(push_allowance)
         proposal = self.DeclareAbstractInputPort("proposal", AbstractValue.Make(Proposal()))
+        avoid = self.DeclareAbstractInputPort("avoid", AbstractValue.Make(np.zeros((0, 4, 4))))
         self.DeclareAbstractOutputPort("selection", lambda: AbstractValue.Make(None), self._calc,
-                                       {self.input_port_ticket(proposal.get_index())})
+                                       {self.input_port_ticket(proposal.get_index()), self.input_port_ticket(avoid.get_index())})
 
     def _calc(self, context: Context, output: AbstractValue) -> None:
-        output.set_value(self.select(self.get_input_port(0).Eval(context)))
+        avoid = self.GetInputPort("avoid")
+        output.set_value(self.select(self.GetInputPort("proposal").Eval(context), avoid.Eval(context) if avoid.HasValue(context) else None))
 
-    def select(self, proposal: Proposal) -> Selection | None:
-        """The selection for one proposal (the output's value)."""
-        grasps = proposal.grasps
+    def select(self, proposal: Proposal, avoid: np.ndarray | None = None) -> Selection | None:
+        """The selection for one proposal (the output's value), leaving out grasps near those in `avoid`."""
+        avoid = np.zeros((0, 4, 4)) if avoid is None else np.asarray(avoid, float).reshape(-1, 4, 4)
+        grasps = proposal.grasps[_away_from(proposal.grasps, avoid)]
         if len(grasps) and self.admissible is not None:
             grasps = grasps[np.asarray(self.admissible(grasps), bool)]
         if len(grasps) == 0:
@@ -70,6 +75,9 @@ class GraspSelector(LeafSystem):
         allowance = self.push_allowance if len(executable) == 0 else 0.0
         if allowance > 0.0:
             executable, preferred = self._tiers(grasps, proposal.cloud, viewpoint, cone, allowance)
+        if len(avoid) and len(executable):  # an aligned or repaired grasp can come back to one that failed
+            kept = _away_from(executable, avoid)
+            executable, preferred = executable[kept], int(kept[:preferred].sum())
         if len(executable) == 0:
             return None
         lead = preferred or len(executable)
@@ -87,3 +95,10 @@ class GraspSelector(LeafSystem):
         plain = executable_set(grasps, cloud, self.min_quality, self.max_grasps, self.region, self.environment, viewpoint,
                                allowance=allowance)
         return plain, len(plain)
+
+
+def _away_from(grasps: GraspArray, avoid: np.ndarray) -> np.ndarray:
+    """Mask of the grasps at NMS distance ≥ 1 from every pose in `avoid` (K, 4, 4)."""
+    if len(avoid) == 0 or len(grasps) == 0:
+        return np.ones(len(grasps), bool)
+    return grasp_distances(grasps.poses, avoid).min(axis=1) >= 1.0

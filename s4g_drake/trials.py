@@ -70,6 +70,7 @@ class TrialOptions:
     cone_filter: bool = True
     align: bool = True
     push_allowance: float = 0.0
+    avoid_failed: bool = True
 
 
 @dataclass(frozen=True)
@@ -178,7 +179,7 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, offse
                                       seed=seed, noise_sigma=opts.noise_sigma, meshcat=meshcat, meshcat_prefix=prefix,
                                       workcell_filter=opts.workcell_filter, occlusion_filter=opts.occlusion_filter,
                                       repair=opts.repair, cone_filter=opts.cone_filter, align=opts.align,
-                                      push_allowance=opts.push_allowance)
+                                      push_allowance=opts.push_allowance, avoid_failed=opts.avoid_failed)
         try:
             simulator, context = _start(cell, good.poses, good.state)
             _advance(cell, simulator, context, budget, bar, clock, good)
@@ -328,6 +329,7 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer, commi
         "cone_filter": opts.cone_filter,
         "align": opts.align,
         "push_allowance": opts.push_allowance,
+        "avoid_failed": opts.avoid_failed,
         "git_commit": commit,
         "workcell": workcell_record(config),
         "checkpoint": {"path": str(checkpoint) if checkpoint else None, "sha256": getattr(proposer, "checkpoint_sha256", None)},
@@ -365,9 +367,9 @@ def _round_row(r: RoundResult) -> dict:
 
 
 RESUME_KEYS = ("method", "seed", "objects", "max_attempts", "noise_sigma", "workcell_filter", "occlusion_filter", "turns", "repair", "cone_filter", "align",
-               "push_allowance")
+               "push_allowance", "avoid_failed")
 PREDATES = {"workcell_filter": False, "occlusion_filter": False, "turns": 1, "repair": False, "cone_filter": False, "align": False,
-            "push_allowance": 0.0}  # what a report made before a key existed ran with
+            "push_allowance": 0.0, "avoid_failed": False}  # what a report made before a key existed ran with
 
 
 def load_rounds(report_path: Path, opts: TrialOptions, proposer, config: WorkcellConfig) -> list[RoundResult]:

@@ -382,10 +382,10 @@ def checker() -> ReachabilityChecker:
     return ReachabilityChecker(CONFIG)
 
 
-def _clearing_simulator(proposer: StubProposer, checker: ReachabilityChecker) -> tuple[ClearingCell, Simulator]:
+def _clearing_simulator(proposer: StubProposer, checker: ReachabilityChecker, **options) -> tuple[ClearingCell, Simulator]:
     """The clearing diagram with one library object resting over the bin's centre, initialised."""
     cell = build_clearing_diagram(CONFIG, default_library()[:1], proposer, checker, dropoff_configurations(checker, CONFIG),
-                                  max_attempts=1)
+                                  max_attempts=1, **options)
     simulator = Simulator(cell.diagram)
     cell.set_object_poses(simulator.get_mutable_context(), RigidTransform([*CONFIG.bin.center_xy, 0.1]).GetAsMatrix4()[None])
     simulator.Initialize()
@@ -405,6 +405,13 @@ def test_clearing_diagram_is_fully_wired_and_simulates(checker):
     for port in (plant.get_desired_state_input_port(robot.arm), plant.get_desired_state_input_port(robot.gripper),
                  plant.get_actuation_input_port(robot.arm)):
         assert port.HasValue(plant_context), port.get_name()
+
+
+def test_retrying_failed_grasps_leaves_the_selectors_avoid_input_unconnected(checker):
+    for avoid_failed in (True, False):
+        cell, simulator = _clearing_simulator(StubProposer(), checker, avoid_failed=avoid_failed)
+        selector = cell.diagram.GetSubsystemByName("selector")
+        assert selector.GetInputPort("avoid").HasValue(selector.GetMyContextFromRoot(simulator.get_context())) == avoid_failed
 
 
 def test_proposer_waits_for_the_planners_first_request(checker):

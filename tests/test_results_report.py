@@ -115,6 +115,12 @@ def test_the_unmasked_antipodal_score_gets_its_own_table_beside_the_papers_rows(
     assert "cannot have zeroed" not in write_results(tmp_path / "eval.json", [], tmp_path / "r2.md", []).read_text()
 
 
+def test_a_trial_that_left_out_its_failed_grasps_is_marked(tmp_path: Path):
+    marked = table2_rows([load_trial(write(tmp_path / "trial-a.json", TRIAL | {"avoid_failed": True}))], paper=False)[0]
+    plain = table2_rows([load_trial(write(tmp_path / "trial-b.json", TRIAL | {"avoid_failed": False}))], paper=False)[0]
+    assert marked[0] == "s4g (+ no repeats)" and plain[0] == "s4g"
+
+
 def test_a_trial_lists_the_grasps_the_contact_model_accepts_per_outcome(tmp_path: Path):
     judged = {"success": {"attempts": 6, "antipodal_mean": 0.71, "judged_viable": 5},
               "slipped": {"attempts": 2, "antipodal_mean": 0.0, "judged_viable": 0}}

@@ -642,7 +642,7 @@ def write_results(eval_path: Path, trial_paths: Sequence[Path], out_md: Path, co
     trials = [load_trial(p) for p in trial_paths]
     out_md = Path(out_md)
     figures = out_md.parent / out_md.stem
-    names = ", ".join(f"`{name}`" for name in dict.fromkeys(report.source(m) for m in report.methods))
+    names = ", ".join(f"`{name}`" for name in dict.fromkeys(f for m in report.methods for f in report.source(m).split(", ")))
     lines = ["# Results", "", f"Made by `s4g-drake report` from {names} and {len(trials)} trial report(s).", "",
              *_table1_section(report, figures, out_md), *_table2_section(trials, figures, out_md),
              *_top_down_section(top_down, out_md), *_commands_section(commands)]

@@ -211,6 +211,8 @@ def test_noise_levels_of_one_checkpoint_join_across_reports_and_another_checkpoi
     report = merge_evals([load_eval(write(tmp_path / "eval-a.json", EVAL)), load_eval(write(tmp_path / "eval-b.json", noisy))])
     row = next(r for r in table1_rows(report, paper=False) if r[0] == "antipodal")
     assert row[1] == "eval-a.json, eval-b.json" and row[2:6] == ["0.4000", "25.00 %", "0.3000", "40.00 %"]
+    text = write_results(tmp_path / "eval-a.json", [], tmp_path / "r.md", [], more_evals=[tmp_path / "eval-b.json"]).read_text()
+    assert "from `eval-a.json`, `eval-b.json` and 0 trial report(s)" in text
     retrained = {**noisy, "checkpoints": {"antipodal": {"path": "x.pt", "sha256": "beef"}}}
     report = merge_evals([load_eval(tmp_path / "eval-a.json"), load_eval(write(tmp_path / "eval-c.json", retrained))])
     row = next(r for r in table1_rows(report, paper=False) if r[0] == "antipodal")

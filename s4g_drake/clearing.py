@@ -136,7 +136,7 @@ def build_clearing_diagram(
     cone_filter: bool = True,
     align: bool = True,
     push_allowance: float = 0.0,
-    avoid_failed: bool = True,
+    avoid_failed: bool = False,
 ) -> ClearingCell:
     """Wire the clearing diagram of the module docstring around `proposer` (a methods.Proposer; one that
     `needs_scene`, the label oracle, also gets the plant's true object poses).
@@ -149,9 +149,10 @@ def build_clearing_diagram(
     cone are preferred (`selection.executable_set`), and with `align` (the default) too, a detection without such a
     grasp takes them from its candidates turned into the cone (`selection.align_to_cone`). With a
     `push_allowance` (m), a detection that still has no executable grasp takes the grasps whose fingers
-    press observed points at most that far (`selection.push_hand`). With `avoid_failed` (the default) the
-    selector leaves out grasps near those of this round that closed on nothing or lifted nothing (the
-    planner's `failed_grasps`); without it, as the paper's Algorithm 1, such a grasp can be drawn again.
+    press observed points at most that far (`selection.push_hand`). With `avoid_failed` the selector leaves
+    out grasps near those of this round that closed on nothing or lifted nothing (the planner's
+    `failed_grasps`); by default, as the paper's Algorithm 1, such a grasp can be drawn again (the option
+    ended rounds sooner in its one measured trial, docs/benchmarks.md, session 17).
     """
     builder = DiagramBuilder()
     parts = add_station(builder, config, objects, with_robot=True, hold_robot=False, noise_sigma=noise_sigma,

@@ -109,9 +109,9 @@ def build_parser() -> argparse.ArgumentParser:
     clear.add_argument("--push-allowance", type=float, default=0.0, metavar="M",
                        help="a detection without an executable grasp takes grasps whose fingers press observed points at most "
                             "M metres (0 to 0.01; selection.push_hand); 0, the default, keeps the hand clear of the cloud")
-    clear.add_argument("--retry-failed", dest="avoid_failed", action="store_false",
-                       help="grasps near one that closed on nothing or lifted nothing this round may be drawn again (the paper's "
-                            "Algorithm 1); by default they are left out")
+    clear.add_argument("--avoid-failed", action="store_true",
+                       help="leave out grasps near one that closed on nothing or lifted nothing this round; by default, as the "
+                            "paper's Algorithm 1, they may be drawn again")
     clear.add_argument("--max-attempts", type=_positive_int, default=15)
     clear.add_argument("--method", default="s4g", help="s4g, antipodal, gpd3, gpd12, pointnetgpd, or an oracle reading the true scene "
                        "(s4g_drake.oracle): oracle (its labels) or oracle-plain (every grasp the contact model accepts)")
@@ -264,7 +264,7 @@ def run_clear(args: argparse.Namespace, *, method: str, report: Path, html: Path
                            getattr(args, "workcell_filter", True), getattr(args, "occlusion_filter", False), getattr(args, "turns", 1),
                            getattr(args, "repair", False), getattr(args, "cone_filter", True),
                            getattr(args, "align", True) and getattr(args, "cone_filter", True), getattr(args, "push_allowance", 0.0),
-                           getattr(args, "avoid_failed", True))
+                           getattr(args, "avoid_failed", False))
     meshcat = start_meshcat() if html is not None else None
     start = time.perf_counter()
     result = run_trials(options, library, config, report, meshcat, resume=getattr(args, "resume", False))

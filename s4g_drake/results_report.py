@@ -50,7 +50,7 @@ def filter_mark(data: dict, method: str) -> str:
     """" (+ workcell filter)" etc. for a report whose grasps passed extra tests, " (4 turns)" for S4G's
     pooled turned passes, " (+ repair)" with the repair fallback, " (+ alignment)" with the turns into the
     friction cone, " (+ push 10 mm)" with a push allowance, " (+ no repeats)" for a trial that left out grasps near
-    its failed ones (`clear`'s default); reports from before a key existed ran without it."""
+    its failed ones (`clear --avoid-failed`); reports from before a key existed ran without it."""
     names = [label for key, label in FILTERS.items() if data.get(key, False)]
     mark = f" (+ {' and '.join(names)} filter{'s' if len(names) > 1 else ''})" if names else ""
     mark += f" ({data['turns']} turns)" if method == "s4g" and data.get("turns", 1) > 1 else ""

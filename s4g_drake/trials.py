@@ -70,7 +70,7 @@ class TrialOptions:
     cone_filter: bool = True
     align: bool = True
     push_allowance: float = 0.0
-    avoid_failed: bool = True
+    avoid_failed: bool = False
 
 
 @dataclass(frozen=True)

@@ -393,7 +393,7 @@ def _clearing_simulator(proposer: StubProposer, checker: ReachabilityChecker, **
 
 
 def test_clearing_diagram_is_fully_wired_and_simulates(checker):
-    cell, simulator = _clearing_simulator(StubProposer(), checker)
+    cell, simulator = _clearing_simulator(StubProposer(), checker, avoid_failed=True)  # the selector's optional input too
     simulator.AdvanceTo(0.2)
     context = simulator.get_context()
     for name in SUBSYSTEMS:

@@ -37,7 +37,7 @@ from s4g_drake.results_report import ReportInputError, write_results
 from s4g_drake.top_down import format_curve, graspable_fractions, plot_top_down
 from s4g_drake.label_coverage import coverage_report, format_coverage
 from s4g_drake.scenes import SceneError
-from s4g_drake.trials import TrialError, TrialOptions, run_trials
+from s4g_drake.trials import TrialError, TrialOptions, git_commit, run_trials
 
 USER_ERRORS = (ConfigError, ObjectError, SceneError, SceneFileError, DatasetError, DetectorError, EvaluationError,
                TrialError, ClearingError, ReportError, ReportInputError)
@@ -292,6 +292,7 @@ def run_evaluate(args: argparse.Namespace) -> str:
         if name in LEARNED:
             check_seed(args.seed, [proposers[name].data_seed])
     errors: list[str] = []
+    commit = git_commit()  # read before the scenes run: HEAD may move meanwhile
     scenes = (make_scene(i, args.seed, library, config, sigmas) for i in range(args.scenes))
     report = evaluate(proposers, tqdm(scenes, total=args.scenes, desc="held-out scenes"), sigmas, config,
                       on_error=lambda name, seed, e: errors.append(f"{name} on scene {seed}: {e}"),
@@ -302,7 +303,7 @@ def run_evaluate(args: argparse.Namespace) -> str:
     report = {"scenes": args.scenes, "seed": args.seed, "workcell_filter": args.workcell_filter,
               "occlusion_filter": args.occlusion_filter, "turns": args.turns, "repair": args.repair,
               "cone_filter": args.cone_filter, "align": args.align and args.cone_filter, "methods": report, "errors": errors,
-              "checkpoints": checkpoints}
+              "checkpoints": checkpoints, "git_commit": commit}
     write_json_atomic(args.report, report)
     lines = [f"{name} σ={sigma}: antipodal {r['antipodal_mean']:.3f}, collision-free {r['collision_free_rate']:.1%}, "
              f"antipodal without the collision mask {r['antipodal_unmasked_mean']:.3f}, {r['time_ms']:.0f} ms/scene" for name, by in report["methods"].items() for sigma, r in by.items()]

@@ -123,7 +123,7 @@ def run_trials(opts: TrialOptions, library: list[ObjectModel], config: WorkcellC
     trial goes on from the next one; a report from other options or another checkpoint is refused.
     """
     validate(opts, library)
-    commit = _git_commit()  # the code that runs, read before the rounds (HEAD may move while they run)
+    commit = git_commit()  # the code that runs, read before the rounds (HEAD may move while they run)
     proposer = make_proposer(opts.method, opts.checkpoint, seed=opts.seed, turns=opts.turns, config=config)
     results = load_rounds(report_path, opts, proposer, config) if resume and Path(report_path).exists() else []
     checker = ReachabilityChecker(config)
@@ -415,7 +415,8 @@ def _rounds_from_report(rows: list[dict], log: list[dict], commit: str) -> list[
     return results
 
 
-def _git_commit() -> str:
+def git_commit() -> str:
+    """The commit of the running code (HEAD of the repository), or "unknown" outside a git checkout."""
     try:
         return subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO_ROOT, capture_output=True, text=True, check=True).stdout.strip()
     except (OSError, subprocess.CalledProcessError):

@@ -14,6 +14,7 @@ from s4g_drake.detector import DetectionTiming
 from s4g_drake.evaluation import EvaluationError, HeldOutScene, check_seed, evaluate, judge_grasps, scene_bootstrap_ci
 from s4g_drake.grasp import GraspArray
 from s4g_drake.methods import DEFAULT_CHECKPOINT
+from s4g_drake.trials import git_commit
 from s4g_drake.scene_record import TABLE_ID
 
 BOX = (0.04, 0.06, 0.08)
@@ -138,3 +139,4 @@ def test_the_evaluate_command_writes_the_fixed_keys_and_the_checkpoint_it_ran(tm
     cell = report["methods"]["s4g"]["0.003"]
     assert {"antipodal_mean", "collision_free_rate", "scenes", "time_ms"} <= set(cell) and cell["scenes"] == 1
     assert report["checkpoints"]["s4g"]["sha256"] == hashlib.sha256(DEFAULT_CHECKPOINT.read_bytes()).hexdigest()
+    assert report["git_commit"] == git_commit() and report["git_commit"] != ""

@@ -98,7 +98,7 @@ def dropoff_configurations(checker: ReachabilityChecker, config: WorkcellConfig)
 
 def clearing_selector(config: WorkcellConfig, min_quality: float, seed: int = 0, *, workcell_filter: bool = True,
                       occlusion_filter: bool = False, repair: bool = False, cone_filter: bool = True,
-                      align: bool = True, push_allowance: float = 0.0) -> GraspSelector:
+                      align: bool = True, push_allowance: float = 0.0, seen_preference: bool = True) -> GraspSelector:
     """Algorithm 1 as the clearing runs it: the arm's `ApproachLimit`, and either the workcell filter
     (the bin and table sampled as the known environment) or, without it, grasps centred inside the bin's
     walls only.
@@ -114,7 +114,7 @@ def clearing_selector(config: WorkcellConfig, min_quality: float, seed: int = 0,
     environment = sample_workcell_cloud(config).points if workcell_filter else None
     return GraspSelector(min_quality, seed, region=None if workcell_filter else bin_interior(config.bin), admissible=limit.admissible,
                          environment=environment, occlusion_filter=occlusion_filter, repair=repair, cone_filter=cone_filter,
-                         align=align, push_allowance=push_allowance)
+                         align=align, push_allowance=push_allowance, seen_preference=seen_preference)
 
 
 def build_clearing_diagram(
@@ -137,6 +137,7 @@ def build_clearing_diagram(
     align: bool = True,
     push_allowance: float = 0.0,
     avoid_failed: bool = False,
+    seen_preference: bool = True,
 ) -> ClearingCell:
     """Wire the clearing diagram of the module docstring around `proposer` (a methods.Proposer; one that
     `needs_scene`, the label oracle, also gets the plant's true object poses).
@@ -149,7 +150,9 @@ def build_clearing_diagram(
     cone are preferred (`selection.executable_set`), and with `align` (the default) too, a detection without such a
     grasp takes them from its candidates turned into the cone (`selection.align_to_cone`). With a
     `push_allowance` (m), a detection that still has no executable grasp takes the grasps whose fingers
-    press observed points at most that far (`selection.push_hand`). With `avoid_failed` the selector leaves
+    press observed points at most that far (`selection.push_hand`). With `seen_preference` (the default), each
+    tier is first taken from the grasps whose hand stays out of the space the view left hidden (GraspSelector).
+    With `avoid_failed` the selector leaves
     out grasps near those of this round that closed on nothing or lifted nothing (the planner's
     `failed_grasps`); by default, as the paper's Algorithm 1, such a grasp can be drawn again (the option
     ended rounds sooner in its one measured trial, docs/benchmarks.md, session 17).
@@ -163,7 +166,8 @@ def build_clearing_diagram(
     selector = builder.AddNamedSystem("selector", clearing_selector(config, proposer.min_quality, seed, workcell_filter=workcell_filter,
                                                                     occlusion_filter=occlusion_filter, repair=repair,
                                                                     cone_filter=cone_filter, align=align,
-                                                                    push_allowance=push_allowance))
+                                                                    push_allowance=push_allowance,
+                                                                    seen_preference=seen_preference))
     reachability = builder.AddNamedSystem("reachability", ReachabilityFilter(checker, seed=seed, releases=q_dropoff))
     trajectory = builder.AddNamedSystem("trajectory", JointTrajectorySource())
     gravity = builder.AddNamedSystem("gravity", GravityCompensation(plant, robot.arm))

@@ -106,6 +106,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="a detection without an executable grasp falls back to repaired candidates (selection.repair)")
     clear.add_argument("--no-align", dest="align", action="store_false",
                        help="a detection without a grasp inside the friction cone does not take them from its candidates turned into it (selection.align_to_cone)")
+    clear.add_argument("--no-seen-preference", dest="seen_preference", action="store_false",
+                       help="no preference for grasps whose hand stays out of the space the view left hidden (by default each tier takes those first: selection.executable_set's seen_camera)")
     clear.add_argument("--push-allowance", type=float, default=0.0, metavar="M",
                        help="a detection without an executable grasp takes grasps whose fingers press observed points at most "
                             "M metres (0 to 0.01; selection.push_hand); 0, the default, keeps the hand clear of the cloud")
@@ -140,6 +142,8 @@ def build_parser() -> argparse.ArgumentParser:
     evaluation.add_argument("--no-workcell-filter", dest="workcell_filter", action="store_false",
                         help="check grasps against the observed cloud only (the paper's Algorithm 1), not also the known bin and table")
     evaluation.add_argument("--no-cone-filter", dest="cone_filter", action="store_false", help="grasps as the paper's plain Algorithm 1: no preference for contacts inside the friction cone")
+    evaluation.add_argument("--no-seen-preference", dest="seen_preference", action="store_false",
+                            help="no preference for grasps whose hand stays out of the space the view left hidden (by default each tier takes those first: selection.executable_set's seen_camera)")
     evaluation.add_argument("--repair", action="store_true",
                             help="as the clearing does: a scene without an executable grasp takes its repaired candidates")
     evaluation.add_argument("--align", action="store_true",
@@ -229,6 +233,8 @@ def build_parser() -> argparse.ArgumentParser:
     detect.add_argument("--environment", type=Path, default=None,
                         help="a cloud (.npy, .ply, .pcd) of the static scene (bin, table) the grasps must keep clear of")
     detect.add_argument("--no-cone-filter", dest="cone_filter", action="store_false", help="grasps as the paper's plain Algorithm 1: no preference for contacts inside the friction cone")
+    detect.add_argument("--no-seen-preference", dest="seen_preference", action="store_false",
+                        help="no preference for grasps whose hand stays out of the space the view left hidden (by default each tier takes those first: selection.executable_set's seen_camera)")
     detect.add_argument("--repair", action="store_true",
                         help="when Algorithm 1 accepts no grasp, return repaired candidates (selection.repair), not an empty set")
     detect.add_argument("--align", action="store_true",
@@ -245,7 +251,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def run_detect(args: argparse.Namespace) -> str:
     detector = S4GDetector.from_checkpoint(args.checkpoint, precision=args.precision, turns=args.turns, repair=args.repair,
-                                              cone_filter=args.cone_filter, align=args.align)
+                                              cone_filter=args.cone_filter, align=args.align, seen_preference=args.seen_preference)
     camera = args.camera_position or load_workcell_config().camera.position
     workspace = None if args.workspace is None else (np.array(args.workspace[:3]), np.array(args.workspace[3:]))
     environment = None if args.environment is None else load_cloud(args.environment)
@@ -264,7 +270,7 @@ def run_clear(args: argparse.Namespace, *, method: str, report: Path, html: Path
                            getattr(args, "workcell_filter", True), getattr(args, "occlusion_filter", False), getattr(args, "turns", 1),
                            getattr(args, "repair", False), getattr(args, "cone_filter", True),
                            getattr(args, "align", True) and getattr(args, "cone_filter", True), getattr(args, "push_allowance", 0.0),
-                           getattr(args, "avoid_failed", False))
+                           getattr(args, "avoid_failed", False), getattr(args, "seen_preference", True))
     meshcat = start_meshcat() if html is not None else None
     start = time.perf_counter()
     result = run_trials(options, library, config, report, meshcat, resume=getattr(args, "resume", False))
@@ -297,12 +303,13 @@ def run_evaluate(args: argparse.Namespace) -> str:
     report = evaluate(proposers, tqdm(scenes, total=args.scenes, desc="held-out scenes"), sigmas, config,
                       on_error=lambda name, seed, e: errors.append(f"{name} on scene {seed}: {e}"),
                       workcell_filter=args.workcell_filter, occlusion_filter=args.occlusion_filter, repair=args.repair,
-                      cone_filter=args.cone_filter, align=args.align and args.cone_filter)
+                      cone_filter=args.cone_filter, align=args.align and args.cone_filter, seen_preference=args.seen_preference)
     checkpoints = {name: {"path": str(p.checkpoint_path), "sha256": p.checkpoint_sha256}
                    for name, p in proposers.items() if getattr(p, "checkpoint_sha256", None)}
     report = {"scenes": args.scenes, "seed": args.seed, "workcell_filter": args.workcell_filter,
               "occlusion_filter": args.occlusion_filter, "turns": args.turns, "repair": args.repair,
-              "cone_filter": args.cone_filter, "align": args.align and args.cone_filter, "methods": report, "errors": errors,
+              "cone_filter": args.cone_filter, "align": args.align and args.cone_filter, "seen_preference": args.seen_preference,
+              "methods": report, "errors": errors,
               "checkpoints": checkpoints, "git_commit": commit}
     write_json_atomic(args.report, report)
     lines = [f"{name} σ={sigma}: antipodal {r['antipodal_mean']:.3f}, collision-free {r['collision_free_rate']:.1%}, "

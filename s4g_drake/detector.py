@@ -67,7 +67,9 @@ class S4GDetector:
     candidates (`selection.repair`) rather than an empty one; off by default, since repaired grasps
     succeeded far less often in bin clearing (docs/benchmarks.md). With `align` (off by default, on in
     bin clearing), a cloud without an in-cone grasp first tries its candidates turned into the cone
-    (`selection.align_to_cone`); it needs the cone filter.
+    (`selection.align_to_cone`); it needs the cone filter. With `seen_preference` (the default), each tier
+    is first taken from the grasps whose hand stays out of the space the view left hidden behind the
+    observed surface (`selection.executable_set`'s `seen_camera`).
     """
 
     model: S4GNet
@@ -84,6 +86,7 @@ class S4GDetector:
     repair: bool = False
     cone_filter: bool = True
     align: bool = False
+    seen_preference: bool = True
 
     def __post_init__(self) -> None:
         if self.turns < 1:
@@ -164,7 +167,8 @@ class S4GDetector:
         camera = _check_position(camera_position)
         executable = executable_set(grasps, cloud, self.min_quality, self.max_grasps, environment=environment,
                                     repair_camera=camera if self.repair else None,
-                                    cone_camera=camera if self.cone_filter else None, align=self.align) if len(grasps) else grasps
+                                    cone_camera=camera if self.cone_filter else None, align=self.align,
+                                    seen_camera=camera if self.seen_preference else None) if len(grasps) else grasps
         self.timing.nms = 1000 * (time.perf_counter() - start)
         return executable.to_grasps()
 

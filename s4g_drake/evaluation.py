@@ -175,7 +175,7 @@ def scene_bootstrap_ci(sums: np.ndarray, counts: np.ndarray, resamples: int = BO
 
 def run_method(proposer: Proposer, scene: HeldOutScene, sigma: float, workspace,
                environment: np.ndarray | None = None, occlusion_filter: bool = False, repair: bool = False,
-               cone_filter: bool = False, align: bool = False) -> tuple[Judgement, float]:
+               cone_filter: bool = False, align: bool = False, seen_preference: bool = False) -> tuple[Judgement, float]:
     """One method on one scene at one noise level: its judged top-k and its wall time (ms)."""
     start = time.perf_counter()
     grasps, cloud = proposer.propose(scene.clouds[sigma], scene.camera_position, workspace)
@@ -183,7 +183,7 @@ def run_method(proposer: Proposer, scene: HeldOutScene, sigma: float, workspace,
     camera = scene.camera_position if repair else None
     top = executable_set(grasps, cloud, proposer.min_quality, TOP_K, environment=environment, viewpoint=viewpoint,
                          repair_camera=camera, cone_camera=scene.camera_position if cone_filter else None,
-                         align=align) if len(grasps) else grasps
+                         align=align, seen_camera=scene.camera_position if seen_preference else None) if len(grasps) else grasps
     elapsed = 1000 * (time.perf_counter() - start)
     return judge_grasps(scene.judge, top), elapsed
 
@@ -199,6 +199,7 @@ def evaluate(
     repair: bool = False,
     cone_filter: bool = True,
     align: bool = False,
+    seen_preference: bool = True,
 ) -> dict:
     """Per method and noise level: overall and per-density figures (see the module docstring).
 
@@ -207,7 +208,9 @@ def evaluate(
     camera could not see. `repair` lets a scene without an executable grasp take its repaired candidates
     (`selection.repair`), as the clearing does. `cone_filter` (on by default, as in the detector and the
     clearing) prefers each method's grasps whose seen contacts lie inside the friction cone; `align`
-    (the clearing's default, off here) fills an empty in-cone set with candidates turned into the cone.
+    (the clearing's default, off here) fills an empty in-cone set with candidates turned into the cone;
+    `seen_preference` (on by default, as in the detector and the clearing) takes each tier first from the
+    grasps whose hand stays out of the space the view left hidden.
     """
     workspace = workspace_box(config.bin)
     environment = sample_workcell_cloud(config).points if workcell_filter else None
@@ -219,7 +222,7 @@ def evaluate(
                     cells.setdefault((name, sigma, density), _Tally([], [], [], []))
                 try:
                     judgement, elapsed = run_method(proposer, scene, sigma, workspace, environment, occlusion_filter, repair,
-                                                    cone_filter, align)
+                                                    cone_filter, align, seen_preference)
                 except (ValueError, RuntimeError) as error:
                     on_error(name, scene.seed, error)
                     for density in ("all", scene.density):

@@ -74,6 +74,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -253,7 +254,7 @@ def executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, ma
                    region: tuple[np.ndarray, np.ndarray] | None = None,
                    environment: np.ndarray | None = None, viewpoint: np.ndarray | None = None,
                    repair_camera: np.ndarray | None = None, cone_camera: np.ndarray | None = None,
-                   align: bool = False, allowance: float = 0.0) -> GraspArray:
+                   align: bool = False, allowance: float = 0.0, seen_camera: np.ndarray | None = None) -> GraspArray:
     """Algorithm 1 on a proposer's grasps: best candidates, collision filter on `cloud`, NMS; best first.
 
     With `region` (a box, e.g. `cloud_ops.bin_interior`), grasps whose closing-region centre lies
@@ -267,13 +268,16 @@ def executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, ma
     (and cone-tested, with `cone_camera`).
     With `cone_camera` (the camera position), grasps whose seen contacts lie inside the friction cone
     are taken, and the plain set only when there are none (see the module docstring); with `align` too,
-    the candidates turned into the cone (`align_to_cone`) are tried before that plain set. With an
+    the candidates turned into the cone (`align_to_cone`) are tried before that plain set. With
+    `seen_camera` (the camera position), each of those tiers is first taken from the grasps whose hand
+    stays out of the hidden space, and whole only when none does (the visibility preference). With an
     `allowance` (m), observed points may sit that far inside the hand (`push_hand`).
     """
     if max_grasps < 1:
         raise ValueError(f"max_grasps must be >= 1, got {max_grasps}")
     normals = _cone_normals(cloud, cone_camera)
-    plain = _preferred(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals, align, allowance)
+    plain = _preferred(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals, align, allowance,
+                       seen_camera)
     if len(plain) or repair_camera is None:
         return plain
     fixed = repair_candidates(grasps, cloud, min_quality, region, environment, repair_camera)
@@ -294,16 +298,17 @@ def _qualified(grasps: GraspArray, region: tuple[np.ndarray, np.ndarray] | None,
 
 def _preferred(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int,
                region: tuple[np.ndarray, np.ndarray] | None, environment: np.ndarray | None,
-               viewpoint: np.ndarray | None, normals: np.ndarray | None, align: bool, allowance: float = 0.0) -> GraspArray:
-    """Algorithm 1 with the friction-cone test given the cloud's `normals` (then, with `align`, on the
-    turned candidates); the plain one when that accepts none."""
-    if normals is None:
-        return _two_tiers(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, None, allowance=allowance)[1]
-    inside, plain = _two_tiers(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals,
-                               plain_only_while_empty=True, allowance=allowance)
-    if align and len(inside) == 0:
-        inside = _aligned_tier(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals, allowance)
-    return inside if len(inside) else plain
+               viewpoint: np.ndarray | None, normals: np.ndarray | None, align: bool, allowance: float = 0.0,
+               seen_camera: np.ndarray | None = None) -> GraspArray:
+    """The first non-empty tier: in the friction cone given the cloud's `normals` (then, with `align`, the
+    turned candidates in it), then the plain set; each with its hand in view first (`seen_camera`)."""
+    tiers = _two_tiers(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals,
+                       plain_only_while_empty=normals is not None, allowance=allowance, seen_camera=seen_camera)
+    ordered = [tiers.inside_seen, tiers.inside]
+    if align and normals is not None and len(tiers.inside) == 0:
+        ordered += _aligned_tier(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals, allowance,
+                                 seen_camera)
+    return next((tier for tier in [*ordered, tiers.plain_seen] if len(tier)), tiers.plain)
 
 
 def _cone_normals(cloud: np.ndarray, camera: np.ndarray | None) -> np.ndarray | None:
@@ -315,30 +320,46 @@ def _cone_normals(cloud: np.ndarray, camera: np.ndarray | None) -> np.ndarray | 
 
 def _aligned_tier(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int,
                   region: tuple[np.ndarray, np.ndarray] | None, environment: np.ndarray | None,
-                  viewpoint: np.ndarray | None, normals: np.ndarray, allowance: float = 0.0) -> GraspArray:
-    """Algorithm 1 with the cone test on the qualified candidates turned into the cone (`align_to_cone`)."""
+                  viewpoint: np.ndarray | None, normals: np.ndarray, allowance: float = 0.0,
+                  seen_camera: np.ndarray | None = None) -> list[GraspArray]:
+    """Algorithm 1 with the cone test on the qualified candidates turned into the cone (`align_to_cone`):
+    those with their hand in view (`seen_camera`), and all."""
     turned = _aligned(_qualified(grasps, region, min_quality), cloud, normals, environment, allowance=allowance)
-    return _two_tiers(turned, cloud, min_quality, max_grasps, region, environment, viewpoint, normals,
-                      plain_only_while_empty=True, allowance=allowance)[0]
+    tiers = _two_tiers(turned, cloud, min_quality, max_grasps, region, environment, viewpoint, normals,
+                       plain_only_while_empty=True, allowance=allowance, seen_camera=seen_camera)
+    return [tiers.inside_seen, tiers.inside]
 
 
 def tiered_executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int,
                           region: tuple[np.ndarray, np.ndarray] | None, environment: np.ndarray | None,
                           viewpoint: np.ndarray | None, cone_camera: np.ndarray, align: bool = False,
-                          allowance: float = 0.0) -> tuple[GraspArray, int]:
+                          allowance: float = 0.0, seen_camera: np.ndarray | None = None) -> tuple[GraspArray, int]:
     """The executable set inside the friction cone, then the plain set's grasps at distance ≥ 1 from all
     of those (each tier best first), and the first tier's size. With `align`, an empty first tier is
-    taken from the candidates turned into the cone (`align_to_cone`); with an `allowance`, observed
-    points may sit that far inside the hand (`push_hand`)."""
+    taken from the candidates turned into the cone (`align_to_cone`); with `seen_camera`, the first tier
+    holds only the in-cone grasps whose hand stays in view where there are any, and each later tier lists
+    those first; with an `allowance`, observed points may sit that far inside the hand (`push_hand`)."""
     normals = _cone_normals(cloud, cone_camera)
-    inside, plain = _two_tiers(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals, allowance=allowance)
-    if align and len(inside) == 0 and normals is not None:
-        inside = _aligned_tier(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals, allowance)
-    if len(inside) and len(plain):
-        plain = plain[grasp_distances(plain.poses, inside.poses).min(axis=1) >= 1.0]
-    both = GraspArray(np.concatenate([inside.poses, plain.poses]), np.concatenate([inside.scores, plain.scores]),
-                      np.concatenate([inside.widths, plain.widths]))
-    return both, len(inside)
+    tiers = _two_tiers(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals, allowance=allowance,
+                       seen_camera=seen_camera)
+    inside = [tiers.inside_seen, tiers.inside]
+    if align and len(tiers.inside) == 0 and normals is not None:
+        inside = _aligned_tier(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals, allowance,
+                               seen_camera)
+    lead = next((tier for tier in inside if len(tier)), inside[-1])
+    both = _concatenate_far([lead, inside[-1], tiers.plain_seen, tiers.plain])
+    return both, len(lead)
+
+
+def _concatenate_far(tiers: list[GraspArray]) -> GraspArray:
+    """The tiers in order, each grasp kept only at distance ≥ 1 from every grasp kept before it."""
+    kept = tiers[0]
+    for tier in tiers[1:]:
+        if len(kept) and len(tier):
+            tier = tier[grasp_distances(tier.poses, kept.poses).min(axis=1) >= 1.0]
+        kept = GraspArray(np.concatenate([kept.poses, tier.poses]), np.concatenate([kept.scores, tier.scores]),
+                          np.concatenate([kept.widths, tier.widths]))
+    return kept
 
 
 def _in_region(grasps: GraspArray, region: tuple[np.ndarray, np.ndarray] | None) -> GraspArray:
@@ -349,34 +370,60 @@ def _in_region(grasps: GraspArray, region: tuple[np.ndarray, np.ndarray] | None)
     return grasps[np.all((centres >= region[0]) & (centres <= region[1]), axis=1)]
 
 
+class _Tiers(NamedTuple):
+    """Algorithm 1's accepted grasps per tier, best first: in the friction cone and plain, each also
+    restricted to the grasps whose hand stays out of the hidden space (`_seen`: all of them without a camera)."""
+
+    inside_seen: GraspArray
+    inside: GraspArray
+    plain_seen: GraspArray
+    plain: GraspArray
+
+
 def _two_tiers(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int,
                region: tuple[np.ndarray, np.ndarray] | None, environment: np.ndarray | None,
                viewpoint: np.ndarray | None, normals: np.ndarray | None,
-               plain_only_while_empty: bool = False, allowance: float = 0.0) -> tuple[GraspArray, GraspArray]:
-    """Algorithm 1 with the cone test on the cloud's `normals` (empty without them) and without it, from
-    one pass that evaluates each grasp once for both. With `plain_only_while_empty`, the plain tier stops
-    taking grasps once the cone tier has one (its caller then needs only the cone tier); with an
-    `allowance`, the cloud is judged against `push_hand(allowance)`."""
+               plain_only_while_empty: bool = False, allowance: float = 0.0,
+               seen_camera: np.ndarray | None = None) -> _Tiers:
+    """Algorithm 1 with the cone test on the cloud's `normals` (empty without them) and without it, each
+    also with the occlusion test from `seen_camera`, from one pass that evaluates each grasp once for all.
+    With `plain_only_while_empty`, the plain tiers stop taking grasps once the cone tier has one (its
+    caller then needs only the cone tiers); with an `allowance`, the cloud is judged against
+    `push_hand(allowance)`. `viewpoint`'s occlusion test, by contrast, is required of every tier."""
     grasps = _in_region(grasps, region)
     order = np.argsort(-grasps.scores, kind="stable")[:CANDIDATES]
     good = grasps[order[grasps.scores[order] >= min_quality]]
     if len(good) == 0:
-        return good, good
+        return _Tiers(good, good, good, good)
     coned = normals is not None
     judge = _collision_judge(cloud, environment, normals, allowance)
     occlusion = OcclusionTest.of(cloud, viewpoint) if viewpoint is not None and len(cloud) else None
+    seen = _seen(cloud, seen_camera)
     min_cos = friction_cone_cos()
 
     def clear(poses: np.ndarray) -> np.ndarray:
         scores = judge.evaluate(poses)
         free = scores.collision_free & occlusion.passes(poses) if occlusion is not None else scores.collision_free
-        return np.column_stack([free & inside_cone(scores, min_cos) if coned else np.zeros(len(poses), bool), free])
+        cone = free & inside_cone(scores, min_cos) if coned else np.zeros(len(poses), bool)
+        in_view = np.zeros(len(poses), bool)
+        in_view[free] = seen(poses[free])
+        return np.column_stack([cone & in_view, cone, free & in_view, free])
 
     def taking(accepted: list[list[int]]) -> list[bool]:
-        return [coned, not (plain_only_while_empty and accepted[0])]
+        plain = not (plain_only_while_empty and accepted[1])
+        return [coned and seen_camera is not None, coned, plain and seen_camera is not None, plain]
 
-    inside, plain = _accept_in_order(good, clear, max_grasps, taking)
-    return good[inside], good[plain]
+    tiers = [good[i] for i in _accept_in_order(good, clear, max_grasps, taking, 4)]
+    if seen_camera is None:
+        tiers[0], tiers[2] = tiers[1], tiers[3]
+    return _Tiers(*tiers)
+
+
+def _seen(cloud: np.ndarray, camera: np.ndarray | None) -> Callable[[np.ndarray], np.ndarray]:
+    """Mask function of the poses whose hand stays out of the space hidden from `camera` (all without one)."""
+    if camera is None or len(cloud) == 0:
+        return lambda poses: np.ones(len(poses), bool)
+    return OcclusionTest.of(cloud, camera).passes
 
 
 def _collision_judge(cloud: np.ndarray, environment: np.ndarray | None, normals: np.ndarray | None = None,
@@ -413,16 +460,15 @@ class _PushJudge:
 
 
 def _accept_in_order(good: GraspArray, clear: Callable[[np.ndarray], np.ndarray], max_grasps: int,
-                     taking: Callable[[list[list[int]]], list[bool]]) -> list[np.ndarray]:
+                     taking: Callable[[list[list[int]]], list[bool]], tiers: int) -> list[np.ndarray]:
     """Per tier, the indices of `good` (sorted best first) that Algorithm 1 accepts, with lazy, budgeted
     tests: `clear` maps poses to an (n, tiers) mask (column t: passes tier t's test), and `taking(accepted)`
-    says which tiers still take grasps.
+    says which of the `tiers` still take grasps.
 
     For each tier, only grasps at distance ≥ 1 from every grasp it accepted so far are tested, in batches
     of _BATCH, and at most MAX_CHECKS in all; within a batch the acceptances are sequential, as in the
     plain loop. Each tier so gets what it would alone, while a grasp two tiers test is evaluated once.
     """
-    tiers = len(taking([[]]))
     accepted: list[list[int]] = [[] for _ in range(tiers)]
     checks = [0] * tiers
     for start in range(0, len(good), _BATCH):

@@ -71,6 +71,7 @@ class TrialOptions:
     align: bool = True
     push_allowance: float = 0.0
     avoid_failed: bool = False
+    seen_preference: bool = True
 
 
 @dataclass(frozen=True)
@@ -179,7 +180,8 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, offse
                                       seed=seed, noise_sigma=opts.noise_sigma, meshcat=meshcat, meshcat_prefix=prefix,
                                       workcell_filter=opts.workcell_filter, occlusion_filter=opts.occlusion_filter,
                                       repair=opts.repair, cone_filter=opts.cone_filter, align=opts.align,
-                                      push_allowance=opts.push_allowance, avoid_failed=opts.avoid_failed)
+                                      push_allowance=opts.push_allowance, avoid_failed=opts.avoid_failed,
+                                      seen_preference=opts.seen_preference)
         try:
             simulator, context = _start(cell, good.poses, good.state)
             _advance(cell, simulator, context, budget, bar, clock, good)
@@ -330,6 +332,7 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer, commi
         "align": opts.align,
         "push_allowance": opts.push_allowance,
         "avoid_failed": opts.avoid_failed,
+        "seen_preference": opts.seen_preference,
         "git_commit": commit,
         "workcell": workcell_record(config),
         "checkpoint": {"path": str(checkpoint) if checkpoint else None, "sha256": getattr(proposer, "checkpoint_sha256", None)},
@@ -367,9 +370,9 @@ def _round_row(r: RoundResult) -> dict:
 
 
 RESUME_KEYS = ("method", "seed", "objects", "max_attempts", "noise_sigma", "workcell_filter", "occlusion_filter", "turns", "repair", "cone_filter", "align",
-               "push_allowance", "avoid_failed")
+               "push_allowance", "avoid_failed", "seen_preference")
 PREDATES = {"workcell_filter": False, "occlusion_filter": False, "turns": 1, "repair": False, "cone_filter": False, "align": False,
-            "push_allowance": 0.0, "avoid_failed": False}  # what a report made before a key existed ran with
+            "push_allowance": 0.0, "avoid_failed": False, "seen_preference": False}  # what a report made before a key existed ran with
 
 
 def load_rounds(report_path: Path, opts: TrialOptions, proposer, config: WorkcellConfig) -> list[RoundResult]:

@@ -90,6 +90,8 @@ class OcclusionTest:
 
     def hidden_fraction(self, poses: np.ndarray) -> np.ndarray:
         """Per (N, 4, 4) grasp pose, the fraction of its hand volume behind the observed surface."""
+        if len(poses) == 0:
+            return np.zeros(0)
         world = np.einsum("nij,mj->nmi", poses[:, :3, :3], self.samples) + poses[:, None, :3, 3]
         return self.image.hidden(world.reshape(-1, 3)).reshape(len(poses), -1).mean(axis=1)
 

@@ -30,7 +30,10 @@ class GraspSelector(LeafSystem):
     lie inside the friction cone come first (`selection.tiered_executable_set`): the draw is among them,
     and the other executable grasps follow for the reachability filter once none of them is reachable.
     With `align` (the default) too, a proposal without an in-cone grasp takes that tier from its
-    candidates turned into the cone (`selection.align_to_cone`). With a `push_allowance` (m), a proposal
+    candidates turned into the cone (`selection.align_to_cone`). With `seen_preference` (the default), each
+    of those tiers is first taken from the grasps whose hand stays out of the space hidden behind the
+    observed surface (from the proposal's viewpoint), and whole only where none does
+    (`selection.tiered_executable_set`'s `seen_camera`). With a `push_allowance` (m), a proposal
     that still has no executable grasp takes the set found with observed points allowed that far inside
     the hand (`selection.push_hand`: a neighbour the fingers press aside), the workcell still kept out of
     the full hand; its Selection records the allowance. The optional `avoid` input ((K, 4, 4) grasp
@@ -42,12 +45,13 @@ class GraspSelector(LeafSystem):
                  region: tuple[np.ndarray, np.ndarray] | None = None,
                  admissible: Callable[[GraspArray], np.ndarray] | None = None, environment: np.ndarray | None = None,
                  occlusion_filter: bool = False, repair: bool = False, cone_filter: bool = True, align: bool = True,
-                 push_allowance: float = 0.0):
+                 push_allowance: float = 0.0, seen_preference: bool = True):
         super().__init__()
         push_hand(push_allowance)  # validates the allowance before the system is built
         self.min_quality, self.seed, self.max_grasps, self.region = float(min_quality), int(seed), int(max_grasps), region
         self.admissible, self.environment, self.occlusion_filter = admissible, environment, occlusion_filter
         self.repair, self.cone_filter, self.align, self.push_allowance = repair, cone_filter, align, float(push_allowance)
+        self.seen_preference = seen_preference
         proposal = self.DeclareAbstractInputPort("proposal", AbstractValue.Make(Proposal()))
         avoid = self.DeclareAbstractInputPort("avoid", AbstractValue.Make(np.zeros((0, 4, 4))))
         self.DeclareAbstractOutputPort("selection", lambda: AbstractValue.Make(None), self._calc,
@@ -67,14 +71,15 @@ class GraspSelector(LeafSystem):
             return None
         cone = proposal.viewpoint if self.cone_filter else None
         viewpoint = proposal.viewpoint if self.occlusion_filter else None
-        executable, preferred = self._tiers(grasps, proposal.cloud, viewpoint, cone)
+        seen = proposal.viewpoint if self.seen_preference else None
+        executable, preferred = self._tiers(grasps, proposal.cloud, viewpoint, cone, seen=seen)
         repaired = len(executable) == 0 and self.repair and proposal.viewpoint is not None
         if repaired:
             fixed = repair_candidates(grasps, proposal.cloud, self.min_quality, self.region, self.environment, proposal.viewpoint)
             executable, preferred = self._tiers(fixed, proposal.cloud, proposal.viewpoint, cone)
         allowance = self.push_allowance if len(executable) == 0 else 0.0
         if allowance > 0.0:
-            executable, preferred = self._tiers(grasps, proposal.cloud, viewpoint, cone, allowance)
+            executable, preferred = self._tiers(grasps, proposal.cloud, viewpoint, cone, allowance, seen)
         if len(avoid) and len(executable):  # an aligned or repaired grasp can come back to one that failed
             kept = _away_from(executable, avoid)
             executable, preferred = executable[kept], int(kept[:preferred].sum())
@@ -87,13 +92,14 @@ class GraspSelector(LeafSystem):
                          allowance)
 
     def _tiers(self, grasps: GraspArray, cloud: np.ndarray, viewpoint: np.ndarray | None,
-               cone: np.ndarray | None, allowance: float = 0.0) -> tuple[GraspArray, int]:
-        """The executable set and its leading tier's size: the in-cone tier with `cone` (the camera), else all."""
+               cone: np.ndarray | None, allowance: float = 0.0, seen: np.ndarray | None = None) -> tuple[GraspArray, int]:
+        """The executable set and its leading tier's size: the in-cone tier with `cone` (the camera), else all;
+        hands in view first with `seen` (the camera)."""
         if cone is not None and len(cloud):
             return tiered_executable_set(grasps, cloud, self.min_quality, self.max_grasps, self.region, self.environment,
-                                         viewpoint, cone, self.align, allowance)
+                                         viewpoint, cone, self.align, allowance, seen)
         plain = executable_set(grasps, cloud, self.min_quality, self.max_grasps, self.region, self.environment, viewpoint,
-                               allowance=allowance)
+                               allowance=allowance, seen_camera=seen)
         return plain, len(plain)
 
 

@@ -58,6 +58,17 @@ fingers' cosines; Algorithm 1 with the cone test on the turned candidates gives 
 only when that tier would be empty. In bin clearing it lifted S4G from 39.6 to 60 % success and from
 47.5 to 60 % completion (docs/benchmarks.md).
 
+Visibility preference (`seen_camera`, the camera position; on by default in `detect`, `evaluate` and
+`clear`): Algorithm 1's collision test sees only the observed surface, so a finger driven into the unseen
+back of an object passes it. Each tier above (in the cone, turned into it, plain) is first taken from the
+grasps whose hand stays out of the space hidden behind that surface (`visibility.OcclusionTest`: at most
+2 % of the hand volume over 1 cm behind it), and whole only when none of its grasps does; the cone's
+tiers still come first. Unlike the hard occlusion filter (`viewpoint`), it never leaves a cloud without a
+grasp that the plain set would give. On 100 held-out scenes (σ = 0.003) it lifts S4G's top-10 antipodal
+mean from 0.642 to 0.712 and its collision-free rate from 82 to 92 %, with the same 15 scenes left
+without a grasp (docs/benchmarks.md, session 18). The occlusion test runs only on the grasps that are
+already collision-free.
+
 Push allowance (`allowance` > 0, the selector's last tier): in dense clutter most objects keep no grasp
 whose hand clears every neighbour (docs/labels.md), yet a real hand may press a loose neighbour a few
 millimetres aside. With an allowance a, observed points may sit up to a inside the fingers' outer faces,

@@ -414,6 +414,12 @@ def test_retrying_failed_grasps_leaves_the_selectors_avoid_input_unconnected(che
         assert selector.GetInputPort("avoid").HasValue(selector.GetMyContextFromRoot(simulator.get_context())) == avoid_failed
 
 
+def test_the_clearing_selector_prefers_grasps_in_view_unless_told_otherwise(checker):
+    for preference in (True, False):
+        cell, _ = _clearing_simulator(StubProposer(), checker, seen_preference=preference)
+        assert cell.diagram.GetSubsystemByName("selector").seen_preference is preference
+
+
 def test_proposer_waits_for_the_planners_first_request(checker):
     proposer = StubProposer()
     cell, simulator = _clearing_simulator(proposer, checker)

@@ -155,3 +155,26 @@ def test_alignment_needs_the_cone_filter(checkpoint):
     with pytest.raises(DetectorError, match="needs the cone filter"):
         S4GDetector.from_checkpoint(checkpoint, cone_filter=False, align=True)
     assert S4GDetector.from_checkpoint(checkpoint, align=True).align
+
+
+def test_the_visibility_preference_reaches_algorithm_1(checkpoint, tmp_path, monkeypatch):
+    """detect() hands the camera to Algorithm 1's visibility preference unless told otherwise, and so does
+    `detect` unless given --no-seen-preference (tests/test_visibility.py shows what the preference does)."""
+    from s4g_drake import detector as module
+    from s4g_drake.cli import main
+
+    seen, real = [], module.executable_set
+
+    def spy(*args, seen_camera=None, **kwargs):
+        seen.append(seen_camera)
+        return real(*args, seen_camera=seen_camera, **kwargs)
+
+    monkeypatch.setattr(module, "executable_set", spy)
+    S4GDetector.from_checkpoint(checkpoint, min_quality=0.0).detect(_cloud(), CAMERA)
+    np.testing.assert_array_equal(seen[-1], CAMERA)
+    S4GDetector.from_checkpoint(checkpoint, min_quality=0.0, seen_preference=False).detect(_cloud(), CAMERA)
+    assert seen[-1] is None
+    np.save(tmp_path / "cloud.npy", _cloud())
+    args = ["detect", str(tmp_path / "cloud.npy"), "--checkpoint", str(checkpoint), "--out", str(tmp_path / "g.json")]
+    assert main(args) == 0 and seen[-1] is not None
+    assert main(args + ["--no-seen-preference"]) == 0 and seen[-1] is None

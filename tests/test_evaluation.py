@@ -120,6 +120,21 @@ def test_report_has_the_fixed_keys_and_counts_failures():
     assert entry["antipodal_ci95"][0] == pytest.approx(entry["antipodal_mean"])
 
 
+def test_the_harness_prefers_each_methods_grasps_in_view_unless_told_otherwise():
+    """The visibility scene's two executable grasps (tests/test_visibility.py): with the preference, the default,
+    only the one whose hand stays in view is judged."""
+    from tests.test_visibility import _box_and_bar_seen_from_above, _side_and_top_down
+
+    grasps, cloud = _side_and_top_down(), _box_and_bar_seen_from_above()
+    proposer = _Fixed(list(grasps.poses))
+    judged = {}
+    for preference in (True, False):
+        report = evaluate({"fixed": proposer}, _scenes(_box_scene(), [1], cloud, proposer), [0.0], WorkcellConfig(),
+                          workcell_filter=False, cone_filter=False, seen_preference=preference)
+        judged[preference] = report["fixed"]["0"]["grasps"]
+    assert judged == {True: 1, False: 2}
+
+
 def test_the_scene_bootstrap_resamples_scenes_not_grasps():
     """One scene of 10 zeros and nine of one grasp scoring 1: the pooled mean is 9 / 19."""
     sums, counts = np.array([0.0] + [1.0] * 9), np.array([10] + [1] * 9)
@@ -140,3 +155,4 @@ def test_the_evaluate_command_writes_the_fixed_keys_and_the_checkpoint_it_ran(tm
     assert {"antipodal_mean", "collision_free_rate", "scenes", "time_ms"} <= set(cell) and cell["scenes"] == 1
     assert report["checkpoints"]["s4g"]["sha256"] == hashlib.sha256(DEFAULT_CHECKPOINT.read_bytes()).hexdigest()
     assert report["git_commit"] == git_commit() and report["git_commit"] != ""
+    assert report["seen_preference"] is True and report["cone_filter"] is True

@@ -121,6 +121,14 @@ def test_a_trial_that_left_out_its_failed_grasps_is_marked(tmp_path: Path):
     assert marked[0] == "s4g (+ no repeats)" and plain[0] == "s4g"
 
 
+def test_reports_that_preferred_grasps_in_view_are_marked(tmp_path: Path):
+    trial = table2_rows([load_trial(write(tmp_path / "trial-a.json", TRIAL | {"seen_preference": True}))], paper=False)[0]
+    assert trial[0] == "s4g (+ in view first)"
+    data = json.loads(json.dumps(EVAL)) | {"seen_preference": True}
+    rows = table1_rows(load_eval(write(tmp_path / "eval-v.json", data)))
+    assert rows[0][0].endswith("(+ in view first)") and not table1_rows(load_eval(write(tmp_path / "eval.json", EVAL)))[0][0].endswith("first)")
+
+
 def test_a_trial_lists_the_grasps_the_contact_model_accepts_per_outcome(tmp_path: Path):
     judged = {"success": {"attempts": 6, "antipodal_mean": 0.71, "judged_viable": 5},
               "slipped": {"attempts": 2, "antipodal_mean": 0.0, "judged_viable": 0}}

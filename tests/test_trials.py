@@ -17,7 +17,7 @@ from s4g_drake.trials import TrialError, TrialOptions, run_trials
 
 REPORT_KEYS = {"method", "rounds", "attempts", "successes", "success_rate", "completion_rate", "failures", "detections_without_grasp",
                "timing_ms", "per_round", "seed", "git_commit", "checkpoint", "repair", "repaired", "cone_filter", "cone_tier", "workcell",
-               "push_allowance", "pushing"}
+               "push_allowance", "pushing", "seen_preference"}
 
 
 @pytest.fixture(scope="module")
@@ -196,7 +196,8 @@ def test_resume_keeps_the_finished_rounds_and_runs_the_rest(one_object_trial, tm
                                               ({"workcell_filter": False}, "workcell_filter True"),
                                               ({"noise_sigma": 0.0}, "noise_sigma 0.003"),
                                               ({"repair": True}, "repair False"),
-                                              ({"push_allowance": 0.01}, "push_allowance 0.0")])
+                                              ({"push_allowance": 0.01}, "push_allowance 0.0"),
+                                              ({"seen_preference": False}, "seen_preference True")])
 def test_resume_refuses_a_report_of_another_request(one_object_trial, tmp_path, monkeypatch, changes, message):
     _, written, _ = one_object_trial
     with pytest.raises(TrialError, match=message):
@@ -228,6 +229,16 @@ def test_a_report_from_before_the_workcell_filter_resumes_only_without_it(one_ob
         _resume(tmp_path, monkeypatch, older)
     report, ran = _resume(tmp_path, monkeypatch, older, workcell_filter=False, rounds=2)
     assert ran == [1] and report["workcell_filter"] is False
+
+
+def test_a_report_from_before_the_visibility_preference_resumes_only_without_it(one_object_trial, tmp_path, monkeypatch):
+    _, written, _ = one_object_trial
+    assert written["seen_preference"] is True, "the preference is on by default"
+    older = {k: v for k, v in written.items() if k != "seen_preference"}
+    with pytest.raises(TrialError, match="seen_preference False"):
+        _resume(tmp_path, monkeypatch, older)
+    report, ran = _resume(tmp_path, monkeypatch, older, seen_preference=False, rounds=2)
+    assert ran == [1] and report["seen_preference"] is False
 
 
 def test_turns_for_a_method_other_than_s4g_are_refused(tmp_path, capsys):

@@ -93,3 +93,69 @@ def test_repaired_grasps_are_occlusion_tested():
     assert len(executable_set(deeper, cloud, 0.0)) == 0
     assert len(repair(deeper, cloud, CAMERA)) == 1
     assert len(executable_set(deeper, cloud, 0.0, repair_camera=CAMERA)) == 0
+
+
+def _box_and_bar_seen_from_above() -> np.ndarray:
+    """The box above, and a 4 cm bar (x 0.12-0.16 m, 10 cm long, 4 cm tall) beside it on the table."""
+    cloud = _box_seen_from_above()
+    on_bar = (np.abs(cloud[:, 0] - 0.14) < 0.02) & (np.abs(cloud[:, 1]) < 0.05) & (cloud[:, 2] == 0.0)
+    bar = _wall(0.04, half=0.05, step=0.004)
+    bar = bar[np.abs(bar[:, 0]) < 0.02] + [0.14, 0.0, 0.0]
+    return np.concatenate([cloud[~on_bar], bar])
+
+
+def _side_and_top_down(side_score: float = 0.9) -> GraspArray:
+    """The hidden-finger side grasp on the box (`side_score`) and a top-down grasp across the bar, in view (0.5)."""
+    side = _side_grasp(-0.065)
+    top = _top_down(GRIPPER.finger_length + 0.01, x=0.14)
+    return GraspArray(np.stack([side.poses[0], top]), np.r_[side_score, 0.5], np.full(2, 0.05))
+
+
+def test_algorithm_1_prefers_the_grasp_whose_hand_stays_in_view():
+    """Both grasps clear the observed cloud; the side grasp scores higher but its lower finger runs through the
+    unseen box. With the camera as `seen_camera` the set is the grasp in view alone, not both."""
+    cloud, grasps = _box_and_bar_seen_from_above(), _side_and_top_down()
+    test = OcclusionTest.of(cloud, CAMERA)
+    np.testing.assert_array_equal(test.passes(grasps.poses), [False, True])
+    plain = executable_set(grasps, cloud, 0.0)
+    np.testing.assert_array_equal(plain.scores, [0.9, 0.5])
+    seen = executable_set(grasps, cloud, 0.0, seen_camera=CAMERA)
+    np.testing.assert_array_equal(seen.poses, grasps.poses[1:])
+
+
+def test_the_visibility_preference_falls_back_to_the_whole_tier():
+    """With only the hidden-finger grasp, the preference changes nothing: the grasp stays (the hard
+    occlusion filter, `viewpoint`, drops it)."""
+    cloud, side = _box_and_bar_seen_from_above(), _side_grasp(-0.065)
+    np.testing.assert_array_equal(executable_set(side, cloud, 0.0, seen_camera=CAMERA).poses, side.poses)
+    assert len(executable_set(side, cloud, 0.0, viewpoint=CAMERA)) == 0
+
+
+def test_the_friction_cone_comes_before_the_visibility_preference():
+    """The side grasp's seen contacts (the box top) lie in the cone, the top-down grasp's (the bar top, across
+    its closing axis) do not: the in-cone tier leads though its hand is partly hidden, and the grasp in
+    view follows it in the clearing's tiered set."""
+    from s4g_drake.selection import tiered_executable_set
+
+    cloud, grasps = _box_and_bar_seen_from_above(), _side_and_top_down(side_score=0.4)
+    coned = executable_set(grasps, cloud, 0.0, cone_camera=CAMERA, seen_camera=CAMERA)
+    np.testing.assert_array_equal(coned.poses, grasps.poses[:1])
+    tiers, lead = tiered_executable_set(grasps, cloud, 0.0, 10, None, None, None, CAMERA, seen_camera=CAMERA)
+    assert lead == 1
+    np.testing.assert_array_equal(tiers.poses, grasps.poses)
+
+
+def test_the_selector_draws_from_the_grasps_in_view_unless_told_otherwise():
+    from s4g_drake.systems.perception import Proposal
+    from s4g_drake.systems.selector import GraspSelector
+
+    cloud, grasps = _box_and_bar_seen_from_above(), _side_and_top_down()
+    system = GraspSelector(0.0, cone_filter=False)
+    context = system.CreateDefaultContext()
+    system.GetInputPort("proposal").FixValue(context, Proposal(1, grasps, cloud, viewpoint=CAMERA))
+    chosen = system.GetOutputPort("selection").Eval(context)
+    np.testing.assert_array_equal(chosen.executable.poses, grasps.poses[1:])
+    blind = GraspSelector(0.0, cone_filter=False, seen_preference=False)
+    context = blind.CreateDefaultContext()
+    blind.GetInputPort("proposal").FixValue(context, Proposal(1, grasps, cloud, viewpoint=CAMERA))
+    np.testing.assert_array_equal(blind.GetOutputPort("selection").Eval(context).executable.poses, grasps.poses)

@@ -122,8 +122,9 @@ def bench_detect(runs: int, configs: list[str], precisions: list[str] = ("fp32",
     The weights are random (latency does not depend on them) and min_quality is 0, so NMS and the
     collision filter always work through the full CANDIDATES set: the slowest case. The repair fallback
     (selection.repair) is off in the timed calls and timed on its own, on the same candidates. The
-    cone filter is on, as by default; the NMS stage is timed without it too, and with the clearing's
-    alignment (selection.align_to_cone), which then always runs: no random-weight grasp is in the cone.
+    cone filter and the visibility preference are on, as by default; the NMS stage is timed without each
+    too, and with the clearing's alignment (selection.align_to_cone), which then always runs: no
+    random-weight grasp is in the cone.
     """
     config = load_workcell_config()
     scene = synthesize_scene(default_library(), 10, 7, config)
@@ -145,12 +146,15 @@ def bench_detect(runs: int, configs: list[str], precisions: list[str] = ("fp32",
         p90 = float(np.percentile([r[3] for r in rows[1:]], 90))
         plain = dataclasses.replace(detector, cone_filter=False, timing=DetectionTiming())
         plain_nms = statistics.median(_nms_ms(plain, view.points, config.camera.position, workspace) for _ in range(runs))
+        unseen = dataclasses.replace(detector, seen_preference=False, timing=DetectionTiming())
+        unseen_nms = statistics.median(_nms_ms(unseen, view.points, config.camera.position, workspace) for _ in range(runs))
         aligned = dataclasses.replace(detector, align=True, timing=DetectionTiming())
         aligned_nms = statistics.median(_nms_ms(aligned, view.points, config.camera.position, workspace) for _ in range(runs))
         grasps, cloud = detector.propose(view.points, config.camera.position, workspace)
         fix = statistics.median(_timed(repair, grasps, cloud, config.camera.position)[1] for _ in range(5))
         lines.append(f"  {name} ({net_config.num_points} points, {detector.precision}): total {total:.0f} ms p50, {p90:.0f} ms p90 = "
                      f"preprocessing {pre:.0f} + forward {fwd:.0f} + NMS {nms:.0f} ms (without the cone filter {plain_nms:.0f} ms, "
+                     f"without the visibility preference {unseen_nms:.0f} ms, "
                      f"with the alignment {aligned_nms:.0f} ms); "
                      f"repair fallback {1000 * fix:.0f} ms")
     lines.append(f"  peak memory of the process: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")

@@ -20,6 +20,7 @@ grasp when the approach ended (median and p90, mm and degrees).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import subprocess
@@ -126,16 +127,16 @@ def run_trials(opts: TrialOptions, library: list[ObjectModel], config: WorkcellC
     validate(opts, library)
     commit = git_commit()  # the code that runs, read before the rounds (HEAD may move while they run)
     proposer = make_proposer(opts.method, opts.checkpoint, seed=opts.seed, turns=opts.turns, config=config)
-    results = load_rounds(report_path, opts, proposer, config) if resume and Path(report_path).exists() else []
+    results = load_rounds(report_path, opts, proposer, config, library) if resume and Path(report_path).exists() else []
     checker = ReachabilityChecker(config)
     q_dropoff = dropoff_configurations(checker, config)
     offset = sum(r.sim_time for r in results)
-    report = build_report(opts, results, proposer, commit, config)
+    report = build_report(opts, results, proposer, commit, config, library)
     for r in range(len(results), opts.rounds):
         result = _run_round(r, opts, library, config, proposer, checker, q_dropoff, offset, meshcat, progress, commit)
         results.append(result)
         offset += result.sim_time
-        report = build_report(opts, results, proposer, commit, config)
+        report = build_report(opts, results, proposer, commit, config, library)
         _write_json(report_path, report)
     return report
 
@@ -298,8 +299,19 @@ def workcell_record(config: WorkcellConfig) -> dict:
     return json.loads(json.dumps(asdict(config)))
 
 
-def build_report(opts: TrialOptions, results: list[RoundResult], proposer, commit: str, config: WorkcellConfig) -> dict:
-    """The trial report; its key names are fixed (scripts read them). `workcell` is the scenario it ran in."""
+def library_record(library: list[ObjectModel]) -> dict:
+    """The object set as a report records it: its size, its families and a digest of its objects' names,
+    families and masses (the default library and one loaded with --objects-from, or scaled, differ)."""
+    entries = sorted((o.name, o.family, round(float(o.mass), 6)) for o in library)
+    digest = hashlib.sha256(json.dumps(entries).encode()).hexdigest()[:16]
+    families = {f: sum(o.family == f for o in library) for f in sorted({o.family for o in library})}
+    return {"objects": len(library), "families": families, "digest": digest}
+
+
+def build_report(opts: TrialOptions, results: list[RoundResult], proposer, commit: str, config: WorkcellConfig,
+                 library: list[ObjectModel]) -> dict:
+    """The trial report; its key names are fixed (scripts read them). `workcell` is the scenario it ran in,
+    `library` the object set its rounds drew from (`library_record`)."""
     records = [r for result in results for r in result.records]
     walls = [w for result in results for w in result.attempt_walls]
     successes = sum(r.outcome == "success" for r in records)
@@ -335,6 +347,7 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer, commi
         "seen_preference": opts.seen_preference,
         "git_commit": commit,
         "workcell": workcell_record(config),
+        "library": library_record(library),
         "checkpoint": {"path": str(checkpoint) if checkpoint else None, "sha256": getattr(proposer, "checkpoint_sha256", None)},
         "judged": judged_by_outcome(records),
         "families": delivered_by_family(results),
@@ -375,9 +388,11 @@ PREDATES = {"workcell_filter": False, "occlusion_filter": False, "turns": 1, "re
             "push_allowance": 0.0, "avoid_failed": False, "seen_preference": False}  # what a report made before a key existed ran with
 
 
-def load_rounds(report_path: Path, opts: TrialOptions, proposer, config: WorkcellConfig) -> list[RoundResult]:
+def load_rounds(report_path: Path, opts: TrialOptions, proposer, config: WorkcellConfig,
+                library: list[ObjectModel]) -> list[RoundResult]:
     """The finished rounds of an earlier report of the same request (`run_trials(resume=True)`); a report
-    that records another workcell is refused (one from before reports recorded it is taken as this one's)."""
+    that records another workcell or object set is refused (one from before reports recorded them is taken
+    as this one's)."""
     try:
         report = json.loads(Path(report_path).read_text())
         rows, log = report["per_round"], report["attempt_log"]
@@ -394,6 +409,9 @@ def load_rounds(report_path: Path, opts: TrialOptions, proposer, config: Workcel
                          f"(sha256 {report.get('checkpoint', {}).get('sha256')}, this one {sha})")
     if report.get("workcell", workcell_record(config)) != workcell_record(config):
         raise TrialError(f"cannot resume from {report_path}: it was run in another workcell (pass its --config)")
+    if report.get("library", library_record(library)) != library_record(library):
+        raise TrialError(f"cannot resume from {report_path}: it drew from another object set "
+                         f"({report['library']['objects']} objects, digest {report['library']['digest']}; pass its --objects-from)")
     if len(rows) > opts.rounds:
         raise TrialError(f"cannot resume from {report_path}: it already holds {len(rows)} rounds, more than --rounds {opts.rounds}")
     return _rounds_from_report(rows, log, report.get("git_commit", "unknown"))

@@ -1,5 +1,6 @@
 """Bin-clearing trials end to end (CI-sized), and the trial's clear errors before any work."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -17,7 +18,7 @@ from s4g_drake.trials import TrialError, TrialOptions, run_trials
 
 REPORT_KEYS = {"method", "rounds", "attempts", "successes", "success_rate", "completion_rate", "failures", "detections_without_grasp",
                "timing_ms", "per_round", "seed", "git_commit", "checkpoint", "repair", "repaired", "cone_filter", "cone_tier", "workcell",
-               "push_allowance", "pushing", "seen_preference"}
+               "push_allowance", "pushing", "seen_preference", "library"}
 
 
 @pytest.fixture(scope="module")
@@ -213,6 +214,22 @@ def test_resume_refuses_a_report_from_another_workcell_and_stamps_an_older_one(o
     older = {k: v for k, v in written.items() if k != "workcell"}
     report, ran = _resume(tmp_path, monkeypatch, older)
     assert ran == [] and report["workcell"] == written["workcell"]
+
+
+def test_the_report_records_the_object_set_and_resume_refuses_another(one_object_trial, tmp_path, monkeypatch):
+    _, written, _ = one_object_trial
+    assert written["library"]["objects"] == 1 and written["library"]["families"] == {"cylinder": 1}
+    cylinder = [o for o in default_library() if o.name == "cylinder_001"]
+    assert trials.library_record(cylinder) == written["library"]
+    heavier = [dataclasses.replace(cylinder[0], mass=2 * cylinder[0].mass)]
+    assert trials.library_record(heavier)["digest"] != written["library"]["digest"], "a scaled or re-weighed set differs"
+    other = json.loads(json.dumps(written))
+    other["library"]["digest"] = "0" * 16
+    with pytest.raises(TrialError, match="another object set"):
+        _resume(tmp_path, monkeypatch, other)
+    older = {k: v for k, v in written.items() if k != "library"}
+    report, ran = _resume(tmp_path, monkeypatch, older)
+    assert ran == [] and report["library"] == written["library"]
 
 
 def test_resume_refuses_a_file_that_is_not_a_trial_report(tmp_path):

@@ -65,7 +65,7 @@ grasps whose hand stays out of the space hidden behind that surface (`visibility
 2 % of the hand volume over 1 cm behind it), and whole only when none of its grasps does; the cone's
 tiers still come first. Unlike the hard occlusion filter (`viewpoint`), it never leaves a cloud without a
 grasp that the plain set would give. On 100 held-out scenes (σ = 0.003) it lifts S4G's top-10 antipodal
-mean from 0.642 to 0.712 and its collision-free rate from 82 to 92 %, with the same 15 scenes left
+mean from 0.642 to 0.719 and its collision-free rate from 82 to 92 %, with the same 15 scenes left
 without a grasp (docs/benchmarks.md, session 18). The occlusion test runs only on the grasps that are
 already collision-free.
 

@@ -146,8 +146,8 @@ def build_parser() -> argparse.ArgumentParser:
                             help="no preference for grasps whose hand stays out of the space the view left hidden (by default each tier takes those first: selection.executable_set's seen_camera)")
     evaluation.add_argument("--repair", action="store_true",
                             help="as the clearing does: a scene without an executable grasp takes its repaired candidates")
-    evaluation.add_argument("--align", action="store_true",
-                            help="as the clearing does: a scene without a grasp in the friction cone takes its candidates turned into it")
+    evaluation.add_argument("--no-align", dest="align", action="store_false",
+                            help="a scene without a grasp in the friction cone does not take its candidates turned into it (selection.align_to_cone; on by default, as in the clearing)")
 
     scene = commands.add_parser("scene", help="synthesise, settle and render one clutter scene")
     _scene_arguments(scene, default_objects=10)

@@ -62,12 +62,15 @@ Visibility preference (`seen_camera`, the camera position; on by default in `det
 `clear`): Algorithm 1's collision test sees only the observed surface, so a finger driven into the unseen
 back of an object passes it. Each tier above (in the cone, turned into it, plain) is first taken from the
 grasps whose hand stays out of the space hidden behind that surface (`visibility.OcclusionTest`: at most
-2 % of the hand volume over 1 cm behind it), and whole only when none of its grasps does; the cone's
-tiers still come first. Unlike the hard occlusion filter (`viewpoint`), it never leaves a cloud without a
-grasp that the plain set would give. On 100 held-out scenes (σ = 0.003) it lifts S4G's top-10 antipodal
+2 % of the hand volume over 1 cm behind it) and clears the observed cloud and the environment by
+SEEN_CLEARANCE (`padded_hand`), and whole only when none of its grasps does; the cone's tiers still come
+first. Unlike the hard occlusion filter (`viewpoint`), it never leaves a cloud without a grasp that the
+plain set would give. On 100 held-out scenes (σ = 0.003) the occlusion test lifts S4G's top-10 antipodal
 mean from 0.642 to 0.719 and its collision-free rate from 82 to 92 %, with the same 15 scenes left
-without a grasp (docs/benchmarks.md, session 18). The occlusion test runs only on the grasps that are
-already collision-free.
+without a grasp (docs/benchmarks.md, session 18). Half the collisions left were grazes of at most 2 mm:
+the finger away from the camera brushing the unseen back of the object it grasps, whose silhouette the
+noisy view places a few millimetres off. The clearance is the depth noise's σ (3 mm); on 100 validation
+scenes 3-6 mm gave the same gain (session 19). Both tests run only on grasps already collision-free.
 
 Push allowance (`allowance` > 0, the selector's last tier): in dense clutter most objects keep no grasp
 whose hand clears every neighbour (docs/labels.md), yet a real hand may press a loose neighbour a few
@@ -111,6 +114,7 @@ _FLIP = np.diag([1.0, -1.0, -1.0])
 CONE_NORMAL_RADIUS = 0.01
 ALIGN_BUDGET = 300
 MAX_ALLOWANCE = 0.01
+SEEN_CLEARANCE = 0.003
 
 
 def push_hand(allowance: float, gripper: GripperGeometry = GRIPPER) -> GripperGeometry:
@@ -120,6 +124,15 @@ def push_hand(allowance: float, gripper: GripperGeometry = GRIPPER) -> GripperGe
         raise ValueError(f"push allowance must be in [0, {MAX_ALLOWANCE}] m, got {allowance}")
     return replace(gripper, half_outer_width=gripper.half_outer_width - allowance, finger_width=gripper.finger_width - allowance,
                    half_thickness=gripper.half_thickness - allowance, finger_length=gripper.finger_length - allowance)
+
+
+def padded_hand(clearance: float, gripper: GripperGeometry = GRIPPER) -> GripperGeometry:
+    """The hand grown by `clearance` (m) on every face of the fingers, pads included, and on the palm's
+    sides: a point within that distance of the real hand lies inside it (the opening shrinks by 2·clearance)."""
+    if not 0.0 <= clearance < gripper.max_opening / 2:
+        raise ValueError(f"clearance must be in [0, {gripper.max_opening / 2}) m, got {clearance}")
+    return replace(gripper, half_outer_width=gripper.half_outer_width + clearance, finger_width=gripper.finger_width + 2 * clearance,
+                   half_thickness=gripper.half_thickness + clearance, finger_length=gripper.finger_length + clearance)
 
 
 def friction_cone_cos(pad_mu: float = GRIPPER.pad_friction, object_mu: float = MU_DYNAMIC) -> float:
@@ -409,7 +422,7 @@ def _two_tiers(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_gr
     coned = normals is not None
     judge = _collision_judge(cloud, environment, normals, allowance)
     occlusion = OcclusionTest.of(cloud, viewpoint) if viewpoint is not None and len(cloud) else None
-    seen = _seen(cloud, seen_camera)
+    seen = _seen(cloud, seen_camera, environment)
     min_cos = friction_cone_cos()
 
     def clear(poses: np.ndarray) -> np.ndarray:
@@ -430,19 +443,23 @@ def _two_tiers(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_gr
     return _Tiers(*tiers)
 
 
-def _seen(cloud: np.ndarray, camera: np.ndarray | None) -> Callable[[np.ndarray], np.ndarray]:
-    """Mask function of the poses whose hand stays out of the space hidden from `camera` (all without one)."""
+def _seen(cloud: np.ndarray, camera: np.ndarray | None, environment: np.ndarray | None) -> Callable[[np.ndarray], np.ndarray]:
+    """Mask function of the poses whose hand stays out of the space hidden from `camera` and clears the
+    cloud and `environment` by SEEN_CLEARANCE (all poses without a camera)."""
     if camera is None or len(cloud) == 0:
         return lambda poses: np.ones(len(poses), bool)
-    return OcclusionTest.of(cloud, camera).passes
+    occlusion = OcclusionTest.of(cloud, camera)
+    clearance = _collision_judge(cloud, environment, gripper=padded_hand(SEEN_CLEARANCE))
+    return lambda poses: occlusion.passes(poses) & ~clearance.evaluate(poses).collided
 
 
 def _collision_judge(cloud: np.ndarray, environment: np.ndarray | None, normals: np.ndarray | None = None,
-                     allowance: float = 0.0) -> GraspEvaluator | _PushJudge:
-    """The observed cloud as one object (id 0) and the environment as another (id -1): collision-free
-    then means no point in a finger or the palm, and no environment point in the closing region. Without
-    the cloud's `normals` only the collision test is meaningful. With an `allowance`, both are judged
-    against `push_hand(allowance)` and the environment also against the full hand (`_PushJudge`)."""
+                     allowance: float = 0.0, gripper: GripperGeometry = GRIPPER) -> GraspEvaluator | _PushJudge:
+    """The observed cloud as one object (id 0) and the environment as another (id -1), judged against
+    `gripper`: collision-free then means no point in a finger or the palm, and no environment point in the
+    closing region. Without the cloud's `normals` only the collision test is meaningful. With an
+    `allowance`, both are judged against `push_hand(allowance)` and the environment also against the full
+    hand (`_PushJudge`)."""
     static = np.zeros((0, 3)) if environment is None else np.asarray(environment, float).reshape(-1, 3)
     points = np.concatenate([np.asarray(cloud, float), static])
     ids = np.r_[np.zeros(len(cloud), int), np.full(len(static), -1)]
@@ -450,7 +467,7 @@ def _collision_judge(cloud: np.ndarray, environment: np.ndarray | None, normals:
     if normals is not None:
         up[:len(cloud)] = normals
     if allowance == 0.0:
-        return GraspEvaluator(points, up, ids)
+        return GraspEvaluator(points, up, ids, gripper)
     walls = GraspEvaluator(static, up[len(cloud):], ids[len(cloud):]) if len(static) else None
     return _PushJudge(GraspEvaluator(points, up, ids, push_hand(allowance)), walls)
 

@@ -422,7 +422,7 @@ def _two_tiers(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_gr
     coned = normals is not None
     judge = _collision_judge(cloud, environment, normals, allowance)
     occlusion = OcclusionTest.of(cloud, viewpoint) if viewpoint is not None and len(cloud) else None
-    seen = _seen(cloud, seen_camera, environment)
+    seen = _seen(cloud, seen_camera, environment, judge if isinstance(judge, GraspEvaluator) else None)
     min_cos = friction_cone_cos()
 
     def clear(poses: np.ndarray) -> np.ndarray:
@@ -443,13 +443,16 @@ def _two_tiers(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_gr
     return _Tiers(*tiers)
 
 
-def _seen(cloud: np.ndarray, camera: np.ndarray | None, environment: np.ndarray | None) -> Callable[[np.ndarray], np.ndarray]:
+def _seen(cloud: np.ndarray, camera: np.ndarray | None, environment: np.ndarray | None,
+          judge: GraspEvaluator | None = None) -> Callable[[np.ndarray], np.ndarray]:
     """Mask function of the poses whose hand stays out of the space hidden from `camera` and clears the
-    cloud and `environment` by SEEN_CLEARANCE (all poses without a camera)."""
+    cloud and `environment` by SEEN_CLEARANCE (all poses without a camera). `judge`, the full hand's
+    evaluator of the same cloud and environment, lends its voxel grid."""
     if camera is None or len(cloud) == 0:
         return lambda poses: np.ones(len(poses), bool)
     occlusion = OcclusionTest.of(cloud, camera)
-    clearance = _collision_judge(cloud, environment, gripper=padded_hand(SEEN_CLEARANCE))
+    padded = padded_hand(SEEN_CLEARANCE)
+    clearance = judge.with_gripper(padded) if judge is not None else _collision_judge(cloud, environment, gripper=padded)
     return lambda poses: occlusion.passes(poses) & ~clearance.evaluate(poses).collided
 
 

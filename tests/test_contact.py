@@ -258,14 +258,21 @@ def test_no_poses_give_empty_scores():
 
 
 @pytest.fixture(scope="module")
-def clutter():
+def clutter_cloud():
+    """A table and three boxes: points, smoothed normals, ids."""
     rng = np.random.default_rng(4)
     parts = [(_box((0.4, 0.4, 0.002), (0, 0, -0.001)), 8000, TABLE_ID)]
     for ident, (x, y) in enumerate([(-0.08, 0.0), (0.0, 0.05), (0.07, -0.03)]):
         size = rng.uniform(0.02, 0.05, 3)
         parts.append((_box(size, (x, y, size[2] / 2)), 2500, ident))
     points, normals, ids = _cloud(*parts)
-    normals = smooth_normals(points, normals)
+    return points, smooth_normals(points, normals), ids
+
+
+@pytest.fixture(scope="module")
+def clutter(clutter_cloud):
+    rng = np.random.default_rng(5)
+    points, normals, ids = clutter_cloud
     objects = ids >= 0
     pairs = antipodal_pairs(points[objects], normals[objects])
     pairs = pairs[rng.choice(len(pairs), 60, replace=False)]
@@ -290,6 +297,19 @@ def test_robust_score_is_never_above_the_plain_score(clutter):
     assert np.any(np.all(perturbations() == 0, axis=1))
     only_identity = evaluator.evaluate_robust(poses, np.zeros((1, 6)))
     np.testing.assert_array_equal(only_identity.score, plain.score)
+
+
+def test_an_evaluator_for_another_hand_shares_the_cloud_and_judges_as_a_fresh_one(clutter, clutter_cloud):
+    """`with_gripper` reuses the voxel grid; a thicker hand collides wherever the real one does, and more often."""
+    from dataclasses import replace
+
+    evaluator, poses = clutter
+    thick = replace(GRIPPER, half_thickness=GRIPPER.half_thickness + 0.004, finger_length=GRIPPER.finger_length + 0.004)
+    shared, fresh = evaluator.with_gripper(thick), GraspEvaluator(*clutter_cloud, thick)
+    assert shared._cloud is evaluator._cloud and shared.gripper == thick and evaluator.gripper == GRIPPER
+    np.testing.assert_array_equal(shared.evaluate(poses).collided, fresh.evaluate(poses).collided)
+    real, grown = evaluator.evaluate(poses).collided, shared.evaluate(poses).collided
+    assert np.all(grown[real]) and grown.sum() > real.sum()
 
 
 def test_symmetric_grasps_score_identically(clutter):

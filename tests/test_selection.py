@@ -324,3 +324,17 @@ def test_align_to_cone_turns_a_grasp_about_its_approach_until_its_seen_contacts_
     rng = np.random.default_rng(3)
     top = np.column_stack([rng.uniform(-0.02, 0.02, (3000, 2)), np.full(3000, 0.04)])
     assert len(selection.align_to_cone(oblique, top, np.array([0.0, 0.0, 1.0]))) == 0
+
+
+def test_the_padded_hand_grows_every_finger_face_and_shrinks_the_opening():
+    """Each finger's outer face moves 3 mm out and its pad 3 mm in; the hand is 3 mm thicker and longer."""
+    padded = selection.padded_hand(0.003)
+    (centre, *_), (half, *_) = GRIPPER.finger_boxes()
+    (grown, *_), (grown_half, *_) = padded.finger_boxes()
+    assert grown[1] + grown_half[1] == pytest.approx(centre[1] + half[1] + 0.003)
+    assert grown[1] - grown_half[1] == pytest.approx(centre[1] - half[1] - 0.003)
+    assert padded.max_opening == pytest.approx(GRIPPER.max_opening - 0.006)
+    assert padded.half_thickness == pytest.approx(GRIPPER.half_thickness + 0.003)
+    assert padded.finger_length == pytest.approx(GRIPPER.finger_length + 0.003)
+    with pytest.raises(ValueError, match="clearance"):
+        selection.padded_hand(-0.001)

@@ -159,3 +159,19 @@ def test_the_selector_draws_from_the_grasps_in_view_unless_told_otherwise():
     context = blind.CreateDefaultContext()
     blind.GetInputPort("proposal").FixValue(context, Proposal(1, grasps, cloud, viewpoint=CAMERA))
     np.testing.assert_array_equal(blind.GetOutputPort("selection").Eval(context).executable.poses, grasps.poses)
+
+
+def test_the_visibility_preference_asks_for_clearance_from_the_seen_surface():
+    """Two top-down grasps across the bar, both collision-free on the cloud and in view. The better one is
+    off-centre, its pad 2 mm from the bar's edge, within SEEN_CLEARANCE: the preferred set is the centred one."""
+    from s4g_drake.selection import SEEN_CLEARANCE
+
+    cloud = _box_and_bar_seen_from_above()
+    bar_edge = cloud[cloud[:, 2] == 0.04, 0].min()
+    tight_x = bar_edge - 0.002 + GRIPPER.max_opening / 2
+    assert 0.002 < SEEN_CLEARANCE
+    z = GRIPPER.finger_length + 0.01
+    grasps = GraspArray(np.stack([_top_down(z, x=tight_x), _top_down(z, x=0.14)]), [0.9, 0.5], np.full(2, 0.05))
+    assert OcclusionTest.of(cloud, CAMERA).passes(grasps.poses).all()
+    np.testing.assert_array_equal(executable_set(grasps, cloud, 0.0).poses, grasps.poses[:1])
+    np.testing.assert_array_equal(executable_set(grasps, cloud, 0.0, seen_camera=CAMERA).poses, grasps.poses[1:])

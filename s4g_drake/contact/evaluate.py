@@ -29,6 +29,7 @@ frame of the block, and per-grasp results come from bincount and ufunc.at.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Iterator
 from dataclasses import dataclass, fields, replace
 from typing import Any
@@ -198,6 +199,12 @@ class GraspEvaluator:
         self.contact_depth = contact_depth
         self._regions = _Regions.of(gripper)
         self._cloud = _VoxelCloud.of(*check_cloud(points, normals, ids), voxel)
+
+    def with_gripper(self, gripper: GripperGeometry) -> GraspEvaluator:
+        """The same cloud judged against another hand, sharing its voxel grid (no rebuild)."""
+        other = copy.copy(self)
+        other.gripper, other._regions = gripper, _Regions.of(gripper)
+        return other
 
     def evaluate(self, poses: np.ndarray) -> GraspScores:
         """Scores of (N, 4, 4) grasp poses."""

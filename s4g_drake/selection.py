@@ -68,9 +68,10 @@ first. Unlike the hard occlusion filter (`viewpoint`), it never leaves a cloud w
 plain set would give. On 100 held-out scenes (σ = 0.003) the occlusion test lifts S4G's top-10 antipodal
 mean from 0.642 to 0.719 and its collision-free rate from 82 to 92 %, with the same 15 scenes left
 without a grasp (docs/benchmarks.md, session 18). Half the collisions left were grazes of at most 2 mm:
-the finger away from the camera brushing the unseen back of the object it grasps, whose silhouette the
+the finger away from the camera brushing the unseen back of an object, whose silhouette the
 noisy view places a few millimetres off. The clearance is the depth noise's σ (3 mm); on 100 validation
-scenes 3-6 mm gave the same gain (session 19). Both tests run only on grasps already collision-free.
+scenes 3-6 mm gave the same gain, and on Table 1's 100 scenes 3 mm lifts 0.719 to 0.733 (0.742
+with the alignment; session 19). Both tests run only on grasps already collision-free.
 
 Push allowance (`allowance` > 0, the selector's last tier): in dense clutter most objects keep no grasp
 whose hand clears every neighbour (docs/labels.md), yet a real hand may press a loose neighbour a few

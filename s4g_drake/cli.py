@@ -28,6 +28,7 @@ from s4g_drake.evaluation import EvaluationError, check_seed, evaluate, make_sce
 from s4g_drake.baselines.classifier_data import SPECS, train_classifier
 from s4g_drake.methods import CHECKPOINTS, DEFAULT_CHECKPOINT, LEARNED, METHODS, ORACLES, make_proposer, parse_methods
 from s4g_drake.scene_record import SceneFileError
+from s4g_drake.selection import SEEN_CLEARANCE
 from s4g_drake.show_labels import show_labels
 from s4g_drake.labels import APPROACH_RULES
 from s4g_drake.network.precision import PRECISIONS
@@ -85,6 +86,10 @@ def _scene_arguments(parser: argparse.ArgumentParser, default_objects: int, nois
     parser.add_argument("--config", type=Path, default=WORKCELL_YAML, help="workcell scenario YAML")
 
 
+SEEN_PREFERENCE_HELP = ("no preference for grasps whose hand stays out of the space the view left hidden and clears the seen surface by "
+                        f"{SEEN_CLEARANCE * 1000:g} mm (by default each tier takes those first: selection.executable_set's seen_camera)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="s4g-drake", description="S4G grasp detection on a simulated Drake workcell.")
     commands = parser.add_subparsers(dest="command", required=True)
@@ -107,7 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
     clear.add_argument("--no-align", dest="align", action="store_false",
                        help="a detection without a grasp inside the friction cone does not take them from its candidates turned into it (selection.align_to_cone)")
     clear.add_argument("--no-seen-preference", dest="seen_preference", action="store_false",
-                       help="no preference for grasps whose hand stays out of the space the view left hidden (by default each tier takes those first: selection.executable_set's seen_camera)")
+                       help=SEEN_PREFERENCE_HELP)
     clear.add_argument("--push-allowance", type=float, default=0.0, metavar="M",
                        help="a detection without an executable grasp takes grasps whose fingers press observed points at most "
                             "M metres (0 to 0.01; selection.push_hand); 0, the default, keeps the hand clear of the cloud")
@@ -143,7 +148,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="check grasps against the observed cloud only (the paper's Algorithm 1), not also the known bin and table")
     evaluation.add_argument("--no-cone-filter", dest="cone_filter", action="store_false", help="grasps as the paper's plain Algorithm 1: no preference for contacts inside the friction cone")
     evaluation.add_argument("--no-seen-preference", dest="seen_preference", action="store_false",
-                            help="no preference for grasps whose hand stays out of the space the view left hidden (by default each tier takes those first: selection.executable_set's seen_camera)")
+                            help=SEEN_PREFERENCE_HELP)
     evaluation.add_argument("--repair", action="store_true",
                             help="as the clearing does: a scene without an executable grasp takes its repaired candidates")
     evaluation.add_argument("--no-align", dest="align", action="store_false",
@@ -234,7 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="a cloud (.npy, .ply, .pcd) of the static scene (bin, table) the grasps must keep clear of")
     detect.add_argument("--no-cone-filter", dest="cone_filter", action="store_false", help="grasps as the paper's plain Algorithm 1: no preference for contacts inside the friction cone")
     detect.add_argument("--no-seen-preference", dest="seen_preference", action="store_false",
-                        help="no preference for grasps whose hand stays out of the space the view left hidden (by default each tier takes those first: selection.executable_set's seen_camera)")
+                        help=SEEN_PREFERENCE_HELP)
     detect.add_argument("--repair", action="store_true",
                         help="when Algorithm 1 accepts no grasp, return repaired candidates (selection.repair), not an empty set")
     detect.add_argument("--align", action="store_true",

@@ -156,3 +156,11 @@ def test_the_evaluate_command_writes_the_fixed_keys_and_the_checkpoint_it_ran(tm
     assert report["checkpoints"]["s4g"]["sha256"] == hashlib.sha256(DEFAULT_CHECKPOINT.read_bytes()).hexdigest()
     assert report["git_commit"] == git_commit() and report["git_commit"] != ""
     assert report["seen_preference"] is True and report["cone_filter"] is True
+    assert report["align"] is True, "Table 1 judges the clearing's selection, the alignment included"
+
+
+def test_the_evaluate_command_leaves_the_alignment_out_when_told(tmp_path):
+    out = tmp_path / "eval.json"
+    assert main(["evaluate", "--scenes", "1", "--seed", "5000", "--methods", "antipodal", "--noise-sigma", "0.003",
+                 "--no-align", "--report", str(out)]) == 0
+    assert json.loads(out.read_text())["align"] is False

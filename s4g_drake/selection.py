@@ -438,10 +438,32 @@ def _two_tiers(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_gr
         plain = not (plain_only_while_empty and accepted[1])
         return [coned and seen_camera is not None, coned, plain and seen_camera is not None, plain]
 
-    tiers = [good[i] for i in _accept_in_order(good, clear, max_grasps, taking, 4)]
+    tiers = [_centred(good[i], judge, lambda poses, t=t: clear(poses)[:, t])
+             for t, i in enumerate(_accept_in_order(good, clear, max_grasps, taking, 4))]
     if seen_camera is None:
         tiers[0], tiers[2] = tiers[1], tiers[3]
     return _Tiers(*tiers)
+
+
+def centre_on_contacts(grasps: GraspArray, scores: GraspScores) -> GraspArray:
+    """The grasps moved along their closing axis to the middle of the points between their fingers, where
+    both fingers have contacts in `scores` (the grasps' scores on a cloud with normals); the others as
+    they are. The coupled fingers close symmetrically about the grasp frame, so an object off the middle
+    is pushed by the first finger before the second one touches it."""
+    shift = np.where((scores.left_cos > 0) & (scores.right_cos > 0), scores.middle, 0.0)
+    poses = grasps.poses.copy()
+    poses[:, :3, 3] += poses[:, :3, 1] * shift[:, None]
+    return GraspArray(poses, grasps.scores, grasps.widths)
+
+
+def _centred(tier: GraspArray, judge: GraspEvaluator | _PushJudge, passes: Callable[[np.ndarray], np.ndarray]) -> GraspArray:
+    """Each grasp of an accepted tier centred on its seen contacts (`centre_on_contacts`) where the
+    centred hand still `passes` the tier's tests, else as accepted."""
+    if len(tier) == 0:
+        return tier
+    moved = centre_on_contacts(tier, judge.evaluate(tier.poses))
+    keep = passes(moved.poses)
+    return GraspArray(np.where(keep[:, None, None], moved.poses, tier.poses), tier.scores, tier.widths)
 
 
 def _seen(cloud: np.ndarray, camera: np.ndarray | None, environment: np.ndarray | None,

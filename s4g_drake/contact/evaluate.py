@@ -59,7 +59,8 @@ class GraspScores:
     `collided` is the bare geometric test (a point inside a finger or the palm); `collision_free`
     (s_c) also needs the closing region to hold points of exactly one object. `left_cos` and
     `right_cos` are the two fingers' contact cosines (0 for a finger without contacts); s_a is their
-    product.
+    product. `width` is the closing region's points' extent along the closing axis and `middle` the
+    closing-axis coordinate (grasp frame) of that extent's midpoint (0 for an empty region).
     """
 
     antipodal: np.ndarray
@@ -71,6 +72,7 @@ class GraspScores:
     collided: np.ndarray
     left_cos: np.ndarray
     right_cos: np.ndarray
+    middle: np.ndarray
 
     def __len__(self) -> int:
         return len(self.score)
@@ -234,7 +236,7 @@ class GraspEvaluator:
         radius = float(np.linalg.norm(self._regions.half + slack))
         blocks = list(self._blocks(centres, radius)) if len(poses) else []
         if not blocks:
-            return GraspScores(*(np.zeros(0, dtype) for dtype in (float, float, bool, int, float, float, bool, float, float)))
+            return GraspScores(*(np.zeros(0, dtype) for dtype in (float, float, bool, int, float, float, bool, float, float, float)))
         parts = [self._evaluate_block(poses[grasps], near, moves, slack) for grasps, near in blocks]
         order = np.concatenate([grasps for grasps, _ in blocks])
         return GraspScores.concatenate(parts)[np.argsort(order)]
@@ -304,15 +306,16 @@ class GraspEvaluator:
         highest = _segment_extreme(close.grasp, ids, n, np.maximum, np.iinfo(np.int64).min)
         single = (lowest == highest) & (lowest >= 0)
         y = close.q[:, 1]
-        span = _segment_extreme(close.grasp, y, n, np.maximum, -np.inf)
-        span -= _segment_extreme(close.grasp, y, n, np.minimum, np.inf)
+        filled = np.bincount(close.grasp, minlength=n) > 0
+        top = np.where(filled, _segment_extreme(close.grasp, y, n, np.maximum, -np.inf), 0.0)
+        bottom = np.where(filled, _segment_extreme(close.grasp, y, n, np.minimum, np.inf), 0.0)
         normal_y = (cloud.normals[close.point] * poses[close.grasp, :3, 1]).sum(axis=1)
         left, right = self._side(close.grasp, y, normal_y, 1.0, n), self._side(close.grasp, y, normal_y, -1.0, n)
         antipodal = left * right
         collision_free = single & ~collided
         return GraspScores(antipodal, occupancy, collision_free, np.where(single, lowest, OTHER_ID),
-                           np.where(np.isfinite(span), span, 0.0), antipodal * occupancy * collision_free, collided,
-                           left, right)
+                           top - bottom, antipodal * occupancy * collision_free, collided, left, right,
+                           (top + bottom) / 2)
 
     def _side(self, g: np.ndarray, y: np.ndarray, normal_y: np.ndarray, sign: float, n: int) -> np.ndarray:
         """cos α over one finger's contacts (the facing points within contact_depth of the extreme one).

@@ -28,7 +28,7 @@ from s4g_drake.evaluation import EvaluationError, check_seed, evaluate, make_sce
 from s4g_drake.baselines.classifier_data import SPECS, train_classifier
 from s4g_drake.methods import CHECKPOINTS, DEFAULT_CHECKPOINT, LEARNED, METHODS, ORACLES, make_proposer, parse_methods
 from s4g_drake.scene_record import SceneFileError
-from s4g_drake.selection import SEEN_CLEARANCE
+from s4g_drake.selection import SEEN_CLEARANCE, settings as selection_settings
 from s4g_drake.show_labels import show_labels
 from s4g_drake.labels import APPROACH_RULES
 from s4g_drake.network.precision import PRECISIONS
@@ -314,7 +314,7 @@ def run_evaluate(args: argparse.Namespace) -> str:
     report = {"scenes": args.scenes, "seed": args.seed, "workcell_filter": args.workcell_filter,
               "occlusion_filter": args.occlusion_filter, "turns": args.turns, "repair": args.repair,
               "cone_filter": args.cone_filter, "align": args.align and args.cone_filter, "seen_preference": args.seen_preference,
-              "methods": report, "errors": errors,
+              "selection": selection_settings(), "methods": report, "errors": errors,
               "checkpoints": checkpoints, "git_commit": commit}
     write_json_atomic(args.report, report)
     lines = [f"{name} σ={sigma}: antipodal {r['antipodal_mean']:.3f}, collision-free {r['collision_free_rate']:.1%}, "

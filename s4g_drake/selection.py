@@ -73,6 +73,16 @@ noisy view places a few millimetres off. The clearance is the depth noise's σ (
 scenes 3-6 mm gave the same gain, and on Table 1's 100 scenes 3 mm lifts 0.719 to 0.733 (0.742
 with the alignment; session 19). Both tests run only on grasps already collision-free.
 
+Centring (`centre_on_contacts`, always on): the regressed grasp centre is often several millimetres off
+the object (on 40 validation scenes the selected grasps' closing regions held the complete scene's points
+a median 6.9 mm off their middle, 16 mm at p90), and the coupled fingers close symmetrically about the
+grasp frame, so the first finger to touch pushes the object that far before the second one holds it.
+Each grasp a tier accepts is moved along its closing axis to the middle of the seen points between its
+fingers, where both fingers have seen contacts (the cone normals), and kept there if the moved hand still
+passes that tier's tests; otherwise it stays as accepted. Where both flanks are seen their middle tracks
+the true one closely (residual 1.3 mm median, 2.9 mm p90 on the same scenes); a grasp with one seen
+contact is not moved, since its seen points' middle says nothing about the object's.
+
 Push allowance (`allowance` > 0, the selector's last tier): in dense clutter most objects keep no grasp
 whose hand clears every neighbour (docs/labels.md), yet a real hand may press a loose neighbour a few
 millimetres aside. With an allowance a, observed points may sit up to a inside the fingers' outer faces,
@@ -116,6 +126,14 @@ CONE_NORMAL_RADIUS = 0.01
 ALIGN_BUDGET = 300
 MAX_ALLOWANCE = 0.01
 SEEN_CLEARANCE = 0.003
+
+
+def settings() -> dict:
+    """The module's constants that decide which grasps it returns, as a report records them (a report
+    without them predates session 20: no centring, and a clearance only from session 19's 4a9bc87 on)."""
+    return {"candidates": CANDIDATES, "max_checks": MAX_CHECKS, "nms_translation_m": NMS_TRANSLATION,
+            "nms_rotation_deg": float(np.degrees(NMS_ROTATION)), "sampling_beta": SAMPLING_BETA,
+            "align_budget": ALIGN_BUDGET, "seen_clearance_m": SEEN_CLEARANCE, "centring": True}
 
 
 def push_hand(allowance: float, gripper: GripperGeometry = GRIPPER) -> GripperGeometry:
@@ -446,13 +464,12 @@ def _two_tiers(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_gr
 
 
 def centre_on_contacts(grasps: GraspArray, scores: GraspScores) -> GraspArray:
-    """The grasps moved along their closing axis to the middle of the points between their fingers, where
-    both fingers have contacts in `scores` (the grasps' scores on a cloud with normals); the others as
-    they are. The coupled fingers close symmetrically about the grasp frame, so an object off the middle
-    is pushed by the first finger before the second one touches it."""
-    shift = np.where((scores.left_cos > 0) & (scores.right_cos > 0), scores.middle, 0.0)
+    """The grasps moved along their closing axis to midway between their two fingers' outermost contacts
+    (`GraspScores.middle` in `scores`, the grasps' scores on a cloud with normals), where both fingers
+    have contacts; the others as they are. The coupled fingers close symmetrically about the grasp
+    frame, so an object off the middle is pushed by the first finger before the second one touches it."""
     poses = grasps.poses.copy()
-    poses[:, :3, 3] += poses[:, :3, 1] * shift[:, None]
+    poses[:, :3, 3] += poses[:, :3, 1] * scores.middle[:, None]
     return GraspArray(poses, grasps.scores, grasps.widths)
 
 

@@ -44,7 +44,7 @@ from s4g_drake.motion.reachability import ReachabilityChecker
 from s4g_drake.objects.model import ObjectModel
 from s4g_drake.replay import add_grasp_marker
 from s4g_drake.scenes import SceneError, synthesize_scene
-from s4g_drake.selection import MAX_ALLOWANCE
+from s4g_drake.selection import MAX_ALLOWANCE, settings as selection_settings
 from s4g_drake.systems.planner import FAILURE_KINDS, MAX_IDLE, AttemptRecord, PlannerState, executed_count, trailing_idle
 
 CHUNK = 1.0
@@ -345,6 +345,7 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer, commi
         "push_allowance": opts.push_allowance,
         "avoid_failed": opts.avoid_failed,
         "seen_preference": opts.seen_preference,
+        "selection": selection_settings(),
         "git_commit": commit,
         "workcell": workcell_record(config),
         "library": library_record(library),

@@ -232,6 +232,17 @@ def test_a_point_thrown_far_away_does_not_break_the_evaluator():
     np.testing.assert_array_equal(GraspEvaluator(*far).evaluate(poses).score, near.score)
 
 
+def test_middle_is_the_midpoint_of_the_closing_regions_extent_along_the_closing_axis(box_cloud):
+    """The 4 cm box grasped across its faces with the grasp 7 mm off its centre: the points between the
+    fingers span 4 cm around y = −7 mm in the grasp frame; an empty region gives 0 for both."""
+    points, normals = box_cloud
+    evaluator = GraspEvaluator(points, normals, np.zeros(len(points), int))
+    off, empty = _pose([0, 0, -1], [1, 0, 0], [0.007, 0, 0]), _pose([0, 0, -1], [1, 0, 0], [0.5, 0, 0])
+    scores = evaluator.evaluate(np.stack([off, empty]))
+    assert scores.middle[0] == pytest.approx(-0.007, abs=1e-3) and scores.width[0] == pytest.approx(0.04, abs=1e-3)
+    assert scores.middle[1] == 0.0 and scores.width[1] == 0.0
+
+
 def test_occupancy_is_zero_when_empty_and_grows_with_the_points_inside():
     centre, half = GRIPPER.closing_region()
     axes = [np.arange(lo + 0.002, hi - 0.001, 0.0055) for lo, hi in zip(centre - half, centre + half)]

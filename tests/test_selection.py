@@ -326,6 +326,42 @@ def test_align_to_cone_turns_a_grasp_about_its_approach_until_its_seen_contacts_
     assert len(selection.align_to_cone(oblique, top, np.array([0.0, 0.0, 1.0]))) == 0
 
 
+def _lying_cylinder_seen_from_above(offset: float) -> np.ndarray:
+    """The upper half of a 4 cm cylinder lying along y on the floor, its axis at x = `offset`: from a
+    camera overhead both flanks that the fingers of `_top_down_grasp` close on (along x) are seen."""
+    rng = np.random.default_rng(4)
+    angle, along = rng.uniform(0.0, np.pi, 4000), rng.uniform(-0.05, 0.05, 4000)
+    return np.column_stack([offset + 0.02 * np.cos(angle), along, 0.02 + 0.02 * np.sin(angle)])
+
+
+def test_accepted_grasps_are_centred_on_their_seen_contacts_where_the_centred_hand_is_clear():
+    """A top-down grasp 8 mm off the cylinder's axis comes back centred on it (within the seen points'
+    spread) when both flanks are seen; with a wall 3 mm beyond the far finger's outer face the centred
+    hand would hit it, so the grasp stays where it was; without cone normals nothing moves."""
+    cloud, grasp = _lying_cylinder_seen_from_above(0.008), _top_down_grasp(0.10)
+    centred = executable_set(grasp, cloud, 0.0, cone_camera=CAMERA)
+    assert len(centred) == 1 and centred.poses[0, 0, 3] == pytest.approx(0.008, abs=1e-3)
+    np.testing.assert_array_equal(centred.poses[0, :3, :3], grasp.poses[0, :3, :3])
+    np.testing.assert_array_equal(executable_set(grasp, cloud, 0.0).poses, grasp.poses)
+    rng = np.random.default_rng(5)
+    outer = GRIPPER.half_outer_width
+    wall = np.column_stack([rng.uniform(outer + 0.003, outer + 0.004, 1500), rng.uniform(-0.05, 0.05, 1500),
+                            rng.uniform(0.0, 0.08, 1500)])
+    kept = executable_set(grasp, np.concatenate([cloud, wall]), 0.0, cone_camera=CAMERA)
+    np.testing.assert_array_equal(kept.poses, grasp.poses)
+
+
+def test_a_grasp_with_one_seen_contact_is_not_moved():
+    """The cube seen from the side: only the finger on its seen face has contacts, so the seen points'
+    middle says nothing about the object's and the in-cone grasp is returned as proposed."""
+    cloud = _cube_seen_from_the_side()
+    pose = _top_down_grasp(0.05).poses.copy()
+    pose[0, 0, 3] = 0.006
+    across = GraspArray(pose, np.full(1, 0.5), np.full(1, 0.05))
+    coned = executable_set(across, cloud, 0.0, cone_camera=OBLIQUE_CAMERA)
+    np.testing.assert_array_equal(coned.poses, across.poses)
+
+
 def test_the_padded_hand_grows_every_finger_face_and_shrinks_the_opening():
     """Each finger's outer face moves 3 mm out and its pad 3 mm in; the hand is 3 mm thicker and longer."""
     padded = selection.padded_hand(0.003)

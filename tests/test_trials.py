@@ -13,12 +13,12 @@ from s4g_drake.grasp import GraspArray
 from s4g_drake.objects import default_library
 from s4g_drake.replay import start_meshcat
 from s4g_drake.systems.planner import FAILURE_KINDS, MAX_IDLE, AttemptRecord
-from s4g_drake import trials
+from s4g_drake import selection, trials
 from s4g_drake.trials import TrialError, TrialOptions, run_trials
 
 REPORT_KEYS = {"method", "rounds", "attempts", "successes", "success_rate", "completion_rate", "failures", "detections_without_grasp",
                "timing_ms", "per_round", "seed", "git_commit", "checkpoint", "repair", "repaired", "cone_filter", "cone_tier", "workcell",
-               "push_allowance", "pushing", "seen_preference", "library"}
+               "push_allowance", "pushing", "seen_preference", "library", "selection"}
 
 
 @pytest.fixture(scope="module")
@@ -47,6 +47,7 @@ def test_the_report_keys_and_counts_are_consistent(one_object_trial):
     assert written["method"] == "antipodal" and written["rounds"] == 1
     assert written["workcell"] == trials.workcell_record(load_workcell_config())
     assert written["workcell"]["bin"]["inner_size"] == [0.40, 0.30]
+    assert written["selection"] == selection.settings() and written["selection"]["seen_clearance_m"] == selection.SEEN_CLEARANCE
     assert set(report["failures"]) == set(FAILURE_KINDS)
     idle = report["failures"]["no_grasp"] + report["failures"]["unreachable"]
     assert report["detections_without_grasp"] == idle

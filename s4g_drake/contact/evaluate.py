@@ -59,8 +59,9 @@ class GraspScores:
     `collided` is the bare geometric test (a point inside a finger or the palm); `collision_free`
     (s_c) also needs the closing region to hold points of exactly one object. `left_cos` and
     `right_cos` are the two fingers' contact cosines (0 for a finger without contacts); s_a is their
-    product. `width` is the closing region's points' extent along the closing axis and `middle` the
-    closing-axis coordinate (grasp frame) of that extent's midpoint (0 for an empty region).
+    product. `width` is the closing region's points' extent along the closing axis; `middle` is the
+    closing-axis coordinate (grasp frame) midway between the two fingers' outermost contacts, where the
+    coupled pads meet the object together (0 unless both fingers have contacts).
     """
 
     antipodal: np.ndarray
@@ -306,19 +307,22 @@ class GraspEvaluator:
         highest = _segment_extreme(close.grasp, ids, n, np.maximum, np.iinfo(np.int64).min)
         single = (lowest == highest) & (lowest >= 0)
         y = close.q[:, 1]
-        filled = np.bincount(close.grasp, minlength=n) > 0
-        top = np.where(filled, _segment_extreme(close.grasp, y, n, np.maximum, -np.inf), 0.0)
-        bottom = np.where(filled, _segment_extreme(close.grasp, y, n, np.minimum, np.inf), 0.0)
+        span = _segment_extreme(close.grasp, y, n, np.maximum, -np.inf)
+        span -= _segment_extreme(close.grasp, y, n, np.minimum, np.inf)
         normal_y = (cloud.normals[close.point] * poses[close.grasp, :3, 1]).sum(axis=1)
-        left, right = self._side(close.grasp, y, normal_y, 1.0, n), self._side(close.grasp, y, normal_y, -1.0, n)
+        (left, left_reach), (right, right_reach) = (self._side(close.grasp, y, normal_y, sign, n) for sign in (1.0, -1.0))
         antipodal = left * right
         collision_free = single & ~collided
+        both = np.isfinite(left_reach) & np.isfinite(right_reach)
+        middle = np.zeros(n)
+        middle[both] = (left_reach[both] - right_reach[both]) / 2
         return GraspScores(antipodal, occupancy, collision_free, np.where(single, lowest, OTHER_ID),
-                           top - bottom, antipodal * occupancy * collision_free, collided, left, right,
-                           (top + bottom) / 2)
+                           np.where(np.isfinite(span), span, 0.0), antipodal * occupancy * collision_free, collided,
+                           left, right, middle)
 
-    def _side(self, g: np.ndarray, y: np.ndarray, normal_y: np.ndarray, sign: float, n: int) -> np.ndarray:
-        """cos α over one finger's contacts (the facing points within contact_depth of the extreme one).
+    def _side(self, g: np.ndarray, y: np.ndarray, normal_y: np.ndarray, sign: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """cos α over one finger's contacts (the facing points within contact_depth of the extreme one), and
+        how far that extreme one reaches towards the finger (sign · y; −inf without contacts).
 
         Each contact is weighted by cos α, its area as projected onto the pad: a
         surface running along the closing axis, which the pad does not press,
@@ -331,7 +335,7 @@ class GraspEvaluator:
         extreme = _segment_extreme(g[front], reach[front], n, np.maximum, -np.inf)
         contact = front & (reach >= extreme[g] - self.contact_depth)
         weight = np.bincount(g[contact], weights=facing[contact], minlength=n)
-        return np.bincount(g[contact], weights=facing[contact] ** 2, minlength=n) / np.maximum(weight, 1e-12)
+        return np.bincount(g[contact], weights=facing[contact] ** 2, minlength=n) / np.maximum(weight, 1e-12), extreme
 
 
 def lowest_hand_point(poses: np.ndarray, gripper: GripperGeometry = GRIPPER) -> np.ndarray:

@@ -73,15 +73,15 @@ noisy view places a few millimetres off. The clearance is the depth noise's σ (
 scenes 3-6 mm gave the same gain, and on Table 1's 100 scenes 3 mm lifts 0.719 to 0.733 (0.742
 with the alignment; session 19). Both tests run only on grasps already collision-free.
 
-Centring (`centre_on_contacts`, always on): the regressed grasp centre is often several millimetres off
-the object (on 40 validation scenes the selected grasps' closing regions held the complete scene's points
-a median 6.9 mm off their middle, 16 mm at p90), and the coupled fingers close symmetrically about the
-grasp frame, so the first finger to touch pushes the object that far before the second one holds it.
-Each grasp a tier accepts is moved along its closing axis to the middle of the seen points between its
-fingers, where both fingers have seen contacts (the cone normals), and kept there if the moved hand still
-passes that tier's tests; otherwise it stays as accepted. Where both flanks are seen their middle tracks
-the true one closely (residual 1.3 mm median, 2.9 mm p90 on the same scenes); a grasp with one seen
-contact is not moved, since its seen points' middle says nothing about the object's.
+Centring (`centre_on_contacts`, always on): the regressed grasp centre is often millimetres off the
+object, and the coupled fingers close symmetrically about the grasp frame, so the first finger to touch
+pushes the object aside until the second one holds it. Each grasp a tier accepts is moved along its
+closing axis to midway between its two fingers' outermost seen contacts (`GraspScores.middle` on the
+cloud with the cone normals), and kept there if the moved hand still passes that tier's tests; otherwise
+it stays as accepted. Only grasps with seen contacts on both fingers move: one seen side says nothing
+about where the far one is. On 60 validation scenes (seeds 6000-8000) the selected grasps' complete-scene
+contacts were a median 6.7 mm off the middle; 41 % had seen contacts on both fingers, and for those
+centring leaves 2.0 mm (5.0 mm at p90) of 6.3 mm.
 
 Push allowance (`allowance` > 0, the selector's last tier): in dense clutter most objects keep no grasp
 whose hand clears every neighbour (docs/labels.md), yet a real hand may press a loose neighbour a few

@@ -243,6 +243,20 @@ def test_middle_is_the_midpoint_of_the_closing_regions_extent_along_the_closing_
     assert scores.middle[1] == 0.0 and scores.width[1] == 0.0
 
 
+def test_middle_follows_the_contacts_not_a_floor_that_the_pads_slide_over():
+    """A 4 mm wall pinched at the grasp origin, with a floor (its normal along the approach) reaching 3 cm
+    towards the right finger at the fingertips, as a mug's inner bottom does under a rim pinch: the
+    closing region spans about 3 cm, but the pads meet the wall's two faces, so the middle stays at the wall."""
+    rng = np.random.default_rng(0)
+    faces = np.column_stack([rng.uniform(0.02, L, 2000), rng.choice([-0.002, 0.002], 2000), rng.uniform(-0.01, 0.01, 2000)])
+    floor = np.column_stack([np.full(1000, L - 0.005), rng.uniform(-0.03, -0.002, 1000), rng.uniform(-0.01, 0.01, 1000)])
+    normals = np.concatenate([np.column_stack([np.zeros(2000), np.sign(faces[:, 1]), np.zeros(2000)]),
+                              np.tile([-1.0, 0.0, 0.0], (1000, 1))])
+    scores = GraspEvaluator(np.concatenate([faces, floor]), normals, np.zeros(3000, int)).evaluate(np.eye(4)[None])
+    assert scores.width[0] > 0.025, "the floor is in the closing region"
+    assert scores.middle[0] == pytest.approx(0.0, abs=5e-4) and scores.antipodal[0] > 0.99
+
+
 def test_occupancy_is_zero_when_empty_and_grows_with_the_points_inside():
     centre, half = GRIPPER.closing_region()
     axes = [np.arange(lo + 0.002, hi - 0.001, 0.0055) for lo, hi in zip(centre - half, centre + half)]

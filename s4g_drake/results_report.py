@@ -49,7 +49,8 @@ FILTERS = {"workcell_filter": "workcell", "occlusion_filter": "occlusion", "cone
 def filter_mark(data: dict, method: str) -> str:
     """" (+ workcell filter)" etc. for a report whose grasps passed extra tests, " (4 turns)" for S4G's
     pooled turned passes, " (+ repair)" with the repair fallback, " (+ alignment)" with the turns into the
-    friction cone, " (+ in view first)" with the visibility preference (`seen_preference`), " (+ push 10 mm)" with
+    friction cone, " (+ in view first)" with the visibility preference (`seen_preference`), " (+ centred)" when
+    the selection centred its grasps on their seen contacts (`selection.centring`), " (+ push 10 mm)" with
     a push allowance, " (+ no repeats)" for a trial that left out grasps near its failed ones
     (`clear --avoid-failed`); reports from before a key existed ran without it."""
     names = [label for key, label in FILTERS.items() if data.get(key, False)]
@@ -58,6 +59,7 @@ def filter_mark(data: dict, method: str) -> str:
     mark += " (+ repair)" if data.get("repair", False) else ""
     mark += " (+ alignment)" if data.get("align", False) else ""
     mark += " (+ in view first)" if data.get("seen_preference", False) else ""
+    mark += " (+ centred)" if data.get("selection", {}).get("centring", False) else ""
     mark += f" (+ push {1000 * data['push_allowance']:.0f} mm)" if data.get("push_allowance", 0.0) else ""
     return mark + (" (+ no repeats)" if data.get("avoid_failed", False) else "")
 

@@ -90,13 +90,15 @@ def add_station(
     hold_robot: bool = True,
     noise_sigma: float | None = None,
     noise_seed: int = 0,
+    noise_time_origin: float = 0.0,
     meshcat: Meshcat | None = None,
     meshcat_prefix: str = "workcell",
 ) -> StationParts:
     """Add the workcell's plant, camera chain and (optionally) Meshcat to `builder`.
 
     With `with_robot` and `hold_robot`, constant sources hold the arm at home and the gripper open;
-    with `hold_robot=False` the caller must connect both desired-state ports (SAP needs them).
+    with `hold_robot=False` the caller must connect both desired-state ports (SAP needs them). The depth
+    noise is keyed on (`noise_seed`, time since `noise_time_origin`) (DepthNoise).
     """
     plant_config = MultibodyPlantConfig(
         time_step=config.settle.time_step, discrete_contact_approximation="sap", contact_model="hydroelastic_with_fallback"
@@ -113,7 +115,7 @@ def add_station(
         plant.SetDefaultPositions(robot.arm, ARM.home)
         plant.SetDefaultPositions(robot.gripper, [GRIPPER.max_opening / 2] * 2)
     sigma = config.camera.noise_sigma if noise_sigma is None else noise_sigma
-    camera, noise, to_cloud = _add_camera(builder, plant, scene_graph, config, DepthNoise(sigma, noise_seed))
+    camera, noise, to_cloud = _add_camera(builder, plant, scene_graph, config, DepthNoise(sigma, noise_seed, noise_time_origin))
     visualizer = None
     if meshcat is not None:
         params = MeshcatVisualizerParams(role=Role.kIllustration, prefix=meshcat_prefix)

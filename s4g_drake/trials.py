@@ -178,7 +178,7 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, offse
     budget = offset + SIM_SECONDS_PER_ATTEMPT * opts.max_attempts
     while True:
         cell = build_clearing_diagram(config, objects, proposer, checker, q_dropoff, max_attempts=opts.max_attempts,
-                                      seed=seed, noise_sigma=opts.noise_sigma, meshcat=meshcat, meshcat_prefix=prefix,
+                                      seed=seed, noise_sigma=opts.noise_sigma, start_time=offset, meshcat=meshcat, meshcat_prefix=prefix,
                                       workcell_filter=opts.workcell_filter, occlusion_filter=opts.occlusion_filter,
                                       repair=opts.repair, cone_filter=opts.cone_filter, align=opts.align,
                                       push_allowance=opts.push_allowance, avoid_failed=opts.avoid_failed,

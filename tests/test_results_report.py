@@ -129,6 +129,15 @@ def test_reports_that_preferred_grasps_in_view_are_marked(tmp_path: Path):
     assert rows[0][0].endswith("(+ in view first)") and not table1_rows(load_eval(write(tmp_path / "eval.json", EVAL)))[0][0].endswith("first)")
 
 
+def test_reports_whose_selection_centred_its_grasps_are_marked(tmp_path: Path):
+    centred = {"seen_preference": True, "selection": {"centring": True, "seen_clearance_m": 0.003}}
+    trial = table2_rows([load_trial(write(tmp_path / "trial-c.json", TRIAL | centred))], paper=False)[0]
+    assert trial[0] == "s4g (+ in view first) (+ centred)"
+    rows = table1_rows(load_eval(write(tmp_path / "eval-c.json", json.loads(json.dumps(EVAL)) | centred)))
+    assert rows[0][0].endswith("(+ in view first) (+ centred)")
+    assert not table1_rows(load_eval(write(tmp_path / "eval.json", EVAL)))[0][0].endswith("centred)")
+
+
 def test_a_trial_lists_the_grasps_the_contact_model_accepts_per_outcome(tmp_path: Path):
     judged = {"success": {"attempts": 6, "antipodal_mean": 0.71, "judged_viable": 5},
               "slipped": {"attempts": 2, "antipodal_mean": 0.0, "judged_viable": 0}}

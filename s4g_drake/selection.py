@@ -77,8 +77,8 @@ Centring (`centre_on_contacts`, always on): the regressed grasp centre is often 
 object, and the coupled fingers close symmetrically about the grasp frame, so the first finger to touch
 pushes the object aside until the second one holds it. Each grasp a tier accepts is moved along its
 closing axis to midway between its two fingers' outermost seen contacts (`GraspScores.middle` on the
-cloud with the cone normals), and kept there if the moved hand still passes that tier's tests; otherwise
-it stays as accepted. Only grasps with seen contacts on both fingers move: one seen side says nothing
+cloud with the cone normals), and kept there if the moved hand still passes that tier's tests and stays
+at distance ≥ 1 from the tier's other grasps; otherwise it stays as accepted. Only grasps with seen contacts on both fingers move: one seen side says nothing
 about where the far one is. On 60 validation scenes (seeds 6000-8000) the selected grasps' complete-scene
 contacts were a median 6.7 mm off the middle; 41 % had seen contacts on both fingers, and for those
 centring leaves 2.0 mm (5.0 mm at p90) of 6.3 mm.
@@ -475,12 +475,17 @@ def centre_on_contacts(grasps: GraspArray, scores: GraspScores) -> GraspArray:
 
 def _centred(tier: GraspArray, judge: GraspEvaluator | _PushJudge, passes: Callable[[np.ndarray], np.ndarray]) -> GraspArray:
     """Each grasp of an accepted tier centred on its seen contacts (`centre_on_contacts`) where the
-    centred hand still `passes` the tier's tests, else as accepted."""
+    centred hand still `passes` the tier's tests and stays at NMS distance ≥ 1 from the tier's other
+    grasps (as they stand then), else as accepted: the tier keeps Algorithm 1's spacing."""
     if len(tier) == 0:
         return tier
     moved = centre_on_contacts(tier, judge.evaluate(tier.poses))
-    keep = passes(moved.poses)
-    return GraspArray(np.where(keep[:, None, None], moved.poses, tier.poses), tier.scores, tier.widths)
+    poses = tier.poses.copy()
+    for k in np.flatnonzero(passes(moved.poses)):
+        others = np.delete(poses, k, axis=0)
+        if len(others) == 0 or grasp_distance(moved.poses[k], others).min() >= 1.0:
+            poses[k] = moved.poses[k]
+    return GraspArray(poses, tier.scores, tier.widths)
 
 
 def _seen(cloud: np.ndarray, camera: np.ndarray | None, environment: np.ndarray | None,

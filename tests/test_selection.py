@@ -351,6 +351,21 @@ def test_accepted_grasps_are_centred_on_their_seen_contacts_where_the_centred_ha
     np.testing.assert_array_equal(kept.poses, grasp.poses)
 
 
+def test_centring_keeps_the_tiers_nms_spacing():
+    """Two top-down grasps 15.5 mm either side of a 2 cm rod's axis are 1.03 NMS apart, so Algorithm 1
+    takes both; centred, both would land on the axis, so neither moves and the set stays spaced."""
+    rng = np.random.default_rng(6)
+    angle, along = rng.uniform(0.0, np.pi, 3000), rng.uniform(-0.05, 0.05, 3000)
+    rod = np.column_stack([0.01 * np.cos(angle), along, 0.01 + 0.01 * np.sin(angle)])
+    pose = _top_down_grasp(0.09).poses
+    poses = np.concatenate([pose, pose])
+    poses[:, 0, 3] = [0.0155, -0.0155]
+    grasps = GraspArray(poses, np.array([0.9, 0.8]), np.full(2, 0.05))
+    kept = executable_set(grasps, rod, 0.0, cone_camera=CAMERA)
+    assert len(kept) == 2 and grasp_distance(kept.poses[0], kept.poses[1:])[0] >= 1.0
+    np.testing.assert_array_equal(kept.poses, grasps.poses)
+
+
 def test_a_grasp_with_one_seen_contact_is_not_moved():
     """The cube seen from the side: only the finger on its seen face has contacts, so the seen points'
     middle says nothing about the object's and the in-cone grasp is returned as proposed."""

@@ -127,7 +127,6 @@ def build_clearing_diagram(
     max_attempts: int,
     seed: int = 0,
     noise_sigma: float | None = None,
-    start_time: float = 0.0,
     meshcat: Meshcat | None = None,
     meshcat_prefix: str = "workcell",
     timing: PlannerTiming = PlannerTiming(),
@@ -156,13 +155,12 @@ def build_clearing_diagram(
     With `avoid_failed` the selector leaves
     out grasps near those of this round that closed on nothing or lifted nothing (the planner's
     `failed_grasps`); by default, as the paper's Algorithm 1, such a grasp can be drawn again (the option
-    ended rounds sooner in its one measured trial, docs/benchmarks.md, session 17). `start_time` is the
-    simulated time the round starts at: the camera's noise is keyed on (`seed`, time since then), so a
-    round sees the same noise wherever it falls in a trial.
+    ended rounds sooner in its one measured trial, docs/benchmarks.md, session 17). The camera's noise is
+    keyed on (`seed`, simulated time); a trial starts each round's simulation at t = 0.
     """
     builder = DiagramBuilder()
     parts = add_station(builder, config, objects, with_robot=True, hold_robot=False, noise_sigma=noise_sigma,
-                        noise_seed=seed, noise_time_origin=start_time, meshcat=meshcat, meshcat_prefix=meshcat_prefix)
+                        noise_seed=seed, meshcat=meshcat, meshcat_prefix=meshcat_prefix)
     plant, robot = parts.plant, parts.robot
     bodies = [int(plant.GetBodyByName(OBJECT_BODY, i).index()) for i in parts.instances]
     perception = builder.AddNamedSystem("perception", GraspPerception(proposer, config.bin, objects, bodies))

@@ -33,10 +33,13 @@ def show_cloud(meshcat: Meshcat, path: str, points: np.ndarray, rgb: np.ndarray 
     meshcat.SetObject(path, cloud, size, Rgba(1, 1, 1, 1))
 
 
-def add_grasp_marker(meshcat: Meshcat, path: str, pose: np.ndarray, start: float, end: float, success: bool) -> None:
+def add_grasp_marker(meshcat: Meshcat, path: str, pose: np.ndarray, start: float, end: float, success: bool,
+                     since: float = 0.0) -> None:
     """The gripper's fingers and palm at a grasp pose, shown in the recording from `start` to `end`.
 
-    Green for a successful attempt, red otherwise.
+    Green for a successful attempt, red otherwise. Call it while meshcat records: the visibility is
+    animated (hidden from `since`, the recording's earliest time, until `start`); after StopRecording
+    a timed SetProperty is applied at once instead, and the last one would hide the marker for good.
     """
     colour = Rgba(0.1, 0.8, 0.2, 0.6) if success else Rgba(0.9, 0.2, 0.1, 0.6)
     centres, halves = GRIPPER.finger_boxes()
@@ -45,9 +48,17 @@ def add_grasp_marker(meshcat: Meshcat, path: str, pose: np.ndarray, start: float
         meshcat.SetObject(f"{path}/{name}", Box(*(2 * half)), colour)
         meshcat.SetTransform(f"{path}/{name}", RigidTransform(centre))
     meshcat.SetTransform(path, RigidTransform(pose))
-    meshcat.SetProperty(path, "visible", False, 0.0)
+    show_between(meshcat, path, start, end, since)
+
+
+def show_between(meshcat: Meshcat, path: str, start: float, end: float | None, since: float = 0.0) -> None:
+    """Animate `path` hidden from `since` to `start`, shown from `start`, hidden again from `end` (None:
+    shown to the end). Recording times; meshcat must be recording."""
+    if start > since:
+        meshcat.SetProperty(path, "visible", False, since)
     meshcat.SetProperty(path, "visible", True, start)
-    meshcat.SetProperty(path, "visible", False, end)
+    if end is not None:
+        meshcat.SetProperty(path, "visible", False, end)
 
 
 def save_html(meshcat: Meshcat, path: Path) -> Path:

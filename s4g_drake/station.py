@@ -90,7 +90,6 @@ def add_station(
     hold_robot: bool = True,
     noise_sigma: float | None = None,
     noise_seed: int = 0,
-    noise_time_origin: float = 0.0,
     meshcat: Meshcat | None = None,
     meshcat_prefix: str = "workcell",
 ) -> StationParts:
@@ -98,7 +97,7 @@ def add_station(
 
     With `with_robot` and `hold_robot`, constant sources hold the arm at home and the gripper open;
     with `hold_robot=False` the caller must connect both desired-state ports (SAP needs them). The depth
-    noise is keyed on (`noise_seed`, time since `noise_time_origin`) (DepthNoise).
+    noise is keyed on (`noise_seed`, simulated time) (DepthNoise).
     """
     plant_config = MultibodyPlantConfig(
         time_step=config.settle.time_step, discrete_contact_approximation="sap", contact_model="hydroelastic_with_fallback"
@@ -115,7 +114,7 @@ def add_station(
         plant.SetDefaultPositions(robot.arm, ARM.home)
         plant.SetDefaultPositions(robot.gripper, [GRIPPER.max_opening / 2] * 2)
     sigma = config.camera.noise_sigma if noise_sigma is None else noise_sigma
-    camera, noise, to_cloud = _add_camera(builder, plant, scene_graph, config, DepthNoise(sigma, noise_seed, noise_time_origin))
+    camera, noise, to_cloud = _add_camera(builder, plant, scene_graph, config, DepthNoise(sigma, noise_seed))
     visualizer = None
     if meshcat is not None:
         params = MeshcatVisualizerParams(role=Role.kIllustration, prefix=meshcat_prefix)

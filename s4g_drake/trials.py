@@ -42,7 +42,7 @@ from s4g_drake.grasp import GraspArray
 from s4g_drake.methods import ORACLES, make_proposer
 from s4g_drake.motion.reachability import ReachabilityChecker
 from s4g_drake.objects.model import ObjectModel
-from s4g_drake.replay import add_grasp_marker
+from s4g_drake.replay import add_grasp_marker, show_between
 from s4g_drake.scenes import SceneError, synthesize_scene
 from s4g_drake.selection import MAX_ALLOWANCE, settings as selection_settings
 from s4g_drake.systems.planner import FAILURE_KINDS, MAX_IDLE, AttemptRecord, PlannerState, executed_count, trailing_idle
@@ -130,12 +130,12 @@ def run_trials(opts: TrialOptions, library: list[ObjectModel], config: WorkcellC
     results = load_rounds(report_path, opts, proposer, config, library) if resume and Path(report_path).exists() else []
     checker = ReachabilityChecker(config)
     q_dropoff = dropoff_configurations(checker, config)
-    offset = sum(r.sim_time for r in results)
+    replay_time = sum(r.sim_time for r in results)
     report = build_report(opts, results, proposer, commit, config, library)
     for r in range(len(results), opts.rounds):
-        result = _run_round(r, opts, library, config, proposer, checker, q_dropoff, offset, meshcat, progress, commit)
+        result = _run_round(r, opts, library, config, proposer, checker, q_dropoff, replay_time, meshcat, progress, commit)
         results.append(result)
-        offset += result.sim_time
+        replay_time += result.sim_time
         report = build_report(opts, results, proposer, commit, config, library)
         _write_json(report_path, report)
     return report
@@ -168,23 +168,26 @@ class _Progress:
     time: float
 
 
-def _run_round(index, opts, library, config, proposer, checker, q_dropoff, offset, meshcat, progress, commit: str) -> RoundResult:
+def _run_round(index, opts, library, config, proposer, checker, q_dropoff, replay_time, meshcat, progress, commit: str) -> RoundResult:
+    """One round, simulated from t = 0: its outcome depends only on its seed, never on the rounds before it
+    (their length would otherwise set the phase of the plant's step and the planner's period). Its replay
+    is placed at `replay_time`, after the earlier rounds'."""
     seed = scene_seed(opts.seed, index)
     objects, poses = round_clutter(library, opts.objects, config, seed)
     wall = time.perf_counter()
-    good, errors, clock = _Progress(PlannerState(entered=offset), poses, offset), [], []
+    good, errors, clock = _Progress(PlannerState(), poses, 0.0), [], []
     bar = tqdm(total=opts.max_attempts, desc=f"round {index + 1}/{opts.rounds}", disable=not progress, leave=False)
     prefix = f"round_{index:02d}"
-    budget = offset + SIM_SECONDS_PER_ATTEMPT * opts.max_attempts
+    budget = SIM_SECONDS_PER_ATTEMPT * opts.max_attempts
     while True:
         cell = build_clearing_diagram(config, objects, proposer, checker, q_dropoff, max_attempts=opts.max_attempts,
-                                      seed=seed, noise_sigma=opts.noise_sigma, start_time=offset, meshcat=meshcat, meshcat_prefix=prefix,
+                                      seed=seed, noise_sigma=opts.noise_sigma, meshcat=meshcat, meshcat_prefix=prefix,
                                       workcell_filter=opts.workcell_filter, occlusion_filter=opts.occlusion_filter,
                                       repair=opts.repair, cone_filter=opts.cone_filter, align=opts.align,
                                       push_allowance=opts.push_allowance, avoid_failed=opts.avoid_failed,
                                       seen_preference=opts.seen_preference)
         try:
-            simulator, context = _start(cell, good.poses, good.state)
+            simulator, context = _start(cell, good.poses, good.state, replay_time)
             _advance(cell, simulator, context, budget, bar, clock, good)
             break
         except (RuntimeError, ValueError) as error:
@@ -194,10 +197,10 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, offse
         if executed_count(records) >= opts.max_attempts or trailing_idle(records) >= MAX_IDLE or good.time >= budget:
             break
     bar.close()
-    _finish_replay(meshcat, prefix, cell, offset, good.time, good.state.records, index)
+    _finish_replay(meshcat, prefix, cell, replay_time, good.time, good.state.records, last=index == opts.rounds - 1)
     delivered = _in_dropoff(good.poses, config)
     records = judge_attempts(objects, good.state.records, config, seed)
-    return RoundResult(index, seed, len(objects), int(delivered.sum()), records, good.time - offset, time.perf_counter() - wall,
+    return RoundResult(index, seed, len(objects), int(delivered.sum()), records, good.time, time.perf_counter() - wall,
                        tuple(errors), attempt_wall_seconds(records, clock), commit,
                        tuple((o.name, o.family, bool(d)) for o, d in zip(objects, delivered)))
 
@@ -230,14 +233,15 @@ def judged_by_outcome(records: list[AttemptRecord]) -> dict:
     return rows
 
 
-def _start(cell: ClearingCell, poses: np.ndarray, state: PlannerState):
+def _start(cell: ClearingCell, poses: np.ndarray, state: PlannerState, replay_time: float):
+    """A simulator at the planner state's time, recording (when there is a visualizer) `replay_time` later."""
     simulator = Simulator(cell.diagram)
     context = simulator.get_mutable_context()
     context.SetTime(state.entered)
     cell.set_object_poses(context, poses)
     cell.planner.set_planner_state(cell.planner.GetMyMutableContextFromRoot(context), state)
     if cell.parts.visualizer is not None:
-        cell.parts.visualizer.StartRecording(set_transforms_while_recording=False)
+        cell.parts.visualizer.StartRecording(set_transforms_while_recording=False).set_start_time(-replay_time)
     simulator.Initialize()
     return simulator, context
 
@@ -275,19 +279,18 @@ def _in_dropoff(poses: np.ndarray, config: WorkcellConfig) -> np.ndarray:
     return np.all(np.abs(xyz[:, :2] - np.asarray(b.center_xy)) <= half, axis=1) & (xyz[:, 2] < b.floor_z + b.wall_height + 0.05)
 
 
-def _finish_replay(meshcat, prefix: str, cell: ClearingCell, start: float, end: float, records, index: int) -> None:
-    """Show this round's models only during its time span, and each attempt's grasp while it runs."""
+def _finish_replay(meshcat, prefix: str, cell: ClearingCell, replay_time: float, end: float, records, last: bool) -> None:
+    """Animate this round's models shown only during its span of the replay (the last round's stay to the
+    end), and each attempt's grasp while it runs; then stop recording. The times are the round's own: the
+    recording's start time (-`replay_time`, set in `_start`) places them after the earlier rounds."""
     if meshcat is None:
         return
-    cell.parts.visualizer.StopRecording()
-    if index > 0:
-        meshcat.SetProperty(f"/drake/{prefix}", "visible", False, 0.0)
-    meshcat.SetProperty(f"/drake/{prefix}", "visible", True, start)
-    meshcat.SetProperty(f"/drake/{prefix}", "visible", False, end)
+    show_between(meshcat, f"/drake/{prefix}", 0.0, None if last else end, since=-replay_time)
     for record in records:
         if record.grasp_pose:
             add_grasp_marker(meshcat, f"grasps/{prefix}/attempt_{record.index:02d}", np.array(record.grasp_pose),
-                             record.sim_start, record.sim_end, success=record.outcome == "success")
+                             record.sim_start, record.sim_end, success=record.outcome == "success", since=-replay_time)
+    cell.parts.visualizer.StopRecording()
 
 
 def _stats(values: list[float]) -> dict:

@@ -420,23 +420,6 @@ def test_the_clearing_selector_prefers_grasps_in_view_unless_told_otherwise(chec
         assert cell.diagram.GetSubsystemByName("selector").seen_preference is preference
 
 
-def test_a_rounds_camera_noise_does_not_depend_on_when_in_the_trial_it_starts(checker):
-    """The clearing diagram keys the depth noise on the time since its `start_time`: a round started at 0 s
-    and the same round started 40 s into a trial see the same noisy frame 0.3 s in, so the rounds of two
-    trials pair up whatever their earlier rounds took; with the start time ignored they would not."""
-    frames = []
-    for start, now in ((0.0, 0.3), (40.0, 40.3), (0.0, 40.3)):
-        cell = build_clearing_diagram(CONFIG, default_library()[:1], StubProposer(), checker, dropoff_configurations(checker, CONFIG),
-                                      max_attempts=1, seed=3, start_time=start)
-        context = cell.diagram.CreateDefaultContext()
-        context.SetTime(now)
-        cell.set_object_poses(context, RigidTransform([*CONFIG.bin.center_xy, 0.1]).GetAsMatrix4()[None])
-        noise = cell.parts.noise
-        frames.append(noise.GetOutputPort("noisy_depth_image").Eval(noise.GetMyContextFromRoot(context)).data.copy())
-    np.testing.assert_array_equal(frames[0], frames[1])
-    assert not np.array_equal(frames[0], frames[2])
-
-
 def test_proposer_waits_for_the_planners_first_request(checker):
     proposer = StubProposer()
     cell, simulator = _clearing_simulator(proposer, checker)

@@ -49,19 +49,6 @@ def test_noise_is_reproducible_per_seed_and_time():
     assert not np.array_equal(a, _run(DepthNoise(0.01, seed=6), depth, time=0.5))
 
 
-def test_noise_is_keyed_on_the_time_since_its_origin():
-    """A round that starts 40 s into a trial sees at 40.5 s what the same round started at 0 s sees at 0.5 s;
-    a time before the origin, or an origin that is not finite, is refused with a message."""
-    depth = np.ones((16, 16), np.float32)
-    late = _run(DepthNoise(0.01, seed=5, time_origin=40.0), depth, time=40.5)
-    np.testing.assert_array_equal(late, _run(DepthNoise(0.01, seed=5), depth, time=0.5))
-    assert not np.array_equal(late, _run(DepthNoise(0.01, seed=5), depth, time=40.5))
-    with pytest.raises(ValueError, match="precedes time_origin"):
-        _run(DepthNoise(0.01, seed=5, time_origin=40.0), depth, time=1.0)
-    with pytest.raises(ValueError, match="time_origin must be finite"):
-        DepthNoise(0.01, time_origin=float("nan"))
-
-
 def test_negative_sigma_is_rejected():
     with pytest.raises(ValueError, match="sigma must be >= 0"):
         DepthNoise(sigma=-0.1)

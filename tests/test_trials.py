@@ -1,7 +1,11 @@
 """Bin-clearing trials end to end (CI-sized), and the trial's clear errors before any work."""
 
+import base64
 import dataclasses
 import json
+import re
+
+import msgpack
 
 import numpy as np
 import pytest
@@ -67,15 +71,56 @@ def test_the_report_keys_and_counts_are_consistent(one_object_trial):
     assert report["per_round"][0]["sim_time_s"] > 0 and report["per_round"][0]["real_time_factor"] > 0
 
 
+def _animated_visibility(meshcat) -> dict:
+    """The published replay's animated `visible` keys, {path: [(frame, value), ...]}, read back from its HTML."""
+    meshcat.PublishRecording()
+    for blob in re.findall(r'base64,([A-Za-z0-9+/=]+)"', meshcat.StaticHtml()):
+        raw = base64.b64decode(blob)
+        if b"set_animation" in raw[:32]:
+            command = msgpack.unpackb(raw, strict_map_key=False)
+            return {a["path"]: [(k["time"], k["value"]) for t in a["clip"]["tracks"] if t["name"] == ".visible" for k in t["keys"]]
+                    for a in command["animations"]}
+    raise AssertionError("the replay holds no animation")
+
+
 def test_the_replay_holds_the_round_and_each_attempts_grasp(one_object_trial):
+    """The round and each attempt's grasp are shown in the animation (a SetProperty after StopRecording
+    would be applied at once instead, and the replay would open with everything hidden)."""
     report, _, meshcat = one_object_trial
     assert meshcat.HasPath("/drake/round_00")
+    visible = _animated_visibility(meshcat)
+    assert visible["/drake/round_00"] == [(0, True)], "the last round stays shown"
+    fps = 64
     for attempt in report["attempt_log"]:
-        assert meshcat.HasPath(f"/drake/grasps/round_00/attempt_{attempt['index']:02d}") == bool(attempt["grasp_pose"])
-    meshcat.PublishRecording()
+        path = f"/drake/grasps/round_00/attempt_{attempt['index']:02d}"
+        assert meshcat.HasPath(path) == bool(attempt["grasp_pose"])
+        if attempt["grasp_pose"]:
+            assert visible[path] == [(0, False), (int(attempt["sim_start"] * fps), True), (int(attempt["sim_end"] * fps), False)]
     assert len(meshcat.StaticHtml()) > 100_000
 
 
+def test_a_round_does_not_depend_on_the_rounds_before_it(one_object_trial, tmp_path):
+    """Each round simulates from t = 0, so a trial's second round is the same whatever its first took
+    (before, it started at the first's end, at another phase of the plant's step and the planner's
+    period); its replay still comes after the first round's."""
+    _, written, _ = one_object_trial
+    longer = json.loads(json.dumps(written))
+    longer["per_round"][0]["sim_time_s"] += 17.3
+    seconds, meshcats = [], []
+    for name, first in (("same", written), ("longer", longer)):
+        path = tmp_path / f"{name}.json"
+        path.write_text(json.dumps(first))
+        meshcats.append(start_meshcat())
+        report = run_trials(TrialOptions(rounds=2, objects=1, max_attempts=3, seed=1, method="antipodal"),
+                            [o for o in default_library() if o.name == "cylinder_001"], load_workcell_config(), path,
+                            meshcats[-1], progress=False, resume=True)
+        seconds.append([{k: a[k] for k in ("outcome", "sim_start", "sim_end", "grasp_pose")} for a in report["attempt_log"]
+                        if a in report["attempt_log"][len(written["attempt_log"]):]])
+    assert seconds[0] and seconds[0] == seconds[1]
+    assert seconds[0][0]["sim_start"] < written["per_round"][0]["sim_time_s"], "the round's clock starts at 0"
+    fps, start = 64, longer["per_round"][0]["sim_time_s"]
+    shown = _animated_visibility(meshcats[1])["/drake/round_01"]
+    assert shown == [(0, False), (int(start * fps), True)], "hidden until the first round's replay ends"
 def test_more_objects_than_the_set_is_refused_before_work(tmp_path):
     library = default_library()[:2]
     with pytest.raises(TrialError, match="larger than the object set"):

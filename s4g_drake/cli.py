@@ -124,7 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "(s4g_drake.oracle): oracle (its labels) or oracle-plain (every grasp the contact model accepts)")
     clear.add_argument("--checkpoint", type=Path, default=None, help="the method's checkpoint (default: models/checkpoints/<method>.pt; s4g_cpu.pt for s4g)")
     clear.add_argument("--report", type=Path, required=True, help="trial.json, rewritten after every round")
-    clear.add_argument("--html", type=Path, default=None, help="a self-contained Meshcat replay of the whole run")
+    clear.add_argument("--html", type=Path, default=None, help="a self-contained Meshcat replay of the whole run, its rounds one after another")
     clear.add_argument("--resume", action="store_true",
                        help="keep the rounds already in --report (same options and checkpoint) and run the rest; "
                             "a replay then holds only the new rounds")

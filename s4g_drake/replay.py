@@ -6,7 +6,7 @@ import os
 from pathlib import Path
 
 import numpy as np
-from pydrake.geometry import Box, Meshcat, Rgba
+from pydrake.geometry import Box, Meshcat, MeshcatVisualizerParams, Rgba
 from pydrake.math import RigidTransform
 from pydrake.perception import BaseField, Fields, PointCloud
 
@@ -14,6 +14,7 @@ from s4g_drake.gripper import GRIPPER
 
 
 WORKCELL_VIEW = ((-0.6, -0.9, 1.0), (0.45, 0.0, 0.1))
+REPLAY_FPS = 1.0 / MeshcatVisualizerParams().publish_period  # the stations' visualizers publish at this rate
 
 
 def start_meshcat() -> Meshcat:

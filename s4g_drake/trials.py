@@ -42,7 +42,7 @@ from s4g_drake.grasp import GraspArray
 from s4g_drake.methods import ORACLES, make_proposer
 from s4g_drake.motion.reachability import ReachabilityChecker
 from s4g_drake.objects.model import ObjectModel
-from s4g_drake.replay import add_grasp_marker, show_between
+from s4g_drake.replay import REPLAY_FPS, add_grasp_marker, show_between
 from s4g_drake.scenes import SceneError, synthesize_scene
 from s4g_drake.selection import MAX_ALLOWANCE, settings as selection_settings
 from s4g_drake.systems.planner import FAILURE_KINDS, MAX_IDLE, AttemptRecord, PlannerState, executed_count, trailing_idle
@@ -132,12 +132,18 @@ def run_trials(opts: TrialOptions, library: list[ObjectModel], config: WorkcellC
     q_dropoff = dropoff_configurations(checker, config)
     replay_time = sum(r.sim_time for r in results)
     report = build_report(opts, results, proposer, commit, config, library)
-    for r in range(len(results), opts.rounds):
-        result = _run_round(r, opts, library, config, proposer, checker, q_dropoff, replay_time, meshcat, progress, commit)
-        results.append(result)
-        replay_time += result.sim_time
-        report = build_report(opts, results, proposer, commit, config, library)
-        _write_json(report_path, report)
+    if meshcat is not None:  # one recording for every round: each StartRecording begins a new, empty one
+        meshcat.StartRecording(REPLAY_FPS, set_visualizations_while_recording=False)
+    try:
+        for r in range(len(results), opts.rounds):
+            result = _run_round(r, opts, library, config, proposer, checker, q_dropoff, replay_time, meshcat, progress, commit)
+            results.append(result)
+            replay_time += result.sim_time
+            report = build_report(opts, results, proposer, commit, config, library)
+            _write_json(report_path, report)
+    finally:
+        if meshcat is not None:
+            meshcat.StopRecording()
     return report
 
 
@@ -187,7 +193,7 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, repla
                                       push_allowance=opts.push_allowance, avoid_failed=opts.avoid_failed,
                                       seen_preference=opts.seen_preference)
         try:
-            simulator, context = _start(cell, good.poses, good.state, replay_time)
+            simulator, context = _start(cell, good.poses, good.state, meshcat, replay_time)
             _advance(cell, simulator, context, budget, bar, clock, good)
             break
         except (RuntimeError, ValueError) as error:
@@ -197,7 +203,7 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, repla
         if executed_count(records) >= opts.max_attempts or trailing_idle(records) >= MAX_IDLE or good.time >= budget:
             break
     bar.close()
-    _finish_replay(meshcat, prefix, cell, replay_time, good.time, good.state.records, last=index == opts.rounds - 1)
+    _finish_replay(meshcat, prefix, replay_time, good.time, good.state.records, last=index == opts.rounds - 1)
     delivered = _in_dropoff(good.poses, config)
     records = judge_attempts(objects, good.state.records, config, seed)
     return RoundResult(index, seed, len(objects), int(delivered.sum()), records, good.time, time.perf_counter() - wall,
@@ -233,15 +239,16 @@ def judged_by_outcome(records: list[AttemptRecord]) -> dict:
     return rows
 
 
-def _start(cell: ClearingCell, poses: np.ndarray, state: PlannerState, replay_time: float):
-    """A simulator at the planner state's time, recording (when there is a visualizer) `replay_time` later."""
+def _start(cell: ClearingCell, poses: np.ndarray, state: PlannerState, meshcat: Meshcat | None, replay_time: float):
+    """A simulator at the planner state's time; the trial's recording (with a meshcat) takes this round's
+    frames `replay_time` later, after the earlier rounds'."""
     simulator = Simulator(cell.diagram)
     context = simulator.get_mutable_context()
     context.SetTime(state.entered)
     cell.set_object_poses(context, poses)
     cell.planner.set_planner_state(cell.planner.GetMyMutableContextFromRoot(context), state)
-    if cell.parts.visualizer is not None:
-        cell.parts.visualizer.StartRecording(set_transforms_while_recording=False).set_start_time(-replay_time)
+    if meshcat is not None:
+        meshcat.get_mutable_recording().set_start_time(-replay_time)
     simulator.Initialize()
     return simulator, context
 
@@ -279,10 +286,10 @@ def _in_dropoff(poses: np.ndarray, config: WorkcellConfig) -> np.ndarray:
     return np.all(np.abs(xyz[:, :2] - np.asarray(b.center_xy)) <= half, axis=1) & (xyz[:, 2] < b.floor_z + b.wall_height + 0.05)
 
 
-def _finish_replay(meshcat, prefix: str, cell: ClearingCell, replay_time: float, end: float, records, last: bool) -> None:
+def _finish_replay(meshcat, prefix: str, replay_time: float, end: float, records, last: bool) -> None:
     """Animate this round's models shown only during its span of the replay (the last round's stay to the
-    end), and each attempt's grasp while it runs; then stop recording. The times are the round's own: the
-    recording's start time (-`replay_time`, set in `_start`) places them after the earlier rounds."""
+    end), and each attempt's grasp while it runs. The times are the round's own: the recording's start
+    time (-`replay_time`, set in `_start`) places them after the earlier rounds."""
     if meshcat is None:
         return
     show_between(meshcat, f"/drake/{prefix}", 0.0, None if last else end, since=-replay_time)
@@ -290,7 +297,6 @@ def _finish_replay(meshcat, prefix: str, cell: ClearingCell, replay_time: float,
         if record.grasp_pose:
             add_grasp_marker(meshcat, f"grasps/{prefix}/attempt_{record.index:02d}", np.array(record.grasp_pose),
                              record.sim_start, record.sim_end, success=record.outcome == "success", since=-replay_time)
-    cell.parts.visualizer.StopRecording()
 
 
 def _stats(values: list[float]) -> dict:

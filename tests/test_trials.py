@@ -15,7 +15,7 @@ from s4g_drake.config import load_workcell_config
 from s4g_drake.detector import DetectionTiming, DetectorError
 from s4g_drake.grasp import GraspArray
 from s4g_drake.objects import default_library
-from s4g_drake.replay import start_meshcat
+from s4g_drake.replay import REPLAY_FPS, start_meshcat
 from s4g_drake.systems.planner import FAILURE_KINDS, MAX_IDLE, AttemptRecord
 from s4g_drake import selection, trials
 from s4g_drake.trials import TrialError, TrialOptions, run_trials
@@ -71,14 +71,15 @@ def test_the_report_keys_and_counts_are_consistent(one_object_trial):
     assert report["per_round"][0]["sim_time_s"] > 0 and report["per_round"][0]["real_time_factor"] > 0
 
 
-def _animated_visibility(meshcat) -> dict:
-    """The published replay's animated `visible` keys, {path: [(frame, value), ...]}, read back from its HTML."""
+def _animated_visibility(meshcat, tracks: str = ".visible") -> dict:
+    """The published replay's animated keys of one track (`visible` by default), {path: [(frame, value), ...]},
+    read back from its HTML."""
     meshcat.PublishRecording()
     for blob in re.findall(r'base64,([A-Za-z0-9+/=]+)"', meshcat.StaticHtml()):
         raw = base64.b64decode(blob)
         if b"set_animation" in raw[:32]:
             command = msgpack.unpackb(raw, strict_map_key=False)
-            return {a["path"]: [(k["time"], k["value"]) for t in a["clip"]["tracks"] if t["name"] == ".visible" for k in t["keys"]]
+            return {a["path"]: [(k["time"], k["value"]) for t in a["clip"]["tracks"] if t["name"] == tracks for k in t["keys"]]
                     for a in command["animations"]}
     raise AssertionError("the replay holds no animation")
 
@@ -90,7 +91,7 @@ def test_the_replay_holds_the_round_and_each_attempts_grasp(one_object_trial):
     assert meshcat.HasPath("/drake/round_00")
     visible = _animated_visibility(meshcat)
     assert visible["/drake/round_00"] == [(0, True)], "the last round stays shown"
-    fps = 64
+    fps = REPLAY_FPS
     for attempt in report["attempt_log"]:
         path = f"/drake/grasps/round_00/attempt_{attempt['index']:02d}"
         assert meshcat.HasPath(path) == bool(attempt["grasp_pose"])
@@ -99,28 +100,41 @@ def test_the_replay_holds_the_round_and_each_attempts_grasp(one_object_trial):
     assert len(meshcat.StaticHtml()) > 100_000
 
 
+def _round_frames(animation_paths: dict, prefix: str) -> tuple[int, int]:
+    """The first and last frame of the animated keys under `prefix`."""
+    frames = [f for path, keys in animation_paths.items() if path.startswith(prefix) for f, _ in keys]
+    return min(frames), max(frames)
+
+
 def test_a_round_does_not_depend_on_the_rounds_before_it(one_object_trial, tmp_path):
     """Each round simulates from t = 0, so a trial's second round is the same whatever its first took
     (before, it started at the first's end, at another phase of the plant's step and the planner's
-    period); its replay still comes after the first round's."""
+    period). The replay holds every round, each after the one before (each StartRecording used to begin
+    an empty recording, so a replay held only the last round)."""
     _, written, _ = one_object_trial
     longer = json.loads(json.dumps(written))
     longer["per_round"][0]["sim_time_s"] += 17.3
-    seconds, meshcats = [], []
-    for name, first in (("same", written), ("longer", longer)):
-        path = tmp_path / f"{name}.json"
-        path.write_text(json.dumps(first))
-        meshcats.append(start_meshcat())
-        report = run_trials(TrialOptions(rounds=2, objects=1, max_attempts=3, seed=1, method="antipodal"),
-                            [o for o in default_library() if o.name == "cylinder_001"], load_workcell_config(), path,
-                            meshcats[-1], progress=False, resume=True)
-        seconds.append([{k: a[k] for k in ("outcome", "sim_start", "sim_end", "grasp_pose")} for a in report["attempt_log"]
-                        if a in report["attempt_log"][len(written["attempt_log"]):]])
-    assert seconds[0] and seconds[0] == seconds[1]
-    assert seconds[0][0]["sim_start"] < written["per_round"][0]["sim_time_s"], "the round's clock starts at 0"
-    fps, start = 64, longer["per_round"][0]["sim_time_s"]
+    (tmp_path / "longer.json").write_text(json.dumps(longer))
+    cylinder = [o for o in default_library() if o.name == "cylinder_001"]
+    meshcats, second = [start_meshcat(), start_meshcat()], []
+    for name, resume, meshcat in (("whole", False, meshcats[0]), ("longer", True, meshcats[1])):
+        report = run_trials(TrialOptions(rounds=2, objects=1, max_attempts=3, seed=1, method="antipodal"), cylinder,
+                            load_workcell_config(), tmp_path / f"{name}.json", meshcat, progress=False, resume=resume)
+        entries = report["attempt_log"][report["per_round"][0]["attempts"] + report["per_round"][0]["detections_without_grasp"]:]
+        second.append([{k: a[k] for k in ("outcome", "sim_start", "sim_end", "grasp_pose")} for a in entries])
+    assert second[0] and second[0] == second[1]
+    first_end = report["per_round"][0]["sim_time_s"]
+    assert second[0][0]["sim_start"] < first_end, "the round's clock starts at 0"
+    whole = _animated_visibility(meshcats[0])
+    end = int(written["per_round"][0]["sim_time_s"] * REPLAY_FPS)
+    assert whole["/drake/round_00"] == [(0, True), (end, False)] and whole["/drake/round_01"] == [(0, False), (end, True)]
+    moves = _animated_visibility(meshcats[0], ".position")
+    assert _round_frames(moves, "/drake/round_00/")[0] == 0, "the first round's own frames are kept"
+    assert _round_frames(moves, "/drake/round_00/")[1] <= end <= _round_frames(moves, "/drake/round_01/")[0] + 1
     shown = _animated_visibility(meshcats[1])["/drake/round_01"]
-    assert shown == [(0, False), (int(start * fps), True)], "hidden until the first round's replay ends"
+    assert shown == [(0, False), (int(first_end * REPLAY_FPS), True)], "hidden until the first round's replay ends"
+
+
 def test_more_objects_than_the_set_is_refused_before_work(tmp_path):
     library = default_library()[:2]
     with pytest.raises(TrialError, match="larger than the object set"):

@@ -55,6 +55,14 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _paths(text: str) -> list[Path]:
+    """A comma-separated list of paths (empty items refused)."""
+    parts = text.split(",")
+    if not all(p.strip() for p in parts):
+        raise argparse.ArgumentTypeError(f"expected comma-separated paths, got {text!r}")
+    return [Path(p.strip()) for p in parts]
+
+
 def _float_at_least(minimum: float, inclusive: bool):
     """An argparse type: a finite float ≥ minimum (or > minimum)."""
     bound = f"{'>=' if inclusive else '>'} {minimum:g}"
@@ -214,6 +222,9 @@ def build_parser() -> argparse.ArgumentParser:
     results.add_argument("--top-down", type=Path, default=None, help="the JSON of `s4g-drake top-down --json` (Fig. 4)")
     results.add_argument("--out", type=Path, default=Path("docs/results.md"), help="Markdown; its figures go to the sibling folder <stem>/")
     results.add_argument("--command", dest="commands", action="append", default=[], help="a command that made the inputs (repeatable)")
+    results.add_argument("--pool", dest="pools", type=_paths, action="append", default=[],
+                         help="A.json,B.json,...: trial reports of one configuration (e.g. several seeds), shown as one "
+                              "pooled row of Table 2 (repeatable)")
 
     top_down = commands.add_parser("top-down", help="objects graspable within θ of vertical, from a dataset's labels (the paper's Fig. 4)")
     top_down.add_argument("dataset", type=Path, help="a folder made by `s4g-drake generate`")
@@ -421,7 +432,7 @@ def main(argv: list[str] | None = None) -> int:
                                               batch_size=args.batch_size, resume=args.resume, threads=args.threads), indent=1))
         elif args.command == "report":
             line = shlex.join(["s4g-drake", *(argv if argv is not None else sys.argv[1:])])
-            print(f"-> {write_results(args.eval, args.trials, args.out, [*args.commands, line], args.more_evals, args.top_down)}")
+            print(f"-> {write_results(args.eval, args.trials, args.out, [*args.commands, line], args.more_evals, args.top_down, args.pools)}")
         elif args.command == "top-down":
             print(run_top_down(args))
         elif args.command == "label-coverage":

@@ -448,17 +448,40 @@ TABLE2_HEADER = ["method", "source", "success rate", "completion rate", "attempt
 NOT_EXECUTED = ("no_grasp", "unreachable")
 
 
-def table2_rows(trials: Sequence[TrialReport], paper: bool = True) -> list[list[str]]:
-    """Table 2: one row per trial report (median times per attempt), then (if `paper`) the paper's S4G row.
+def pool_trials(trials: Sequence[TrialReport]) -> list[str]:
+    """One Table 2 row for several trials of one configuration (the same method, marks and checkpoint):
+    successes over attempts and objects delivered over placed, summed over their rounds; the times are the
+    median of the trials' medians. Trials of different configurations, or fewer than two, are refused."""
+    names = [t.path.name for t in trials]
+    if len(trials) < 2 or len(set(names)) < len(names):
+        raise ReportInputError(f"--pool needs two or more different trial reports, got {', '.join(names) or 'none'}")
+    for label, key in (("method and options", lambda t: t.method + t.mark), ("checkpoint", lambda t: t.checkpoint_sha256)):
+        values = {name: key(t) for name, t in zip(names, trials)}
+        if len(set(values.values())) > 1:
+            raise ReportInputError(f"cannot pool trials with another {label}: " + ", ".join(f"{n}: {v}" for n, v in values.items()))
+    attempts, successes = sum(t.attempts for t in trials), sum(t.successes for t in trials)
+    placed = sum(r.objects_placed for t in trials for r in t.per_round)
+    delivered = sum(r.objects_delivered for t in trials for r in t.per_round)
+    rounds = sum(len(t.per_round) for t in trials)
+    return [trials[0].method + trials[0].mark, f"pooled: {', '.join(names)} ({rounds} rounds)",
+            _percent(successes / attempts if attempts else 0.0, 1), _percent(delivered / placed if placed else 0.0, 1),
+            str(attempts), str(sum(t.failures.get(kind, 0) for t in trials for kind in NOT_EXECUTED)),
+            *(_ms(float(np.median([t.timing[name].median for t in trials]))) for name in ("processing", "inference", "total"))]
+
+
+def table2_rows(trials: Sequence[TrialReport], paper: bool = True, pools: Sequence[Sequence[TrialReport]] = ()) -> list[list[str]]:
+    """Table 2: a row per pool of trials (`pool_trials`), one row per trial report (median times per
+    attempt), then (if `paper`) the paper's S4G row.
 
     Attempts are executed grasps, as the paper's; detections that found no grasp or no reachable one
     (`NOT_EXECUTED`) are counted beside them. With the repair fallback, the attempts with repaired grasps
     and how many of them succeeded follow in brackets.
     """
-    rows = [[t.method + t.mark, t.path.name, _percent(t.success_rate, 1), _percent(t.completion_rate, 1), _attempts(t),
-             str(sum(t.failures.get(kind, 0) for kind in NOT_EXECUTED)),
-             _ms(t.timing["processing"].median), _ms(t.timing["inference"].median), _ms(t.timing["total"].median)]
-            for t in trials]
+    rows = [pool_trials(pool) for pool in pools]
+    rows += [[t.method + t.mark, t.path.name, _percent(t.success_rate, 1), _percent(t.completion_rate, 1), _attempts(t),
+              str(sum(t.failures.get(kind, 0) for kind in NOT_EXECUTED)),
+              _ms(t.timing["processing"].median), _ms(t.timing["inference"].median), _ms(t.timing["total"].median)]
+             for t in trials]
     if paper:
         name, success, completion, processing, inference, total = PAPER_TABLE2
         rows.append([name, "paper (real robot)", _percent(success, 1), _percent(completion, 1), MISSING, MISSING,
@@ -568,13 +591,15 @@ def _table1_section(report: EvalReport, figures: Path, out_md: Path) -> list[str
     return lines + [""]
 
 
-def _table2_section(trials: Sequence[TrialReport], figures: Path, out_md: Path) -> list[str]:
+def _table2_section(trials: Sequence[TrialReport], figures: Path, out_md: Path,
+                    pools: Sequence[Sequence[TrialReport]] = ()) -> list[str]:
     lines = ["## Table 2: bin clearing", "",
              "Success rate = successful attempts / attempts; completion rate = objects delivered / objects placed. "
              "Attempts are executed grasps; detections without an executable grasp (none found, or none reachable) "
              "spend no attempt, and a few of them in a row (`MAX_IDLE`, s4g_drake.systems.planner) end a round. "
-             "Times are medians per detection. The paper's row is its real-robot result (10 objects, at most 15 attempts, "
-             "4 scenes).", "", markdown_table(TABLE2_HEADER, table2_rows(trials)), ""]
+             "Times are medians per detection. A pooled row sums its trials' rounds (its times are the median of "
+             "their medians). The paper's row is its real-robot result (10 objects, at most 15 attempts, "
+             "4 scenes).", "", markdown_table(TABLE2_HEADER, table2_rows(trials, pools=pools)), ""]
     lines += [f"- `{t.path.name}`: {t.rounds} round(s), seed {t.seed}, commit {t.git_commit}, "
               f"checkpoint {t.checkpoint_path or 'none'}" + (f" (sha256 {t.checkpoint_sha256})" if t.checkpoint_sha256 else "")
               + "; failures: " + (", ".join(f"{kind} {n}" for kind, n in t.failures.items() if n) or "none")
@@ -636,19 +661,24 @@ def _top_down_section(path: Path | None, out_md: Path) -> list[str]:
 
 
 def write_results(eval_path: Path, trial_paths: Sequence[Path], out_md: Path, commands: Sequence[str],
-                  more_evals: Sequence[Path] = (), top_down: Path | None = None) -> Path:
+                  more_evals: Sequence[Path] = (), top_down: Path | None = None,
+                  pools: Sequence[Sequence[Path]] = ()) -> Path:
     """Validate every input, draw the figures into out_md's sibling folder, then write the Markdown.
 
     `more_evals` are further evaluations of the same scenes, merged in (`merge_evals`); `top_down` is
-    the JSON of `s4g-drake top-down` for Fig. 4.
+    the JSON of `s4g-drake top-down` for Fig. 4; each of `pools` is a list of trial reports of one
+    configuration, shown as one pooled row of Table 2 (`pool_trials`).
     """
     report = merge_evals([load_eval(p) for p in [eval_path, *more_evals]])
     trials = [load_trial(p) for p in trial_paths]
+    pooled = [[load_trial(p) for p in pool] for pool in pools]
+    for pool in pooled:
+        pool_trials(pool)
     out_md = Path(out_md)
     figures = out_md.parent / out_md.stem
     names = ", ".join(f"`{name}`" for name in dict.fromkeys(f for m in report.methods for f in report.source(m).split(", ")))
     lines = ["# Results", "", f"Made by `s4g-drake report` from {names} and {len(trials)} trial report(s).", "",
-             *_table1_section(report, figures, out_md), *_table2_section(trials, figures, out_md),
+             *_table1_section(report, figures, out_md), *_table2_section(trials, figures, out_md, pooled),
              *_top_down_section(top_down, out_md), *_commands_section(commands)]
     out_md.parent.mkdir(parents=True, exist_ok=True)
     tmp = out_md.with_name(f".{out_md.name}.tmp-{os.getpid()}")

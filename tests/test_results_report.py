@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from s4g_drake.results_report import (LEGEND_ROW_INCHES, ReportInputError, density_rows, load_eval, load_trial, merge_evals, plot_rounds,
-                                      table1_header, table1_rows, table2_rows, top_down_rows, unmasked_rows, write_results)
+                                      pool_trials, table1_header, table1_rows, table2_rows, top_down_rows, unmasked_rows, write_results)
 
 
 def cell(antipodal: float, collision_free: float, scenes: int, time_ms: float, **extra) -> dict:
@@ -80,6 +80,33 @@ def test_table2_rows(inputs):
         ["s4g", "trial-s4g.json", "75.0 %", "60.0 %", "8", "1", "2500 ms", "40.12 ms", "2846 ms"],
         ["S4G", "paper (real robot)", "77.1 %", "92.5 %", "—", "—", "5804 ms", "12.60 ms", "5817 ms"],
     ]
+
+
+def test_trials_of_one_configuration_pool_into_one_row(inputs, tmp_path: Path):
+    other = TRIAL | {"attempts": 4, "successes": 1, "failures": {"no_grasp": 3}, "seed": 1,
+                     "timing_ms": TIMING | {"total": {"median": 1000.0, "p90": 1200.0}},
+                     "per_round": [{"round": 0, "seed": 3, "objects_placed": 10, "objects_delivered": 1, "attempts": 4, "successes": 1}]}
+    pool = [load_trial(inputs[1]), load_trial(write(tmp_path / "trial-s4g-seed1.json", other))]
+    rows = table2_rows(pool[:1], paper=False, pools=[pool])
+    assert rows[0] == ["s4g", "pooled: trial-s4g.json, trial-s4g-seed1.json (3 rounds)", "58.3 %", "35.0 %", "12", "4",
+                       "2500 ms", "40.12 ms", "1923 ms"]
+    assert rows[1][1] == "trial-s4g.json", "the trials' own rows follow"
+    with pytest.raises(ReportInputError, match="another method and options"):
+        pool_trials([pool[0], load_trial(write(tmp_path / "trial-rep.json", TRIAL | {"repair": True, "repaired": {"attempts": 1, "successes": 0}}))])
+    with pytest.raises(ReportInputError, match="another checkpoint"):
+        pool_trials([pool[0], load_trial(write(tmp_path / "trial-ck.json", TRIAL | {"checkpoint": {"path": "x.pt", "sha256": "00ff"}}))])
+    with pytest.raises(ReportInputError, match="two or more different"):
+        pool_trials([pool[0], pool[0]])
+
+
+def test_the_cli_writes_a_pooled_row_and_refuses_a_bad_pool(inputs, tmp_path: Path, capsys):
+    from s4g_drake.cli import main
+    second = write(tmp_path / "trial-b.json", TRIAL | {"seed": 1})
+    out = tmp_path / "results.md"
+    assert main(["report", str(inputs[0]), str(inputs[1]), "--pool", f"{inputs[1]},{second}", "--out", str(out)]) == 0
+    assert "| s4g | pooled: trial-s4g.json, trial-b.json (4 rounds) | 75.0 % | 60.0 % | 16 | 2 |" in out.read_text()
+    assert main(["report", str(inputs[0]), "--pool", str(inputs[1]), "--out", str(out)]) == 2
+    assert "--pool needs two or more" in capsys.readouterr().err
 
 
 def test_a_trial_with_the_repair_fallback_is_marked_and_counts_its_repaired_attempts(tmp_path: Path):

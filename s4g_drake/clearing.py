@@ -30,7 +30,7 @@ from s4g_drake.station import OBJECT_BODY, StationParts, add_station
 from s4g_drake.systems.gravity import GravityCompensation
 from s4g_drake.systems.joint_trajectory import JointTrajectorySource
 from s4g_drake.systems.perception import GraspPerception
-from s4g_drake.systems.planner import BinPickingPlanner, PlannerTiming
+from s4g_drake.systems.planner import MAX_IDLE, BinPickingPlanner, PlannerTiming
 from s4g_drake.systems.reachability_filter import ReachabilityFilter
 from s4g_drake.systems.selector import GraspSelector
 
@@ -138,6 +138,7 @@ def build_clearing_diagram(
     push_allowance: float = 0.0,
     avoid_failed: bool = False,
     seen_preference: bool = True,
+    max_idle: int = MAX_IDLE,
 ) -> ClearingCell:
     """Wire the clearing diagram of the module docstring around `proposer` (a methods.Proposer; one that
     `needs_scene`, the label oracle, also gets the plant's true object poses).
@@ -175,7 +176,7 @@ def build_clearing_diagram(
     grasp_frame = plant.GetFrameByName("grasp_frame", robot.gripper)
     hand = (int(grasp_frame.body().index()), grasp_frame.GetFixedPoseInBodyFrame().GetAsMatrix4())
     planner = builder.AddNamedSystem("planner", BinPickingPlanner(
-        bodies, config.bin, config.dropoff_bin, np.asarray(ARM.home), q_dropoff, max_attempts, timing, hand_frame=hand))
+        bodies, config.bin, config.dropoff_bin, np.asarray(ARM.home), q_dropoff, max_attempts, timing, max_idle, hand_frame=hand))
     connect = builder.Connect
     connect(parts.to_cloud.point_cloud_output_port(), perception.GetInputPort("point_cloud"))
     connect(parts.camera.body_pose_in_world_output_port(), perception.GetInputPort("camera_pose"))

@@ -38,6 +38,7 @@ from s4g_drake.results_report import ReportInputError, write_results
 from s4g_drake.top_down import format_curve, graspable_fractions, plot_top_down
 from s4g_drake.label_coverage import coverage_report, format_coverage
 from s4g_drake.scenes import SceneError
+from s4g_drake.systems.planner import MAX_IDLE
 from s4g_drake.trials import TrialError, TrialOptions, git_commit, run_trials
 
 USER_ERRORS = (ConfigError, ObjectError, SceneError, SceneFileError, DatasetError, DetectorError, EvaluationError,
@@ -128,6 +129,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="leave out grasps near one that closed on nothing or lifted nothing this round; by default, as the "
                             "paper's Algorithm 1, they may be drawn again")
     clear.add_argument("--max-attempts", type=_positive_int, default=15)
+    clear.add_argument("--max-idle", type=_positive_int, default=MAX_IDLE,
+                       help=f"end a round after this many detections in a row without an executable grasp (default {MAX_IDLE})")
     clear.add_argument("--method", default="s4g", help="s4g, antipodal, gpd3, gpd12, pointnetgpd, or an oracle reading the true scene "
                        "(s4g_drake.oracle): oracle (its labels) or oracle-plain (every grasp the contact model accepts)")
     clear.add_argument("--checkpoint", type=Path, default=None, help="the method's checkpoint (default: models/checkpoints/<method>.pt; s4g_cpu.pt for s4g)")
@@ -286,7 +289,8 @@ def run_clear(args: argparse.Namespace, *, method: str, report: Path, html: Path
                            getattr(args, "workcell_filter", True), getattr(args, "occlusion_filter", False), getattr(args, "turns", 1),
                            getattr(args, "repair", False), getattr(args, "cone_filter", True),
                            getattr(args, "align", True) and getattr(args, "cone_filter", True), getattr(args, "push_allowance", 0.0),
-                           getattr(args, "avoid_failed", False), getattr(args, "seen_preference", True))
+                           getattr(args, "avoid_failed", False), getattr(args, "seen_preference", True),
+                           getattr(args, "max_idle", MAX_IDLE))
     meshcat = start_meshcat() if html is not None else None
     start = time.perf_counter()
     result = run_trials(options, library, config, report, meshcat, resume=getattr(args, "resume", False))

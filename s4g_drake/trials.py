@@ -73,6 +73,7 @@ class TrialOptions:
     push_allowance: float = 0.0
     avoid_failed: bool = False
     seen_preference: bool = True
+    max_idle: int = MAX_IDLE
 
 
 @dataclass(frozen=True)
@@ -100,7 +101,7 @@ def attempt_wall_seconds(records: tuple[AttemptRecord, ...], clock: list[tuple[f
 
 def validate(opts: TrialOptions, library: list[ObjectModel]) -> None:
     """Clear errors before any work: sizes, and an object set big enough for one draw."""
-    for name in ("rounds", "objects", "max_attempts"):
+    for name in ("rounds", "objects", "max_attempts", "max_idle"):
         if getattr(opts, name) < 1:
             raise TrialError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(opts, name)}")
     if opts.turns != 1 and opts.method != "s4g":
@@ -191,7 +192,7 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, repla
                                       workcell_filter=opts.workcell_filter, occlusion_filter=opts.occlusion_filter,
                                       repair=opts.repair, cone_filter=opts.cone_filter, align=opts.align,
                                       push_allowance=opts.push_allowance, avoid_failed=opts.avoid_failed,
-                                      seen_preference=opts.seen_preference)
+                                      seen_preference=opts.seen_preference, max_idle=opts.max_idle)
         try:
             simulator, context = _start(cell, good.poses, good.state, meshcat, replay_time)
             _advance(cell, simulator, context, budget, bar, clock, good)
@@ -200,7 +201,7 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, repla
             errors.append(f"{type(error).__name__}: {str(error).splitlines()[0]}")
             good.state = _after_error(good.state, good.time, errors[-1])
         records = good.state.records
-        if executed_count(records) >= opts.max_attempts or trailing_idle(records) >= MAX_IDLE or good.time >= budget:
+        if executed_count(records) >= opts.max_attempts or trailing_idle(records) >= opts.max_idle or good.time >= budget:
             break
     bar.close()
     _finish_replay(meshcat, prefix, replay_time, good.time, good.state.records, last=index == opts.rounds - 1)
@@ -354,6 +355,7 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer, commi
         "push_allowance": opts.push_allowance,
         "avoid_failed": opts.avoid_failed,
         "seen_preference": opts.seen_preference,
+        "max_idle": opts.max_idle,
         "selection": selection_settings(),
         "git_commit": commit,
         "workcell": workcell_record(config),
@@ -393,9 +395,9 @@ def _round_row(r: RoundResult) -> dict:
 
 
 RESUME_KEYS = ("method", "seed", "objects", "max_attempts", "noise_sigma", "workcell_filter", "occlusion_filter", "turns", "repair", "cone_filter", "align",
-               "push_allowance", "avoid_failed", "seen_preference")
+               "push_allowance", "avoid_failed", "seen_preference", "max_idle")
 PREDATES = {"workcell_filter": False, "occlusion_filter": False, "turns": 1, "repair": False, "cone_filter": False, "align": False,
-            "push_allowance": 0.0, "avoid_failed": False, "seen_preference": False}  # what a report made before a key existed ran with
+            "push_allowance": 0.0, "avoid_failed": False, "seen_preference": False, "max_idle": MAX_IDLE}  # what a report made before a key existed ran with
 
 
 def load_rounds(report_path: Path, opts: TrialOptions, proposer, config: WorkcellConfig,

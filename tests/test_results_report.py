@@ -82,6 +82,12 @@ def test_table2_rows(inputs):
     ]
 
 
+def test_a_trial_with_another_idle_limit_is_marked(tmp_path: Path):
+    longer = table2_rows([load_trial(write(tmp_path / "trial-i.json", TRIAL | {"max_idle": 6}))], paper=False)[0]
+    default = table2_rows([load_trial(write(tmp_path / "trial-d.json", TRIAL | {"max_idle": 3}))], paper=False)[0]
+    assert longer[0] == "s4g (up to 6 idle)" and default[0] == "s4g"
+
+
 def test_trials_of_one_configuration_pool_into_one_row(inputs, tmp_path: Path):
     other = TRIAL | {"attempts": 4, "successes": 1, "failures": {"no_grasp": 3}, "seed": 1,
                      "timing_ms": TIMING | {"total": {"median": 1000.0, "p90": 1200.0}},

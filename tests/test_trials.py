@@ -22,7 +22,7 @@ from s4g_drake.trials import TrialError, TrialOptions, run_trials
 
 REPORT_KEYS = {"method", "rounds", "attempts", "successes", "success_rate", "completion_rate", "failures", "detections_without_grasp",
                "timing_ms", "per_round", "seed", "git_commit", "checkpoint", "repair", "repaired", "cone_filter", "cone_tier", "workcell",
-               "push_allowance", "pushing", "seen_preference", "library", "selection"}
+               "push_allowance", "pushing", "seen_preference", "library", "selection", "max_idle"}
 
 
 @pytest.fixture(scope="module")
@@ -206,6 +206,32 @@ def test_a_simulation_exception_fails_one_attempt_and_the_trial_goes_on(tmp_path
     assert report["per_round"][0]["simulation_errors"] and json.loads((tmp_path / "t.json").read_text())["attempts"] == 1
 
 
+class _FindsNothing:
+    """A proposer that never finds a grasp."""
+
+    min_quality = 0.0
+
+    def __init__(self):
+        self.calls, self.timing = 0, DetectionTiming()
+
+    def propose(self, points, camera_position, workspace):
+        self.calls += 1
+        return GraspArray(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0)), points
+
+
+@pytest.mark.parametrize("max_idle", [1, 4])
+def test_a_round_ends_after_max_idle_detections_without_a_grasp(tmp_path, monkeypatch, max_idle):
+    proposer = _FindsNothing()
+    monkeypatch.setattr("s4g_drake.trials.make_proposer", lambda *args, **kwargs: proposer)
+    library = [o for o in default_library() if o.name == "cylinder_001"]
+    report = run_trials(TrialOptions(objects=1, max_attempts=3, seed=1, method="antipodal", max_idle=max_idle), library,
+                        load_workcell_config(), tmp_path / "t.json", progress=False)
+    assert [a["outcome"] for a in report["attempt_log"]] == ["no_grasp"] * max_idle
+    assert proposer.calls == max_idle and report["max_idle"] == max_idle
+    with pytest.raises(TrialError, match="--max-idle must be >= 1"):
+        run_trials(TrialOptions(objects=1, method="antipodal", max_idle=0), library, load_workcell_config(), tmp_path / "u.json")
+
+
 def test_a_failing_rebuild_is_isolated_too(tmp_path, monkeypatch):
     real, calls = trials._start, []
 
@@ -258,7 +284,8 @@ def test_resume_keeps_the_finished_rounds_and_runs_the_rest(one_object_trial, tm
                                               ({"noise_sigma": 0.0}, "noise_sigma 0.003"),
                                               ({"repair": True}, "repair False"),
                                               ({"push_allowance": 0.01}, "push_allowance 0.0"),
-                                              ({"seen_preference": False}, "seen_preference True")])
+                                              ({"seen_preference": False}, "seen_preference True"),
+                                              ({"max_idle": 6}, "max_idle 3")])
 def test_resume_refuses_a_report_of_another_request(one_object_trial, tmp_path, monkeypatch, changes, message):
     _, written, _ = one_object_trial
     with pytest.raises(TrialError, match=message):

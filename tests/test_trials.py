@@ -179,8 +179,8 @@ def test_cli_refuses_an_unknown_method(tmp_path, capsys):
     assert code == 2 and "unknown method" in capsys.readouterr().err
 
 
-class _CrashOnce:
-    """A proposer whose first call raises like a solver failure, then finds nothing."""
+class _FindsNothing:
+    """A proposer that never finds a grasp."""
 
     min_quality = 0.0
 
@@ -189,9 +189,17 @@ class _CrashOnce:
 
     def propose(self, points, camera_position, workspace):
         self.calls += 1
-        if self.calls == 1:
-            raise RuntimeError("solver blew up")
         return GraspArray(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0)), points
+
+
+class _CrashOnce(_FindsNothing):
+    """A proposer whose first call raises like a solver failure, then finds nothing."""
+
+    def propose(self, points, camera_position, workspace):
+        if self.calls == 0:
+            self.calls += 1
+            raise RuntimeError("solver blew up")
+        return super().propose(points, camera_position, workspace)
 
 
 def test_a_simulation_exception_fails_one_attempt_and_the_trial_goes_on(tmp_path, monkeypatch):
@@ -204,19 +212,6 @@ def test_a_simulation_exception_fails_one_attempt_and_the_trial_goes_on(tmp_path
     assert outcomes == ["simulation_error"] + ["no_grasp"] * MAX_IDLE
     assert "solver blew up" in report["attempt_log"][0]["cause"]
     assert report["per_round"][0]["simulation_errors"] and json.loads((tmp_path / "t.json").read_text())["attempts"] == 1
-
-
-class _FindsNothing:
-    """A proposer that never finds a grasp."""
-
-    min_quality = 0.0
-
-    def __init__(self):
-        self.calls, self.timing = 0, DetectionTiming()
-
-    def propose(self, points, camera_position, workspace):
-        self.calls += 1
-        return GraspArray(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0)), points
 
 
 @pytest.mark.parametrize("max_idle", [1, 4])

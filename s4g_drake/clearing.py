@@ -171,7 +171,7 @@ def build_clearing_diagram(
                                                                     push_allowance=push_allowance,
                                                                     seen_preference=seen_preference))
     reachability = builder.AddNamedSystem("reachability", ReachabilityFilter(checker, seed=seed, releases=q_dropoff))
-    trajectory = builder.AddNamedSystem("trajectory", JointTrajectorySource())
+    trajectory = builder.AddNamedSystem("trajectory", JointTrajectorySource(period=plant.time_step()))
     gravity = builder.AddNamedSystem("gravity", GravityCompensation(plant, robot.arm))
     grasp_frame = plant.GetFrameByName("grasp_frame", robot.gripper)
     hand = (int(grasp_frame.body().index()), grasp_frame.GetFixedPoseInBodyFrame().GetAsMatrix4())

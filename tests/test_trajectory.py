@@ -12,13 +12,13 @@ from pydrake.common.value import AbstractValue
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import DiscreteContactApproximation, MultibodyPlant
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantValueSource
 from ruckig import InputParameter, Result, Ruckig, Trajectory
 
 from s4g_drake.arm import ARM, ARM_SDF_PATH
 from s4g_drake.motion.trajectory import JointTrajectory, plan_through
-from s4g_drake.systems.joint_trajectory import JointCommand, JointTrajectorySource
+from s4g_drake.systems.joint_trajectory import NO_COMMAND, JointCommand, JointTrajectorySource
 
 HOME = np.array(ARM.home)
 V_MAX = np.array(ARM.velocity_limits)
@@ -270,6 +270,54 @@ def test_a_new_command_mid_motion_takes_over_smoothly_and_the_same_id_is_ignored
     np.testing.assert_allclose(_outputs(system, context)[0], second, atol=1e-9)
 
 
+class _LateCommand(LeafSystem):
+    """A planner-like source: every 50 ms it updates its command, which moves to ``target`` from t = 0.1 s."""
+
+    def __init__(self, target: np.ndarray):
+        super().__init__()
+        self._state = self.DeclareAbstractState(AbstractValue.Make(JointCommand(NO_COMMAND, HOME[None])))
+        self.DeclareStateOutputPort("command", self._state)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(0.05, 0.0, self._update)
+        self._target = target
+
+    def _update(self, context, state) -> None:
+        if context.get_time() >= 0.1 - 1e-12:
+            state.get_mutable_abstract_state(self._state).set_value(JointCommand(1, self._target[None]))
+
+
+def _desired_after(end: float, pieces: np.ndarray, period: float) -> np.ndarray:
+    """The desired state at ``end`` of a source fed by `_LateCommand`, simulated to each time in ``pieces`` first."""
+    builder = DiagramBuilder()
+    source = builder.AddSystem(JointTrajectorySource(period=period))
+    late = builder.AddSystem(_LateCommand(HOME + 0.3))
+    builder.Connect(late.get_output_port(), source.GetInputPort("command"))
+    simulator = Simulator(builder.Build())
+    for time in (*pieces, end):
+        simulator.AdvanceTo(time)
+    return source.GetOutputPort("desired_state").Eval(source.GetMyContextFromRoot(simulator.get_context()))
+
+
+def test_the_simulators_step_boundaries_do_not_change_the_motion():
+    # a visualizer's publishes or a caller's AdvanceTo pieces add step boundaries; the motion must not see them
+    end = 0.4
+    plain = _desired_after(end, np.array([]), period=0.006)
+    pieced = _desired_after(end, np.arange(0.0007, end, 0.0013), period=0.006)
+    np.testing.assert_array_equal(pieced, plain)
+    assert np.max(np.abs(plain[7:])) > 0.1  # mid-motion, where a shifted start would show
+
+
+def test_a_command_is_taken_at_the_first_period_after_it_is_issued():
+    full = plan_through((HOME + 0.3)[None], HOME)
+    end = 0.4
+    taken = 0.102  # the 50 ms source issues at 0.1 s; the 6 ms source reads it at its next update
+    np.testing.assert_allclose(_desired_after(end, np.array([]), period=0.006)[:7], full.sample(end - taken)[0], atol=1e-12)
+
+
+def test_a_period_that_is_not_positive_is_refused():
+    with pytest.raises(ValueError, match="period must be > 0 s"):
+        JointTrajectorySource(period=0.0)
+
+
 def test_a_bad_command_raises_from_the_simulation():
     system = JointTrajectorySource()
     simulator = _simulator(system)
@@ -310,7 +358,7 @@ LEAK_SCRIPT = """
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantValueSource
 from s4g_drake.arm import ARM
 from s4g_drake.systems.joint_trajectory import JointCommand, JointTrajectorySource

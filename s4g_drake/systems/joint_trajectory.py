@@ -13,6 +13,7 @@ from s4g_drake.arm import ARM, ArmSpec
 from s4g_drake.motion.trajectory import JointTrajectory, plan_through
 
 NO_COMMAND = -1
+DEFAULT_PERIOD = 0.001  # s; a diagram with a discrete plant passes the plant's time step
 
 
 @dataclass(frozen=True)
@@ -39,15 +40,20 @@ class JointTrajectorySource(LeafSystem):
 
     A command with a new id replaces the current motion, replanned from the current desired
     position, velocity and acceleration, so the switch is smooth even mid-motion; the same id
-    again is ignored. The command is read by a per-step unrestricted update, i.e. at the start
-    of every simulator step, and the outputs depend on time and state only (no feedthrough), so
-    a planner may read ``done`` and write ``command`` without an algebraic loop. Before any
-    command, or with ``command`` unconnected, it holds ``initial_q`` (default: the arm's home)
-    at rest, with done = 1 and command_id = -1.
+    again is ignored. The command is read by a periodic unrestricted update every ``period`` s
+    (from t = 0), so when a motion starts depends on the command alone, not on where the
+    simulator happens to step (a visualizer's publishes, a caller's AdvanceTo pieces). Given a
+    discrete plant's time step, the reads coincide with its updates and add no steps. The
+    outputs depend on time and state only (no feedthrough), so a planner may read ``done`` and
+    write ``command`` without an algebraic loop. Before any command, or with ``command``
+    unconnected, it holds ``initial_q`` (default: the arm's home) at rest, with done = 1 and
+    command_id = -1.
     """
 
-    def __init__(self, spec: ArmSpec = ARM, initial_q: Sequence[float] | None = None):
+    def __init__(self, spec: ArmSpec = ARM, initial_q: Sequence[float] | None = None, period: float = DEFAULT_PERIOD):
         super().__init__()
+        if not period > 0:
+            raise ValueError(f"JointTrajectorySource: period must be > 0 s, got {period}")
         self.spec = spec
         n = len(spec.joint_lower)
         q = np.asarray(spec.home if initial_q is None else initial_q, dtype=float)
@@ -56,7 +62,7 @@ class JointTrajectorySource(LeafSystem):
         self._initial_q = q
         self._command = self.DeclareAbstractInputPort("command", AbstractValue.Make(JointCommand(NO_COMMAND, q[None])))
         self._motion = self.DeclareAbstractState(AbstractValue.Make(_Motion()))
-        self.DeclarePerStepUnrestrictedUpdateEvent(self._follow_command)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._follow_command)
         sources = {self.time_ticket(), self.all_state_ticket()}
         self.DeclareVectorOutputPort("desired_state", 2 * n, self._calc_desired_state, sources)
         self.DeclareVectorOutputPort("done", 1, self._calc_done, sources)

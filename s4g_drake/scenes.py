@@ -23,6 +23,7 @@ from pydrake.systems.framework import Context
 
 from s4g_drake.config import WorkcellConfig
 from s4g_drake.objects.model import ObjectModel
+from s4g_drake.replay import REPLAY_FPS, show_between
 from s4g_drake.station import OBJECT_BODY, Station, build_station
 
 DENSITIES = {"simple": (1, 5), "semi-dense": (6, 10), "dense": (11, 15)}
@@ -103,17 +104,20 @@ def synthesize_scene(
     """Draw `n_objects` from `library`, drop them into the bin and settle them.
 
     With `with_robot`, the arm and gripper stand at home in the workcell. With
-    `meshcat`, the final settling run is recorded (the caller publishes it).
+    `meshcat`, every settling run is recorded and published, one after the other: each
+    restart (after objects are re-sampled or removed) draws its models under its own
+    prefix, /drake/settle_KK, shown only during its run (the last to the end).
     """
     validate_request(library, n_objects, config)
     rng = np.random.default_rng(seed)
     replace = n_objects > len(library)
     objects = [library[i] for i in rng.choice(len(library), size=n_objects, replace=replace)]
     report = SettleReport()
-    build = functools.partial(build_station, noise_sigma=noise_sigma, noise_seed=seed, with_robot=with_robot, meshcat=meshcat)
+    replay = _SettleReplay(meshcat) if meshcat is not None else None
+    build = functools.partial(build_station, noise_sigma=noise_sigma, noise_seed=seed, with_robot=with_robot)
     poses = _initial_poses(objects, config, rng)
-    station, context = _start(config, objects, poses, build)
-    objects, poses, station, context = _resolve_overlaps(objects, poses, station, context, config, rng, report, build)
+    station, context = _start(config, objects, poses, build, replay)
+    objects, poses, station, context = _resolve_overlaps(objects, poses, station, context, config, rng, report, build, replay)
     while True:  # each round removes at least one object, so this ends
         _settle(station, context, config, report)
         poses = object_poses(station, context)
@@ -123,11 +127,42 @@ def synthesize_scene(
         if keep.all():
             break
         objects = [o for o, k in zip(objects, keep) if k]
-        station, context = _start(config, objects, poses[keep], build)
-    if station.visualizer is not None:
-        station.visualizer.StopRecording()
-        station.visualizer.PublishRecording()
+        station, context = _start(config, objects, poses[keep], build, replay, ended=context.get_time())
+    if replay is not None:
+        replay.finish(ended=None)
     return SettledScene(seed, objects, object_poses(station, context), report, station, context)
+
+
+@dataclass
+class _SettleReplay:
+    """One Meshcat recording of every settling run of a scene, each run's frames after the runs before
+    (a recording per run would keep only the last: each StartRecording begins an empty one)."""
+
+    meshcat: Meshcat
+    runs: int = 0
+    elapsed: float = 0.0  # the earlier runs' simulated seconds
+
+    def __post_init__(self) -> None:
+        self.meshcat.StartRecording(REPLAY_FPS, set_visualizations_while_recording=False)
+
+    @property
+    def prefix(self) -> str:
+        return f"settle_{self.runs:02d}"
+
+    def begin(self) -> None:
+        """The next run's frames (its own times, from 0) start where the earlier runs' end."""
+        self.meshcat.get_mutable_recording().set_start_time(-self.elapsed)
+
+    def finish(self, ended: float | None) -> None:
+        """Show the current run's models during its span (`ended` s; None: the last run, shown to the end
+        and the recording published), then move on to the next run."""
+        show_between(self.meshcat, f"/drake/{self.prefix}", 0.0, ended, since=-self.elapsed)
+        if ended is None:
+            self.meshcat.StopRecording()
+            self.meshcat.PublishRecording()
+            return
+        self.elapsed += ended
+        self.runs += 1
 
 
 def object_poses(station: Station, context: Context) -> np.ndarray:
@@ -182,13 +217,17 @@ def _world_boxes(objects: Sequence[ObjectModel], poses: np.ndarray, exclude: int
     return np.array(boxes).reshape(-1, 2, 3)
 
 
-def _start(config, objects, poses, build) -> tuple[Station, Context]:
-    """A fresh station holding `objects` at `poses`, recording if it has a visualizer."""
-    station = build(config, objects)
+def _start(config, objects, poses, build, replay: _SettleReplay | None, ended: float | None = None) -> tuple[Station, Context]:
+    """A fresh station holding `objects` at `poses`; with a `replay`, the run before it (if it `ended`, s)
+    is closed and this one drawn and recorded after it."""
+    if replay is not None and ended is not None:
+        replay.finish(ended)
+    visual = {} if replay is None else {"meshcat": replay.meshcat, "meshcat_prefix": replay.prefix}
+    station = build(config, objects, **visual)
     context = station.diagram.CreateDefaultContext()
     _set_poses(station, context, poses)
-    if station.visualizer is not None:
-        station.visualizer.StartRecording()
+    if replay is not None:
+        replay.begin()
     return station, context
 
 
@@ -213,7 +252,7 @@ def _overlapping(station: Station, context: Context) -> np.ndarray:
     return mask
 
 
-def _resolve_overlaps(objects, poses, station, context, config, rng, report, build):
+def _resolve_overlaps(objects, poses, station, context, config, rng, report, build, replay):
     """Re-sample the poses of interpenetrating objects; drop those that never fit."""
     overlap = _overlapping(station, context)
     for _ in range(config.settle.placement_attempts):
@@ -229,7 +268,7 @@ def _resolve_overlaps(objects, poses, station, context, config, rng, report, bui
     report.dropped += [DroppedObject(o.name, "interpenetrating at the start") for o, bad in zip(objects, overlap) if bad]
     objects = [o for o, bad in zip(objects, overlap) if not bad]
     poses = poses[~overlap]
-    station, context = _start(config, objects, poses, build)
+    station, context = _start(config, objects, poses, build, replay, ended=0.0)
     return objects, poses, station, context
 
 

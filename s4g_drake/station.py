@@ -130,15 +130,18 @@ def build_station(
     noise_sigma: float | None = None,
     noise_seed: int = 0,
     meshcat: Meshcat | None = None,
+    meshcat_prefix: str = "workcell",
 ) -> Station:
     """Build the workcell diagram with free-floating `objects` (posed later in the context).
 
     `noise_sigma` overrides the config's camera noise. With `with_robot`, the
     arm (welded at `arm_base_xyz`) and the gripper (welded to its flange) hold
-    the arm's home pose and an open gripper through their PD actuators.
+    the arm's home pose and an open gripper through their PD actuators. With
+    `meshcat`, a visualizer draws the models under /drake/`meshcat_prefix`.
     """
     builder = DiagramBuilder()
-    parts = add_station(builder, config, objects, with_robot=with_robot, noise_sigma=noise_sigma, noise_seed=noise_seed, meshcat=meshcat)
+    parts = add_station(builder, config, objects, with_robot=with_robot, noise_sigma=noise_sigma, noise_seed=noise_seed, meshcat=meshcat,
+                        meshcat_prefix=meshcat_prefix)
     diagram = builder.Build()
     diagram.set_name("s4g_workcell")
     return Station(

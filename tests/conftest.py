@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import base64
 import os
+import re
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+import msgpack
 import numpy as np
 import pytest
 import trimesh
@@ -84,3 +87,14 @@ def small_dataset(tmp_path_factory):
     return out
 
 
+def animated_keys(meshcat, tracks: str = ".visible") -> dict:
+    """The published replay's animated keys of one track (`visible` by default), {path: [(frame, value), ...]},
+    read back from its HTML."""
+    meshcat.PublishRecording()
+    for blob in re.findall(r'base64,([A-Za-z0-9+/=]+)"', meshcat.StaticHtml()):
+        raw = base64.b64decode(blob)
+        if b"set_animation" in raw[:32]:
+            command = msgpack.unpackb(raw, strict_map_key=False)
+            return {a["path"]: [(k["time"], k["value"]) for t in a["clip"]["tracks"] if t["name"] == tracks for k in t["keys"]]
+                    for a in command["animations"]}
+    raise AssertionError("the replay holds no animation")

@@ -5,8 +5,9 @@ import pytest
 
 from s4g_drake.config import BinConfig, WorkcellConfig
 from s4g_drake.objects import default_library
+from s4g_drake.replay import REPLAY_FPS, start_meshcat
 from s4g_drake.scenes import SceneError, density_class, object_poses, object_speeds, removal_reasons, synthesize_scene
-from tests.conftest import make_box_object
+from tests.conftest import animated_keys, make_box_object
 
 
 @pytest.fixture(scope="module")
@@ -92,3 +93,20 @@ def test_empty_library_is_refused():
 @pytest.mark.parametrize("n, name", [(0, "empty"), (1, "simple"), (5, "simple"), (6, "semi-dense"), (10, "semi-dense"), (11, "dense"), (15, "dense")])
 def test_density_classes_follow_the_paper(n, name):
     assert density_class(n) == name
+
+
+def test_the_replay_holds_every_settling_run_in_turn(library):
+    """With 0.1 s to settle, the dropped objects are still falling, so they are removed and the scene
+    restarts empty: the replay shows the first run, then the second (each StartRecording used to begin an
+    empty recording, so a replay held only the last run)."""
+    config = WorkcellConfig()
+    config.settle.max_time = 0.1
+    meshcat = start_meshcat()
+    scene = synthesize_scene(library, 3, seed=0, config=config, meshcat=meshcat)
+    assert not scene.objects and len(scene.report.dropped) == 3
+    end = int(round(0.1 * REPLAY_FPS))
+    visible = animated_keys(meshcat)
+    assert visible["/drake/settle_00"] == [(0, True), (end, False)]
+    assert visible["/drake/settle_01"] == [(0, False), (end, True)], "the last run stays shown"
+    falling = [keys for path, keys in animated_keys(meshcat, ".position").items() if path.startswith("/drake/settle_00/")]
+    assert falling and max(frame for keys in falling for frame, _ in keys) == end, "the first run's frames are kept"

@@ -1,11 +1,7 @@
 """Bin-clearing trials end to end (CI-sized), and the trial's clear errors before any work."""
 
-import base64
 import dataclasses
 import json
-import re
-
-import msgpack
 
 import numpy as np
 import pytest
@@ -19,6 +15,7 @@ from s4g_drake.replay import REPLAY_FPS, start_meshcat
 from s4g_drake.systems.planner import FAILURE_KINDS, MAX_IDLE, AttemptRecord
 from s4g_drake import selection, trials
 from s4g_drake.trials import TrialError, TrialOptions, run_trials
+from tests.conftest import animated_keys
 
 REPORT_KEYS = {"method", "rounds", "attempts", "successes", "success_rate", "completion_rate", "failures", "detections_without_grasp",
                "timing_ms", "per_round", "seed", "git_commit", "checkpoint", "repair", "repaired", "cone_filter", "cone_tier", "workcell",
@@ -71,25 +68,12 @@ def test_the_report_keys_and_counts_are_consistent(one_object_trial):
     assert report["per_round"][0]["sim_time_s"] > 0 and report["per_round"][0]["real_time_factor"] > 0
 
 
-def _animated_visibility(meshcat, tracks: str = ".visible") -> dict:
-    """The published replay's animated keys of one track (`visible` by default), {path: [(frame, value), ...]},
-    read back from its HTML."""
-    meshcat.PublishRecording()
-    for blob in re.findall(r'base64,([A-Za-z0-9+/=]+)"', meshcat.StaticHtml()):
-        raw = base64.b64decode(blob)
-        if b"set_animation" in raw[:32]:
-            command = msgpack.unpackb(raw, strict_map_key=False)
-            return {a["path"]: [(k["time"], k["value"]) for t in a["clip"]["tracks"] if t["name"] == tracks for k in t["keys"]]
-                    for a in command["animations"]}
-    raise AssertionError("the replay holds no animation")
-
-
 def test_the_replay_holds_the_round_and_each_attempts_grasp(one_object_trial):
     """The round and each attempt's grasp are shown in the animation (a SetProperty after StopRecording
     would be applied at once instead, and the replay would open with everything hidden)."""
     report, _, meshcat = one_object_trial
     assert meshcat.HasPath("/drake/round_00")
-    visible = _animated_visibility(meshcat)
+    visible = animated_keys(meshcat)
     assert visible["/drake/round_00"] == [(0, True)], "the last round stays shown"
     fps = REPLAY_FPS
     for attempt in report["attempt_log"]:
@@ -125,13 +109,13 @@ def test_a_round_does_not_depend_on_the_rounds_before_it(one_object_trial, tmp_p
     assert second[0] and second[0] == second[1]
     first_end = report["per_round"][0]["sim_time_s"]
     assert second[0][0]["sim_start"] < first_end, "the round's clock starts at 0"
-    whole = _animated_visibility(meshcats[0])
+    whole = animated_keys(meshcats[0])
     end = int(written["per_round"][0]["sim_time_s"] * REPLAY_FPS)
     assert whole["/drake/round_00"] == [(0, True), (end, False)] and whole["/drake/round_01"] == [(0, False), (end, True)]
-    moves = _animated_visibility(meshcats[0], ".position")
+    moves = animated_keys(meshcats[0], ".position")
     assert _round_frames(moves, "/drake/round_00/")[0] == 0, "the first round's own frames are kept"
     assert _round_frames(moves, "/drake/round_00/")[1] <= end <= _round_frames(moves, "/drake/round_01/")[0] + 1
-    shown = _animated_visibility(meshcats[1])["/drake/round_01"]
+    shown = animated_keys(meshcats[1])["/drake/round_01"]
     assert shown == [(0, False), (int(first_end * REPLAY_FPS), True)], "hidden until the first round's replay ends"
 
 

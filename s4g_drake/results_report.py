@@ -5,7 +5,11 @@
   level evaluated), its scenes and median time per scene; then the same per density class. The
   paper's rows follow, marked "paper".
 * Table 2 (bin clearing): one row per trial report, its success and completion rates, attempts and
-  median processing / inference / total time per attempt, with the paper's S4G robot row.
+  median processing / inference / total time per attempt, with the paper's S4G robot row. Below it,
+  the executed grasps by their contacts on the complete scene (`contact_rows`): how many had contacts
+  whose cosines multiply to the friction cone's bound or more, less, or collided, and how often each
+  kind held.
+  That separates what the detector chose from what the execution made of it.
 * Figures beside the Markdown (docs/results/ for docs/results.md): per-method antipodal score
   distributions, when the evaluation report carries per-grasp values under the optional key
   "antipodal_values", and success / completion per round.
@@ -31,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from s4g_drake.config import WorkcellConfig
+from s4g_drake.selection import friction_cone_cos
 from s4g_drake.systems.planner import MAX_IDLE
 
 EVAL_KEYS = ("scenes", "seed", "methods", "errors")
@@ -171,6 +176,7 @@ class TrialReport:
     repaired: tuple[int, int] | None = None
     judged: dict[str, tuple[int, int]] = field(default_factory=dict)
     families: dict[str, tuple[int, int]] = field(default_factory=dict)
+    contacts: dict[str, tuple[int, int]] = field(default_factory=dict)
 
 
 def _read_json(path: Path) -> dict:
@@ -324,6 +330,7 @@ def load_trial(path: Path) -> TrialReport:
         {str(k): reader.integer(failures, k, "['failures']") for k in failures}, timing, rounds, reader.integer(data, "seed"),
         str(data["git_commit"]), reader.get(checkpoint, "path", "['checkpoint']"), reader.get(checkpoint, "sha256", "['checkpoint']"),
         filter_mark(data, str(data["method"])) + workcell_mark(data), _repaired(reader, data), _judged(reader, data), _families(reader, data),
+        _contacts(reader, data),
     )
 
 
@@ -336,6 +343,33 @@ def _judged(reader: _Reader, data: dict) -> dict[str, tuple[int, int]]:
         row, where = reader.mapping(rows, outcome, "['judged']"), f"['judged'][{outcome!r}]"
         counts[str(outcome)] = reader.integer(row, "attempts", where), reader.integer(row, "judged_viable", where)
     return counts
+
+
+CONTACT_BANDS = ("inside", "outside", "zero")
+_ROUNDING = 1e-12  # cos²α_max is 0.8² = 0.64 up to rounding
+
+
+def contact_band(antipodal: float) -> str:
+    """Which kind of grasp a complete-scene antipodal score s_a (Table 1's rule: 0 when colliding or not on
+    one object) marks: contacts whose cosines multiply to cos²α_max or more, as two contacts inside the
+    friction cone do ("inside"), less ("outside": at least one contact is outside the cone), or s_a = 0."""
+    if antipodal <= 0.0:
+        return "zero"
+    return "inside" if antipodal >= friction_cone_cos() ** 2 - _ROUNDING else "outside"
+
+
+def _contacts(reader: _Reader, data: dict) -> dict[str, tuple[int, int]]:
+    """Per contact band (`contact_band`), (executed grasps judged, those that succeeded), from the attempt
+    log; empty when no executed grasp was judged (a report from before the judging)."""
+    counts = {band: [0, 0] for band in CONTACT_BANDS}
+    for i, entry in enumerate(reader.sequence(data, "attempt_log") if "attempt_log" in data else []):
+        where = f"['attempt_log'][{i}]"
+        if reader.get(entry, "outcome", where) in NOT_EXECUTED or entry.get("judged_antipodal") is None:
+            continue
+        band = counts[contact_band(reader.number(entry, "judged_antipodal", where))]
+        band[0] += 1
+        band[1] += entry["outcome"] == "success"
+    return {band: (n, held) for band, (n, held) in counts.items()} if any(n for n, _ in counts.values()) else {}
 
 
 def _families(reader: _Reader, data: dict) -> dict[str, tuple[int, int]]:
@@ -492,6 +526,26 @@ def table2_rows(trials: Sequence[TrialReport], paper: bool = True, pools: Sequen
     return rows
 
 
+def contact_header() -> list[str]:
+    c2 = friction_cone_cos() ** 2
+    return ["method", "source", "executed grasps judged", f"s_a ≥ {c2:.2f}, as with both contacts inside the friction cone",
+            f"0 < s_a < {c2:.2f}: a contact outside it", "colliding, or not on one object (s_a = 0)"]
+
+
+def contact_rows(trials: Sequence[TrialReport], pools: Sequence[Sequence[TrialReport]] = ()) -> list[list[str]]:
+    """The executed grasps by their contacts on the complete scene (`contact_band`), and how many of each
+    band held: a row per pool (summed over its trials; `pool_trials` has checked it), then per trial with
+    judged grasps."""
+    def row(method: str, source: str, members: Sequence[TrialReport]) -> list[str]:
+        totals = {band: [sum(t.contacts[band][k] for t in members if t.contacts) for k in (0, 1)] for band in CONTACT_BANDS}
+        cells = [f"{n}: {held} held ({_percent(held / n, 0)})" if n else MISSING for n, held in totals.values()]
+        return [method, source, str(sum(n for n, _ in totals.values())), *cells]
+
+    rows = [row(pool[0].method + pool[0].mark, "pooled: " + ", ".join(t.path.name for t in pool), pool)
+            for pool in pools if any(t.contacts for t in pool)]
+    return rows + [row(t.method + t.mark, t.path.name, [t]) for t in trials if t.contacts]
+
+
 def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in rows])
@@ -610,6 +664,15 @@ def _table2_section(trials: Sequence[TrialReport], figures: Path, out_md: Path,
                  if t.judged else "")
               + ("; delivered by family: " + ", ".join(f"{k} {d}/{n}" for k, (n, d) in t.families.items()) if t.families else "")
               for t in trials]
+    contacts = contact_rows(trials, pools)
+    if contacts:
+        lines += ["", "### The executed grasps, by their contacts on the complete scene", "",
+                  "Each executed grasp judged by Table 1's rule against the complete scene its attempt observed, banded "
+                  "by its antipodal score s_a (the two contacts' cosines multiplied): at least the product of two "
+                  "contacts inside the friction cone (cos α ≥ 0.8 each, `selection.friction_cone_cos`), less (a contact "
+                  "outside the cone), or colliding. How often each band held tells the detector's share of the failures "
+                  "from the execution's.", "",
+                  markdown_table(contact_header(), contacts)]
     if trials:
         plot_rounds(trials, figures / ROUNDS_PNG)
         lines += ["", f"![success and completion per round]({_link(figures / ROUNDS_PNG, out_md)})"]

@@ -8,8 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from s4g_drake.results_report import (LEGEND_ROW_INCHES, ReportInputError, density_rows, load_eval, load_trial, merge_evals, plot_rounds,
-                                      pool_trials, table1_header, table1_rows, table2_rows, top_down_rows, unmasked_rows, write_results)
+from s4g_drake.results_report import (LEGEND_ROW_INCHES, ReportInputError, contact_band, contact_rows, density_rows, load_eval,
+                                      load_trial, merge_evals, plot_rounds, pool_trials, table1_header, table1_rows, table2_rows,
+                                      top_down_rows, unmasked_rows, write_results)
 
 
 def cell(antipodal: float, collision_free: float, scenes: int, time_ms: float, **extra) -> dict:
@@ -181,6 +182,34 @@ def test_a_trial_lists_the_grasps_the_contact_model_accepts_per_outcome(tmp_path
     assert load_trial(write(tmp_path / "trial-old.json", TRIAL)).judged == {}
     with pytest.raises(ReportInputError, match=r"\['judged'\]\['slipped'\]"):
         load_trial(write(tmp_path / "trial-bad.json", TRIAL | {"judged": {"slipped": {"attempts": 2}}}))
+
+
+def judged_attempt(outcome: str, antipodal: float | None) -> dict:
+    return {"outcome": outcome, "judged_antipodal": antipodal}
+
+
+def test_executed_grasps_are_banded_by_their_contacts_on_the_complete_scene(tmp_path: Path):
+    assert [contact_band(s) for s in (0.0, 0.3, 0.6399, 0.64, 0.95)] == ["zero", "outside", "outside", "inside", "inside"]
+    log = [judged_attempt("success", 0.9), judged_attempt("slipped", 0.7), judged_attempt("success", 0.66),
+           judged_attempt("empty_grasp", 0.3), judged_attempt("success", 0.0), judged_attempt("no_grasp", None),
+           judged_attempt("unreachable", None), judged_attempt("slipped", None)]
+    trial = write(tmp_path / "trial-c.json", TRIAL | {"attempt_log": log})
+    assert load_trial(trial).contacts == {"inside": (3, 2), "outside": (1, 0), "zero": (1, 1)}
+    second = write(tmp_path / "trial-d.json", TRIAL | {"attempt_log": [judged_attempt("slipped", 0.2)]})
+    trials = [load_trial(trial), load_trial(second)]
+    assert contact_rows(trials, pools=[trials]) == [
+        ["s4g", "pooled: trial-c.json, trial-d.json", "6", "3: 2 held (67 %)", "2: 0 held (0 %)", "1: 1 held (100 %)"],
+        ["s4g", "trial-c.json", "5", "3: 2 held (67 %)", "1: 0 held (0 %)", "1: 1 held (100 %)"],
+        ["s4g", "trial-d.json", "1", "—", "1: 0 held (0 %)", "—"],
+    ]
+    text = write_results(write(tmp_path / "eval.json", EVAL), [trial], tmp_path / "results.md", []).read_text()
+    assert "### The executed grasps, by their contacts on the complete scene" in text
+    assert "| s4g | trial-c.json | 5 | 3: 2 held (67 %) | 1: 0 held (0 %) | 1: 1 held (100 %) |" in text
+    old = write(tmp_path / "trial-old.json", TRIAL)
+    assert load_trial(old).contacts == {} and contact_rows([load_trial(old)]) == []
+    assert "by their contacts" not in write_results(tmp_path / "eval.json", [old], tmp_path / "old.md", []).read_text()
+    with pytest.raises(ReportInputError, match=r"\['attempt_log'\]\[0\]"):
+        load_trial(write(tmp_path / "trial-bad.json", TRIAL | {"attempt_log": [{"judged_antipodal": 0.5}]}))
 
 
 def test_a_trial_lists_the_objects_delivered_per_family(tmp_path: Path):

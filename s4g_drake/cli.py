@@ -32,7 +32,7 @@ from s4g_drake.selection import SEEN_CLEARANCE, settings as selection_settings
 from s4g_drake.show_labels import show_labels
 from s4g_drake.labels import APPROACH_RULES
 from s4g_drake.network.precision import PRECISIONS
-from s4g_drake.train import TrainOptions, train
+from s4g_drake.train import DEVICES, TrainOptions, train
 from s4g_drake.training_report import ReportError, write_training_report
 from s4g_drake.results_report import ReportInputError, write_results
 from s4g_drake.top_down import format_curve, graspable_fractions, plot_top_down
@@ -202,6 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     training.add_argument("--seed", type=int, default=0)
     training.add_argument("--resume", action="store_true", help="continue from <out>.state.pt")
     training.add_argument("--threads", type=_positive_int, default=2, help="torch CPU threads")
+    training.add_argument("--device", choices=DEVICES, default="auto", help="auto: the CUDA GPU when torch sees one, else the CPU")
     training.add_argument("--lr", type=_positive_float, default=1e-3, help="Adam's initial learning rate")
     training.add_argument("--halve-every", type=_positive_int, default=None,
                           help="epochs between learning-rate halvings (default: epochs / 5)")
@@ -427,6 +428,7 @@ def main(argv: list[str] | None = None) -> int:
             options = TrainOptions(
                 args.data, args.out, args.config, args.epochs, args.batch_size, lr=args.lr, seed=args.seed,
                 resume=args.resume, threads=args.threads, init=args.init, halve_every=args.halve_every, targets=args.targets,
+                device=args.device,
             )
             print(json.dumps(train(options), indent=1))
         elif args.command == "detect":

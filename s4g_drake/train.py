@@ -14,6 +14,9 @@
   checkpoint (`--out`) and of the full training state (`<out>.state.pt`) that `--resume` continues from.
 - The checkpoint holds the weights, the network config, the dataset's score thresholds and card hash,
   so a detector never runs a model with the wrong settings.
+- `device` "auto" trains on the GPU when torch sees one (CUDA), else on the CPU; "cuda" without one is
+  refused before any work. Checkpoints are written with CPU tensors, so they load anywhere, and a
+  resumed run may continue on another device.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ from s4g_drake.network.losses import anchor_point, nearest_target, pose_terms, s
 from s4g_drake.network.model import S4GNet
 
 HALVINGS = 5
+DEVICES = ("auto", "cpu", "cuda")
 
 
 @dataclass(frozen=True)
@@ -53,6 +57,16 @@ class TrainOptions:
     init: Path | None = None
     halve_every: int | None = None
     targets: int = 1
+    device: str = "auto"
+
+
+def resolve_device(name: str) -> torch.device:
+    """The torch device `name` (one of DEVICES) trains on: "auto" is CUDA when available, else the CPU."""
+    if name not in DEVICES:
+        raise DatasetError(f"--device must be one of {', '.join(DEVICES)}, got {name!r}")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise DatasetError("--device cuda: torch sees no CUDA GPU here (torch.cuda.is_available() is False); use auto or cpu")
+    return torch.device("cuda" if name == "cuda" or (name == "auto" and torch.cuda.is_available()) else "cpu")
 
 
 def state_path(out: Path) -> Path:
@@ -63,6 +77,7 @@ def train(opts: TrainOptions) -> dict:
     """Train (or resume) to `opts.epochs`; returns the last validation metrics."""
     if opts.epochs < 1 or opts.batch_size < 1 or opts.targets < 1 or (opts.halve_every is not None and opts.halve_every < 1):
         raise DatasetError("--epochs, --batch-size, --targets and --halve-every must be >= 1")
+    device = resolve_device(opts.device)
     torch.set_num_threads(opts.threads)
     torch.manual_seed(opts.seed)
     config = load_network_config(opts.config)
@@ -72,12 +87,13 @@ def train(opts: TrainOptions) -> dict:
     model = S4GNet(config)
     if opts.init is not None:
         model.load_state_dict(_initial_weights(Path(opts.init), config))
+    model.to(device)
     optimiser = torch.optim.Adam(model.parameters(), lr=opts.lr)
     step = opts.halve_every or max(1, opts.epochs // HALVINGS)
     schedule = torch.optim.lr_scheduler.StepLR(optimiser, step_size=step, gamma=0.5)
     start, metrics = 0, {}
     if opts.resume and state_path(opts.out).is_file():
-        state = torch.load(state_path(opts.out), weights_only=False)
+        state = torch.load(state_path(opts.out), map_location=device, weights_only=False)
         model.load_state_dict(state["model"])
         optimiser.load_state_dict(state["optimiser"])
         schedule.load_state_dict(state["schedule"])
@@ -92,14 +108,15 @@ def train(opts: TrainOptions) -> dict:
         samples.set_epoch(epoch)
         loader = DataLoader(samples, opts.batch_size, shuffle=True, drop_last=len(samples) > opts.batch_size,
                             generator=torch.Generator().manual_seed(opts.seed * 1000 + epoch))
-        losses = _train_epoch(model, optimiser, loader, config, epoch, opts.epochs)
+        losses = _train_epoch(model, optimiser, loader, config, epoch, opts.epochs, device)
         schedule.step()
-        metrics = {**losses, **validate(model, held_out, opts.batch_size)}
+        metrics = {**losses, **validate(model, held_out, opts.batch_size, device)}
         for name, value in metrics.items():
             writer.add_scalar(name, value, epoch + 1)
         writer.flush()
-        _save(opts.out, {"model": model.state_dict(), "epoch": epoch + 1, "metrics": metrics, **meta})
-        _save(state_path(opts.out), {"model": model.state_dict(), "optimiser": optimiser.state_dict(),
+        weights = _on_cpu(model.state_dict())
+        _save(opts.out, {"model": weights, "epoch": epoch + 1, "metrics": metrics, **meta})
+        _save(state_path(opts.out), {"model": weights, "optimiser": _on_cpu(optimiser.state_dict()),
                                      "schedule": schedule.state_dict(), "torch_rng": torch.get_rng_state(),
                                      "epoch": epoch + 1, "metrics": metrics})
     writer.close()
@@ -120,11 +137,29 @@ def _initial_weights(path: Path, config) -> dict:
     return {name: value.float() for name, value in weights.items()}
 
 
-def _train_epoch(model: S4GNet, optimiser, loader: DataLoader, config, epoch: int, epochs: int) -> dict:
+def _on_device(batch: dict, device: torch.device) -> dict:
+    """The batch with every tensor on `device`."""
+    return {key: value.to(device) if isinstance(value, torch.Tensor) else value for key, value in batch.items()}
+
+
+def _on_cpu(state):
+    """A state dict (nested dicts and lists of tensors, as Adam's) with every tensor on the CPU."""
+    if isinstance(state, torch.Tensor):
+        return state.cpu()
+    if isinstance(state, dict):
+        return {key: _on_cpu(value) for key, value in state.items()}
+    if isinstance(state, list):
+        return [_on_cpu(value) for value in state]
+    return state
+
+
+def _train_epoch(model: S4GNet, optimiser, loader: DataLoader, config, epoch: int, epochs: int,
+                 device: torch.device = torch.device("cpu")) -> dict:
     model.train()
     totals = np.zeros(4)
     bar = tqdm(loader, desc=f"epoch {epoch + 1}/{epochs}", leave=False)
     for batch in bar:
+        batch = _on_device(batch, device)
         points, mean = centre_batch(batch["points"])
         output = model(points)
         terms = s4g_loss(output, batch["score_class"], batch["rotation"], _centred(batch["translation"], mean), config.loss,
@@ -144,7 +179,7 @@ def _centred(translation: torch.Tensor, mean: torch.Tensor) -> torch.Tensor:
 
 
 @torch.no_grad()
-def validate(model: S4GNet, held_out: ViewSamples, batch_size: int) -> dict:
+def validate(model: S4GNet, held_out: ViewSamples, batch_size: int, device: torch.device = torch.device("cpu")) -> dict:
     """Score-class accuracy and top-class precision; rotation (deg) and translation (mm) errors on positives.
 
     The errors are to the stored (best-scored) label; with target sets, `val/nearest_*` are to the
@@ -155,6 +190,7 @@ def validate(model: S4GNet, held_out: ViewSamples, batch_size: int) -> dict:
     errors: dict[str, list[torch.Tensor]] = {"rotation": [], "translation": [], "anchor": [], "nearest_rotation": [], "nearest_translation": []}
     top = model.config.n_classes - 1
     for batch in DataLoader(held_out, batch_size):
+        batch = _on_device(batch, device)
         points, mean = centre_batch(batch["points"])
         output = model(points)
         predicted, labels = output.logits.argmax(-1), batch["score_class"]
@@ -185,7 +221,7 @@ def validate(model: S4GNet, held_out: ViewSamples, batch_size: int) -> dict:
 def _nearest_target(model: S4GNet, output, rotations: torch.Tensor, translations: torch.Tensor, mask: torch.Tensor):
     """Per point, the (rotation, translation) of its target set that the multiple-choice loss picks."""
     pick = nearest_target(*pose_terms(output, rotations, translations, model.anchor), mask, model.config.loss)
-    rows = torch.arange(len(pick))[:, None], torch.arange(pick.shape[1])[None]
+    rows = torch.arange(len(pick), device=pick.device)[:, None], torch.arange(pick.shape[1], device=pick.device)[None]
     return rotations[(*rows, pick)], translations[(*rows, pick)]
 
 

@@ -7,7 +7,7 @@ import torch
 
 from s4g_drake.dataset.store import DatasetError
 from s4g_drake.dataset.training import ViewSamples, split_scenes
-from s4g_drake.train import TrainOptions, state_path, train
+from s4g_drake.train import TrainOptions, resolve_device, state_path, train
 
 def _weights(path):
     return torch.load(path, weights_only=False)["model"]
@@ -64,3 +64,17 @@ def test_init_starts_from_a_checkpoint_and_refuses_another_shape(small_dataset, 
         train(TrainOptions(small_dataset, tmp_path / "c.pt", str(other), epochs=1, init=first))
     with pytest.raises(DatasetError, match="does not exist"):
         train(TrainOptions(small_dataset, tmp_path / "d.pt", tiny_config, epochs=1, init=tmp_path / "none.pt"))
+
+
+def test_the_device_is_the_gpu_when_torch_sees_one_and_a_missing_gpu_is_refused(small_dataset, tiny_config, tmp_path, monkeypatch):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert resolve_device("auto") == torch.device("cpu") and resolve_device("cpu") == torch.device("cpu")
+    with pytest.raises(DatasetError, match="torch sees no CUDA GPU"):
+        train(TrainOptions(small_dataset, tmp_path / "g.pt", tiny_config, epochs=1, device="cuda"))
+    assert not (tmp_path / "g.pt").exists()
+    with pytest.raises(DatasetError, match="--device must be one of auto, cpu, cuda"):
+        resolve_device("tpu")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    assert resolve_device("auto") == torch.device("cuda") and resolve_device("cuda") == torch.device("cuda")
+    assert resolve_device("cpu") == torch.device("cpu")
+

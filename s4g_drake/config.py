@@ -16,6 +16,7 @@ from pydrake.common.yaml import yaml_load_typed
 from s4g_drake import SIMS_DIR
 
 WORKCELL_YAML = SIMS_DIR / "workcell.yaml"
+MIN_FOOTPRINT = 0.004  # m²: the floor a small household object rests on (a 63 mm square), for bin capacities
 
 
 class ConfigError(ValueError):
@@ -59,11 +60,16 @@ class TableConfig:
 
 @dataclass
 class BinConfig:
-    """An open box standing on the table: `inner_size` is the floor's free area (x, y)."""
+    """An open box standing on the table: `inner_size` is the floor's free area (x, y).
+
+    The default clutter bin is sized so that ten household objects cover about a third of its floor,
+    with walls low enough for side grasps. With `wall_height` and `floor_thickness` 0 it is no box at
+    all but an area of the open table (the paper's protocol, sims/workcell_table.yaml).
+    """
 
     center_xy: list[float] = field(default_factory=lambda: [0.5, 0.0])
-    inner_size: list[float] = field(default_factory=lambda: [0.40, 0.30])
-    wall_height: float = 0.10
+    inner_size: list[float] = field(default_factory=lambda: [0.50, 0.40])
+    wall_height: float = 0.06
     wall_thickness: float = 0.01
     floor_thickness: float = 0.01
     capacity: int = 15
@@ -72,6 +78,12 @@ class BinConfig:
     def floor_z(self) -> float:
         """Height of the bin's inner floor surface."""
         return self.floor_thickness
+
+    @property
+    def contents_top_z(self) -> float:
+        """Height below which an object's origin counts as resting in the bin: 5 cm over its rim, and over
+        0.10 m at least, so that a tall object standing in a low bin or on an open area counts."""
+        return self.floor_z + max(self.wall_height, 0.10) + 0.05
 
 
 @dataclass
@@ -137,8 +149,14 @@ def validate_workcell_config(config: WorkcellConfig, source: str = "config") -> 
     ]
     for bin_name, b in (("bin", config.bin), ("dropoff_bin", config.dropoff_bin)):
         checks.append((len(b.inner_size) == 2 and min(b.inner_size) > 0, f"{bin_name}.inner_size needs 2 positive numbers"))
-        checks.append((b.wall_height > 0 and b.wall_thickness > 0, f"{bin_name} walls must have positive size"))
+        checks.append((b.wall_height >= 0 and b.floor_thickness >= 0, f"{bin_name}.wall_height and floor_thickness must be >= 0"))
+        checks.append((b.wall_thickness > 0, f"{bin_name}.wall_thickness must be > 0"))
         checks.append((b.capacity >= 1, f"{bin_name}.capacity must be >= 1"))
+        if len(b.inner_size) == 2 and min(b.inner_size) > 0:
+            room = int(b.inner_size[0] * b.inner_size[1] / MIN_FOOTPRINT)
+            checks.append((b.capacity <= room, f"{bin_name}.capacity {b.capacity}: that many objects cannot fit on its "
+                                               f"{b.inner_size[0]:.2f} x {b.inner_size[1]:.2f} m floor (at most {room}, "
+                                               f"{MIN_FOOTPRINT} m² each)"))
     for ok, message in checks:
         if not ok:
             raise ConfigError(f"{source}: {message}")

@@ -118,7 +118,7 @@ def judge_grasps(judge: GraspEvaluator, grasps: GraspArray) -> Judgement:
     """The Table 1 figures of each grasp against the complete scene."""
     if len(grasps) == 0:
         return Judgement(np.zeros(0), np.zeros(0, bool), np.zeros(0))
-    scores = judge.evaluate(grasps.poses)
+    scores = judge.evaluate(grasps.poses, grasps.widths)
     one_object = scores.object_id >= 0
     return Judgement(np.where(scores.collision_free, scores.antipodal, 0.0), ~scores.collided,
                      np.where(one_object, scores.antipodal, 0.0))

@@ -7,6 +7,8 @@ are batched over a leading axis.
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -104,8 +106,39 @@ def se3_log(T: np.ndarray) -> np.ndarray:
     return np.concatenate([omega, (V_inv @ T[:, :3, 3:])[:, :, 0]], axis=1)
 
 
-ROBUST_SHIFT = 0.005  # m: the S4G release's shifts along the closing and thickness axes
-ROBUST_TURN_DEG = 2.5  # the arm's orientation error: the IK's 2° tolerance, 2.5° at p90 in clearing
+@dataclass(frozen=True)
+class ErrorBudget:
+    """The execution error a grasp label must survive: hand-eye calibration plus control.
+
+    Calibration: a checkerboard hand-eye calibration of a head camera leaves about 2 mm and 0.9°.
+    Control: the simulated clearing's hand stood 0.18 mm and 0.6° (p90) off its planned grasp when the
+    approach ended. The robustness set's sizes are their sums, rounded up to the next 0.5 mm and 0.5°.
+    """
+
+    calibration_m: float = 0.002
+    calibration_deg: float = 0.9
+    control_m: float = 0.00018
+    control_deg: float = 0.6
+
+    @property
+    def shift(self) -> float:
+        """The perturbation set's translation (m)."""
+        return math.ceil(round((self.calibration_m + self.control_m) / 0.0005, 9)) * 0.0005
+
+    @property
+    def turn_deg(self) -> float:
+        """The perturbation set's rotation (degrees)."""
+        return math.ceil(round((self.calibration_deg + self.control_deg) / 0.5, 9)) * 0.5
+
+
+EXECUTION_BUDGET = ErrorBudget()
+# Named robustness sets, (translation m, rotation deg): the default sized to the execution's error budget,
+# and the S4G release's 9 poses (±5 mm along the closing and thickness axes, no turns).
+ROBUSTNESS_SETS: dict[str, tuple[float, float]] = {
+    "execution": (EXECUTION_BUDGET.shift, EXECUTION_BUDGET.turn_deg),
+    "s4g": (0.005, 0.0),
+}
+ROBUST_SHIFT, ROBUST_TURN_DEG = ROBUSTNESS_SETS["execution"]
 
 
 def perturbations(translation: float = ROBUST_SHIFT, rotation_deg: float = ROBUST_TURN_DEG) -> np.ndarray:
@@ -116,10 +149,10 @@ def perturbations(translation: float = ROBUST_SHIFT, rotation_deg: float = ROBUS
     * ±rotation_deg about the grasp's x, y and z axes, about the grasp origin (the finger base, the
       point the IK places).
 
-    The turns are sized to the arm's orientation error, not larger: about the finger base a turn moves
-    a fingertip contact 8 cm away sideways by 8 cm · sin θ, and at 5° (7 mm, more than the 5 mm shifts)
-    no deep grasp on a 58 mm cylinder or fruit survives the 68 mm opening (docs/labels.md).
-    A size of 0 drops its (then identical) twists.
+    The defaults come from :data:`EXECUTION_BUDGET` (2.5 mm, 1.5°): a set much larger than the
+    execution's error rules out grasps that would hold (about the finger base a turn moves a fingertip
+    contact 8 cm away sideways by 8 cm · sin θ). :data:`ROBUSTNESS_SETS` names the S4G release's set
+    too. A size of 0 drops its (then identical) twists.
 
     A perturbed pose is h_j = h · exp(ξ̂_j): the twist is expressed in the grasp
     frame, so "+5 mm along y" moves the gripper along its own closing axis. This

@@ -12,6 +12,15 @@ The closing region is the box 0 ≤ x ≤ finger_length, |y| ≤ opening/2,
 outer width. The gripper model file (models/gripper/parallel_gripper.sdf) is
 generated from :data:`GRIPPER`, and the contact model and collision checks
 read the same object, so the model and the labels can never disagree.
+
+The hand opens per grasp: before it approaches, the fingers open to the grasp's
+width plus `pregrasp_margin` on each side (:meth:`GripperGeometry.pregrasp_opening`),
+so a narrow grasp does not sweep the full stroke through its neighbours. The
+contact model judges the fingers at that opening, and the planner commands it.
+
+Named hands (:data:`GRIPPERS`): ``household``, the default, has an 85 mm stroke like
+common commercial parallel grippers, which fits cans, bottles, mugs, boxes on edge
+and fruit; ``s4g`` is the S4G paper's 68 mm hand, always fully open.
 """
 
 from __future__ import annotations
@@ -32,8 +41,11 @@ GRIPPER_SDF_PATH = MODELS_DIR / "gripper" / "parallel_gripper.sdf"
 class GripperGeometry:
     """Dimensions (metres, kilograms, newtons) of the two-finger gripper.
 
-    Defaults are the S4G release's data-generation values: half outer width
-    0.057 m, finger width 0.023 m, so the inner opening is 0.068 m.
+    Defaults are the household hand: finger width, thickness and lengths of the S4G
+    release's data-generation values, with a half outer width of 0.0655 m, so the
+    stroke (the widest pad-to-pad opening) is 0.085 m. `pregrasp_margin` is the
+    clearance each pad keeps from the grasp's contacts when the hand opens for it;
+    None opens the hand fully for every grasp (the S4G paper's protocol).
 
     `finger_reflected_inertia` (kg, the geared actuator's inertia seen at each finger joint) matters to
     the simulation: SAP caps a contact's stiffness by the lighter body's effective mass over the time
@@ -45,7 +57,7 @@ class GripperGeometry:
     the rigid object pieces in one point each, so a pinched rim pivoted and slid out of the hand.
     """
 
-    half_outer_width: float = 0.057
+    half_outer_width: float = 0.0655
     finger_width: float = 0.023
     half_thickness: float = 0.012
     finger_length: float = 0.09
@@ -61,10 +73,18 @@ class GripperGeometry:
     finger_kp: float = 20000.0
     finger_kd: float = 100.0
     finger_reflected_inertia: float = 2.0
+    pregrasp_margin: float | None = 0.01
 
     def __post_init__(self) -> None:
-        if not 0 < self.finger_width < self.half_outer_width:
-            raise ValueError("GripperGeometry: need 0 < finger_width < half_outer_width")
+        if not (self.half_outer_width > 0 and self.finger_width > 0):
+            raise ValueError(f"GripperGeometry: half_outer_width and finger_width must be > 0, got "
+                             f"{self.half_outer_width} and {self.finger_width}")
+        if self.finger_width >= self.half_outer_width:
+            raise ValueError(f"GripperGeometry: the opening 2 × (half_outer_width − finger_width) = {self.max_opening:.4f} m "
+                             f"must be > 0 and narrower than the outer width {2 * self.half_outer_width:.4f} m")
+        if self.pregrasp_margin is not None and not 0 <= self.pregrasp_margin < self.max_opening / 2:
+            raise ValueError(f"GripperGeometry: pregrasp_margin must be None or in [0, {self.max_opening / 2:.4f}) m, "
+                             f"got {self.pregrasp_margin}")
         if not 0 < self.pad_thickness < self.finger_width:
             raise ValueError("GripperGeometry: need 0 < pad_thickness < finger_width")
         lengths = (self.half_thickness, self.finger_length, self.palm_depth)
@@ -73,13 +93,29 @@ class GripperGeometry:
 
     @property
     def max_opening(self) -> float:
-        """Widest distance between the finger pads (0.068 m by default)."""
+        """Widest distance between the finger pads (0.085 m by default)."""
         return 2.0 * (self.half_outer_width - self.finger_width)
+
+    def pregrasp_opening(self, widths: np.ndarray | float) -> np.ndarray:
+        """The pad-to-pad opening (m) the hand opens to for grasps of `widths`: each width plus the margin
+        on both sides, within [0, max_opening]; the max opening for every grasp when the margin is None."""
+        widths = np.asarray(widths, dtype=float)
+        if self.pregrasp_margin is None:
+            return np.full(widths.shape, self.max_opening)
+        return np.clip(widths + 2.0 * self.pregrasp_margin, 0.0, self.max_opening)
+
+    def check_widths(self, widths: np.ndarray, source: str = "grasps") -> None:
+        """Raise ValueError unless every width lies in the hand's range [0, max_opening]."""
+        widths = np.asarray(widths, dtype=float)
+        bad = ~((widths >= 0) & (widths <= self.max_opening + 1e-9))
+        if bad.any():
+            raise ValueError(f"{source}: width {widths[bad][0]:.4f} m is outside the hand's range "
+                             f"[0, {self.max_opening:.4f}] m")
 
     def geometry_key(self) -> tuple[float, ...]:
         """The dimensions that decide which grasps exist (caches key on these, not on forces or gains)."""
         return (self.half_outer_width, self.finger_width, self.half_thickness, self.finger_length, self.palm_depth,
-                self.pad_thickness)
+                self.pad_thickness, self.pregrasp_margin)
 
     @property
     def thickness(self) -> float:
@@ -120,7 +156,18 @@ class GripperGeometry:
         path.write_text(self.sdf())
 
 
-GRIPPER = GripperGeometry()
+GRIPPERS: dict[str, GripperGeometry] = {
+    "household": GripperGeometry(),
+    "s4g": GripperGeometry(half_outer_width=0.057, pregrasp_margin=None),
+}
+GRIPPER = GRIPPERS["household"]
+
+
+def named_gripper(name: str) -> GripperGeometry:
+    """One of :data:`GRIPPERS` by name; a ValueError lists the names otherwise."""
+    if name not in GRIPPERS:
+        raise ValueError(f"unknown gripper {name!r}; expected one of {', '.join(GRIPPERS)}")
+    return GRIPPERS[name]
 
 
 class _GripperSdf:

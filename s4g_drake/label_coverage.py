@@ -59,13 +59,14 @@ def clutter_coverage(objects: Sequence[ObjectModel], poses: np.ndarray, config: 
     limit = ApproachLimit(tuple(config.arm_base_xyz[:2]))
     rows = []
     for k, (obj, X) in enumerate(zip(objects, poses)):
-        grasps = X @ object_grasps(obj).grasps.poses
-        kept = [grasps[lowest_hand_point(grasps, GRIPPER) >= TABLE_TOP_Z - GROUND_MARGIN]]
+        cached = object_grasps(obj).grasps
+        grasps = GraspArray(X @ cached.poses, cached.scores, cached.widths)
+        kept = [grasps[lowest_hand_point(grasps.poses, GRIPPER, grasps.widths) >= TABLE_TOP_Z - GROUND_MARGIN]]
         for evaluator, robust in ((_subset(cloud, cloud.ids == k), False), (_subset(cloud, (cloud.ids == k) | (cloud.ids < 0)), False),
                                   (scene, False), (scene, True)):
             kept.append(_accepted(evaluator, kept[-1], k, robust))
         last = kept[-1]
-        kept.append(last[limit.admissible(GraspArray(last, np.zeros(len(last)), np.zeros(len(last))))] if len(last) else last)
+        kept.append(last[limit.admissible(last)] if len(last) else last)
         rows.append(ObjectCoverage(obj.name, obj.family, tuple(len(g) for g in kept)))
     return rows
 
@@ -74,12 +75,14 @@ def _subset(cloud: CompleteCloud, mask: np.ndarray) -> GraspEvaluator:
     return GraspEvaluator(cloud.points[mask], cloud.normals[mask], cloud.ids[mask])
 
 
-def _accepted(evaluator: GraspEvaluator, poses: np.ndarray, owner: int, robust: bool) -> np.ndarray:
-    """The poses whose (robust) score is > 0 with the closing region on `owner` alone."""
-    if not len(poses):
-        return poses
-    scores = evaluator.evaluate_robust(poses) if robust else evaluator.evaluate(poses)
-    return poses[(scores.score > 0) & (scores.object_id == owner)]
+def _accepted(evaluator: GraspEvaluator, grasps: GraspArray, owner: int, robust: bool) -> GraspArray:
+    """The grasps whose (robust) score is > 0 with the closing region on `owner` alone, each hand at its
+    pre-grasp opening."""
+    if not len(grasps):
+        return grasps
+    scores = (evaluator.evaluate_robust(grasps.poses, widths=grasps.widths) if robust
+              else evaluator.evaluate(grasps.poses, grasps.widths))
+    return grasps[(scores.score > 0) & (scores.object_id == owner)]
 
 
 def coverage_report(library: list[ObjectModel], n_objects: int, rounds: int, seed: int, config: WorkcellConfig) -> dict:

@@ -7,7 +7,8 @@
    reused by every scene: the paper's trick for fast generation.
 2. **Scene analysis.** The cached grasps are moved into the scene and judged
    again against the complete scene cloud (every other object, the bin, the
-   table), with the robustness minimum over the se(3) perturbations.
+   table), with the robustness minimum over the se(3) perturbations, the hand
+   open to each grasp's pre-grasp opening (the width it was labelled with).
 3. **Association.** A viewed point of object k takes the best viable grasp of
    object k with a contact within ASSOCIATION_RADIUS of it; a point with none
    is a negative (score 0, class 0). With a camera position (the "view" rule),
@@ -135,24 +136,26 @@ def analyse_scene(
     is free), grasps whose hand reaches more than GROUND_MARGIN below it are dropped unscored: a
     settled object rules out most of its cached approaches that way, and the test costs nothing.
     """
-    world, contacts, owner = [], [], []
+    world, widths, contacts, owner = [], [], [], []
     for k, (X, cache) in enumerate(zip(poses, caches)):
         if include is not None and not include[k]:
             continue
         world.append(X @ cache.grasps.poses)
+        widths.append(cache.grasps.widths)
         contacts.append(cache.contacts @ X[:3, :3].T + X[:3, 3])
         owner.append(np.full(len(cache.grasps), k))
     if not world or not sum(len(w) for w in world):
         return _no_grasps()
-    world_poses, contacts, owner = np.concatenate(world), np.concatenate(contacts), np.concatenate(owner)
+    world_poses, widths = np.concatenate(world), np.concatenate(widths)
+    contacts, owner = np.concatenate(contacts), np.concatenate(owner)
     if ground_z is not None:
-        above = lowest_hand_point(world_poses, evaluator.gripper) >= ground_z - GROUND_MARGIN
-        world_poses, contacts, owner = world_poses[above], contacts[above], owner[above]
+        above = lowest_hand_point(world_poses, evaluator.gripper, widths) >= ground_z - GROUND_MARGIN
+        world_poses, widths, contacts, owner = world_poses[above], widths[above], contacts[above], owner[above]
         if not above.any():
             return _no_grasps()
-    scores = evaluator.evaluate_robust(world_poses) if robust else evaluator.evaluate(world_poses)
+    scores = evaluator.evaluate_robust(world_poses, widths=widths) if robust else evaluator.evaluate(world_poses, widths)
     viable = (scores.score > 0) & (scores.object_id == owner)
-    grasps = GraspArray(world_poses[viable], scores.score[viable], scores.width[viable])
+    grasps = GraspArray(world_poses[viable], scores.score[viable], widths[viable])
     return SceneGrasps(grasps, contacts[viable], owner[viable])
 
 

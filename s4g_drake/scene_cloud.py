@@ -51,8 +51,12 @@ def sample_workcell_cloud(config: WorkcellConfig, spacing: float = 0.005, seed: 
 
 
 def _workcell_parts(config: WorkcellConfig, spacing: float, rng: np.random.Generator) -> list[tuple]:
+    """Samples of the table around the bin, and of the bin (none for an open area of the table)."""
     table = _sample(_table_patch(config), np.eye(4), TABLE_ID, spacing, rng)
-    return [_sample(_bin_mesh(config), np.eye(4), BIN_ID, spacing, rng), tuple(a[~_under_bin(table[0], config)] for a in table)]
+    bin_mesh = _bin_mesh(config)
+    if bin_mesh is None:
+        return [table]
+    return [_sample(bin_mesh, np.eye(4), BIN_ID, spacing, rng), tuple(a[~_under_bin(table[0], config)] for a in table)]
 
 
 def _cloud(parts: list[tuple]) -> CompleteCloud:
@@ -67,10 +71,11 @@ def _sample(mesh: trimesh.Trimesh, X: np.ndarray, ident: int, spacing: float, rn
     return points @ X[:3, :3].T + X[:3, 3], normals @ X[:3, :3].T, np.full(count, ident)
 
 
-def _bin_mesh(config: WorkcellConfig) -> trimesh.Trimesh:
+def _bin_mesh(config: WorkcellConfig) -> trimesh.Trimesh | None:
+    """The bin's surface in the world (None when it has no floor and no walls)."""
     offset = np.array([*config.bin.center_xy, 0.0])
     boxes = [trimesh.creation.box(s.size, trimesh.transformations.translation_matrix(s.centre + offset)) for s in bin_slabs(config.bin)]
-    return trimesh.boolean.union(boxes, engine="manifold")
+    return trimesh.boolean.union(boxes, engine="manifold") if boxes else None
 
 
 def _under_bin(points: np.ndarray, config: WorkcellConfig) -> np.ndarray:

@@ -263,7 +263,8 @@ def _aligned(grasps: GraspArray, cloud: np.ndarray, normals: np.ndarray, environ
         return grasps
     top = grasps[np.argsort(-grasps.scores, kind="stable")[:budget]]
     moved = top.poses[:, None] @ ALIGN_MOVES[None]
-    judged = _collision_judge(cloud, environment, normals, allowance).evaluate(moved.reshape(-1, 4, 4))
+    judged = _collision_judge(cloud, environment, normals, allowance).evaluate(moved.reshape(-1, 4, 4),
+                                                                              np.repeat(top.widths, len(ALIGN_MOVES)))
     fit = judged.collision_free & inside_cone(judged, friction_cone_cos()) & (judged.occupancy >= np.log(REPAIR_MIN_VOXELS))
     seen = np.where(judged.left_cos > 0, judged.left_cos, 1.0) * np.where(judged.right_cos > 0, judged.right_cos, 1.0)
     return _best_moves(top, moved, fit * (seen + _TIE))
@@ -279,7 +280,7 @@ def repair(grasps: GraspArray, cloud: np.ndarray, camera: np.ndarray, environmen
     normals = estimate_normals(np.asarray(cloud, float), REPAIR_NORMAL_RADIUS, viewpoint=np.asarray(camera, float))
     judge = _collision_judge(cloud, environment, normals)
     moved = top.poses[:, None] @ REPAIR_MOVES[None]
-    judged = judge.evaluate(moved.reshape(-1, 4, 4))
+    judged = judge.evaluate(moved.reshape(-1, 4, 4), np.repeat(top.widths, len(REPAIR_MOVES)))
     full = judged.collision_free & (judged.occupancy >= np.log(REPAIR_MIN_VOXELS))
     return _best_moves(top, moved, full * (judged.antipodal * judged.occupancy + _TIE * (1.0 + judged.occupancy)))
 
@@ -444,19 +445,20 @@ def _two_tiers(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_gr
     seen = _seen(cloud, seen_camera, environment, judge if isinstance(judge, GraspEvaluator) else None)
     min_cos = friction_cone_cos()
 
-    def clear(poses: np.ndarray) -> np.ndarray:
-        scores = judge.evaluate(poses)
-        free = scores.collision_free & occlusion.passes(poses) if occlusion is not None else scores.collision_free
+    def clear(batch: GraspArray) -> np.ndarray:
+        poses = batch.poses
+        scores = judge.evaluate(poses, batch.widths)
+        free = scores.collision_free & occlusion.passes(poses, batch.widths) if occlusion is not None else scores.collision_free
         cone = free & inside_cone(scores, min_cos) if coned else np.zeros(len(poses), bool)
         in_view = np.zeros(len(poses), bool)
-        in_view[free] = seen(poses[free])
+        in_view[free] = seen(batch[free])
         return np.column_stack([cone & in_view, cone, free & in_view, free])
 
     def taking(accepted: list[list[int]]) -> list[bool]:
         plain = not (plain_only_while_empty and accepted[1])
         return [coned and seen_camera is not None, coned, plain and seen_camera is not None, plain]
 
-    tiers = [_centred(good[i], judge, lambda poses, t=t: clear(poses)[:, t])
+    tiers = [_centred(good[i], judge, lambda batch, t=t: clear(batch)[:, t])
              for t, i in enumerate(_accept_in_order(good, clear, max_grasps, taking, 4))]
     if seen_camera is None:
         tiers[0], tiers[2] = tiers[1], tiers[3]
@@ -473,15 +475,15 @@ def centre_on_contacts(grasps: GraspArray, scores: GraspScores) -> GraspArray:
     return GraspArray(poses, grasps.scores, grasps.widths)
 
 
-def _centred(tier: GraspArray, judge: GraspEvaluator | _PushJudge, passes: Callable[[np.ndarray], np.ndarray]) -> GraspArray:
+def _centred(tier: GraspArray, judge: GraspEvaluator | _PushJudge, passes: Callable[[GraspArray], np.ndarray]) -> GraspArray:
     """Each grasp of an accepted tier centred on its seen contacts (`centre_on_contacts`) where the
     centred hand still `passes` the tier's tests and stays at NMS distance ≥ 1 from the tier's other
     grasps (as they stand then), else as accepted: the tier keeps Algorithm 1's spacing."""
     if len(tier) == 0:
         return tier
-    moved = centre_on_contacts(tier, judge.evaluate(tier.poses))
+    moved = centre_on_contacts(tier, judge.evaluate(tier.poses, tier.widths))
     poses = tier.poses.copy()
-    for k in np.flatnonzero(passes(moved.poses)):
+    for k in np.flatnonzero(passes(moved)):
         others = np.delete(poses, k, axis=0)
         if len(others) == 0 or grasp_distance(moved.poses[k], others).min() >= 1.0:
             poses[k] = moved.poses[k]
@@ -489,16 +491,22 @@ def _centred(tier: GraspArray, judge: GraspEvaluator | _PushJudge, passes: Calla
 
 
 def _seen(cloud: np.ndarray, camera: np.ndarray | None, environment: np.ndarray | None,
-          judge: GraspEvaluator | None = None) -> Callable[[np.ndarray], np.ndarray]:
-    """Mask function of the poses whose hand stays out of the space hidden from `camera` and clears the
-    cloud and `environment` by SEEN_CLEARANCE (all poses without a camera). `judge`, the full hand's
-    evaluator of the same cloud and environment, lends its voxel grid."""
+          judge: GraspEvaluator | None = None) -> Callable[[GraspArray], np.ndarray]:
+    """Mask function of the grasps whose hand stays out of the space hidden from `camera` and clears the
+    cloud and `environment` by SEEN_CLEARANCE (all grasps without a camera). `judge`, the full hand's
+    evaluator of the same cloud and environment, lends its voxel grid. The padded hand's pads stand
+    SEEN_CLEARANCE inside the real ones, so it is judged at widths that much narrower on each side."""
     if camera is None or len(cloud) == 0:
-        return lambda poses: np.ones(len(poses), bool)
+        return lambda grasps: np.ones(len(grasps), bool)
     occlusion = OcclusionTest.of(cloud, camera)
     padded = padded_hand(SEEN_CLEARANCE)
     clearance = judge.with_gripper(padded) if judge is not None else _collision_judge(cloud, environment, gripper=padded)
-    return lambda poses: occlusion.passes(poses) & ~clearance.evaluate(poses).collided
+
+    def passes(grasps: GraspArray) -> np.ndarray:
+        narrower = np.maximum(grasps.widths - 2 * SEEN_CLEARANCE, 0.0)
+        return occlusion.passes(grasps.poses, grasps.widths) & ~clearance.evaluate(grasps.poses, narrower).collided
+
+    return passes
 
 
 def _collision_judge(cloud: np.ndarray, environment: np.ndarray | None, normals: np.ndarray | None = None,
@@ -527,18 +535,18 @@ class _PushJudge:
     thin: GraspEvaluator
     walls: GraspEvaluator | None
 
-    def evaluate(self, poses: np.ndarray) -> GraspScores:
-        scores = self.thin.evaluate(poses)
+    def evaluate(self, poses: np.ndarray, widths: np.ndarray | None = None) -> GraspScores:
+        scores = self.thin.evaluate(poses, widths)
         if self.walls is None:
             return scores
-        free = scores.collision_free & ~self.walls.evaluate(poses).collided
+        free = scores.collision_free & ~self.walls.evaluate(poses, widths).collided
         return replace(scores, collision_free=free, score=scores.score * free)
 
 
-def _accept_in_order(good: GraspArray, clear: Callable[[np.ndarray], np.ndarray], max_grasps: int,
+def _accept_in_order(good: GraspArray, clear: Callable[[GraspArray], np.ndarray], max_grasps: int,
                      taking: Callable[[list[list[int]]], list[bool]], tiers: int) -> list[np.ndarray]:
     """Per tier, the indices of `good` (sorted best first) that Algorithm 1 accepts, with lazy, budgeted
-    tests: `clear` maps poses to an (n, tiers) mask (column t: passes tier t's test), and `taking(accepted)`
+    tests: `clear` maps grasps to an (n, tiers) mask (column t: passes tier t's test), and `taking(accepted)`
     says which of the `tiers` still take grasps.
 
     For each tier, only grasps at distance ≥ 1 from every grasp it accepted so far are tested, in batches
@@ -558,7 +566,7 @@ def _accept_in_order(good: GraspArray, clear: Callable[[np.ndarray], np.ndarray]
         union = np.unique(np.concatenate(tested))
         if len(union) == 0:
             continue
-        passes = clear(good.poses[union])
+        passes = clear(good[union])
         for row, k in enumerate(union):
             for t in range(tiers):
                 if passes[row, t] and k in tested[t] and len(accepted[t]) < max_grasps and len(_far(good, [k], accepted[t])):

@@ -39,6 +39,7 @@ from s4g_drake.config import WorkcellConfig
 from s4g_drake.dataset.generate import scene_seed
 from s4g_drake.evaluation import judge_grasps, scene_judge
 from s4g_drake.grasp import GraspArray
+from s4g_drake.gripper import GRIPPER
 from s4g_drake.methods import ORACLES, make_proposer
 from s4g_drake.motion.reachability import ReachabilityChecker
 from s4g_drake.objects.model import ObjectModel
@@ -223,7 +224,8 @@ def judge_attempts(objects: list[ObjectModel], records: tuple[AttemptRecord, ...
     for record in records:
         if record.executed and record.grasp_pose and record.scene_poses:
             judge = scene_judge(objects, np.array(record.scene_poses), config, scene_seed(seed, record.index))
-            verdict = judge_grasps(judge, GraspArray(np.array(record.grasp_pose)[None], [record.grasp_score], [0.0]))
+            width = GRIPPER.max_opening if record.grasp_width is None else record.grasp_width
+            verdict = judge_grasps(judge, GraspArray(np.array(record.grasp_pose)[None], [record.grasp_score], [width]))
             record = replace(record, judged_antipodal=float(verdict.antipodal[0]),
                              judged_collision_free=bool(verdict.collision_free[0]))
         judged.append(record)
@@ -284,7 +286,7 @@ def _in_dropoff(poses: np.ndarray, config: WorkcellConfig) -> np.ndarray:
     b = config.dropoff_bin
     half = 0.5 * np.asarray(b.inner_size) + b.wall_thickness
     xyz = poses[:, :3, 3]
-    return np.all(np.abs(xyz[:, :2] - np.asarray(b.center_xy)) <= half, axis=1) & (xyz[:, 2] < b.floor_z + b.wall_height + 0.05)
+    return np.all(np.abs(xyz[:, :2] - np.asarray(b.center_xy)) <= half, axis=1) & (xyz[:, 2] < b.contents_top_z)
 
 
 def _finish_replay(meshcat, prefix: str, replay_time: float, end: float, records, last: bool) -> None:

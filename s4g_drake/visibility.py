@@ -4,7 +4,7 @@ A single depth view shows the front of every object; the camera ray through a pi
 surface it hit and unknown beyond it. Algorithm 1's collision test on the observed cloud treats that
 unknown space as free, so a finger reaching behind an object (into its unseen back, or a neighbour's)
 passes. `OcclusionTest` rejects a grasp when more than HIDDEN_LIMIT of its hand volume (fingers and
-palm at full opening) lies behind the observed surface.
+palm, the fingers at each grasp's pre-grasp opening) lies behind the observed surface.
 
 The surface is a virtual range image: the cloud projected through a pinhole at the viewpoint, looking
 at the cloud's centroid, with ANGULAR_BIN pixels; each pixel keeps its nearest range. A hand sample
@@ -26,15 +26,17 @@ HIDDEN_LIMIT = 0.02  # the largest hidden fraction of the hand volume a grasp ma
 SAMPLE_SPACING = 0.0075  # m between the hand-volume samples: about one pixel of the range image at the bin's range
 
 
-def hand_samples(gripper: GripperGeometry = GRIPPER, spacing: float = SAMPLE_SPACING) -> np.ndarray:
-    """Grasp-frame points (M, 3) on a grid filling the fingers (at full opening) and the palm."""
+def hand_samples(gripper: GripperGeometry = GRIPPER, spacing: float = SAMPLE_SPACING) -> tuple[np.ndarray, np.ndarray]:
+    """Grasp-frame points (M, 3) on a grid filling the fingers (at full opening) and the palm, and each
+    point's side (M,): +1 on the left finger, -1 on the right, 0 on the palm."""
     centres, halves = gripper.finger_boxes()
     palm_centre, palm_half = gripper.palm_box()
     boxes = zip([*centres, palm_centre], [*halves, palm_half])
     grids = [np.stack(np.meshgrid(*[np.linspace(c - h, c + h, max(2, int(np.ceil(2 * h / spacing)) + 1))
                                      for c, h in zip(centre, half)], indexing="ij"), -1).reshape(-1, 3)
              for centre, half in boxes]
-    return np.concatenate(grids)
+    sides = np.concatenate([np.full(len(g), side) for g, side in zip(grids, (1.0, -1.0, 0.0))])
+    return np.concatenate(grids), sides
 
 
 @dataclass(frozen=True, eq=False)
@@ -83,17 +85,25 @@ class OcclusionTest:
 
     image: RangeImage
     samples: np.ndarray
+    sides: np.ndarray
+    gripper: GripperGeometry = GRIPPER
 
     @classmethod
     def of(cls, cloud: np.ndarray, viewpoint: np.ndarray, gripper: GripperGeometry = GRIPPER) -> OcclusionTest:
-        return cls(RangeImage.of(cloud, viewpoint), hand_samples(gripper))
+        return cls(RangeImage.of(cloud, viewpoint), *hand_samples(gripper), gripper)
 
-    def hidden_fraction(self, poses: np.ndarray) -> np.ndarray:
-        """Per (N, 4, 4) grasp pose, the fraction of its hand volume behind the observed surface."""
+    def hidden_fraction(self, poses: np.ndarray, widths: np.ndarray | None = None) -> np.ndarray:
+        """Per (N, 4, 4) grasp pose, the fraction of its hand volume behind the observed surface; with
+        `widths`, the fingers stand at their pre-grasp opening instead of the full one."""
         if len(poses) == 0:
             return np.zeros(0)
-        world = self.samples @ poses[:, :3, :3].transpose(0, 2, 1) + poses[:, None, :3, 3]  # a matmul: 20x einsum's speed
+        local = np.broadcast_to(self.samples, (len(poses), *self.samples.shape))
+        if widths is not None:
+            inward = (self.gripper.max_opening - self.gripper.pregrasp_opening(widths)) / 2
+            local = local.copy()
+            local[:, :, 1] -= inward[:, None] * self.sides[None]
+        world = local @ poses[:, :3, :3].transpose(0, 2, 1) + poses[:, None, :3, 3]  # a matmul: 20x einsum's speed
         return self.image.hidden(world.reshape(-1, 3)).reshape(len(poses), -1).mean(axis=1)
 
-    def passes(self, poses: np.ndarray) -> np.ndarray:
-        return self.hidden_fraction(poses) <= HIDDEN_LIMIT
+    def passes(self, poses: np.ndarray, widths: np.ndarray | None = None) -> np.ndarray:
+        return self.hidden_fraction(poses, widths) <= HIDDEN_LIMIT

@@ -47,17 +47,19 @@ def table_slabs(table: TableConfig) -> list[Slab]:
 
 
 def bin_slabs(b: BinConfig) -> list[Slab]:
-    """Floor and four walls of an open bin, in a frame at the bin's footprint centre on the table."""
+    """Floor and four walls of an open bin, in a frame at the bin's footprint centre on the table; a floor
+    or walls of zero height are left out (none at all: an area of the open table)."""
     ix, iy = b.inner_size
     t, h = b.wall_thickness, b.floor_thickness + b.wall_height
     ox, oy = ix + 2 * t, iy + 2 * t
-    return [
-        Slab("floor", np.array([0, 0, b.floor_thickness / 2]), np.array([ox, oy, b.floor_thickness])),
+    floor = [Slab("floor", np.array([0, 0, b.floor_thickness / 2]), np.array([ox, oy, b.floor_thickness]))]
+    walls = [
         Slab("wall_px", np.array([(ix + t) / 2, 0, h / 2]), np.array([t, oy, h])),
         Slab("wall_nx", np.array([-(ix + t) / 2, 0, h / 2]), np.array([t, oy, h])),
         Slab("wall_py", np.array([0, (iy + t) / 2, h / 2]), np.array([ix, t, h])),
         Slab("wall_ny", np.array([0, -(iy + t) / 2, h / 2]), np.array([ix, t, h])),
     ]
+    return (floor if b.floor_thickness > 0 else []) + (walls if b.wall_height > 0 else [])
 
 
 def camera_pose(camera: CameraConfig) -> RigidTransform:

@@ -4,9 +4,10 @@ table:
   center_xy: [0.3, 0.0]
   size: [1.4, 1.2, 0.04]
 bin:
+  # Ten household objects cover about a third of this floor; 6 cm walls leave room for side grasps.
   center_xy: [0.5, 0.0]
-  inner_size: [0.40, 0.30]
-  wall_height: 0.10
+  inner_size: [0.50, 0.40]
+  wall_height: 0.06
   wall_thickness: 0.01
   floor_thickness: 0.01
   capacity: 15

@@ -15,6 +15,7 @@ from s4g_drake.contact import (
     sample_grasps,
     smooth_normals,
 )
+from s4g_drake.contact.evaluate import lowest_hand_point
 from s4g_drake.geometry import perturbations, symmetric_poses
 from s4g_drake.gripper import GRIPPER
 from s4g_drake.scene_record import BIN_ID, OTHER_ID, TABLE_ID
@@ -134,11 +135,11 @@ def test_pairs_join_opposite_box_faces_within_the_opening(box_cloud):
 
 
 def test_candidates_close_along_the_pair_at_the_given_depths():
-    points = np.array([[0.0, 0.0, 0.0], [0.03, 0.0, 0.0], [0.0, 0.0, 0.07]])
+    points = np.array([[0.0, 0.0, 0.0], [0.03, 0.0, 0.0], [0.0, 0.0, 0.09]])
     pairs = ContactPairs(np.array([0, 0]), np.array([1, 2]), np.array([1.0, 1.0]))
     candidates = grasp_candidates(points, pairs, n_approaches=8, depths=[0.02, 0.05])
     poses = candidates.grasps.poses
-    assert len(poses) == 16 and np.all(candidates.pair == 0), "the 70 mm pair is wider than the opening"
+    assert len(poses) == 16 and np.all(candidates.pair == 0), "the 90 mm pair is wider than the opening"
     np.testing.assert_allclose(poses[:, :3, 1], np.broadcast_to([1.0, 0, 0], (16, 3)), atol=1e-12)
     middle_in_grasp = np.einsum("nji,nj->ni", poses[:, :3, :3], np.array([0.015, 0, 0]) - poses[:, :3, 3])
     np.testing.assert_allclose(middle_in_grasp, np.tile([[0.02, 0, 0], [0.05, 0, 0]], (8, 1)), atol=1e-12)
@@ -192,14 +193,38 @@ def test_sphere_through_its_centre_scores_the_cap_average_and_less_off_centre():
 def test_finger_in_a_neighbour_or_the_bin_wall_collides():
     grasp = _pose([0, 0, -1], [1, 0, 0], [0, 0, 0])[None]
     target = (_box((0.04, 0.03, 0.05)), 3000, 0)
-    neighbour = (_box((0.01, 0.01, 0.01), (0.045, 0, 0)), 300, 1)
-    wall = (_box((0.002, 0.1, 0.1), (0.05, 0, 0)), 3000, BIN_ID)
+    neighbour = (_box((0.01, 0.01, 0.01), (0.052, 0, 0)), 300, 1)
+    wall = (_box((0.002, 0.1, 0.1), (0.055, 0, 0)), 3000, BIN_ID)
     for obstacle in (neighbour, wall):
         scores = GraspEvaluator(*_cloud(target, obstacle)).evaluate(grasp)
         assert not scores.collision_free[0] and scores.score[0] == 0
         assert scores.object_id[0] == 0, "the obstacle is in a finger, not in the closing region"
     alone = GraspEvaluator(*_cloud(target)).evaluate(grasp)
     assert alone.collision_free[0] and alone.score[0] > 0
+
+
+def test_a_hand_opened_to_the_grasps_width_fits_between_neighbours_the_full_opening_hits():
+    grasp = _pose([0, 0, -1], [1, 0, 0], [0, 0, 0])[None]
+    target = (_box((0.03, 0.03, 0.05)), 3000, 0)
+    neighbours = [(_box((0.01, 0.03, 0.05), (sign * 0.058, 0, 0)), 1000, k) for k, sign in ((1, -1), (2, 1))]
+    evaluator = GraspEvaluator(*_cloud(target, *neighbours))
+    full = evaluator.evaluate(grasp)
+    assert full.collided[0] and full.score[0] == 0
+    sized = evaluator.evaluate(grasp, widths=np.array([0.03]))
+    assert not sized.collided[0] and sized.collision_free[0] and sized.score[0] > 0
+    assert evaluator.evaluate_robust(grasp, widths=np.array([0.03])).score[0] > 0
+    assert lowest_hand_point(grasp, GRIPPER, np.array([0.03]))[0] > lowest_hand_point(grasp, GRIPPER)[0] - 1e-12
+    with pytest.raises(ValueError, match="outside the hand's range"):
+        evaluator.evaluate(grasp, widths=np.array([0.2]))
+
+
+def test_the_lowest_hand_point_is_a_corner_of_the_sized_fingers_or_the_palm():
+    sideways = _pose([1, 0, 0], [0, 0, 1], [0, 0, 0])[None]  # approach along x, closing along world z
+    full, sized = lowest_hand_point(sideways, GRIPPER)[0], lowest_hand_point(sideways, GRIPPER, np.array([0.02]))[0]
+    assert full == pytest.approx(-GRIPPER.half_outer_width)
+    assert sized == pytest.approx(-GRIPPER.half_outer_width), "the palm spans the full outer width"
+    tilted = _pose([0, 0, -1], [0, 1, 0], [0, 0, 0])[None]  # pointing down: the fingertips are lowest
+    assert lowest_hand_point(tilted, GRIPPER, np.array([0.02]))[0] == pytest.approx(L / 2 - GRIPPER.finger_length)
 
 
 def test_palm_pushed_into_the_object_collides():

@@ -17,31 +17,52 @@ from pydrake.multibody.tree import SpatialInertia
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from s4g_drake.gripper import GRIPPER, GRIPPER_SDF_PATH, GripperGeometry
+from s4g_drake.gripper import GRIPPER, GRIPPER_SDF_PATH, GripperGeometry, named_gripper
 
 
 def test_reference_dimensions():
-    assert GRIPPER.max_opening == pytest.approx(0.068)
+    assert GRIPPER.max_opening == pytest.approx(0.085)
     centres, half = GRIPPER.finger_boxes()
     inner = np.abs(centres[:, 1]) - half[:, 1]
     outer = np.abs(centres[:, 1]) + half[:, 1]
-    np.testing.assert_allclose(inner, 0.034)
-    np.testing.assert_allclose(outer, 0.057)
+    np.testing.assert_allclose(inner, 0.0425)
+    np.testing.assert_allclose(outer, 0.0655)
     centre, half = GRIPPER.closing_region()
-    np.testing.assert_allclose(centre - half, [0.0, -0.034, -0.012])
-    np.testing.assert_allclose(centre + half, [0.09, 0.034, 0.012])
+    np.testing.assert_allclose(centre - half, [0.0, -0.0425, -0.012])
+    np.testing.assert_allclose(centre + half, [0.09, 0.0425, 0.012])
     centre, half = GRIPPER.palm_box()
     assert centre[0] + half[0] == pytest.approx(0.0) and centre[0] - half[0] == pytest.approx(-0.08)
 
 
+def test_the_s4g_papers_hand_is_a_named_configuration():
+    paper = named_gripper("s4g")
+    assert paper.max_opening == pytest.approx(0.068) and paper.finger_width == GRIPPER.finger_width
+    np.testing.assert_allclose(paper.pregrasp_opening([0.01, 0.05]), 0.068)
+    with pytest.raises(ValueError, match="household, s4g"):
+        named_gripper("robotiq")
+
+
+def test_the_pregrasp_opening_is_the_width_plus_the_margin_within_the_stroke():
+    np.testing.assert_allclose(GRIPPER.pregrasp_opening([0.0, 0.03, 0.07, 0.085]), [0.02, 0.05, 0.085, 0.085])
+    GRIPPER.check_widths(np.array([0.0, 0.085]))
+    with pytest.raises(ValueError, match="outside the hand's range"):
+        GRIPPER.check_widths(np.array([0.03, 0.09]), "grasps.json")
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"finger_width": 0.07}, "must be > 0 and narrower than the outer width"),
+    ({"half_outer_width": -0.01}, "must be > 0"),
+    ({"pad_thickness": 0.03}, "pad_thickness"),
+    ({"finger_length": 0.0}, "finger length"),
+    ({"pregrasp_margin": 0.05}, "pregrasp_margin"),
+])
+def test_inconsistent_geometry_is_rejected(kwargs, message):
+    with pytest.raises(ValueError, match=f"GripperGeometry.*{message}"):
+        GripperGeometry(**kwargs)
+
+
 def test_committed_model_is_generated_from_the_geometry():
     assert GRIPPER_SDF_PATH.read_text() == GRIPPER.sdf()
-
-
-@pytest.mark.parametrize("kwargs", [{"finger_width": 0.06}, {"pad_thickness": 0.03}, {"finger_length": 0.0}])
-def test_inconsistent_geometry_is_rejected(kwargs):
-    with pytest.raises(ValueError, match="GripperGeometry"):
-        GripperGeometry(**kwargs)
 
 
 def test_opening_outside_range_is_rejected():

@@ -99,7 +99,7 @@ def test_the_lazy_executable_set_equals_the_plain_algorithm_1(monkeypatch):
     monkeypatch.setattr(selection, "MAX_CHECKS", len(grasps))
     lazy = executable_set(grasps, cloud, 0.3, 8)
     order = np.argsort(-grasps.scores, kind="stable")
-    free = GraspEvaluator(cloud, np.tile([0.0, 0.0, 1.0], (len(cloud), 1)), np.zeros(len(cloud), int)).evaluate(grasps.poses[order]).collision_free
+    free = GraspEvaluator(cloud, np.tile([0.0, 0.0, 1.0], (len(cloud), 1)), np.zeros(len(cloud), int)).evaluate(grasps.poses[order], grasps.widths[order]).collision_free
     plain = grasps[order][non_maximum_suppression(grasps[order], 8, free)]
     assert len(lazy) >= 2
     np.testing.assert_array_equal(lazy.poses, plain.poses)
@@ -110,9 +110,9 @@ def test_collision_tests_stay_within_the_budget(monkeypatch):
     tested = []
     real = GraspEvaluator.evaluate
 
-    def counting(self, poses):
+    def counting(self, poses, widths=None):
         tested.append(len(poses))
-        return real(self, poses)
+        return real(self, poses, widths)
 
     monkeypatch.setattr(GraspEvaluator, "evaluate", counting)
     monkeypatch.setattr(selection, "MAX_CHECKS", 50)
@@ -344,7 +344,7 @@ def test_accepted_grasps_are_centred_on_their_seen_contacts_where_the_centred_ha
     np.testing.assert_array_equal(centred.poses[0, :3, :3], grasp.poses[0, :3, :3])
     np.testing.assert_array_equal(executable_set(grasp, cloud, 0.0).poses, grasp.poses)
     rng = np.random.default_rng(5)
-    outer = GRIPPER.half_outer_width
+    outer = float(GRIPPER.pregrasp_opening(grasp.widths[0])) / 2 + GRIPPER.finger_width
     wall = np.column_stack([rng.uniform(outer + 0.003, outer + 0.004, 1500), rng.uniform(-0.05, 0.05, 1500),
                             rng.uniform(0.0, 0.08, 1500)])
     kept = executable_set(grasp, np.concatenate([cloud, wall]), 0.0, cone_camera=CAMERA)

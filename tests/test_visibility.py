@@ -24,7 +24,7 @@ def test_points_behind_the_surface_are_hidden_and_in_front_are_not():
 
 
 def test_hand_samples_fill_the_fingers_and_the_palm():
-    samples = hand_samples()
+    samples, _ = hand_samples()
     centres, halves = GRIPPER.finger_boxes()
     palm_centre, palm_half = GRIPPER.palm_box()
     boxes = [*zip(centres, halves), (palm_centre, palm_half)]
@@ -168,10 +168,10 @@ def test_the_visibility_preference_asks_for_clearance_from_the_seen_surface():
 
     cloud = _box_and_bar_seen_from_above()
     bar_edge = cloud[cloud[:, 2] == 0.04, 0].min()
-    tight_x = bar_edge - 0.002 + GRIPPER.max_opening / 2
+    tight_x = bar_edge - 0.002 + float(GRIPPER.pregrasp_opening(0.05)) / 2
     assert 0.002 < SEEN_CLEARANCE
     z = GRIPPER.finger_length + 0.01
     grasps = GraspArray(np.stack([_top_down(z, x=tight_x), _top_down(z, x=0.14)]), [0.9, 0.5], np.full(2, 0.05))
-    assert OcclusionTest.of(cloud, CAMERA).passes(grasps.poses).all()
+    assert OcclusionTest.of(cloud, CAMERA).passes(grasps.poses, grasps.widths).all()
     np.testing.assert_array_equal(executable_set(grasps, cloud, 0.0).poses, grasps.poses[:1])
     np.testing.assert_array_equal(executable_set(grasps, cloud, 0.0, seen_camera=CAMERA).poses, grasps.poses[1:])

@@ -10,7 +10,9 @@ import pytest
 
 from s4g_drake import MODELS_DIR, REPO_ROOT
 from s4g_drake.config import ConfigError, WorkcellConfig, load_workcell_config
-from s4g_drake.workcell import WORKCELL_MODELS_DIR, workcell_sdfs
+from s4g_drake.scene_cloud import sample_workcell_cloud
+from s4g_drake.scene_record import TABLE_ID
+from s4g_drake.workcell import WORKCELL_MODELS_DIR, bin_slabs, workcell_sdfs
 
 
 def test_default_yaml_matches_the_dataclass_defaults():
@@ -25,7 +27,8 @@ def test_committed_workcell_models_match_the_config():
 @pytest.mark.parametrize(
     "text, message",
     [
-        ("bin: {wall_height: -0.1}\n", "bin walls must have positive size"),
+        ("bin: {wall_height: -0.1}\n", "bin.wall_height and floor_thickness must be >= 0"),
+            ("bin: {inner_size: [0.1, 0.1], capacity: 15}\n", "cannot fit"),
         ("camera: {noise_sigma: -1}\n", "noise_sigma must be >= 0"),
         ("bin: {wal_height: 0.1}\n", "wal_height"),
         ("camera: {depth_range: [2.0, 1.0]}\n", "depth_range"),
@@ -66,11 +69,26 @@ def test_every_scenario_has_its_bins_apart_and_within_the_arms_reach(path):
     assert (source[0] >= dropoff[1]).any() or (dropoff[0] >= source[1]).any(), "the bins' walls overlap"
 
 
-def test_the_large_bin_scenario_changes_only_the_clutter_bins_floor():
-    reference, large = load_workcell_config(), load_workcell_config(REPO_ROOT / "sims" / "workcell_large_bin.yaml")
-    assert large.bin.inner_size == [0.50, 0.40] and reference.bin.inner_size == [0.40, 0.30]
-    large.bin.inner_size = reference.bin.inner_size
-    assert large == reference
+def test_the_table_protocol_changes_only_the_clutter_bin_into_an_open_area():
+    reference, table = load_workcell_config(), load_workcell_config(REPO_ROOT / "sims" / "workcell_table.yaml")
+    assert bin_slabs(table.bin) == [] and table.bin.floor_z == 0.0
+    assert table.bin.contents_top_z >= 0.15
+    table.bin.wall_height, table.bin.floor_thickness = reference.bin.wall_height, reference.bin.floor_thickness
+    assert table == reference
+
+
+def test_the_table_protocols_complete_cloud_holds_the_table_under_the_objects_area():
+    config = load_workcell_config(REPO_ROOT / "sims" / "workcell_table.yaml")
+    cloud = sample_workcell_cloud(config)
+    assert (cloud.ids == TABLE_ID).all()
+    inside = np.all(np.abs(cloud.points[:, :2] - config.bin.center_xy) < 0.1, axis=1)
+    assert inside.sum() > 100
+
+
+def test_default_bin_floor_and_walls():
+    config = load_workcell_config()
+    assert config.bin.inner_size == [0.50, 0.40] and config.bin.wall_height == pytest.approx(0.06)
+    assert [s.name for s in bin_slabs(config.bin)] == ["floor", "wall_px", "wall_nx", "wall_py", "wall_ny"]
 
 
 def test_no_model_needs_drake_models():

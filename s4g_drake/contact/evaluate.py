@@ -12,9 +12,11 @@ For a pose h (grasp frame, see s4g_drake/grasp.py) and the cloud P:
 * occupancy s_o = min(ln |P_close|, 6), |P_close| being the number of 5 mm
   voxels of the cloud inside the closing region (the paper's count on the
   voxel-downsampled cloud); 0 when it is empty (or holds one voxel).
-* collision-free s_c: no cloud point inside a finger (at full opening) or the
-  palm, and the closing region holds points of exactly one object (id ≥ 0):
-  none at all, two objects, or bin/table points make s_c = 0.
+* collision-free s_c: no cloud point inside a finger or the palm, and the
+  closing region holds points of exactly one object (id ≥ 0): none at all,
+  two objects, or bin/table points make s_c = 0. The fingers stand at the
+  grasp's pre-grasp opening (GripperGeometry.pregrasp_opening of its width),
+  or at the full opening for grasps given without widths.
 * score s = s_a · s_o · s_c, at most 6.
 
 Everything is judged on the voxel grid: the cloud is reduced to one point per
@@ -88,30 +90,41 @@ class GraspScores:
 
 @dataclass(frozen=True)
 class _Regions:
-    """Grasp-frame boxes (low, high corners) read from a GripperGeometry, and their bounding box."""
+    """The hand's grasp-frame regions read from a GripperGeometry, and the bounding box of the fully
+    open hand (every opening's hand lies inside it).
 
-    close: tuple[np.ndarray, np.ndarray]
-    bodies: tuple[tuple[np.ndarray, np.ndarray], ...]
+    The fingers and the closing region depend on each grasp's opening: for the points `q` (M, 3)
+    of grasps whose openings are `half_open` (M,) halved, the closing region is
+    0 ≤ x ≤ finger_length, |y| ≤ half_open, |z| ≤ half_thickness, and the fingers are the slabs
+    half_open < |y| ≤ half_open + finger_width beside it.
+    """
+
+    finger_length: float
+    finger_width: float
+    half_thickness: float
+    palm: tuple[np.ndarray, np.ndarray]
     centre: np.ndarray
     half: np.ndarray
 
     @classmethod
     def of(cls, gripper: GripperGeometry) -> _Regions:
-        close_centre, close_half = gripper.closing_region()
         finger_centres, finger_halves = gripper.finger_boxes()
         palm_centre, palm_half = gripper.palm_box()
-        centres = np.vstack([finger_centres, palm_centre, close_centre])
-        halves = np.vstack([finger_halves, palm_half, close_half])
+        centres, halves = np.vstack([finger_centres, palm_centre]), np.vstack([finger_halves, palm_half])
         lo, hi = (centres - halves).min(axis=0), (centres + halves).max(axis=0)
-        bodies = tuple((c - h, c + h) for c, h in zip(centres[:-1], halves[:-1]))
-        return cls((close_centre - close_half, close_centre + close_half), bodies, (lo + hi) / 2, (hi - lo) / 2)
+        return cls(gripper.finger_length, gripper.finger_width, gripper.half_thickness,
+                   (palm_centre - palm_half, palm_centre + palm_half), (lo + hi) / 2, (hi - lo) / 2)
 
-    def in_close(self, q: np.ndarray) -> np.ndarray:
-        return _in_box(q, *self.close)
+    def _beside_fingers(self, q: np.ndarray) -> np.ndarray:
+        return (q[:, 0] >= 0.0) & (q[:, 0] <= self.finger_length) & (np.abs(q[:, 2]) <= self.half_thickness)
 
-    def in_body(self, q: np.ndarray) -> np.ndarray:
+    def in_close(self, q: np.ndarray, half_open: np.ndarray) -> np.ndarray:
+        return self._beside_fingers(q) & (np.abs(q[:, 1]) <= half_open)
+
+    def in_body(self, q: np.ndarray, half_open: np.ndarray) -> np.ndarray:
         """Inside a finger or the palm."""
-        return np.logical_or.reduce([_in_box(q, lo, hi) for lo, hi in self.bodies])
+        in_finger = self._beside_fingers(q) & (np.abs(q[:, 1]) <= half_open + self.finger_width)
+        return in_finger | _in_box(q, *self.palm)
 
     def corners(self) -> np.ndarray:
         """The 8 corners (8, 3) of the bounding box."""
@@ -209,22 +222,36 @@ class GraspEvaluator:
         other.gripper, other._regions = gripper, _Regions.of(gripper)
         return other
 
-    def evaluate(self, poses: np.ndarray) -> GraspScores:
-        """Scores of (N, 4, 4) grasp poses."""
-        return self._evaluate(as_rigid_transforms(poses), np.eye(4)[None])
+    def evaluate(self, poses: np.ndarray, widths: np.ndarray | None = None) -> GraspScores:
+        """Scores of (N, 4, 4) grasp poses; with `widths` (N,), each hand at its pre-grasp opening."""
+        poses = as_rigid_transforms(poses)
+        return self._evaluate(poses, np.eye(4)[None], self._openings(widths, len(poses)))
 
-    def evaluate_robust(self, poses: np.ndarray, twists: np.ndarray | None = None) -> GraspScores:
+    def evaluate_robust(self, poses: np.ndarray, twists: np.ndarray | None = None,
+                        widths: np.ndarray | None = None) -> GraspScores:
         """Scores with `score` = min over the perturbed poses h·exp(ξ̂_j) of s_a·s_o·s_c.
 
         `twists` (M, 6) default to :func:`perturbations`; the unperturbed pose is
         always included, so the robust score never exceeds the plain one. The
-        other fields are those of the unperturbed poses.
+        other fields are those of the unperturbed poses. The hand keeps its
+        opening (from `widths`, as in :meth:`evaluate`) at every perturbed pose.
         """
         twists = perturbations() if twists is None else np.asarray(twists, dtype=float)
         moves = se3_exp(twists)[np.any(twists != 0, axis=1)]
-        return self._evaluate(as_rigid_transforms(poses), np.concatenate([np.eye(4)[None], moves]))
+        poses = as_rigid_transforms(poses)
+        return self._evaluate(poses, np.concatenate([np.eye(4)[None], moves]), self._openings(widths, len(poses)))
 
-    def _evaluate(self, poses: np.ndarray, moves: np.ndarray) -> GraspScores:
+    def _openings(self, widths: np.ndarray | None, n: int) -> np.ndarray:
+        """Each grasp's pad-to-pad opening: the full one without widths, else the hand's pre-grasp opening."""
+        if widths is None:
+            return np.full(n, self.gripper.max_opening)
+        widths = np.asarray(widths, dtype=float).reshape(-1)
+        if len(widths) != n:
+            raise ValueError(f"{len(widths)} widths for {n} grasp poses")
+        self.gripper.check_widths(widths)
+        return self.gripper.pregrasp_opening(widths)
+
+    def _evaluate(self, poses: np.ndarray, moves: np.ndarray, openings: np.ndarray) -> GraspScores:
         """Scores at `poses` (moves[0] is the identity), the score the minimum over poses · moves.
 
         Every move keeps the gripper inside its bounding box grown by `slack`,
@@ -238,7 +265,7 @@ class GraspEvaluator:
         blocks = list(self._blocks(centres, radius)) if len(poses) else []
         if not blocks:
             return GraspScores(*(np.zeros(0, dtype) for dtype in (float, float, bool, int, float, float, bool, float, float, float)))
-        parts = [self._evaluate_block(poses[grasps], near, moves, slack) for grasps, near in blocks]
+        parts = [self._evaluate_block(poses[grasps], openings[grasps] / 2, near, moves, slack) for grasps, near in blocks]
         order = np.concatenate([grasps for grasps, _ in blocks])
         return GraspScores.concatenate(parts)[np.argsort(order)]
 
@@ -254,18 +281,19 @@ class GraspEvaluator:
             for start in range(0, len(group), size):
                 yield group[start:start + size], near
 
-    def _evaluate_block(self, poses: np.ndarray, near: np.ndarray, moves: np.ndarray, slack: float) -> GraspScores:
-        """Scores of one block; a grasp leaves the later moves once its score is 0."""
+    def _evaluate_block(self, poses: np.ndarray, half_open: np.ndarray, near: np.ndarray, moves: np.ndarray,
+                        slack: float) -> GraspScores:
+        """Scores of one block (hands open to `half_open` × 2); a grasp leaves the later moves once its score is 0."""
         if len(moves) > 1:
             near = near[self._inside(self._transform(poses, near), slack).any(axis=1)]
-        base = self._score(poses, self._local(poses, near))
+        base = self._score(poses, half_open, self._local(poses, near))
         score = base.score.copy()
         for move in moves[1:]:
             alive = np.flatnonzero(score > 0)
             if alive.size == 0:
                 break
             moved = poses[alive] @ move
-            score[alive] = np.minimum(score[alive], self._score(moved, self._local(moved, near)).score)
+            score[alive] = np.minimum(score[alive], self._score(moved, half_open[alive], self._local(moved, near)).score)
         return replace(base, score=score)
 
     def _transform(self, poses: np.ndarray, near: np.ndarray) -> np.ndarray:
@@ -293,12 +321,13 @@ class GraspEvaluator:
         point, grasp = np.nonzero(self._inside(q))
         return _Local(grasp, near[point], q[point, :, grasp] + self._regions.centre)
 
-    def _score(self, poses: np.ndarray, local: _Local) -> GraspScores:
-        """Contact-model scores of poses from the points inside their gripper boxes."""
+    def _score(self, poses: np.ndarray, half_open: np.ndarray, local: _Local) -> GraspScores:
+        """Contact-model scores of poses, hands open to `half_open` × 2, from the points inside their gripper boxes."""
         n, cloud = len(poses), self._cloud
-        in_close = self._regions.in_close(local.q)
+        point_half_open = half_open[local.grasp]
+        in_close = self._regions.in_close(local.q, point_half_open)
         # A point on a pad face belongs to the closing region: contact, not collision.
-        collided = np.bincount(local.grasp[self._regions.in_body(local.q) & ~in_close], minlength=n) > 0
+        collided = np.bincount(local.grasp[self._regions.in_body(local.q, point_half_open) & ~in_close], minlength=n) > 0
         close = local[in_close]
         occupied = np.bincount(close.grasp[cloud.representative[close.point]], minlength=n)
         occupancy = np.minimum(np.log(np.maximum(occupied, 1)), MAX_OCCUPANCY)
@@ -338,15 +367,24 @@ class GraspEvaluator:
         return np.bincount(g[contact], weights=facing[contact] ** 2, minlength=n) / np.maximum(weight, 1e-12), extreme
 
 
-def lowest_hand_point(poses: np.ndarray, gripper: GripperGeometry = GRIPPER) -> np.ndarray:
-    """World height (N,) of the lowest point of each pose's hand (fingers at full opening and palm).
+def lowest_hand_point(poses: np.ndarray, gripper: GripperGeometry = GRIPPER, widths: np.ndarray | None = None) -> np.ndarray:
+    """World height (N,) of the lowest point of each pose's hand: the palm and the fingers, these at the
+    pre-grasp opening of `widths`, or at the full opening without them.
 
-    The lowest point of a union of boxes is a corner of its bounding box, whose 8 corners are all
-    finger or palm corners, so this is exact.
+    The lowest point of a box is one of its corners, so the minimum over the palm's 8 corners and
+    the fingers' 8 outer corners is exact.
     """
-    corners = _Regions.of(gripper).corners()
     poses = np.asarray(poses, float).reshape(-1, 4, 4)
-    return (poses[:, 2, 3:4] + poses[:, 2, :3] @ corners.T).min(axis=1)
+    openings = np.full(len(poses), gripper.max_opening) if widths is None else gripper.pregrasp_opening(widths)
+    signs = np.array(np.meshgrid([0.0, 1.0], [-1.0, 1.0], [-1.0, 1.0], indexing="ij")).reshape(3, -1).T
+    palm = np.column_stack([-gripper.palm_depth * signs[:, 0], gripper.half_outer_width * signs[:, 1],
+                            gripper.half_thickness * signs[:, 2]])
+    rows = poses[:, 2, :3]
+    lowest_palm = (rows @ palm.T).min(axis=1)
+    finger_y = (openings / 2 + gripper.finger_width)[:, None] * signs[None, :, 1]
+    finger_z = (rows[:, 0:1] * gripper.finger_length * signs[None, :, 0] + rows[:, 1:2] * finger_y
+                + rows[:, 2:3] * gripper.half_thickness * signs[None, :, 2])
+    return poses[:, 2, 3] + np.minimum(lowest_palm, finger_z.min(axis=1))
 
 
 @dataclass(frozen=True, eq=False)
@@ -373,7 +411,7 @@ def sample_grasps(
     of one object (same id ≥ 0); at most `max_pairs` of them, drawn at random,
     become candidates. They are scored by `evaluator` (say, the complete scene),
     or by one built on this cloud itself — as for an object's grasp cache.
-    Widths are those measured in the closing region.
+    Each grasp's width is its pair's distance, and the hand is judged at that width's pre-grasp opening.
     """
     points, normals, ids = check_cloud(points, normals, ids)
     if evaluator is not None and evaluator.gripper != gripper:
@@ -385,9 +423,9 @@ def sample_grasps(
     if len(pairs) > max_pairs:
         pairs = pairs[rng.choice(len(pairs), max_pairs, replace=False)]
     candidates = grasp_candidates(points, pairs, gripper)
-    poses = candidates.grasps.poses
-    scores = evaluator.evaluate_robust(poses, twists)
+    poses, widths = candidates.grasps.poses, candidates.grasps.widths
+    scores = evaluator.evaluate_robust(poses, twists, widths)
     viable = scores.score > 0
     pair = candidates.pair[viable]
     contacts = np.stack([points[pairs.i[pair]], points[pairs.j[pair]]], axis=1)
-    return SampledGrasps(GraspArray(poses[viable], scores.score[viable], scores.width[viable]), contacts)
+    return SampledGrasps(GraspArray(poses[viable], scores.score[viable], widths[viable]), contacts)

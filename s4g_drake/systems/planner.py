@@ -89,7 +89,8 @@ class AttemptRecord:
     planner's `object_bodies` (the object nearest the closing region when the approach ended, or the one
     lifted; -1 when the arm never reached a grasp), so a report can tell which objects fail. `allowance`
     (m) is the push allowance the executed grasp's selection needed (`Selection.allowance`; 0: clear of
-    the observed cloud).
+    the observed cloud). `grasp_width` (m) is the planned grasp's width, whose pre-grasp opening the hand
+    opened to (None without a planned grasp, and in reports written before hands opened per grasp).
     """
 
     index: int
@@ -113,6 +114,7 @@ class AttemptRecord:
     in_cone: bool | None = None
     target: int = -1
     allowance: float = 0.0
+    grasp_width: float | None = None
 
     @property
     def total_ms(self) -> float:
@@ -240,17 +242,25 @@ class BinPickingPlanner(LeafSystem):
         output.set_value(np.array(poses, float).reshape(-1, 4, 4))
 
     def _calc_gripper(self, context: Context, output: BasicVector) -> None:
-        """Open: both fingers at half the opening. Closing: a ramp at GRIPPER.finger_speed down to 0.
+        """Open: both fingers at half the opening, the attempt's pre-grasp opening while it has a planned
+        grasp (GRIPPER.pregrasp_opening of its width), else the full one. Closing: a ramp at
+        GRIPPER.finger_speed from there down to 0.
 
         The ramp keeps the fingers at a real gripper's speed; a step to 0 let the PD drive slam them
         shut at about 0.8 m/s, which knocked light objects out of the hand before it could squeeze.
         """
         s = self.planner_state(context)
-        half, speed = GRIPPER.max_opening / 2, 0.0
+        half, speed = self._opening(s) / 2, 0.0
         if not s.gripper_open:
             half = max(0.0, half - GRIPPER.finger_speed * (context.get_time() - s.closed_at))
             speed = -GRIPPER.finger_speed if half > 0.0 else 0.0
         output.SetFromVector([half, half, speed, speed])
+
+    @staticmethod
+    def _opening(s: PlannerState) -> float:
+        """The pad-to-pad opening the open hand holds now (see `_calc_gripper`)."""
+        plan = s.attempt.plan if s.attempt is not None else None
+        return float(GRIPPER.pregrasp_opening(plan.grasp.width)) if plan is not None else GRIPPER.max_opening
 
     def _update(self, context: Context, state: State) -> None:
         current = self.planner_state(context)
@@ -284,7 +294,7 @@ class BinPickingPlanner(LeafSystem):
     def _in_box(self, positions: np.ndarray, b: BinConfig) -> np.ndarray:
         half = 0.5 * np.asarray(b.inner_size) + b.wall_thickness
         inside = np.all(np.abs(positions[:, :2] - np.asarray(b.center_xy)) <= half, axis=1)
-        return inside & (positions[:, 2] < b.floor_z + b.wall_height + 0.05)
+        return inside & (positions[:, 2] < b.contents_top_z)
 
     def _end(self, s: PlannerState, context: Context, outcome: str, cause: str = "") -> PlannerState:
         """Close the attempt's record; after a failure away from home, go back through RETURN."""
@@ -298,7 +308,7 @@ class BinPickingPlanner(LeafSystem):
             a.unreachable if a else 0, tuple(map(tuple, plan.grasp.as_matrix())) if plan else (), plan.grasp.score if plan else 0.0,
             a.repaired if a else False, scene_poses=tuple(map(_nested, a.scene_poses)) if a else (),
             hand_error_mm=hand[0], hand_error_deg=hand[1], in_cone=a.in_cone if a else None, target=a.target if a else -1,
-            allowance=a.allowance if a else 0.0)
+            allowance=a.allowance if a else 0.0, grasp_width=plan.grasp.width if plan else None)
         return replace(s, attempt=None, records=s.records + (record,))
 
     def _observe(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
@@ -363,7 +373,7 @@ class BinPickingPlanner(LeafSystem):
         """Wait until the fingers stop (on an object, or closed on nothing), at most the ramp plus close_time."""
         fingers = self._input(context, "finger_state")
         stopped = np.abs(fingers[2:]).max() < self.timing.stopped_speed
-        ramp = GRIPPER.max_opening / 2 / GRIPPER.finger_speed
+        ramp = self._opening(s) / 2 / GRIPPER.finger_speed
         if elapsed < self.timing.min_close_time or (not stopped and elapsed < ramp + self.timing.close_time):
             return s
         opening = float(np.sum(fingers[:2]))

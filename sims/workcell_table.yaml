@@ -1,14 +1,14 @@
-# The reference workcell with a larger clutter bin (0.50 × 0.40 m instead of 0.40 × 0.30 m): ten objects
-# settle less packed, nearer the paper's robot scenes (ten objects put on a table). docs/benchmarks.md, session 13.
+# The S4G paper's robot protocol: objects dropped on the open table, inside the camera's view, no bin
+# walls. The "bin" is the 0.50 x 0.40 m area of the table the objects are dropped onto and must stay in.
 table:
   center_xy: [0.3, 0.0]
   size: [1.4, 1.2, 0.04]
 bin:
   center_xy: [0.5, 0.0]
   inner_size: [0.50, 0.40]
-  wall_height: 0.10
+  wall_height: 0.0
   wall_thickness: 0.01
-  floor_thickness: 0.01
+  floor_thickness: 0.0
   capacity: 15
 dropoff_bin:
   # A tote with three release spots along its long side (clearing.DROPOFF_SPOTS): plates bounced out of a

@@ -36,7 +36,7 @@ from s4g_drake.train import DEVICES, TrainOptions, train
 from s4g_drake.training_report import ReportError, write_training_report
 from s4g_drake.results_report import ReportInputError, write_results
 from s4g_drake.top_down import format_curve, graspable_fractions, plot_top_down
-from s4g_drake.label_coverage import coverage_report, format_coverage
+from s4g_drake.label_coverage import coverage_report, format_coverage, format_resting, resting_report
 from s4g_drake.scenes import SceneError
 from s4g_drake.systems.planner import MAX_IDLE
 from s4g_drake.trials import TrialError, TrialOptions, git_commit, run_trials
@@ -240,6 +240,9 @@ def build_parser() -> argparse.ArgumentParser:
     coverage.add_argument("--rounds", type=_positive_int, default=4, help="the rounds of `clear --seed SEED` to probe")
     _scene_arguments(coverage, default_objects=10, noise=False)
     coverage.add_argument("--json", type=Path, default=None, help="the counts per stage, family and object as JSON")
+    coverage.add_argument("--resting", action="store_true",
+                          help="instead, each object alone in the bin in its likeliest stable resting poses: the share of "
+                               "them (by probability) that keep a label (label_coverage.resting_coverage)")
 
     detect = commands.add_parser("detect", help="S4G grasps on a point cloud (.npy, .ply, .pcd)")
     detect.add_argument("cloud", type=Path)
@@ -358,10 +361,16 @@ def run_top_down(args: argparse.Namespace) -> str:
 
 
 def run_label_coverage(args: argparse.Namespace) -> str:
-    report = coverage_report(_library(args), args.objects, args.rounds, args.seed, load_workcell_config(args.config))
+    config = load_workcell_config(args.config)
+    if args.resting:
+        report = resting_report(_library(args), config, args.seed)
+        text = format_resting(report)
+    else:
+        report = coverage_report(_library(args), args.objects, args.rounds, args.seed, config)
+        text = format_coverage(report)
     if args.json is not None:
         write_json_atomic(args.json, report)
-    return format_coverage(report)
+    return text
 
 
 def run_generate(args: argparse.Namespace) -> str:

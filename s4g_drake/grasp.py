@@ -15,15 +15,17 @@ are the same physical grasp (:meth:`Grasp.symmetric`).
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from s4g_drake.geometry import as_rigid_transforms, symmetric_poses
-from s4g_drake.gripper import GRIPPER
+from s4g_drake.gripper import GRIPPER, GripperGeometry
 
 
 def _frozen(array: np.ndarray) -> np.ndarray:
@@ -132,3 +134,18 @@ class GraspArray:
     def as_arrays(self) -> dict[str, np.ndarray]:
         """The arrays by field name, for `np.savez`."""
         return {"poses": self.poses, "scores": self.scores, "widths": self.widths}
+
+
+def read_grasps_json(path: Path, gripper: GripperGeometry = GRIPPER) -> GraspArray:
+    """The grasps of a grasp file (`s4g-drake detect --out`: {"grasps": [{"pose", "score", "width"}, ...]}),
+    refused with one message naming the file and the first bad entry, a width outside the hand's range
+    included."""
+    path = Path(path)
+    try:
+        entries = json.loads(path.read_text())["grasps"]
+        grasps = GraspArray.from_grasps([Grasp.from_json(e) for e in entries])
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        raise ValueError(f"{path}: not a grasp file ({type(error).__name__}: {error}); expected "
+                         '{"grasps": [{"pose": 4x4, "score": s, "width": w}, ...]}') from None
+    gripper.check_widths(grasps.widths, str(path))
+    return grasps

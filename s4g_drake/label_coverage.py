@@ -19,9 +19,11 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
+import trimesh
+from tqdm import tqdm
 
 from s4g_drake.config import WorkcellConfig
 from s4g_drake.contact import GraspEvaluator
@@ -33,7 +35,7 @@ from s4g_drake.gripper import GRIPPER
 from s4g_drake.labels import GROUND_MARGIN, object_grasps
 from s4g_drake.motion.reachability import ApproachLimit
 from s4g_drake.objects.model import ObjectModel
-from s4g_drake.scene_cloud import CompleteCloud, sample_complete_cloud
+from s4g_drake.scene_cloud import CompleteCloud, sample_complete_cloud, sample_workcell_cloud
 from s4g_drake.trials import TrialError, round_clutter, workcell_record
 
 STAGES = ("above_ground", "alone", "workcell", "clutter", "robust", "admissible")
@@ -112,4 +114,76 @@ def format_coverage(report: dict) -> str:
              header]
     for name, row in [*report["families"].items(), ("all", report["covered"])]:
         lines.append(f"{name:<12}{row['objects']:>8}" + "".join(f"{row[stage]:>14}" for stage in STAGES))
+    return "\n".join(lines)
+
+
+RESTING_MASS = 0.9  # the resting poses judged: the likeliest ones that together hold this much probability
+MAX_RESTING_POSES = 8  # at most this many of them (a can lying on its side has one pose per facet)
+RESTING_COVERAGE = 0.9  # the share of its resting probability in which every default object keeps a label
+
+
+@dataclass(frozen=True)
+class RestingCoverage:
+    """One object alone on the bin's floor, in its likeliest stable resting poses: each pose's probability
+    and how many of its cached grasps stay labels (robust, on the object alone with the bin and the table)."""
+
+    name: str
+    family: str
+    probabilities: tuple[float, ...]
+    labels: tuple[int, ...]
+
+    @property
+    def fraction(self) -> float:
+        """The probability-weighted share of the judged resting poses that keep at least one label."""
+        p = np.asarray(self.probabilities)
+        return float(p[np.asarray(self.labels) > 0].sum() / p.sum()) if len(p) else 0.0
+
+
+def resting_poses(obj: ObjectModel, config: WorkcellConfig) -> tuple[np.ndarray, np.ndarray]:
+    """World poses (P, 4, 4) of `obj` resting on the bin's floor at its centre in its likeliest stable poses
+    (trimesh's quasi-static drop: up to RESTING_MASS of the probability, at most MAX_RESTING_POSES), and
+    their probabilities."""
+    transforms, probabilities = trimesh.poses.compute_stable_poses(obj.load_mesh(), center_mass=obj.com)
+    count = min(int(np.searchsorted(np.cumsum(probabilities), RESTING_MASS)) + 1, MAX_RESTING_POSES, len(probabilities))
+    place = np.eye(4)
+    place[:3, 3] = [*config.bin.center_xy, config.bin.floor_z]
+    return place @ transforms[:count], probabilities[:count]
+
+
+def resting_coverage(obj: ObjectModel, config: WorkcellConfig, seed: int = 0) -> RestingCoverage:
+    """The labels `obj` keeps alone in the bin, in each of its likeliest resting poses (`resting_poses`)."""
+    poses, probabilities = resting_poses(obj, config)
+    workcell = sample_workcell_cloud(config, spacing=COMPLETE_SPACING, seed=seed)
+    cached = object_grasps(obj).grasps
+    counts = []
+    for k, X in enumerate(poses):
+        cloud = sample_complete_cloud([obj], X[None], config, np.random.default_rng([seed, k]), spacing=COMPLETE_SPACING)
+        near = np.linalg.norm(workcell.points[:, :2] - X[:2, 3], axis=1) < 0.25
+        mine = cloud.ids >= 0
+        judge = GraspEvaluator(np.concatenate([cloud.points[mine], workcell.points[near]]),
+                               np.concatenate([cloud.normals[mine], workcell.normals[near]]),
+                               np.concatenate([cloud.ids[mine], workcell.ids[near]]))
+        grasps = GraspArray(X @ cached.poses, cached.scores, cached.widths)
+        above = grasps[lowest_hand_point(grasps.poses, GRIPPER, grasps.widths) >= TABLE_TOP_Z - GROUND_MARGIN]
+        counts.append(len(_accepted(judge, above, 0, robust=True)))
+    return RestingCoverage(obj.name, obj.family, tuple(float(p) for p in probabilities), tuple(counts))
+
+
+def resting_report(library: Sequence[ObjectModel], config: WorkcellConfig, seed: int = 0) -> dict:
+    """`resting_coverage` of every object, with those below RESTING_COVERAGE listed."""
+    rows = [resting_coverage(obj, config, seed) for obj in tqdm(library, desc="objects", unit="object", leave=False)]
+    return {"seed": seed, "rule": {"mass": RESTING_MASS, "max_poses": MAX_RESTING_POSES, "min_fraction": RESTING_COVERAGE},
+            "workcell": workcell_record(config), "objects": [asdict(row) | {"fraction": row.fraction} for row in rows],
+            "below_rule": [row.name for row in rows if row.fraction < RESTING_COVERAGE]}
+
+
+def format_resting(report: dict) -> str:
+    """One line per object: its resting poses' probabilities and labels, and its covered share."""
+    lines = [f"{'object':<16}{'family':<12}{'covered':>8}  poses (probability: labels)"]
+    for row in report["objects"]:
+        poses = ", ".join(f"{p:.2f}: {n}" for p, n in zip(row["probabilities"], row["labels"]))
+        lines.append(f"{row['name']:<16}{row['family']:<12}{row['fraction']:>8.2f}  {poses}")
+    below = report["below_rule"]
+    lines.append(f"{len(report['objects']) - len(below)} of {len(report['objects'])} objects keep a label in at least "
+                 f"{report['rule']['min_fraction']:.0%} of their resting poses" + (f"; below: {', '.join(below)}" if below else ""))
     return "\n".join(lines)

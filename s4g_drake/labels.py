@@ -165,13 +165,15 @@ def _no_grasps() -> SceneGrasps:
 
 @dataclass(frozen=True, eq=False)
 class PointLabels:
-    """Per viewed point: its grasp's score (0 if none), class, rotation (3×3) and translation (world)."""
+    """Per viewed point: its grasp's score (0 if none), class, rotation (3×3), translation (world) and
+    width (m; 0 if none)."""
 
     score: np.ndarray
     score_class: np.ndarray
     rotation: np.ndarray
     translation: np.ndarray
     grasp_index: np.ndarray
+    width: np.ndarray
 
 
 def associate(points: np.ndarray, ids: np.ndarray, scene: SceneGrasps, thresholds: np.ndarray, radius: float = ASSOCIATION_RADIUS,
@@ -206,11 +208,12 @@ def associate(points: np.ndarray, ids: np.ndarray, scene: SceneGrasps, threshold
     has = best >= 0
     score = np.where(has, scene.grasps.scores[np.maximum(best, 0)] if len(scene.grasps) else 0.0, 0.0)
     rotation = np.tile(np.eye(3), (n, 1, 1))
-    translation = np.zeros((n, 3))
+    translation, width = np.zeros((n, 3)), np.zeros(n)
     if has.any():
         rotation[has] = scene.grasps.poses[best[has], :3, :3]
         translation[has] = scene.grasps.poses[best[has], :3, 3]
-    return PointLabels(score, score_classes(score, thresholds), rotation, translation, best)
+        width[has] = scene.grasps.widths[best[has]]
+    return PointLabels(score, score_classes(score, thresholds), rotation, translation, best, width)
 
 
 def score_classes(scores: np.ndarray, thresholds: np.ndarray) -> np.ndarray:

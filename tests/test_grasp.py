@@ -8,6 +8,7 @@ import torch
 
 from s4g_drake.geometry import perturbations, rotation_from_6d, se3_exp, se3_log, symmetric_poses
 from s4g_drake.grasp import Grasp, GraspArray
+from s4g_drake.gripper import GRIPPER
 
 
 def _random_poses(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -176,3 +177,20 @@ def test_gram_schmidt_gives_proper_rotations_for_numpy_and_torch():
 def test_symmetric_poses_is_an_involution():
     poses = _random_poses(np.random.default_rng(9), 10)
     np.testing.assert_allclose(symmetric_poses(symmetric_poses(poses)), poses)
+
+
+def test_a_grasp_file_reads_back_and_a_width_outside_the_hand_is_refused(tmp_path):
+    from s4g_drake.detector import grasps_to_json
+    from s4g_drake.grasp import read_grasps_json
+
+    grasps = [Grasp(np.eye(4), 0.5, 0.03), Grasp(np.eye(4), 0.4, GRIPPER.max_opening)]
+    path = tmp_path / "grasps.json"
+    path.write_text(json.dumps(grasps_to_json(grasps)))
+    np.testing.assert_allclose(read_grasps_json(path).widths, [0.03, GRIPPER.max_opening])
+    wide = grasps_to_json([Grasp(np.eye(4), 0.5, 0.12)])
+    path.write_text(json.dumps(wide))
+    with pytest.raises(ValueError, match=r"grasps.json: width 0.1200 m is outside the hand's range \[0, 0.0850\] m"):
+        read_grasps_json(path)
+    path.write_text('{"grasps": [{"pose": [[1, 0], [0, 1]], "score": 1, "width": 0.01}]}')
+    with pytest.raises(ValueError, match="not a grasp file"):
+        read_grasps_json(path)

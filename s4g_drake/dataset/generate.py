@@ -118,7 +118,8 @@ class SceneMaker:
         np.savez_compressed(
             folder / "scene.npz", object_poses=scene.poses, complete_points=cloud.points, complete_normals=cloud.normals,
             complete_ids=cloud.ids, grasp_poses=grasps.grasps.poses.astype(np.float32),
-            grasp_scores=grasps.grasps.scores.astype(np.float32), grasp_owner=grasps.owner.astype(np.int16),
+            grasp_scores=grasps.grasps.scores.astype(np.float32), grasp_widths=grasps.grasps.widths.astype(np.float32),
+            grasp_owner=grasps.owner.astype(np.int16),
         )
         histogram = np.zeros(N_CLASSES, int)
         lo, hi = workspace_box(config.bin)
@@ -134,7 +135,7 @@ class SceneMaker:
                 folder / f"view_{v}.npz", points=view.points[keep], ids=view.ids[keep].astype(np.int16),
                 score=labels.score.astype(np.float32), score_class=labels.score_class,
                 rotation=labels.rotation.astype(np.float32), translation=labels.translation.astype(np.float32),
-                camera_pose=view.X_WC,
+                width=labels.width.astype(np.float32), camera_pose=view.X_WC,
             )
             clock.lap("association")
         meta = {

@@ -144,13 +144,15 @@ class S4GDetector:
             best = torch.argsort(quality, dim=1, descending=True, stable=True)[:, :CANDIDATES]
             rows = torch.arange(len(turns))[:, None]
             rotation, translation = self.model.poses_at(features[rows, best], points[rows, distinct[best]])
+            width = self.model.width_at(features[rows, best])
         back = turns.transpose(0, 2, 1)[:, None]
         poses = np.tile(np.eye(4), (*best.shape, 1, 1))
         poses[..., :3, :3] = _orthonormal((back @ rotation.numpy().astype(np.float64)).reshape(-1, 3, 3)).reshape(*best.shape, 3, 3)
         poses[..., :3, 3] = (back @ translation.numpy().astype(np.float64)[..., None])[..., 0] + mean[0].numpy()
         self.timing.forward = 1000 * (time.perf_counter() - start)
         scores = quality[rows, best].numpy().astype(np.float64).reshape(-1)
-        grasps = GraspArray(poses.reshape(-1, 4, 4), scores, np.full(len(scores), GRIPPER.max_opening))
+        widths = np.full(len(scores), GRIPPER.max_opening) if width is None else width.numpy().astype(np.float64).reshape(-1)
+        grasps = GraspArray(poses.reshape(-1, 4, 4), scores, widths)
         return grasps, cloud[distinct.numpy()]
 
     def detect(self, points_world: np.ndarray, camera_position: np.ndarray, workspace: tuple[np.ndarray, np.ndarray] | None = None,

@@ -84,6 +84,9 @@ def train(opts: TrainOptions) -> dict:
     train_scenes, val_scenes = split_scenes(opts.data)
     samples = ViewSamples(opts.data, train_scenes, config.num_points, augment=True, seed=opts.seed, targets=opts.targets)
     held_out = ViewSamples(opts.data, val_scenes, config.num_points, augment=False, seed=opts.seed, targets=opts.targets)
+    if config.width_head and not samples.has_widths():
+        raise DatasetError(f"{opts.data} has no width labels (made before labels carried widths): regenerate it, or train "
+                           "a config with width_head: false")
     model = S4GNet(config)
     if opts.init is not None:
         model.load_state_dict(_initial_weights(Path(opts.init), config))
@@ -156,21 +159,23 @@ def _on_cpu(state):
 def _train_epoch(model: S4GNet, optimiser, loader: DataLoader, config, epoch: int, epochs: int,
                  device: torch.device = torch.device("cpu")) -> dict:
     model.train()
-    totals = np.zeros(4)
+    totals: dict[str, float] = {}
     bar = tqdm(loader, desc=f"epoch {epoch + 1}/{epochs}", leave=False)
     for batch in bar:
         batch = _on_device(batch, device)
         points, mean = centre_batch(batch["points"])
         output = model(points)
         terms = s4g_loss(output, batch["score_class"], batch["rotation"], _centred(batch["translation"], mean), config.loss,
-                         model.anchor, batch.get("target_mask"))
+                         model.anchor, batch.get("target_mask"), batch.get("width"))
         optimiser.zero_grad()
         terms.total.backward()
         optimiser.step()
-        totals += [terms.total.item(), terms.rotation.item(), terms.translation.item(), terms.score.item()]
+        for name, value in terms.as_floats().items():
+            totals[name] = totals.get(name, 0.0) + value
         bar.set_postfix(loss=f"{terms.total.item():.3f}")
-    totals /= max(len(loader), 1)
-    return dict(zip(("loss/total", "loss/rotation", "loss/translation", "loss/score"), totals.tolist()))
+    if model.width_head is None:
+        totals.pop("width", None)
+    return {f"loss/{name}": value / max(len(loader), 1) for name, value in totals.items()}
 
 
 def _centred(translation: torch.Tensor, mean: torch.Tensor) -> torch.Tensor:
@@ -187,7 +192,8 @@ def validate(model: S4GNet, held_out: ViewSamples, batch_size: int, device: torc
     """
     model.eval()
     correct = total = top_hit = top_called = 0
-    errors: dict[str, list[torch.Tensor]] = {"rotation": [], "translation": [], "anchor": [], "nearest_rotation": [], "nearest_translation": []}
+    errors: dict[str, list[torch.Tensor]] = {"rotation": [], "translation": [], "anchor": [], "nearest_rotation": [],
+                                             "nearest_translation": [], "width": []}
     top = model.config.n_classes - 1
     for batch in DataLoader(held_out, batch_size):
         batch = _on_device(batch, device)
@@ -209,8 +215,11 @@ def validate(model: S4GNet, held_out: ViewSamples, batch_size: int, device: torc
         errors["translation"].append((output.translation - label_t)[viable].norm(dim=-1) * 1000)
         offset = anchor_point(output.translation, output.rotation, model.anchor) - anchor_point(label_t, label_r, model.anchor)
         errors["anchor"].append(offset[viable].norm(dim=-1) * 1000)
+        if output.width is not None:
+            errors["width"].append((output.width - batch["width"])[viable].abs() * 1000)
     metrics = {"val/score_accuracy": correct / max(total, 1), "val/top_class_precision": top_hit / max(top_called, 1)}
-    units = {"rotation": "deg", "translation": "mm", "anchor": "mm", "nearest_rotation": "deg", "nearest_translation": "mm"}
+    units = {"rotation": "deg", "translation": "mm", "anchor": "mm", "nearest_rotation": "deg", "nearest_translation": "mm",
+             "width": "mm"}
     for name, parts in errors.items():
         if parts:
             values = torch.cat(parts)

@@ -9,8 +9,10 @@ fp_mlps: [[1024, 1024], [512, 512], [256, 256, 256]]
 head_mlp: [512, 256, 256, 128]
 score_dropout: 0.5
 n_classes: 3
+width_head: true
 loss:
   rotation_weight: 5.0
   translation_weight: 20.0
   score_weight: 1.0
+  width_weight: 20.0
   class_weights: [0.5, 1.0, 1.0]

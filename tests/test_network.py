@@ -122,6 +122,30 @@ def fake_output(logits: torch.Tensor, rotation: torch.Tensor, translation: torch
     return S4GOutput(logits.requires_grad_(), rotation.requires_grad_(), translation.requires_grad_())
 
 
+def test_the_width_term_is_the_mean_absolute_width_error_at_viable_points() -> None:
+    B, N = 1, 40
+    g = torch.Generator().manual_seed(1)
+    labels = torch.randint(0, 3, (B, N), generator=g)
+    R, t = random_rotations(B * N).view(B, N, 3, 3), torch.randn(B, N, 3, generator=g)
+    width, predicted = torch.rand(B, N, generator=g) * 0.08, torch.rand(B, N, generator=g) * 0.08
+    out = S4GOutput(torch.randn(B, N, 3, generator=g), R, t, predicted)
+    terms = s4g_loss(out, labels, R, t, width=width)
+    viable = labels > 0
+    assert torch.isclose(terms.width, (predicted - width).abs()[viable].mean())
+    assert torch.isclose(terms.total, terms.score + 20 * terms.width, atol=1e-4)
+    with pytest.raises(ValueError, match="no width labels"):
+        s4g_loss(out, labels, R, t)
+
+
+def test_the_width_head_predicts_within_the_hands_stroke() -> None:
+    model = S4GNet(dataclasses.replace(tiny_config(), width_head=True)).eval()
+    points = torch.randn(1, 1024, 3) * 0.1
+    with torch.no_grad():
+        out = model(points)
+    assert out.width.shape == (1, 1024) and bool(((out.width > 0) & (out.width < GRIPPER.max_opening)).all())
+    assert S4GNet(tiny_config()).eval()(points).width is None
+
+
 def test_loss_weights_its_terms_and_supervises_poses_only_at_viable_points() -> None:
     B, N = 2, 50
     g = torch.Generator().manual_seed(0)
@@ -142,7 +166,7 @@ def test_loss_weights_its_terms_and_supervises_poses_only_at_viable_points() -> 
     assert torch.isclose(terms.rotation, expected_rot) and torch.isclose(terms.translation, expected_t)
     assert torch.isclose(terms.score, expected_score)
     assert torch.isclose(terms.total, 5 * expected_rot + 20 * expected_t + expected_score)
-    assert set(terms.as_floats()) == {"total", "rotation", "translation", "score"}
+    assert set(terms.as_floats()) == {"total", "rotation", "translation", "score", "width"} and terms.width == 0
 
     gt_R[~viable], gt_t[~viable] = gt_R[~viable] * 0 + FLIP, gt_t[~viable] + 100
     assert torch.isclose(s4g_loss(out, labels, gt_R, gt_t).total, terms.total)
@@ -320,7 +344,7 @@ def test_gather_picks_points_per_cloud() -> None:
 
 
 def test_named_configs_load_and_the_paper_one_is_the_default() -> None:
-    assert load_network_config("paper") == NetworkConfig()
+    assert load_network_config("paper") == NetworkConfig(width_head=True)
     cpu = load_network_config("cpu")
     assert cpu.num_points == 8192 and cpu.sa_centroids == [2048, 512, 128] and cpu.sa_radii == [0.02, 0.08, 0.32]
 

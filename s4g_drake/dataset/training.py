@@ -57,6 +57,14 @@ class ViewSamples(Dataset):
         self._library: dict | None = None
         self._scenes: dict[int, SceneTargets] = {}
 
+    def has_widths(self) -> bool:
+        """Whether the views carry per-point width labels (datasets made before labels carried widths do not)."""
+        if not self.items:
+            return False
+        scene, view = self.items[0]
+        with np.load(self.root / "scenes" / f"scene_{scene:06d}" / f"view_{view}.npz") as data:
+            return "width" in data.files
+
     def set_epoch(self, epoch: int) -> None:
         """New draws and jitter each epoch, reproducible from the seed."""
         self.epoch = epoch
@@ -68,11 +76,13 @@ class ViewSamples(Dataset):
         scene, view = self.items[k]
         rng = np.random.default_rng([self.seed, self.epoch if self.augment else 0, k])
         path = self.root / "scenes" / f"scene_{scene:06d}" / f"view_{view}.npz"
+        item = {}
         with np.load(path) as data:
             pick = self._draw(data["score_class"], rng)
             points, rotation, translation = data["points"][pick], data["rotation"][pick], data["translation"][pick]
             score_class, ids = data["score_class"][pick], data["ids"][pick]
-        item = {}
+            if "width" in data:
+                item["width"] = data["width"][pick].astype(np.float32)
         if self.targets > 1:
             rotation, translation, item["target_mask"] = self._target_sets(scene, points, ids, rotation, translation, score_class)
         if self.augment:

@@ -18,11 +18,13 @@ NAMED_CONFIGS = {"paper": SIMS_DIR / "network_paper.yaml", "cpu": SIMS_DIR / "ne
 
 @dataclass
 class LossConfig:
-    """Weights of the S4G loss: λ_rot, λ_t, λ_s and the per-class cross-entropy weights."""
+    """Weights of the S4G loss: λ_rot, λ_t, λ_s, the width term's (metres, like λ_t's) and the per-class
+    cross-entropy weights."""
 
     rotation_weight: float = 5.0
     translation_weight: float = 20.0
     score_weight: float = 1.0
+    width_weight: float = 20.0
     class_weights: list[float] = field(default_factory=lambda: [0.5] + [1.0] * (N_CLASSES - 1))
 
 
@@ -40,6 +42,10 @@ class NetworkConfig:
     frame's origin, the finger base (the paper's frame, and checkpoints made before the field
     existed). 0.5 is the middle of the closing region, which stays put when the approach turns about
     the closing axis, so it is the same target for every approach a contact pair admits.
+
+    `width_head` adds a fourth head: each point's grasp width, which the hand opens to before it
+    closes (GripperGeometry.pregrasp_opening). Checkpoints made before it have none, and their grasps
+    open the hand fully.
     """
 
     num_points: int = 25600
@@ -52,6 +58,7 @@ class NetworkConfig:
     score_dropout: float = 0.5
     n_classes: int = N_CLASSES
     translation_anchor: float = 0.0
+    width_head: bool = False
     loss: LossConfig = field(default_factory=LossConfig)
 
     def weights_config(self) -> dict:
@@ -99,7 +106,8 @@ def validate_network_config(config: NetworkConfig, source: str = "network config
         (len(config.loss.class_weights) == config.n_classes, "loss.class_weights needs one weight per class"),
         (min(config.loss.class_weights, default=0) > 0, "loss.class_weights must be > 0"),
         (
-            min(config.loss.rotation_weight, config.loss.translation_weight, config.loss.score_weight) >= 0,
+            min(config.loss.rotation_weight, config.loss.translation_weight, config.loss.score_weight,
+                config.loss.width_weight) >= 0,
             "loss weights must be >= 0",
         ),
     ]

@@ -34,16 +34,18 @@ _INTEGER_DTYPES = (torch.uint8, torch.int8, torch.int16, torch.int32, torch.int6
 
 @dataclass(frozen=True, eq=False)
 class LossTerms:
-    """The total loss and its unweighted terms (scalar tensors; the total keeps the graph)."""
+    """The total loss and its unweighted terms (scalar tensors; the total keeps the graph; width is 0
+    without a width head)."""
 
     total: torch.Tensor
     rotation: torch.Tensor
     translation: torch.Tensor
     score: torch.Tensor
+    width: torch.Tensor
 
     def as_floats(self) -> dict[str, float]:
         """Plain numbers for logging."""
-        return {name: getattr(self, name).item() for name in ("total", "rotation", "translation", "score")}
+        return {name: getattr(self, name).item() for name in ("total", "rotation", "translation", "score", "width")}
 
 
 def _flip_diagonal(like: torch.Tensor) -> torch.Tensor:
@@ -84,12 +86,15 @@ def s4g_loss(
     config: LossConfig | None = None,
     anchor: float = 0.0,
     target_mask: torch.Tensor | None = None,
+    width: torch.Tensor | None = None,
 ) -> LossTerms:
     """The S4G loss of per-point predictions against labels score_class (B, N), rotation (B, N, 3, 3), translation (B, N, 3).
 
     Target sets (see the module docstring) come as rotation (B, N, K, 3, 3), translation (B, N, K, 3) and
     `target_mask` (B, N, K). The translation term compares the anchor points, `anchor` metres along each
-    approach axis.
+    approach axis. With a width head, `width` (B, N) are the labels' widths: the term is their mean
+    absolute error (m) over the viable points, against each point's stored label (the grasps of one
+    target set share its contact pair, hence its width).
     """
     config = config or LossConfig()
     rotation, translation, target_mask = _as_target_sets(rotation, translation, target_mask)
@@ -103,7 +108,13 @@ def s4g_loss(
     rot = (rot_k.gather(-1, nearest)[..., 0] * viable).sum() / count
     trans = (trans_k.gather(-1, nearest)[..., 0] * viable).sum() / count
     total = config.rotation_weight * rot + config.translation_weight * trans + config.score_weight * score
-    return LossTerms(total, rot.detach(), trans.detach(), score.detach())
+    spread = torch.zeros((), device=total.device)
+    if output.width is not None:
+        if width is None:
+            raise ValueError("the network has a width head but the batch has no width labels")
+        spread = ((output.width - width).abs() * viable).sum() / count
+        total = total + config.width_weight * spread
+    return LossTerms(total, rot.detach(), trans.detach(), score.detach(), spread.detach())
 
 
 def pose_terms(output: S4GOutput, rotation: torch.Tensor, translation: torch.Tensor, anchor: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:

@@ -33,11 +33,13 @@ from s4g_drake.network.ops import (
 
 @dataclass(frozen=True, eq=False)
 class S4GOutput:
-    """Per-point predictions: logits (B, N, C), rotation (B, N, 3, 3), translation (B, N, 3) in the input frame."""
+    """Per-point predictions: logits (B, N, C), rotation (B, N, 3, 3), translation (B, N, 3) in the input frame,
+    and width (B, N) in metres when the network has a width head (None otherwise)."""
 
     logits: torch.Tensor
     rotation: torch.Tensor
     translation: torch.Tensor
+    width: torch.Tensor | None = None
 
 
 class PointMLP(nn.Module):
@@ -187,12 +189,19 @@ class S4GNet(nn.Module):
         self.translation_head = _head(coarse, config.head_mlp, 3)
         nn.init.zeros_(self.translation_head[-1].weight)
         nn.init.zeros_(self.translation_head[-1].bias)
+        self.width_head = _head(coarse, config.head_mlp, 1) if config.width_head else None
         self.anchor = config.translation_anchor * GRIPPER.finger_length
 
     def forward(self, points: torch.Tensor) -> S4GOutput:
         """Predictions for clouds `points` (B, N, 3), N ≥ sa_centroids[0], centred as the module docstring says."""
         x = self.features(points)
-        return S4GOutput(self.score_head(x).float(), *self.poses_at(x, points))
+        return S4GOutput(self.score_head(x).float(), *self.poses_at(x, points), self.width_at(x))
+
+    def width_at(self, features: torch.Tensor) -> torch.Tensor | None:
+        """The width head (metres, within the hand's stroke) on chosen points' features (..., C); None without one."""
+        if self.width_head is None:
+            return None
+        return torch.sigmoid(self.width_head(features).float()[..., 0]) * GRIPPER.max_opening
 
     def features(self, points: torch.Tensor, at: torch.Tensor | None = None) -> torch.Tensor:
         """The backbone's per-point features (B, N, C) that the three heads read, or (B, M, C) at indices `at` (B, M).

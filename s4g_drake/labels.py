@@ -42,6 +42,7 @@ from s4g_drake.gripper import GRIPPER, GripperGeometry
 from s4g_drake.objects.model import ObjectModel
 
 CACHE_NAME = "grasps.npz"
+CACHE_VERSION = 2  # 2: the robust score only on a uniform draw of the plainly viable candidates (sample_grasps' max_grasps)
 ASSOCIATION_RADIUS = 0.01
 OBJECT_SPACING = 0.003
 MAX_PAIRS = 1500
@@ -79,7 +80,7 @@ class ObjectGrasps:
 def cache_key(obj: ObjectModel, gripper: GripperGeometry = GRIPPER) -> str:
     """Hash of the object's mesh bytes, the gripper's dimensions, the robustness set and the cache and candidate parameters."""
     h = hashlib.sha256(obj.visual_mesh.read_bytes())
-    h.update(json.dumps([gripper.geometry_key(), OBJECT_SPACING, MAX_PAIRS, MAX_CACHED, DEFAULT_APPROACHES,
+    h.update(json.dumps([CACHE_VERSION, gripper.geometry_key(), OBJECT_SPACING, MAX_PAIRS, MAX_CACHED, DEFAULT_APPROACHES,
                          list(DEFAULT_DEPTH_FRACTIONS), np.round(perturbations(), 12).tolist()]).encode())
     return h.hexdigest()[:20]
 
@@ -91,11 +92,9 @@ def build_object_grasps(obj: ObjectModel, seed: int = 0, gripper: GripperGeometr
     count = max(int(mesh.area / OBJECT_SPACING**2), 500)
     points, faces = trimesh.sample.sample_surface(mesh, count, seed=rng)
     normals = mesh.face_normals[faces]
-    sampled = sample_grasps(points, normals, np.zeros(len(points), int), rng, gripper=gripper, max_pairs=MAX_PAIRS)
-    keep = np.arange(len(sampled.grasps))
-    if len(keep) > MAX_CACHED:
-        keep = np.sort(rng.choice(len(keep), MAX_CACHED, replace=False))
-    return ObjectGrasps(sampled.grasps[keep], sampled.contacts[keep])
+    sampled = sample_grasps(points, normals, np.zeros(len(points), int), rng, gripper=gripper, max_pairs=MAX_PAIRS,
+                            max_grasps=MAX_CACHED)
+    return ObjectGrasps(sampled.grasps, sampled.contacts)
 
 
 def object_grasps(obj: ObjectModel, gripper: GripperGeometry = GRIPPER) -> ObjectGrasps:

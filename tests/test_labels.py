@@ -8,7 +8,7 @@ from s4g_drake.contact import GraspEvaluator
 from s4g_drake.contact.evaluate import lowest_hand_point
 from s4g_drake.geometry import perturbations
 from s4g_drake.grasp import GraspArray
-from s4g_drake.gripper import GRIPPER
+from s4g_drake.gripper import GRIPPER, named_gripper
 from s4g_drake.labels import GROUND_MARGIN, ObjectGrasps, SceneGrasps, analyse_scene, associate, class_thresholds, object_grasps, score_classes
 from tests.conftest import make_box_object
 
@@ -186,8 +186,10 @@ def test_the_view_rule_takes_the_near_best_grasp_approaching_along_the_camera_ra
 
 
 def test_a_cylinder_lying_near_the_opening_keeps_its_deep_grasp_under_the_robustness_set():
-    """A 58 mm cylinder on its side, 5 mm from each open finger, grasped at the fingertips to clear the floor:
-    the default set (±5 mm, ±2.5°) keeps it; ±5° turns about the finger base push a fingertip 7 mm into it."""
+    """A 58 mm cylinder on its side, 5 mm from each open finger of the S4G paper's 68 mm hand, grasped at the
+    fingertips to clear the floor: the default set (±2.5 mm, ±1.5°) and the project's former one (±5 mm,
+    ±2.5°) keep it; ±5° turns about the finger base push a fingertip 7 mm into it."""
+    paper = named_gripper("s4g")
     radius = 0.029
     cylinder = trimesh.creation.cylinder(radius, 0.12, sections=96, transform=trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
     cylinder.apply_translation([0.0, 0.0, radius])
@@ -196,11 +198,12 @@ def test_a_cylinder_lying_near_the_opening_keeps_its_deep_grasp_under_the_robust
     for mesh, ident in ((cylinder, 0), (floor, -1)):
         points, faces = trimesh.sample.sample_surface_even(mesh, 40000 if ident < 0 else 12000, seed=3)
         parts.append((points, mesh.face_normals[faces], np.full(len(points), ident)))
-    evaluator = GraspEvaluator(*[np.concatenate(a) for a in zip(*parts)])
+    evaluator = GraspEvaluator(*[np.concatenate(a) for a in zip(*parts)], gripper=paper)
     pose = np.eye(4)
     pose[:3, :3] = np.column_stack([[0, 0, -1], [0, 1, 0], [1, 0, 0]])
-    pose[:3, 3] = [0.0, 0.0, radius + 8 / 9 * GRIPPER.finger_length]
-    assert lowest_hand_point(pose[None], GRIPPER)[0] > 0
+    pose[:3, 3] = [0.0, 0.0, radius + 8 / 9 * paper.finger_length]
+    assert lowest_hand_point(pose[None], paper)[0] > 0
     assert evaluator.evaluate(pose[None]).score[0] > 0.9
     assert evaluator.evaluate_robust(pose[None]).score[0] > 0.9
+    assert evaluator.evaluate_robust(pose[None], perturbations(0.005, 2.5)).score[0] > 0.9
     assert evaluator.evaluate_robust(pose[None], perturbations(0.005, 5.0)).score[0] == 0

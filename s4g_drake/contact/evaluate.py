@@ -404,6 +404,7 @@ def sample_grasps(
     gripper: GripperGeometry = GRIPPER,
     max_pairs: int = 2000,
     twists: np.ndarray | None = None,
+    max_grasps: int | None = None,
 ) -> SampledGrasps:
     """Viable grasps (robust score > 0) on a cloud: smoothed normals → antipodal pairs → candidates → scores.
 
@@ -412,6 +413,9 @@ def sample_grasps(
     become candidates. They are scored by `evaluator` (say, the complete scene),
     or by one built on this cloud itself — as for an object's grasp cache.
     Each grasp's width is its pair's distance, and the hand is judged at that width's pre-grasp opening.
+    With `max_grasps`, at most that many viable grasps, drawn uniformly from them: every candidate gets
+    the cheap plain score, and only those it accepts, in random order, the robust one, until enough
+    are viable (the robust score is never above the plain one, so this draws from the same set).
     """
     points, normals, ids = check_cloud(points, normals, ids)
     if evaluator is not None and evaluator.gripper != gripper:
@@ -424,8 +428,28 @@ def sample_grasps(
         pairs = pairs[rng.choice(len(pairs), max_pairs, replace=False)]
     candidates = grasp_candidates(points, pairs, gripper)
     poses, widths = candidates.grasps.poses, candidates.grasps.widths
-    scores = evaluator.evaluate_robust(poses, twists, widths)
-    viable = scores.score > 0
+    viable, score = _robust_draw(evaluator, poses, widths, twists, max_grasps, rng)
     pair = candidates.pair[viable]
     contacts = np.stack([points[pairs.i[pair]], points[pairs.j[pair]]], axis=1)
-    return SampledGrasps(GraspArray(poses[viable], scores.score[viable], widths[viable]), contacts)
+    return SampledGrasps(GraspArray(poses[viable], score, widths[viable]), contacts)
+
+
+def _robust_draw(evaluator: GraspEvaluator, poses: np.ndarray, widths: np.ndarray, twists: np.ndarray | None,
+                 limit: int | None, rng: np.random.Generator, chunk: int = 2000) -> tuple[np.ndarray, np.ndarray]:
+    """Sorted indices of robustly viable poses (all of them, or `limit` drawn uniformly) and their robust scores."""
+    if limit is None:
+        scores = evaluator.evaluate_robust(poses, twists, widths).score
+        return np.flatnonzero(scores > 0), scores[scores > 0]
+    plain = np.flatnonzero(evaluator.evaluate(poses, widths).score > 0)
+    order = rng.permutation(plain)
+    kept, kept_scores = [], []
+    for start in range(0, len(order), chunk):
+        block = order[start:start + chunk]
+        scores = evaluator.evaluate_robust(poses[block], twists, widths[block]).score
+        kept.append(block[scores > 0])
+        kept_scores.append(scores[scores > 0])
+        if sum(len(k) for k in kept) >= limit:
+            break
+    index, score = (np.concatenate(kept)[:limit], np.concatenate(kept_scores)[:limit]) if kept else (np.zeros(0, int), np.zeros(0))
+    order = np.argsort(index)
+    return index[order], score[order]

@@ -5,7 +5,10 @@ import pytest
 
 from s4g_drake.cli import main
 from s4g_drake.config import WorkcellConfig
-from s4g_drake.label_coverage import STAGES, clutter_coverage, coverage_report, format_coverage
+from s4g_drake.label_coverage import (
+    MAX_RESTING_POSES, RESTING_COVERAGE, STAGES, clutter_coverage, coverage_report, format_coverage, resting_coverage,
+    resting_poses,
+)
 from s4g_drake.objects import default_library
 
 CONFIG = WorkcellConfig()
@@ -64,3 +67,35 @@ def test_zero_rounds_are_refused_by_the_parser(capsys):
     with pytest.raises(SystemExit):
         main(["label-coverage", "--rounds", "0"])
     assert "expected a positive integer" in capsys.readouterr().err
+
+
+def _one_per_family():
+    library = default_library()
+    return [next(o for o in library if o.family == family) for family in dict.fromkeys(o.family for o in library)]
+
+
+def _assert_resting_rule(objects):
+    for obj in objects:
+        row = resting_coverage(obj, CONFIG)
+        assert len(row.labels) >= 1 and sum(row.probabilities) > 0
+        assert row.fraction >= RESTING_COVERAGE, (obj.name, row.probabilities, row.labels)
+
+
+def test_one_object_of_each_family_keeps_labels_in_its_resting_poses_alone_in_the_bin():
+    """The committed caches, judged alone in the bin: the first object of every family (all of them: -m slow)."""
+    _assert_resting_rule(_one_per_family())
+
+
+@pytest.mark.slow
+def test_every_default_object_keeps_labels_in_its_resting_poses_alone_in_the_bin():
+    _assert_resting_rule(default_library())
+
+
+def test_the_resting_poses_are_the_likeliest_ones_placed_on_the_bin_floor():
+    obj = _cylinder()
+    poses, probabilities = resting_poses(obj, CONFIG)
+    assert 1 <= len(poses) <= MAX_RESTING_POSES and np.all(np.diff(probabilities) <= 1e-12)
+    for X in poses:
+        lowest = (obj.load_mesh().vertices @ X[:3, :3].T + X[:3, 3])[:, 2].min()
+        assert lowest == pytest.approx(CONFIG.bin.floor_z, abs=1e-6)
+        np.testing.assert_allclose(X[:2, 3], CONFIG.bin.center_xy, atol=0.05)

@@ -176,7 +176,8 @@ def build_clearing_diagram(
     grasp_frame = plant.GetFrameByName("grasp_frame", robot.gripper)
     hand = (int(grasp_frame.body().index()), grasp_frame.GetFixedPoseInBodyFrame().GetAsMatrix4())
     planner = builder.AddNamedSystem("planner", BinPickingPlanner(
-        bodies, config.bin, config.dropoff_bin, np.asarray(ARM.home), q_dropoff, max_attempts, timing, max_idle, hand_frame=hand))
+        bodies, config.bin, config.dropoff_bin, np.asarray(ARM.home), q_dropoff, max_attempts, timing, max_idle, hand_frame=hand,
+        object_names=tuple(o.name for o in objects)))
     connect = builder.Connect
     connect(parts.to_cloud.point_cloud_output_port(), perception.GetInputPort("point_cloud"))
     connect(parts.camera.body_pose_in_world_output_port(), perception.GetInputPort("camera_pose"))

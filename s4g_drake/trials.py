@@ -14,7 +14,9 @@ same options and checkpoint. Each round records the commit that ran it.
 After a round every executed grasp is judged against the complete scene its attempt observed, by
 Table 1's rule (`judge_attempts`): the report's `judged` counts, per outcome, the grasps the contact
 model accepts, so a slip of a grasp the labels call good (the simulated grip is stricter than the
-model) is told from a slip of a bad one. `hand_error` gives how far the hand stood from its planned
+model) is told from a slip of a bad one. Each logged record holds the objects' names and poses it
+observed and the judge's seed, so `rejudge_attempt` rebuilds that complete scene offline, from the
+report alone, and gives the same judgement. `hand_error` gives how far the hand stood from its planned
 grasp when the approach ended (median and p90, mm and degrees).
 """
 
@@ -37,7 +39,7 @@ from s4g_drake import REPO_ROOT
 from s4g_drake.clearing import ClearingCell, build_clearing_diagram, dropoff_configurations
 from s4g_drake.config import WorkcellConfig
 from s4g_drake.dataset.generate import scene_seed
-from s4g_drake.evaluation import judge_grasps, scene_judge
+from s4g_drake.evaluation import Judgement, judge_grasps, scene_judge
 from s4g_drake.grasp import GraspArray
 from s4g_drake.methods import ORACLES, make_proposer
 from s4g_drake.motion.reachability import ReachabilityChecker
@@ -206,15 +208,17 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, repla
     bar.close()
     _finish_replay(meshcat, prefix, replay_time, good.time, good.state.records, last=index == opts.rounds - 1)
     delivered = _in_dropoff(good.poses, config)
-    records = judge_attempts(objects, good.state.records, config, seed)
+    records = judge_attempts(good.state.records, library, config, seed)
     return RoundResult(index, seed, len(objects), int(delivered.sum()), records, good.time, time.perf_counter() - wall,
                        tuple(errors), attempt_wall_seconds(records, clock), commit,
                        tuple((o.name, o.family, bool(d)) for o, d in zip(objects, delivered)))
 
 
-def judge_attempts(objects: list[ObjectModel], records: tuple[AttemptRecord, ...], config: WorkcellConfig,
+def judge_attempts(records: tuple[AttemptRecord, ...], library: list[ObjectModel], config: WorkcellConfig,
                    seed: int) -> tuple[AttemptRecord, ...]:
-    """Each executed grasp judged by Table 1's rule against the complete scene its attempt observed.
+    """Each executed grasp judged by Table 1's rule against the complete scene its attempt observed, as its
+    record logged it (`rejudge_attempt`; the complete cloud drawn from the round's `seed` and the
+    attempt's index, kept as the record's `judge_seed`).
 
     A slipped grasp the judge scores > 0 is a gap between the contact model and the simulated grip; one
     it scores 0 (colliding, empty, or spanning two objects) was a bad grasp.
@@ -222,12 +226,37 @@ def judge_attempts(objects: list[ObjectModel], records: tuple[AttemptRecord, ...
     judged = []
     for record in records:
         if record.executed and record.grasp_pose and record.scene_poses:
-            judge = scene_judge(objects, np.array(record.scene_poses), config, scene_seed(seed, record.index))
-            verdict = judge_grasps(judge, GraspArray(np.array(record.grasp_pose)[None], [record.grasp_score], [0.0]))
+            record = replace(record, judge_seed=scene_seed(seed, record.index))
+            verdict = rejudge_attempt(record, library, config)
             record = replace(record, judged_antipodal=float(verdict.antipodal[0]),
                              judged_collision_free=bool(verdict.collision_free[0]))
         judged.append(record)
     return tuple(judged)
+
+
+def rejudge_attempt(record: AttemptRecord, library: list[ObjectModel], config: WorkcellConfig) -> Judgement:
+    """The Table 1 judgement of a logged grasp, from its record alone: the complete scene rebuilt from the
+    record's object names (looked up in `library`, the trial's object set) and poses, its cloud drawn from
+    the record's `judge_seed`. A record of the trial's report gives back its own `judged_*`."""
+    if not record.grasp_pose or not record.scene_poses or record.judge_seed is None:
+        raise TrialError(f"attempt {record.index} cannot be judged: its record holds no "
+                         f"{'grasp' if not record.grasp_pose else 'scene poses' if not record.scene_poses else 'judge seed'}")
+    objects = objects_named(library, record.scene_objects)
+    if len(objects) != len(record.scene_poses):
+        raise TrialError(f"attempt {record.index} logs {len(objects)} object names for {len(record.scene_poses)} poses")
+    judge = scene_judge(objects, np.array(record.scene_poses, float), config, record.judge_seed)
+    return judge_grasps(judge, GraspArray(np.array(record.grasp_pose, float)[None], [record.grasp_score], [0.0]))
+
+
+def objects_named(library: list[ObjectModel], names: tuple[str, ...]) -> list[ObjectModel]:
+    """The objects of `library` called `names`, in that order; a name it lacks, or holds twice, is refused."""
+    objects = []
+    for name in names:
+        found = [o for o in library if o.name == name]
+        if len(found) != 1:
+            raise TrialError(f"the object set holds {len(found)} objects named {name!r} (pass the trial's --objects-from)")
+        objects.append(found[0])
+    return objects
 
 
 def judged_by_outcome(records: list[AttemptRecord]) -> dict:
@@ -378,10 +407,8 @@ def delivered_by_family(results: list[RoundResult]) -> dict:
 
 
 def _log_entry(record: AttemptRecord) -> dict:
-    """An attempt as the report logs it (without the scene poses, which only the judging needs)."""
-    entry = asdict(record)
-    del entry["scene_poses"]
-    return entry
+    """An attempt as the report logs it: every field, the scene it observed included (`rejudge_attempt`)."""
+    return asdict(record)
 
 
 def _round_row(r: RoundResult) -> dict:
@@ -431,14 +458,12 @@ def load_rounds(report_path: Path, opts: TrialOptions, proposer, config: Workcel
 
 def _rounds_from_report(rows: list[dict], log: list[dict], commit: str) -> list[RoundResult]:
     """RoundResults from a report's per-round rows and its attempt log (each round's entries in order)."""
-    fields = {f for f in AttemptRecord.__dataclass_fields__}
     results, start = [], 0
     for row in rows:
         count = row["attempts"] + row["detections_without_grasp"]
         entries = log[start:start + count]
         start += count
-        records = tuple(AttemptRecord(**({k: v for k, v in e.items() if k in fields} | {"grasp_pose": tuple(map(tuple, e["grasp_pose"]))}))
-                        for e in entries)
+        records = tuple(record_from_log(e) for e in entries)
         results.append(RoundResult(row["round"], row["seed"], row["objects_placed"], row["objects_delivered"], records,
                                    row["sim_time_s"], row["wall_time_s"], tuple(row["simulation_errors"]),
                                    tuple(e["wall_s"] for e in entries), row.get("git_commit", commit),
@@ -446,6 +471,16 @@ def _rounds_from_report(rows: list[dict], log: list[dict], commit: str) -> list[
     if start != len(log):
         raise TrialError(f"the report's attempt log holds {len(log)} entries, its rounds {start}")
     return results
+
+
+def record_from_log(entry: dict) -> AttemptRecord:
+    """The AttemptRecord of a report's attempt-log entry, its nested lists as tuples; fields an older
+    report lacks (the scene, its names and judge seed before they were logged) keep their defaults."""
+    values = {k: v for k, v in entry.items() if k in AttemptRecord.__dataclass_fields__}
+    values["grasp_pose"] = tuple(map(tuple, entry["grasp_pose"]))
+    values["scene_poses"] = tuple(tuple(map(tuple, pose)) for pose in entry.get("scene_poses", ()))
+    values["scene_objects"] = tuple(entry.get("scene_objects", ()))
+    return AttemptRecord(**values)
 
 
 def git_commit() -> str:

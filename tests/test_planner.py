@@ -34,10 +34,10 @@ def _grasp_at(xyz: np.ndarray) -> Grasp:
 class Rig:
     """The planner alone in a simulator, every input fixed and re-fixable between steps."""
 
-    def __init__(self, object_xyz: np.ndarray = IN_BIN, hand_frame=None, q_dropoff: np.ndarray = HOME + 0.1):
+    def __init__(self, object_xyz: np.ndarray = IN_BIN, hand_frame=None, q_dropoff: np.ndarray = HOME + 0.1, object_names=()):
         bodies = list(range(1, len(np.atleast_2d(object_xyz)) + 1))
         self.planner = BinPickingPlanner(bodies, CONFIG.bin, CONFIG.dropoff_bin, HOME, q_dropoff, max_attempts=3, timing=TIMING,
-                                         hand_frame=hand_frame)
+                                         hand_frame=hand_frame, object_names=object_names)
         self.hand = RigidTransform()
         self.simulator = Simulator(self.planner)
         self.context = self.simulator.get_mutable_context()
@@ -117,6 +117,17 @@ def test_failed_detections_are_counted_and_observed_again(with_grasp, reachable,
     (record,) = rig.planner.records(rig.context)
     assert record.outcome == outcome and record.processing_ms == 1.0 and record.planning_ms == 3.0
     assert record.target == -1  # the arm never went for an object
+
+
+def test_every_record_names_the_objects_whose_poses_it_logs():
+    rig = Rig(np.array([IN_BIN, IN_BIN + [0.05, 0.0, 0.0]]), object_names=("mug_000", "box_001"))
+    rig.run(0.4)
+    rig.perceive(with_grasp=False)
+    rig.run(0.1)
+    (record,) = rig.planner.records(rig.context)
+    assert record.scene_objects == ("mug_000", "box_001") and np.array(record.scene_poses).shape == (2, 4, 4)
+    with pytest.raises(ValueError, match="1 object names for 2 object bodies"):
+        Rig(np.array([IN_BIN, IN_BIN]), object_names=("mug_000",))
 
 
 def test_a_full_successful_attempt():

@@ -347,23 +347,58 @@ def test_executed_grasps_are_judged_against_the_scene_they_observed():
     lying = np.eye(4)
     lying[:3, 3] = [*config.bin.center_xy, config.bin.floor_z + 0.033]
     centre = [*config.bin.center_xy, top + 0.03]
-    records = (AttemptRecord(0, "slipped", "", 0.0, 1.0, grasp_pose=_top_down(centre, (0, 1, 0)), scene_poses=(tuple(map(tuple, lying)),)),
-               AttemptRecord(1, "collision", "", 1.0, 2.0, grasp_pose=_top_down(centre, (1, 0, 0)), scene_poses=(tuple(map(tuple, lying)),)),
-               AttemptRecord(2, "no_grasp", "", 2.0, 2.5))
-    across, along, idle = trials.judge_attempts([box], records, config, seed=0)
+    scene = {"scene_poses": (tuple(map(tuple, lying)),), "scene_objects": ("box_000",)}
+    records = (AttemptRecord(0, "slipped", "", 0.0, 1.0, grasp_pose=_top_down(centre, (0, 1, 0)), **scene),
+               AttemptRecord(1, "collision", "", 1.0, 2.0, grasp_pose=_top_down(centre, (1, 0, 0)), **scene),
+               AttemptRecord(2, "no_grasp", "", 2.0, 2.5, **scene))
+    across, along, idle = trials.judge_attempts(records, [box], config, seed=0)
     assert across.judged_antipodal > 0.9 and across.judged_collision_free
     assert along.judged_antipodal == 0.0 and not along.judged_collision_free  # the fingers close inside the 12 cm side
-    assert idle.judged_antipodal is None and idle.judged_collision_free is None
+    assert idle.judged_antipodal is None and idle.judged_collision_free is None and idle.judge_seed is None
     assert trials.judged_by_outcome([across, along, idle]) == {
         "collision": {"attempts": 1, "antipodal_mean": 0.0, "judged_viable": 0},
         "slipped": {"attempts": 1, "antipodal_mean": pytest.approx(across.judged_antipodal), "judged_viable": 1}}
+    with pytest.raises(TrialError, match="0 objects named 'box_000'"):
+        trials.rejudge_attempt(across, [o for o in default_library() if o.name != "box_000"], config)
+    with pytest.raises(TrialError, match="holds no grasp"):
+        trials.rejudge_attempt(idle, [box], config)
+
+
+def test_a_logged_attempt_rejudges_from_its_record_alone_to_its_logged_judgement(one_object_trial):
+    """Each executed attempt of the written report, read back from JSON and judged again from nothing but
+    its entry and the object set, gets the verdict and score the trial logged."""
+    _, written, _ = one_object_trial
+    config, library = load_workcell_config(), default_library()
+    executed = [e for e in written["attempt_log"] if e["judged_antipodal"] is not None]
+    assert executed
+    for entry in executed:
+        verdict = trials.rejudge_attempt(trials.record_from_log(json.loads(json.dumps(entry))), library, config)
+        assert float(verdict.antipodal[0]) == entry["judged_antipodal"]
+        assert bool(verdict.collision_free[0]) == entry["judged_collision_free"]
+
+
+def test_every_logged_detection_records_the_scene_it_observed(one_object_trial):
+    _, written, _ = one_object_trial
+    detections = [e for e in written["attempt_log"] if e["outcome"] != "simulation_error"]
+    assert detections and all(e["scene_objects"] == ["cylinder_001"] and np.array(e["scene_poses"]).shape == (1, 4, 4)
+                              for e in detections)
+
+
+def test_a_report_from_before_the_logged_scenes_still_resumes(one_object_trial, tmp_path, monkeypatch):
+    _, written, _ = one_object_trial
+    older = json.loads(json.dumps(written))
+    for entry in older["attempt_log"]:
+        for key in ("scene_poses", "scene_objects", "judge_seed"):
+            del entry[key]
+    report, ran = _resume(tmp_path, monkeypatch, older, rounds=2)
+    assert ran == [1] and report["attempt_log"][0]["scene_poses"] == []
+    assert report["judged"] == written["judged"]
 
 
 def test_the_trial_judges_each_executed_grasp(one_object_trial):
     report, written, _ = one_object_trial
     executed = [a for a in written["attempt_log"] if a["outcome"] not in ("no_grasp", "unreachable")]
     assert executed and all(a["judged_antipodal"] is not None for a in executed)
-    assert "scene_poses" not in written["attempt_log"][0]
     assert sum(row["attempts"] for row in written["judged"].values()) == len(executed)
     closed = [a for a in executed if a["hand_error_mm"] is not None]
     assert closed and all(0 <= a["hand_error_mm"] < 50 and 0 <= a["hand_error_deg"] < 30 for a in closed)

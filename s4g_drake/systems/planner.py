@@ -79,9 +79,11 @@ class PlannerTiming:
 class AttemptRecord:
     """One grasp attempt: its outcome ('success' or a failure kind) and what it cost.
 
-    `scene_poses` are the objects' poses (N, 4, 4) when the attempt observed the scene; a trial judges
-    the executed grasp against that complete scene afterwards (`judged_*`, s4g_drake.trials), which
-    tells a grasp the contact model rejects from one the simulated grip loses. `hand_error_*` are how far
+    `scene_poses` are the objects' poses (N, 4, 4) when the attempt observed the scene and
+    `scene_objects` their names (the planner's `object_names`), so the complete scene it met can be
+    rebuilt from the record alone: a trial judges the executed grasp against it afterwards (`judged_*`,
+    with the complete cloud drawn from `judge_seed`; `s4g_drake.trials.rejudge_attempt`), which tells a
+    grasp the contact model rejects from one the simulated grip loses. `hand_error_*` are how far
     the grasp frame was from the planned grasp when the approach ended, before closing (position in mm,
     rotation in degrees, the nearer of the grasp and its symmetric twin; None if the approach never ended).
     `in_cone` says whether the executed grasp came from the selection's friction-cone tier (None without
@@ -106,6 +108,8 @@ class AttemptRecord:
     grasp_score: float = 0.0
     repaired: bool = False
     scene_poses: tuple = ()
+    scene_objects: tuple = ()
+    judge_seed: int | None = None
     judged_antipodal: float | None = None
     judged_collision_free: bool | None = None
     hand_error_mm: float | None = None
@@ -194,14 +198,18 @@ class BinPickingPlanner(LeafSystem):
     gripper_command (finger desired state, 4), failed_grasps ((K, 4, 4), the module docstring). `hand_frame` (body index, pose X_BG of the grasp frame in
     that body), when given, lets each record say how far the hand was from its grasp before closing.
     `q_dropoff` is one release configuration (7,) or several (k, 7): the carry goes to the n-th mod k,
-    n the objects already in the drop-off bin, so they do not pile up on one spot.
+    n the objects already in the drop-off bin, so they do not pile up on one spot. `object_names`, one
+    per object body, go into every record (`AttemptRecord.scene_objects`).
     """
 
     def __init__(self, object_bodies: list[int], source_bin: BinConfig, dropoff_bin: BinConfig, q_home: np.ndarray,
                  q_dropoff: np.ndarray, max_attempts: int, timing: PlannerTiming = PlannerTiming(), max_idle: int = MAX_IDLE,
-                 hand_frame: tuple[int, np.ndarray] | None = None):
+                 hand_frame: tuple[int, np.ndarray] | None = None, object_names: tuple[str, ...] = ()):
         super().__init__()
+        if object_names and len(object_names) != len(object_bodies):
+            raise ValueError(f"BinPickingPlanner: {len(object_names)} object names for {len(object_bodies)} object bodies")
         self.object_bodies, self.source_bin, self.dropoff_bin = list(object_bodies), source_bin, dropoff_bin
+        self.object_names = tuple(object_names)
         self.hand_frame = (int(hand_frame[0]), np.asarray(hand_frame[1], float)) if hand_frame is not None else None
         self.q_home, self.q_dropoff = np.asarray(q_home, float), np.atleast_2d(np.asarray(q_dropoff, float))
         self.max_attempts, self.max_idle, self.timing = int(max_attempts), int(max_idle), timing
@@ -297,6 +305,7 @@ class BinPickingPlanner(LeafSystem):
             len(s.records), outcome, cause, a.start if a else context.get_time(), context.get_time(), *(a.timing if a else (0.0,) * 4),
             a.unreachable if a else 0, tuple(map(tuple, plan.grasp.as_matrix())) if plan else (), plan.grasp.score if plan else 0.0,
             a.repaired if a else False, scene_poses=tuple(map(_nested, a.scene_poses)) if a else (),
+            scene_objects=self.object_names if a else (),
             hand_error_mm=hand[0], hand_error_deg=hand[1], in_cone=a.in_cone if a else None, target=a.target if a else -1,
             allowance=a.allowance if a else 0.0)
         return replace(s, attempt=None, records=s.records + (record,))

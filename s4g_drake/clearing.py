@@ -1,7 +1,8 @@
 """The bin-clearing diagram: plant, noisy camera, perception, selection, IK filter, ruckig, planner.
 
     camera → DepthNoise → cloud → GraspPerception → GraspSelector → ReachabilityFilter ─┐
-                                       ▲ request                                      ▼
+                                       ▲ request    └──────→ PushPlanner ─── push ─────┤
+                                       │                                              ▼
     plant ◄── PD + gravity ◄── JointTrajectorySource ◄── arm_command ── BinPickingPlanner
       └──────── body poses, finger state ──────────────────────────────────────────────┘
 
@@ -30,7 +31,9 @@ from s4g_drake.station import OBJECT_BODY, StationParts, add_station
 from s4g_drake.systems.gravity import GravityCompensation
 from s4g_drake.systems.joint_trajectory import JointTrajectorySource
 from s4g_drake.systems.perception import GraspPerception
-from s4g_drake.systems.planner import MAX_IDLE, BinPickingPlanner, PlannerTiming
+from s4g_drake.motion.push import PUSH_OPENING
+from s4g_drake.systems.planner import MAX_IDLE, MAX_PUSHES, BinPickingPlanner, PlannerTiming
+from s4g_drake.systems.push_planner import PushPlanner
 from s4g_drake.systems.reachability_filter import ReachabilityFilter
 from s4g_drake.systems.selector import GraspSelector
 
@@ -139,6 +142,7 @@ def build_clearing_diagram(
     avoid_failed: bool = False,
     seen_preference: bool = True,
     max_idle: int = MAX_IDLE,
+    max_pushes: int = MAX_PUSHES,
 ) -> ClearingCell:
     """Wire the clearing diagram of the module docstring around `proposer` (a methods.Proposer; one that
     `needs_scene`, the label oracle, also gets the plant's true object poses).
@@ -156,8 +160,11 @@ def build_clearing_diagram(
     With `avoid_failed` the selector leaves
     out grasps near those of this round that closed on nothing or lifted nothing (the planner's
     `failed_grasps`); by default, as the paper's Algorithm 1, such a grasp can be drawn again (the option
-    ended rounds sooner in its one measured trial, docs/benchmarks.md, session 17). The camera's noise is
-    keyed on (`seed`, simulated time); a trial starts each round's simulation at t = 0.
+    ended rounds sooner in its one measured trial, docs/benchmarks.md, session 17). With `max_pushes` > 0
+    (the default), a detection without an executable grasp may push an object aside, at most that many
+    times a round (PushPlanner, planned with a closed-hand ReachabilityChecker of its own); 0 gives the
+    paper's protocol. The camera's noise is keyed on (`seed`, simulated time); a trial starts each
+    round's simulation at t = 0.
     """
     builder = DiagramBuilder()
     parts = add_station(builder, config, objects, with_robot=True, hold_robot=False, noise_sigma=noise_sigma,
@@ -177,7 +184,7 @@ def build_clearing_diagram(
     hand = (int(grasp_frame.body().index()), grasp_frame.GetFixedPoseInBodyFrame().GetAsMatrix4())
     planner = builder.AddNamedSystem("planner", BinPickingPlanner(
         bodies, config.bin, config.dropoff_bin, np.asarray(ARM.home), q_dropoff, max_attempts, timing, max_idle, hand_frame=hand,
-        object_names=tuple(o.name for o in objects)))
+        object_names=tuple(o.name for o in objects), max_pushes=max_pushes))
     connect = builder.Connect
     connect(parts.to_cloud.point_cloud_output_port(), perception.GetInputPort("point_cloud"))
     connect(parts.camera.body_pose_in_world_output_port(), perception.GetInputPort("camera_pose"))
@@ -189,6 +196,11 @@ def build_clearing_diagram(
     connect(reachability.GetOutputPort("plan"), planner.GetInputPort("plan"))
     if avoid_failed:
         connect(planner.GetOutputPort("failed_grasps"), selector.GetInputPort("avoid"))
+    if max_pushes > 0:
+        pusher = builder.AddNamedSystem("pusher", PushPlanner(ReachabilityChecker(config, finger_opening=PUSH_OPENING), config.bin,
+                                                              proposer.min_quality, ApproachLimit(tuple(config.arm_base_xyz[:2])).admissible))
+        connect(perception.GetOutputPort("proposal"), pusher.GetInputPort("proposal"))
+        connect(pusher.GetOutputPort("push"), planner.GetInputPort("push"))
     connect(planner.GetOutputPort("arm_command"), trajectory.GetInputPort("command"))
     connect(trajectory.GetOutputPort("desired_state"), plant.get_desired_state_input_port(robot.arm))
     connect(trajectory.GetOutputPort("done"), planner.GetInputPort("trajectory_done"))

@@ -38,12 +38,22 @@ from s4g_drake.results_report import ReportInputError, write_results
 from s4g_drake.top_down import format_curve, graspable_fractions, plot_top_down
 from s4g_drake.label_coverage import coverage_report, format_coverage
 from s4g_drake.scenes import SceneError
-from s4g_drake.systems.planner import MAX_IDLE
+from s4g_drake.systems.planner import MAX_IDLE, MAX_PUSHES
 from s4g_drake.trials import TrialError, TrialOptions, git_commit, run_trials
 
 USER_ERRORS = (ConfigError, ObjectError, SceneError, SceneFileError, DatasetError, DetectorError, EvaluationError,
                TrialError, ClearingError, ReportError, ReportInputError)
 DEFAULT_DEMO_DIR = Path("out/demo")
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
+    return value
 
 
 def _positive_int(text: str) -> int:
@@ -130,7 +140,11 @@ def build_parser() -> argparse.ArgumentParser:
                             "paper's Algorithm 1, they may be drawn again")
     clear.add_argument("--max-attempts", type=_positive_int, default=15)
     clear.add_argument("--max-idle", type=_positive_int, default=MAX_IDLE,
-                       help=f"end a round after this many detections in a row without an executable grasp (default {MAX_IDLE})")
+                       help=f"end a round after this many detections in a row without an executable grasp or a push (default {MAX_IDLE})")
+    clear.add_argument("--no-push", action="store_true",
+                       help="never push an object aside when a detection finds no executable grasp (the paper's plain protocol)")
+    clear.add_argument("--max-pushes", type=_non_negative_int, default=None,
+                       help=f"pushes a round may make when detections find no executable grasp (default {MAX_PUSHES}; 0: none)")
     clear.add_argument("--method", default="s4g", help="s4g, antipodal, gpd3, gpd12, pointnetgpd, or an oracle reading the true scene "
                        "(s4g_drake.oracle): oracle (its labels) or oracle-plain (every grasp the contact model accepts)")
     clear.add_argument("--checkpoint", type=Path, default=None, help="the method's checkpoint (default: models/checkpoints/<method>.pt; s4g_cpu.pt for s4g)")
@@ -281,8 +295,17 @@ def run_detect(args: argparse.Namespace) -> str:
     return f"{len(grasps)} grasps -> {args.out} ({t.preprocessing:.0f} + {t.forward:.0f} + {t.nms:.0f} ms)"
 
 
+def _max_pushes(args: argparse.Namespace) -> int:
+    """The pushes a round may make, from --no-push and --max-pushes; the two contradicting each other is refused."""
+    no_push, max_pushes = getattr(args, "no_push", False), getattr(args, "max_pushes", None)
+    if no_push and max_pushes:
+        raise TrialError(f"--no-push contradicts --max-pushes {max_pushes}: give one of them")
+    return 0 if no_push else MAX_PUSHES if max_pushes is None else max_pushes
+
+
 def run_clear(args: argparse.Namespace, *, method: str, report: Path, html: Path | None, rounds: int, max_attempts: int) -> str:
     """Clearing trials; returns the summary line."""
+    max_pushes = _max_pushes(args)
     config = load_workcell_config(args.config)
     library = _library(args)
     noise = config.camera.noise_sigma if args.noise_sigma is None else args.noise_sigma
@@ -291,7 +314,7 @@ def run_clear(args: argparse.Namespace, *, method: str, report: Path, html: Path
                            getattr(args, "repair", False), getattr(args, "cone_filter", True),
                            getattr(args, "align", True) and getattr(args, "cone_filter", True), getattr(args, "push_allowance", 0.0),
                            getattr(args, "avoid_failed", False), getattr(args, "seen_preference", True),
-                           getattr(args, "max_idle", MAX_IDLE))
+                           getattr(args, "max_idle", MAX_IDLE), max_pushes)
     meshcat = start_meshcat() if html is not None else None
     start = time.perf_counter()
     result = run_trials(options, library, config, report, meshcat, resume=getattr(args, "resume", False))
@@ -301,7 +324,7 @@ def run_clear(args: argparse.Namespace, *, method: str, report: Path, html: Path
     failures = ", ".join(f"{k} {v}" for k, v in result["failures"].items() if v) or "none"
     return (f"{method}: {result['successes']}/{result['attempts']} attempts succeeded ({result['success_rate']:.0%}), "
             f"completion {result['completion_rate']:.0%}, {result['detections_without_grasp']} detections without an "
-            f"executable grasp; failures: {failures}; "
+            f"executable grasp, {result['pushes']} pushes; failures: {failures}; "
             f"{time.perf_counter() - start:.0f} s wall -> {report}" + (f", replay {html}" if html else ""))
 
 

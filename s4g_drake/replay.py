@@ -11,6 +11,7 @@ from pydrake.math import RigidTransform
 from pydrake.perception import BaseField, Fields, PointCloud
 
 from s4g_drake.gripper import GRIPPER
+from s4g_drake.motion.push import hand_pose
 
 
 WORKCELL_VIEW = ((-0.6, -0.9, 1.0), (0.45, 0.0, 0.1))
@@ -50,6 +51,23 @@ def add_grasp_marker(meshcat: Meshcat, path: str, pose: np.ndarray, start: float
         meshcat.SetTransform(f"{path}/{name}", RigidTransform(centre))
     meshcat.SetTransform(path, RigidTransform(pose))
     show_between(meshcat, path, start, end, since)
+
+
+def add_push_marker(meshcat: Meshcat, path: str, start: np.ndarray, end: np.ndarray, t_start: float, t_end: float,
+                    since: float = 0.0) -> None:
+    """A push in the recording from `t_start` to `t_end`: the closed fingers (blue) where the push starts,
+    fingertips at `start`, and a bar along the fingertips' way to `end`. Call it while meshcat records
+    (as `add_grasp_marker`)."""
+    colour = Rgba(0.15, 0.35, 0.95, 0.6)
+    direction = (end - start) / max(float(np.linalg.norm(end - start)), 1e-9)
+    fingers = np.array([GRIPPER.finger_length, 2 * GRIPPER.finger_width, GRIPPER.thickness])
+    meshcat.SetObject(f"{path}/fingers", Box(*fingers), colour)
+    meshcat.SetTransform(f"{path}/fingers", RigidTransform([GRIPPER.finger_length / 2, 0.0, 0.0]))
+    meshcat.SetTransform(path, RigidTransform(hand_pose(start, direction)))
+    length = float(np.linalg.norm(end - start))
+    meshcat.SetObject(f"{path}/travel", Box(0.004, 0.004, length), colour)
+    meshcat.SetTransform(f"{path}/travel", RigidTransform([GRIPPER.finger_length, 0.0, length / 2]))
+    show_between(meshcat, path, t_start, t_end, since)
 
 
 def show_between(meshcat: Meshcat, path: str, start: float, end: float | None, since: float = 0.0) -> None:

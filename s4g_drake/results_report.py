@@ -59,7 +59,8 @@ def filter_mark(data: dict, method: str) -> str:
     the selection centred its grasps on their seen contacts (`selection.centring`), " (+ push 10 mm)" with
     a push allowance, " (+ no repeats)" for a trial that left out grasps near its failed ones
     (`clear --avoid-failed`), " (up to 6 idle)" for rounds that ended after 6 detections in a row without an
-    executable grasp instead of MAX_IDLE; reports from before a key existed ran without it."""
+    executable grasp instead of MAX_IDLE, " (+ up to 3 pushes)" for rounds that could push a stuck scene
+    (`clear --max-pushes`, on by default); reports from before a key existed ran without it."""
     names = [label for key, label in FILTERS.items() if data.get(key, False)]
     mark = f" (+ {' and '.join(names)} filter{'s' if len(names) > 1 else ''})" if names else ""
     mark += f" ({data['turns']} turns)" if method == "s4g" and data.get("turns", 1) > 1 else ""
@@ -69,6 +70,7 @@ def filter_mark(data: dict, method: str) -> str:
     mark += " (+ centred)" if data.get("selection", {}).get("centring", False) else ""
     mark += f" (+ push {1000 * data['push_allowance']:.0f} mm)" if data.get("push_allowance", 0.0) else ""
     mark += f" (up to {data['max_idle']} idle)" if data.get("max_idle", MAX_IDLE) != MAX_IDLE else ""
+    mark += f" (+ up to {data['max_pushes']} pushes)" if data.get("max_pushes", 0) else ""
     return mark + (" (+ no repeats)" if data.get("avoid_failed", False) else "")
 
 

@@ -11,6 +11,11 @@ rewritten atomically after every round, so a killed trial leaves what it complet
 `run_trials(resume=True)` (`clear --resume`) goes on from the next round of a report made with the
 same options and checkpoint. Each round records the commit that ran it.
 
+With `max_pushes` > 0 (the default; `clear --no-push` sets 0, the paper's protocol), a detection without
+an executable grasp may push an object aside (s4g_drake.motion.push) before the next observation, at
+most `max_pushes` times a round; the pushes are records of their own (`kind` "push"), counted per round
+and in all (`pushes`, `push_failures`), and spend no attempt.
+
 After a round every executed grasp is judged against the complete scene its attempt observed, by
 Table 1's rule (`judge_attempts`): the report's `judged` counts, per outcome, the grasps the contact
 model accepts, so a slip of a grasp the labels call good (the simulated grip is stricter than the
@@ -44,10 +49,11 @@ from s4g_drake.grasp import GraspArray
 from s4g_drake.methods import ORACLES, make_proposer
 from s4g_drake.motion.reachability import ReachabilityChecker
 from s4g_drake.objects.model import ObjectModel
-from s4g_drake.replay import REPLAY_FPS, add_grasp_marker, show_between
+from s4g_drake.replay import REPLAY_FPS, add_grasp_marker, add_push_marker, show_between
 from s4g_drake.scenes import SceneError, synthesize_scene
 from s4g_drake.selection import MAX_ALLOWANCE, settings as selection_settings
-from s4g_drake.systems.planner import FAILURE_KINDS, MAX_IDLE, AttemptRecord, PlannerState, executed_count, trailing_idle
+from s4g_drake.systems.planner import (FAILURE_KINDS, GRASP, MAX_IDLE, MAX_PUSHES, PUSH_FAILED, PUSH_KIND, AttemptRecord, PlannerState,
+                                       after_failure, executed_count, push_count, trailing_idle)
 
 CHUNK = 1.0
 SIM_SECONDS_PER_ATTEMPT = 40.0
@@ -76,6 +82,7 @@ class TrialOptions:
     avoid_failed: bool = False
     seen_preference: bool = True
     max_idle: int = MAX_IDLE
+    max_pushes: int = MAX_PUSHES
 
 
 @dataclass(frozen=True)
@@ -112,6 +119,8 @@ def validate(opts: TrialOptions, library: list[ObjectModel]) -> None:
         raise TrialError(f"{opts.method} proposes the contact model's grasps on the true scene; it takes no --checkpoint")
     if opts.align and not opts.cone_filter:
         raise TrialError("--align turns grasps into the friction cone: it needs the cone filter (drop --no-cone-filter)")
+    if opts.max_pushes < 0:
+        raise TrialError(f"--max-pushes must be >= 0, got {opts.max_pushes}")
     if not 0.0 <= opts.push_allowance <= MAX_ALLOWANCE:
         raise TrialError(f"--push-allowance must be between 0 and {MAX_ALLOWANCE} m, got {opts.push_allowance}")
     if not library:
@@ -194,14 +203,14 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, repla
                                       workcell_filter=opts.workcell_filter, occlusion_filter=opts.occlusion_filter,
                                       repair=opts.repair, cone_filter=opts.cone_filter, align=opts.align,
                                       push_allowance=opts.push_allowance, avoid_failed=opts.avoid_failed,
-                                      seen_preference=opts.seen_preference, max_idle=opts.max_idle)
+                                      seen_preference=opts.seen_preference, max_idle=opts.max_idle, max_pushes=opts.max_pushes)
         try:
             simulator, context = _start(cell, good.poses, good.state, meshcat, replay_time)
             _advance(cell, simulator, context, budget, bar, clock, good)
             break
         except (RuntimeError, ValueError) as error:
             errors.append(f"{type(error).__name__}: {str(error).splitlines()[0]}")
-            good.state = _after_error(good.state, good.time, errors[-1])
+            good.state = after_failure(good.state, good.time, errors[-1])
         records = good.state.records
         if executed_count(records) >= opts.max_attempts or trailing_idle(records) >= opts.max_idle or good.time >= budget:
             break
@@ -302,13 +311,6 @@ def _advance(cell: ClearingCell, simulator: Simulator, context, budget: float, b
         bar.refresh()
 
 
-def _after_error(state: PlannerState, now: float, cause: str) -> PlannerState:
-    """The planner's state after a simulation error: the attempt in progress failed; start again at home."""
-    start = state.attempt.start if state.attempt is not None else now
-    record = AttemptRecord(len(state.records), "simulation_error", cause, start, now)
-    return PlannerState(entered=now, request=state.request, records=state.records + (record,))
-
-
 def _in_dropoff(poses: np.ndarray, config: WorkcellConfig) -> np.ndarray:
     b = config.dropoff_bin
     half = 0.5 * np.asarray(b.inner_size) + b.wall_thickness
@@ -327,6 +329,9 @@ def _finish_replay(meshcat, prefix: str, replay_time: float, end: float, records
         if record.grasp_pose:
             add_grasp_marker(meshcat, f"grasps/{prefix}/attempt_{record.index:02d}", np.array(record.grasp_pose),
                              record.sim_start, record.sim_end, success=record.outcome == "success", since=-replay_time)
+        if record.push_start:
+            add_push_marker(meshcat, f"pushes/{prefix}/attempt_{record.index:02d}", np.array(record.push_start),
+                            np.array(record.push_end), record.sim_start, record.sim_end, since=-replay_time)
 
 
 def _stats(values: list[float]) -> dict:
@@ -362,7 +367,7 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer, commi
     return {
         "method": opts.method, "rounds": len(results), "attempts": attempts, "successes": successes,
         "success_rate": successes / attempts if attempts else 0.0,
-        "detections_without_grasp": len(records) - attempts,
+        "detections_without_grasp": _idle_count(records),
         "completion_rate": delivered / placed if placed else 0.0,
         "failures": failures,
         "repaired": {"attempts": sum(r.executed and r.repaired for r in records),
@@ -372,6 +377,7 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer, commi
                       for tier, inside in (("inside", True), ("outside", False))},
         "pushing": {"attempts": sum(r.executed and r.allowance > 0 for r in records),
                     "successes": sum(r.outcome == "success" and r.allowance > 0 for r in records)},
+        "pushes": push_count(tuple(records)), "push_failures": sum(r.kind == PUSH_KIND and r.outcome == PUSH_FAILED for r in records),
         "timing_ms": {name: _stats([getattr(r, f"{name}_ms") for r in perceived])
                       for name in ("processing", "inference", "selection", "planning", "total")},
         "wall_per_attempt_s": _stats([w for w, r in zip(walls, records) if r.executed]),
@@ -385,6 +391,8 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer, commi
         "avoid_failed": opts.avoid_failed,
         "seen_preference": opts.seen_preference,
         "max_idle": opts.max_idle,
+        "push": opts.max_pushes > 0,
+        "max_pushes": opts.max_pushes,
         "selection": selection_settings(),
         "git_commit": commit,
         "workcell": workcell_record(config),
@@ -411,20 +419,26 @@ def _log_entry(record: AttemptRecord) -> dict:
     return asdict(record)
 
 
+def _idle_count(records) -> int:
+    """Detections without an executable grasp: the records that are neither an executed grasp nor a push."""
+    return sum(r.kind == GRASP and not r.executed for r in records)
+
+
 def _round_row(r: RoundResult) -> dict:
     successes = sum(a.outcome == "success" for a in r.records)
     return {"round": r.index, "seed": r.seed, "objects_placed": r.placed, "objects_delivered": r.delivered,
-            "attempts": executed_count(r.records), "detections_without_grasp": len(r.records) - executed_count(r.records),
-            "successes": successes, "sim_time_s": r.sim_time, "wall_time_s": r.wall_time,
+            "attempts": executed_count(r.records), "detections_without_grasp": _idle_count(r.records),
+            "pushes": push_count(r.records), "successes": successes, "sim_time_s": r.sim_time, "wall_time_s": r.wall_time,
             "real_time_factor": r.sim_time / r.wall_time if r.wall_time else 0.0, "simulation_errors": list(r.errors),
             "git_commit": r.git_commit,
             "objects_drawn": [{"name": n, "family": f, "delivered": d} for n, f, d in r.drawn]}
 
 
 RESUME_KEYS = ("method", "seed", "objects", "max_attempts", "noise_sigma", "workcell_filter", "occlusion_filter", "turns", "repair", "cone_filter", "align",
-               "push_allowance", "avoid_failed", "seen_preference", "max_idle")
+               "push_allowance", "avoid_failed", "seen_preference", "max_idle", "max_pushes")
 PREDATES = {"workcell_filter": False, "occlusion_filter": False, "turns": 1, "repair": False, "cone_filter": False, "align": False,
-            "push_allowance": 0.0, "avoid_failed": False, "seen_preference": False, "max_idle": MAX_IDLE}  # what a report made before a key existed ran with
+            "push_allowance": 0.0, "avoid_failed": False, "seen_preference": False, "max_idle": MAX_IDLE,
+            "max_pushes": 0}  # what a report made before a key existed ran with
 
 
 def load_rounds(report_path: Path, opts: TrialOptions, proposer, config: WorkcellConfig,
@@ -460,7 +474,7 @@ def _rounds_from_report(rows: list[dict], log: list[dict], commit: str) -> list[
     """RoundResults from a report's per-round rows and its attempt log (each round's entries in order)."""
     results, start = [], 0
     for row in rows:
-        count = row["attempts"] + row["detections_without_grasp"]
+        count = row["attempts"] + row["detections_without_grasp"] + row.get("pushes", 0)
         entries = log[start:start + count]
         start += count
         records = tuple(record_from_log(e) for e in entries)
@@ -480,6 +494,7 @@ def record_from_log(entry: dict) -> AttemptRecord:
     values["grasp_pose"] = tuple(map(tuple, entry["grasp_pose"]))
     values["scene_poses"] = tuple(tuple(map(tuple, pose)) for pose in entry.get("scene_poses", ()))
     values["scene_objects"] = tuple(entry.get("scene_objects", ()))
+    values.update({key: tuple(entry.get(key, ())) for key in ("push_start", "push_end")})
     return AttemptRecord(**values)
 
 

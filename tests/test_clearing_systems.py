@@ -27,6 +27,8 @@ from s4g_drake.selection import MAX_GRASPS, grasp_distance, grasp_distances
 from s4g_drake.station import add_robot
 from s4g_drake.systems.gravity import GravityCompensation
 from s4g_drake.systems.perception import POLL_PERIOD, GraspPerception, Proposal
+from s4g_drake.systems.push_planner import PushPlanner
+from s4g_drake.motion.push import PUSH_OPENING
 from s4g_drake.systems.reachability_filter import try_order
 from s4g_drake.systems.selector import GraspSelector
 from tests.conftest import make_box_object
@@ -376,7 +378,7 @@ def test_gripper_closes_on_a_box_to_its_width(tmp_path):
 
 # --- The clearing diagram --------------------------------------------------------------------------
 
-SUBSYSTEMS = ("perception", "selector", "reachability", "trajectory", "gravity", "planner")
+SUBSYSTEMS = ("perception", "selector", "reachability", "pusher", "trajectory", "gravity", "planner")
 
 
 @pytest.fixture(scope="module")
@@ -432,6 +434,12 @@ def test_retrying_failed_grasps_leaves_the_selectors_avoid_input_unconnected(che
         cell, simulator = _clearing_simulator(StubProposer(), checker, avoid_failed=avoid_failed)
         selector = cell.diagram.GetSubsystemByName("selector")
         assert selector.GetInputPort("avoid").HasValue(selector.GetMyContextFromRoot(simulator.get_context())) == avoid_failed
+
+
+def test_without_pushes_the_diagram_has_no_push_planner_and_the_planner_never_pushes(checker):
+    cell, simulator = _clearing_simulator(StubProposer(), checker, max_pushes=0)
+    assert not cell.diagram.HasSubsystemNamed("pusher")
+    assert not cell.planner.GetInputPort("push").HasValue(cell.planner.GetMyContextFromRoot(simulator.get_context()))
 
 
 def test_the_clearing_selector_prefers_grasps_in_view_unless_told_otherwise(checker):
@@ -571,3 +579,63 @@ def test_the_selector_pushes_a_neighbour_only_within_its_allowance_and_never_int
 def test_a_push_allowance_outside_the_fingers_thickness_is_refused(allowance):
     with pytest.raises(ValueError, match="push allowance"):
         GraspSelector(0.3, push_allowance=allowance)
+
+
+# --- Pushing ---------------------------------------------------------------------------------------
+
+WALL_Y = CONFIG.bin.center_xy[1] - CONFIG.bin.inner_size[1] / 2  # the -y wall's inner face
+BOX_000 = (0.1201, 0.0381, 0.0666)  # the library's box_000: too long to grasp along x, 3.8 cm across y
+
+
+@pytest.fixture(scope="module")
+def push_checker() -> ReachabilityChecker:
+    return ReachabilityChecker(CONFIG, finger_opening=PUSH_OPENING)
+
+
+def _push_for(pusher: PushPlanner, proposal: Proposal):
+    context = pusher.CreateDefaultContext()
+    pusher.GetInputPort("proposal").FixValue(context, proposal)
+    return pusher.GetOutputPort("push").Eval(context)
+
+
+def test_the_push_planner_plans_a_reachable_push_off_the_wall_through_its_ports(push_checker):
+    length, depth, height = BOX_000
+    face = WALL_Y + 0.036
+    box = _surface_points(np.array([CONFIG.bin.center_xy[0] - length / 2, face, CONFIG.bin.floor_z]),
+                          np.array([CONFIG.bin.center_xy[0] + length / 2, face + depth, CONFIG.bin.floor_z + height]))
+    pusher = PushPlanner(push_checker, CONFIG.bin, MIN_QUALITY)
+    result = _push_for(pusher, Proposal(1, EMPTY, box))
+    assert result.plan is not None and result.tried == 1 and result.offered >= 1
+    np.testing.assert_allclose(result.plan.push.direction, [0.0, 1.0, 0.0])
+    plan = result.plan
+    assert plan.approach.shape[1] == plan.stroke.shape[1] == plan.retreat.shape[1] == 7
+    assert push_checker.motion_is_clear(HOME, plan.approach[0]) and push_checker.motion_is_clear(plan.retreat[-1], HOME)
+    empty = _push_for(pusher, Proposal(2, EMPTY, np.zeros((0, 3))))
+    assert empty.plan is None and empty.offered == 0
+
+
+def test_a_push_moves_a_box_off_a_wall_and_the_next_detection_finds_a_grasp_on_it(checker):
+    """box_000 standing 3.6 cm from the -y wall, its 3.8 cm across the wall: too close for a finger beside
+    it (the oracle, the contact model's labels on the true scene, has no grasp), room for the closed
+    hand's 2.4 cm side. The first detection finds nothing and the planner pushes it away from the wall;
+    it slides upright, and the next detection finds a grasp the arm can reach."""
+    box = [o for o in default_library() if o.name == "box_000"]
+    cell = build_clearing_diagram(CONFIG, box, make_proposer("oracle", config=CONFIG), checker, dropoff_configurations(checker, CONFIG),
+                                  max_attempts=1)
+    simulator = Simulator(cell.diagram)
+    context = simulator.get_mutable_context()
+    start = RigidTransform([CONFIG.bin.center_xy[0], WALL_Y + 0.036 + BOX_000[1] / 2, CONFIG.bin.floor_z + BOX_000[2] / 2 + 0.001])
+    cell.set_object_poses(context, start.GetAsMatrix4()[None])
+    simulator.Initialize()
+    planner_context = cell.planner.GetMyContextFromRoot(context)
+    state = cell.planner.planner_state(planner_context)
+    while state.mode != "approach" and context.get_time() < 40.0:
+        simulator.AdvanceTo(context.get_time() + 0.5)
+        state = cell.planner.planner_state(planner_context)
+    assert [(r.kind, r.outcome) for r in state.records] == [("grasp", "no_grasp"), ("push", "pushed")]
+    assert state.mode == "approach", "the detection after the push found a reachable grasp"
+    push = state.records[1]
+    assert push.push_end[1] - push.push_start[1] > 0.05 and push.target == 0
+    after = cell.object_poses(context)[0]
+    assert after[1, 3] - start.translation()[1] > 0.03, "the box is farther from the wall"
+    assert after[2, 2] > 0.99, "and still upright"

@@ -11,10 +11,13 @@ from s4g_drake.arm import ARM
 from s4g_drake.config import WorkcellConfig
 from s4g_drake.grasp import Grasp, GraspArray
 from s4g_drake.gripper import GRIPPER
-from s4g_drake.motion.reachability import GraspPlan
+from s4g_drake.motion.push import Push
+from s4g_drake.motion.reachability import GraspPlan, PushPlan
 from s4g_drake.selection import Selection
 from s4g_drake.systems.perception import Proposal
-from s4g_drake.systems.planner import LOST_CAUSES, MAX_IDLE, NOT_LIFTED, AttemptRecord, BinPickingPlanner, PlannerTiming, _nested
+from s4g_drake.systems.planner import (LOST_CAUSES, MAX_IDLE, NOT_LIFTED, AttemptRecord, BinPickingPlanner, PlannerTiming, _nested,
+                                       after_failure)
+from s4g_drake.systems.push_planner import PushResult
 from s4g_drake.systems.reachability_filter import FilterResult
 
 CONFIG = WorkcellConfig()
@@ -34,10 +37,11 @@ def _grasp_at(xyz: np.ndarray) -> Grasp:
 class Rig:
     """The planner alone in a simulator, every input fixed and re-fixable between steps."""
 
-    def __init__(self, object_xyz: np.ndarray = IN_BIN, hand_frame=None, q_dropoff: np.ndarray = HOME + 0.1, object_names=()):
+    def __init__(self, object_xyz: np.ndarray = IN_BIN, hand_frame=None, q_dropoff: np.ndarray = HOME + 0.1, object_names=(),
+                 max_pushes: int = 0):
         bodies = list(range(1, len(np.atleast_2d(object_xyz)) + 1))
         self.planner = BinPickingPlanner(bodies, CONFIG.bin, CONFIG.dropoff_bin, HOME, q_dropoff, max_attempts=3, timing=TIMING,
-                                         hand_frame=hand_frame, object_names=object_names)
+                                         hand_frame=hand_frame, object_names=object_names, max_pushes=max_pushes)
         self.hand = RigidTransform()
         self.simulator = Simulator(self.planner)
         self.context = self.simulator.get_mutable_context()
@@ -375,3 +379,106 @@ def test_an_object_lost_after_the_lift_says_where_the_carry_left_it(at_carry_end
     assert rig.run(TIMING.release_time + 0.1) == "return"
     record = rig.planner.records(rig.context)[-1]
     assert (record.outcome, record.cause) == ("slipped", cause)
+
+
+PUSH = Push(IN_BIN - [0.0, 0.04, 0.03], IN_BIN + [0.0, 0.02, -0.03], np.array([0.0, 1.0, 0.0]), IN_BIN, 0, "wall")
+PUSH_PLAN = PushPlan(PUSH, np.vstack([HOME + 0.02, HOME + 0.03]), np.vstack([HOME + 0.04, HOME + 0.05]),
+                     np.vstack([HOME + 0.06, HOME + 0.07]))
+
+
+def _pushing(max_pushes: int = 1, offer: PushResult = PushResult(PUSH_PLAN, 2, 1, 5.0)) -> Rig:
+    """A rig whose first detection finds no grasp while the push input offers `offer`."""
+    rig = Rig(max_pushes=max_pushes)
+    rig.fix("push", offer)
+    assert rig.run(0.4) == "detect"
+    rig.trajectory(done=False, command_id=-1)
+    rig.perceive(with_grasp=False)
+    rig.run(0.1)
+    return rig
+
+
+def _command(rig: Rig):
+    return rig.planner.GetOutputPort("arm_command").Eval(rig.context)
+
+
+def test_a_detection_without_a_grasp_pushes_with_the_hand_closed_and_logs_the_push_as_its_own_record():
+    rig = _pushing()
+    assert rig.state.mode == "push"
+    (detection,) = rig.planner.records(rig.context)
+    assert detection.outcome == "no_grasp" and detection.kind == "grasp"
+    np.testing.assert_array_equal(_command(rig).waypoints, PUSH_PLAN.approach)
+    rig.run(0.5)
+    assert rig.planner.GetOutputPort("gripper_command").Eval(rig.context)[0] < GRIPPER.max_opening / 2, "the hand closes"
+    rig.finish_motion()
+    assert rig.run(0.1) == "stroke"
+    np.testing.assert_array_equal(_command(rig).waypoints, PUSH_PLAN.stroke)
+    assert _command(rig).speed == TIMING.push_speed < 1.0
+    rig.move_object(IN_BIN + [0.0, 0.05, 0.0])
+    rig.finish_motion()
+    assert rig.run(0.1) == "return"
+    push = rig.planner.records(rig.context)[-1]
+    assert (push.kind, push.outcome, push.cause, push.target) == ("push", "pushed", "target moved 50 mm", 0)
+    assert push.push_start == tuple(PUSH.start) and push.push_end == tuple(PUSH.end) and push.planning_ms == 5.0
+    assert not push.executed and push.sim_start == detection.sim_end
+    np.testing.assert_array_equal(_command(rig).waypoints, np.vstack([PUSH_PLAN.retreat, HOME]))
+    rig.finish_motion()
+    assert rig.run(0.1) == "observe"
+    assert rig.planner.GetOutputPort("gripper_command").Eval(rig.context)[0] == pytest.approx(GRIPPER.max_opening / 2)
+    assert rig.run(0.4) == "detect", "a push is no idle detection: the round goes on"
+
+
+@pytest.mark.parametrize("stage", ["push", "stroke"])
+def test_a_push_that_does_not_finish_is_a_failed_push_and_the_round_goes_on(stage):
+    rig = _pushing()
+    if stage == "stroke":
+        rig.finish_motion()
+        assert rig.run(0.1) == "stroke"
+        rig.trajectory(done=False, command_id=-1)
+    assert rig.run(TIMING.motion_timeout + 0.2) == "return"
+    failed = rig.planner.records(rig.context)[-1]
+    assert (failed.kind, failed.outcome) == ("push", "push_failed") and stage in failed.cause
+    way_out = PUSH_PLAN.approach[:1] if stage == "push" else PUSH_PLAN.retreat
+    np.testing.assert_array_equal(_command(rig).waypoints, np.vstack([way_out, HOME]))
+    rig.finish_motion()
+    assert rig.run(0.1) == "observe"
+    assert rig.run(0.4) == "detect"
+
+
+def test_pushes_are_bounded_per_round_and_each_breaks_a_run_of_idle_detections():
+    rig = _pushing(max_pushes=1)
+    rig.finish_motion()
+    rig.run(0.1)
+    rig.finish_motion()
+    rig.run(0.1)
+    rig.finish_motion()
+    assert rig.run(0.1) == "observe"
+    for _ in range(MAX_IDLE):
+        assert rig.run(0.4) == "detect"
+        rig.perceive(with_grasp=False)
+        assert rig.run(0.1) == "observe", "the round's one push is spent"
+    assert rig.run(0.4) == "done"
+    assert [r.outcome for r in rig.planner.records(rig.context)] == ["no_grasp", "pushed"] + ["no_grasp"] * MAX_IDLE
+
+
+def test_without_a_reachable_push_the_detection_says_so_and_the_planner_observes_again():
+    rig = _pushing(offer=PushResult(None, 3, 3, 9.0))
+    assert rig.state.mode == "observe"
+    (detection,) = rig.planner.records(rig.context)
+    assert detection.outcome == "no_grasp" and "no push (3 of 3" in detection.cause
+
+
+def test_without_pushes_the_push_input_is_not_read():
+    rig = _pushing(max_pushes=0)
+    assert rig.state.mode == "observe" and [r.outcome for r in rig.planner.records(rig.context)] == ["no_grasp"]
+    with pytest.raises(ValueError, match="max_pushes must be >= 0"):
+        Rig(max_pushes=-1)
+
+
+def test_a_simulation_failure_during_a_push_is_a_failed_push():
+    rig = _pushing()
+    state = after_failure(rig.state, 3.0, "RuntimeError: penetration")
+    failed = state.records[-1]
+    assert (failed.kind, failed.outcome, failed.cause, failed.sim_end) == ("push", "push_failed", "RuntimeError: penetration", 3.0)
+    assert failed.push_start == tuple(PUSH.start) and state.mode == "observe" and state.attempt is None
+    grasping = after_failure(_at_approach().state, 3.0, "RuntimeError: x").records[-1]
+    assert (grasping.kind, grasping.outcome) == ("grasp", "simulation_error")

@@ -89,6 +89,15 @@ def test_a_trial_with_another_idle_limit_is_marked(tmp_path: Path):
     assert longer[0] == "s4g (up to 6 idle)" and default[0] == "s4g"
 
 
+def test_a_trial_that_could_push_is_marked_and_pools_only_with_its_kind(tmp_path: Path):
+    pushing = load_trial(write(tmp_path / "trial-p.json", TRIAL | {"max_pushes": 3, "pushes": 4}))
+    assert table2_rows([pushing], paper=False)[0][0] == "s4g (+ up to 3 pushes)"
+    plain = load_trial(write(tmp_path / "trial-n.json", TRIAL | {"max_pushes": 0}))
+    assert table2_rows([plain], paper=False)[0][0] == "s4g"
+    with pytest.raises(ReportInputError, match="another method and options"):
+        pool_trials([pushing, plain])
+
+
 def test_trials_of_one_configuration_pool_into_one_row(inputs, tmp_path: Path):
     other = TRIAL | {"attempts": 4, "successes": 1, "failures": {"no_grasp": 3}, "seed": 1,
                      "timing_ms": TIMING | {"total": {"median": 1000.0, "p90": 1200.0}},

@@ -12,14 +12,15 @@ from s4g_drake.detector import DetectionTiming, DetectorError
 from s4g_drake.grasp import GraspArray
 from s4g_drake.objects import default_library
 from s4g_drake.replay import REPLAY_FPS, start_meshcat
-from s4g_drake.systems.planner import FAILURE_KINDS, MAX_IDLE, AttemptRecord
+from s4g_drake.systems.planner import FAILURE_KINDS, MAX_IDLE, MAX_PUSHES, AttemptRecord
 from s4g_drake import selection, trials
 from s4g_drake.trials import TrialError, TrialOptions, run_trials
 from tests.conftest import animated_keys
 
 REPORT_KEYS = {"method", "rounds", "attempts", "successes", "success_rate", "completion_rate", "failures", "detections_without_grasp",
                "timing_ms", "per_round", "seed", "git_commit", "checkpoint", "repair", "repaired", "cone_filter", "cone_tier", "workcell",
-               "push_allowance", "pushing", "seen_preference", "library", "selection", "max_idle"}
+               "push_allowance", "pushing", "seen_preference", "library", "selection", "max_idle", "push", "max_pushes", "pushes",
+               "push_failures"}
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +53,9 @@ def test_the_report_keys_and_counts_are_consistent(one_object_trial):
     assert set(report["failures"]) == set(FAILURE_KINDS)
     idle = report["failures"]["no_grasp"] + report["failures"]["unreachable"]
     assert report["detections_without_grasp"] == idle
-    assert report["attempts"] + idle == len(report["attempt_log"]) == report["successes"] + sum(report["failures"].values())
+    assert report["attempts"] + idle == report["successes"] + sum(report["failures"].values())
+    assert report["attempts"] + idle + report["pushes"] == len(report["attempt_log"])
+    assert report["push"] is True and report["max_pushes"] == MAX_PUSHES, "pushing is on by default"
     assert report["success_rate"] == pytest.approx(report["successes"] / report["attempts"])
     repaired = [a for a in report["attempt_log"] if a["repaired"]]
     assert report["repaired"]["attempts"] == sum(a["outcome"] not in ("no_grasp", "unreachable") for a in repaired)
@@ -190,7 +193,7 @@ def test_a_simulation_exception_fails_one_attempt_and_the_trial_goes_on(tmp_path
     proposer = _CrashOnce()
     monkeypatch.setattr("s4g_drake.trials.make_proposer", lambda *args, **kwargs: proposer)
     library = [o for o in default_library() if o.name == "cylinder_001"]
-    report = run_trials(TrialOptions(objects=1, max_attempts=3, seed=1, method="antipodal"), library,
+    report = run_trials(TrialOptions(objects=1, max_attempts=3, seed=1, method="antipodal", max_pushes=0), library,
                         load_workcell_config(), tmp_path / "t.json", progress=False)
     outcomes = [a["outcome"] for a in report["attempt_log"]]
     assert outcomes == ["simulation_error"] + ["no_grasp"] * MAX_IDLE
@@ -203,7 +206,7 @@ def test_a_round_ends_after_max_idle_detections_without_a_grasp(tmp_path, monkey
     proposer = _FindsNothing()
     monkeypatch.setattr("s4g_drake.trials.make_proposer", lambda *args, **kwargs: proposer)
     library = [o for o in default_library() if o.name == "cylinder_001"]
-    report = run_trials(TrialOptions(objects=1, max_attempts=3, seed=1, method="antipodal", max_idle=max_idle), library,
+    report = run_trials(TrialOptions(objects=1, max_attempts=3, seed=1, method="antipodal", max_idle=max_idle, max_pushes=0), library,
                         load_workcell_config(), tmp_path / "t.json", progress=False)
     assert [a["outcome"] for a in report["attempt_log"]] == ["no_grasp"] * max_idle
     assert proposer.calls == max_idle and report["max_idle"] == max_idle
@@ -264,7 +267,8 @@ def test_resume_keeps_the_finished_rounds_and_runs_the_rest(one_object_trial, tm
                                               ({"repair": True}, "repair False"),
                                               ({"push_allowance": 0.01}, "push_allowance 0.0"),
                                               ({"seen_preference": False}, "seen_preference True"),
-                                              ({"max_idle": 6}, "max_idle 3")])
+                                              ({"max_idle": 6}, "max_idle 3"),
+                                              ({"max_pushes": 0}, "max_pushes 3")])
 def test_resume_refuses_a_report_of_another_request(one_object_trial, tmp_path, monkeypatch, changes, message):
     _, written, _ = one_object_trial
     with pytest.raises(TrialError, match=message):
@@ -404,3 +408,78 @@ def test_the_trial_judges_each_executed_grasp(one_object_trial):
     assert closed and all(0 <= a["hand_error_mm"] < 50 and 0 <= a["hand_error_deg"] < 30 for a in closed)
     assert written["hand_error"]["mm"]["median"] == pytest.approx(np.median([a["hand_error_mm"] for a in closed]))
     assert written["judged"]["success"]["attempts"] == report["successes"]
+
+
+def test_a_report_from_before_pushing_resumes_only_without_it(one_object_trial, tmp_path, monkeypatch):
+    _, written, _ = one_object_trial
+    older = {k: v for k, v in written.items() if k not in ("push", "max_pushes")}
+    with pytest.raises(TrialError, match="max_pushes 0"):
+        _resume(tmp_path, monkeypatch, older)
+    report, ran = _resume(tmp_path, monkeypatch, older, max_pushes=0, rounds=2)
+    assert ran == [1] and report["push"] is False and report["max_pushes"] == 0
+
+
+def test_a_negative_push_bound_is_refused_before_work(tmp_path):
+    with pytest.raises(TrialError, match="--max-pushes must be >= 0"):
+        run_trials(TrialOptions(objects=1, method="antipodal", max_pushes=-1), default_library(), load_workcell_config(), tmp_path / "t.json")
+    assert not (tmp_path / "t.json").exists()
+
+
+@pytest.mark.parametrize("flags", [["--no-push", "--max-pushes", "2"], ["--max-pushes", "2", "--no-push"]])
+def test_cli_refuses_no_push_with_a_push_bound_in_one_line_before_any_work(tmp_path, capsys, monkeypatch, flags):
+    monkeypatch.setattr("s4g_drake.cli.load_workcell_config", lambda *a: pytest.fail("work began"))
+    code = main(["clear", "--method", "antipodal", *flags, "--report", str(tmp_path / "t.json")])
+    err = capsys.readouterr().err
+    assert code == 2 and err == "s4g-drake: error: --no-push contradicts --max-pushes 2: give one of them\n"
+    assert not (tmp_path / "t.json").exists()
+
+
+def test_cli_maps_the_push_flags_onto_the_trial(tmp_path, monkeypatch):
+    asked = []
+    monkeypatch.setattr("s4g_drake.cli.run_trials", lambda opts, *a, **k: (asked.append(opts.max_pushes), _SUMMARY)[1])
+    for flags, expected in (([], MAX_PUSHES), (["--no-push"], 0), (["--max-pushes", "5"], 5), (["--no-push", "--max-pushes", "0"], 0)):
+        assert main(["clear", "--method", "antipodal", *flags, "--report", str(tmp_path / "t.json")]) == 0
+        assert asked[-1] == expected
+
+
+_SUMMARY = {"successes": 0, "attempts": 0, "success_rate": 0.0, "completion_rate": 0.0, "detections_without_grasp": 0, "pushes": 0,
+            "failures": {}}
+
+
+def test_the_report_counts_pushes_per_round_and_in_all_and_reads_them_back(tmp_path):
+    def push(index, outcome):
+        return AttemptRecord(index, outcome, "", 1.0, 2.0, kind="push", push_start=(0.5, -0.13, 0.02), push_end=(0.5, -0.07, 0.02))
+
+    rounds = [trials.RoundResult(0, 5, 2, 1, (AttemptRecord(0, "no_grasp", "", 0.0, 1.0), push(1, "pushed"),
+                                              AttemptRecord(2, "success", "", 2.0, 9.0), push(3, "push_failed")),
+                                 9.0, 9.0, (), (1.0,) * 4, "test"),
+              trials.RoundResult(1, 6, 2, 0, (AttemptRecord(0, "no_grasp", "", 0.0, 1.0),), 1.0, 1.0, (), (1.0,), "test")]
+    opts = TrialOptions(rounds=2, objects=2, method="antipodal")
+    report = json.loads(json.dumps(trials.build_report(opts, rounds, None, "test", load_workcell_config(), default_library()[:2])))
+    assert report["pushes"] == 2 and report["push_failures"] == 1 and [r["pushes"] for r in report["per_round"]] == [2, 0]
+    assert report["attempts"] == 1 and report["detections_without_grasp"] == 2 and report["successes"] == 1
+    assert report["failures"]["no_grasp"] == 2 and report["push"] is True
+    assert [e["kind"] for e in report["attempt_log"]] == ["grasp", "push", "grasp", "push", "grasp"]
+    back = trials._rounds_from_report(report["per_round"], report["attempt_log"], "test")
+    assert [len(r.records) for r in back] == [4, 1] and back[0].records[1] == rounds[0].records[1]
+
+
+def test_a_round_pushes_when_detections_find_nothing_and_the_report_and_replay_hold_the_push(tmp_path, monkeypatch):
+    """A proposer that never finds a grasp, one cylinder, one push a round and an idle limit of 1: the
+    detection finds nothing, the planner pushes the cylinder (a push is no idle detection), the next
+    detection finds nothing again and ends the round."""
+    proposer = _FindsNothing()
+    monkeypatch.setattr("s4g_drake.trials.make_proposer", lambda *args, **kwargs: proposer)
+    library = [o for o in default_library() if o.name == "cylinder_001"]
+    meshcat = start_meshcat()
+    report = run_trials(TrialOptions(objects=1, max_attempts=3, seed=1, method="antipodal", max_idle=1, max_pushes=1), library,
+                        load_workcell_config(), tmp_path / "t.json", meshcat, progress=False)
+    log = report["attempt_log"]
+    assert [(a["kind"], a["outcome"]) for a in log] == [("grasp", "no_grasp"), ("push", "pushed"), ("grasp", "no_grasp")]
+    assert report["pushes"] == report["per_round"][0]["pushes"] == 1 and report["attempts"] == 0
+    assert report["detections_without_grasp"] == 2 and report["max_pushes"] == 1
+    push = log[1]
+    assert len(push["push_start"]) == len(push["push_end"]) == 3 and push["target"] == 0
+    fps = REPLAY_FPS
+    assert animated_keys(meshcat)["/drake/pushes/round_00/attempt_01"] == [
+        (0, False), (int(push["sim_start"] * fps), True), (int(push["sim_end"] * fps), False)]

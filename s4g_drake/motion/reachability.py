@@ -14,6 +14,10 @@ configuration) are single ruckig segments, straight lines in joint space; `motio
 line at most `PATH_STEP` apart. A carry whose straight line would sweep the arm through the workcell (an
 IK branch change that swings the base past the camera pole) goes by way of home instead.
 
+A push (s4g_drake.motion.push) is planned the same way (`plan_push`): straight lines down to its start,
+along it and up again, and clear free motions from and back home, by a checker whose IK hand holds its
+fingers nearly closed (`finger_opening`), as the pushing hand does.
+
 Straight lines are enforced by solving IK at evenly spaced poses along them (at most `max_line_step`
 apart), each seeded from (and pulled towards) the previous solution, and rejecting any path whose
 consecutive configurations jump by more than `max_joint_step` in a joint: such a jump is an IK branch
@@ -35,6 +39,7 @@ from s4g_drake.arm import ARM
 from s4g_drake.config import WorkcellConfig
 from s4g_drake.grasp import Grasp, GraspArray
 from s4g_drake.gripper import GRIPPER
+from s4g_drake.motion.push import Push
 from s4g_drake.station import add_robot
 from s4g_drake.workcell import add_workcell
 
@@ -76,6 +81,18 @@ class GraspPlan:
     @property
     def q_lift(self) -> np.ndarray:
         return self.retreat[-1]
+
+
+@dataclass(frozen=True, eq=False)
+class PushPlan:
+    """A reachable push and its joint paths (rows are arm configurations): `approach` down to the push's
+    start (the first row above it, the last at it), `stroke` along the push, `retreat` up from its end;
+    the free motions from home to the approach and from the retreat home are clear."""
+
+    push: Push
+    approach: np.ndarray
+    stroke: np.ndarray
+    retreat: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -138,6 +155,9 @@ class ReachabilityChecker:
     SNOPT stops after `max_iterations` major iterations (default 200). In a sweep of 60 random bin
     grasps, 200 kept all but one of the 30 reachable grasps and cut the mean time spent on an
     unreachable one from 0.31 s to 0.09 s.
+
+    The IK hand's fingers stand `finger_opening` apart (the gripper's full opening by default, as a grasp
+    approaches); a checker for pushes holds them nearly closed (`push.PUSH_OPENING`).
     """
 
     def __init__(
@@ -151,6 +171,7 @@ class ReachabilityChecker:
         max_joint_step: float = 0.3,
         max_iterations: int = 200,
         pose_weights: tuple[float, float] = POSE_WEIGHTS,
+        finger_opening: float = GRIPPER.max_opening,
     ):
         self.min_distance = float(min_distance)
         self.approach_distance = float(approach_distance)
@@ -170,7 +191,7 @@ class ReachabilityChecker:
         self._diagram_context = self._diagram.CreateDefaultContext()
         self._context = plant.GetMyMutableContextFromRoot(self._diagram_context)
         self._grasp_frame = plant.GetFrameByName("grasp_frame", self._robot.gripper)
-        self._fingers_open = np.full(plant.num_positions(self._robot.gripper), GRIPPER.max_opening / 2)
+        self._fingers_open = np.full(plant.num_positions(self._robot.gripper), finger_opening / 2)
         self._finger_indices = self._position_indices(self._robot.gripper)
         over_bin = np.array([*config.bin.center_xy, config.bin.floor_z + SEED_HEIGHT])
         self._extra_seeds = [q for q in [self.configuration_above(over_bin, np.asarray(ARM.home))] if q is not None]
@@ -193,6 +214,26 @@ class ReachabilityChecker:
             plan = self._plan_paths(candidate, q_grasp)
             if plan is not None and self.motion_is_clear(q_seed, plan.q_pregrasp) and self.motion_is_clear(plan.q_lift, q_seed):
                 return replace(plan, carries=self.carry_routes(plan.q_lift, q_seed, releases))
+        return None
+
+    def plan_push(self, push: Push, q_seed: np.ndarray) -> PushPlan | None:
+        """The joint path of `push` with the hand or its twin turned about the approach, or None when
+        neither is reachable: straight lines down to the start, along the push and up, and clear free
+        motions from and back to `q_seed` (home)."""
+        q_seed = np.asarray(q_seed, float)
+        travel, rise = push.end - push.start, push.lift * np.array([0.0, 0.0, 1.0])
+        for pose in push.hand_poses():
+            q_start = self._solve_from_seeds(pose, q_seed)
+            if q_start is None:
+                continue
+            down = self._follow_line(pose, rise, q_start)
+            along = self._follow_line(pose, travel, q_start)
+            up = self._follow_line(translated(pose, travel), rise, along[-1]) if along is not None else None
+            if down is None or up is None:
+                continue
+            approach = np.vstack([down[::-1], q_start])
+            if self.motion_is_clear(q_seed, approach[0]) and self.motion_is_clear(up[-1], q_seed):
+                return PushPlan(push, approach, along, up)
         return None
 
     def motion_is_clear(self, q_from: np.ndarray, q_to: np.ndarray) -> bool:

@@ -1,6 +1,7 @@
 """BinPickingPlanner: the clearing state machine, as a LeafSystem with a timeout on every state.
 
     observe → detect → (select + IK filter) → approach → close → lift → carry → release → home → observe
+                   └─ no executable grasp → (push plan) → push → stroke → home → observe
 
 Perception, selection and the IK filter are the systems upstream of the `proposal`, `selection` and
 `plan` inputs; the planner asks for a detection through `request`, reads the three once the proposal
@@ -13,6 +14,14 @@ failure and sends the arm home, so the planner never hangs.
 `max_attempts` counts executed attempts, the paper's attempts: a detection that yields no grasp or no
 reachable one (IDLE_KINDS) is logged but spends none, and `max_idle` such detections in a row end the
 round, since the scene gives this method nothing more (each observation draws new sensor noise).
+
+Pushing (`max_pushes` > 0, the `push` input connected to a PushPlanner): a detection without an
+executable grasp is logged, and when the round has pushes left and the push input offers a reachable
+push, the closed hand pushes one object aside (the push phase, s4g_drake.motion.push) and goes home to
+observe again. Each push is its own record (`kind` "push": `pushed`, or `push_failed` with its cause,
+with the hand's start and end and its target); pushes spend no attempt, and a push breaks a run of
+idle detections, so a round still ends after `max_idle` detections in a row with neither an executable
+grasp nor a push between them.
 
 `failed_grasps` (K, 4, 4) lists the grasps this planner executed that closed on nothing or did not lift
 their object (UNLIFTED): the selector leaves out grasps that NMS would call the same as one of them, so a
@@ -33,10 +42,11 @@ from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
 from s4g_drake.config import BinConfig
 from s4g_drake.geometry import SYMMETRY_FLIP
 from s4g_drake.gripper import GRIPPER
-from s4g_drake.motion.reachability import GraspPlan
+from s4g_drake.motion.reachability import GraspPlan, PushPlan
 from s4g_drake.selection import Selection
 from s4g_drake.systems.joint_trajectory import NO_COMMAND, JointCommand
 from s4g_drake.systems.perception import Proposal
+from s4g_drake.systems.push_planner import NO_PUSH, PushResult
 from s4g_drake.systems.reachability_filter import FilterResult
 
 NOT_LIFTED = "object not lifted"
@@ -44,14 +54,17 @@ UNLIFTED = (("empty_grasp", None), ("slipped", NOT_LIFTED))  # (outcome, cause o
 FAILURE_KINDS = ("no_grasp", "unreachable", "empty_grasp", "slipped", "collision", "multiple_objects", "timeout", "simulation_error")
 IDLE_KINDS = ("no_grasp", "unreachable")
 MAX_IDLE = 3
+MAX_PUSHES = 3  # pushes a round may make (the clearing's default)
+GRASP, PUSH_KIND = "grasp", "push"  # AttemptRecord.kind
+PUSHED, PUSH_FAILED = "pushed", "push_failed"  # a push record's outcomes
 HELD_RADIUS = 0.15  # m: an object whose origin is this near the grasp frame is still in the hand (objects ≤ 0.2 m across)
 LOST_CAUSES = {
     "over": "released over the drop-off bin but landed outside it",
     "short": "still held where the carry stopped, outside the drop-off bin",
     "dropped": "dropped during the carry",
 }
-OBSERVE, DETECT, APPROACH, CLOSE, LIFT, CARRY, RELEASE, RETURN, DONE = (
-    "observe", "detect", "approach", "close", "lift", "carry", "release", "return", "done")
+OBSERVE, DETECT, APPROACH, CLOSE, LIFT, CARRY, RELEASE, RETURN, DONE, PUSH, STROKE = (
+    "observe", "detect", "approach", "close", "lift", "carry", "release", "return", "done", "push", "stroke")
 
 
 @dataclass(frozen=True)
@@ -73,6 +86,7 @@ class PlannerTiming:
     lifted_height: float = 0.04
     knocked_distance: float = 0.03
     carry_speed: float = 0.6
+    push_speed: float = 0.3
 
 
 @dataclass(frozen=True)
@@ -92,6 +106,11 @@ class AttemptRecord:
     lifted; -1 when the arm never reached a grasp), so a report can tell which objects fail. `allowance`
     (m) is the push allowance the executed grasp's selection needed (`Selection.allowance`; 0: clear of
     the observed cloud).
+
+    `kind` is "grasp" for a detection and the grasp it led to, "push" for a push (the module
+    docstring): its `push_start` and `push_end` are where the closed hand's fingertips began and ended the
+    push (world xyz), `target` the object nearest the pushed segment's centroid, and `planning_ms` the
+    push's planning time.
     """
 
     index: int
@@ -117,6 +136,9 @@ class AttemptRecord:
     in_cone: bool | None = None
     target: int = -1
     allowance: float = 0.0
+    kind: str = GRASP
+    push_start: tuple = ()
+    push_end: tuple = ()
 
     @property
     def total_ms(self) -> float:
@@ -124,8 +146,8 @@ class AttemptRecord:
 
     @property
     def executed(self) -> bool:
-        """Whether the attempt moved the arm to a grasp (not a detection without an executable grasp)."""
-        return self.outcome not in IDLE_KINDS
+        """Whether the attempt moved the arm to a grasp (not a detection without an executable grasp, nor a push)."""
+        return self.kind == GRASP and self.outcome not in IDLE_KINDS
 
 
 def _in_cone(selection: Selection | None, result: FilterResult) -> bool | None:
@@ -144,13 +166,18 @@ def executed_count(records: tuple[AttemptRecord, ...]) -> int:
 
 
 def trailing_idle(records: tuple[AttemptRecord, ...]) -> int:
-    """How many of the last records in a row are detections without an executable grasp."""
+    """How many of the last records in a row are detections without an executable grasp (since the last
+    executed grasp or push)."""
     count = 0
     for record in reversed(records):
-        if record.executed:
+        if record.executed or record.kind == PUSH_KIND:
             break
         count += 1
     return count
+
+
+def push_count(records: tuple[AttemptRecord, ...]) -> int:
+    return sum(r.kind == PUSH_KIND for r in records)
 
 
 @dataclass(frozen=True)
@@ -171,6 +198,7 @@ class _Attempt:
     in_cone: bool | None = None
     carried: str = "dropped"
     allowance: float = 0.0
+    push: PushPlan | None = None
 
 
 @dataclass(frozen=True)
@@ -194,22 +222,26 @@ class BinPickingPlanner(LeafSystem):
     """The state machine of the module docstring.
 
     Inputs: body_poses (plant body poses), finger_state (gripper [q; v]), proposal, selection, plan,
-    trajectory_done (1), trajectory_id (1). Outputs: request (1), arm_command (JointCommand),
+    trajectory_done (1), trajectory_id (1), push (PushResult; optional: unconnected, or `max_pushes` 0,
+    the planner never pushes). Outputs: request (1), arm_command (JointCommand),
     gripper_command (finger desired state, 4), failed_grasps ((K, 4, 4), the module docstring). `hand_frame` (body index, pose X_BG of the grasp frame in
     that body), when given, lets each record say how far the hand was from its grasp before closing.
     `q_dropoff` is one release configuration (7,) or several (k, 7): the carry goes to the n-th mod k,
     n the objects already in the drop-off bin, so they do not pile up on one spot. `object_names`, one
-    per object body, go into every record (`AttemptRecord.scene_objects`).
+    per object body, go into every record (`AttemptRecord.scene_objects`). `max_pushes` bounds a round's
+    pushes (the module docstring).
     """
 
     def __init__(self, object_bodies: list[int], source_bin: BinConfig, dropoff_bin: BinConfig, q_home: np.ndarray,
                  q_dropoff: np.ndarray, max_attempts: int, timing: PlannerTiming = PlannerTiming(), max_idle: int = MAX_IDLE,
-                 hand_frame: tuple[int, np.ndarray] | None = None, object_names: tuple[str, ...] = ()):
+                 hand_frame: tuple[int, np.ndarray] | None = None, object_names: tuple[str, ...] = (), max_pushes: int = 0):
         super().__init__()
         if object_names and len(object_names) != len(object_bodies):
             raise ValueError(f"BinPickingPlanner: {len(object_names)} object names for {len(object_bodies)} object bodies")
         self.object_bodies, self.source_bin, self.dropoff_bin = list(object_bodies), source_bin, dropoff_bin
-        self.object_names = tuple(object_names)
+        if max_pushes < 0:
+            raise ValueError(f"BinPickingPlanner: max_pushes must be >= 0, got {max_pushes}")
+        self.object_names, self.max_pushes = tuple(object_names), int(max_pushes)
         self.hand_frame = (int(hand_frame[0]), np.asarray(hand_frame[1], float)) if hand_frame is not None else None
         self.q_home, self.q_dropoff = np.asarray(q_home, float), np.atleast_2d(np.asarray(q_dropoff, float))
         self.max_attempts, self.max_idle, self.timing = int(max_attempts), int(max_idle), timing
@@ -220,6 +252,7 @@ class BinPickingPlanner(LeafSystem):
         self.DeclareAbstractInputPort("plan", AbstractValue.Make(FilterResult(None, 0, 0, 0.0)))
         self.DeclareVectorInputPort("trajectory_done", 1)
         self.DeclareVectorInputPort("trajectory_id", 1)
+        self.DeclareAbstractInputPort("push", AbstractValue.Make(NO_PUSH))
         self._state = self.DeclareAbstractState(AbstractValue.Make(PlannerState()))
         self.DeclareVectorOutputPort("request", 1, self._calc_request)
         self.DeclareAbstractOutputPort("arm_command", lambda: AbstractValue.Make(JointCommand(NO_COMMAND, self.q_home[None])), self._calc_arm)
@@ -301,13 +334,15 @@ class BinPickingPlanner(LeafSystem):
             outcome, cause = "collision", f"scene knocked before closing; then {outcome}"
         plan = a.plan if a else None
         hand = a.hand_error if a and a.hand_error else (None, None)
+        push = a.push.push if a and a.push else None
         record = AttemptRecord(
             len(s.records), outcome, cause, a.start if a else context.get_time(), context.get_time(), *(a.timing if a else (0.0,) * 4),
             a.unreachable if a else 0, tuple(map(tuple, plan.grasp.as_matrix())) if plan else (), plan.grasp.score if plan else 0.0,
             a.repaired if a else False, scene_poses=tuple(map(_nested, a.scene_poses)) if a else (),
             scene_objects=self.object_names if a else (),
             hand_error_mm=hand[0], hand_error_deg=hand[1], in_cone=a.in_cone if a else None, target=a.target if a else -1,
-            allowance=a.allowance if a else 0.0)
+            allowance=a.allowance if a else 0.0, kind=PUSH_KIND if push else GRASP,
+            push_start=tuple(push.start.tolist()) if push else (), push_end=tuple(push.end.tolist()) if push else ())
         return replace(s, attempt=None, records=s.records + (record,))
 
     def _observe(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
@@ -334,10 +369,50 @@ class BinPickingPlanner(LeafSystem):
                           in_cone=_in_cone(selection, result), allowance=selection.allowance if selection is not None else 0.0)
         s = replace(s, attempt=attempt)
         if selection is None:
-            return self._enter(self._end(s, context, "no_grasp", proposal.error), context, OBSERVE)
+            return self._idle(s, context, "no_grasp", proposal.error)
         if result.plan is None:
-            return self._enter(self._end(s, context, "unreachable", f"{result.tried} candidates tried"), context, OBSERVE)
+            return self._idle(s, context, "unreachable", f"{result.tried} candidates tried")
         return self._move(s, context, APPROACH, result.plan.approach)
+
+    def _idle(self, s: PlannerState, context: Context, outcome: str, cause: str) -> PlannerState:
+        """Log a detection without an executable grasp; then push, when the round has pushes left and a
+        reachable push is offered, else observe again."""
+        if push_count(s.records) >= self.max_pushes or not self.GetInputPort("push").HasValue(context):
+            return self._enter(self._end(s, context, outcome, cause), context, OBSERVE)
+        offer: PushResult = self._input(context, "push")
+        if offer.plan is None:
+            note = f"no push ({offer.tried} of {offer.offered} pushes the cloud allows planned, none reachable)"
+            return self._enter(self._end(s, context, outcome, "; ".join(filter(None, (cause, note)))), context, OBSERVE)
+        a = s.attempt
+        s = self._end(s, context, outcome, cause)
+        target = int(np.argmin(np.linalg.norm(a.before - offer.plan.push.target, axis=1)))
+        push = _Attempt(context.get_time(), a.before, a.delivered_before, a.scene_poses, timing=(0.0, 0.0, 0.0, offer.planning_ms),
+                        target=target, push=offer.plan)
+        return self._move(replace(s, attempt=push), context, PUSH, offer.plan.approach, gripper_open=False, closed_at=context.get_time())
+
+    def _push(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
+        """Down to the push's start, then the stroke at `push_speed`: slow enough that the hand never
+        decelerates faster than friction stops the object, which then never slides free of it (a free
+        slide tips a box taller than its depth over μ)."""
+        if self._motion_finished(context, s):
+            return self._move(s, context, STROKE, s.attempt.push.stroke, self.timing.push_speed)
+        return self._push_timed_out(s, context, elapsed, s.attempt.push.approach[:1])
+
+    def _stroke(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
+        """After the stroke, record the push (how far its target moved) and go home by the retreat."""
+        if self._motion_finished(context, s):
+            retreat = s.attempt.push.retreat
+            moved = np.linalg.norm(self._positions(context)[s.attempt.target] - s.attempt.before[s.attempt.target])
+            s = self._end(s, context, PUSHED, f"target moved {1000 * moved:.0f} mm")
+            return self._move(s, context, RETURN, np.vstack([retreat, self.q_home]))
+        return self._push_timed_out(s, context, elapsed, s.attempt.push.retreat)
+
+    def _push_timed_out(self, s: PlannerState, context: Context, elapsed: float, way_out: np.ndarray) -> PlannerState:
+        """A push motion that does not end within the timeout fails the push; the arm leaves along `way_out`, then home."""
+        if elapsed <= self.timing.motion_timeout:
+            return s
+        s = self._end(s, context, PUSH_FAILED, f"{s.mode} exceeded {self.timing.motion_timeout:g} s")
+        return self._move(s, context, RETURN, np.vstack([way_out, self.q_home]))
 
     def _approach(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
         if self._motion_finished(context, s):
@@ -464,3 +539,17 @@ class BinPickingPlanner(LeafSystem):
 
     def records(self, context: Context) -> tuple[AttemptRecord, ...]:
         return self.planner_state(context).records
+
+
+def after_failure(state: PlannerState, now: float, cause: str) -> PlannerState:
+    """The planner's state after the simulation failed at `now`: the attempt in progress ended as a
+    `simulation_error` (a push in progress as a failed push), and the planner starts again at home."""
+    a = state.attempt
+    start = a.start if a is not None else now
+    if state.mode in (PUSH, STROKE) and a is not None and a.push is not None:
+        push = a.push.push
+        record = AttemptRecord(len(state.records), PUSH_FAILED, cause, start, now, planning_ms=a.timing[3], target=a.target,
+                               kind=PUSH_KIND, push_start=tuple(push.start.tolist()), push_end=tuple(push.end.tolist()))
+    else:
+        record = AttemptRecord(len(state.records), "simulation_error", cause, start, now)
+    return PlannerState(entered=now, request=state.request, records=state.records + (record,))

@@ -1,0 +1,232 @@
+"""Pushes that change a stuck scene: which object, which way, and where the hand goes, in plain numpy.
+
+When a detection finds no executable grasp, the clearing may push one object aside and look again
+(BinPickingPlanner's push phase). The planner does not know which points belong to which object (a
+learned method sees only the cloud), so the observed cloud is segmented the way a robot's depth camera
+allows: the points above the bin floor and inside its walls (`object_points`), joined when they lie
+within SEGMENT_RADIUS of each other (`segment`: the connected components of that radius graph, i.e.
+DBSCAN with a one-point core, then segments of fewer than MIN_SEGMENT_POINTS dropped as noise). Objects
+that touch fall into one segment; a push moves them together, which changes the scene all the same.
+
+The segment to push is the one with the fewest of the method's candidate grasps near it
+(`candidate_counts`: the proposer's candidates above its quality threshold, before the executable
+filter, each counted for the segment nearest its closing region): it is the object the method cannot
+find a grasp on. It is pushed horizontally away from what crowds it, the nearest bin wall or the
+nearest other segment (`directions`; the next nearest obstacles give the fallbacks). The closed hand,
+pointing down with its thin side (`GRIPPER.thickness`) leading, comes down beside the segment on the
+side it is pushed from, its fingertips at HEIGHT_FRACTION of the segment's height (at least
+FLOOR_CLEARANCE above the floor), moves PUSH_TRAVEL along the direction, then rises LIFT. The push is
+low on the object's side, not at its middle: a flat pusher tips a block of depth w once its contact is
+above w / 2μ, and the 12 × 3.8 × 6.7 cm box of the push test, pushed away from its wall across its
+3.8 cm, tipped over with the fingertips at half and at a third of its height and slid upright at a fifth.
+
+A push is offered only where the cloud lets it (`hand_is_clear`): the hand's way down and its start
+clear every object point by HAND_CLEARANCE, its sweep clears the points of the other segments, the
+fingers' footprint stays inside the walls and the pushed segment stays inside them after the push. A
+box flush against a wall leaves the hand no room on the wall's side, so it can only be pushed along the
+wall or away from a neighbour. The IK, the timing and the workcell's collision checks are the grasps'
+(`ReachabilityChecker.plan_push`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from s4g_drake.config import BinConfig
+from s4g_drake.grasp import GraspArray
+from s4g_drake.gripper import GRIPPER
+
+FLOOR_CLEARANCE = 0.01  # m: object points lie this far above the bin floor, and so do the pushing fingertips
+WALL_MARGIN = 0.005  # m: points this near a wall's inner face are the wall's
+SEGMENT_RADIUS = 0.01  # m: points this near each other belong to one segment (the methods' clouds lie on a 5 mm voxel grid)
+MIN_SEGMENT_POINTS = 15
+CANDIDATE_RADIUS = 0.02  # m: a grasp counts for a segment with a point this near its closing region's centre
+PUSH_TRAVEL = 0.06  # m: how far the hand moves along the push
+HAND_CLEARANCE = 0.005  # m: the hand starts this far from the pushed side and keeps this far from other points
+LIFT = 0.12  # m: the hand comes down to the start and leaves the end along vertical lines this long
+HEIGHT_FRACTION = 0.2  # of the segment's height above the floor: where the fingertips push (the module docstring)
+PUSH_OPENING = 0.01  # m: the pads' gap the push's checks give the closed hand (touching pads would be a collision to IK)
+DIRECTIONS = 3  # directions tried per segment, away from its nearest obstacles
+SIDE_STEPS = (0.0, 0.01, -0.01, 0.02, -0.02)  # m: the hand's offsets across the push from the segment's middle, in the order tried
+SAME_DIRECTION_COS = np.cos(np.radians(30.0))
+UP = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True, eq=False)
+class Push:
+    """One push: the closed hand's fingertips (the centre of their ends) come down to `start`, move to
+    `end` along `direction` (a horizontal unit vector) and rise `lift`. `target` is the pushed segment's
+    centroid, `candidates` the method's grasps near it and `away_from` what it is pushed from ("wall" or
+    "segment")."""
+
+    start: np.ndarray
+    end: np.ndarray
+    direction: np.ndarray
+    target: np.ndarray
+    candidates: int
+    away_from: str
+    lift: float = LIFT
+
+    def hand_poses(self) -> tuple[np.ndarray, np.ndarray]:
+        """The grasp frame's pose (4, 4) at the start, and its twin turned 180° about the approach."""
+        pose = hand_pose(self.start, self.direction)
+        return pose, pose @ np.diag([1.0, -1.0, -1.0, 1.0])
+
+
+def hand_pose(tip: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """The grasp frame (4, 4) of a hand pointing straight down, fingertips centred at `tip`, its thickness
+    axis (z) along the horizontal `direction`, so the fingers' thin side leads."""
+    x = -UP
+    z = np.asarray(direction, float)
+    pose = np.eye(4)
+    pose[:3, :3] = np.column_stack([x, np.cross(z, x), z])
+    pose[:3, 3] = np.asarray(tip, float) + GRIPPER.finger_length * UP
+    return pose
+
+
+def object_points(cloud: np.ndarray, b: BinConfig) -> np.ndarray:
+    """The points (M, 3) of `cloud` that can be objects: FLOOR_CLEARANCE above the bin floor and WALL_MARGIN
+    inside its walls."""
+    lo, hi = _interior(b, WALL_MARGIN)
+    keep = np.all((cloud[:, :2] >= lo) & (cloud[:, :2] <= hi), axis=1) & (cloud[:, 2] >= b.floor_z + FLOOR_CLEARANCE)
+    return cloud[keep]
+
+
+def segment(points: np.ndarray, radius: float = SEGMENT_RADIUS, min_points: int = MIN_SEGMENT_POINTS) -> np.ndarray:
+    """Segment labels (M,) of `points`, 0, 1, ... by decreasing size; -1 for points of segments smaller than
+    `min_points`. Two points within `radius` share a segment (Euclidean clustering)."""
+    if len(points) == 0:
+        return np.zeros(0, int)
+    pairs = cKDTree(points).query_pairs(radius, output_type="ndarray").reshape(-1, 2)
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(points), len(points)))
+    _, components = connected_components(graph, directed=False)
+    sizes = np.bincount(components)
+    order = [c for c in np.argsort(-sizes, kind="stable") if sizes[c] >= min_points]
+    labels = np.full(len(points), -1)
+    for label, component in enumerate(order):
+        labels[components == component] = label
+    return labels
+
+
+def candidate_counts(points: np.ndarray, labels: np.ndarray, grasps: GraspArray, radius: float = CANDIDATE_RADIUS) -> np.ndarray:
+    """Per segment, how many of `grasps` have their closing region's centre within `radius` of one of its
+    points (each grasp counted once, for the segment of its nearest point)."""
+    segments = labels.max(initial=-1) + 1
+    kept = labels >= 0
+    if not segments or len(grasps) == 0:
+        return np.zeros(segments, int)
+    centres = grasps.poses[:, :3, 3] + grasps.poses[:, :3, 0] * GRIPPER.finger_length / 2
+    distance, nearest = cKDTree(points[kept]).query(centres)
+    return np.bincount(labels[kept][nearest[distance <= radius]], minlength=segments)
+
+
+def directions(points: np.ndarray, labels: np.ndarray, label: int, b: BinConfig) -> list[tuple[np.ndarray, str]]:
+    """Up to DIRECTIONS horizontal push directions for segment `label`, each away from one of its nearest
+    obstacles (a bin wall's inner face, or another segment's centroid side), nearest first, none within
+    30° of an earlier one."""
+    own = points[labels == label, :2]
+    lo, hi = _interior(b, 0.0)
+    obstacles = [(own[:, 0].min() - lo[0], np.array([1.0, 0.0]), "wall"), (hi[0] - own[:, 0].max(), np.array([-1.0, 0.0]), "wall"),
+                 (own[:, 1].min() - lo[1], np.array([0.0, 1.0]), "wall"), (hi[1] - own[:, 1].max(), np.array([0.0, -1.0]), "wall")]
+    centre = own.mean(axis=0)
+    tree = cKDTree(own)
+    for other in range(labels.max() + 1):
+        if other != label:
+            theirs = points[labels == other, :2]
+            away = centre - theirs.mean(axis=0)
+            obstacles.append((float(tree.query(theirs)[0].min()), away / max(np.linalg.norm(away), 1e-9), "segment"))
+    chosen: list[tuple[np.ndarray, str]] = []
+    for _, away, kind in sorted(obstacles, key=lambda o: o[0]):
+        if all(away @ d[:2] < SAME_DIRECTION_COS for d, _ in chosen):
+            chosen.append((np.array([*away, 0.0]), kind))
+        if len(chosen) == DIRECTIONS:
+            break
+    return chosen
+
+
+def push_for(points: np.ndarray, labels: np.ndarray, label: int, direction: np.ndarray, away_from: str, candidates: int,
+             b: BinConfig) -> Push:
+    """The push of segment `label` along `direction`: the hand starts HAND_CLEARANCE behind its rearmost
+    point, fingertips at HEIGHT_FRACTION of its height, in line with the middle of its width, or moved
+    across by the first of SIDE_STEPS that keeps the fingers inside the walls (a box along a wall)."""
+    own = points[labels == label]
+    lateral = np.cross(UP, direction)
+    along, across = own @ direction, own @ lateral
+    tip = b.floor_z + max(FLOOR_CLEARANCE, HEIGHT_FRACTION * (own[:, 2].max() - b.floor_z))
+    back = along.min() - HAND_CLEARANCE - GRIPPER.half_thickness
+    pushes = []
+    for step in SIDE_STEPS:
+        start = back * direction + (0.5 * (across.min() + across.max()) + step) * lateral + tip * UP
+        pushes.append(Push(start, start + PUSH_TRAVEL * direction, direction, own.mean(axis=0), int(candidates), away_from))
+    return next((p for p in pushes if _fingers_inside(p, b)), pushes[0])
+
+
+def hand_is_clear(push: Push, points: np.ndarray, pushed: np.ndarray, b: BinConfig) -> bool:
+    """Whether the cloud lets the push happen (the module docstring): `points` are the object points,
+    `pushed` the mask of the pushed segment's."""
+    relative = points - push.start
+    along, across, height = relative @ push.direction, relative @ np.cross(UP, push.direction), relative[:, 2]
+    down = _in_hand(along, across, height, 0.0, push.lift)
+    swept = _in_hand(along, across, height, PUSH_TRAVEL, 0.0) & ~pushed
+    return not (down.any() or swept.any()) and _inside_walls(push, points[pushed], b)
+
+
+def _in_hand(along: np.ndarray, across: np.ndarray, height: np.ndarray, travel: float, rise: float) -> np.ndarray:
+    """Mask of the points inside the closed hand (fingers and palm, grown by HAND_CLEARANCE) as it sweeps
+    `travel` along the push from its start, or `rise` up from it; coordinates from the start's fingertips."""
+    c, t = HAND_CLEARANCE, GRIPPER.half_thickness
+    fingers = PUSH_OPENING / 2 + GRIPPER.finger_width
+    length, palm = GRIPPER.finger_length, GRIPPER.palm_depth
+    ahead = (along >= -t - c) & (along <= travel + t + c)
+    in_fingers = (np.abs(across) <= fingers + c) & (height >= -c) & (height <= length + rise)
+    in_palm = (np.abs(across) <= GRIPPER.half_outer_width + c) & (height >= length - c) & (height <= length + palm + rise + c)
+    return ahead & (in_fingers | in_palm)
+
+
+def _inside_walls(push: Push, pushed: np.ndarray, b: BinConfig) -> bool:
+    """Whether the fingers and the pushed points moved by the push stay inside the walls, WALL_MARGIN in."""
+    return _fingers_inside(push, b) and _inside(pushed[:, :2] + PUSH_TRAVEL * push.direction[:2], b)
+
+
+def _fingers_inside(push: Push, b: BinConfig) -> bool:
+    """Whether the fingers' footprint at the push's start and end lies inside the walls, WALL_MARGIN in."""
+    lateral = np.cross(UP, push.direction)[:2]
+    half = np.array([GRIPPER.half_thickness, PUSH_OPENING / 2 + GRIPPER.finger_width])
+    corners = [tip[:2] + sa * half[0] * push.direction[:2] + sb * half[1] * lateral
+               for tip in (push.start, push.end) for sa in (-1, 1) for sb in (-1, 1)]
+    return _inside(np.array(corners), b)
+
+
+def _inside(xy: np.ndarray, b: BinConfig) -> bool:
+    lo, hi = _interior(b, WALL_MARGIN)
+    return bool(np.all((xy >= lo) & (xy <= hi)))
+
+
+def _interior(b: BinConfig, margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """The bin's inner area (lo, hi, both (2,)), `margin` in from its walls."""
+    half = 0.5 * np.asarray(b.inner_size) - margin
+    centre = np.asarray(b.center_xy, float)
+    return centre - half, centre + half
+
+
+def plan_pushes(cloud: np.ndarray, grasps: GraspArray, b: BinConfig) -> list[Push]:
+    """The pushes the cloud allows, in the order to try them: segments with the fewest of `grasps` (the
+    method's candidates) near them first (the larger first among equals), each segment's directions
+    nearest obstacle first."""
+    points = object_points(np.asarray(cloud, float).reshape(-1, 3), b)
+    labels = segment(points)
+    points, labels = points[labels >= 0], labels[labels >= 0]  # the points of no segment are noise
+    counts = candidate_counts(points, labels, grasps)
+    pushes = []
+    for label in np.argsort(counts, kind="stable"):
+        pushed = labels == label
+        for direction, away_from in directions(points, labels, label, b):
+            push = push_for(points, labels, label, direction, away_from, counts[label], b)
+            if hand_is_clear(push, points, pushed, b):
+                pushes.append(push)
+    return pushes

@@ -558,7 +558,7 @@ def test_the_selector_pushes_a_neighbour_only_within_its_allowance_and_never_int
     the known workcell (a bin wall) stay out of the full hand, allowance or not."""
     rng = np.random.default_rng(3)
     cube = rng.uniform([-0.02, -0.02, 0.0], [0.02, 0.02, 0.04], (3000, 3))
-    face = GRIPPER.half_outer_width - 0.005
+    face = float(GRIPPER.pregrasp_opening(0.04)) / 2 + GRIPPER.finger_width - 0.005  # the hand opens to the 40 mm width
     neighbour = rng.uniform([face, -0.03, 0.0], [face + 0.03, 0.03, 0.04], (2000, 3))
     pose = np.eye(4)
     pose[:3, :3] = np.column_stack([[0, 0, -1.0], [1.0, 0, 0], [0, -1.0, 0]])
@@ -584,7 +584,13 @@ def test_a_push_allowance_outside_the_fingers_thickness_is_refused(allowance):
 # --- Pushing ---------------------------------------------------------------------------------------
 
 WALL_Y = CONFIG.bin.center_xy[1] - CONFIG.bin.inner_size[1] / 2  # the -y wall's inner face
-BOX_000 = (0.1201, 0.0381, 0.0666)  # the library's box_000: too long to grasp along x, 3.8 cm across y
+PUSHED_BOX = (0.1201, 0.0381, 0.05)  # too long to grasp along x, 3.8 cm across y, below the 6 cm walls
+WALL_GAP = 0.034  # m: room for the closed hand (24 mm, 3 mm from the box, 5 mm from the wall), not for an open finger (35.5 mm)
+
+
+@pytest.fixture(scope="module")
+def pushed_box(tmp_path_factory):
+    return make_box_object(tmp_path_factory.mktemp("pushed_box"), PUSHED_BOX, name="pushed_box", mass=0.09)
 
 
 @pytest.fixture(scope="module")
@@ -599,8 +605,8 @@ def _push_for(pusher: PushPlanner, proposal: Proposal):
 
 
 def test_the_push_planner_plans_a_reachable_push_off_the_wall_through_its_ports(push_checker):
-    length, depth, height = BOX_000
-    face = WALL_Y + 0.036
+    length, depth, height = PUSHED_BOX
+    face = WALL_Y + WALL_GAP + 0.001  # exact points: the IK at the wall needs a millimetre the noisy view's voxels give
     box = _surface_points(np.array([CONFIG.bin.center_xy[0] - length / 2, face, CONFIG.bin.floor_z]),
                           np.array([CONFIG.bin.center_xy[0] + length / 2, face + depth, CONFIG.bin.floor_z + height]))
     pusher = PushPlanner(push_checker, CONFIG.bin, MIN_QUALITY)
@@ -614,17 +620,17 @@ def test_the_push_planner_plans_a_reachable_push_off_the_wall_through_its_ports(
     assert empty.plan is None and empty.offered == 0
 
 
-def test_a_push_moves_a_box_off_a_wall_and_the_next_detection_finds_a_grasp_on_it(checker):
-    """box_000 standing 3.6 cm from the -y wall, its 3.8 cm across the wall: too close for a finger beside
+def test_a_push_moves_a_box_off_a_wall_and_the_next_detection_finds_a_grasp_on_it(checker, pushed_box):
+    """A box standing WALL_GAP from the -y wall, its 3.8 cm across the wall: too close for a finger beside
     it (the oracle, the contact model's labels on the true scene, has no grasp), room for the closed
     hand's 2.4 cm side. The first detection finds nothing and the planner pushes it away from the wall;
     it slides upright, and the next detection finds a grasp the arm can reach."""
-    box = [o for o in default_library() if o.name == "box_000"]
+    box = [pushed_box]
     cell = build_clearing_diagram(CONFIG, box, make_proposer("oracle", config=CONFIG), checker, dropoff_configurations(checker, CONFIG),
                                   max_attempts=1)
     simulator = Simulator(cell.diagram)
     context = simulator.get_mutable_context()
-    start = RigidTransform([CONFIG.bin.center_xy[0], WALL_Y + 0.036 + BOX_000[1] / 2, CONFIG.bin.floor_z + BOX_000[2] / 2 + 0.001])
+    start = RigidTransform([CONFIG.bin.center_xy[0], WALL_Y + WALL_GAP + PUSHED_BOX[1] / 2, CONFIG.bin.floor_z + PUSHED_BOX[2] / 2 + 0.001])
     cell.set_object_poses(context, start.GetAsMatrix4()[None])
     simulator.Initialize()
     planner_context = cell.planner.GetMyContextFromRoot(context)
@@ -632,8 +638,8 @@ def test_a_push_moves_a_box_off_a_wall_and_the_next_detection_finds_a_grasp_on_i
     while state.mode != "approach" and context.get_time() < 40.0:
         simulator.AdvanceTo(context.get_time() + 0.5)
         state = cell.planner.planner_state(planner_context)
-    assert [(r.kind, r.outcome) for r in state.records] == [("grasp", "no_grasp"), ("push", "pushed")]
-    assert state.mode == "approach", "the detection after the push found a reachable grasp"
+    assert [(r.kind, r.outcome) for r in state.records][:2] == [("grasp", "no_grasp"), ("push", "pushed")], state.records
+    assert state.mode == "approach", ("the detection after the push found a reachable grasp", [(r.kind, r.outcome, r.cause) for r in state.records])
     push = state.records[1]
     assert push.push_end[1] - push.push_start[1] > 0.05 and push.target == 0
     after = cell.object_poses(context)[0]

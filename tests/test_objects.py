@@ -16,8 +16,8 @@ from s4g_drake.objects import (
 )
 from s4g_drake.objects import decomposition, library as library_module, loader
 from s4g_drake.objects.model import write_obj
+from s4g_drake.objects.shapes import OPEN_FAMILIES
 
-GRIPPER_FIT = 0.06
 THIN_WALLED = ("mug", "bowl", "plate")
 
 
@@ -50,36 +50,29 @@ def _wall(dims: dict) -> float:
     return dims.get("wall", dims.get("thickness"))
 
 
-def _narrowest_graspable_width(mesh: trimesh.Trimesh, family: str, dims: dict) -> float:
-    """Width of the feature a parallel gripper closes on: wall, bottle neck or thinnest side."""
-    if family in THIN_WALLED:
-        return _wall(dims)
-    if family == "bottle":
-        neck = mesh.section(plane_origin=[0, 0, mesh.bounds[1, 2] - 0.015], plane_normal=[0, 0, 1])
-        return float(neck.extents[:2].max())
-    return float(mesh.extents.min())
-
-
 # --- shapes -----------------------------------------------------------------
 
 @pytest.mark.parametrize("family", FAMILIES)
 def test_family_mesh_is_valid_household_object(family, tmp_path):
     for seed in range(3):
-        mesh, dims = make_shape(family, np.random.default_rng(seed))
+        shape = make_shape(family, np.random.default_rng(seed))
+        mesh = shape.solid
         assert mesh.is_watertight and mesh.is_winding_consistent
+        assert shape.surface.is_watertight == (family not in OPEN_FAMILIES)
         write_obj(mesh, tmp_path / "mesh.obj")
         assert trimesh.load(tmp_path / "mesh.obj", force="mesh").is_watertight
         assert mesh.volume > 0
         np.testing.assert_allclose(mesh.center_mass, 0.0, atol=1e-6)
         assert 0.04 <= mesh.extents.max() <= 0.25, mesh.extents
-        assert 800 <= len(mesh.faces) <= 4500
-        assert _narrowest_graspable_width(mesh, family, dims) <= GRIPPER_FIT + 1e-6, (family, mesh.extents)
+        assert 800 <= len(mesh.faces) <= 5200
+        assert all(p.is_watertight for p in shape.parts)
 
 
 @pytest.mark.parametrize("family", THIN_WALLED)
 def test_thin_walled_families_have_thin_walls(family):
     for seed in range(2):
-        mesh, dims = make_shape(family, np.random.default_rng(seed))
+        shape = make_shape(family, np.random.default_rng(seed))
+        mesh, dims = shape.solid, shape.dims
         wall = _wall(dims)
         assert 0.003 <= wall <= 0.006
         axis = _vessel_axis(mesh, family, dims)
@@ -94,12 +87,13 @@ def test_thin_walled_families_have_thin_walls(family):
 
 def test_same_seed_same_mesh_and_other_seed_other_dims():
     for family in FAMILIES:
-        a, dims_a = make_shape(family, np.random.default_rng(7))
-        b, dims_b = make_shape(family, np.random.default_rng(7))
-        _, dims_c = make_shape(family, np.random.default_rng(8))
-        np.testing.assert_array_equal(a.vertices, b.vertices)
-        np.testing.assert_array_equal(a.faces, b.faces)
-        assert dims_a == dims_b and dims_a != dims_c
+        a = make_shape(family, np.random.default_rng(7))
+        b = make_shape(family, np.random.default_rng(7))
+        c = make_shape(family, np.random.default_rng(8))
+        for x, y in [(a.surface, b.surface), (a.solid, b.solid), *zip(a.parts, b.parts)]:
+            np.testing.assert_array_equal(x.vertices, y.vertices)
+            np.testing.assert_array_equal(x.faces, y.faces)
+        assert a.dims == b.dims and a.dims != c.dims and len(a.parts) == len(b.parts)
 
 
 def test_unknown_family_is_rejected():
@@ -122,8 +116,8 @@ def test_box_inertia_matches_analytic_formula():
 
 
 def test_procedural_box_inertia_is_close_to_its_dimensions():
-    mesh, dims = make_shape("box", np.random.default_rng(3))
-    a, b, c = dims["width"], dims["depth"], dims["height"]
+    shape = make_shape("box", np.random.default_rng(3))
+    mesh, (a, b, c) = shape.solid, (shape.dims[k] for k in ("width", "depth", "height"))
     mass, _, inertia = inertial_properties(mesh, density=300.0)
     expected = mass / 12 * np.diag([b**2 + c**2, a**2 + c**2, a**2 + b**2])
     np.testing.assert_allclose(inertia, expected, rtol=0.04, atol=1e-9)
@@ -139,15 +133,17 @@ def test_mass_properties_reject_open_meshes():
 # --- library and SDF --------------------------------------------------------
 
 def test_default_library_has_household_objects(library):
-    assert len(library) == 4 * len(FAMILIES)
+    assert len(library) == sum(library_module.family_count(f, 4) for f in FAMILIES)
     assert sorted({m.family for m in library}) == sorted(FAMILIES)
     for model in library:
-        assert 0.05 <= model.mass <= 1.0 and model.watertight
+        closed = model.family not in OPEN_FAMILIES
+        assert 0.05 <= model.mass <= 1.0 and model.watertight == closed
         assert model.visual_mesh.is_file() and all(p.is_file() for p in model.collision_meshes)
         np.testing.assert_allclose(model.com, 0.0, atol=1e-6)
         assert np.all(np.linalg.eigvalsh(model.inertia) > 0)
         mesh = model.load_mesh()
-        assert mesh.is_watertight and 100.0 < model.mass / mesh.volume < 2500.0
+        volume = mesh.volume if closed else mesh.convex_hull.volume
+        assert mesh.is_watertight == closed and 100.0 < model.mass / volume < 2500.0
 
 
 def test_library_sdf_parses_in_drake_with_matching_mass(library):
@@ -281,7 +277,7 @@ def test_decomposition_falls_back_to_convex_hull(tmp_path, monkeypatch):
         raise RuntimeError("boom")
 
     monkeypatch.setattr(decomposition.coacd, "run_coacd", broken)
-    mesh, _ = make_shape("fruit", np.random.default_rng(0))
+    mesh = make_shape("fruit", np.random.default_rng(0)).solid
     pieces = decompose(mesh, tmp_path)
     assert len(pieces) == 1
     hull = trimesh.load(pieces[0], force="mesh")

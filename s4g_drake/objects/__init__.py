@@ -1,4 +1,4 @@
-"""Graspable objects: procedural shapes, user mesh folders, convex decomposition, SDF models.
+"""Graspable objects: procedural shapes, user mesh folders, convex decomposition, SDF models, fit to the hand and bin.
 
 Names are imported lazily on first use, so ``import s4g_drake.objects`` stays
 cheap and ``python -m s4g_drake.objects.library`` runs without a double import.
@@ -10,7 +10,12 @@ from typing import Any
 _EXPORTS = {
     "FAMILIES": "shapes",
     "FAMILY_DENSITY": "shapes",
+    "HELD_OUT_FAMILIES": "shapes",
+    "Shape": "shapes",
     "make_shape": "shapes",
+    "footprint_area": "fit",
+    "grasp_width": "fit",
+    "stable_poses": "fit",
     "decompose": "decomposition",
     "ObjectError": "model",
     "ObjectModel": "model",
@@ -22,6 +27,8 @@ _EXPORTS = {
     "repair_mesh": "loader",
     "build_procedural_library": "library",
     "default_library": "library",
+    "object_footprint": "library",
+    "split_held_out": "library",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -1,11 +1,14 @@
 """Convex decomposition of object meshes with CoACD, cached on disk.
 
-Drake's point contact is fast on convex pieces with few vertices, so each
-CoACD piece is reduced to ``max_hull_vertices`` by quadric decimation and
-rescaled to its original hull volume, so that the reduced surface straddles
-the true one instead of lying inside it. Thin walls (mugs, bowls, plates)
-stay thin: watertight inputs skip CoACD's voxel remeshing (``preprocess_mode
-"auto"``), which would thicken walls thinner than a voxel.
+Drake's contact is fast on few convex pieces with few vertices, so CoACD
+makes at most ``max_pieces`` (merging the most alike beyond that; a convex
+shape is one piece) and each piece is reduced to ``max_hull_vertices`` by
+quadric decimation and rescaled to its original hull volume, so that the
+reduced surface straddles the true one instead of lying inside it. Thin walls
+(mugs, bowls, plates) stay thin: watertight inputs skip CoACD's voxel
+remeshing (``preprocess_mode "auto"``), which would thicken walls thinner
+than a voxel. Shapes built as a union of convex parts keep those parts as
+their pieces (:func:`save_convex_parts`).
 """
 
 import hashlib
@@ -31,12 +34,13 @@ logger = logging.getLogger(__name__)
 coacd.set_log_level("error")
 
 PIECE_GLOB = "piece_*.obj"
+DEFAULT_MAX_PIECES = 16
 _MIN_PIECE_VOLUME = 1e-10  # m^3; flatter pieces are dropped, Drake cannot hull them
 
 
 def decompose(mesh: trimesh.Trimesh, cache_dir: Path | str, key: str | None = None, *,
-              threshold: float = 0.05, max_hull_vertices: int = 64,
-              max_input_faces: int = 20000) -> list[Path]:
+              threshold: float = 0.05, max_pieces: int = DEFAULT_MAX_PIECES,
+              max_hull_vertices: int = 64, max_input_faces: int = 20000) -> list[Path]:
     """Convex pieces of ``mesh`` as OBJ files under ``cache_dir``, computed once.
 
     The cache folder is named by a hash of the mesh and the parameters
@@ -46,18 +50,36 @@ def decompose(mesh: trimesh.Trimesh, cache_dir: Path | str, key: str | None = No
     """
     if len(mesh.faces) == 0:
         raise ObjectError("cannot decompose a mesh with no faces")
-    if key is not None and not re.fullmatch(r"[A-Za-z0-9_.-]+", key):
-        raise ObjectError(f"cache key {key!r} must contain only letters, digits, '_', '-' and '.'")
-    if not (0 < threshold <= 1 and max_hull_vertices >= 4 and max_input_faces >= 4):
-        raise ObjectError(f"expected 0 < threshold <= 1, max_hull_vertices >= 4 and max_input_faces >= 4, "
-                          f"got {threshold}, {max_hull_vertices}, {max_input_faces}")
-    params = {"threshold": threshold, "max_hull_vertices": max_hull_vertices,
+    if not (0 < threshold <= 1 and max_pieces >= 1 and max_hull_vertices >= 4 and max_input_faces >= 4):
+        raise ObjectError(f"expected 0 < threshold <= 1, max_pieces >= 1, max_hull_vertices >= 4 and max_input_faces "
+                          f">= 4, got {threshold}, {max_pieces}, {max_hull_vertices}, {max_input_faces}")
+    params = {"threshold": threshold, "max_pieces": max_pieces, "max_hull_vertices": max_hull_vertices,
               "max_input_faces": max_input_faces, "preprocess_mode": "auto", "seed": 0}
-    digest = _mesh_digest(mesh, params)
-    folder = Path(cache_dir) / (f"{key}-{digest}" if key else digest)
+    folder = _cache_folder(cache_dir, key, _mesh_digest(mesh, params))
     if not folder.is_dir():
         _write_pieces(_convex_pieces(mesh, params), folder)
     return sorted(folder.glob(PIECE_GLOB))
+
+
+def save_convex_parts(parts: list[trimesh.Trimesh], cache_dir: Path | str, key: str | None = None, *,
+                      max_hull_vertices: int = 64) -> list[Path]:
+    """Known convex parts (their hulls, reduced as CoACD's pieces are) as OBJ files under ``cache_dir``."""
+    if not parts or any(len(p.faces) == 0 for p in parts):
+        raise ObjectError("convex parts must be a non-empty list of meshes with faces")
+    if max_hull_vertices < 4:
+        raise ObjectError(f"expected max_hull_vertices >= 4, got {max_hull_vertices}")
+    params = {"parts": len(parts), "max_hull_vertices": max_hull_vertices}
+    folder = _cache_folder(cache_dir, key, _mesh_digest(trimesh.util.concatenate(parts), params))
+    if not folder.is_dir():
+        _write_pieces([_reduce_hull(p.convex_hull, max_hull_vertices) for p in parts], folder)
+    return sorted(folder.glob(PIECE_GLOB))
+
+
+def _cache_folder(cache_dir: Path | str, key: str | None, digest: str) -> Path:
+    """The pieces' folder: the digest, prefixed by ``key`` for readability."""
+    if key is not None and not re.fullmatch(r"[A-Za-z0-9_.-]+", key):
+        raise ObjectError(f"cache key {key!r} must contain only letters, digits, '_', '-' and '.'")
+    return Path(cache_dir) / (f"{key}-{digest}" if key else digest)
 
 
 def _mesh_digest(mesh: trimesh.Trimesh, params: dict) -> str:
@@ -90,7 +112,8 @@ def _convex_pieces(mesh: trimesh.Trimesh, params: dict) -> list[trimesh.Trimesh]
     source = _simplify(mesh, params["max_input_faces"])
     try:
         parts = coacd.run_coacd(coacd.Mesh(source.vertices, source.faces), threshold=params["threshold"],
-                                preprocess_mode=params["preprocess_mode"], seed=params["seed"])
+                                max_convex_hull=params["max_pieces"], preprocess_mode=params["preprocess_mode"],
+                                seed=params["seed"])
     except Exception as err:  # CoACD raises assorted errors on bad input; the hull is a safe answer
         logger.warning("coacd failed (%s); using the convex hull as the collision shape", err)
         parts = []

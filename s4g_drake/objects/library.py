@@ -4,6 +4,11 @@ Regenerate the shipped library with::
 
     python -m s4g_drake.objects.library --out models/objects --per-family 4 --seed 0
 
+Every family gets ``--per-family`` objects but the rim-only ones (bowls and plates,
+shapes.RIM_FAMILIES), which get half as many: a parallel gripper grasps them only at the rim, so they
+stay a minority of a draw. Each object's ``object.json`` records whether its family is held out of
+training (shapes.HELD_OUT_FAMILIES; :func:`split_held_out`).
+
 `--scale` builds the same shapes uniformly scaled (masses follow the volume, within MASS_RANGE), to
 size a library for another gripper: what the contact model can grasp depends on the object's width
 across its stable pose against the gripper's opening (docs/labels.md, "Label coverage").
@@ -17,17 +22,20 @@ from pathlib import Path
 import numpy as np
 
 from s4g_drake import MODELS_DIR
-from s4g_drake.objects.decomposition import decompose
+from s4g_drake.objects.decomposition import DEFAULT_MAX_PIECES, decompose, save_convex_parts
+from s4g_drake.objects.fit import footprint_area
 from s4g_drake.objects.model import (
     ObjectError, ObjectModel, inertial_properties, load_library, read_json, save_library, write_json,
     write_obj,
 )
-from s4g_drake.objects.shapes import FAMILIES, FAMILY_DENSITY, make_shape
+from s4g_drake.objects.shapes import FAMILIES, FAMILY_DENSITY, HELD_OUT_FAMILIES, RIM_FAMILIES, make_shape
 
 logger = logging.getLogger(__name__)
 
 DEFAULT_LIBRARY_DIR = MODELS_DIR / "objects"
 MASS_RANGE = (0.05, 1.0)  # kg; family-density masses outside it are clamped, inertia scaled to match
+# A bowl's wide cavity needs more convex pieces to stay open: merged into 16, they fill 7 % of it.
+FAMILY_MAX_PIECES: dict[str, int] = {"bowl": 24}
 FAMILY_COLOR: dict[str, tuple[float, float, float, float]] = {
     "box": (0.80, 0.60, 0.35, 1.0),
     "cylinder": (0.75, 0.15, 0.15, 1.0),
@@ -37,11 +45,23 @@ FAMILY_COLOR: dict[str, tuple[float, float, float, float]] = {
     "plate": (0.95, 0.95, 0.95, 1.0),
     "fruit": (0.95, 0.65, 0.10, 1.0),
     "irregular": (0.55, 0.35, 0.60, 1.0),
+    "tool": (0.35, 0.35, 0.40, 1.0),
+    "toy": (0.95, 0.35, 0.55, 1.0),
+    "pitcher": (0.30, 0.70, 0.80, 1.0),
+    "flat": (0.25, 0.30, 0.55, 1.0),
+    "blob": (0.55, 0.75, 0.30, 1.0),
+    "scan": (0.70, 0.55, 0.45, 1.0),
 }
 
 
+def family_count(family: str, per_family: int) -> int:
+    """Objects of ``family`` in a library of ``per_family``: half as many (at least one) for RIM_FAMILIES."""
+    return max(1, per_family // 2) if family in RIM_FAMILIES else per_family
+
+
 def build_procedural_library(out_dir: Path | str, per_family: int, seed: int, scale: float = 1.0) -> list[ObjectModel]:
-    """Build ``per_family`` objects of every family into ``out_dir`` (library folder format).
+    """Build ``per_family`` objects of every family (see :func:`family_count`) into ``out_dir``
+    (library folder format).
 
     Each object draws from its own generator seeded by ``(seed, family, index)``,
     so the result is deterministic and an interrupted build resumes: objects
@@ -54,7 +74,7 @@ def build_procedural_library(out_dir: Path | str, per_family: int, seed: int, sc
         raise ObjectError(f"scale must be a number in [0.1, 10], got {scale!r}")
     out = Path(out_dir).expanduser().resolve()
     models = [_build_object(out, family, f, i, seed, float(scale))
-              for f, family in enumerate(FAMILIES) for i in range(per_family)]
+              for f, family in enumerate(FAMILIES) for i in range(family_count(family, per_family))]
     save_library(out, models)
     return models
 
@@ -71,16 +91,20 @@ def _build_object(out: Path, family: str, family_index: int, index: int, seed: i
                               f"not {seed} and {scale}; use an empty output folder for new ones")
         return ObjectModel.from_json(data, folder, meta)
     start = time.perf_counter()
-    mesh, dims = make_shape(family, np.random.default_rng([seed, family_index, index]))
-    mesh.apply_scale(scale)
-    mass = float(np.clip(FAMILY_DENSITY[family] * mesh.volume, *MASS_RANGE))
-    total, com, inertia = inertial_properties(mesh, FAMILY_DENSITY[family], mass)
-    write_obj(mesh, folder / "visual.obj", normals=True)
-    model = ObjectModel(name=name, family=family, visual_mesh=folder / "visual.obj",
-                        collision_meshes=tuple(decompose(mesh, folder, key="convex")), mass=total,
-                        com=com, inertia=inertia, watertight=True, color=FAMILY_COLOR[family])
+    shape = make_shape(family, np.random.default_rng([seed, family_index, index])).scaled(scale)
+    mass = float(np.clip(FAMILY_DENSITY[family] * shape.solid.volume, *MASS_RANGE))
+    total, com, inertia = inertial_properties(shape.solid, FAMILY_DENSITY[family], mass)
+    write_obj(shape.surface, folder / "visual.obj", normals=True)
+    if shape.parts:
+        pieces = save_convex_parts(list(shape.parts), folder, key="convex")
+    else:
+        pieces = decompose(shape.solid, folder, key="convex",
+                           max_pieces=FAMILY_MAX_PIECES.get(family, DEFAULT_MAX_PIECES))
+    model = ObjectModel(name=name, family=family, visual_mesh=folder / "visual.obj", collision_meshes=tuple(pieces),
+                        mass=total, com=com, inertia=inertia, watertight=shape.surface.is_watertight,
+                        color=FAMILY_COLOR[family], held_out=family in HELD_OUT_FAMILIES)
     extra = {"scale": scale} if scale != 1.0 else {}  # `dims` are the unscaled shape's
-    write_json(meta, {**model.to_json(folder), "seed": seed, **extra, "dims": dims})
+    write_json(meta, {**model.to_json(folder), "seed": seed, **extra, "dims": shape.dims})
     logger.info("%s: %d convex pieces, %.3f kg, %.1f s", name, len(model.collision_meshes), total,
                 time.perf_counter() - start)
     return model
@@ -89,6 +113,16 @@ def _build_object(out: Path, family: str, family_index: int, index: int, seed: i
 def default_library() -> list[ObjectModel]:
     """The shipped procedural library in ``models/objects``."""
     return load_library(DEFAULT_LIBRARY_DIR)
+
+
+def split_held_out(models: list[ObjectModel]) -> tuple[list[ObjectModel], list[ObjectModel]]:
+    """The objects to train on and those held out (``ObjectModel.held_out``), each in the given order."""
+    return [m for m in models if not m.held_out], [m for m in models if m.held_out]
+
+
+def object_footprint(model: ObjectModel) -> float:
+    """Floor area (m^2) an object covers in its most likely stable pose (fit.footprint_area)."""
+    return footprint_area(model.load_mesh(), model.com)
 
 
 def _folder_size(folder: Path) -> int:

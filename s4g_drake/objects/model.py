@@ -33,8 +33,10 @@ class ObjectError(ValueError):
 class ObjectModel:
     """A rigid object: visual mesh, convex collision pieces and inertia (SI units, object frame).
 
-    ``inertia`` is about the centre of mass ``com``. ``watertight`` is False
-    where the mass properties came from the visual mesh's convex hull.
+    ``inertia`` is about the centre of mass ``com``. ``watertight`` says whether
+    the visual mesh is closed: an open user mesh's mass properties come from
+    its convex hull, a procedural ``scan``'s from the closed solid it was cut
+    from. ``held_out`` marks objects of a family kept out of training.
     """
 
     name: str
@@ -46,6 +48,7 @@ class ObjectModel:
     inertia: np.ndarray
     watertight: bool
     color: tuple[float, float, float, float] = field(default=DEFAULT_COLOR)
+    held_out: bool = False
 
     def __post_init__(self) -> None:
         """Normalise types and reject physically invalid values."""
@@ -66,6 +69,7 @@ class ObjectModel:
         object.__setattr__(self, "visual_mesh", Path(self.visual_mesh))
         object.__setattr__(self, "collision_meshes", tuple(Path(p) for p in self.collision_meshes))
         object.__setattr__(self, "color", tuple(float(c) for c in self.color))
+        object.__setattr__(self, "held_out", bool(self.held_out))
 
     def load_mesh(self) -> trimesh.Trimesh:
         """Load the visual mesh (metres, object frame)."""
@@ -118,6 +122,7 @@ class ObjectModel:
             "inertia": self.inertia.tolist(),
             "watertight": self.watertight,
             "color": list(self.color),
+            "held_out": self.held_out,
         }
 
     @classmethod
@@ -133,11 +138,14 @@ class ObjectModel:
         absent = [str(p) for p in meshes if not p.is_file()]
         if absent:
             raise ObjectError(f"{source}: mesh file not found: {', '.join(absent)}")
+        if not isinstance(data.get("held_out", False), bool):
+            raise ObjectError(f"{source}: 'held_out' of {data.get('name')!r} must be true or false, "
+                              f"got {data['held_out']!r}")
         try:
             return cls(name=str(data["name"]), family=str(data["family"]), visual_mesh=meshes[0],
                        collision_meshes=tuple(meshes[1:]), mass=float(data["mass"]), com=data["com"],
                        inertia=data["inertia"], watertight=bool(data["watertight"]),
-                       color=tuple(data.get("color", DEFAULT_COLOR)))
+                       color=tuple(data.get("color", DEFAULT_COLOR)), held_out=data.get("held_out", False))
         except (TypeError, ValueError) as err:
             raise ObjectError(f"{source}: invalid object entry {data.get('name')!r}: {err}") from err
 

@@ -20,6 +20,8 @@ from s4g_drake.capture import capture_scene
 from s4g_drake.clearing import ClearingError
 from s4g_drake.config import WORKCELL_YAML, ConfigError, load_workcell_config
 from s4g_drake.objects import ObjectError, ObjectModel, default_library, load_object_folder
+from s4g_drake.objects.library import FAMILY_SPLITS, family_split
+from s4g_drake.objects.shapes import HELD_OUT_FAMILIES
 from s4g_drake.replay import save_html, show_cloud, start_meshcat
 from s4g_drake.dataset.generate import generate, prepare
 from s4g_drake.dataset.store import DatasetError, write_json_atomic
@@ -94,10 +96,17 @@ _positive_float = _float_at_least(0.0, inclusive=False)
 _non_negative_float = _float_at_least(0.0, inclusive=True)
 
 
+def _families_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--families", choices=FAMILY_SPLITS, default="all",
+                        help="the default library's objects to draw: all, the families training sees (trained), or those it "
+                             f"never sees (held-out: {', '.join(HELD_OUT_FAMILIES)}), to measure generalisation to novel shapes")
+
+
 def _scene_arguments(parser: argparse.ArgumentParser, default_objects: int, noise: bool = True) -> None:
     parser.add_argument("--objects", type=_positive_int, default=default_objects, help="number of objects to drop")
     parser.add_argument("--seed", type=int, default=0, help="reproduces the scene exactly on the same machine and software (another machine may settle and render it slightly differently)")
     parser.add_argument("--objects-from", type=Path, default=None, help="a folder of your own object meshes")
+    _families_argument(parser)
     parser.add_argument("--objects-scale", type=_positive_float, default=1.0, help="scale applied to your meshes (e.g. 0.001 for mm)")
     parser.add_argument("--objects-mass", type=_positive_float, default=None, help="mass of each of your objects, kg (default: from volume)")
     if noise:
@@ -162,6 +171,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluation.add_argument("--checkpoint", type=Path, default=None, help="the S4G checkpoint (default: the shipped one)")
     evaluation.add_argument("--baseline-dir", type=Path, default=CHECKPOINTS, help="where gpd3.pt, gpd12.pt, pointnetgpd.pt are")
     evaluation.add_argument("--objects-from", type=Path, default=None)
+    _families_argument(evaluation)
     evaluation.add_argument("--objects-scale", type=_positive_float, default=1.0)
     evaluation.add_argument("--objects-mass", type=_positive_float, default=None)
     evaluation.add_argument("--config", type=Path, default=WORKCELL_YAML)
@@ -405,8 +415,9 @@ def run_generate(args: argparse.Namespace) -> str:
 
 
 def _library(args: argparse.Namespace) -> list[ObjectModel]:
+    """The object set of `--objects-from`, or the default library's `--families` (all, trained or held-out)."""
     if args.objects_from is None:
-        return default_library()
+        return family_split(default_library(), getattr(args, "families", "all"))
     return load_object_folder(args.objects_from, scale=args.objects_scale, mass=args.objects_mass)
 
 

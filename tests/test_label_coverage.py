@@ -60,7 +60,7 @@ def test_the_report_counts_objects_per_family_and_stage():
 
 def test_more_objects_than_the_set_get_one_clear_error(capsys):
     assert main(["label-coverage", "--objects", "99", "--rounds", "1"]) == 2
-    assert "99 objects asked for but the set holds 32" in capsys.readouterr().err
+    assert "99 objects asked for but the set holds 52" in capsys.readouterr().err
 
 
 def test_zero_rounds_are_refused_by_the_parser(capsys):

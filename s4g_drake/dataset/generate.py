@@ -24,6 +24,7 @@ from s4g_drake.contact import GraspEvaluator
 from s4g_drake.dataset.store import DatasetError, DatasetStore, write_json_atomic
 from s4g_drake.labels import APPROACH_RULES, N_CLASSES, analyse_scene, associate, class_thresholds, object_grasps
 from s4g_drake.objects import default_library, load_object_folder
+from s4g_drake.objects.library import family_split
 from s4g_drake.objects.model import ObjectModel
 from s4g_drake.scene_cloud import sample_complete_cloud
 from s4g_drake.scenes import synthesize_scene
@@ -69,7 +70,9 @@ def scene_seed(seed: int, index: int, attempt: int = 0) -> int:
 
 
 def load_objects(objects: str) -> list[ObjectModel]:
-    return default_library() if objects == "default" else load_object_folder(Path(objects))
+    """A dataset's object set: "default", the default library's trained families (the held-out ones are never
+    in training data), or a folder of the user's objects."""
+    return family_split(default_library(), "trained") if objects == "default" else load_object_folder(Path(objects))
 
 
 def view_poses(config: WorkcellConfig, views: int, jitter: float, rng: np.random.Generator) -> list[np.ndarray]:

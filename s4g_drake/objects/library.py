@@ -120,6 +120,17 @@ def split_held_out(models: list[ObjectModel]) -> tuple[list[ObjectModel], list[O
     return [m for m in models if not m.held_out], [m for m in models if m.held_out]
 
 
+FAMILY_SPLITS = ("all", "trained", "held-out")
+
+
+def family_split(models: list[ObjectModel], which: str) -> list[ObjectModel]:
+    """All of `models`, those to train on, or those held out (`split_held_out`), by FAMILY_SPLITS name."""
+    if which not in FAMILY_SPLITS:
+        raise ObjectError(f"unknown family split {which!r}; expected one of {', '.join(FAMILY_SPLITS)}")
+    trained, held_out = split_held_out(models)
+    return {"all": list(models), "trained": trained, "held-out": held_out}[which]
+
+
 def object_footprint(model: ObjectModel) -> float:
     """Floor area (m^2) an object covers in its most likely stable pose (fit.footprint_area)."""
     return footprint_area(model.load_mesh(), model.com)

@@ -265,7 +265,7 @@ def build_parser() -> argparse.ArgumentParser:
     _scene_arguments(coverage, default_objects=10, noise=False)
     coverage.add_argument("--json", type=Path, default=None, help="the counts per stage, family and object as JSON")
     coverage.add_argument("--resting", action="store_true",
-                          help="instead, each object alone in the bin in its likeliest stable resting poses: the share of "
+                          help="instead, each object alone in the bin in its common stable resting poses: the share of "
                                "them (by probability) that keep a label (label_coverage.resting_coverage)")
 
     detect = commands.add_parser("detect", help="S4G grasps on a point cloud (.npy, .ply, .pcd)")

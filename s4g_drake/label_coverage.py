@@ -22,7 +22,6 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
-import trimesh
 from tqdm import tqdm
 
 from s4g_drake.config import WorkcellConfig
@@ -34,6 +33,7 @@ from s4g_drake.grasp import GraspArray
 from s4g_drake.gripper import GRIPPER
 from s4g_drake.labels import GROUND_MARGIN, object_grasps
 from s4g_drake.motion.reachability import ApproachLimit
+from s4g_drake.objects.fit import COMMON_POSE, stable_poses
 from s4g_drake.objects.model import ObjectModel
 from s4g_drake.scene_cloud import CompleteCloud, sample_complete_cloud, sample_workcell_cloud
 from s4g_drake.trials import TrialError, round_clutter, workcell_record
@@ -117,15 +117,14 @@ def format_coverage(report: dict) -> str:
     return "\n".join(lines)
 
 
-RESTING_MASS = 0.9  # the resting poses judged: the likeliest ones that together hold this much probability
-MAX_RESTING_POSES = 8  # at most this many of them (a can lying on its side has one pose per facet)
-RESTING_COVERAGE = 0.9  # the share of its resting probability in which every default object keeps a label
+RESTING_COVERAGE = 0.9  # the share of its common resting probability in which every default object keeps a label
 
 
 @dataclass(frozen=True)
 class RestingCoverage:
-    """One object alone on the bin's floor, in its likeliest stable resting poses: each pose's probability
-    and how many of its cached grasps stay labels (robust, on the object alone with the bin and the table)."""
+    """One object alone on the bin's floor, in each of its common stable resting poses: the pose's
+    probability and how many of its cached grasps stay labels (robust, on the object alone with the bin
+    and the table)."""
 
     name: str
     family: str
@@ -134,24 +133,23 @@ class RestingCoverage:
 
     @property
     def fraction(self) -> float:
-        """The probability-weighted share of the judged resting poses that keep at least one label."""
+        """The probability-weighted share of the common resting poses that keep at least one label."""
         p = np.asarray(self.probabilities)
         return float(p[np.asarray(self.labels) > 0].sum() / p.sum()) if len(p) else 0.0
 
 
 def resting_poses(obj: ObjectModel, config: WorkcellConfig) -> tuple[np.ndarray, np.ndarray]:
-    """World poses (P, 4, 4) of `obj` resting on the bin's floor at its centre in its likeliest stable poses
-    (trimesh's quasi-static drop: up to RESTING_MASS of the probability, at most MAX_RESTING_POSES), and
+    """World poses (P, 4, 4) of `obj` resting on the bin's floor at its centre in each of its common stable
+    poses (`objects.fit.stable_poses`, probability ≥ COMMON_POSE, the rule the library is sized by), and
     their probabilities."""
-    transforms, probabilities = trimesh.poses.compute_stable_poses(obj.load_mesh(), center_mass=obj.com)
-    count = min(int(np.searchsorted(np.cumsum(probabilities), RESTING_MASS)) + 1, MAX_RESTING_POSES, len(probabilities))
+    transforms, probabilities = stable_poses(obj.load_mesh(), obj.com, min_probability=COMMON_POSE)
     place = np.eye(4)
     place[:3, 3] = [*config.bin.center_xy, config.bin.floor_z]
-    return place @ transforms[:count], probabilities[:count]
+    return place @ transforms, probabilities
 
 
 def resting_coverage(obj: ObjectModel, config: WorkcellConfig, seed: int = 0) -> RestingCoverage:
-    """The labels `obj` keeps alone in the bin, in each of its likeliest resting poses (`resting_poses`)."""
+    """The labels `obj` keeps alone in the bin, in each of its common resting poses (`resting_poses`)."""
     poses, probabilities = resting_poses(obj, config)
     workcell = sample_workcell_cloud(config, spacing=COMPLETE_SPACING, seed=seed)
     cached = object_grasps(obj).grasps
@@ -172,7 +170,7 @@ def resting_coverage(obj: ObjectModel, config: WorkcellConfig, seed: int = 0) ->
 def resting_report(library: Sequence[ObjectModel], config: WorkcellConfig, seed: int = 0) -> dict:
     """`resting_coverage` of every object, with those below RESTING_COVERAGE listed."""
     rows = [resting_coverage(obj, config, seed) for obj in tqdm(library, desc="objects", unit="object", leave=False)]
-    return {"seed": seed, "rule": {"mass": RESTING_MASS, "max_poses": MAX_RESTING_POSES, "min_fraction": RESTING_COVERAGE},
+    return {"seed": seed, "rule": {"min_pose_probability": COMMON_POSE, "min_fraction": RESTING_COVERAGE},
             "workcell": workcell_record(config), "objects": [asdict(row) | {"fraction": row.fraction} for row in rows],
             "below_rule": [row.name for row in rows if row.fraction < RESTING_COVERAGE]}
 

@@ -6,7 +6,7 @@ import pytest
 from s4g_drake.cli import main
 from s4g_drake.config import WorkcellConfig
 from s4g_drake.label_coverage import (
-    MAX_RESTING_POSES, RESTING_COVERAGE, STAGES, clutter_coverage, coverage_report, format_coverage, resting_coverage,
+    RESTING_COVERAGE, STAGES, clutter_coverage, coverage_report, format_coverage, resting_coverage,
     resting_poses,
 )
 from s4g_drake.objects import default_library
@@ -91,10 +91,10 @@ def test_every_default_object_keeps_labels_in_its_resting_poses_alone_in_the_bin
     _assert_resting_rule(default_library())
 
 
-def test_the_resting_poses_are_the_likeliest_ones_placed_on_the_bin_floor():
+def test_the_resting_poses_are_the_common_ones_placed_on_the_bin_floor():
     obj = _cylinder()
     poses, probabilities = resting_poses(obj, CONFIG)
-    assert 1 <= len(poses) <= MAX_RESTING_POSES and np.all(np.diff(probabilities) <= 1e-12)
+    assert 2 <= len(poses) <= 3 and np.all(np.diff(probabilities) <= 1e-12) and probabilities.min() >= 0.05
     for X in poses:
         lowest = (obj.load_mesh().vertices @ X[:3, :3].T + X[:3, 3])[:, 2].min()
         assert lowest == pytest.approx(CONFIG.bin.floor_z, abs=1e-6)

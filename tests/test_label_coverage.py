@@ -10,6 +10,7 @@ from s4g_drake.label_coverage import (
     resting_poses,
 )
 from s4g_drake.objects import default_library
+from s4g_drake.objects.shapes import RIM_FAMILIES
 
 CONFIG = WorkcellConfig()
 
@@ -75,10 +76,15 @@ def _one_per_family():
 
 
 def _assert_resting_rule(objects):
+    """Each object keeps a label in RESTING_COVERAGE of its common resting poses; a rim family (bowl, plate),
+    graspable only at its rim, in its upright pose, the likeliest (upside down no parallel hand holds it)."""
     for obj in objects:
         row = resting_coverage(obj, CONFIG)
         assert len(row.labels) >= 1 and sum(row.probabilities) > 0
-        assert row.fraction >= RESTING_COVERAGE, (obj.name, row.probabilities, row.labels)
+        if obj.family in RIM_FAMILIES:
+            assert row.labels[0] > 0 and row.probabilities[0] >= 0.5, (obj.name, row.probabilities, row.labels)
+        else:
+            assert row.fraction >= RESTING_COVERAGE, (obj.name, row.probabilities, row.labels)
 
 
 def test_one_object_of_each_family_keeps_labels_in_its_resting_poses_alone_in_the_bin():

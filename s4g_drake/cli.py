@@ -1,7 +1,9 @@
 """`s4g-drake` command line: thin subcommands over the library.
 
-Every argument is validated here, at the boundary; a bad value gets one line
-on stderr (`s4g-drake: error: ...`) and exit status 2, never a traceback.
+Every argument is validated here, at the boundary, and every output path before
+the work starts (`check_outputs`); a bad value gets one line on stderr
+(`s4g-drake: error: ...`) and exit status 2, never a traceback. docs/reliability.md
+lists the bad inputs and what each gets.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import json
 import shlex
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -21,9 +24,11 @@ from s4g_drake.clearing import ClearingError
 from s4g_drake.config import WORKCELL_YAML, ConfigError, load_workcell_config
 from s4g_drake.objects import ObjectError, ObjectModel, default_library, load_object_folder
 from s4g_drake.replay import save_html, show_cloud, start_meshcat
-from s4g_drake.dataset.generate import generate, prepare
-from s4g_drake.dataset.store import DatasetError, write_json_atomic
+from s4g_drake.dataset.generate import GenerationError, generate, prepare
+from s4g_drake.dataset.store import DatasetError
 from s4g_drake.detector import DetectorError, S4GDetector, grasps_to_json, load_cloud
+from s4g_drake.outputs import OutputError, check_output, write_json_atomic
+from s4g_drake.user_cloud import CloudWarning, prepare_cloud
 from s4g_drake.evaluation import EvaluationError, check_seed, evaluate, make_scene
 from s4g_drake.baselines.classifier_data import SPECS, train_classifier
 from s4g_drake.methods import CHECKPOINTS, DEFAULT_CHECKPOINT, LEARNED, METHODS, ORACLES, make_proposer, parse_methods
@@ -37,13 +42,20 @@ from s4g_drake.training_report import ReportError, write_training_report
 from s4g_drake.results_report import ReportInputError, write_results
 from s4g_drake.top_down import format_curve, graspable_fractions, plot_top_down
 from s4g_drake.label_coverage import coverage_report, format_coverage, format_resting, resting_report
-from s4g_drake.scenes import SceneError
+from s4g_drake.scenes import SceneError, validate_request
 from s4g_drake.systems.planner import MAX_IDLE
 from s4g_drake.trials import TrialError, TrialOptions, git_commit, run_trials
 
 USER_ERRORS = (ConfigError, ObjectError, SceneError, SceneFileError, DatasetError, DetectorError, EvaluationError,
-               TrialError, ClearingError, ReportError, ReportInputError)
+               TrialError, ClearingError, ReportError, ReportInputError, OutputError, CloudWarning)
 DEFAULT_DEMO_DIR = Path("out/demo")
+OUTPUTS = {  # each command's output arguments, with whether each names a folder
+    "demo": (("out", True),), "clear": (("report", False), ("html", False)), "evaluate": (("report", False),),
+    "scene": (("out", True), ("html", False)), "generate": (("out", True),), "train": (("out", False),),
+    "train-baseline": (("out", False),), "detect": (("out", False),), "report": (("out", False),),
+    "top-down": (("plot", False), ("json", False)), "label-coverage": (("json", False),),
+    "training-report": (("out", True),), "show-labels": (("html", False),),
+}
 
 
 def _positive_int(text: str) -> int:
@@ -80,15 +92,28 @@ def _float_at_least(minimum: float, inclusive: bool):
     return parse
 
 
+def _seed(text: str) -> int:
+    """A seed: numpy's generators take integers >= 0 only."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a seed (an integer >= 0), got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a seed (an integer >= 0), got {value}")
+    return value
+
+
 _positive_float = _float_at_least(0.0, inclusive=False)
 _non_negative_float = _float_at_least(0.0, inclusive=True)
 
 
 def _scene_arguments(parser: argparse.ArgumentParser, default_objects: int, noise: bool = True) -> None:
     parser.add_argument("--objects", type=_positive_int, default=default_objects, help="number of objects to drop")
-    parser.add_argument("--seed", type=int, default=0, help="reproduces the scene exactly on the same machine and software (another machine may settle and render it slightly differently)")
+    parser.add_argument("--seed", type=_seed, default=0, help="reproduces the scene exactly on the same machine and software (another machine may settle and render it slightly differently)")
     parser.add_argument("--objects-from", type=Path, default=None, help="a folder of your own object meshes")
-    parser.add_argument("--objects-scale", type=_positive_float, default=1.0, help="scale applied to your meshes (e.g. 0.001 for mm)")
+    parser.add_argument("--objects-scale", type=_positive_float, default=None,
+                        help="scale applied to your meshes (e.g. 0.001 for mm); given, it is obeyed: without it, a mesh "
+                             "whose bounding-box diagonal exceeds 3 m is taken to be in millimetres (reported per object)")
     parser.add_argument("--objects-mass", type=_positive_float, default=None, help="mass of each of your objects, kg (default: from volume)")
     if noise:
         parser.add_argument("--noise-sigma", type=_non_negative_float, default=None, help="depth noise σ (config default 0.003)")
@@ -136,19 +161,21 @@ def build_parser() -> argparse.ArgumentParser:
     clear.add_argument("--checkpoint", type=Path, default=None, help="the method's checkpoint (default: models/checkpoints/<method>.pt; s4g_cpu.pt for s4g)")
     clear.add_argument("--report", type=Path, required=True, help="trial.json, rewritten after every round")
     clear.add_argument("--html", type=Path, default=None, help="a self-contained Meshcat replay of the whole run, its rounds one after another")
-    clear.add_argument("--resume", action="store_true",
-                       help="keep the rounds already in --report (same options and checkpoint) and run the rest; "
-                            "a replay then holds only the new rounds")
+    existing = clear.add_mutually_exclusive_group()
+    existing.add_argument("--resume", action="store_true",
+                          help="keep the rounds already in --report (same options and checkpoint) and run the rest; "
+                               "a replay then holds only the new rounds")
+    existing.add_argument("--overwrite", action="store_true", help="replace an existing --report (refused otherwise)")
 
     evaluation = commands.add_parser("evaluate", help="top-10 grasp quality on held-out scenes (the paper's Table 1)")
     evaluation.add_argument("--scenes", type=_positive_int, required=True)
-    evaluation.add_argument("--seed", type=int, required=True, help="base seed of the held-out scenes (not a training seed)")
+    evaluation.add_argument("--seed", type=_seed, required=True, help="base seed of the held-out scenes (not a training seed)")
     evaluation.add_argument("--methods", default="s4g,antipodal", help="comma-separated: s4g, antipodal, gpd3, gpd12, pointnetgpd")
     evaluation.add_argument("--noise-sigma", default="0,0.003", help="comma-separated depth-noise levels")
     evaluation.add_argument("--checkpoint", type=Path, default=None, help="the S4G checkpoint (default: the shipped one)")
     evaluation.add_argument("--baseline-dir", type=Path, default=CHECKPOINTS, help="where gpd3.pt, gpd12.pt, pointnetgpd.pt are")
     evaluation.add_argument("--objects-from", type=Path, default=None)
-    evaluation.add_argument("--objects-scale", type=_positive_float, default=1.0)
+    evaluation.add_argument("--objects-scale", type=_positive_float, default=None, help="as scene's --objects-scale")
     evaluation.add_argument("--objects-mass", type=_positive_float, default=None)
     evaluation.add_argument("--config", type=Path, default=WORKCELL_YAML)
     evaluation.add_argument("--report", type=Path, required=True, help="eval.json")
@@ -174,7 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
     generate.add_argument("--out", type=Path, required=True, help="dataset folder (rerun the same command to resume)")
     generate.add_argument("--scenes", type=_positive_int, required=True)
     generate.add_argument("--workers", type=_positive_int, default=2)
-    generate.add_argument("--seed", type=int, default=0)
+    generate.add_argument("--seed", type=_seed, default=0)
     generate.add_argument("--views", type=_positive_int, default=4, help="views per scene, jittered around the head camera")
     generate.add_argument("--noise-sigma", type=_non_negative_float, default=0.003)
     generate.add_argument("--objects", type=Path, default=None, help="a folder of your own objects (default library otherwise)")
@@ -189,7 +216,7 @@ def build_parser() -> argparse.ArgumentParser:
     baseline.add_argument("--epochs", type=_positive_int, default=10)
     baseline.add_argument("--scenes", type=_positive_int, default=None, help="first N training scenes (and ⌈N/9⌉ validation scenes)")
     baseline.add_argument("--batch-size", type=_positive_int, default=64)
-    baseline.add_argument("--seed", type=int, default=0)
+    baseline.add_argument("--seed", type=_seed, default=0)
     baseline.add_argument("--resume", action="store_true", help="continue from <out>.state.pt")
     baseline.add_argument("--threads", type=_positive_int, default=1, help="torch CPU threads")
 
@@ -199,7 +226,7 @@ def build_parser() -> argparse.ArgumentParser:
     training.add_argument("--config", default="cpu", help="network config: cpu, paper, or a YAML path")
     training.add_argument("--epochs", type=_positive_int, default=40)
     training.add_argument("--batch-size", type=_positive_int, default=4)
-    training.add_argument("--seed", type=int, default=0)
+    training.add_argument("--seed", type=_seed, default=0)
     training.add_argument("--resume", action="store_true", help="continue from <out>.state.pt")
     training.add_argument("--threads", type=_positive_int, default=2, help="torch CPU threads")
     training.add_argument("--device", choices=DEVICES, default="auto", help="auto: the CUDA GPU when torch sees one, else the CPU")
@@ -249,7 +276,14 @@ def build_parser() -> argparse.ArgumentParser:
     detect.add_argument("--checkpoint", type=Path, default=DEFAULT_CHECKPOINT)
     detect.add_argument("--out", type=Path, required=True, help="grasps.json")
     detect.add_argument("--camera-position", type=float, nargs=3, default=None, help="default: the workcell camera")
-    detect.add_argument("--workspace", type=float, nargs=6, default=None, metavar=("XMIN", "YMIN", "ZMIN", "XMAX", "YMAX", "ZMAX"))
+    detect.add_argument("--workspace", type=float, nargs=6, default=None, metavar=("XMIN", "YMIN", "ZMIN", "XMAX", "YMAX", "ZMAX"),
+                        help="crop to this box (default: the region above the cloud's support plane, over its extent, "
+                             "up to 0.35 m; the whole cloud when it has none)")
+    detect.add_argument("--keep-plane", action="store_true",
+                        help="keep the dominant support plane (by default its points, found by RANSAC, are removed)")
+    detect.add_argument("--strict", action="store_true",
+                        help="refuse, rather than warn about, a cloud implausible for a tabletop: metres across, in "
+                             "millimetres, far from the camera, on a tilted plane, or with nothing in the workspace")
     detect.add_argument("--precision", choices=PRECISIONS, default="fp32",
                         help="bf16 runs the network under bf16 autocast (faster on CPUs with AMX/AVX512-BF16)")
     detect.add_argument("--turns", type=_positive_int, default=1, help="passes on the cloud turned about the vertical, grasps pooled")
@@ -273,15 +307,26 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run_detect(args: argparse.Namespace) -> str:
+    """S4G grasps on the user's cloud, its support plane removed and cropped to its workspace (s4g_drake.user_cloud)."""
+    workspace = None if args.workspace is None else _workspace(args.workspace)
+    camera = np.asarray(args.camera_position or load_workcell_config().camera.position, float)
+    cloud, workspace = prepare_cloud(load_cloud(args.cloud), camera, workspace, keep_plane=args.keep_plane)
+    environment = None if args.environment is None else load_cloud(args.environment)
     detector = S4GDetector.from_checkpoint(args.checkpoint, precision=args.precision, turns=args.turns, repair=args.repair,
                                               cone_filter=args.cone_filter, align=args.align, seen_preference=args.seen_preference)
-    camera = args.camera_position or load_workcell_config().camera.position
-    workspace = None if args.workspace is None else (np.array(args.workspace[:3]), np.array(args.workspace[3:]))
-    environment = None if args.environment is None else load_cloud(args.environment)
-    grasps = detector.detect(load_cloud(args.cloud), camera, workspace, environment)
+    grasps = detector.detect(cloud, camera, workspace, environment)
     write_json_atomic(args.out, grasps_to_json(grasps))
     t = detector.timing
     return f"{len(grasps)} grasps -> {args.out} ({t.preprocessing:.0f} + {t.forward:.0f} + {t.nms:.0f} ms)"
+
+
+def _workspace(values: list[float]) -> tuple[np.ndarray, np.ndarray]:
+    """--workspace XMIN YMIN ZMIN XMAX YMAX ZMAX as (lo, hi); an inverted or empty box is refused."""
+    lo, hi = np.array(values[:3]), np.array(values[3:])
+    if not np.isfinite(values).all() or np.any(lo >= hi):
+        axes = ", ".join(f"{a}MIN {l:g} >= {a}MAX {h:g}" for a, l, h in zip("XYZ", lo, hi) if not l < h)
+        raise DetectorError(f"--workspace is inverted or empty: {axes or 'values must be finite'}")
+    return lo, hi
 
 
 def run_clear(args: argparse.Namespace, *, method: str, report: Path, html: Path | None, rounds: int, max_attempts: int) -> str:
@@ -316,6 +361,7 @@ def run_evaluate(args: argparse.Namespace) -> str:
     sigmas = _sigmas(args.noise_sigma)
     config = load_workcell_config(args.config)
     library = _library(args)
+    validate_request(library, 1, config)
     proposers = {name: make_proposer(name, args.checkpoint if name == "s4g" else None, baseline_dir=args.baseline_dir, turns=args.turns)
                  for name in methods}
     for name in methods:
@@ -387,14 +433,8 @@ def _library(args: argparse.Namespace) -> list[ObjectModel]:
     return load_object_folder(args.objects_from, scale=args.objects_scale, mass=args.objects_mass)
 
 
-def _check_out(path: Path) -> None:
-    if path.exists() and not path.is_dir():
-        raise SceneFileError(f"--out {path} exists and is not a folder")
-
-
 def run_scene(args: argparse.Namespace, *, with_robot: bool, html: Path | None) -> str:
     """Capture one scene (and its replay) in memory, then write it; returns the summary line."""
-    _check_out(args.out)
     config = load_workcell_config(args.config)
     library = _library(args)
     meshcat = start_meshcat() if html is not None else None
@@ -418,48 +458,81 @@ def _id_colours(ids: np.ndarray) -> np.ndarray:
     return colours
 
 
+def check_outputs(args: argparse.Namespace) -> None:
+    """Every output path of the command, checked before its work (s4g_drake.outputs.check_output); `clear`
+    also refuses to replace an existing report unless told to resume or overwrite it."""
+    for name, folder in OUTPUTS[args.command]:
+        if getattr(args, name) is not None:
+            check_output(getattr(args, name), f"--{name}", folder=folder)
+    if args.command == "clear" and args.report.exists() and not (args.resume or args.overwrite):
+        raise OutputError(f"--report {args.report} exists: pass --resume to continue it or --overwrite to replace it")
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """Warnings as one line each, as the errors are."""
+    print(f"s4g-drake: warning: {message}", file=sys.stderr)
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run one command: exit status 0; a bad input gets one line and 2, a run stopped by a dead worker 1, and
+    Ctrl-C 130."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    try:
-        if args.command == "demo":
-            method = "s4g" if DEFAULT_CHECKPOINT.is_file() else "antipodal"
-            print(run_clear(args, method=method, report=args.out / "trial.json", html=args.out / "replay.html", rounds=1, max_attempts=15))
-        elif args.command == "clear":
-            print(run_clear(args, method=parse_methods(args.method, METHODS + ORACLES)[0], report=args.report, html=args.html, rounds=args.rounds, max_attempts=args.max_attempts))
-        elif args.command == "evaluate":
-            print(run_evaluate(args))
-        elif args.command == "scene":
-            print(run_scene(args, with_robot=False, html=args.html))
-        elif args.command == "generate":
-            print(run_generate(args))
-        elif args.command == "train":
-            options = TrainOptions(
-                args.data, args.out, args.config, args.epochs, args.batch_size, lr=args.lr, seed=args.seed,
-                resume=args.resume, threads=args.threads, init=args.init, halve_every=args.halve_every, targets=args.targets,
-                device=args.device,
-            )
-            print(json.dumps(train(options), indent=1))
-        elif args.command == "detect":
-            print(run_detect(args))
-        elif args.command == "train-baseline":
-            print(json.dumps(train_classifier(args.kind, args.data, args.out, args.epochs, args.seed, scenes=args.scenes,
-                                              batch_size=args.batch_size, resume=args.resume, threads=args.threads), indent=1))
-        elif args.command == "report":
-            line = shlex.join(["s4g-drake", *(argv if argv is not None else sys.argv[1:])])
-            print(f"-> {write_results(args.eval, args.trials, args.out, [*args.commands, line], args.more_evals, args.top_down, args.pools)}")
-        elif args.command == "top-down":
-            print(run_top_down(args))
-        elif args.command == "label-coverage":
-            print(run_label_coverage(args))
-        elif args.command == "training-report":
-            print(write_training_report(args.checkpoint, args.runs, args.data, args.out, args.commands))
-        elif args.command == "show-labels":
-            print(show_labels(args.dataset, args.scene, args.view, args.top, args.html))
-    except USER_ERRORS as error:
-        print(f"s4g-drake: error: {error}", file=sys.stderr)
-        return 2
+    with warnings.catch_warnings():
+        warnings.showwarning = _show_warning
+        if getattr(args, "strict", False):
+            warnings.simplefilter("error", CloudWarning)
+        try:
+            check_outputs(args)
+            _run(args, argv)
+        except USER_ERRORS as error:
+            print(f"s4g-drake: error: {error}", file=sys.stderr)
+            return 2
+        except GenerationError as error:
+            print(f"s4g-drake: error: {error}", file=sys.stderr)
+            return 1
+        except KeyboardInterrupt as interruption:
+            print(f"s4g-drake: interrupted{f': {interruption}' if str(interruption) else ''}", file=sys.stderr)
+            return 130
     return 0
+
+
+def _run(args: argparse.Namespace, argv: list[str] | None) -> None:
+    """The command's work, its summary printed."""
+    if args.command == "demo":
+        method = "s4g" if DEFAULT_CHECKPOINT.is_file() else "antipodal"
+        print(run_clear(args, method=method, report=args.out / "trial.json", html=args.out / "replay.html", rounds=1, max_attempts=15))
+    elif args.command == "clear":
+        print(run_clear(args, method=parse_methods(args.method, METHODS + ORACLES)[0], report=args.report, html=args.html, rounds=args.rounds, max_attempts=args.max_attempts))
+    elif args.command == "evaluate":
+        print(run_evaluate(args))
+    elif args.command == "scene":
+        print(run_scene(args, with_robot=False, html=args.html))
+    elif args.command == "generate":
+        print(run_generate(args))
+    elif args.command == "train":
+        options = TrainOptions(
+            args.data, args.out, args.config, args.epochs, args.batch_size, lr=args.lr, seed=args.seed,
+            resume=args.resume, threads=args.threads, init=args.init, halve_every=args.halve_every, targets=args.targets,
+            device=args.device,
+        )
+        print(json.dumps(train(options), indent=1))
+    elif args.command == "detect":
+        print(run_detect(args))
+    elif args.command == "train-baseline":
+        print(json.dumps(train_classifier(args.kind, args.data, args.out, args.epochs, args.seed, scenes=args.scenes,
+                                          batch_size=args.batch_size, resume=args.resume, threads=args.threads), indent=1))
+    elif args.command == "report":
+        line = shlex.join(["s4g-drake", *(argv if argv is not None else sys.argv[1:])])
+        print(f"-> {write_results(args.eval, args.trials, args.out, [*args.commands, line], args.more_evals, args.top_down, args.pools)}")
+    elif args.command == "top-down":
+        print(run_top_down(args))
+    elif args.command == "label-coverage":
+        print(run_label_coverage(args))
+    elif args.command == "training-report":
+        print(write_training_report(args.checkpoint, args.runs, args.data, args.out, args.commands))
+    elif args.command == "show-labels":
+        print(show_labels(args.dataset, args.scene, args.view, args.top, args.html))
 
 
 if __name__ == "__main__":

@@ -18,8 +18,13 @@ median 0.8° and 0.6 mm (tests/test_precision.py bounds them).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import io
+import os
 import pickle
+import re
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -230,19 +235,60 @@ def _check_position(position) -> np.ndarray:
 
 
 def load_cloud(path: Path) -> np.ndarray:
-    """An (N, 3) cloud from a .npy, .ply or .pcd file."""
+    """An (N, 3) cloud of at least one finite point from a .npy, .ply or .pcd file, checked by its content: a
+    file that does not parse, or parses to no points, is an error, never an empty cloud."""
     path = Path(path)
     if not path.is_file():
         raise DetectorError(f"cloud file {path} does not exist")
-    if path.suffix == ".npy":
+    kind = path.suffix.lower()
+    if kind not in CLOUD_HEADERS:
+        raise DetectorError(f"{path}: expected a .npy, .ply or .pcd file")
+    with path.open("rb") as f:
+        head = f.read(4096)
+    if not CLOUD_HEADERS[kind](head):
+        raise DetectorError(f"{path} is not a {kind} file: its header is missing (a text file renamed {kind}?)")
+    if kind == ".npy":
         try:
-            return np.load(path, allow_pickle=False)
-        except ValueError as error:
+            points = np.load(path, allow_pickle=False)
+        except (ValueError, OSError, EOFError) as error:
             raise DetectorError(f"{path}: not a numeric .npy array ({error})") from None
-    if path.suffix in (".ply", ".pcd"):
-        cloud = open3d.io.read_point_cloud(str(path))
-        return np.asarray(cloud.points)
-    raise DetectorError(f"{path}: expected a .npy, .ply or .pcd file")
+    else:
+        points, complaint = _read_with_open3d(path)
+        if complaint:
+            raise DetectorError(f"{path}: cannot read the {kind} file ({complaint})")
+    points = _check_cloud(points, str(path))
+    if not len(points):
+        raise DetectorError(f"{path} holds no points (an empty or corrupt {kind} file)")
+    return points
+
+
+def _read_with_open3d(path: Path) -> tuple[np.ndarray, str]:
+    """The points Open3D reads from a .ply or .pcd file, and the first line its readers printed: they report a
+    failed read (a truncated file, whose missing points come back as garbage) only there, Open3D through
+    Python's sys.stdout and its PLY parser on the process's stderr."""
+    printed = io.StringIO()
+    with tempfile.TemporaryFile() as log, contextlib.redirect_stdout(printed), contextlib.redirect_stderr(printed):
+        saved = os.dup(2)
+        os.dup2(log.fileno(), 2)
+        try:
+            points = np.asarray(open3d.io.read_point_cloud(str(path)).points)
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        log.seek(0)
+        text = re.sub(r"\x1b\[[0-9;]*m", "", printed.getvalue() + log.read().decode(errors="replace"))
+    lines = [re.sub(r"^\[Open3D \w+\]", "", line).strip() for line in text.splitlines()]
+    return points, next((line for line in lines if line), "")
+
+
+def _pcd_header(head: bytes) -> bool:
+    """Whether `head` opens a PCD file: its header names the FIELDS and the DATA encoding."""
+    keys = {line.split(b" ")[0] for line in head.splitlines()}
+    return b"FIELDS" in keys and b"DATA" in keys
+
+
+CLOUD_HEADERS = {".npy": lambda head: head.startswith(b"\x93NUMPY"), ".ply": lambda head: head.startswith(b"ply"),
+                 ".pcd": _pcd_header}
 
 
 def grasps_to_json(grasps: list[Grasp]) -> dict:

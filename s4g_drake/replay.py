@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +10,7 @@ from pydrake.math import RigidTransform
 from pydrake.perception import BaseField, Fields, PointCloud
 
 from s4g_drake.gripper import GRIPPER
+from s4g_drake.outputs import write_atomic
 
 
 WORKCELL_VIEW = ((-0.6, -0.9, 1.0), (0.45, 0.0, 0.1))
@@ -64,9 +64,6 @@ def show_between(meshcat: Meshcat, path: str, start: float, end: float | None, s
 
 def save_html(meshcat: Meshcat, path: Path) -> Path:
     """Write meshcat's current scene (and any published recording) as one HTML file, atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(meshcat.StaticHtml())
-    os.replace(tmp, path)
-    return path
+    html = meshcat.StaticHtml()
+    write_atomic(Path(path), lambda tmp: tmp.write_text(html))
+    return Path(path)

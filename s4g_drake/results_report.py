@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from s4g_drake.config import WorkcellConfig
+from s4g_drake.outputs import write_atomic
 from s4g_drake.selection import friction_cone_cos
 from s4g_drake.systems.planner import MAX_IDLE
 
@@ -552,10 +553,7 @@ def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
 
 
 def _save_png(figure, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    figure.savefig(tmp, format="png", dpi=120)
-    os.replace(tmp, path)
+    write_atomic(path, lambda tmp: figure.savefig(tmp, format="png", dpi=120))
 
 
 LEGEND_ROW_INCHES = 0.19  # the height of one legend row at fontsize 8, with its spacing
@@ -746,8 +744,5 @@ def write_results(eval_path: Path, trial_paths: Sequence[Path], out_md: Path, co
     lines = ["# Results", "", f"Made by `s4g-drake report` from {names} and {len(trials)} trial report(s).", "",
              *_table1_section(report, figures, out_md), *_table2_section(trials, figures, out_md, pooled),
              *_top_down_section(top_down, out_md), *_commands_section(commands)]
-    out_md.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_md.with_name(f".{out_md.name}.tmp-{os.getpid()}")
-    tmp.write_text("\n".join(lines))
-    os.replace(tmp, out_md)
+    write_atomic(out_md, lambda tmp: tmp.write_text("\n".join(lines)))
     return out_md

@@ -4,8 +4,9 @@ The paper drops YCB objects from random poses and heights and records them at
 static equilibrium; here a Drake MultibodyPlant (SAP, point contact on convex
 decompositions) does the same. Objects that start interpenetrating are
 re-sampled, then dropped; objects that fall out of the bin or never settle are
-removed (and the rest re-settled). Every removal is reported. A seed
-reproduces a scene exactly.
+removed (and the rest re-settled). Every removal is reported; a scene that
+loses every object, or a library holding an object too big to lie on the bin's
+floor, is an error naming them. A seed reproduces a scene exactly.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import trimesh
 from pydrake.common.eigen_geometry import Quaternion
 from pydrake.geometry import Meshcat
 from pydrake.math import RigidTransform, RotationMatrix
@@ -81,14 +83,28 @@ def _vertices(obj: ObjectModel) -> np.ndarray:
     return np.asarray(obj.load_mesh().vertices)
 
 
+@functools.lru_cache(maxsize=512)
+def _extents(obj: ObjectModel) -> np.ndarray:
+    """The sides of the object's tightest oriented bounding box, smallest first."""
+    return np.sort(trimesh.bounds.oriented_bounds(_vertices(obj))[1])
+
+
 def validate_request(library: Sequence[ObjectModel], n_objects: int, config: WorkcellConfig) -> None:
-    """Raise SceneError unless 1 ≤ n_objects ≤ the bin's capacity and the library has objects."""
+    """Raise SceneError unless 1 ≤ n_objects ≤ the bin's capacity, the library has objects, and each of them
+    fits the bin's floor lying on its largest face (its two longer sides within the floor's)."""
     if not library:
         raise SceneError("the object library is empty: give at least one object")
     if isinstance(n_objects, bool) or not isinstance(n_objects, (int, np.integer)) or n_objects < 1:
         raise SceneError(f"the number of objects must be a positive integer, got {n_objects!r}")
     if n_objects > config.bin.capacity:
         raise SceneError(f"{n_objects} objects do not fit: the bin holds at most {config.bin.capacity} (bin.capacity)")
+    floor = np.sort(config.bin.inner_size)
+    for obj in library:
+        sides = _extents(obj)
+        if np.any(sides[1:] > floor):
+            raise SceneError(f"object {obj.name!r} ({' x '.join(f'{100 * v:.4g}' for v in sides)} cm) is too big for the "
+                             f"bin ({' x '.join(f'{100 * v:.4g}' for v in floor)} cm inside), even lying flat: "
+                             f"check its units and --objects-scale")
 
 
 def synthesize_scene(
@@ -130,6 +146,8 @@ def synthesize_scene(
         station, context = _start(config, objects, poses[keep], build, replay, ended=context.get_time())
     if replay is not None:
         replay.finish(ended=None)
+    if not objects:
+        raise SceneError("no object stayed in the bin: " + "; ".join(f"{d.name} {d.reason}" for d in report.dropped))
     return SettledScene(seed, objects, object_poses(station, context), report, station, context)
 
 

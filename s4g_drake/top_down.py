@@ -21,13 +21,13 @@ whose scene.json predates `object_families` count their objects under UNRECORDED
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from s4g_drake.dataset.store import DONE_MARKER, SCENES_DIR, DatasetError
+from s4g_drake.outputs import write_atomic
 from s4g_drake.scenes import DENSITIES
 
 THRESHOLDS_DEG = (15.0, 30.0, 45.0, 60.0, 75.0, 90.0)
@@ -212,8 +212,5 @@ def plot_top_down(curve: TopDownCurve, path: Path) -> Path:
         axes.grid(alpha=0.3)
         axes.legend(fontsize=8)
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    figure.savefig(tmp, format="png", dpi=120)
-    os.replace(tmp, path)
+    write_atomic(path, lambda tmp: figure.savefig(tmp, format="png", dpi=120))
     return path

@@ -22,7 +22,7 @@
 from __future__ import annotations
 
 import dataclasses
-import os
+import pickle
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,6 +38,7 @@ from s4g_drake.dataset.training import ViewSamples, card_hash, centre_batch, spl
 from s4g_drake.network.config import config_from_dict, load_network_config
 from s4g_drake.network.losses import anchor_point, nearest_target, pose_terms, s4g_loss, symmetric_rotation_error_deg
 from s4g_drake.network.model import S4GNet
+from s4g_drake.outputs import write_atomic
 
 HALVINGS = 5
 DEVICES = ("auto", "cpu", "cuda")
@@ -93,12 +94,7 @@ def train(opts: TrainOptions) -> dict:
     schedule = torch.optim.lr_scheduler.StepLR(optimiser, step_size=step, gamma=0.5)
     start, metrics = 0, {}
     if opts.resume and state_path(opts.out).is_file():
-        state = torch.load(state_path(opts.out), map_location=device, weights_only=False)
-        model.load_state_dict(state["model"])
-        optimiser.load_state_dict(state["optimiser"])
-        schedule.load_state_dict(state["schedule"])
-        torch.set_rng_state(state["torch_rng"])
-        start, metrics = state["epoch"], state["metrics"]
+        start, metrics = _resume(state_path(opts.out), model, optimiser, schedule, device)
     data_params = DatasetStore(opts.data).params()
     meta = {"network_config": dataclasses.asdict(config), "thresholds": data_params["thresholds"],
             "data_seed": data_params["seed"], "card_hash": card_hash(opts.data), "code_version": code_version(),
@@ -123,6 +119,21 @@ def train(opts: TrainOptions) -> dict:
     return metrics
 
 
+def _resume(path: Path, model: S4GNet, optimiser, schedule, device: torch.device) -> tuple[int, dict]:
+    """Load the training state `path` into the model, optimiser, schedule and torch's generator; returns the
+    epochs it holds and their last metrics. A state that does not load is refused, not trained over."""
+    try:
+        state = torch.load(path, map_location=device, weights_only=False)
+        model.load_state_dict(state["model"])
+        optimiser.load_state_dict(state["optimiser"])
+        schedule.load_state_dict(state["schedule"])
+        torch.set_rng_state(state["torch_rng"])
+        return state["epoch"], state["metrics"]
+    except (KeyError, TypeError, ValueError, RuntimeError, OSError, EOFError, pickle.UnpicklingError) as error:
+        raise DatasetError(f"--resume: {path} is not a training state of this network ({str(error).splitlines()[0]}); "
+                           f"remove it to train from the start") from None
+
+
 def _initial_weights(path: Path, config) -> dict:
     """The weights of checkpoint `path`, which must hold an S4G network of `config`'s shape."""
     if not path.is_file():
@@ -130,7 +141,7 @@ def _initial_weights(path: Path, config) -> dict:
     try:
         payload = torch.load(path, map_location="cpu", weights_only=False)
         stored, weights = payload["network_config"], payload["model"]
-    except (KeyError, TypeError, RuntimeError, OSError, EOFError) as error:
+    except (KeyError, TypeError, RuntimeError, OSError, EOFError, pickle.UnpicklingError) as error:
         raise DatasetError(f"--init {path} is not an `s4g-drake train` checkpoint ({error})") from None
     if config_from_dict(stored).weights_config() != config.weights_config():
         raise DatasetError(f"--init {path} holds a network of another shape; train with the config it was trained with")
@@ -226,8 +237,4 @@ def _nearest_target(model: S4GNet, output, rotations: torch.Tensor, translations
 
 
 def _save(path: Path, payload: dict) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
+    write_atomic(path, lambda tmp: torch.save(payload, tmp))

@@ -18,9 +18,7 @@ import dataclasses
 import hashlib
 import json
 import math
-import os
 import pickle
-from collections.abc import Callable
 from pathlib import Path
 
 import torch
@@ -31,6 +29,7 @@ from s4g_drake.dataset.store import DatasetError
 from s4g_drake.dataset.training import card_hash
 from s4g_drake.network.config import LossConfig, NetworkConfig, validate_network_config
 from s4g_drake.network.model import S4GNet
+from s4g_drake.outputs import write_atomic
 
 REQUIRED_KEYS = ("model", "epoch", "metrics", "network_config", "thresholds", "card_hash")
 LOSS_TAGS = ("loss/total", "loss/rotation", "loss/translation", "loss/score")
@@ -87,11 +86,11 @@ def write_training_report(checkpoint: Path, runs_dir: Path, data_dir: Path | Non
         raise ReportError(f"report folder {out_dir} exists and is not a folder")
     out_dir.mkdir(parents=True, exist_ok=True)
     title = f"{checkpoint.name}: {payload['epoch']} epochs"
-    _write_atomic(out_dir / CURVES_NAME, lambda tmp: plot_curves(curves, title, tmp))
+    write_atomic(out_dir / CURVES_NAME, lambda tmp: plot_curves(curves, title, tmp))
     text = render_readme(checkpoint, payload, config, n_parameters, curves, data_dir, card, commands)
-    _write_atomic(out_dir / README_NAME, lambda tmp: tmp.write_text(text))
+    write_atomic(out_dir / README_NAME, lambda tmp: tmp.write_text(text))
     if card is not None:
-        _write_atomic(out_dir / CARD_NAME, lambda tmp: tmp.write_text((Path(data_dir) / CARD_NAME).read_text()))
+        write_atomic(out_dir / CARD_NAME, lambda tmp: tmp.write_text((Path(data_dir) / CARD_NAME).read_text()))
     return out_dir / README_NAME
 
 
@@ -133,15 +132,6 @@ def _read_card(data_dir: Path) -> dict:
     if not isinstance(card, dict):
         raise ReportError(f"{path} is not a dataset card (expected a JSON object)")
     return card
-
-
-def _write_atomic(path: Path, write: Callable[[Path], object]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 def plot_curves(curves: Curves, title: str, path: Path) -> None:

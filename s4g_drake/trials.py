@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import subprocess
 import time
 from dataclasses import asdict, dataclass, replace
@@ -43,8 +42,9 @@ from s4g_drake.gripper import GRIPPER
 from s4g_drake.methods import ORACLES, make_proposer
 from s4g_drake.motion.reachability import ReachabilityChecker
 from s4g_drake.objects.model import ObjectModel
+from s4g_drake.outputs import write_json_atomic
 from s4g_drake.replay import REPLAY_FPS, add_grasp_marker, show_between
-from s4g_drake.scenes import SceneError, synthesize_scene
+from s4g_drake.scenes import SceneError, synthesize_scene, validate_request
 from s4g_drake.selection import MAX_ALLOWANCE, settings as selection_settings
 from s4g_drake.systems.planner import FAILURE_KINDS, MAX_IDLE, AttemptRecord, PlannerState, executed_count, trailing_idle
 
@@ -127,6 +127,7 @@ def run_trials(opts: TrialOptions, library: list[ObjectModel], config: WorkcellC
     trial goes on from the next one; a report from other options or another checkpoint is refused.
     """
     validate(opts, library)
+    validate_request(library, opts.objects, config)
     commit = git_commit()  # the code that runs, read before the rounds (HEAD may move while they run)
     proposer = make_proposer(opts.method, opts.checkpoint, seed=opts.seed, turns=opts.turns, config=config)
     results = load_rounds(report_path, opts, proposer, config, library) if resume and Path(report_path).exists() else []
@@ -142,7 +143,7 @@ def run_trials(opts: TrialOptions, library: list[ObjectModel], config: WorkcellC
             results.append(result)
             replay_time += result.sim_time
             report = build_report(opts, results, proposer, commit, config, library)
-            _write_json(report_path, report)
+            write_json_atomic(report_path, report, indent=1)
     finally:
         if meshcat is not None:
             meshcat.StopRecording()
@@ -456,11 +457,3 @@ def git_commit() -> str:
         return subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO_ROOT, capture_output=True, text=True, check=True).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
-
-
-def _write_json(path: Path, payload: dict) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(payload, indent=1))
-    os.replace(tmp, path)

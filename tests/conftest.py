@@ -18,6 +18,8 @@ import trimesh
 
 from s4g_drake import REPO_ROOT
 from s4g_drake.config import WorkcellConfig
+from s4g_drake.dataset.store import DatasetStore
+from s4g_drake.outputs import write_json_atomic
 from s4g_drake.objects.model import ObjectModel
 from s4g_drake.sdf_writer import box_inertia
 
@@ -85,6 +87,30 @@ def small_dataset(tmp_path_factory):
     again = subprocess.run(_command(out), cwd=REPO_ROOT, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr[-2000:]
     return out
+
+
+def write_synthetic_dataset(root: Path, scenes: int, points: int = 600) -> Path:
+    """A dataset folder `s4g-drake train` reads, without generating it: each scene one view of a box on a floor,
+    the box's points labelled viable (class 1 or 2, a top-down grasp above them) and the floor's not."""
+    store = DatasetStore(root)
+    store.open({"seed": 5, "views": 1, "noise_sigma": 0.0, "objects": "default", "thresholds": [4.0]})
+    for index in range(scenes):
+        rng = np.random.default_rng(index)
+        floor = np.column_stack([rng.uniform(0.3, 0.7, points), rng.uniform(-0.15, 0.15, points), np.zeros(points)])
+        box = rng.uniform([0.45, -0.03, 0.0], [0.55, 0.03, 0.06], (points // 3, 3))
+        cloud = np.concatenate([floor, box])
+        score_class = np.concatenate([np.zeros(points, int), rng.integers(1, 3, len(box))])
+        rotation = np.tile(np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]), (len(cloud), 1, 1))
+        translation = cloud + [0.0, 0.0, 0.05]
+
+        def write(folder: Path, cloud=cloud, score_class=score_class, rotation=rotation, translation=translation) -> dict:
+            np.savez(folder / "view_0.npz", points=cloud, ids=np.where(score_class > 0, 0, -1).astype(np.int16),
+                     score_class=score_class, rotation=rotation, translation=translation)
+            return {"points": len(cloud)}
+
+        store.write_scene(index, write)
+    write_json_atomic(root / "card.json", {"scenes": scenes})
+    return root
 
 
 def animated_keys(meshcat, tracks: str = ".visible") -> dict:

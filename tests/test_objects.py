@@ -414,11 +414,21 @@ def test_broken_mesh_is_repaired_with_one_warning(tmp_path):
     assert models[0].mass == pytest.approx(1000.0 * sphere.volume, rel=0.02)
 
 
-def test_millimetre_mesh_is_scaled_and_warned(tmp_path):
-    trimesh.creation.box(extents=(100.0, 50.0, 200.0)).export(tmp_path / "crate_mm.stl")
-    models, repairs = _load_quietly(tmp_path, cache_dir=tmp_path / "cache")
-    assert len(repairs) == 1 and "millimetres" in str(repairs[0].message)
+def test_millimetre_mesh_is_scaled_and_warned_unless_a_scale_is_given(tmp_path):
+    folder = tmp_path / "objects"
+    folder.mkdir()
+    trimesh.creation.box(extents=(100.0, 50.0, 200.0)).export(folder / "crate_mm.stl")
+    models, repairs = _load_quietly(folder, cache_dir=tmp_path / "cache")
+    assert len(repairs) == 1 and "'crate_mm'" in str(repairs[0].message) and "assumed millimetres" in str(repairs[0].message)
     assert models[0].load_mesh().extents == pytest.approx([0.1, 0.05, 0.2])
+    models, repairs = _load_quietly(folder, cache_dir=tmp_path / "cache", scale=1.0)
+    assert not repairs and models[0].load_mesh().extents == pytest.approx([100.0, 50.0, 200.0])
+
+
+def test_an_object_that_vanishes_once_scaled_is_named(tmp_path):
+    trimesh.creation.box(extents=(0.06, 0.04, 0.03)).export(tmp_path / "block.stl")
+    with pytest.raises(ObjectError, match=r"object 'block' .* vanishes once scaled: 0.06 x 0.04 x 0.03 mm"):
+        load_object_folder(tmp_path, cache_dir=tmp_path / "cache", scale=0.001)
 
 
 def test_loader_errors_name_the_problem(tmp_path):

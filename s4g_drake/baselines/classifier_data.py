@@ -45,6 +45,7 @@ from s4g_drake.dataset.generate import code_version
 from s4g_drake.dataset.store import DatasetError, DatasetStore, scene_name
 from s4g_drake.dataset.training import VALIDATION_EVERY, card_hash, split_scenes
 from s4g_drake.detector import DetectorError
+from s4g_drake.outputs import write_atomic
 from s4g_drake.train import state_path
 
 SPECS = {"gpd3": gpd_spec(3), "gpd12": gpd_spec(12), "pointnet": POINTNET_SPEC}
@@ -169,10 +170,7 @@ def _savez_atomic(path: Path, arrays: dict[str, np.ndarray]) -> None:
 
 
 def _save_atomic(path: Path, payload: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
+    write_atomic(path, lambda tmp: torch.save(payload, tmp))
 
 
 def balanced_batches(labels: np.ndarray, batch_size: int, rng: np.random.Generator) -> list[np.ndarray]:

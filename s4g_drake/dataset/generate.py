@@ -1,4 +1,9 @@
-"""`s4g-drake generate`: labelled scenes in parallel worker processes, resumable, atomic per scene."""
+"""`s4g-drake generate`: labelled scenes in parallel worker processes, resumable, atomic per scene.
+
+Ctrl-C reaches the workers too (one process group), but only the parent acts on it: it cancels the queued
+scenes, stops the workers (their unfinished scenes are discarded) and says how to resume. A worker that dies
+(killed, out of memory) stops the run the same way, with a GenerationError.
+"""
 
 from __future__ import annotations
 
@@ -11,6 +16,7 @@ import signal
 import subprocess
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,7 +32,7 @@ from s4g_drake.labels import APPROACH_RULES, N_CLASSES, analyse_scene, associate
 from s4g_drake.objects import default_library, load_object_folder
 from s4g_drake.objects.model import ObjectModel
 from s4g_drake.scene_cloud import sample_complete_cloud
-from s4g_drake.scenes import synthesize_scene
+from s4g_drake.scenes import synthesize_scene, validate_request
 from s4g_drake.station import render_view
 from s4g_drake.workcell import look_at
 
@@ -38,6 +44,10 @@ COMPLETE_SPACING = 0.004
 
 
 TABLE_TOP_Z = 0.0  # the world's z = 0 plane (config.TableConfig)
+
+
+class GenerationError(RuntimeError):
+    """A run stopped by a worker process that died; its finished scenes are kept."""
 
 
 @dataclass(frozen=True)
@@ -169,6 +179,7 @@ _MAKER: SceneMaker | None = None
 def _init_worker(params: GenerationParams, config: WorkcellConfig) -> None:
     global _MAKER
     _die_with_parent()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C for the whole run
     _MAKER = SceneMaker(params, config)
 
 
@@ -212,12 +223,14 @@ def prepare(out: Path, seed: int, views: int, noise_sigma: float, objects: str, 
         raise DatasetError(f"--views must be >= 1, got {views}")
     if noise_sigma < 0:
         raise DatasetError(f"--noise-sigma must be >= 0, got {noise_sigma}")
+    store = DatasetStore(out)
+    store.check()
     library = load_objects(objects)
+    validate_request(library, 1, config)
     caches = [object_grasps(o) for o in tqdm(library, desc="object grasp caches", leave=False)]
     thresholds = tuple(float(t) for t in class_thresholds(caches))
     params = GenerationParams(seed=seed, views=views, noise_sigma=noise_sigma, objects=objects, thresholds=thresholds,
                               approach_rule=approach_rule)
-    store = DatasetStore(out)
     store.open({**params.as_dict(), "workcell": config_as_dict(config)})
     return store, params
 
@@ -235,20 +248,45 @@ def generate(store: DatasetStore, params: GenerationParams, config: WorkcellConf
     done = store.finished()
     todo = [i for i in range(scenes) if i not in done]
     bar = tqdm(total=scenes, initial=scenes - len(todo), desc="scenes", unit="scene", smoothing=0.1)
-    context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker, initargs=(params, config)) as pool:
-        pending = {pool.submit(_work, str(store.root), i) for i in todo[: 2 * workers]}
-        queue = iter(todo[2 * workers :])
-        while pending:
-            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for future in finished:
-                future.result()
-                bar.update(1)
-                nxt = next(queue, None)
-                if nxt is not None:
-                    pending.add(pool.submit(_work, str(store.root), nxt))
-    bar.close()
+    others = set(multiprocessing.active_children())
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker,
+                               initargs=(params, config))
+    try:
+        _make_scenes(pool, store, todo, workers, bar)
+    except (KeyboardInterrupt, BrokenProcessPool) as error:
+        _stop(pool, others)
+        hint = f"{len(store.finished())} of {scenes} scenes are finished in {store.root}; run the same command again to resume"
+        if isinstance(error, KeyboardInterrupt):
+            raise KeyboardInterrupt(hint) from None
+        raise GenerationError(f"a worker process died while making a scene; {hint}") from None
+    finally:
+        bar.close()
+    pool.shutdown()
     return write_card(store, code_version())
+
+
+def _make_scenes(pool: ProcessPoolExecutor, store: DatasetStore, todo: list[int], workers: int, bar: tqdm) -> None:
+    """Scenes `todo` on the pool, 2 × `workers` submitted at a time."""
+    pending = {pool.submit(_work, str(store.root), i) for i in todo[: 2 * workers]}
+    queue = iter(todo[2 * workers :])
+    while pending:
+        finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+        for future in finished:
+            future.result()
+            bar.update(1)
+            nxt = next(queue, None)
+            if nxt is not None:
+                pending.add(pool.submit(_work, str(store.root), nxt))
+
+
+def _stop(pool: ProcessPoolExecutor, others: set) -> None:
+    """Cancel the queued scenes and stop the pool's workers (the child processes not in `others`) now."""
+    pool.shutdown(wait=False, cancel_futures=True)
+    workers = [p for p in multiprocessing.active_children() if p not in others]
+    for process in workers:
+        process.terminate()
+    for process in workers:
+        process.join()
 
 
 def write_card(store: DatasetStore, version: str) -> dict:

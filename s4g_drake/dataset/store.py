@@ -20,6 +20,8 @@ import shutil
 from collections.abc import Callable
 from pathlib import Path
 
+from s4g_drake.outputs import write_json_atomic
+
 PARAMS_NAME = "params.json"
 MANIFEST_NAME = "manifest.jsonl"
 SCENES_DIR = "scenes"
@@ -41,18 +43,22 @@ class DatasetStore:
         self.root = Path(root)
         self.scenes = self.root / SCENES_DIR
 
-    def open(self, params: dict) -> None:
-        """Create the folder for `params`, or check that an existing one was made with the same."""
+    def check(self) -> None:
+        """Refuse, before any work, a folder that is a file or holds something other than a dataset."""
         if self.root.exists() and not self.root.is_dir():
             raise DatasetError(f"--out {self.root} exists and is not a folder")
+        if not (self.root / PARAMS_NAME).exists() and self.root.exists() and any(self.root.iterdir()):
+            raise DatasetError(f"--out {self.root} is not empty and holds no dataset; use an empty or new folder")
+
+    def open(self, params: dict) -> None:
+        """Create the folder for `params`, or check that an existing one was made with the same."""
+        self.check()
         path = self.root / PARAMS_NAME
         if path.exists():
             stored = json.loads(path.read_text())
             diffs = [f"{k}: {stored.get(k)!r} there, {params.get(k)!r} now" for k in sorted(set(stored) | set(params)) if stored.get(k) != params.get(k)]
             if diffs:
                 raise DatasetError(f"{self.root} holds a dataset generated with other parameters ({'; '.join(diffs)}); use another --out")
-        elif self.root.exists() and any(self.root.iterdir()):
-            raise DatasetError(f"--out {self.root} is not empty and holds no dataset; use an empty or new folder")
         self.scenes.mkdir(parents=True, exist_ok=True)
         if not path.exists():
             write_json_atomic(path, params)
@@ -108,9 +114,3 @@ class DatasetStore:
             f.write(json.dumps(entry) + "\n")
             f.flush()
             os.fsync(f.fileno())
-
-
-def write_json_atomic(path: Path, data) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(data, indent=2))
-    os.replace(tmp, path)

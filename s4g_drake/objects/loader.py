@@ -1,9 +1,12 @@
 """Load user objects from a folder of meshes, URDF/SDF files or YCB-style subfolders.
 
-Each object's mesh is scaled to metres, repaired where possible (degenerate
-faces, winding, inverted normals, holes), decomposed into convex pieces and
-written under a cache folder keyed by a content hash, so a second load only
-reads ``object.json``. Repairs are reported in one warning per object.
+Each object's mesh is scaled to metres (by the scale given, else guessing
+millimetres from its size), repaired where possible (degenerate faces, winding,
+inverted normals, holes), decomposed into convex pieces and written under a
+cache folder keyed by a content hash, so a second load only reads
+``object.json``. Repairs and unit guesses are reported in one warning per
+object; an object that scaling leaves under MIN_SIZE across or MIN_THICKNESS
+thin vanishes, and is refused by name.
 """
 
 import hashlib
@@ -17,6 +20,7 @@ from pathlib import Path
 import open3d as o3d
 import numpy as np
 import trimesh
+from tqdm import tqdm
 
 from s4g_drake.objects.decomposition import decompose, to_open3d
 from s4g_drake.objects.model import (
@@ -28,8 +32,10 @@ DESCRIPTION_SUFFIXES = (".urdf", ".sdf")
 YCB_MESH = Path("google_16k") / "textured.obj"
 DEFAULT_CACHE_DIR = Path("~/.cache/s4g_drake/objects")
 DEFAULT_DENSITY = 500.0
-MILLIMETRE_DIAGONAL = 3.0  # m; larger bounding-box diagonals are taken to be in millimetres
-_CACHE_VERSION = 1
+MILLIMETRE_DIAGONAL = 3.0  # m; without a given scale, larger bounding-box diagonals are taken to be in millimetres
+MIN_SIZE = 0.005  # m across: a smaller object is below the depth camera's 5 mm voxel
+MIN_THICKNESS = 0.001  # m: a thinner one breaks the simulation's contact and inertia
+_CACHE_VERSION = 2
 
 
 class ObjectRepairWarning(UserWarning):
@@ -49,7 +55,7 @@ class _Source:
     uses: frozenset[Path] = frozenset()  # every mesh file the description names (visual and collision)
 
 
-def load_object_folder(path: Path | str, *, scale: float = 1.0, mass: float | None = None,
+def load_object_folder(path: Path | str, *, scale: float | None = None, mass: float | None = None,
                        density: float = DEFAULT_DENSITY, cache_dir: Path | str | None = None,
                        ) -> list[ObjectModel]:
     """Load every object in a folder.
@@ -59,16 +65,18 @@ def load_object_folder(path: Path | str, *, scale: float = 1.0, mass: float | No
     Otherwise objects are top-level OBJ/STL/PLY files, top-level URDF/SDF files (their
     first visual mesh, its scale and the link mass), and subfolders holding
     one object each (a URDF/SDF, else ``google_16k/textured.obj``, else their
-    only mesh). ``scale`` multiplies every mesh; ``mass`` overrides every
-    object's mass, otherwise a declared mass or ``density`` (kg/m^3) is used.
+    only mesh). ``scale`` multiplies every mesh and is obeyed as given; without
+    it, a mesh whose bounding-box diagonal exceeds MILLIMETRE_DIAGONAL is taken
+    to be in millimetres. ``mass`` overrides every object's mass, otherwise a
+    declared mass or ``density`` (kg/m^3) is used.
     """
     folder = Path(path).expanduser()
     if not folder.is_dir():
         raise ObjectError(f"object folder not found: {folder}")
-    if not scale > 0 or not density > 0 or (mass is not None and not mass > 0):
+    if (scale is not None and not scale > 0) or not density > 0 or (mass is not None and not mass > 0):
         raise ObjectError(f"scale, density and mass must be positive, got {scale}, {density}, {mass}")
     if (folder / INDEX_FILE).is_file():
-        if scale != 1.0 or mass is not None:
+        if scale not in (None, 1.0) or mass is not None:
             raise ObjectError(f"{folder} is a built object library: its objects keep their sizes and masses "
                               f"(rebuild it with --scale instead of scaling or weighing it on load)")
         return load_library(folder)
@@ -77,7 +85,7 @@ def load_object_folder(path: Path | str, *, scale: float = 1.0, mass: float | No
         raise ObjectError(f"no meshes ({', '.join(MESH_SUFFIXES + DESCRIPTION_SUFFIXES)}) found in {folder}")
     cache = Path(cache_dir if cache_dir is not None else DEFAULT_CACHE_DIR).expanduser().resolve()
     models = []
-    for source in sources:
+    for source in tqdm(sources, desc="objects", unit="object", leave=False, disable=None):  # a bar on terminals only
         model, repairs = _load_source(source, scale, mass, density, cache)
         if repairs:
             warnings.warn(f"object {source.name!r} ({source.mesh}): {'; '.join(repairs)}",
@@ -216,7 +224,7 @@ def _resolve_uri(uri: str, description: Path) -> Path:
     return path
 
 
-def _source_digest(source: _Source, scale: float, mass: float | None, density: float) -> str:
+def _source_digest(source: _Source, scale: float | None, mass: float | None, density: float) -> str:
     """Hash of an object's files and of every setting that changes its outputs."""
     h = hashlib.sha256()
     for path in (source.mesh, source.description):
@@ -227,7 +235,7 @@ def _source_digest(source: _Source, scale: float, mass: float | None, density: f
     return h.hexdigest()[:20]
 
 
-def _load_source(source: _Source, scale: float, mass: float | None, density: float,
+def _load_source(source: _Source, scale: float | None, mass: float | None, density: float,
                  cache: Path) -> tuple[ObjectModel, list[str]]:
     """Build an object's cached files, or read them back; returns the model and its repairs."""
     folder = cache / f"{source.name}-{_source_digest(source, scale, mass, density)}"
@@ -246,18 +254,22 @@ def _load_source(source: _Source, scale: float, mass: float | None, density: flo
     return model, notes
 
 
-def _prepare_mesh(source: _Source, scale: float) -> tuple[trimesh.Trimesh, list[str]]:
+def _prepare_mesh(source: _Source, scale: float | None) -> tuple[trimesh.Trimesh, list[str]]:
     """Read, scale to metres, place in the object frame and repair a source mesh."""
     mesh = _read_mesh(source.mesh)
     if not mesh.nondegenerate_faces().any():
         raise ObjectError(f"mesh file {source.mesh} has only degenerate (zero-area) faces")
-    mesh.apply_scale(np.asarray(source.scale) * scale)
+    mesh.apply_scale(np.asarray(source.scale) * (1.0 if scale is None else scale))
     notes = []
     diagonal = float(np.linalg.norm(mesh.extents))
-    if diagonal > MILLIMETRE_DIAGONAL:
+    if scale is None and diagonal > MILLIMETRE_DIAGONAL:
         mesh.apply_scale(0.001)
         notes.append(f"bounding-box diagonal {diagonal:.3g} m > {MILLIMETRE_DIAGONAL:g} m: "
-                     f"assumed millimetres, scaled by 0.001")
+                     f"assumed millimetres, scaled by 0.001 (give --objects-scale to set the units)")
+    if mesh.extents.max() < MIN_SIZE or mesh.extents.min() < MIN_THICKNESS:
+        sides = " x ".join(f"{1000 * v:.3g}" for v in mesh.extents)
+        raise ObjectError(f"object {source.name!r} ({source.mesh}) vanishes once scaled: {sides} mm, under "
+                          f"{1000 * MIN_SIZE:g} mm across or {1000 * MIN_THICKNESS:g} mm thin; check its units and --objects-scale")
     mesh.apply_transform(source.pose)
     mesh, repairs = repair_mesh(mesh)
     return mesh, notes + repairs

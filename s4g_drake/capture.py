@@ -12,7 +12,7 @@ from s4g_drake.config import WorkcellConfig
 from s4g_drake.objects.model import ObjectModel
 from s4g_drake.scene_cloud import sample_complete_cloud
 from s4g_drake.scene_record import SceneRecord
-from s4g_drake.scenes import synthesize_scene
+from s4g_drake.scenes import SceneError, synthesize_scene
 from s4g_drake.station import capture_view
 
 
@@ -26,10 +26,13 @@ def capture_scene(
     with_robot: bool = False,
     meshcat: Meshcat | None = None,
 ) -> SceneRecord:
-    """Synthesise, settle and render one scene; returns its record (nothing is written)."""
+    """Synthesise, settle and render one scene; returns its record (nothing is written). A scene that lost
+    every object is an error naming them, not an empty record."""
     scene = synthesize_scene(
         library, n_objects, seed, config, noise_sigma=noise_sigma, with_robot=with_robot, meshcat=meshcat
     )
+    if not scene.objects:
+        raise SceneError("no object stayed in the bin: " + "; ".join(f"{d.name} {d.reason}" for d in scene.report.dropped))
     view = capture_view(scene.station, scene.context, config.camera.intrinsics)
     cloud = sample_complete_cloud(scene.objects, scene.poses, config, np.random.default_rng([seed, 1]))
     return SceneRecord(

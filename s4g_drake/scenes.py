@@ -4,9 +4,9 @@ The paper drops YCB objects from random poses and heights and records them at
 static equilibrium; here a Drake MultibodyPlant (SAP, point contact on convex
 decompositions) does the same. Objects that start interpenetrating are
 re-sampled, then dropped; objects that fall out of the bin or never settle are
-removed (and the rest re-settled). Every removal is reported; a scene that
-loses every object, or a library holding an object too big to lie on the bin's
-floor, is an error naming them. A seed reproduces a scene exactly.
+removed (and the rest re-settled). Every removal is reported; a library holding
+an object too big to lie on the bin's floor is an error naming it. A seed
+reproduces a scene exactly.
 """
 
 from __future__ import annotations
@@ -146,8 +146,6 @@ def synthesize_scene(
         station, context = _start(config, objects, poses[keep], build, replay, ended=context.get_time())
     if replay is not None:
         replay.finish(ended=None)
-    if not objects:
-        raise SceneError("no object stayed in the bin: " + "; ".join(f"{d.name} {d.reason}" for d in report.dropped))
     return SettledScene(seed, objects, object_poses(station, context), report, station, context)
 
 

@@ -20,6 +20,7 @@ import pytest
 import torch
 import trimesh
 
+from s4g_drake import REPO_ROOT
 from s4g_drake.cli import main
 from s4g_drake.outputs import check_output
 from s4g_drake.user_cloud import PLANE_DISTANCE
@@ -243,9 +244,11 @@ def test_a_bad_input_is_refused_before_any_work(argv, message, inputs, dataset, 
     assert (_tree(tmp_path), _tree(inputs), _tree(dataset)) == before, "the command left something behind"
 
 
-def test_the_matrix_names_each_row_once():
+def test_each_row_is_named_once_and_listed_in_the_docs():
     names = [name for name, _, _ in ROWS]
+    listed = (REPO_ROOT / "docs" / "reliability.md").read_text()
     assert len(names) == len(set(names))
+    assert [name for name in names if f"| `{name}` |" not in listed] == []
 
 
 @pytest.mark.parametrize("cloud, message", [("high.npy", "from the camera"), ("millimetres.npy", "looks like millimetres"),

@@ -52,13 +52,11 @@ def test_another_seed_gives_another_scene(library, scene):
     assert other.poses.shape != scene.poses.shape or not np.allclose(other.poses, scene.poses)
 
 
-def test_object_too_big_for_the_bin_is_dropped_and_reported(tmp_path):
+def test_an_object_too_big_for_the_bin_is_refused_by_name(tmp_path):
     config = WorkcellConfig(bin=BinConfig(inner_size=[0.12, 0.12]))
-    config.settle.placement_attempts = 3
-    scene = synthesize_scene([make_box_object(tmp_path, (0.13, 0.13, 0.13))], 1, seed=0, config=config)
-    assert scene.objects == []
-    assert [d.reason for d in scene.report.dropped] == ["interpenetrating at the start"]
-    assert scene.report.resampled == 3
+    with pytest.raises(SceneError, match=r"object 'test_box' \(5 x 6 x 13 cm\) is too big for the bin \(12 x 12 cm inside\)"):
+        synthesize_scene([make_box_object(tmp_path, (0.13, 0.06, 0.05))], 1, seed=0, config=config)
+    assert synthesize_scene([make_box_object(tmp_path, (0.11, 0.06, 0.05))], 1, seed=0, config=config).objects
 
 
 def test_surface_speed_counts_spin_at_the_object_radius(scene):

@@ -14,6 +14,7 @@ import multiprocessing
 import resource
 import signal
 import subprocess
+import threading
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -180,6 +181,7 @@ def _init_worker(params: GenerationParams, config: WorkcellConfig) -> None:
     global _MAKER
     _die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C for the whole run
+    tqdm.set_lock(threading.RLock())  # tqdm's default is a named semaphore, which a killed worker would leak
     _MAKER = SceneMaker(params, config)
 
 
@@ -251,14 +253,12 @@ def generate(store: DatasetStore, params: GenerationParams, config: WorkcellConf
     others = set(multiprocessing.active_children())
     pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker,
                                initargs=(params, config))
-    try:
+    try:  # no `except ... as`: a caught exception bound in this frame would keep the pool's queues alive to the exit
         _make_scenes(pool, store, todo, workers, bar)
-    except (KeyboardInterrupt, BrokenProcessPool) as error:
-        _stop(pool, others)
-        hint = f"{len(store.finished())} of {scenes} scenes are finished in {store.root}; run the same command again to resume"
-        if isinstance(error, KeyboardInterrupt):
-            raise KeyboardInterrupt(hint) from None
-        raise GenerationError(f"a worker process died while making a scene; {hint}") from None
+    except KeyboardInterrupt:
+        raise KeyboardInterrupt(_stop(pool, others, store, scenes)) from None
+    except BrokenProcessPool:
+        raise GenerationError(f"a worker process died while making a scene; {_stop(pool, others, store, scenes)}") from None
     finally:
         bar.close()
     pool.shutdown()
@@ -279,14 +279,16 @@ def _make_scenes(pool: ProcessPoolExecutor, store: DatasetStore, todo: list[int]
                 pending.add(pool.submit(_work, str(store.root), nxt))
 
 
-def _stop(pool: ProcessPoolExecutor, others: set) -> None:
-    """Cancel the queued scenes and stop the pool's workers (the child processes not in `others`) now."""
-    pool.shutdown(wait=False, cancel_futures=True)
+def _stop(pool: ProcessPoolExecutor, others: set, store: DatasetStore, scenes: int) -> str:
+    """Cancel the queued scenes and stop the pool's workers (the child processes not in `others`) now; returns
+    how far the run got and how to resume it."""
     workers = [p for p in multiprocessing.active_children() if p not in others]
     for process in workers:
         process.terminate()
     for process in workers:
         process.join()
+    pool.shutdown(cancel_futures=True)  # returns at once: the pool's manager sees its workers gone
+    return f"{len(store.finished())} of {scenes} scenes are finished in {store.root}; run the same command again to resume"
 
 
 def write_card(store: DatasetStore, version: str) -> dict:

@@ -24,6 +24,7 @@ from s4g_drake.cloud_ops import crop
 PLANE_DISTANCE = 0.005  # m, RANSAC inlier distance: the detector's voxel
 PLANE_MIN_SHARE = 0.2
 PLANE_ITERATIONS = 1000
+REFITS = 3
 WORKSPACE_HEIGHT = 0.35  # m above the plane, as cloud_ops.workspace_box
 MILLIMETRE_EXTENT = 30.0  # m
 TABLETOP_EXTENT = 3.0  # m
@@ -53,19 +54,37 @@ class Plane:
 
 
 def support_plane(points: np.ndarray, seed: int = 0) -> Plane | None:
-    """The plane holding the most points (RANSAC, seeded), or None when it holds under PLANE_MIN_SHARE of them."""
+    """The plane holding the most points, or None when it holds under PLANE_MIN_SHARE of them.
+
+    RANSAC runs seeded and on one thread, so a cloud always gets the same plane. Its best draw is only near
+    the plane: it is refitted REFITS times by least squares to the points within half its distance (a
+    parallel surface within its distance, a bin's floor 10 mm over the table, would tilt a fit to all).
+    """
     if len(points) < 3:
         return None
-    open3d.utility.random.seed(seed)
     cloud = open3d.geometry.PointCloud(open3d.utility.Vector3dVector(points))
-    model, indices = cloud.segment_plane(PLANE_DISTANCE, 3, PLANE_ITERATIONS)
+    threads = open3d.utility.get_max_threads()
+    open3d.utility.set_max_threads(1)
+    try:
+        open3d.utility.random.seed(seed)
+        model, indices = cloud.segment_plane(PLANE_DISTANCE, 3, PLANE_ITERATIONS)
+    finally:
+        open3d.utility.set_max_threads(threads)
     if len(indices) < PLANE_MIN_SHARE * len(points):
         return None
-    inliers = np.zeros(len(points), bool)
-    inliers[np.asarray(indices)] = True
-    normal = np.asarray(model[:3])
-    scale = np.linalg.norm(normal)
-    return Plane(normal / scale, float(model[3]) / scale, inliers)
+    near = np.zeros(len(points), bool)
+    near[np.asarray(indices)] = True
+    for _ in range(REFITS):
+        normal, offset = _fit_plane(points[near])
+        near = np.abs(points @ normal + offset) <= PLANE_DISTANCE / 2
+    return Plane(normal, offset, np.abs(points @ normal + offset) <= PLANE_DISTANCE)
+
+
+def _fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """The least-squares plane (unit normal, offset) through `points`."""
+    centre = points.mean(axis=0)
+    normal = np.linalg.svd(points - centre, full_matrices=False)[2][-1]
+    return normal, float(-normal @ centre)
 
 
 def prepare_cloud(points: np.ndarray, camera: np.ndarray, workspace: Workspace | None = None,
@@ -81,10 +100,10 @@ def prepare_cloud(points: np.ndarray, camera: np.ndarray, workspace: Workspace |
         workspace = _above(points[plane.inliers], keep_plane)
     if plane is not None and not keep_plane:
         points = points[~plane.inliers]
-    if workspace is not None and len(crop(points, *workspace)) < MIN_POINTS:
-        lo, hi = (np.round(np.asarray(v, float), 3).tolist() for v in workspace)
-        warnings.warn(f"only {len(crop(points, *workspace))} points lie in the workspace {lo} to {hi}: "
-                      f"check the cloud's frame and units", CloudWarning, stacklevel=2)
+    inside = len(points) if workspace is None else len(crop(points, *workspace))
+    if inside < MIN_POINTS:
+        where = "the cloud" if workspace is None else "the workspace " + " to ".join(str(np.round(v, 3).tolist()) for v in workspace)
+        warnings.warn(f"only {inside} points lie in {where}: check the cloud's frame and units", CloudWarning, stacklevel=2)
     return points, workspace
 
 

@@ -21,7 +21,7 @@ import torch
 import trimesh
 
 from s4g_drake import REPO_ROOT
-from s4g_drake.cli import main
+from s4g_drake.cli import OUTPUTS, build_parser, main
 from s4g_drake.outputs import check_output
 from s4g_drake.user_cloud import PLANE_DISTANCE
 from tests.conftest import TINY_NETWORK, write_synthetic_dataset
@@ -242,6 +242,14 @@ def test_a_bad_input_is_refused_before_any_work(argv, message, inputs, dataset, 
     assert "error:" in last and all(part in last for part in ((message,) if isinstance(message, str) else message)), err
     assert "Traceback" not in err
     assert (_tree(tmp_path), _tree(inputs), _tree(dataset)) == before, "the command left something behind"
+
+
+def test_every_command_declares_its_output_paths():
+    commands = next(a for a in build_parser()._actions if a.dest == "command").choices
+    assert set(OUTPUTS) == set(commands)
+    for command, outputs in OUTPUTS.items():
+        destinations = {a.dest for a in commands[command]._actions}
+        assert {name for name, _ in outputs} <= destinations, command
 
 
 def test_each_row_is_named_once_and_listed_in_the_docs():

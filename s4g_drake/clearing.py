@@ -201,6 +201,7 @@ def build_clearing_diagram(
                                                               proposer.min_quality, ApproachLimit(tuple(config.arm_base_xyz[:2])).admissible))
         connect(perception.GetOutputPort("proposal"), pusher.GetInputPort("proposal"))
         connect(pusher.GetOutputPort("push"), planner.GetInputPort("push"))
+        connect(planner.GetOutputPort("pushed_points"), pusher.GetInputPort("pushed"))
     connect(planner.GetOutputPort("arm_command"), trajectory.GetInputPort("command"))
     connect(trajectory.GetOutputPort("desired_state"), plant.get_desired_state_input_port(robot.arm))
     connect(trajectory.GetOutputPort("done"), planner.GetInputPort("trajectory_done"))

@@ -88,13 +88,16 @@ class BinConfig:
 
 @dataclass
 class SettleConfig:
-    """Drop-and-settle simulation of the clutter (see s4g_drake.scenes)."""
+    """Drop-and-settle simulation of the clutter (see s4g_drake.scenes). Objects are dropped with their
+    bounding box at least `drop_margin` inside the bin's walls, as a tote emptied over a bin's middle; they
+    may still roll or slide against a wall."""
 
     time_step: float = 0.006
     velocity_threshold: float = 0.03
     max_time: float = 6.0
     check_interval: float = 0.05
     drop_gap: float = 0.01
+    drop_margin: float = 0.03
     placement_attempts: int = 20
 
 
@@ -146,6 +149,7 @@ def validate_workcell_config(config: WorkcellConfig, source: str = "config") -> 
         (config.settle.time_step > 0, "settle.time_step must be > 0"),
         (config.settle.max_time > 0, "settle.max_time must be > 0"),
         (config.settle.velocity_threshold > 0, "settle.velocity_threshold must be > 0"),
+        (config.settle.drop_margin >= 0, "settle.drop_margin must be >= 0"),
     ]
     for bin_name, b in (("bin", config.bin), ("dropoff_bin", config.dropoff_bin)):
         checks.append((len(b.inner_size) == 2 and min(b.inner_size) > 0, f"{bin_name}.inner_size needs 2 positive numbers"))

@@ -211,7 +211,7 @@ def _drop_pose(vertices: np.ndarray, boxes: np.ndarray, config: WorkcellConfig, 
     rotated = vertices @ R.T
     low, high = rotated.min(axis=0), rotated.max(axis=0)
     centre = np.asarray(config.bin.center_xy)
-    slack = np.maximum(0.5 * np.asarray(config.bin.inner_size) - 0.5 * (high - low)[:2], 0.0)
+    slack = np.maximum(0.5 * np.asarray(config.bin.inner_size) - 0.5 * (high - low)[:2] - config.settle.drop_margin, 0.0)
     xy = centre - 0.5 * (low + high)[:2] + rng.uniform(-1.0, 1.0, (tries, 2)) * slack
     lo_xy, hi_xy = xy[:, None] + low[:2], xy[:, None] + high[:2]
     overlap = np.all((lo_xy < boxes[None, :, 1, :2]) & (hi_xy > boxes[None, :, 0, :2]), axis=2)

@@ -34,4 +34,5 @@ settle:
   max_time: 6.0
   check_interval: 0.05
   drop_gap: 0.01
+  drop_margin: 0.03
   placement_attempts: 20

@@ -154,3 +154,15 @@ def test_the_hand_points_down_its_thin_side_along_the_push():
 def test_an_empty_cloud_offers_no_push():
     assert P.plan_pushes(np.zeros((0, 3)), NO_GRASPS, BIN) == []
     assert P.plan_pushes(_floor(), NO_GRASPS, BIN) == []
+
+
+def test_a_segment_pushed_before_is_tried_after_the_others():
+    """The first box has candidates and the second none, so the second goes first; once a push ended beside
+    it, the first does."""
+    first, second = _box_at(WALL_Y + 0.06), _box_at(WALL_Y + 0.206)
+    points = np.vstack([first, second])
+    grasps = GraspArray(np.stack([_top_down(first.mean(axis=0))] * 2), np.ones(2), np.full(2, 0.04))
+    assert P.plan_pushes(points, grasps, BIN)[0].candidates == 0
+    ended = second.mean(axis=0) - [0.0, 0.03, 0.0]
+    again = P.plan_pushes(points, grasps, BIN, pushed=ended[None])
+    assert again[0].candidates == 2 and again[-1].candidates == 0

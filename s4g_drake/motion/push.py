@@ -54,6 +54,7 @@ PUSH_OPENING = 0.01  # m: the pads' gap the push's checks give the closed hand (
 DIRECTIONS = 3  # directions tried per segment, away from its nearest obstacles
 SIDE_STEPS = (0.0, 0.01, -0.01, 0.02, -0.02)  # m: the hand's offsets across the push from the segment's middle, in the order tried
 SAME_DIRECTION_COS = np.cos(np.radians(30.0))
+REPUSH_RADIUS = 0.08  # m: a segment centred this near where an earlier push ended holds the object it moved
 UP = np.array([0.0, 0.0, 1.0])
 
 
@@ -166,6 +167,15 @@ def push_for(points: np.ndarray, labels: np.ndarray, label: int, direction: np.n
     return next((p for p in pushes if _fingers_inside(p, b)), pushes[0])
 
 
+def _pushed_before(points: np.ndarray, labels: np.ndarray, n: int, pushed: np.ndarray | None) -> np.ndarray:
+    """Mask (n,) of the segments whose centroid lies within REPUSH_RADIUS of an earlier push's end."""
+    if pushed is None or not len(pushed) or n == 0:
+        return np.zeros(n, bool)
+    centroids = np.array([points[labels == k].mean(axis=0) for k in range(n)])
+    gaps = np.linalg.norm(centroids[:, None, :2] - np.asarray(pushed, float).reshape(-1, 3)[None, :, :2], axis=2)
+    return gaps.min(axis=1) <= REPUSH_RADIUS
+
+
 def hand_is_clear(push: Push, points: np.ndarray, pushed: np.ndarray, b: BinConfig) -> bool:
     """Whether the cloud lets the push happen (the module docstring): `points` are the object points,
     `pushed` the mask of the pushed segment's."""
@@ -214,16 +224,19 @@ def _interior(b: BinConfig, margin: float) -> tuple[np.ndarray, np.ndarray]:
     return centre - half, centre + half
 
 
-def plan_pushes(cloud: np.ndarray, grasps: GraspArray, b: BinConfig) -> list[Push]:
+def plan_pushes(cloud: np.ndarray, grasps: GraspArray, b: BinConfig, pushed: np.ndarray | None = None) -> list[Push]:
     """The pushes the cloud allows, in the order to try them: segments with the fewest of `grasps` (the
     method's candidates) near them first (the larger first among equals), each segment's directions
-    nearest obstacle first."""
+    nearest obstacle first. Segments whose centroid lies within REPUSH_RADIUS of where an earlier push
+    ended (`pushed`, (K, 3)) come after all others: a push that left its object without a grasp is not
+    worth repeating while another object may gain from one."""
     points = object_points(np.asarray(cloud, float).reshape(-1, 3), b)
     labels = segment(points)
     points, labels = points[labels >= 0], labels[labels >= 0]  # the points of no segment are noise
     counts = candidate_counts(points, labels, grasps)
+    again = _pushed_before(points, labels, len(counts), pushed)
     pushes = []
-    for label in np.argsort(counts, kind="stable"):
+    for label in np.lexsort((counts, again)):
         pushed = labels == label
         for direction, away_from in directions(points, labels, label, b):
             push = push_for(points, labels, label, direction, away_from, counts[label], b)

@@ -59,15 +59,18 @@ class PushPlanner(LeafSystem):
         self.checker, self.source_bin, self.min_quality, self.admissible = checker, source_bin, float(min_quality), admissible
         self.max_tries, self.q_seed = int(max_tries), np.array(q_seed, float)
         self.DeclareAbstractInputPort("proposal", Value[object](Proposal()))
+        self.DeclareAbstractInputPort("pushed", Value[object](np.zeros((0, 3))))
         self.DeclareAbstractOutputPort("push", lambda: Value[object](NO_PUSH), self._calc_push)
 
     def _calc_push(self, context: Context, output: Value) -> None:
-        output.set_value(self.plan(self.get_input_port(0).Eval(context)))
+        pushed = self.GetInputPort("pushed")
+        output.set_value(self.plan(self.GetInputPort("proposal").Eval(context), pushed.Eval(context) if pushed.HasValue(context) else None))
 
-    def plan(self, proposal: Proposal) -> PushResult:
-        """The push for one proposal (the output's value)."""
+    def plan(self, proposal: Proposal, pushed: np.ndarray | None = None) -> PushResult:
+        """The push for one proposal (the output's value); segments near the ends of earlier pushes (`pushed`,
+        (K, 3), the planner's `pushed_points`) are tried last."""
         start = time.perf_counter()
-        pushes = plan_pushes(proposal.cloud, self._candidates(proposal.grasps), self.source_bin)
+        pushes = plan_pushes(proposal.cloud, self._candidates(proposal.grasps), self.source_bin, pushed)
         tried, plan = 0, None
         for push in islice(pushes, self.max_tries):
             tried += 1

@@ -75,12 +75,16 @@ def filter_mark(data: dict, method: str) -> str:
     return mark + (" (+ no repeats)" if data.get("avoid_failed", False) else "")
 
 
+FORMER_BIN = [0.40, 0.30]  # m: the clutter bin of the reports written before trials recorded their workcell
+
+
 def workcell_mark(data: dict) -> str:
-    """" (bin 0.50 × 0.40 m)" for a trial whose clutter bin is not the reference workcell's; a report from
-    before trials recorded their workcell ran in the reference one."""
+    """" (bin 0.40 × 0.30 m)" for a trial whose clutter bin is not the reference workcell's; a report from
+    before trials recorded their workcell ran in the former FORMER_BIN one."""
     workcell = data.get("workcell")
     size = workcell.get("bin", {}).get("inner_size") if isinstance(workcell, dict) else None
-    if size is None or [float(v) for v in size] == WorkcellConfig().bin.inner_size:
+    size = FORMER_BIN if size is None else size
+    if [float(v) for v in size] == WorkcellConfig().bin.inner_size:
         return ""
     return f" (bin {float(size[0]):.2f} × {float(size[1]):.2f} m)"
 

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from s4g_drake.labels import CACHE_NAME, ObjectGrasps, cache_key
 from s4g_drake.objects import ObjectError, ObjectModel, default_library, load_object_folder, make_shape
 from s4g_drake.objects import library as library_module
 from s4g_drake.objects.fit import COMMON_POSE, GRASP_WIDTH, footprint_area, grasp_width, stable_poses
@@ -159,10 +160,14 @@ def test_default_library_counts_pieces_and_size(library):
         assert pieces == 1 if model.family in CONVEX_FAMILIES else 1 <= pieces <= 24, (model.name, pieces)
     listed = {DEFAULT_LIBRARY_DIR / INDEX_FILE}
     for model in library:
-        listed |= {model.visual_mesh, model.visual_mesh.parent / "object.json", *model.collision_meshes}
+        folder = model.visual_mesh.parent
+        listed |= {model.visual_mesh, folder / "object.json", folder / CACHE_NAME, *model.collision_meshes}
     files = {p for p in DEFAULT_LIBRARY_DIR.rglob("*") if p.is_file()}
-    assert files == {p.resolve() for p in listed}, "stale files (old pieces, grasp caches) in the library"
-    assert sum(p.stat().st_size for p in files) < 15e6
+    assert files == {p.resolve() for p in listed}, "stale files (old pieces) or a missing grasp cache in the library"
+    assert all(ObjectGrasps.load(m.visual_mesh.parent / CACHE_NAME, cache_key(m)) is not None for m in library), \
+        "a committed grasp cache is not the current hand's"
+    meshes = sum(p.stat().st_size for p in files if p.name != CACHE_NAME)
+    assert meshes < 15e6 and sum(p.stat().st_size for p in files) < 30e6
 
 
 def test_every_default_object_offers_a_grasp_in_each_common_resting_pose(library, resting):

@@ -163,6 +163,6 @@ def test_a_segment_pushed_before_is_tried_after_the_others():
     points = np.vstack([first, second])
     grasps = GraspArray(np.stack([_top_down(first.mean(axis=0))] * 2), np.ones(2), np.full(2, 0.04))
     assert P.plan_pushes(points, grasps, BIN)[0].candidates == 0
-    ended = second.mean(axis=0) - [0.0, 0.03, 0.0]
+    ended = np.array([CENTRE_X, second[:, 1].min() - 0.02, FLOOR + 0.01])  # the fingertips stop 2 cm short of its face
     again = P.plan_pushes(points, grasps, BIN, pushed=ended[None])
     assert again[0].candidates == 2 and again[-1].candidates == 0

@@ -54,7 +54,7 @@ PUSH_OPENING = 0.01  # m: the pads' gap the push's checks give the closed hand (
 DIRECTIONS = 3  # directions tried per segment, away from its nearest obstacles
 SIDE_STEPS = (0.0, 0.01, -0.01, 0.02, -0.02)  # m: the hand's offsets across the push from the segment's middle, in the order tried
 SAME_DIRECTION_COS = np.cos(np.radians(30.0))
-REPUSH_RADIUS = 0.08  # m: a segment centred this near where an earlier push ended holds the object it moved
+REPUSH_RADIUS = 0.03  # m: a segment with a point this near where an earlier push ended holds the object it moved
 UP = np.array([0.0, 0.0, 1.0])
 
 
@@ -168,12 +168,14 @@ def push_for(points: np.ndarray, labels: np.ndarray, label: int, direction: np.n
 
 
 def _pushed_before(points: np.ndarray, labels: np.ndarray, n: int, pushed: np.ndarray | None) -> np.ndarray:
-    """Mask (n,) of the segments whose centroid lies within REPUSH_RADIUS of an earlier push's end."""
+    """Mask (n,) of the segments with a point within REPUSH_RADIUS (in xy) of an earlier push's end."""
+    again = np.zeros(n, bool)
     if pushed is None or not len(pushed) or n == 0:
-        return np.zeros(n, bool)
-    centroids = np.array([points[labels == k].mean(axis=0) for k in range(n)])
-    gaps = np.linalg.norm(centroids[:, None, :2] - np.asarray(pushed, float).reshape(-1, 3)[None, :, :2], axis=2)
-    return gaps.min(axis=1) <= REPUSH_RADIUS
+        return again
+    near = cKDTree(points[:, :2]).query_ball_point(np.asarray(pushed, float).reshape(-1, 3)[:, :2], REPUSH_RADIUS)
+    hit = np.unique(np.concatenate([np.asarray(i, dtype=int) for i in near]))
+    again[np.unique(labels[hit])] = True
+    return again
 
 
 def hand_is_clear(push: Push, points: np.ndarray, pushed: np.ndarray, b: BinConfig) -> bool:
@@ -227,9 +229,9 @@ def _interior(b: BinConfig, margin: float) -> tuple[np.ndarray, np.ndarray]:
 def plan_pushes(cloud: np.ndarray, grasps: GraspArray, b: BinConfig, pushed: np.ndarray | None = None) -> list[Push]:
     """The pushes the cloud allows, in the order to try them: segments with the fewest of `grasps` (the
     method's candidates) near them first (the larger first among equals), each segment's directions
-    nearest obstacle first. Segments whose centroid lies within REPUSH_RADIUS of where an earlier push
-    ended (`pushed`, (K, 3)) come after all others: a push that left its object without a grasp is not
-    worth repeating while another object may gain from one."""
+    nearest obstacle first. Segments with a point within REPUSH_RADIUS of where an earlier push ended
+    (`pushed`, (K, 3): the fingertips stop beside the object they moved) come after all others: a push that
+    left its object without a grasp is not worth repeating while another object may gain from one."""
     points = object_points(np.asarray(cloud, float).reshape(-1, 3), b)
     labels = segment(points)
     points, labels = points[labels >= 0], labels[labels >= 0]  # the points of no segment are noise

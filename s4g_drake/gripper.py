@@ -50,7 +50,9 @@ class GripperGeometry:
     `finger_reflected_inertia` (kg, the geared actuator's inertia seen at each finger joint) matters to
     the simulation: SAP caps a contact's stiffness by the lighter body's effective mass over the time
     step squared, and with only the 50 g finger the pads sank 5 mm into a gripped box at 6 ms; 2 kg keeps
-    the measured opening within 0.5 mm of the object's width.
+    the measured opening within 0.5 mm of the object's width when the fingers close at `finger_speed`, as
+    the planner commands them (a step command from the full stroke, faster than the actuator allows,
+    drives the pads 4 mm into a 40 mm box).
 
     The pads are compliant hydroelastic (`pad_modulus`, Pa), like a real gripper's rubber pads: a pad
     pressed on an edge or a thin rim gets a contact patch, hence torsional friction. Rigid pads met

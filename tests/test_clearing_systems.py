@@ -10,7 +10,8 @@ from pydrake.multibody.plant import AddMultibodyPlant, DiscreteContactApproximat
 from pydrake.perception import BaseField, Fields, PointCloud
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource
+from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
 
 from s4g_drake.arm import ARM
 from s4g_drake.clearing import ClearingCell, build_clearing_diagram, clearing_selector, dropoff_configurations
@@ -349,7 +350,8 @@ BOX_WIDTH = 0.04
 
 
 def _gripper_closed_on_box(tmp_path, seconds: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
-    """Finger (q, v) after closing for `seconds` on a box welded between the pads (palm welded at the origin)."""
+    """Finger (q, v) after closing for `seconds` on a box welded between the pads (palm welded at the origin),
+    as the planner closes them: from the box's pre-grasp opening, a ramp at the finger speed down to 0."""
     builder = DiagramBuilder()
     plant_config = MultibodyPlantConfig(time_step=CONFIG.settle.time_step, discrete_contact_approximation="sap",
                                         contact_model="hydroelastic_with_fallback")
@@ -361,8 +363,13 @@ def _gripper_closed_on_box(tmp_path, seconds: float = 0.5) -> tuple[np.ndarray, 
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("palm", gripper))
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("body", box_instance), RigidTransform([0.06, 0.0, 0.0]))
     plant.Finalize()
-    plant.SetDefaultPositions(gripper, [GRIPPER.max_opening / 2] * 2)
-    closed = builder.AddSystem(ConstantVectorSource(np.zeros(4)))
+    half = float(GRIPPER.pregrasp_opening(BOX_WIDTH)) / 2
+    plant.SetDefaultPositions(gripper, [half] * 2)
+    ramp, speed = half / GRIPPER.finger_speed, GRIPPER.finger_speed
+    desired = PiecewisePolynomial.FirstOrderHold([0.0, ramp, ramp + 1e-3, ramp + 10.0],
+                                                np.array([[half, half, -speed, -speed], [0, 0, -speed, -speed],
+                                                          [0, 0, 0, 0], [0, 0, 0, 0]]).T)
+    closed = builder.AddSystem(TrajectorySource(desired))
     builder.Connect(closed.get_output_port(), plant.get_desired_state_input_port(gripper))
     simulator = Simulator(builder.Build())
     simulator.AdvanceTo(seconds)

@@ -15,7 +15,7 @@ from s4g_drake.replay import REPLAY_FPS, start_meshcat
 from s4g_drake.systems.planner import FAILURE_KINDS, MAX_IDLE, MAX_PUSHES, AttemptRecord
 from s4g_drake import selection, trials
 from s4g_drake.trials import TrialError, TrialOptions, run_trials
-from tests.conftest import animated_keys
+from tests.conftest import animated_keys, make_box_object
 
 REPORT_KEYS = {"method", "rounds", "attempts", "successes", "success_rate", "completion_rate", "failures", "detections_without_grasp",
                "timing_ms", "per_round", "seed", "git_commit", "checkpoint", "repair", "repaired", "cone_filter", "cone_tier", "workcell",
@@ -48,7 +48,7 @@ def test_the_report_keys_and_counts_are_consistent(one_object_trial):
     assert REPORT_KEYS <= written.keys()
     assert written["method"] == "antipodal" and written["rounds"] == 1
     assert written["workcell"] == trials.workcell_record(load_workcell_config())
-    assert written["workcell"]["bin"]["inner_size"] == [0.40, 0.30]
+    assert written["workcell"]["bin"]["inner_size"] == [0.50, 0.40]
     assert written["selection"] == selection.settings() and written["selection"]["seen_clearance_m"] == selection.SEEN_CLEARANCE
     assert set(report["failures"]) == set(FAILURE_KINDS)
     idle = report["failures"]["no_grasp"] + report["failures"]["unreachable"]
@@ -278,7 +278,7 @@ def test_resume_refuses_a_report_of_another_request(one_object_trial, tmp_path, 
 def test_resume_refuses_a_report_from_another_workcell_and_stamps_an_older_one(one_object_trial, tmp_path, monkeypatch):
     _, written, _ = one_object_trial
     other = json.loads(json.dumps(written))
-    other["workcell"]["bin"]["inner_size"] = [0.5, 0.4]
+    other["workcell"]["bin"]["inner_size"] = [0.4, 0.3]
     with pytest.raises(TrialError, match="another workcell"):
         _resume(tmp_path, monkeypatch, other)
     older = {k: v for k, v in written.items() if k != "workcell"}
@@ -344,9 +344,9 @@ def _top_down(xyz, closing) -> tuple:
     return tuple(map(tuple, pose))
 
 
-def test_executed_grasps_are_judged_against_the_scene_they_observed():
+def test_executed_grasps_are_judged_against_the_scene_they_observed(tmp_path):
     config = load_workcell_config()
-    box = next(o for o in default_library() if o.name == "box_000")  # 12 x 3.8 x 6.6 cm
+    box = make_box_object(tmp_path, (0.12, 0.038, 0.066), name="box_000")  # 12 x 3.8 x 6.6 cm
     top = config.bin.floor_z + 0.066
     lying = np.eye(4)
     lying[:3, 3] = [*config.bin.center_xy, config.bin.floor_z + 0.033]

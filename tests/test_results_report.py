@@ -40,6 +40,7 @@ TRIAL = {
     "per_round": [{"round": 0, "seed": 1, "objects_placed": 5, "objects_delivered": 4, "attempts": 5, "successes": 4},
                   {"round": 1, "seed": 2, "objects_placed": 5, "objects_delivered": 2, "attempts": 3, "successes": 2}],
     "seed": 0, "git_commit": "abc123", "checkpoint": {"path": "models/s4g.pt", "sha256": "ff00"}, "attempt_log": [],
+    "workcell": {"bin": {"inner_size": [0.5, 0.4]}},
 }
 
 PAPER_ROWS = [
@@ -342,7 +343,7 @@ def test_rows_checked_against_the_workcell_are_other_rows(inputs, tmp_path: Path
 
 def test_a_trial_in_another_clutter_bin_says_so_in_its_row(tmp_path: Path):
     def row(workcell: dict | None) -> str:
-        data = TRIAL if workcell is None else TRIAL | {"workcell": workcell}
+        data = {k: v for k, v in TRIAL.items() if k != "workcell"} if workcell is None else TRIAL | {"workcell": workcell}
         return table2_rows([load_trial(write(tmp_path / "trial.json", data))], paper=False)[0][0]
 
     assert row(None) == "s4g (bin 0.40 × 0.30 m)", "a report from before trials recorded their workcell ran in the former bin"

@@ -268,7 +268,7 @@ def test_resume_keeps_the_finished_rounds_and_runs_the_rest(one_object_trial, tm
                                               ({"push_allowance": 0.01}, "push_allowance 0.0"),
                                               ({"seen_preference": False}, "seen_preference True"),
                                               ({"max_idle": 6}, "max_idle 3"),
-                                              ({"max_pushes": 0}, "max_pushes 3")])
+                                              ({"max_pushes": 0}, f"max_pushes {MAX_PUSHES}")])
 def test_resume_refuses_a_report_of_another_request(one_object_trial, tmp_path, monkeypatch, changes, message):
     _, written, _ = one_object_trial
     with pytest.raises(TrialError, match=message):

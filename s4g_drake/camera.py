@@ -57,8 +57,8 @@ def apply_depth_noise(depth: np.ndarray, sigma: float, rng: np.random.Generator)
     """D̃ = (1 + N(0, σ²)) · D on every valid pixel; σ = 0 returns an identical copy.
 
     Every pixel has its own draw, taken whether or not it sees anything, so the noise on the clutter does
-    not depend on what else the camera sees: one draw per valid pixel in raster order let the drop-off
-    bin's size change the clutter's noise, and Table 1 with it (docs/benchmarks.md, session 16)."""
+    not depend on what else the camera sees (one draw per valid pixel in raster order would let the
+    drop-off bin's size change the clutter's noise, and Table 1 with it)."""
     if sigma < 0:
         raise ValueError(f"depth noise sigma must be >= 0, got {sigma}")
     noisy = np.array(depth, dtype=np.float32, copy=True)

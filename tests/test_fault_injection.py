@@ -45,8 +45,10 @@ def blocks(tmp_path_factory) -> tuple[Path, dict]:
 def _generate(out: Path, blocks: tuple[Path, dict], scenes: int) -> subprocess.Popen:
     command = [sys.executable, "-m", "s4g_drake.cli", "generate", "--out", str(out), "--scenes", str(scenes), "--workers", "1",
                "--views", "1", "--seed", str(SEED), "--objects", str(blocks[0])]
+    # Ctrl-C as a terminal delivers it, whatever the test runner inherited: a runner started in the background
+    # of a non-interactive shell ignores SIGINT, and its children would too.
     return subprocess.Popen(command, cwd=REPO_ROOT, env=blocks[1], start_new_session=True, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
 def _scene_in_progress(out: Path, run: subprocess.Popen, timeout: float = 300) -> int:

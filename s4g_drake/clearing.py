@@ -75,8 +75,7 @@ class ClearingCell:
 def dropoff_spots(config: WorkcellConfig) -> np.ndarray:
     """(k, 3) release points DROPOFF_HEIGHT above the drop-off bin's floor, spread along its long side
     (DROPOFF_SPOTS): objects all released over the centre piled up there, and the last ones slid off the
-    pile over the wall or came to rest above the height that counts as delivered (docs/benchmarks.md,
-    session 14)."""
+    pile over the wall or came to rest above the height that counts as delivered (docs/benchmarks.md)."""
     b = config.dropoff_bin
     x = b.center_xy[0] + np.asarray(DROPOFF_SPOTS) * b.inner_size[0]
     return np.column_stack([x, np.full(len(x), b.center_xy[1]), np.full(len(x), b.floor_z + DROPOFF_HEIGHT)])
@@ -109,8 +108,8 @@ def clearing_selector(config: WorkcellConfig, min_quality: float, seed: int = 0,
     The region test exists because the observed cloud has no object ids: a grasp pinching a wall looks
     like one on an object. The environment rejects such a grasp itself (wall points in its closing
     region), so with it the region goes: it would also drop the top of a tall object leaning over a
-    wall, whose grasps are centred above the wall and clear of it (the boxes' labels in session 13's
-    probes, docs/benchmarks.md), and Table 1's evaluation has no region either. `push_allowance` is
+    wall, whose grasps are centred above the wall and clear of it (as the boxes' labels showed,
+    docs/benchmarks.md), and Table 1's evaluation has no region either. `push_allowance` is
     the selector's last tier (GraspSelector).
     """
     limit = ApproachLimit(tuple(config.arm_base_xyz[:2]))
@@ -160,7 +159,7 @@ def build_clearing_diagram(
     With `avoid_failed` the selector leaves
     out grasps near those of this round that closed on nothing or lifted nothing (the planner's
     `failed_grasps`); by default, as the paper's Algorithm 1, such a grasp can be drawn again (the option
-    ended rounds sooner in its one measured trial, docs/benchmarks.md, session 17). With `max_pushes` > 0
+    ended rounds sooner in its one measured trial, docs/benchmarks.md). With `max_pushes` > 0
     (the default), a detection without an executable grasp may push an object aside, at most that many
     times a round (PushPlanner, planned with a closed-hand ReachabilityChecker of its own); 0 gives the
     paper's protocol. The camera's noise is keyed on (`seed`, simulated time); a trial starts each

@@ -200,7 +200,11 @@ def _initial_poses(objects: Sequence[ObjectModel], config: WorkcellConfig, rng: 
 
 
 def _drop_pose(vertices: np.ndarray, boxes: np.ndarray, config: WorkcellConfig, rng: np.random.Generator, tries: int = 24):
-    """A random orientation, and of `tries` random xy spots the one with the lowest pile under it.
+    """A random orientation, and of `tries` random xy spots one with the lowest pile under it.
+
+    Among the spots that tie for the lowest pile, the one farthest from the
+    objects placed so far wins, so that clutter spreads over the floor before
+    it stacks and fewer objects end pressed against a neighbour.
 
     `boxes` (m, 2, 3) are the world AABBs (min, max) of the objects placed so
     far; the new object's AABB starts `drop_gap` above every box it overlaps
@@ -216,11 +220,17 @@ def _drop_pose(vertices: np.ndarray, boxes: np.ndarray, config: WorkcellConfig, 
     lo_xy, hi_xy = xy[:, None] + low[:2], xy[:, None] + high[:2]
     overlap = np.all((lo_xy < boxes[None, :, 1, :2]) & (hi_xy > boxes[None, :, 0, :2]), axis=2)
     floors = np.where(overlap, boxes[None, :, 1, 2], config.bin.floor_z).max(axis=1, initial=config.bin.floor_z)
-    best = int(np.argmin(floors))
+    best = int(np.argmax(np.where(floors <= floors.min() + config.settle.drop_gap, _xy_gaps(lo_xy, hi_xy, boxes), -np.inf)))
     position = np.array([*xy[best], floors[best] + config.settle.drop_gap - low[2]])
     X = np.eye(4)
     X[:3, :3], X[:3, 3] = R, position
     return X, np.stack([position + low, position + high])
+
+
+def _xy_gaps(lo_xy: np.ndarray, hi_xy: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """(tries,) xy clearance from each candidate footprint to the nearest placed box (inf when none)."""
+    gap = np.maximum(boxes[None, :, 0, :2] - hi_xy, lo_xy - boxes[None, :, 1, :2]).max(axis=2)
+    return gap.min(axis=1, initial=np.inf)
 
 
 def _world_boxes(objects: Sequence[ObjectModel], poses: np.ndarray, exclude: int) -> np.ndarray:

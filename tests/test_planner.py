@@ -273,12 +273,25 @@ def test_the_record_says_how_far_the_hand_was_from_its_grasp_before_closing():
     rig.hand = RigidTransform(twin @ np.linalg.inv(offset))
     rig.move_object(IN_BIN)
     rig.finish_motion()
-    assert rig.run(0.1) == "close"
+    assert rig.run(TIMING.arrival_timeout + 0.1) == "close"
     rig.fix("finger_state", [0.0, 0.0, 0.0, 0.0])
     rig.run(TIMING.close_time + 0.1)
     (record,) = rig.planner.records(rig.context)
     assert record.outcome == "empty_grasp"
     assert record.hand_error_mm == pytest.approx(3.0, abs=1e-6) and record.hand_error_deg == pytest.approx(0.0, abs=1e-4)
+
+
+@pytest.mark.parametrize("lag_mm", [0.0, 3.0])
+def test_the_hand_closes_once_it_has_caught_up_with_the_grasp_or_after_the_arrival_timeout(lag_mm):
+    rig = _at_approach(hand_frame=(0, np.eye(4)))
+    lagging = rig.plan.grasp.as_matrix()
+    lagging[:3, 3] -= lag_mm / 1000 * rig.plan.grasp.approach
+    rig.hand = RigidTransform(lagging)
+    rig.move_object(IN_BIN)
+    rig.finish_motion()
+    if lag_mm:
+        assert rig.run(TIMING.arrival_timeout - 2 * TIMING.period) == "approach"
+    assert rig.run(2 * TIMING.period + 0.01) == "close"
 
 
 def test_without_a_hand_frame_the_hand_error_is_not_recorded():
@@ -365,7 +378,7 @@ HAND_AT = np.array([-0.33, -0.22, 0.37])  # where an arm stopped against the cam
 def test_an_object_lost_after_the_lift_says_where_the_carry_left_it(at_carry_end, cause):
     rig = _at_approach(hand_frame=(0, np.eye(4)))
     rig.finish_motion()
-    rig.run(0.1)
+    rig.run(TIMING.arrival_timeout + 0.1)
     rig.fix("finger_state", [0.02, 0.02, 0.0, 0.0])
     rig.run(TIMING.close_time + 0.1)
     rig.move_object(IN_BIN + [0, 0, 0.15])

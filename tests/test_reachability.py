@@ -9,6 +9,7 @@ from s4g_drake.config import load_workcell_config
 from s4g_drake.grasp import Grasp, GraspArray
 from s4g_drake.gripper import GRIPPER
 from s4g_drake.motion.reachability import ANGLE_TOLERANCE, POSITION_TOLERANCE, SOLVER_SLACK, ReachabilityChecker
+from s4g_drake.motion.trajectory import plan_through
 from s4g_drake.selection import Selection
 from s4g_drake.station import add_robot
 from s4g_drake.systems.reachability_filter import FilterResult, ReachabilityFilter, try_order
@@ -88,6 +89,27 @@ def test_the_approach_is_a_straight_line(checker, workcell, forward_kinematics):
     off_line = (origins - start) - np.outer((origins - start) @ along, along)
     assert np.linalg.norm(off_line, axis=1).max() <= 2 * POSITION_TOLERANCE
     assert np.all(np.diff((origins - start) @ along) > 0)
+
+
+def _off_segment(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distances (m) of `points` from the segment a-b."""
+    t = np.clip((points - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0)
+    return np.linalg.norm(points - (a + np.outer(t, b - a)), axis=1)
+
+
+def test_the_executed_approach_and_lift_stay_on_their_lines_with_few_stops(checker, workcell, forward_kinematics):
+    """The arm stops at every waypoint, so the plan keeps only the waypoints its straight lines need: the
+    timed joint motion, sampled every 10 ms, keeps the grasp frame on the approach line and then on the
+    vertical lift, within the IK tolerance, with fewer stops than one every `max_line_step`."""
+    plan = checker.plan(bin_grasp(workcell), HOME)
+    grasp, pregrasp, lift = (forward_kinematics(q)[:3, 3] for q in (plan.q_grasp, plan.q_pregrasp, plan.q_lift))
+    dense = int(np.ceil(checker.approach_distance / checker.max_line_step)) + int(np.ceil(checker.lift_height / checker.max_line_step))
+    assert len(plan.retreat) < dense
+    for path, segments in ((plan.approach, [(pregrasp, grasp)]), (plan.retreat, [(grasp, pregrasp), (pregrasp, lift)])):
+        motion = plan_through(path, path[0], np.zeros(7), np.zeros(7))
+        points = np.array([forward_kinematics(motion.sample(t)[0])[:3, 3] for t in np.arange(0.0, motion.duration, 0.01)])
+        off = np.min([_off_segment(points, a, b) for a, b in segments], axis=0)
+        assert off.max() <= POSITION_TOLERANCE + SOLVER_SLACK
 
 
 def _pose_error(pose: np.ndarray, target: np.ndarray) -> tuple[float, float]:

@@ -52,6 +52,7 @@ POSE_WEIGHTS = (1.0e5, 1.0e3)
 DOWN = np.array([0.0, 0.0, -1.0])
 APPROACH_AXIS = np.array([1.0, 0.0, 0.0])
 SEED_HEIGHT = 0.25
+LINE_SAMPLES = 4  # FK samples per dense line step when a chord replaces a stretch of a straight-line path
 PATH_STEP = 0.03  # rad: the largest joint move between two configurations checked along a free motion
 
 
@@ -231,9 +232,10 @@ class ReachabilityChecker:
             up = self._follow_line(translated(pose, travel), rise, along[-1]) if along is not None else None
             if down is None or up is None:
                 continue
-            approach = np.vstack([down[::-1], q_start])
+            approach = self.thin_line(np.vstack([down[::-1], q_start]))
             if self.motion_is_clear(q_seed, approach[0]) and self.motion_is_clear(up[-1], q_seed):
-                return PushPlan(push, approach, along, up)
+                return PushPlan(push, approach, self.thin_line(np.vstack([q_start, along]))[1:],
+                                self.thin_line(np.vstack([along[-1], up]))[1:])
         return None
 
     def motion_is_clear(self, q_from: np.ndarray, q_to: np.ndarray) -> bool:
@@ -295,7 +297,41 @@ class ReachabilityChecker:
         lift = self._follow_line(translated(grasp.pose, back), np.array([0.0, 0.0, self.lift_height]), approach[0])
         if lift is None:
             return None
-        return GraspPlan(grasp, approach, np.vstack([approach[::-1], lift]))
+        approach = self.thin_line(approach)
+        return GraspPlan(grasp, approach, np.vstack([approach[::-1], self.thin_line(np.vstack([approach[0], lift]))[1:]]))
+
+    def thin_line(self, path: np.ndarray) -> np.ndarray:
+        """The fewest rows of `path` (K, 7), configurations along one straight line of the grasp frame, whose
+        joint-space chords keep the frame within the IK tolerances of that line; the ends are always kept.
+
+        The arm stops at every waypoint (ruckig's rest-to-rest segments), so a dense line costs a stop every
+        `max_line_step`; a chord runs straight in joint space, and is kept only where FK along it, sampled
+        LINE_SAMPLES times per dense step, stays on the line to POSITION_TOLERANCE and ANGLE_TOLERANCE.
+        """
+        path = np.atleast_2d(np.asarray(path, float))
+        frames = [self._grasp_frame_pose(q) for q in path]
+        kept, start = [0], 0
+        while start < len(path) - 1:
+            end = len(path) - 1
+            while end > start + 1 and not self._chord_on_line(path[start], path[end], frames[start], frames[end], end - start):
+                end -= 1
+            kept.append(end)
+            start = end
+        return path[kept]
+
+    def _chord_on_line(self, q_a: np.ndarray, q_b: np.ndarray, X_a: RigidTransform, X_b: RigidTransform, steps: int) -> bool:
+        """Whether the joint-space chord q_a → q_b keeps the grasp frame on the segment X_a → X_b, turned as X_a."""
+        p_a, p_b = X_a.translation(), X_b.translation()
+        axis = p_b - p_a
+        length = max(np.linalg.norm(axis), 1e-12)
+        for s in np.linspace(0.0, 1.0, LINE_SAMPLES * steps + 1)[1:-1]:
+            X = self._grasp_frame_pose(q_a + s * (q_b - q_a))
+            offset = X.translation() - p_a
+            along = np.clip(offset @ axis / length, 0.0, length)
+            angle = abs((X_a.rotation().inverse() @ X.rotation()).ToAngleAxis().angle())
+            if not within_tolerance(np.linalg.norm(offset - along * axis / length), angle):
+                return False
+        return True
 
     def _follow_line(self, pose: np.ndarray, offset: np.ndarray, q_start: np.ndarray) -> np.ndarray | None:
         """Configurations (steps, 7) along the straight line from `pose` by `offset`, or None on a failure or flip."""

@@ -72,7 +72,8 @@ class PlannerTiming:
     """Seconds of simulated time the planner waits, and the timeouts of each state; `carry_speed`, the
     fraction of the arm's limits a carry moves at (`ArmSpec.slowed`), as a robot slows with a payload:
     carries and releases lost 12 of the oracle's 145 attempts in the reports at full speed, and a replayed
-    drop held at 0.6 (docs/benchmarks.md, session 16)."""
+    drop held at 0.6 (docs/benchmarks.md). `arrival_tolerance` (mm, degrees) and `arrival_timeout` (s):
+    how near the grasp the hand must be before closing, and the longest wait for it (`_arrived`)."""
 
     period: float = 0.05
     observe_settle: float = 0.3
@@ -87,6 +88,8 @@ class PlannerTiming:
     knocked_distance: float = 0.03
     carry_speed: float = 0.6
     push_speed: float = 0.3
+    arrival_tolerance: tuple[float, float] = (0.2, 0.3)
+    arrival_timeout: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -201,6 +204,7 @@ class _Attempt:
     carried: str = "dropped"
     allowance: float = 0.0
     push: PushPlan | None = None
+    arrived: float | None = None
 
 
 @dataclass(frozen=True)
@@ -434,7 +438,11 @@ class BinPickingPlanner(LeafSystem):
         return self._move(s, context, RETURN, np.vstack([way_out, self.q_home]))
 
     def _approach(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
+        """At the grasp, once the hand has settled there (`_arrived`), note the target and close."""
         if self._motion_finished(context, s):
+            arrived = context.get_time() if s.attempt.arrived is None else s.attempt.arrived
+            if not self._arrived(context, s.attempt.plan, context.get_time() - arrived):
+                return replace(s, attempt=replace(s.attempt, arrived=arrived))
             positions = self._positions(context)
             near = self._nearest(positions, s.attempt.plan)
             moved = np.linalg.norm(positions - s.attempt.before, axis=1)
@@ -443,6 +451,15 @@ class BinPickingPlanner(LeafSystem):
             return self._enter(s, context, CLOSE, gripper_open=False, closed_at=context.get_time(),
                                attempt=replace(s.attempt, target=near, knocked=knocked, hand_error=self._hand_error(context, s.attempt.plan)))
         return self._timed_out(s, context, elapsed)
+
+    def _arrived(self, context: Context, plan: GraspPlan, waited: float) -> bool:
+        """Whether the hand has caught up with the approach's end: within `arrival_tolerance` (mm, degrees) of
+        the grasp, or `arrival_timeout` s after the motion ended. The arm lags its trajectory a little, and
+        closing before it catches up costs grasps (docs/benchmarks.md, "Attempt wall time")."""
+        if self.hand_frame is None or waited >= self.timing.arrival_timeout:
+            return True
+        error = self._hand_error(context, plan)
+        return error[0] <= self.timing.arrival_tolerance[0] and error[1] <= self.timing.arrival_tolerance[1]
 
     def _hand_error(self, context: Context, plan: GraspPlan) -> tuple[float, float] | None:
         """(mm, degrees) between the grasp frame now and the planned grasp, the nearer of its two symmetric twins."""

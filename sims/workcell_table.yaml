@@ -13,7 +13,7 @@ bin:
 dropoff_bin:
   # A tote with three release spots along its long side (clearing.DROPOFF_SPOTS): plates bounced out of a
   # 0.26 × 0.22 m bin, and objects all released over the centre of a 0.40 × 0.30 × 0.08 m one piled up
-  # and slid off over its walls (docs/benchmarks.md, sessions 12 and 14).
+  # and slid off over its walls (docs/benchmarks.md, "Bin clearing": the drop-off tote).
   center_xy: [0.05, -0.41]
   inner_size: [0.56, 0.34]
   wall_height: 0.10

@@ -353,7 +353,8 @@ def test_a_plan_with_carries_to_other_releases_is_refused():
         _carry_command(HOME + np.array([[0.1], [0.2]]), 0, (HOME[None],))
 
 
-HAND_AT = np.array([-0.33, -0.22, 0.37])  # where an arm stopped against the camera pole held its object (session 16)
+# Where an arm stopped against the camera pole held its object (docs/benchmarks.md, "Bin clearing": checked free motions).
+HAND_AT = np.array([-0.33, -0.22, 0.37])
 
 
 @pytest.mark.parametrize("at_carry_end, cause", [

@@ -191,8 +191,9 @@ def test_each_release_spot_is_reached_pointing_down_well_inside_the_dropoff_bin(
         assert pose[:3, 0] @ [0.0, 0.0, -1.0] >= np.cos(ANGLE_TOLERANCE + SOLVER_SLACK)
 
 
-# Session 16: a carry from a grasp solved on the far IK branch (base at -1.72 rad) to the first release
-# (base at +0.93 rad) swept links 3-4 through the camera pole; the arm stalled there, object in hand.
+# A carry from a grasp solved on the far IK branch (base at -1.72 rad) to the first release (base at
+# +0.93 rad) sweeps links 3-4 through the camera pole: the arm stalls there, object in hand
+# (docs/benchmarks.md, "Bin clearing": checked free motions).
 FAR_BRANCH_LIFT = np.array([-1.7174, -0.699, 0.6906, 2.2115, -2.1707, -1.0916, 1.8882])
 
 

@@ -184,7 +184,7 @@ class _GripperSdf:
     a real parallel-jaw gripper does: the fingers stay symmetric about the grasp frame, so closing
     centres the object between them. Uncoupled, the two force-saturated fingers were in neutral
     equilibrium: the gripped pair drifted until one finger sat at its open stop, and on release the
-    object dragged on the other pad (session 14, docs/benchmarks.md).
+    object dragged on the other pad (docs/benchmarks.md, "Bin clearing": coupled fingers).
     """
 
     def __init__(self, g: GripperGeometry):

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from pydrake.systems.framework import EventStatus
 
 from s4g_drake.cloud_ops import workspace_box
 from s4g_drake.config import load_workcell_config
@@ -167,16 +168,46 @@ def _nms_ms(detector: S4GDetector, points: np.ndarray, camera: np.ndarray, works
     return detector.timing.nms
 
 
+class PhaseClock:
+    """Simulated and wall seconds per planner phase (`PlannerState.mode`), from a monitor on each round's
+    simulator (`run_trials(observe=...)`); the monitor runs after every step, so its cost is in the wall time."""
+
+    def __init__(self) -> None:
+        self.sim: dict[str, float] = {}
+        self.wall: dict[str, float] = {}
+
+    def __call__(self, cell, simulator) -> None:
+        planner_context = cell.planner.GetMyContextFromRoot(simulator.get_context())
+        last = [None, simulator.get_context().get_time(), time.perf_counter()]
+
+        def monitor(root):
+            mode, now, wall = cell.planner.planner_state(planner_context).mode, root.get_time(), time.perf_counter()
+            if last[0] is not None:
+                self.sim[last[0]] = self.sim.get(last[0], 0.0) + now - last[1]
+                self.wall[last[0]] = self.wall.get(last[0], 0.0) + wall - last[2]
+            last[:] = mode, now, wall
+            return EventStatus.Succeeded()
+
+        simulator.set_monitor(monitor)
+
+    def lines(self, executed: int) -> list[str]:
+        """One line per phase: simulated and wall seconds per executed attempt, and the real-time factor."""
+        n = max(executed, 1)
+        return [f"  {mode:8s} sim {self.sim[mode] / n:5.2f} s, wall {self.wall[mode] / n:6.2f} s per executed attempt, "
+                f"real-time factor {self.sim[mode] / max(self.wall[mode], 1e-9):.2f}" for mode in self.sim]
+
+
 def bench_clear(method: str, objects: int, attempts: int, seed: int) -> list[str]:
-    """One bin-clearing round: wall time, real-time factor, and the median executed attempt's wall time by part.
+    """One bin-clearing round: wall time, real-time factor, the median executed attempt's wall time by part,
+    and each planner phase's simulated and wall time (the detect phase's wall time is the detection's).
 
     Medians are over the attempts that executed a grasp; an unreachable or empty detection costs only its
     perception, selection and IK time, which the second line gives for every attempt.
     """
-    config = load_workcell_config()
+    config, clock = load_workcell_config(), PhaseClock()
     with tempfile.TemporaryDirectory() as folder:
         report = run_trials(TrialOptions(1, objects, attempts, seed, method), default_library(), config,
-                            Path(folder) / "trial.json", progress=False)
+                            Path(folder) / "trial.json", progress=False, observe=clock)
     row, log = report["per_round"][0], report["attempt_log"]
     executed = [a for a in log if a["grasp_pose"]]
     return [
@@ -187,7 +218,10 @@ def bench_clear(method: str, objects: int, attempts: int, seed: int) -> list[str
         f"  every attempt (median): perception {(_median(log, 'processing_ms') + _median(log, 'inference_ms')) / 1000:.2f} s "
         f"+ selection {_median(log, 'selection_ms') / 1000:.2f} s + IK {_median(log, 'planning_ms') / 1000:.2f} s",
         f"  executed attempt (median): wall {_median(executed, 'wall_s'):.1f} s, of which simulation "
-        f"{_median([{'sim': a['wall_s'] - a['total_ms'] / 1000} for a in executed], 'sim'):.1f} s",
+        f"{_median([{'sim': a['wall_s'] - a['total_ms'] / 1000} for a in executed], 'sim'):.1f} s, simulated "
+        f"{_median([{'sim': a['sim_end'] - a['sim_start']} for a in executed], 'sim'):.1f} s",
+        "phases:",
+        *clock.lines(len(executed)),
     ]
 
 

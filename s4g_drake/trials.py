@@ -31,6 +31,7 @@ import hashlib
 import json
 import subprocess
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -56,6 +57,7 @@ from s4g_drake.selection import MAX_ALLOWANCE, settings as selection_settings
 from s4g_drake.systems.planner import (FAILURE_KINDS, GRASP, MAX_IDLE, MAX_PUSHES, PUSH_FAILED, PUSH_KIND, AttemptRecord, PlannerState,
                                        after_failure, executed_count, push_count, trailing_idle)
 
+Observer = Callable[[ClearingCell, Simulator], None]
 CHUNK = 1.0
 SIM_SECONDS_PER_ATTEMPT = 40.0
 
@@ -131,8 +133,12 @@ def validate(opts: TrialOptions, library: list[ObjectModel]) -> None:
 
 
 def run_trials(opts: TrialOptions, library: list[ObjectModel], config: WorkcellConfig, report_path: Path,
-               meshcat: Meshcat | None = None, progress: bool = True, resume: bool = False) -> dict:
+               meshcat: Meshcat | None = None, progress: bool = True, resume: bool = False,
+               observe: Observer | None = None) -> dict:
     """Run every round, rewriting the report after each; returns the final report.
+
+    `observe(cell, simulator)`, when given, is called on each round's simulator before it runs (to attach
+    a monitor, as `python -m s4g_drake.bench clear` does to time the planner's phases).
 
     With `resume`, the rounds already in `report_path` (written by the same request) are kept and the
     trial goes on from the next one; a report from other options or another checkpoint is refused.
@@ -150,7 +156,8 @@ def run_trials(opts: TrialOptions, library: list[ObjectModel], config: WorkcellC
         meshcat.StartRecording(REPLAY_FPS, set_visualizations_while_recording=False)
     try:
         for r in range(len(results), opts.rounds):
-            result = _run_round(r, opts, library, config, proposer, checker, q_dropoff, replay_time, meshcat, progress, commit)
+            result = _run_round(r, opts, library, config, proposer, checker, q_dropoff, replay_time, meshcat, progress, commit,
+                                observe)
             results.append(result)
             replay_time += result.sim_time
             report = build_report(opts, results, proposer, commit, config, library)
@@ -188,7 +195,8 @@ class _Progress:
     time: float
 
 
-def _run_round(index, opts, library, config, proposer, checker, q_dropoff, replay_time, meshcat, progress, commit: str) -> RoundResult:
+def _run_round(index, opts, library, config, proposer, checker, q_dropoff, replay_time, meshcat, progress, commit: str,
+               observe: Observer | None = None) -> RoundResult:
     """One round, simulated from t = 0: its outcome depends only on its seed, never on the rounds before it
     (their length would otherwise set the phase of the plant's step and the planner's period). Its replay
     is placed at `replay_time`, after the earlier rounds'."""
@@ -208,6 +216,8 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, repla
                                       seen_preference=opts.seen_preference, max_idle=opts.max_idle, max_pushes=opts.max_pushes)
         try:
             simulator, context = _start(cell, good.poses, good.state, meshcat, replay_time)
+            if observe is not None:
+                observe(cell, simulator)
             _advance(cell, simulator, context, budget, bar, clock, good)
             break
         except (RuntimeError, ValueError) as error:

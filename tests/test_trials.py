@@ -6,6 +6,7 @@ import json
 import numpy as np
 import pytest
 
+from s4g_drake.bench import PhaseClock
 from s4g_drake.cli import main
 from s4g_drake.config import load_workcell_config
 from s4g_drake.detector import DetectionTiming, DetectorError
@@ -24,14 +25,26 @@ REPORT_KEYS = {"method", "rounds", "attempts", "successes", "success_rate", "com
 
 
 @pytest.fixture(scope="module")
-def one_object_trial(tmp_path_factory):
-    """One round, one upright-cylinder object, the antipodal baseline (seed 1 succeeds at its first try)."""
+def phase_clock():
+    return PhaseClock()
+
+
+@pytest.fixture(scope="module")
+def one_object_trial(tmp_path_factory, phase_clock):
+    """One round, one upright-cylinder object, the antipodal baseline (seed 1 delivers it), its phases timed."""
     library = [o for o in default_library() if o.name == "cylinder_001"]
     path = tmp_path_factory.mktemp("trial") / "trial.json"
     meshcat = start_meshcat()
     report = run_trials(TrialOptions(rounds=1, objects=1, max_attempts=3, seed=1, method="antipodal"),
-                        library, load_workcell_config(), path, meshcat, progress=False)
+                        library, load_workcell_config(), path, meshcat, progress=False, observe=phase_clock)
     return report, json.loads(path.read_text()), meshcat
+
+
+def test_an_observer_sees_the_round_and_the_phase_clock_accounts_for_its_simulated_time(one_object_trial, phase_clock):
+    report, _, _ = one_object_trial
+    assert {"observe", "approach", "close", "lift", "carry", "release", "return"} <= set(phase_clock.sim)
+    assert sum(phase_clock.sim.values()) == pytest.approx(report["per_round"][0]["sim_time_s"], abs=0.05)
+    assert all(wall > 0 for wall in phase_clock.wall.values())
 
 
 def test_the_object_ends_in_the_dropoff_bin(one_object_trial):

@@ -32,6 +32,7 @@ from s4g_drake.network.model import S4GNet
 from s4g_drake.network.precision import PRECISIONS
 from s4g_drake.trials import TrialOptions, run_trials
 from s4g_drake.objects import default_library
+from s4g_drake.objects.library import FAMILY_SPLITS, family_split
 from s4g_drake.scene_cloud import sample_complete_cloud
 from s4g_drake.scenes import synthesize_scene
 from s4g_drake.selection import repair
@@ -197,7 +198,7 @@ class PhaseClock:
                 f"real-time factor {self.sim[mode] / max(self.wall[mode], 1e-9):.2f}" for mode in self.sim]
 
 
-def bench_clear(method: str, objects: int, attempts: int, seed: int) -> list[str]:
+def bench_clear(method: str, objects: int, attempts: int, seed: int, families: str = "all") -> list[str]:
     """One bin-clearing round: wall time, real-time factor, the median executed attempt's wall time by part,
     and each planner phase's simulated and wall time (the detect phase's wall time is the detection's).
 
@@ -206,7 +207,7 @@ def bench_clear(method: str, objects: int, attempts: int, seed: int) -> list[str
     """
     config, clock = load_workcell_config(), PhaseClock()
     with tempfile.TemporaryDirectory() as folder:
-        report = run_trials(TrialOptions(1, objects, attempts, seed, method), default_library(), config,
+        report = run_trials(TrialOptions(1, objects, attempts, seed, method), family_split(default_library(), families), config,
                             Path(folder) / "trial.json", progress=False, observe=clock)
     row, log = report["per_round"][0], report["attempt_log"]
     executed = [a for a in log if a["grasp_pose"]]
@@ -255,9 +256,10 @@ def main(argv: list[str] | None = None) -> None:
     clear.add_argument("--objects", type=int, default=10)
     clear.add_argument("--attempts", type=int, default=15)
     clear.add_argument("--seed", type=int, default=0)
+    clear.add_argument("--families", choices=FAMILY_SPLITS, default="all", help="the default library's objects to draw")
     args = parser.parse_args(argv)
     if args.command == "clear":
-        print("\n".join(bench_clear(args.method, args.objects, args.attempts, args.seed)))
+        print("\n".join(bench_clear(args.method, args.objects, args.attempts, args.seed, args.families)))
     elif args.command == "scene":
         print("\n".join(bench_scene(args.seeds, args.objects, args.frames)))
     elif args.command == "detect":

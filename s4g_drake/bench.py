@@ -24,13 +24,14 @@ from s4g_drake.cloud_ops import workspace_box
 from s4g_drake.config import load_workcell_config
 from s4g_drake.dataset.generate import GenerationParams, generate
 from s4g_drake.dataset.store import DatasetStore
-from s4g_drake.detector import DetectionTiming, S4GDetector
+from s4g_drake.detector import S4GDetector
 from s4g_drake.labels import build_object_grasps, class_thresholds, object_grasps
 from s4g_drake.network.config import load_network_config
 from s4g_drake.network.model import S4GNet
 from s4g_drake.network.precision import PRECISIONS
 from s4g_drake.trials import TrialOptions, run_trials
 from s4g_drake.objects import default_library
+from s4g_drake.proposer import DetectionTiming
 from s4g_drake.scene_cloud import sample_complete_cloud
 from s4g_drake.scenes import synthesize_scene
 from s4g_drake.selection import repair

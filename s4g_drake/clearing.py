@@ -143,7 +143,7 @@ def build_clearing_diagram(
     max_idle: int = MAX_IDLE,
     max_pushes: int = MAX_PUSHES,
 ) -> ClearingCell:
-    """Wire the clearing diagram of the module docstring around `proposer` (a methods.Proposer; one that
+    """Wire the clearing diagram of the module docstring around `proposer` (a proposer.Proposer; one that
     `needs_scene`, the label oracle, also gets the plant's true object poses).
 
     With `workcell_filter` the selector's collision filter also checks the bin and table

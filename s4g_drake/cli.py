@@ -28,8 +28,9 @@ from s4g_drake.objects.shapes import HELD_OUT_FAMILIES
 from s4g_drake.replay import save_html, show_cloud, start_meshcat
 from s4g_drake.dataset.generate import GenerationError, generate, prepare
 from s4g_drake.dataset.store import DatasetError
-from s4g_drake.detector import DetectorError, S4GDetector, grasps_to_json, load_cloud
+from s4g_drake.detector import S4GDetector, grasps_to_json, load_cloud
 from s4g_drake.outputs import OutputError, check_output, write_json_atomic
+from s4g_drake.proposer import DetectorError
 from s4g_drake.user_cloud import CloudWarning, prepare_cloud
 from s4g_drake.evaluation import EvaluationError, check_seed, evaluate, make_scene
 from s4g_drake.baselines.classifier_data import SPECS, train_classifier

@@ -40,6 +40,7 @@ from s4g_drake.network.config import config_from_dict
 from s4g_drake.network.model import S4GNet, fold_batch_norm
 from s4g_drake.network.precision import autocast, resolve_precision
 from s4g_drake.gripper import GRIPPER
+from s4g_drake.proposer import DetectionTiming, DetectorError, check_cloud, check_position
 from s4g_drake.selection import CANDIDATES, MAX_GRASPS, Selection, executable_set, sampling_probabilities
 
 VOXEL = 0.005
@@ -47,19 +48,6 @@ OUTLIER_RADIUS = 0.01
 OUTLIER_NEIGHBOURS = 3
 MIN_QUALITY = 0.3
 MAX_RANGE = 4.5
-
-
-class DetectorError(ValueError):
-    """A checkpoint or a cloud the detector cannot use."""
-
-
-@dataclass
-class DetectionTiming:
-    """Milliseconds per stage of one `detect` call."""
-
-    preprocessing: float = 0.0
-    forward: float = 0.0
-    nms: float = 0.0
 
 
 @dataclass
@@ -133,7 +121,7 @@ class S4GDetector:
         is not invariant to that turn, so each proposes other approaches for the same points.
         """
         start = time.perf_counter()
-        cloud = self._preprocess(points_world, _check_position(camera_position), workspace)
+        cloud = self._preprocess(points_world, check_position(camera_position), workspace)
         self.timing.preprocessing = 1000 * (time.perf_counter() - start)
         if cloud is None:
             return GraspArray(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0)), np.zeros((0, 3))
@@ -168,10 +156,10 @@ class S4GDetector:
         bin or table, e.g. sampled from its model), checked also where the camera does not see it.
         """
         if environment is not None:
-            environment = _check_cloud(environment, "environment")
+            environment = check_cloud(environment, "environment")
         grasps, cloud = self.propose(points_world, camera_position, workspace)
         start = time.perf_counter()
-        camera = _check_position(camera_position)
+        camera = check_position(camera_position)
         executable = executable_set(grasps, cloud, self.min_quality, self.max_grasps, environment=environment,
                                     repair_camera=camera if self.repair else None,
                                     cone_camera=camera if self.cone_filter else None, align=self.align,
@@ -189,7 +177,7 @@ class S4GDetector:
 
     def _preprocess(self, points: np.ndarray, camera: np.ndarray, workspace) -> np.ndarray | None:
         """Sensor range and workspace crops, outlier removal, voxel grid, and the draw of the input size."""
-        points = _check_cloud(points)
+        points = check_cloud(points)
         offset = points - camera
         points = points[np.einsum("ij,ij->i", offset, offset) <= MAX_RANGE**2]
         if workspace is not None:
@@ -220,22 +208,6 @@ def _orthonormal(R: np.ndarray) -> np.ndarray:
     return u @ vt
 
 
-def _check_cloud(points, name: str = "the cloud") -> np.ndarray:
-    array = np.asarray(points)
-    if array.ndim != 2 or array.shape[1] != 3 or not np.issubdtype(array.dtype, np.number):
-        raise DetectorError(f"{name} must be a numeric (N, 3) array, got {array.dtype} {array.shape}")
-    if not np.isfinite(array).all():
-        raise DetectorError(f"{name} holds NaN or inf values; drop invalid points first")
-    return array.astype(np.float64)
-
-
-def _check_position(position) -> np.ndarray:
-    p = np.asarray(position, dtype=float)
-    if p.shape != (3,) or not np.isfinite(p).all():
-        raise DetectorError(f"camera_position must be 3 finite numbers, got {position!r}")
-    return p
-
-
 def load_cloud(path: Path) -> np.ndarray:
     """An (N, 3) cloud of at least one finite point from a .npy, .ply or .pcd file, checked by its content: a
     file that does not parse, or parses to no points, is an error, never an empty cloud."""
@@ -258,7 +230,7 @@ def load_cloud(path: Path) -> np.ndarray:
         points, complaint = _read_with_open3d(path)
         if complaint:
             raise DetectorError(f"{path}: cannot read the {kind} file ({complaint})")
-    points = _check_cloud(points, str(path))
+    points = check_cloud(points, str(path))
     if not len(points):
         raise DetectorError(f"{path} holds no points (an empty or corrupt {kind} file)")
     return points

@@ -29,7 +29,6 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Protocol
 
 import numpy as np
 
@@ -38,9 +37,9 @@ from s4g_drake.cloud_ops import workspace_box
 from s4g_drake.config import WorkcellConfig
 from s4g_drake.contact import GraspEvaluator
 from s4g_drake.dataset.generate import scene_seed
-from s4g_drake.detector import DetectionTiming
 from s4g_drake.grasp import GraspArray
 from s4g_drake.objects.model import ObjectModel
+from s4g_drake.proposer import Proposer
 from s4g_drake.scene_cloud import sample_complete_cloud, sample_workcell_cloud
 from s4g_drake.scenes import DENSITIES, synthesize_scene
 from s4g_drake.selection import executable_set
@@ -55,15 +54,6 @@ COMPLETE_SPACING = 0.004
 
 class EvaluationError(ValueError):
     """A request the evaluation cannot run (seeds, methods, sizes)."""
-
-
-class Proposer(Protocol):
-    """What a grasp method offers the harness: per-point (or per-candidate) grasps with qualities."""
-
-    min_quality: float
-    timing: DetectionTiming
-
-    def propose(self, points_world: np.ndarray, camera_position: np.ndarray, workspace) -> tuple[GraspArray, np.ndarray]: ...
 
 
 @dataclass(frozen=True, eq=False)

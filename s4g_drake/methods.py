@@ -1,6 +1,6 @@
 """The grasp methods by name, as the CLI, the evaluation and the clearing trials select them.
 
-Every method is a proposer (`evaluation.Proposer`): `propose(points_world, camera_position, workspace)`
+Every method is a proposer (`proposer.Proposer`): `propose(points_world, camera_position, workspace)`
 gives its scored grasps and the cloud it used, and `min_quality` is its own threshold for the
 executable set. Learned methods load a checkpoint; a missing one is a clear error before any work.
 """
@@ -14,8 +14,9 @@ from s4g_drake.baselines import AntipodalSampler
 from s4g_drake.baselines.gpd import GPDGrasper
 from s4g_drake.baselines.pointnet_gpd import PointNetGPDGrasper
 from s4g_drake.config import WorkcellConfig, load_workcell_config
-from s4g_drake.detector import DetectorError, S4GDetector
+from s4g_drake.detector import S4GDetector
 from s4g_drake.oracle import LabelOracle
+from s4g_drake.proposer import DetectorError
 
 CHECKPOINTS = MODELS_DIR / "checkpoints"
 DEFAULT_CHECKPOINT = CHECKPOINTS / "s4g_cpu.pt"

@@ -23,11 +23,12 @@ from s4g_drake.config import WorkcellConfig
 from s4g_drake.contact import GraspEvaluator
 from s4g_drake.contact.evaluate import MAX_OCCUPANCY
 from s4g_drake.dataset.generate import TABLE_TOP_Z
-from s4g_drake.detector import VOXEL, DetectionTiming, DetectorError, _check_cloud
+from s4g_drake.detector import VOXEL
 from s4g_drake.evaluation import COMPLETE_SPACING
 from s4g_drake.grasp import GraspArray
 from s4g_drake.labels import ObjectGrasps, analyse_scene, object_grasps
 from s4g_drake.objects.model import ObjectModel
+from s4g_drake.proposer import DetectionTiming, DetectorError, check_cloud
 from s4g_drake.scene_cloud import sample_complete_cloud
 
 
@@ -81,7 +82,7 @@ class LabelOracle:
                               robust=self.robust, include=inside)
         done = time.perf_counter()
         self.timing = DetectionTiming(preprocessing=1000 * (prepared - start), forward=1000 * (done - prepared))
-        points = _check_cloud(points_world)
+        points = check_cloud(points_world)
         if workspace is not None:
             points = points[crop(points, np.asarray(workspace[0]), np.asarray(workspace[1]))]
         grasps = GraspArray(scene.grasps.poses, scene.grasps.scores / MAX_OCCUPANCY, scene.grasps.widths)

@@ -5,7 +5,7 @@ import pytest
 
 from s4g_drake.baselines import AntipodalSampler
 from s4g_drake.contact import GraspEvaluator
-from s4g_drake.detector import DetectorError
+from s4g_drake.proposer import DetectorError
 from s4g_drake.gripper import GRIPPER, named_gripper
 from s4g_drake.scene_record import TABLE_ID
 

@@ -16,7 +16,7 @@ from pydrake.trajectories import PiecewisePolynomial
 from s4g_drake.arm import ARM
 from s4g_drake.clearing import ClearingCell, build_clearing_diagram, clearing_selector, dropoff_configurations
 from s4g_drake.config import WorkcellConfig
-from s4g_drake.detector import DetectionTiming
+from s4g_drake.proposer import DetectionTiming
 from s4g_drake.grasp import GraspArray
 from s4g_drake.methods import make_proposer
 from s4g_drake.gripper import GRIPPER, GRIPPER_SDF_PATH

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from s4g_drake.detector import DetectorError, S4GDetector
+from s4g_drake.detector import S4GDetector
 from s4g_drake.network.config import load_network_config
 from s4g_drake.network.model import S4GNet
+from s4g_drake.proposer import DetectorError
 from s4g_drake.selection import grasp_distance
 
 CAMERA = np.array([-0.15, 0.0, 0.85])

@@ -10,7 +10,7 @@ import trimesh
 from s4g_drake.cli import main
 from s4g_drake.config import WorkcellConfig
 from s4g_drake.contact import GraspEvaluator
-from s4g_drake.detector import DetectionTiming
+from s4g_drake.proposer import DetectionTiming
 from s4g_drake.evaluation import EvaluationError, HeldOutScene, check_seed, evaluate, judge_grasps, scene_bootstrap_ci
 from s4g_drake.grasp import GraspArray
 from s4g_drake import selection

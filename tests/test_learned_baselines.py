@@ -16,7 +16,7 @@ from s4g_drake.baselines.gpd import GPDGrasper, grasp_images
 from s4g_drake.baselines.pointnet_gpd import POINTS, PointNetGPDGrasper, point_sets
 from s4g_drake.cloud_ops import voxel_indices
 from s4g_drake.dataset.store import DatasetStore, write_json_atomic
-from s4g_drake.detector import DetectorError
+from s4g_drake.proposer import DetectorError
 from s4g_drake.gripper import GRIPPER
 from s4g_drake.scene_record import TABLE_ID
 

@@ -12,7 +12,7 @@ from pydrake.systems.analysis import Simulator
 from s4g_drake.cli import main
 from s4g_drake.cloud_ops import bin_interior, workspace_box
 from s4g_drake.config import load_workcell_config
-from s4g_drake.detector import DetectionTiming, DetectorError
+from s4g_drake.proposer import DetectionTiming, DetectorError
 from s4g_drake.evaluation import judge_grasps, scene_judge
 from s4g_drake.grasp import GraspArray
 from s4g_drake.methods import make_proposer, parse_methods

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 import torch
 
-from s4g_drake.detector import DetectorError, S4GDetector
+from s4g_drake.detector import S4GDetector
+from s4g_drake.proposer import DetectorError
 from s4g_drake.network import precision
 from s4g_drake.network.losses import symmetric_rotation_error_deg
 from s4g_drake.network.precision import autocast, resolve_precision

@@ -8,7 +8,7 @@ import pytest
 
 from s4g_drake.cli import main
 from s4g_drake.config import load_workcell_config
-from s4g_drake.detector import DetectionTiming, DetectorError
+from s4g_drake.proposer import DetectionTiming, DetectorError
 from s4g_drake.grasp import GraspArray
 from s4g_drake.objects import default_library
 from s4g_drake.replay import REPLAY_FPS, start_meshcat

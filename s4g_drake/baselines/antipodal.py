@@ -48,9 +48,9 @@ from scipy.spatial import cKDTree
 from s4g_drake.cloud_ops import crop, voxel_indices
 from s4g_drake.contact import GraspEvaluator
 from s4g_drake.contact.normals import ball_pairs
-from s4g_drake.detector import DetectionTiming, _check_cloud, _check_position
 from s4g_drake.grasp import GraspArray
 from s4g_drake.gripper import GRIPPER, GripperGeometry
+from s4g_drake.proposer import DetectionTiming, check_cloud, check_position
 
 _TOLERANCE = 1e-9  # metres of round-off allowed on the support clearance after centring
 
@@ -111,7 +111,7 @@ class AntipodalSampler:
         """Every surviving candidate (world poses, scores in [0, 1], measured widths) and the cloud used."""
         start = time.perf_counter()
         cloud = self._preprocess(points_world, workspace)
-        normals = camera_normals(cloud, _check_position(camera_position), self.normal_radius, self.normal_neighbours)
+        normals = camera_normals(cloud, check_position(camera_position), self.normal_radius, self.normal_neighbours)
         self.timing.preprocessing = 1000 * (time.perf_counter() - start)
         start = time.perf_counter()
         grasps = self._grasps(cloud, normals) if len(cloud) else _no_grasps()
@@ -120,7 +120,7 @@ class AntipodalSampler:
 
     def _preprocess(self, points: np.ndarray, workspace: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray:
         """Finite-checked, workspace-cropped points on the voxel grid."""
-        points = _check_cloud(points)
+        points = check_cloud(points)
         if workspace is not None:
             points = points[crop(points, np.asarray(workspace[0]), np.asarray(workspace[1]))]
         return points[voxel_indices(points, self.voxel)]

@@ -44,7 +44,7 @@ from s4g_drake.contact import GraspEvaluator
 from s4g_drake.dataset.generate import code_version
 from s4g_drake.dataset.store import DatasetError, DatasetStore, scene_name
 from s4g_drake.dataset.training import VALIDATION_EVERY, card_hash, split_scenes
-from s4g_drake.detector import DetectorError
+from s4g_drake.proposer import DetectorError
 from s4g_drake.outputs import write_atomic
 from s4g_drake.train import state_path
 

@@ -55,9 +55,9 @@ from scipy.spatial import cKDTree
 from s4g_drake.cloud_ops import crop, voxel_indices
 from s4g_drake.contact import GraspEvaluator
 from s4g_drake.contact.normals import ball_pairs, estimate_normals, segment_sum
-from s4g_drake.detector import DetectionTiming, DetectorError, _check_cloud, _check_position
 from s4g_drake.grasp import GraspArray
 from s4g_drake.gripper import GRIPPER, GripperGeometry
+from s4g_drake.proposer import DetectionTiming, DetectorError, check_cloud, check_position
 
 CHECKPOINT_FORMAT = "s4g_drake.darboux_classifier/1"
 _BATCH = 256
@@ -166,14 +166,14 @@ class DarbouxSampler:
 
     def preprocess(self, points_world: np.ndarray, workspace: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray:
         """Finite-checked, workspace-cropped points on the voxel grid (the dataset's view preprocessing)."""
-        points = _check_cloud(points_world)
+        points = check_cloud(points_world)
         if workspace is not None:
             points = points[crop(points, np.asarray(workspace[0]), np.asarray(workspace[1]))]
         return points[voxel_indices(points, self.voxel)] if len(points) else points
 
     def normals(self, cloud: np.ndarray, camera_position: np.ndarray) -> np.ndarray:
         """PCA normals (N, 3) over `normal_radius`, facing the camera."""
-        return estimate_normals(cloud, self.normal_radius, viewpoint=_check_position(camera_position))
+        return estimate_normals(cloud, self.normal_radius, viewpoint=check_position(camera_position))
 
     def candidates(self, cloud: np.ndarray, normals: np.ndarray, rng: np.random.Generator, samples: int | None = None) -> HandCandidates:
         """The search at `samples` (default `self.samples`) random cloud points, rows grouped by sample then angle."""
@@ -315,7 +315,7 @@ class ClassifierSpec:
 
 
 class DarbouxGrasper:
-    """Darboux candidates ranked by a trained classifier's positive probability; an `evaluation.Proposer`.
+    """Darboux candidates ranked by a trained classifier's positive probability; a `proposer.Proposer`.
 
     The checkpoint is read (and refused with a DetectorError) here, before any work; its input and
     sampler settings, not `spec`'s defaults, decide the features and the candidate search.
@@ -344,7 +344,7 @@ class DarbouxGrasper:
     def propose(self, points_world: np.ndarray, camera_position: np.ndarray, workspace: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[GraspArray, np.ndarray]:
         """The candidates (world poses, positive probabilities in [0, 1], widths), best first, and the cloud used."""
         start = time.perf_counter()
-        camera = _check_position(camera_position)
+        camera = check_position(camera_position)
         cloud = self.sampler.preprocess(points_world, workspace)
         if len(cloud) == 0:
             return GraspArray(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0)), cloud

@@ -43,7 +43,7 @@ from scipy.ndimage import maximum_filter
 from torch import nn
 
 from s4g_drake.baselines.darboux import ClassifierSpec, ClosingPoints, DarbouxGrasper, Featurize, closing_points
-from s4g_drake.detector import DetectorError
+from s4g_drake.proposer import DetectorError
 from s4g_drake.gripper import GRIPPER, GripperGeometry
 
 IMAGE_SIZE = 60

@@ -7,6 +7,8 @@ from scipy.spatial import cKDTree
 
 from s4g_drake.config import BinConfig
 
+VOXEL = 0.005  # m: the grid of the network's input clouds, in the training views and at detection alike
+
 
 def workspace_box(b: BinConfig, margin: float = 0.03, height: float = 0.35) -> tuple[np.ndarray, np.ndarray]:
     """The box (lo, hi) over the bin that holds every graspable point: inner area plus walls and a margin."""

@@ -16,6 +16,7 @@ from pydrake.common.yaml import yaml_load_typed
 from s4g_drake import SIMS_DIR
 
 WORKCELL_YAML = SIMS_DIR / "workcell.yaml"
+TABLE_TOP_Z = 0.0  # the table's top face: the world's z = 0 plane (TableConfig)
 MIN_FOOTPRINT = 0.004  # m²: the floor a small household object rests on (a 63 mm square), for bin capacities
 
 

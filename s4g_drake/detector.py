@@ -33,17 +33,15 @@ import numpy as np
 import open3d
 import torch
 
-from s4g_drake.cloud_ops import crop, dense_points, voxel_indices
-from s4g_drake.dataset.training import centre_batch
+from s4g_drake.cloud_ops import VOXEL, crop, dense_points, voxel_indices
 from s4g_drake.grasp import Grasp, GraspArray
 from s4g_drake.network.config import config_from_dict
-from s4g_drake.network.model import S4GNet, fold_batch_norm
+from s4g_drake.network.model import S4GNet, centre_batch, fold_batch_norm
 from s4g_drake.network.precision import autocast, resolve_precision
 from s4g_drake.gripper import GRIPPER
 from s4g_drake.proposer import DetectionTiming, DetectorError, check_cloud, check_position
 from s4g_drake.selection import CANDIDATES, MAX_GRASPS, Selection, executable_set, sampling_probabilities
 
-VOXEL = 0.005
 OUTLIER_RADIUS = 0.01
 OUTLIER_NEIGHBOURS = 3
 MIN_QUALITY = 0.3

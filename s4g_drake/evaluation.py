@@ -35,13 +35,12 @@ import numpy as np
 from s4g_drake.camera import apply_depth_noise, depth_to_points
 from s4g_drake.cloud_ops import workspace_box
 from s4g_drake.config import WorkcellConfig
-from s4g_drake.contact import GraspEvaluator
-from s4g_drake.dataset.generate import scene_seed
+from s4g_drake.contact import GraspEvaluator, complete_scene_judge
 from s4g_drake.grasp import GraspArray
 from s4g_drake.objects.model import ObjectModel
 from s4g_drake.proposer import Proposer
-from s4g_drake.scene_cloud import sample_complete_cloud, sample_workcell_cloud
-from s4g_drake.scenes import DENSITIES, synthesize_scene
+from s4g_drake.scene_cloud import COMPLETE_SPACING, sample_complete_cloud, sample_workcell_cloud
+from s4g_drake.scenes import DENSITIES, scene_seed, synthesize_scene
 from s4g_drake.selection import executable_set
 from s4g_drake.station import render_view
 from s4g_drake.workcell import camera_pose
@@ -49,7 +48,6 @@ from s4g_drake.workcell import camera_pose
 TOP_K = 10
 BOOTSTRAP_RESAMPLES = 2000
 MIN_OBJECTS, MAX_OBJECTS = 1, 15
-COMPLETE_SPACING = 0.004
 
 
 class EvaluationError(ValueError):
@@ -90,18 +88,19 @@ def make_scene(index: int, seed: int, library: Sequence[ObjectModel], config: Wo
     rng = np.random.default_rng(draw)
     n_objects = int(rng.integers(MIN_OBJECTS, MAX_OBJECTS + 1))
     scene = synthesize_scene(library, n_objects, draw, config, noise_sigma=0.0)
-    cloud = sample_complete_cloud(scene.objects, scene.poses, config, rng, spacing=COMPLETE_SPACING)
+    judge = scene_judge(scene.objects, scene.poses, config, rng)
     X_WC = camera_pose(config.camera)
     view = render_view(scene.station, scene.context, config.camera, X_WC, rng)
     clouds = {float(s): depth_to_points(apply_depth_noise(view.depth, s, rng), config.camera.intrinsics, X_WC)[0] for s in sigmas}
-    judge = GraspEvaluator(cloud.points, cloud.normals, cloud.ids)
     return HeldOutScene(draw, scene.density, len(scene.objects), clouds, X_WC.translation(), judge)
 
 
-def scene_judge(objects: Sequence[ObjectModel], poses: np.ndarray, config: WorkcellConfig, seed: int) -> GraspEvaluator:
-    """The complete-scene judge of objects at poses (N, 4, 4) in the workcell, its cloud drawn from `seed`."""
+def scene_judge(objects: Sequence[ObjectModel], poses: np.ndarray, config: WorkcellConfig,
+                seed: int | np.random.Generator) -> GraspEvaluator:
+    """The complete-scene judge of objects at poses (N, 4, 4) in the workcell, its cloud drawn from `seed` (a
+    seed, or a generator that goes on drawing)."""
     cloud = sample_complete_cloud(objects, poses, config, np.random.default_rng(seed), spacing=COMPLETE_SPACING)
-    return GraspEvaluator(cloud.points, cloud.normals, cloud.ids)
+    return complete_scene_judge(cloud.points, cloud.normals, cloud.ids)
 
 
 def judge_grasps(judge: GraspEvaluator, grasps: GraspArray) -> Judgement:

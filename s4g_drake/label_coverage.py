@@ -24,18 +24,17 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from tqdm import tqdm
 
-from s4g_drake.config import WorkcellConfig
-from s4g_drake.contact import GraspEvaluator
+from s4g_drake.config import TABLE_TOP_Z, WorkcellConfig
+from s4g_drake.contact import GraspEvaluator, complete_scene_judge
 from s4g_drake.contact.evaluate import lowest_hand_point
-from s4g_drake.dataset.generate import TABLE_TOP_Z, scene_seed
-from s4g_drake.evaluation import COMPLETE_SPACING
 from s4g_drake.grasp import GraspArray
 from s4g_drake.gripper import GRIPPER
 from s4g_drake.labels import GROUND_MARGIN, object_grasps
 from s4g_drake.motion.reachability import ApproachLimit
 from s4g_drake.objects.fit import COMMON_POSE, stable_poses
 from s4g_drake.objects.model import ObjectModel
-from s4g_drake.scene_cloud import CompleteCloud, sample_complete_cloud, sample_workcell_cloud
+from s4g_drake.scene_cloud import COMPLETE_SPACING, CompleteCloud, sample_complete_cloud, sample_workcell_cloud
+from s4g_drake.scenes import scene_seed
 from s4g_drake.trials import TrialError, round_clutter, workcell_record
 
 STAGES = ("above_ground", "alone", "workcell", "clutter", "robust", "admissible")
@@ -57,7 +56,7 @@ def clutter_coverage(objects: Sequence[ObjectModel], poses: np.ndarray, config: 
                      rng: np.random.Generator) -> list[ObjectCoverage]:
     """Each object's grasps kept at each stage, on a complete cloud of the scene sampled with `rng`."""
     cloud = sample_complete_cloud(objects, poses, config, rng, spacing=COMPLETE_SPACING)
-    scene = GraspEvaluator(cloud.points, cloud.normals, cloud.ids)
+    scene = complete_scene_judge(cloud.points, cloud.normals, cloud.ids)
     limit = ApproachLimit(tuple(config.arm_base_xyz[:2]))
     rows = []
     for k, (obj, X) in enumerate(zip(objects, poses)):

@@ -18,18 +18,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from s4g_drake.cloud_ops import crop, voxel_indices
-from s4g_drake.config import WorkcellConfig
-from s4g_drake.contact import GraspEvaluator
+from s4g_drake.cloud_ops import VOXEL, crop, voxel_indices
+from s4g_drake.config import TABLE_TOP_Z, WorkcellConfig
+from s4g_drake.contact import complete_scene_judge
 from s4g_drake.contact.evaluate import MAX_OCCUPANCY
-from s4g_drake.dataset.generate import TABLE_TOP_Z
-from s4g_drake.detector import VOXEL
-from s4g_drake.evaluation import COMPLETE_SPACING
 from s4g_drake.grasp import GraspArray
 from s4g_drake.labels import ObjectGrasps, analyse_scene, object_grasps
 from s4g_drake.objects.model import ObjectModel
 from s4g_drake.proposer import DetectionTiming, DetectorError, check_cloud
-from s4g_drake.scene_cloud import sample_complete_cloud
+from s4g_drake.scene_cloud import COMPLETE_SPACING, sample_complete_cloud
 
 
 @dataclass
@@ -78,7 +75,7 @@ class LabelOracle:
         cloud = sample_complete_cloud(self._objects, self._poses, self.config, self._scene_rng(), spacing=COMPLETE_SPACING)
         prepared = time.perf_counter()
         inside = None if workspace is None else _inside(self._poses, workspace)
-        scene = analyse_scene(self._poses, caches, GraspEvaluator(cloud.points, cloud.normals, cloud.ids), ground_z=TABLE_TOP_Z,
+        scene = analyse_scene(self._poses, caches, complete_scene_judge(cloud.points, cloud.normals, cloud.ids), ground_z=TABLE_TOP_Z,
                               robust=self.robust, include=inside)
         done = time.perf_counter()
         self.timing = DetectionTiming(preprocessing=1000 * (prepared - start), forward=1000 * (done - prepared))

@@ -19,6 +19,7 @@ from s4g_drake.scene_record import BIN_ID, TABLE_ID
 from s4g_drake.workcell import bin_slabs
 
 TABLE_MARGIN = 0.15
+COMPLETE_SPACING = 0.004  # m: the complete cloud that labels and judges grasps (training data, Table 1, the oracle)
 
 
 @dataclass

@@ -46,6 +46,11 @@ def density_class(n_objects: int) -> str:
     return "dense"
 
 
+def scene_seed(seed: int, index: int, attempt: int = 0) -> int:
+    """The seed of scene `index`: independent streams per scene, reproducible in any order."""
+    return int(np.random.SeedSequence([seed, index, attempt]).generate_state(1)[0])
+
+
 @dataclass
 class DroppedObject:
     name: str

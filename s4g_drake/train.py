@@ -34,10 +34,10 @@ from tqdm import tqdm
 
 from s4g_drake.dataset.generate import code_version
 from s4g_drake.dataset.store import DatasetError, DatasetStore
-from s4g_drake.dataset.training import ViewSamples, card_hash, centre_batch, split_scenes
+from s4g_drake.dataset.training import ViewSamples, card_hash, split_scenes
 from s4g_drake.network.config import config_from_dict, load_network_config
 from s4g_drake.network.losses import anchor_point, nearest_target, pose_terms, s4g_loss, symmetric_rotation_error_deg
-from s4g_drake.network.model import S4GNet
+from s4g_drake.network.model import S4GNet, centre_batch
 from s4g_drake.outputs import write_atomic
 
 HALVINGS = 5

@@ -42,7 +42,6 @@ from tqdm import tqdm
 from s4g_drake import REPO_ROOT
 from s4g_drake.clearing import ClearingCell, build_clearing_diagram, dropoff_configurations
 from s4g_drake.config import WorkcellConfig
-from s4g_drake.dataset.generate import scene_seed
 from s4g_drake.evaluation import Judgement, judge_grasps, scene_judge
 from s4g_drake.grasp import GraspArray
 from s4g_drake.gripper import GRIPPER
@@ -51,7 +50,7 @@ from s4g_drake.motion.reachability import ReachabilityChecker
 from s4g_drake.objects.model import ObjectModel
 from s4g_drake.outputs import write_json_atomic
 from s4g_drake.replay import REPLAY_FPS, add_grasp_marker, add_push_marker, show_between
-from s4g_drake.scenes import SceneError, synthesize_scene, validate_request
+from s4g_drake.scenes import SceneError, scene_seed, synthesize_scene, validate_request
 from s4g_drake.selection import MAX_ALLOWANCE, settings as selection_settings
 from s4g_drake.systems.planner import (FAILURE_KINDS, GRASP, MAX_IDLE, MAX_PUSHES, PUSH_FAILED, PUSH_KIND, AttemptRecord, PlannerState,
                                        after_failure, executed_count, push_count, trailing_idle)

@@ -19,7 +19,7 @@ import torch
 import trimesh
 
 from s4g_drake import REPO_ROOT
-from s4g_drake.dataset.generate import scene_seed
+from s4g_drake.scenes import scene_seed
 from s4g_drake.labels import object_grasps
 from s4g_drake.objects import load_object_folder
 from s4g_drake.train import TrainOptions, state_path, train

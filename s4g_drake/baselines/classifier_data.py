@@ -3,7 +3,7 @@
 **Examples.** On every view of a scene (the dataset's cloud: workspace crop, 5 mm grid; the camera at
 the view's `camera_pose`) the Darboux candidates (`DarbouxSampler`) at `samples_per_view` random
 points are labelled against the scene's complete cloud by the contact model: positive iff the robust
-score `GraspEvaluator(complete_points, complete_normals, complete_ids).evaluate_robust(poses).score`
+score `complete_scene_judge(complete_points, complete_normals, complete_ids).evaluate_robust(poses).score`
 is > 0, the rule of S4G's own labels (`labels.analyse_scene`; s > 0 already needs the closing region
 to hold one object alone). Each scene keeps at most `max_positives` positives and `max_negatives`
 negatives, drawn at random: a few hundred candidates per scene (the paper drew until it had 300
@@ -40,7 +40,7 @@ from tqdm import tqdm
 from s4g_drake.baselines.darboux import ClassifierCheckpoint, ClassifierSpec, DarbouxSampler, Featurize
 from s4g_drake.baselines.gpd import gpd_spec
 from s4g_drake.baselines.pointnet_gpd import POINTNET_SPEC
-from s4g_drake.contact import GraspEvaluator
+from s4g_drake.contact import complete_scene_judge
 from s4g_drake.dataset.generate import code_version
 from s4g_drake.dataset.store import DatasetError, DatasetStore, scene_name
 from s4g_drake.dataset.training import VALIDATION_EVERY, card_hash, split_scenes
@@ -99,7 +99,7 @@ def view_cloud(root: Path, index: int, view: int) -> tuple[np.ndarray, np.ndarra
 def label_scene(root: Path, index: int, views: int, sampler: DarbouxSampler, settings: ExtractionSettings, seed: int) -> SceneCandidates:
     """Candidates on every view of scene `index`, labelled against its complete cloud, then the kept subset."""
     with np.load(Path(root) / "scenes" / scene_name(index) / "scene.npz") as scene:
-        judge = GraspEvaluator(scene["complete_points"], scene["complete_normals"], scene["complete_ids"])
+        judge = complete_scene_judge(scene["complete_points"], scene["complete_normals"], scene["complete_ids"])
     parts = []
     for view in range(views):
         cloud, camera = view_cloud(root, index, view)

@@ -5,7 +5,7 @@ collision, robustness), with :func:`sample_grasps` running the whole chain.
 """
 
 from s4g_drake.contact.candidates import Candidates, grasp_candidates
-from s4g_drake.contact.evaluate import GraspEvaluator, GraspScores, SampledGrasps, sample_grasps
+from s4g_drake.contact.evaluate import GraspEvaluator, GraspScores, SampledGrasps, complete_scene_judge, sample_grasps
 from s4g_drake.contact.normals import estimate_normals, smooth_normals
 from s4g_drake.contact.pairs import ContactPairs, antipodal_pairs, antipodal_score
 
@@ -16,6 +16,7 @@ __all__ = [
     "GraspScores",
     "antipodal_pairs",
     "antipodal_score",
+    "complete_scene_judge",
     "estimate_normals",
     "grasp_candidates",
     "SampledGrasps",

@@ -367,6 +367,13 @@ class GraspEvaluator:
         return np.bincount(g[contact], weights=facing[contact] ** 2, minlength=n) / np.maximum(weight, 1e-12), extreme
 
 
+def complete_scene_judge(points: np.ndarray, normals: np.ndarray, ids: np.ndarray) -> GraspEvaluator:
+    """The judge of a complete scene's cloud (every object, the bin and the table: s4g_drake.scene_cloud): the
+    contact model of the real hand, which labels the training data, judges Table 1 and the clearing's
+    grasps, and gives the oracle its grasps."""
+    return GraspEvaluator(points, normals, ids)
+
+
 def lowest_hand_point(poses: np.ndarray, gripper: GripperGeometry = GRIPPER, widths: np.ndarray | None = None) -> np.ndarray:
     """World height (N,) of the lowest point of each pose's hand: the palm and the fingers, these at the
     pre-grasp opening of `widths`, or at the full opening without them.

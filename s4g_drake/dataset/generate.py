@@ -25,27 +25,22 @@ import numpy as np
 from tqdm import tqdm
 
 from s4g_drake import REPO_ROOT, __version__
-from s4g_drake.cloud_ops import crop, voxel_indices, workspace_box
-from s4g_drake.config import WorkcellConfig, config_as_dict
-from s4g_drake.contact import GraspEvaluator
+from s4g_drake.cloud_ops import VOXEL, crop, voxel_indices, workspace_box
+from s4g_drake.config import TABLE_TOP_Z, WorkcellConfig, config_as_dict
+from s4g_drake.contact import complete_scene_judge
 from s4g_drake.dataset.store import DatasetError, DatasetStore, write_json_atomic
 from s4g_drake.labels import APPROACH_RULES, N_CLASSES, analyse_scene, associate, class_thresholds, object_grasps
 from s4g_drake.objects import default_library, load_object_folder
 from s4g_drake.objects.library import family_split
 from s4g_drake.objects.model import ObjectModel
-from s4g_drake.scene_cloud import sample_complete_cloud
-from s4g_drake.scenes import synthesize_scene, validate_request
+from s4g_drake.scene_cloud import COMPLETE_SPACING, sample_complete_cloud
+from s4g_drake.scenes import scene_seed, synthesize_scene, validate_request
 from s4g_drake.station import render_view
 from s4g_drake.workcell import look_at
 
 CARD_NAME = "card.json"
 PR_SET_PDEATHSIG = 1
 ATTEMPTS = 3
-VOXEL = 0.005
-COMPLETE_SPACING = 0.004
-
-
-TABLE_TOP_Z = 0.0  # the world's z = 0 plane (config.TableConfig)
 
 
 class GenerationError(RuntimeError):
@@ -73,11 +68,6 @@ class GenerationParams:
         if fields["approach_rule"] == "best":
             del fields["approach_rule"]
         return fields
-
-
-def scene_seed(seed: int, index: int, attempt: int = 0) -> int:
-    """The seed of scene `index`: independent streams per scene, reproducible in any order."""
-    return int(np.random.SeedSequence([seed, index, attempt]).generate_state(1)[0])
 
 
 def load_objects(objects: str) -> list[ObjectModel]:
@@ -127,7 +117,7 @@ class SceneMaker:
         clock.lap("synthesis")
         caches = [self.caches[o.name] for o in scene.objects]
         clock.lap("cache_lookup")
-        grasps = analyse_scene(scene.poses, caches, GraspEvaluator(cloud.points, cloud.normals, cloud.ids), ground_z=TABLE_TOP_Z)
+        grasps = analyse_scene(scene.poses, caches, complete_scene_judge(cloud.points, cloud.normals, cloud.ids), ground_z=TABLE_TOP_Z)
         clock.lap("scene_analysis")
         np.savez_compressed(
             folder / "scene.npz", object_poses=scene.poses, complete_points=cloud.points, complete_normals=cloud.normals,

@@ -7,8 +7,7 @@ turn about the vertical and a shift — applied to the points and their grasp
 labels alike. With `targets` K > 1 each point's labels are its target set
 (s4g_drake.dataset.targets): rotation (N, K, 3, 3), translation (N, K, 3) and
 target_mask (N, K), padded with copies of the stored label. Points are returned in the world frame; the model wants them
-centred on the cloud's mean (see s4g_drake.network.model), which
-`centre_batch` does.
+centred on the cloud's mean, which `network.model.centre_batch` does.
 """
 
 from __future__ import annotations
@@ -143,12 +142,6 @@ def _jitter(points: np.ndarray, rotation: np.ndarray, translation: np.ndarray, r
     centre = points.mean(axis=0)
     shift = rng.uniform(-JITTER_SHIFT, JITTER_SHIFT, 3)
     return (points - centre) @ J.T + centre + shift, J @ rotation, (translation - centre) @ J.T + centre + shift
-
-
-def centre_batch(points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Points minus each cloud's mean (B, N, 3), and the means (B, 1, 3) to add back."""
-    mean = points.mean(dim=1, keepdim=True)
-    return points - mean, mean
 
 
 def card_hash(root: Path) -> str:

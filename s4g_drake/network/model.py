@@ -6,10 +6,10 @@ predicts the grasp's anchor point (`NetworkConfig.translation_anchor`, on the ap
 `poses_at` turns it into the grasp frame's origin.
 
 Frame contract: the caller passes each cloud in the world frame (z up) minus
-the cloud's own mean, subtracts the same mean from the label translations for
-training, and adds it back to predicted translations. The backbone sees only
-relative coordinates except at its last skip link, so the centring fixes the
-offset of that link while keeping gravity's direction.
+the cloud's own mean (`centre_batch`), subtracts the same mean from the label
+translations for training, and adds it back to predicted translations. The
+backbone sees only relative coordinates except at its last skip link, so the
+centring fixes the offset of that link while keeping gravity's direction.
 """
 
 from __future__ import annotations
@@ -29,6 +29,12 @@ from s4g_drake.network.ops import (
     gather,
     three_nn_interpolate,
 )
+
+
+def centre_batch(points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Points minus each cloud's mean (B, N, 3), and the means (B, 1, 3) to add back (the frame contract)."""
+    mean = points.mean(dim=1, keepdim=True)
+    return points - mean, mean
 
 
 @dataclass(frozen=True, eq=False)

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from s4g_drake.detector import S4GDetector, load_cloud
+from s4g_drake.selection import SelectionPolicy
 
 parser = argparse.ArgumentParser()
 parser.add_argument("cloud", type=Path)
@@ -22,7 +23,7 @@ parser.add_argument("--camera-position", type=float, nargs=3, default=[-0.15, 0.
 parser.add_argument("--environment", type=Path, default=None)
 args = parser.parse_args()
 
-detector = S4GDetector.from_checkpoint(args.checkpoint)
+detector = S4GDetector.from_checkpoint(args.checkpoint, policy=SelectionPolicy(align=False))  # as `s4g-drake detect`
 environment = load_cloud(args.environment) if args.environment else None
 grasps = detector.detect(load_cloud(args.cloud), np.array(args.camera_position), environment=environment)
 print(f"{len(grasps)} grasps in {sum(vars(detector.timing).values()):.0f} ms")

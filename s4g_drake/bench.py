@@ -34,7 +34,7 @@ from s4g_drake.objects import default_library
 from s4g_drake.proposer import DetectionTiming
 from s4g_drake.scene_cloud import sample_complete_cloud
 from s4g_drake.scenes import synthesize_scene
-from s4g_drake.selection import repair
+from s4g_drake.selection import SelectionPolicy, repair
 from s4g_drake.station import capture_view
 
 
@@ -123,9 +123,9 @@ def bench_detect(runs: int, configs: list[str], precisions: list[str] = ("fp32",
     The weights are random (latency does not depend on them) and min_quality is 0, so NMS and the
     collision filter always work through the full CANDIDATES set: the slowest case. The repair fallback
     (selection.repair) is off in the timed calls and timed on its own, on the same candidates. The
-    cone filter and the visibility preference are on, as by default; the NMS stage is timed without each
-    too, and with the clearing's alignment (selection.align_to_cone), which then always runs: no
-    random-weight grasp is in the cone.
+    cone filter and the visibility preference are on, as by default, and the alignment off; the NMS
+    stage is timed without each of the first two too, and with the alignment (selection.align_to_cone,
+    the default policy's), which then always runs: no random-weight grasp is in the cone.
     """
     config = load_workcell_config()
     scene = synthesize_scene(default_library(), 10, 7, config)
@@ -138,18 +138,18 @@ def bench_detect(runs: int, configs: list[str], precisions: list[str] = ("fp32",
             net_config = load_network_config(name)
             torch.manual_seed(0)
             torch.save({"model": S4GNet(net_config).state_dict(), "network_config": dataclasses.asdict(net_config), "thresholds": [4.0]}, path)
-            detector = S4GDetector.from_checkpoint(path, min_quality=0.0, precision=precision, repair=False)
+            detector = S4GDetector.from_checkpoint(path, min_quality=0.0, precision=precision, policy=SelectionPolicy(align=False))
         rows = []
         for _ in range(runs + 1):
             _, total = _timed(detector.detect, view.points, config.camera.position, workspace)
             rows.append((detector.timing.preprocessing, detector.timing.forward, detector.timing.nms, 1000 * total))
         pre, fwd, nms, total = (statistics.median(c) for c in zip(*rows[1:]))
         p90 = float(np.percentile([r[3] for r in rows[1:]], 90))
-        plain = dataclasses.replace(detector, cone_filter=False, timing=DetectionTiming())
+        plain = dataclasses.replace(detector, policy=SelectionPolicy(cone_filter=False, align=False), timing=DetectionTiming())
         plain_nms = statistics.median(_nms_ms(plain, view.points, config.camera.position, workspace) for _ in range(runs))
-        unseen = dataclasses.replace(detector, seen_preference=False, timing=DetectionTiming())
+        unseen = dataclasses.replace(detector, policy=SelectionPolicy(align=False, seen_preference=False), timing=DetectionTiming())
         unseen_nms = statistics.median(_nms_ms(unseen, view.points, config.camera.position, workspace) for _ in range(runs))
-        aligned = dataclasses.replace(detector, align=True, timing=DetectionTiming())
+        aligned = dataclasses.replace(detector, policy=SelectionPolicy(), timing=DetectionTiming())
         aligned_nms = statistics.median(_nms_ms(aligned, view.points, config.camera.position, workspace) for _ in range(runs))
         grasps, cloud = detector.propose(view.points, config.camera.position, workspace)
         fix = statistics.median(_timed(repair, grasps, cloud, config.camera.position)[1] for _ in range(5))

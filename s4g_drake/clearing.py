@@ -27,6 +27,7 @@ from s4g_drake.config import WorkcellConfig
 from s4g_drake.motion.reachability import ApproachLimit, ReachabilityChecker
 from s4g_drake.objects.model import ObjectModel
 from s4g_drake.scene_cloud import sample_workcell_cloud
+from s4g_drake.selection import SelectionPolicy
 from s4g_drake.station import OBJECT_BODY, StationParts, add_station
 from s4g_drake.systems.gravity import GravityCompensation
 from s4g_drake.systems.joint_trajectory import JointTrajectorySource
@@ -98,25 +99,22 @@ def dropoff_configurations(checker: ReachabilityChecker, config: WorkcellConfig)
     return np.array(configurations)
 
 
-def clearing_selector(config: WorkcellConfig, min_quality: float, seed: int = 0, *, workcell_filter: bool = True,
-                      occlusion_filter: bool = False, repair: bool = False, cone_filter: bool = True,
-                      align: bool = True, push_allowance: float = 0.0, seen_preference: bool = True) -> GraspSelector:
-    """Algorithm 1 as the clearing runs it: the arm's `ApproachLimit`, and either the workcell filter
-    (the bin and table sampled as the known environment) or, without it, grasps centred inside the bin's
-    walls only.
+def clearing_selector(config: WorkcellConfig, min_quality: float, seed: int = 0, *,
+                      policy: SelectionPolicy = SelectionPolicy()) -> GraspSelector:
+    """Algorithm 1 under `policy` as the clearing runs it: the arm's `ApproachLimit`, and either the
+    policy's workcell filter (the bin and table sampled as the known environment) or, without it, grasps
+    centred inside the bin's walls only.
 
     The region test exists because the observed cloud has no object ids: a grasp pinching a wall looks
     like one on an object. The environment rejects such a grasp itself (wall points in its closing
     region), so with it the region goes: it would also drop the top of a tall object leaning over a
     wall, whose grasps are centred above the wall and clear of it (as the boxes' labels showed,
-    docs/benchmarks.md), and Table 1's evaluation has no region either. `push_allowance` is
-    the selector's last tier (GraspSelector).
+    docs/benchmarks.md), and Table 1's evaluation has no region either.
     """
     limit = ApproachLimit(tuple(config.arm_base_xyz[:2]))
-    environment = sample_workcell_cloud(config).points if workcell_filter else None
-    return GraspSelector(min_quality, seed, region=None if workcell_filter else bin_interior(config.bin), admissible=limit.admissible,
-                         environment=environment, occlusion_filter=occlusion_filter, repair=repair, cone_filter=cone_filter,
-                         align=align, push_allowance=push_allowance, seen_preference=seen_preference)
+    environment = sample_workcell_cloud(config).points if policy.workcell_filter else None
+    return GraspSelector(min_quality, seed, region=None if policy.workcell_filter else bin_interior(config.bin),
+                         admissible=limit.admissible, environment=environment, policy=policy)
 
 
 def build_clearing_diagram(
@@ -132,33 +130,18 @@ def build_clearing_diagram(
     meshcat: Meshcat | None = None,
     meshcat_prefix: str = "workcell",
     timing: PlannerTiming = PlannerTiming(),
-    workcell_filter: bool = True,
-    occlusion_filter: bool = False,
-    repair: bool = False,
-    cone_filter: bool = True,
-    align: bool = True,
-    push_allowance: float = 0.0,
+    policy: SelectionPolicy = SelectionPolicy(),
     avoid_failed: bool = False,
-    seen_preference: bool = True,
     max_idle: int = MAX_IDLE,
     max_pushes: int = MAX_PUSHES,
 ) -> ClearingCell:
     """Wire the clearing diagram of the module docstring around `proposer` (a proposer.Proposer; one that
     `needs_scene`, the label oracle, also gets the plant's true object poses).
 
-    With `workcell_filter` the selector's collision filter also checks the bin and table
-    (`scene_cloud.sample_workcell_cloud`), and with `occlusion_filter` the space the camera could not see
-    (s4g_drake.visibility); without both, only the observed cloud, as the paper's Algorithm 1. With
-    `repair`, a detection whose executable set would be empty takes its repaired candidates
-    (`selection.repair`) instead. With `cone_filter`, grasps whose seen contacts lie inside the friction
-    cone are preferred (`selection.executable_set`), and with `align` (the default) too, a detection without such a
-    grasp takes them from its candidates turned into the cone (`selection.align_to_cone`). With a
-    `push_allowance` (m), a detection that still has no executable grasp takes the grasps whose fingers
-    press observed points at most that far (`selection.push_hand`). With `seen_preference` (the default), each
-    tier is first taken from the grasps whose hand stays out of the space the view left hidden (GraspSelector).
-    With `avoid_failed` the selector leaves
-    out grasps near those of this round that closed on nothing or lifted nothing (the planner's
-    `failed_grasps`); by default, as the paper's Algorithm 1, such a grasp can be drawn again (the option
+    The selector selects under `policy` (`clearing_selector`; with its workcell filter the collision
+    filter also checks the bin and table, `scene_cloud.sample_workcell_cloud`). With `avoid_failed` the
+    selector leaves out grasps near those of this round that closed on nothing or lifted nothing (the
+    planner's `failed_grasps`); by default, as the paper's Algorithm 1, such a grasp can be drawn again (the option
     ended rounds sooner in its one measured trial, docs/benchmarks.md). With `max_pushes` > 0
     (the default), a detection without an executable grasp may push an object aside, at most that many
     times a round (PushPlanner, planned with a closed-hand ReachabilityChecker of its own); 0 gives the
@@ -171,11 +154,7 @@ def build_clearing_diagram(
     plant, robot = parts.plant, parts.robot
     bodies = [int(plant.GetBodyByName(OBJECT_BODY, i).index()) for i in parts.instances]
     perception = builder.AddNamedSystem("perception", GraspPerception(proposer, config.bin, objects, bodies))
-    selector = builder.AddNamedSystem("selector", clearing_selector(config, proposer.min_quality, seed, workcell_filter=workcell_filter,
-                                                                    occlusion_filter=occlusion_filter, repair=repair,
-                                                                    cone_filter=cone_filter, align=align,
-                                                                    push_allowance=push_allowance,
-                                                                    seen_preference=seen_preference))
+    selector = builder.AddNamedSystem("selector", clearing_selector(config, proposer.min_quality, seed, policy=policy))
     reachability = builder.AddNamedSystem("reachability", ReachabilityFilter(checker, seed=seed, releases=q_dropoff))
     trajectory = builder.AddNamedSystem("trajectory", JointTrajectorySource(period=plant.time_step()))
     gravity = builder.AddNamedSystem("gravity", GravityCompensation(plant, robot.arm))

@@ -9,6 +9,7 @@ lists the bad inputs and what each gets.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import shlex
 import sys
@@ -36,7 +37,7 @@ from s4g_drake.evaluation import EvaluationError, check_seed, evaluate, make_sce
 from s4g_drake.baselines.classifier_data import SPECS, train_classifier
 from s4g_drake.methods import CHECKPOINTS, DEFAULT_CHECKPOINT, LEARNED, METHODS, ORACLES, make_proposer, parse_methods
 from s4g_drake.scene_record import SceneFileError
-from s4g_drake.selection import SEEN_CLEARANCE, settings as selection_settings
+from s4g_drake.selection import SEEN_CLEARANCE, PolicyError, SelectionPolicy, settings as selection_settings
 from s4g_drake.show_labels import show_labels
 from s4g_drake.labels import APPROACH_RULES
 from s4g_drake.network.precision import PRECISIONS
@@ -50,7 +51,7 @@ from s4g_drake.systems.planner import MAX_IDLE, MAX_PUSHES
 from s4g_drake.trials import TrialError, TrialOptions, git_commit, run_trials
 
 USER_ERRORS = (ConfigError, ObjectError, SceneError, SceneFileError, DatasetError, DetectorError, EvaluationError,
-               TrialError, ClearingError, ReportError, ReportInputError, OutputError, CloudWarning)
+               TrialError, ClearingError, ReportError, ReportInputError, OutputError, CloudWarning, PolicyError)
 DEFAULT_DEMO_DIR = Path("out/demo")
 OUTPUTS = {  # each command's output arguments, with whether each names a folder
     "demo": (("out", True),), "clear": (("report", False), ("html", False)), "evaluate": (("report", False),),
@@ -152,7 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
     clear.add_argument("--no-cone-filter", dest="cone_filter", action="store_false", help="grasps as the paper's plain Algorithm 1: no preference for contacts inside the friction cone")
     clear.add_argument("--repair", action="store_true",
                        help="a detection without an executable grasp falls back to repaired candidates (selection.repair)")
-    clear.add_argument("--no-align", dest="align", action="store_false",
+    clear.add_argument("--no-align", dest="align", action="store_false", default=None,
                        help="a detection without a grasp inside the friction cone does not take them from its candidates turned into it (selection.align_to_cone)")
     clear.add_argument("--no-seen-preference", dest="seen_preference", action="store_false",
                        help=SEEN_PREFERENCE_HELP)
@@ -203,7 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
                             help=SEEN_PREFERENCE_HELP)
     evaluation.add_argument("--repair", action="store_true",
                             help="as the clearing does: a scene without an executable grasp takes its repaired candidates")
-    evaluation.add_argument("--no-align", dest="align", action="store_false",
+    evaluation.add_argument("--no-align", dest="align", action="store_false", default=None,
                             help="a scene without a grasp in the friction cone does not take its candidates turned into it (selection.align_to_cone; on by default, as in the clearing)")
 
     scene = commands.add_parser("scene", help="synthesise, settle and render one clutter scene")
@@ -326,12 +327,19 @@ def run_detect(args: argparse.Namespace) -> str:
     camera = np.asarray(args.camera_position or load_workcell_config().camera.position, float)
     cloud, workspace = prepare_cloud(load_cloud(args.cloud), camera, workspace, keep_plane=args.keep_plane)
     environment = None if args.environment is None else load_cloud(args.environment)
-    detector = S4GDetector.from_checkpoint(args.checkpoint, precision=args.precision, turns=args.turns, repair=args.repair,
-                                              cone_filter=args.cone_filter, align=args.align, seen_preference=args.seen_preference)
+    detector = S4GDetector.from_checkpoint(args.checkpoint, precision=args.precision, turns=args.turns, policy=selection_policy(args))
     grasps = detector.detect(cloud, camera, workspace, environment)
     write_json_atomic(args.out, grasps_to_json(grasps))
     t = detector.timing
     return f"{len(grasps)} grasps -> {args.out} ({t.preprocessing:.0f} + {t.forward:.0f} + {t.nms:.0f} ms)"
+
+
+def selection_policy(args: argparse.Namespace) -> SelectionPolicy:
+    """The selection policy of a command's flags. A flag the command lacks, or leaves unset, keeps the
+    default, except that the alignment, which turns grasps into the friction cone, is on by default only
+    with the cone filter (`clear --no-cone-filter` is the paper's plain Algorithm 1)."""
+    given = {f.name: getattr(args, f.name) for f in dataclasses.fields(SelectionPolicy) if getattr(args, f.name, None) is not None}
+    return SelectionPolicy(**{"align": given.get("cone_filter", True)} | given)
 
 
 def _max_pushes(args: argparse.Namespace) -> int:
@@ -358,10 +366,7 @@ def run_clear(args: argparse.Namespace, *, method: str, report: Path, html: Path
     library = _library(args)
     noise = config.camera.noise_sigma if args.noise_sigma is None else args.noise_sigma
     options = TrialOptions(rounds, args.objects, max_attempts, args.seed, method, noise, getattr(args, "checkpoint", None),
-                           getattr(args, "workcell_filter", True), getattr(args, "occlusion_filter", False), getattr(args, "turns", 1),
-                           getattr(args, "repair", False), getattr(args, "cone_filter", True),
-                           getattr(args, "align", True) and getattr(args, "cone_filter", True), getattr(args, "push_allowance", 0.0),
-                           getattr(args, "avoid_failed", False), getattr(args, "seen_preference", True),
+                           selection_policy(args), getattr(args, "turns", 1), getattr(args, "avoid_failed", False),
                            getattr(args, "max_idle", MAX_IDLE), max_pushes)
     meshcat = start_meshcat() if html is not None else None
     start = time.perf_counter()
@@ -382,6 +387,7 @@ def run_evaluate(args: argparse.Namespace) -> str:
     if args.turns != 1 and "s4g" not in methods:
         raise EvaluationError("--turns applies to the s4g method only; add s4g to --methods")
     sigmas = _sigmas(args.noise_sigma)
+    policy = selection_policy(args)
     config = load_workcell_config(args.config)
     library = _library(args)
     validate_request(library, 1, config)
@@ -394,15 +400,11 @@ def run_evaluate(args: argparse.Namespace) -> str:
     commit = git_commit()  # read before the scenes run: HEAD may move meanwhile
     scenes = (make_scene(i, args.seed, library, config, sigmas) for i in range(args.scenes))
     report = evaluate(proposers, tqdm(scenes, total=args.scenes, desc="held-out scenes"), sigmas, config,
-                      on_error=lambda name, seed, e: errors.append(f"{name} on scene {seed}: {e}"),
-                      workcell_filter=args.workcell_filter, occlusion_filter=args.occlusion_filter, repair=args.repair,
-                      cone_filter=args.cone_filter, align=args.align and args.cone_filter, seen_preference=args.seen_preference)
+                      on_error=lambda name, seed, e: errors.append(f"{name} on scene {seed}: {e}"), policy=policy)
     checkpoints = {name: {"path": str(p.checkpoint_path), "sha256": p.checkpoint_sha256}
                    for name, p in proposers.items() if getattr(p, "checkpoint_sha256", None)}
-    report = {"scenes": args.scenes, "seed": args.seed, "workcell_filter": args.workcell_filter,
-              "occlusion_filter": args.occlusion_filter, "turns": args.turns, "repair": args.repair,
-              "cone_filter": args.cone_filter, "align": args.align and args.cone_filter, "seen_preference": args.seen_preference,
-              "selection": selection_settings(), "methods": report, "errors": errors,
+    report = {"scenes": args.scenes, "seed": args.seed, **dataclasses.asdict(policy), "turns": args.turns,
+              "selection": selection_settings(policy), "methods": report, "errors": errors,
               "checkpoints": checkpoints, "git_commit": commit}
     write_json_atomic(args.report, report)
     lines = [f"{name} σ={sigma}: antipodal {r['antipodal_mean']:.3f}, collision-free {r['collision_free_rate']:.1%}, "

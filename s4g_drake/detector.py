@@ -7,8 +7,8 @@ Preprocessing: points beyond the sensor's range from `camera_position` (4.5 m, a
 dropped, then a workspace crop (optional box), radius outlier removal, a 5 mm voxel grid, and a draw of
 the network's input size. The network gives one grasp per point; its quality is the expected score class
 over the class probabilities, normalised to [0, 1]. Algorithm 1 (s4g_drake.selection) then keeps the
-collision-free, mutually distinct grasps among the best (`executable_set`), preferring those whose seen
-contacts lie inside the simulated friction cone (`cone_filter`, on by default), and `choose` draws the one to execute.
+collision-free, mutually distinct grasps among the best under the detector's `SelectionPolicy` (by default
+preferring those whose seen contacts lie inside the simulated friction cone), and `choose` draws the one to execute.
 
 `precision` "fp32" (the default) is exact. "bf16" runs the pass under bf16 autocast, and "auto" does so
 only on CPUs and GPUs with native bf16 (s4g_drake.network.precision): the paper config's pass drops from
@@ -40,7 +40,7 @@ from s4g_drake.network.model import S4GNet, centre_batch, fold_batch_norm
 from s4g_drake.network.precision import autocast, resolve_precision
 from s4g_drake.gripper import GRIPPER
 from s4g_drake.proposer import DetectionTiming, DetectorError, check_cloud, check_position
-from s4g_drake.selection import CANDIDATES, MAX_GRASPS, Selection, executable_set, sampling_probabilities
+from s4g_drake.selection import CANDIDATES, MAX_GRASPS, Selection, SelectionPolicy, sampling_probabilities
 
 OUTLIER_RADIUS = 0.01
 OUTLIER_NEIGHBOURS = 3
@@ -50,18 +50,8 @@ MAX_RANGE = 4.5
 
 @dataclass
 class S4GDetector:
-    """The trained network with the settings it was trained with.
-
-    With `cone_filter` (the default), grasps whose contacts on the observed cloud lie inside the friction
-    cone are preferred (`selection.executable_set`'s `cone_camera`); off, the set is the paper's plain
-    Algorithm 1. With `repair`, a cloud where Algorithm 1 accepts no grasp gets the executable set of its repaired
-    candidates (`selection.repair`) rather than an empty one; off by default, since repaired grasps
-    succeeded far less often in bin clearing (docs/benchmarks.md). With `align` (off by default, on in
-    bin clearing), a cloud without an in-cone grasp first tries its candidates turned into the cone
-    (`selection.align_to_cone`); it needs the cone filter. With `seen_preference` (the default), each tier
-    is first taken from the grasps whose hand stays out of the space the view left hidden behind the
-    observed surface (`selection.executable_set`'s `seen_camera`).
-    """
+    """The trained network with the settings it was trained with, and the `policy` that selects its
+    executable set (`selection.SelectionPolicy`; its workcell filter is the caller's `environment`)."""
 
     model: S4GNet
     thresholds: list[float]
@@ -74,16 +64,11 @@ class S4GDetector:
     data_seed: int | None = None
     precision: str = "fp32"
     turns: int = 1
-    repair: bool = False
-    cone_filter: bool = True
-    align: bool = False
-    seen_preference: bool = True
+    policy: SelectionPolicy = SelectionPolicy()
 
     def __post_init__(self) -> None:
         if self.turns < 1:
             raise DetectorError(f"turns must be >= 1, got {self.turns}")
-        if self.align and not self.cone_filter:
-            raise DetectorError("align turns grasps into the friction cone: it needs the cone filter")
         try:
             self.precision = resolve_precision(self.precision)
         except ValueError as error:
@@ -158,10 +143,7 @@ class S4GDetector:
         grasps, cloud = self.propose(points_world, camera_position, workspace)
         start = time.perf_counter()
         camera = check_position(camera_position)
-        executable = executable_set(grasps, cloud, self.min_quality, self.max_grasps, environment=environment,
-                                    repair_camera=camera if self.repair else None,
-                                    cone_camera=camera if self.cone_filter else None, align=self.align,
-                                    seen_camera=camera if self.seen_preference else None) if len(grasps) else grasps
+        executable = self.policy.executable(grasps, cloud, self.min_quality, self.max_grasps, camera, environment=environment).grasps
         self.timing.nms = 1000 * (time.perf_counter() - start)
         return executable.to_grasps()
 

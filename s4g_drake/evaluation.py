@@ -2,10 +2,9 @@
 
 Each held-out scene is generated like the training data (1–15 objects dropped and settled) from seeds
 disjoint from the training set's, and viewed by the head camera at every requested noise level. Each
-method proposes grasps on the viewed cloud; its executable set (`selection.executable_set`: its own
-ranking, the collision filter on the observed cloud, the known bin and table and the space the view
-left unknown, and NMS), at most
-TOP_K grasps, is judged by the contact model against the complete scene:
+method proposes grasps on the viewed cloud; its executable set (`selection.SelectionPolicy.executable`:
+its own ranking, the collision filter on the observed cloud and the known bin and table, the policy's
+other tests, and NMS), at most TOP_K grasps, is judged by the contact model against the complete scene:
 
 * antipodal: the contact model's s_a (cos·cos at the two fingers), 0 when the grasp collides or its
   closing region spans anything but exactly one object (the reference evaluation's rule);
@@ -41,7 +40,7 @@ from s4g_drake.objects.model import ObjectModel
 from s4g_drake.proposer import Proposer
 from s4g_drake.scene_cloud import COMPLETE_SPACING, sample_complete_cloud, sample_workcell_cloud
 from s4g_drake.scenes import DENSITIES, scene_seed, synthesize_scene
-from s4g_drake.selection import executable_set
+from s4g_drake.selection import SelectionPolicy
 from s4g_drake.station import render_view
 from s4g_drake.workcell import camera_pose
 
@@ -162,17 +161,12 @@ def scene_bootstrap_ci(sums: np.ndarray, counts: np.ndarray, resamples: int = BO
     return [float(q) for q in np.percentile(means, [2.5, 97.5])]
 
 
-def run_method(proposer: Proposer, scene: HeldOutScene, sigma: float, workspace,
-               environment: np.ndarray | None = None, occlusion_filter: bool = False, repair: bool = False,
-               cone_filter: bool = False, align: bool = False, seen_preference: bool = False) -> tuple[Judgement, float]:
-    """One method on one scene at one noise level: its judged top-k and its wall time (ms)."""
+def run_method(proposer: Proposer, scene: HeldOutScene, sigma: float, workspace, environment: np.ndarray | None,
+               policy: SelectionPolicy) -> tuple[Judgement, float]:
+    """One method on one scene at one noise level: its judged top-k under `policy` and its wall time (ms)."""
     start = time.perf_counter()
     grasps, cloud = proposer.propose(scene.clouds[sigma], scene.camera_position, workspace)
-    viewpoint = scene.camera_position if occlusion_filter else None
-    camera = scene.camera_position if repair else None
-    top = executable_set(grasps, cloud, proposer.min_quality, TOP_K, environment=environment, viewpoint=viewpoint,
-                         repair_camera=camera, cone_camera=scene.camera_position if cone_filter else None,
-                         align=align, seen_camera=scene.camera_position if seen_preference else None) if len(grasps) else grasps
+    top = policy.executable(grasps, cloud, proposer.min_quality, TOP_K, scene.camera_position, environment=environment).grasps
     elapsed = 1000 * (time.perf_counter() - start)
     return judge_grasps(scene.judge, top), elapsed
 
@@ -183,26 +177,13 @@ def evaluate(
     sigmas: Sequence[float],
     config: WorkcellConfig,
     on_error: Callable[[str, int, Exception], None] = lambda *_: None,
-    workcell_filter: bool = True,
-    occlusion_filter: bool = False,
-    repair: bool = False,
-    cone_filter: bool = True,
-    align: bool = False,
-    seen_preference: bool = True,
+    policy: SelectionPolicy = SelectionPolicy(),
 ) -> dict:
-    """Per method and noise level: overall and per-density figures (see the module docstring).
-
-    `workcell_filter` and `occlusion_filter` False check each method's grasps against the observed
-    cloud only (the paper's Algorithm 1), not also against the known bin and table and the space the
-    camera could not see. `repair` lets a scene without an executable grasp take its repaired candidates
-    (`selection.repair`), as the clearing does. `cone_filter` (on by default, as in the detector and the
-    clearing) prefers each method's grasps whose seen contacts lie inside the friction cone; `align`
-    (the clearing's default, off here) fills an empty in-cone set with candidates turned into the cone;
-    `seen_preference` (on by default, as in the detector and the clearing) takes each tier first from the
-    grasps whose hand stays out of the space the view left hidden.
-    """
+    """Per method and noise level: overall and per-density figures (see the module docstring), each
+    method's grasps selected under `policy` (with its workcell filter, the known bin and table are the
+    environment; the paper's Algorithm 1 checks the observed cloud only)."""
     workspace = workspace_box(config.bin)
-    environment = sample_workcell_cloud(config).points if workcell_filter else None
+    environment = sample_workcell_cloud(config).points if policy.workcell_filter else None
     cells: dict[tuple[str, float, str], _Tally] = {}
     for scene in scenes:
         for name, proposer in methods.items():
@@ -210,8 +191,7 @@ def evaluate(
                 for density in ("all", scene.density):
                     cells.setdefault((name, sigma, density), _Tally([], [], [], []))
                 try:
-                    judgement, elapsed = run_method(proposer, scene, sigma, workspace, environment, occlusion_filter, repair,
-                                                    cone_filter, align, seen_preference)
+                    judgement, elapsed = run_method(proposer, scene, sigma, workspace, environment, policy)
                 except (ValueError, RuntimeError) as error:
                     on_error(name, scene.seed, error)
                     for density in ("all", scene.density):

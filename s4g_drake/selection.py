@@ -17,7 +17,10 @@ only on grasps that NMS has not already ruled out, and at most MAX_CHECKS times 
 CANDIDATES can cover most of a cloud at a bounded cost: the best 400 crowd onto a few objects, and with
 2,048 candidates four 10-object scenes gave more executable and more reachable S4G grasps.
 
-Repair (`repair`, used by `executable_set` when given the camera position and Algorithm 1 accepts
+Which of the tests and fallbacks below run is a `SelectionPolicy` (its defaults those of the `clear`,
+`evaluate` and `demo` commands), and `SelectionPolicy.executable` is the one place that assembles them.
+
+Repair (`repair`, the policy's fallback when given the camera position and Algorithm 1 accepts
 nothing): the regressed pose is often a few centimetres too deep, off-centre or tilted, so its palm or a
 finger meets the cloud. Each of the REPAIR_BUDGET best candidates is tried under REPAIR_MOVES (moves in
 its own frame: along the approach from +1 to −3 cm, along the closing axis by ±1 cm, turns of ±20° about
@@ -31,8 +34,8 @@ score and go through Algorithm 1 again, with the occlusion test always on: a mov
 surface often pushes a finger into the unseen space behind it. On 30 held-out scenes in the clearing's
 configuration, the 10 scenes without an executable grasp got 30 repaired grasps without the occlusion
 test (antipodal 0.27, 47 % collision-free against the complete scene) and 16 with it (0.44, 81 %). It is
-a fallback: a scene where Algorithm 1 finds grasps keeps them unchanged. Every entry point leaves it off
-by default: in bin clearing 2 of 11 repaired grasps succeeded (docs/architecture.md).
+a fallback: a scene where Algorithm 1 finds grasps keeps them unchanged. The policy leaves it off by
+default: in bin clearing 2 of 11 repaired grasps succeeded (docs/architecture.md).
 
 Friction cone (`executable_set` given `cone_camera`): the simulated grasp holds only when each pad's
 contact normal lies inside its friction cone, tan α ≤ μ with Drake's combined μ = 2 μ_pad μ_obj /
@@ -48,7 +51,7 @@ clearing, executed grasps whose complete-scene s_a was inside the cone held 5 ti
 in 38; on 30 held-out scenes (σ = 0.003) the test lifts S4G's top-10 antipodal mean from 0.616 to 0.744
 and its collision-free rate from 81.5 to 90.0 % (docs/benchmarks.md).
 
-Alignment (`align_to_cone`, `align=True`; the clearing's default): the network's rotations are often
+Alignment (`align_to_cone`, `align=True`; the policy's default): the network's rotations are often
 tens of degrees off, so its grasps sit on the right object with the closing axis across the surface at
 an angle. Where no grasp is in the cone, each of the ALIGN_BUDGET best qualified candidates is turned
 about its own approach axis by up to ±50° and moved by up to ±1 cm along it (ALIGN_MOVES; the approach
@@ -58,8 +61,7 @@ fingers' cosines; Algorithm 1 with the cone test on the turned candidates gives 
 only when that tier would be empty. In bin clearing it lifted S4G from 39.6 to 60 % success and from
 47.5 to 60 % completion (docs/benchmarks.md).
 
-Visibility preference (`seen_camera`, the camera position; on by default in `detect`, `evaluate` and
-`clear`): Algorithm 1's collision test sees only the observed surface, so a finger driven into the unseen
+Visibility preference (`seen_camera`, the camera position; on by default): Algorithm 1's collision test sees only the observed surface, so a finger driven into the unseen
 back of an object passes it. Each tier above (in the cone, turned into it, plain) is first taken from the
 grasps whose hand stays out of the space hidden behind that surface (`visibility.OcclusionTest`: at most
 2 % of the hand volume over 1 cm behind it) and clears the observed cloud and the environment by
@@ -83,7 +85,7 @@ about where the far one is. On 60 validation scenes (seeds 6000-8000) the select
 contacts were a median 6.7 mm off the middle; 41 % had seen contacts on both fingers, and for those
 centring leaves 2.0 mm (5.0 mm at p90) of 6.3 mm.
 
-Push allowance (`allowance` > 0, the selector's last tier): in dense clutter most objects keep no grasp
+Push allowance (`allowance` > 0, the policy's last fallback): in dense clutter most objects keep no grasp
 whose hand clears every neighbour (docs/labels.md), yet a real hand may press a loose neighbour a few
 millimetres aside. With an allowance a, observed points may sit up to a inside the fingers' outer faces,
 their sides and their tips (`push_hand`: the hand the cloud is judged against is that much thinner and
@@ -98,7 +100,7 @@ e ≈ 2.7 times likelier.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -128,12 +130,99 @@ MAX_ALLOWANCE = 0.01
 SEEN_CLEARANCE = 0.003
 
 
-def settings() -> dict:
-    """The module's constants that decide which grasps it returns, as a report records them (a report
-    without them predates session 20: no centring, and a clearance only from session 19's 4a9bc87 on)."""
-    return {"candidates": CANDIDATES, "max_checks": MAX_CHECKS, "nms_translation_m": NMS_TRANSLATION,
-            "nms_rotation_deg": float(np.degrees(NMS_ROTATION)), "sampling_beta": SAMPLING_BETA,
-            "align_budget": ALIGN_BUDGET, "seen_clearance_m": SEEN_CLEARANCE, "centring": True}
+class PolicyError(ValueError):
+    """A selection policy whose options contradict each other or leave their range."""
+
+
+@dataclass(frozen=True)
+class SelectionPolicy:
+    """Which of Algorithm 1's tests and fallbacks run (see the module docstring); the defaults are those of
+    the `clear`, `evaluate` and `demo` commands. The detector, the evaluation, the clearing's GraspSelector,
+    the trials and the CLI all select through one (`executable`).
+
+    workcell_filter: the known bin and table are the environment (for callers that know the workcell:
+        the evaluation and the clearing; the detector takes its environment as given).
+    occlusion_filter: grasps whose hand reaches into the space hidden behind the observed surface are dropped.
+    cone_filter: grasps whose seen contacts lie inside the friction cone come first.
+    align: without an in-cone grasp, the candidates turned into the cone (`align_to_cone`); needs the cone filter.
+    seen_preference: each tier is first taken from the grasps whose hand stays in view (`seen_camera`).
+    repair: a cloud without an executable grasp takes its repaired candidates (`repair`).
+    push_allowance: m; a cloud still without one takes the grasps whose fingers press observed points at
+        most that far (`push_hand`).
+    """
+
+    workcell_filter: bool = True
+    occlusion_filter: bool = False
+    cone_filter: bool = True
+    align: bool = True
+    seen_preference: bool = True
+    repair: bool = False
+    push_allowance: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.align and not self.cone_filter:
+            raise PolicyError("align turns grasps into the friction cone: it needs the cone filter")
+        if not 0.0 <= self.push_allowance <= MAX_ALLOWANCE:
+            raise PolicyError(f"--push-allowance must be between 0 and {MAX_ALLOWANCE} m, got {self.push_allowance}")
+
+    def executable(self, grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int,
+                   camera: np.ndarray | None, region: tuple[np.ndarray, np.ndarray] | None = None,
+                   environment: np.ndarray | None = None, tiered: bool = False) -> Executable:
+        """Algorithm 1 under this policy on a cloud seen from `camera` (None: no test that needs it): the
+        executable set (`executable_set`), or with `tiered` all its tiers in order (`tiered_executable_set`);
+        where that is empty, the repaired candidates' set, then the set under the push allowance."""
+        if len(grasps) == 0:
+            return Executable(grasps)
+        viewpoint = camera if self.occlusion_filter else None
+        seen = camera if self.seen_preference else None
+        tiers = self._tiers(cloud, min_quality, max_grasps, camera, region, environment, tiered)
+        executable, preferred = tiers(grasps, viewpoint, seen)
+        repaired = len(executable) == 0 and self.repair and camera is not None
+        if repaired:
+            executable, preferred = tiers(repair_candidates(grasps, cloud, min_quality, region, environment, camera), camera)
+        allowance = self.push_allowance if len(executable) == 0 else 0.0
+        if allowance > 0.0:
+            executable, preferred = tiers(grasps, viewpoint, seen, allowance)
+        untiered = not (tiered and self.cone_filter and camera is not None)
+        return Executable(executable, None if untiered else preferred, repaired, allowance)
+
+    def _tiers(self, cloud: np.ndarray, min_quality: float, max_grasps: int, camera: np.ndarray | None,
+               region: tuple[np.ndarray, np.ndarray] | None, environment: np.ndarray | None,
+               tiered: bool) -> Callable[..., tuple[GraspArray, int]]:
+        """A function of candidates, occlusion viewpoint, visibility camera and push allowance to their set and
+        its leading tier's size: all tiers (`tiered_executable_set`) when `tiered` with the cone filter on a
+        cloud, else the first (`executable_set`, leading whole)."""
+        cone = camera if self.cone_filter else None
+
+        def tiers(candidates: GraspArray, viewpoint: np.ndarray | None, seen: np.ndarray | None = None,
+                  allowance: float = 0.0) -> tuple[GraspArray, int]:
+            if tiered and cone is not None and len(cloud):
+                return tiered_executable_set(candidates, cloud, min_quality, max_grasps, region, environment, viewpoint, cone,
+                                             self.align, allowance, seen)
+            plain = executable_set(candidates, cloud, min_quality, max_grasps, region=region, environment=environment,
+                                   viewpoint=viewpoint, cone_camera=cone, align=self.align, allowance=allowance, seen_camera=seen)
+            return plain, len(plain)
+
+        return tiers
+
+
+class Executable(NamedTuple):
+    """A policy's executable set, best first: its leading `preferred` grasps are the in-cone tier (None: a
+    set without tiers), `repaired` when the repair fallback ran, `allowance` (m) the push allowance it took."""
+
+    grasps: GraspArray
+    preferred: int | None = None
+    repaired: bool = False
+    allowance: float = 0.0
+
+
+def settings(policy: SelectionPolicy) -> dict:
+    """What decides which grasps the module returns, as a report records it: the policy's options and the
+    module's constants (a report without "centring" predates the centring, one without "seen_clearance_m"
+    the clearance)."""
+    return asdict(policy) | {"candidates": CANDIDATES, "max_checks": MAX_CHECKS, "nms_translation_m": NMS_TRANSLATION,
+                             "nms_rotation_deg": float(np.degrees(NMS_ROTATION)), "sampling_beta": SAMPLING_BETA,
+                             "align_budget": ALIGN_BUDGET, "seen_clearance_m": SEEN_CLEARANCE, "centring": True}
 
 
 def push_hand(allowance: float, gripper: GripperGeometry = GRIPPER) -> GripperGeometry:
@@ -297,8 +386,8 @@ def _best_moves(top: GraspArray, moved: np.ndarray, merit: np.ndarray) -> GraspA
 def executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int = MAX_GRASPS,
                    region: tuple[np.ndarray, np.ndarray] | None = None,
                    environment: np.ndarray | None = None, viewpoint: np.ndarray | None = None,
-                   repair_camera: np.ndarray | None = None, cone_camera: np.ndarray | None = None,
-                   align: bool = False, allowance: float = 0.0, seen_camera: np.ndarray | None = None) -> GraspArray:
+                   cone_camera: np.ndarray | None = None, align: bool = False, allowance: float = 0.0,
+                   seen_camera: np.ndarray | None = None) -> GraspArray:
     """Algorithm 1 on a proposer's grasps: best candidates, collision filter on `cloud`, NMS; best first.
 
     With `region` (a box, e.g. `cloud_ops.bin_interior`), grasps whose closing-region centre lies
@@ -307,25 +396,21 @@ def executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, ma
     (e.g. `scene_cloud.sample_workcell_cloud`: the bin and table, also where the camera does not see
     them): a grasp is rejected when they enter a finger or the palm, or its closing region. With the
     camera's `viewpoint`, a grasp is also rejected when its hand reaches into the space hidden behind
-    the observed surface (s4g_drake.visibility). With `repair_camera` (the camera position), a set that
-    would be empty is taken instead from the repaired candidates (`repair`), occlusion-tested from there
-    (and cone-tested, with `cone_camera`).
-    With `cone_camera` (the camera position), grasps whose seen contacts lie inside the friction cone
-    are taken, and the plain set only when there are none (see the module docstring); with `align` too,
-    the candidates turned into the cone (`align_to_cone`) are tried before that plain set. With
+    the observed surface (s4g_drake.visibility). With `cone_camera` (the camera position), grasps whose
+    seen contacts lie inside the friction cone are taken, and the plain set only when there are none (see
+    the module docstring); with `align` too, the candidates turned into the cone (`align_to_cone`) are
+    tried before that plain set. With
     `seen_camera` (the camera position), each of those tiers is first taken from the grasps whose hand
     stays out of the hidden space, and whole only when none does (the visibility preference). With an
-    `allowance` (m), observed points may sit that far inside the hand (`push_hand`).
+    `allowance` (m), observed points may sit that far inside the hand (`push_hand`). Every test is off
+    unless asked for: which run is a SelectionPolicy's choice (`SelectionPolicy.executable`, which adds
+    the repair and push fallbacks).
     """
     if max_grasps < 1:
         raise ValueError(f"max_grasps must be >= 1, got {max_grasps}")
     normals = _cone_normals(cloud, cone_camera)
-    plain = _preferred(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals, align, allowance,
-                       seen_camera)
-    if len(plain) or repair_camera is None:
-        return plain
-    fixed = repair_candidates(grasps, cloud, min_quality, region, environment, repair_camera)
-    return _preferred(fixed, cloud, min_quality, max_grasps, region, environment, repair_camera, normals, align)
+    return _preferred(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals, align, allowance,
+                      seen_camera)
 
 
 def repair_candidates(grasps: GraspArray, cloud: np.ndarray, min_quality: float, region: tuple[np.ndarray, np.ndarray] | None,

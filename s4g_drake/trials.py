@@ -51,7 +51,7 @@ from s4g_drake.objects.model import ObjectModel
 from s4g_drake.outputs import write_json_atomic
 from s4g_drake.replay import REPLAY_FPS, add_grasp_marker, add_push_marker, show_between
 from s4g_drake.scenes import SceneError, scene_seed, synthesize_scene, validate_request
-from s4g_drake.selection import MAX_ALLOWANCE, settings as selection_settings
+from s4g_drake.selection import SelectionPolicy, settings as selection_settings
 from s4g_drake.systems.planner import (FAILURE_KINDS, GRASP, MAX_IDLE, MAX_PUSHES, PUSH_FAILED, PUSH_KIND, AttemptRecord, PlannerState,
                                        after_failure, executed_count, push_count, trailing_idle)
 
@@ -65,6 +65,8 @@ class TrialError(ValueError):
 
 @dataclass(frozen=True)
 class TrialOptions:
+    """A trial request; `policy` selects the grasps (a report records its options at its top level)."""
+
     rounds: int = 1
     objects: int = 10
     max_attempts: int = 15
@@ -72,15 +74,9 @@ class TrialOptions:
     method: str = "s4g"
     noise_sigma: float = 0.003
     checkpoint: Path | None = None
-    workcell_filter: bool = True
-    occlusion_filter: bool = False
+    policy: SelectionPolicy = SelectionPolicy()
     turns: int = 1
-    repair: bool = False
-    cone_filter: bool = True
-    align: bool = True
-    push_allowance: float = 0.0
     avoid_failed: bool = False
-    seen_preference: bool = True
     max_idle: int = MAX_IDLE
     max_pushes: int = MAX_PUSHES
 
@@ -117,12 +113,8 @@ def validate(opts: TrialOptions, library: list[ObjectModel]) -> None:
         raise TrialError(f"--turns applies to the s4g method only, not {opts.method}")
     if opts.method in ORACLES and opts.checkpoint is not None:
         raise TrialError(f"{opts.method} proposes the contact model's grasps on the true scene; it takes no --checkpoint")
-    if opts.align and not opts.cone_filter:
-        raise TrialError("--align turns grasps into the friction cone: it needs the cone filter (drop --no-cone-filter)")
     if opts.max_pushes < 0:
         raise TrialError(f"--max-pushes must be >= 0, got {opts.max_pushes}")
-    if not 0.0 <= opts.push_allowance <= MAX_ALLOWANCE:
-        raise TrialError(f"--push-allowance must be between 0 and {MAX_ALLOWANCE} m, got {opts.push_allowance}")
     if not library:
         raise TrialError("the object set holds no usable object")
     if opts.objects > len(library):
@@ -201,10 +193,8 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, repla
     while True:
         cell = build_clearing_diagram(config, objects, proposer, checker, q_dropoff, max_attempts=opts.max_attempts,
                                       seed=seed, noise_sigma=opts.noise_sigma, meshcat=meshcat, meshcat_prefix=prefix,
-                                      workcell_filter=opts.workcell_filter, occlusion_filter=opts.occlusion_filter,
-                                      repair=opts.repair, cone_filter=opts.cone_filter, align=opts.align,
-                                      push_allowance=opts.push_allowance, avoid_failed=opts.avoid_failed,
-                                      seen_preference=opts.seen_preference, max_idle=opts.max_idle, max_pushes=opts.max_pushes)
+                                      policy=opts.policy, avoid_failed=opts.avoid_failed, max_idle=opts.max_idle,
+                                      max_pushes=opts.max_pushes)
         try:
             simulator, context = _start(cell, good.poses, good.state, meshcat, replay_time)
             _advance(cell, simulator, context, budget, bar, clock, good)
@@ -387,16 +377,13 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer, commi
         "simulation_per_attempt_s": _stats([w - r.total_ms / 1000 for w, r in zip(walls, records) if r.executed]),
         "per_round": [_round_row(r) for r in results],
         "seed": opts.seed, "objects": opts.objects, "max_attempts": opts.max_attempts, "noise_sigma": opts.noise_sigma,
-        "workcell_filter": opts.workcell_filter, "occlusion_filter": opts.occlusion_filter, "turns": opts.turns, "repair": opts.repair,
-        "cone_filter": opts.cone_filter,
-        "align": opts.align,
-        "push_allowance": opts.push_allowance,
+        **asdict(opts.policy),
+        "turns": opts.turns,
         "avoid_failed": opts.avoid_failed,
-        "seen_preference": opts.seen_preference,
         "max_idle": opts.max_idle,
         "push": opts.max_pushes > 0,
         "max_pushes": opts.max_pushes,
-        "selection": selection_settings(),
+        "selection": selection_settings(opts.policy),
         "git_commit": commit,
         "workcell": workcell_record(config),
         "library": library_record(library),
@@ -444,6 +431,11 @@ PREDATES = {"workcell_filter": False, "occlusion_filter": False, "turns": 1, "re
             "max_pushes": 0}  # what a report made before a key existed ran with
 
 
+def _requested(opts: TrialOptions) -> dict:
+    """The request as a report's top level records it: its options, its policy's flattened among them."""
+    return asdict(opts) | asdict(opts.policy)
+
+
 def load_rounds(report_path: Path, opts: TrialOptions, proposer, config: WorkcellConfig,
                 library: list[ObjectModel]) -> list[RoundResult]:
     """The finished rounds of an earlier report of the same request (`run_trials(resume=True)`); a report
@@ -453,11 +445,12 @@ def load_rounds(report_path: Path, opts: TrialOptions, proposer, config: Workcel
         report = json.loads(Path(report_path).read_text())
         rows, log = report["per_round"], report["attempt_log"]
         report = PREDATES | report
-        mismatched = [k for k in RESUME_KEYS if report[k] != getattr(opts, k)]
+        requested = _requested(opts)
+        mismatched = [k for k in RESUME_KEYS if report[k] != requested[k]]
     except (OSError, ValueError, KeyError, TypeError) as error:
         raise TrialError(f"cannot resume from {report_path}: not a trial report ({error})") from error
     if mismatched:
-        theirs = ", ".join(f"{k} {report[k]!r} (asked {getattr(opts, k)!r})" for k in mismatched)
+        theirs = ", ".join(f"{k} {report[k]!r} (asked {requested[k]!r})" for k in mismatched)
         raise TrialError(f"cannot resume from {report_path}: it was run with {theirs}")
     sha = getattr(proposer, "checkpoint_sha256", None)
     if report.get("checkpoint", {}).get("sha256") != sha:

@@ -24,7 +24,7 @@ from s4g_drake.motion.reachability import ApproachLimit, ReachabilityChecker
 from s4g_drake.objects import default_library
 from s4g_drake.replay import start_meshcat
 from s4g_drake.scene_cloud import sample_workcell_cloud
-from s4g_drake.selection import MAX_GRASPS, grasp_distance, grasp_distances
+from s4g_drake.selection import MAX_GRASPS, PolicyError, SelectionPolicy, grasp_distance, grasp_distances
 from s4g_drake.station import add_robot
 from s4g_drake.systems.gravity import GravityCompensation
 from s4g_drake.systems.perception import POLL_PERIOD, GraspPerception, Proposal
@@ -248,7 +248,7 @@ def test_with_the_workcell_filter_the_top_of_an_object_over_a_wall_is_graspable_
     proposal = Proposal(1, GraspArray(np.stack([over, pinch]), [0.9, 0.8], [0.04, 0.01]), cloud)
     selection = _select(clearing_selector(CONFIG, MIN_QUALITY), proposal)
     np.testing.assert_allclose(selection.executable.poses, over[None])
-    assert _select(clearing_selector(CONFIG, MIN_QUALITY, workcell_filter=False), proposal) is None
+    assert _select(clearing_selector(CONFIG, MIN_QUALITY, policy=SelectionPolicy(workcell_filter=False)), proposal) is None
 
 
 @pytest.fixture(scope="module")
@@ -451,8 +451,8 @@ def test_without_pushes_the_diagram_has_no_push_planner_and_the_planner_never_pu
 
 def test_the_clearing_selector_prefers_grasps_in_view_unless_told_otherwise(checker):
     for preference in (True, False):
-        cell, _ = _clearing_simulator(StubProposer(), checker, seen_preference=preference)
-        assert cell.diagram.GetSubsystemByName("selector").seen_preference is preference
+        cell, _ = _clearing_simulator(StubProposer(), checker, policy=SelectionPolicy(seen_preference=preference))
+        assert cell.diagram.GetSubsystemByName("selector").policy.seen_preference is preference
 
 
 def test_proposer_waits_for_the_planners_first_request(checker):
@@ -517,8 +517,8 @@ def test_the_selector_repairs_a_proposal_without_an_executable_grasp_through_its
     pose[:3, :3] = np.column_stack([[0, 0, -1.0], [1.0, 0, 0], [0, -1.0, 0]])
     pose[:3, 3] = [0.0, 0.0, GRIPPER.finger_length - 0.01]
     proposal = Proposal(3, GraspArray(pose[None], np.full(1, 0.9), np.full(1, 0.05)), cube, viewpoint=np.array([0.0, 0.0, 1.0]))
-    assert _select(GraspSelector(0.3, environment=floor, align=False), proposal) is None
-    selection = _select(GraspSelector(0.3, environment=floor, repair=True, align=False), proposal)
+    assert _select(GraspSelector(0.3, environment=floor, policy=SelectionPolicy(align=False)), proposal) is None
+    selection = _select(GraspSelector(0.3, environment=floor, policy=SelectionPolicy(repair=True, align=False)), proposal)
     assert len(selection.executable) == 1 and selection.chosen == 0
     assert selection.executable.poses[0, 2, 3] > pose[2, 3]
     assert selection.repaired
@@ -549,10 +549,10 @@ def test_the_selector_prefers_grasps_inside_the_friction_cone_through_its_ports(
     assert selection.preferred == 1 and selection.chosen == 0
     np.testing.assert_array_equal(selection.probabilities, [1.0, 0.0])
     assert list(try_order(selection, np.random.default_rng(0))) == [0, 1]
-    plain = _select(GraspSelector(0.3, cone_filter=False), proposal).executable
+    plain = _select(GraspSelector(0.3, policy=SelectionPolicy(cone_filter=False, align=False)), proposal).executable
     np.testing.assert_array_equal(plain.scores, [0.9, 0.5])
     oblique = Proposal(4, grasps[np.array([0])], proposal.cloud, viewpoint=proposal.viewpoint)
-    assert _select(GraspSelector(0.3, align=False), oblique).preferred == 0
+    assert _select(GraspSelector(0.3, policy=SelectionPolicy(align=False)), oblique).preferred == 0
     aligned = _select(GraspSelector(0.3), oblique)
     assert aligned.preferred == 1 and len(aligned.executable) == 2 and aligned.chosen == 0
     assert abs(aligned.executable.poses[0, 0, 1]) > 0.98, "the drawn grasp closes across the seen +x face"
@@ -572,20 +572,20 @@ def test_the_selector_pushes_a_neighbour_only_within_its_allowance_and_never_int
     pose[:3, 3] = [0.0, 0.0, 0.06]
     grasps = GraspArray(pose[None], np.full(1, 0.9), np.full(1, 0.04))
     crowded = Proposal(3, grasps, np.concatenate([cube, neighbour]), viewpoint=np.array([0.0, 0.0, 1.0]))
-    plain = dict(cone_filter=False, align=False)
-    assert _select(GraspSelector(0.3, **plain), crowded) is None
-    pushed = _select(GraspSelector(0.3, push_allowance=0.01, **plain), crowded)
+    plain, pushing = SelectionPolicy(cone_filter=False, align=False), SelectionPolicy(cone_filter=False, align=False, push_allowance=0.01)
+    assert _select(GraspSelector(0.3, policy=plain), crowded) is None
+    pushed = _select(GraspSelector(0.3, policy=pushing), crowded)
     assert len(pushed.executable) == 1 and pushed.allowance == 0.01
     clear = Proposal(4, grasps, cube, viewpoint=crowded.viewpoint)
-    assert _select(GraspSelector(0.3, push_allowance=0.01, **plain), clear).allowance == 0.0
+    assert _select(GraspSelector(0.3, policy=pushing), clear).allowance == 0.0
     walled = Proposal(5, grasps, cube, viewpoint=crowded.viewpoint)
-    assert _select(GraspSelector(0.3, environment=neighbour, push_allowance=0.01, **plain), walled) is None
+    assert _select(GraspSelector(0.3, environment=neighbour, policy=pushing), walled) is None
 
 
 @pytest.mark.parametrize("allowance", [-0.001, 0.011])
 def test_a_push_allowance_outside_the_fingers_thickness_is_refused(allowance):
-    with pytest.raises(ValueError, match="push allowance"):
-        GraspSelector(0.3, push_allowance=allowance)
+    with pytest.raises(PolicyError, match="push-allowance must be between"):
+        GraspSelector(0.3, policy=SelectionPolicy(push_allowance=allowance))
 
 
 # --- Pushing ---------------------------------------------------------------------------------------

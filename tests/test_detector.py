@@ -10,7 +10,7 @@ from s4g_drake.detector import S4GDetector
 from s4g_drake.network.config import load_network_config
 from s4g_drake.network.model import S4GNet
 from s4g_drake.proposer import DetectorError
-from s4g_drake.selection import grasp_distance
+from s4g_drake.selection import PolicyError, SelectionPolicy, grasp_distance
 
 CAMERA = np.array([-0.15, 0.0, 0.85])
 
@@ -109,7 +109,7 @@ def test_detect_cli_writes_plain_json(checkpoint, tmp_path, capsys):
 def test_the_environment_reaches_algorithm_1(checkpoint, tmp_path, monkeypatch):
     """detect() and `detect --environment` hand the environment to the collision filter
     (tests/test_selection.py shows the filter dropping grasps that reach into it)."""
-    from s4g_drake import detector as module
+    from s4g_drake import selection as module
     from s4g_drake.cli import main
 
     seen, real = [], module.executable_set
@@ -152,16 +152,21 @@ def test_turned_passes_pool_their_grasps_with_the_plain_pass_first(checkpoint):
         S4GDetector.from_checkpoint(checkpoint, turns=0)
 
 
-def test_alignment_needs_the_cone_filter(checkpoint):
-    with pytest.raises(DetectorError, match="needs the cone filter"):
-        S4GDetector.from_checkpoint(checkpoint, cone_filter=False, align=True)
-    assert S4GDetector.from_checkpoint(checkpoint, align=True).align
+def test_alignment_needs_the_cone_filter(checkpoint, tmp_path, capsys):
+    from s4g_drake.cli import main
+
+    with pytest.raises(PolicyError, match="needs the cone filter"):
+        SelectionPolicy(cone_filter=False, align=True)
+    assert S4GDetector.from_checkpoint(checkpoint, policy=SelectionPolicy(align=True)).policy.align
+    np.save(tmp_path / "cloud.npy", _cloud())
+    args = ["detect", str(tmp_path / "cloud.npy"), "--checkpoint", str(checkpoint), "--out", str(tmp_path / "g.json")]
+    assert main(args + ["--no-cone-filter", "--align"]) == 2 and "needs the cone filter" in capsys.readouterr().err
 
 
 def test_the_visibility_preference_reaches_algorithm_1(checkpoint, tmp_path, monkeypatch):
     """detect() hands the camera to Algorithm 1's visibility preference unless told otherwise, and so does
     `detect` unless given --no-seen-preference (tests/test_visibility.py shows what the preference does)."""
-    from s4g_drake import detector as module
+    from s4g_drake import selection as module
     from s4g_drake.cli import main
 
     seen, real = [], module.executable_set
@@ -173,7 +178,7 @@ def test_the_visibility_preference_reaches_algorithm_1(checkpoint, tmp_path, mon
     monkeypatch.setattr(module, "executable_set", spy)
     S4GDetector.from_checkpoint(checkpoint, min_quality=0.0).detect(_cloud(), CAMERA)
     np.testing.assert_array_equal(seen[-1], CAMERA)
-    S4GDetector.from_checkpoint(checkpoint, min_quality=0.0, seen_preference=False).detect(_cloud(), CAMERA)
+    S4GDetector.from_checkpoint(checkpoint, min_quality=0.0, policy=SelectionPolicy(seen_preference=False)).detect(_cloud(), CAMERA)
     assert seen[-1] is None
     np.save(tmp_path / "cloud.npy", _cloud())
     args = ["detect", str(tmp_path / "cloud.npy"), "--checkpoint", str(checkpoint), "--out", str(tmp_path / "g.json")]

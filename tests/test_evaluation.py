@@ -14,6 +14,7 @@ from s4g_drake.proposer import DetectionTiming
 from s4g_drake.evaluation import EvaluationError, HeldOutScene, check_seed, evaluate, judge_grasps, scene_bootstrap_ci
 from s4g_drake.grasp import GraspArray
 from s4g_drake import selection
+from s4g_drake.selection import SelectionPolicy
 from s4g_drake.methods import DEFAULT_CHECKPOINT
 from s4g_drake.trials import git_commit
 from s4g_drake.scene_record import TABLE_ID
@@ -131,7 +132,7 @@ def test_the_harness_prefers_each_methods_grasps_in_view_unless_told_otherwise()
     judged = {}
     for preference in (True, False):
         report = evaluate({"fixed": proposer}, _scenes(_box_scene(), [1], cloud, proposer), [0.0], WorkcellConfig(),
-                          workcell_filter=False, cone_filter=False, seen_preference=preference)
+                          policy=SelectionPolicy(workcell_filter=False, cone_filter=False, align=False, seen_preference=preference))
         judged[preference] = report["fixed"]["0"]["grasps"]
     assert judged == {True: 1, False: 2}
 
@@ -158,7 +159,7 @@ def test_the_evaluate_command_writes_the_fixed_keys_and_the_checkpoint_it_ran(tm
     assert report["git_commit"] == git_commit() and report["git_commit"] != ""
     assert report["seen_preference"] is True and report["cone_filter"] is True
     assert report["align"] is True, "Table 1 judges the clearing's selection, the alignment included"
-    assert report["selection"] == selection.settings() and report["selection"]["centring"] is True
+    assert report["selection"] == selection.settings(SelectionPolicy()) and report["selection"]["centring"] is True
 
 
 def test_the_evaluate_command_leaves_the_alignment_out_when_told(tmp_path):

@@ -11,6 +11,8 @@ from s4g_drake.gripper import GRIPPER
 from s4g_drake.grasp import GraspArray
 from s4g_drake.contact.normals import estimate_normals
 from s4g_drake.selection import (
+    MAX_GRASPS,
+    SelectionPolicy,
     executable_set,
     friction_cone_cos,
     grasp_distance,
@@ -155,6 +157,12 @@ def _cube_on_unseen_floor() -> tuple[np.ndarray, np.ndarray]:
 
 
 CAMERA = np.array([0.0, 0.0, 1.0])
+REPAIR_ONLY = SelectionPolicy(cone_filter=False, align=False, seen_preference=False, repair=True)
+
+
+def _repaired_set(grasps: GraspArray, cloud: np.ndarray, floor: np.ndarray, policy: SelectionPolicy = REPAIR_ONLY) -> GraspArray:
+    """The executable set with the repair fallback, seen from CAMERA, the floor the environment."""
+    return policy.executable(grasps, cloud, 0.0, MAX_GRASPS, CAMERA, environment=floor).grasps
 
 
 def test_repair_backs_a_grasp_out_of_the_floor_and_keeps_its_score():
@@ -163,7 +171,7 @@ def test_repair_backs_a_grasp_out_of_the_floor_and_keeps_its_score():
     cube, floor = _cube_on_unseen_floor()
     deep = _top_down_grasp(GRIPPER.finger_length - 0.01)
     assert len(executable_set(deep, cube, 0.0, environment=floor)) == 0
-    repaired = executable_set(deep, cube, 0.0, environment=floor, repair_camera=CAMERA)
+    repaired = _repaired_set(deep, cube, floor)
     assert len(repaired) == 1 and repaired.scores[0] == deep.scores[0]
     move = np.linalg.inv(deep.poses[0]) @ repaired.poses[0]
     matches = [k for k, m in enumerate(selection.REPAIR_MOVES) if np.allclose(m, move, atol=1e-9)]
@@ -177,7 +185,7 @@ def test_repair_leaves_a_set_that_algorithm_1_found_unchanged():
     cube, floor = _cube_on_unseen_floor()
     shallow = _top_down_grasp(GRIPPER.finger_length + 0.015)
     plain = executable_set(shallow, cube, 0.0, environment=floor)
-    fallback = executable_set(shallow, cube, 0.0, environment=floor, repair_camera=CAMERA)
+    fallback = _repaired_set(shallow, cube, floor)
     assert len(plain) == 1
     np.testing.assert_array_equal(fallback.poses, plain.poses)
 
@@ -189,7 +197,7 @@ def test_repair_drops_grasps_no_move_makes_collision_free():
     far, buried = _top_down_grasp(0.3), _top_down_grasp(0.0)
     for grasps in (far, buried):
         assert len(selection.repair(grasps, cube, CAMERA, floor)) == 0
-        assert len(executable_set(grasps, cube, 0.0, environment=floor, repair_camera=CAMERA)) == 0
+        assert len(_repaired_set(grasps, cube, floor)) == 0
 
 
 def test_repair_takes_the_collision_free_move_with_the_best_antipodal_contacts():
@@ -300,7 +308,7 @@ def test_repair_runs_under_the_cone_filter_too():
     cube, floor = _cube_on_unseen_floor()
     deep = _top_down_grasp(GRIPPER.finger_length - 0.01)
     assert len(executable_set(deep, cube, 0.0, environment=floor, cone_camera=CAMERA)) == 0
-    repaired = executable_set(deep, cube, 0.0, environment=floor, repair_camera=CAMERA, cone_camera=CAMERA)
+    repaired = _repaired_set(deep, cube, floor, SelectionPolicy(align=False, seen_preference=False, repair=True))
     assert len(repaired) == 1 and repaired.poses[0, 2, 3] > deep.poses[0, 2, 3]
 
 

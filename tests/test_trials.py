@@ -14,6 +14,7 @@ from s4g_drake.objects import default_library
 from s4g_drake.replay import REPLAY_FPS, start_meshcat
 from s4g_drake.systems.planner import FAILURE_KINDS, MAX_IDLE, MAX_PUSHES, AttemptRecord
 from s4g_drake import selection, trials
+from s4g_drake.selection import PolicyError, SelectionPolicy
 from s4g_drake.trials import TrialError, TrialOptions, run_trials
 from tests.conftest import animated_keys, make_box_object
 
@@ -49,7 +50,7 @@ def test_the_report_keys_and_counts_are_consistent(one_object_trial):
     assert written["method"] == "antipodal" and written["rounds"] == 1
     assert written["workcell"] == trials.workcell_record(load_workcell_config())
     assert written["workcell"]["bin"]["inner_size"] == [0.50, 0.40]
-    assert written["selection"] == selection.settings() and written["selection"]["seen_clearance_m"] == selection.SEEN_CLEARANCE
+    assert written["selection"] == selection.settings(SelectionPolicy()) and written["selection"]["seen_clearance_m"] == selection.SEEN_CLEARANCE
     assert set(report["failures"]) == set(FAILURE_KINDS)
     idle = report["failures"]["no_grasp"] + report["failures"]["unreachable"]
     assert report["detections_without_grasp"] == idle
@@ -129,18 +130,18 @@ def test_more_objects_than_the_set_is_refused_before_work(tmp_path):
     assert not (tmp_path / "t.json").exists()
 
 
-def test_align_without_the_cone_filter_is_refused_before_work(tmp_path):
-    with pytest.raises(TrialError, match="needs the cone filter"):
-        run_trials(TrialOptions(objects=1, method="antipodal", cone_filter=False, align=True), default_library(),
-                   load_workcell_config(), tmp_path / "t.json")
-    assert not (tmp_path / "t.json").exists()
+def test_align_without_the_cone_filter_is_refused_before_work():
+    """The policy refuses it when built, before any trial can take it."""
+    with pytest.raises(PolicyError, match="needs the cone filter"):
+        SelectionPolicy(cone_filter=False, align=True)
 
 
 @pytest.mark.parametrize("allowance", [-0.001, 0.02])
-def test_a_push_allowance_outside_the_fingers_thickness_is_refused_before_work(tmp_path, allowance):
-    with pytest.raises(TrialError, match="--push-allowance must be between 0 and 0.01 m"):
-        run_trials(TrialOptions(objects=1, method="antipodal", push_allowance=allowance), default_library(),
-                   load_workcell_config(), tmp_path / "t.json")
+def test_a_push_allowance_outside_the_fingers_thickness_is_refused_before_work(tmp_path, allowance, capsys):
+    with pytest.raises(PolicyError, match="--push-allowance must be between 0 and 0.01 m"):
+        SelectionPolicy(push_allowance=allowance)
+    code = main(["clear", "--method", "antipodal", "--objects", "1", "--push-allowance", str(allowance), "--report", str(tmp_path / "t.json")])
+    assert code == 2 and "--push-allowance must be between 0 and 0.01 m" in capsys.readouterr().err
     assert not (tmp_path / "t.json").exists()
 
 
@@ -243,7 +244,9 @@ def _resume(tmp_path, monkeypatch, written, **changes):
         return trials.RoundResult(index, 0, 1, 0, (), 1.0, 1.0, (), (), "test", (("cylinder_001", "cylinder", False),))
 
     monkeypatch.setattr(trials, "_run_round", fake_round)
-    opts = TrialOptions(**({"rounds": 1, "objects": 1, "max_attempts": 3, "seed": 1, "method": "antipodal"} | changes))
+    policy = {k: changes.pop(k) for k in list(changes) if k in SelectionPolicy.__dataclass_fields__}
+    opts = TrialOptions(**({"rounds": 1, "objects": 1, "max_attempts": 3, "seed": 1, "method": "antipodal"} | changes),
+                        policy=SelectionPolicy(**policy))
     library = [o for o in default_library() if o.name == "cylinder_001"]
     report = run_trials(opts, library, load_workcell_config(), path, progress=False, resume=True)
     return json.loads(json.dumps(report)), ran

@@ -3,7 +3,7 @@
 import numpy as np
 
 from s4g_drake.gripper import GRIPPER
-from s4g_drake.selection import executable_set
+from s4g_drake.selection import MAX_GRASPS, SelectionPolicy, executable_set
 from s4g_drake.grasp import GraspArray
 from s4g_drake.visibility import HIDDEN_LIMIT, MARGIN, OcclusionTest, RangeImage, hand_samples
 
@@ -79,7 +79,7 @@ def test_the_selector_applies_the_occlusion_filter_from_the_proposals_viewpoint(
 
     proposal = Proposal(1, _side_grasp(-0.065), _box_seen_from_above(), viewpoint=CAMERA)
     assert GraspSelector(0.0).select(proposal) is not None
-    assert GraspSelector(0.0, occlusion_filter=True).select(proposal) is None
+    assert GraspSelector(0.0, policy=SelectionPolicy(occlusion_filter=True)).select(proposal) is None
 
 
 def test_repaired_grasps_are_occlusion_tested():
@@ -92,7 +92,8 @@ def test_repaired_grasps_are_occlusion_tested():
     cloud = _box_seen_from_above()
     assert len(executable_set(deeper, cloud, 0.0)) == 0
     assert len(repair(deeper, cloud, CAMERA)) == 1
-    assert len(executable_set(deeper, cloud, 0.0, repair_camera=CAMERA)) == 0
+    repair_only = SelectionPolicy(cone_filter=False, align=False, seen_preference=False, repair=True)
+    assert len(repair_only.executable(deeper, cloud, 0.0, MAX_GRASPS, CAMERA).grasps) == 0
 
 
 def _box_and_bar_seen_from_above() -> np.ndarray:
@@ -150,12 +151,12 @@ def test_the_selector_draws_from_the_grasps_in_view_unless_told_otherwise():
     from s4g_drake.systems.selector import GraspSelector
 
     cloud, grasps = _box_and_bar_seen_from_above(), _side_and_top_down()
-    system = GraspSelector(0.0, cone_filter=False)
+    system = GraspSelector(0.0, policy=SelectionPolicy(cone_filter=False, align=False))
     context = system.CreateDefaultContext()
     system.GetInputPort("proposal").FixValue(context, Proposal(1, grasps, cloud, viewpoint=CAMERA))
     chosen = system.GetOutputPort("selection").Eval(context)
     np.testing.assert_array_equal(chosen.executable.poses, grasps.poses[1:])
-    blind = GraspSelector(0.0, cone_filter=False, seen_preference=False)
+    blind = GraspSelector(0.0, policy=SelectionPolicy(cone_filter=False, align=False, seen_preference=False))
     context = blind.CreateDefaultContext()
     blind.GetInputPort("proposal").FixValue(context, Proposal(1, grasps, cloud, viewpoint=CAMERA))
     np.testing.assert_array_equal(blind.GetOutputPort("selection").Eval(context).executable.poses, grasps.poses)

@@ -7,8 +7,8 @@ Preprocessing: points beyond the sensor's range from `camera_position` (4.5 m, a
 dropped, then a workspace crop (optional box), radius outlier removal, a 5 mm voxel grid, and a draw of
 the network's input size. The network gives one grasp per point; its quality is the expected score class
 over the class probabilities, normalised to [0, 1]. Algorithm 1 (s4g_drake.selection) then keeps the
-collision-free, mutually distinct grasps among the best (`executable_set`), preferring those whose seen
-contacts lie inside the simulated friction cone (`cone_filter`, on by default), and `choose` draws the one to execute.
+collision-free, mutually distinct grasps among the best under the detector's `SelectionPolicy` (by default
+preferring those whose seen contacts lie inside the simulated friction cone), and `choose` draws the one to execute.
 
 `precision` "fp32" (the default) is exact. "bf16" runs the pass under bf16 autocast, and "auto" does so
 only on CPUs and GPUs with native bf16 (s4g_drake.network.precision): the paper config's pass drops from
@@ -33,49 +33,25 @@ import numpy as np
 import open3d
 import torch
 
-from s4g_drake.cloud_ops import crop, dense_points, voxel_indices
-from s4g_drake.dataset.training import centre_batch
+from s4g_drake.cloud_ops import VOXEL, crop, dense_points, voxel_indices
 from s4g_drake.grasp import Grasp, GraspArray
 from s4g_drake.network.config import config_from_dict
-from s4g_drake.network.model import S4GNet, fold_batch_norm
+from s4g_drake.network.model import S4GNet, centre_batch, fold_batch_norm
 from s4g_drake.network.precision import autocast, resolve_precision
 from s4g_drake.gripper import GRIPPER
-from s4g_drake.selection import CANDIDATES, MAX_GRASPS, Selection, executable_set, sampling_probabilities
+from s4g_drake.proposer import DetectionTiming, DetectorError, check_cloud, check_position
+from s4g_drake.selection import CANDIDATES, MAX_GRASPS, Selection, SelectionPolicy, sampling_probabilities
 
-VOXEL = 0.005
 OUTLIER_RADIUS = 0.01
 OUTLIER_NEIGHBOURS = 3
 MIN_QUALITY = 0.3
 MAX_RANGE = 4.5
 
 
-class DetectorError(ValueError):
-    """A checkpoint or a cloud the detector cannot use."""
-
-
-@dataclass
-class DetectionTiming:
-    """Milliseconds per stage of one `detect` call."""
-
-    preprocessing: float = 0.0
-    forward: float = 0.0
-    nms: float = 0.0
-
-
 @dataclass
 class S4GDetector:
-    """The trained network with the settings it was trained with.
-
-    With `cone_filter` (the default), grasps whose contacts on the observed cloud lie inside the friction
-    cone are preferred (`selection.executable_set`'s `cone_camera`); off, the set is the paper's plain
-    Algorithm 1. With `repair`, a cloud where Algorithm 1 accepts no grasp gets the executable set of its repaired
-    candidates (`selection.repair`) rather than an empty one; off by default, since repaired grasps
-    succeeded far less often in bin clearing (docs/benchmarks.md). With `align` (off by default, on in
-    bin clearing), a cloud without an in-cone grasp first tries its candidates turned into the cone
-    (`selection.align_to_cone`); it needs the cone filter. With `seen_preference` (the default), each tier
-    is first taken from the grasps whose hand stays out of the space the view left hidden behind the
-    observed surface (`selection.executable_set`'s `seen_camera`).
-    """
+    """The trained network with the settings it was trained with, and the `policy` that selects its
+    executable set (`selection.SelectionPolicy`; its workcell filter is the caller's `environment`)."""
 
     model: S4GNet
     thresholds: list[float]
@@ -88,16 +64,11 @@ class S4GDetector:
     data_seed: int | None = None
     precision: str = "fp32"
     turns: int = 1
-    repair: bool = False
-    cone_filter: bool = True
-    align: bool = False
-    seen_preference: bool = True
+    policy: SelectionPolicy = SelectionPolicy()
 
     def __post_init__(self) -> None:
         if self.turns < 1:
             raise DetectorError(f"turns must be >= 1, got {self.turns}")
-        if self.align and not self.cone_filter:
-            raise DetectorError("align turns grasps into the friction cone: it needs the cone filter")
         try:
             self.precision = resolve_precision(self.precision)
         except ValueError as error:
@@ -133,7 +104,7 @@ class S4GDetector:
         is not invariant to that turn, so each proposes other approaches for the same points.
         """
         start = time.perf_counter()
-        cloud = self._preprocess(points_world, _check_position(camera_position), workspace)
+        cloud = self._preprocess(points_world, check_position(camera_position), workspace)
         self.timing.preprocessing = 1000 * (time.perf_counter() - start)
         if cloud is None:
             return GraspArray(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0)), np.zeros((0, 3))
@@ -168,14 +139,11 @@ class S4GDetector:
         bin or table, e.g. sampled from its model), checked also where the camera does not see it.
         """
         if environment is not None:
-            environment = _check_cloud(environment, "environment")
+            environment = check_cloud(environment, "environment")
         grasps, cloud = self.propose(points_world, camera_position, workspace)
         start = time.perf_counter()
-        camera = _check_position(camera_position)
-        executable = executable_set(grasps, cloud, self.min_quality, self.max_grasps, environment=environment,
-                                    repair_camera=camera if self.repair else None,
-                                    cone_camera=camera if self.cone_filter else None, align=self.align,
-                                    seen_camera=camera if self.seen_preference else None) if len(grasps) else grasps
+        camera = check_position(camera_position)
+        executable = self.policy.executable(grasps, cloud, self.min_quality, self.max_grasps, camera, environment=environment).grasps
         self.timing.nms = 1000 * (time.perf_counter() - start)
         return executable.to_grasps()
 
@@ -189,7 +157,7 @@ class S4GDetector:
 
     def _preprocess(self, points: np.ndarray, camera: np.ndarray, workspace) -> np.ndarray | None:
         """Sensor range and workspace crops, outlier removal, voxel grid, and the draw of the input size."""
-        points = _check_cloud(points)
+        points = check_cloud(points)
         offset = points - camera
         points = points[np.einsum("ij,ij->i", offset, offset) <= MAX_RANGE**2]
         if workspace is not None:
@@ -220,22 +188,6 @@ def _orthonormal(R: np.ndarray) -> np.ndarray:
     return u @ vt
 
 
-def _check_cloud(points, name: str = "the cloud") -> np.ndarray:
-    array = np.asarray(points)
-    if array.ndim != 2 or array.shape[1] != 3 or not np.issubdtype(array.dtype, np.number):
-        raise DetectorError(f"{name} must be a numeric (N, 3) array, got {array.dtype} {array.shape}")
-    if not np.isfinite(array).all():
-        raise DetectorError(f"{name} holds NaN or inf values; drop invalid points first")
-    return array.astype(np.float64)
-
-
-def _check_position(position) -> np.ndarray:
-    p = np.asarray(position, dtype=float)
-    if p.shape != (3,) or not np.isfinite(p).all():
-        raise DetectorError(f"camera_position must be 3 finite numbers, got {position!r}")
-    return p
-
-
 def load_cloud(path: Path) -> np.ndarray:
     """An (N, 3) cloud of at least one finite point from a .npy, .ply or .pcd file, checked by its content: a
     file that does not parse, or parses to no points, is an error, never an empty cloud."""
@@ -258,7 +210,7 @@ def load_cloud(path: Path) -> np.ndarray:
         points, complaint = _read_with_open3d(path)
         if complaint:
             raise DetectorError(f"{path}: cannot read the {kind} file ({complaint})")
-    points = _check_cloud(points, str(path))
+    points = check_cloud(points, str(path))
     if not len(points):
         raise DetectorError(f"{path} holds no points (an empty or corrupt {kind} file)")
     return points

@@ -83,7 +83,8 @@ def test_a_worker_killed_mid_scene_stops_the_run_and_the_rerun_makes_that_scene(
     _, err = again.communicate(timeout=600)
     assert again.returncode == 0, err
     meta = json.loads((out / "scenes" / "scene_000000" / "scene.json").read_text())
-    assert meta["seed"] == scene_seed(SEED, 0) and len(meta["object_names"]) == 11
+    assert meta["seed"] == scene_seed(SEED, 0)
+    assert len(meta["object_names"]) + len(meta["settle_report"]["dropped"]) == 11  # every drawn block kept or reported
 
 
 def test_ctrl_c_cancels_the_queued_scenes_and_says_how_to_resume(blocks, tmp_path):

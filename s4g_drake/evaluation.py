@@ -18,7 +18,7 @@ A scene where a method returns no grasp counts as no grasp (it adds nothing to t
 reported); a method that raises on a scene is recorded as a failure for that scene.
 
 Both means pool grasps, and grasps in one scene are not independent: 20 scenes leave the antipodal
-mean uncertain by about ±0.1 (docs/benchmarks.md, session 17). So each cell also gives a 95 % interval
+mean uncertain by about ±0.1 (docs/benchmarks.md, "Grasp quality: Table 1"). So each cell also gives a 95 % interval
 from a bootstrap over its scenes (`antipodal_ci95`, `collision_free_ci95`): scenes, not grasps, are
 resampled, with a fixed seed so a report is reproducible.
 """

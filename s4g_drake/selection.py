@@ -69,11 +69,11 @@ SEEN_CLEARANCE (`padded_hand`), and whole only when none of its grasps does; the
 first. Unlike the hard occlusion filter (`viewpoint`), it never leaves a cloud without a grasp that the
 plain set would give. On 100 held-out scenes (σ = 0.003) the occlusion test lifts S4G's top-10 antipodal
 mean from 0.642 to 0.719 and its collision-free rate from 82 to 92 %, with the same 15 scenes left
-without a grasp (docs/benchmarks.md, session 18). Half the collisions left were grazes of at most 2 mm:
-the finger away from the camera brushing the unseen back of an object, whose silhouette the
+without a grasp (docs/benchmarks.md, "Grasp quality: Table 1"). Half the collisions left were grazes
+of at most 2 mm: the finger away from the camera brushing the unseen back of an object, whose silhouette the
 noisy view places a few millimetres off. The clearance is the depth noise's σ (3 mm); on 100 validation
 scenes 3-6 mm gave the same gain, and on Table 1's 100 scenes 3 mm lifts 0.719 to 0.733 (0.742
-with the alignment; session 19). Both tests run only on grasps already collision-free.
+with the alignment). Both tests run only on grasps already collision-free.
 
 Centring (`centre_on_contacts`, always on): the regressed grasp centre is often millimetres off the
 object, and the coupled fingers close symmetrically about the grasp frame, so the first finger to touch

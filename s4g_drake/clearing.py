@@ -26,6 +26,7 @@ from s4g_drake.cloud_ops import bin_interior
 from s4g_drake.config import WorkcellConfig
 from s4g_drake.motion.reachability import ApproachLimit, ReachabilityChecker
 from s4g_drake.objects.model import ObjectModel
+from s4g_drake.replay import Replay
 from s4g_drake.scene_cloud import sample_workcell_cloud
 from s4g_drake.station import OBJECT_BODY, StationParts, add_station
 from s4g_drake.systems.gravity import GravityCompensation
@@ -35,6 +36,7 @@ from s4g_drake.motion.push import PUSH_OPENING
 from s4g_drake.systems.planner import MAX_IDLE, MAX_PUSHES, BinPickingPlanner, PlannerTiming
 from s4g_drake.systems.push_planner import PushPlanner
 from s4g_drake.systems.reachability_filter import ReachabilityFilter
+from s4g_drake.systems.replay_recorder import ReplayRecorder
 from s4g_drake.systems.selector import GraspSelector
 
 DROPOFF_HEIGHT = 0.25
@@ -131,6 +133,7 @@ def build_clearing_diagram(
     noise_sigma: float | None = None,
     meshcat: Meshcat | None = None,
     meshcat_prefix: str = "workcell",
+    replay: Replay | None = None,
     timing: PlannerTiming = PlannerTiming(),
     workcell_filter: bool = True,
     occlusion_filter: bool = False,
@@ -163,7 +166,8 @@ def build_clearing_diagram(
     (the default), a detection without an executable grasp may push an object aside, at most that many
     times a round (PushPlanner, planned with a closed-hand ReachabilityChecker of its own); 0 gives the
     paper's protocol. The camera's noise is keyed on (`seed`, simulated time); a trial starts each
-    round's simulation at t = 0.
+    round's simulation at t = 0. With a `replay` (on `meshcat`), a ReplayRecorder samples the moving
+    bodies into it, at the paths the visualizer draws them under `meshcat_prefix`.
     """
     builder = DiagramBuilder()
     parts = add_station(builder, config, objects, with_robot=True, hold_robot=False, noise_sigma=noise_sigma,
@@ -212,6 +216,9 @@ def build_clearing_diagram(
     if perception.num_input_ports() > 3:
         connect(plant.get_body_poses_output_port(), perception.GetInputPort("body_poses"))
     connect(plant.get_state_output_port(robot.gripper), planner.GetInputPort("finger_state"))
+    if replay is not None:
+        recorder = builder.AddNamedSystem("replay", ReplayRecorder(plant, parts.scene_graph, replay, meshcat_prefix))
+        connect(plant.get_body_poses_output_port(), recorder.get_input_port())
     diagram = builder.Build()
     diagram.set_name("s4g_clearing")
     return ClearingCell(diagram, parts, planner, perception)

@@ -366,7 +366,6 @@ def run_clear(args: argparse.Namespace, *, method: str, report: Path, html: Path
     start = time.perf_counter()
     result = run_trials(options, library, config, report, meshcat, resume=getattr(args, "resume", False))
     if meshcat is not None:
-        meshcat.PublishRecording()
         save_html(meshcat, html)
     failures = ", ".join(f"{k} {v}" for k, v in result["failures"].items() if v) or "none"
     return (f"{method}: {result['successes']}/{result['attempts']} attempts succeeded ({result['success_rate']:.0%}), "

@@ -50,7 +50,7 @@ from s4g_drake.methods import ORACLES, make_proposer
 from s4g_drake.motion.reachability import ReachabilityChecker
 from s4g_drake.objects.model import ObjectModel
 from s4g_drake.outputs import write_json_atomic
-from s4g_drake.replay import REPLAY_FPS, add_grasp_marker, add_push_marker, show_between
+from s4g_drake.replay import Replay, add_grasp_marker, add_push_marker
 from s4g_drake.scenes import SceneError, synthesize_scene, validate_request
 from s4g_drake.selection import MAX_ALLOWANCE, settings as selection_settings
 from s4g_drake.systems.planner import (FAILURE_KINDS, GRASP, MAX_IDLE, MAX_PUSHES, PUSH_FAILED, PUSH_KIND, AttemptRecord, PlannerState,
@@ -135,7 +135,8 @@ def run_trials(opts: TrialOptions, library: list[ObjectModel], config: WorkcellC
     """Run every round, rewriting the report after each; returns the final report.
 
     With `resume`, the rounds already in `report_path` (written by the same request) are kept and the
-    trial goes on from the next one; a report from other options or another checkpoint is refused.
+    trial goes on from the next one; a report from other options or another checkpoint is refused. With
+    `meshcat`, the replay of the rounds run, one after another, is published to it at the end (Replay).
     """
     validate(opts, library)
     validate_request(library, opts.objects, config)
@@ -144,20 +145,19 @@ def run_trials(opts: TrialOptions, library: list[ObjectModel], config: WorkcellC
     results = load_rounds(report_path, opts, proposer, config, library) if resume and Path(report_path).exists() else []
     checker = ReachabilityChecker(config)
     q_dropoff = dropoff_configurations(checker, config)
-    replay_time = sum(r.sim_time for r in results)
     report = build_report(opts, results, proposer, commit, config, library)
-    if meshcat is not None:  # one recording for every round: each StartRecording begins a new, empty one
-        meshcat.StartRecording(REPLAY_FPS, set_visualizations_while_recording=False)
+    replay = Replay(meshcat, offset=sum(r.sim_time for r in results)) if meshcat is not None else None
     try:
         for r in range(len(results), opts.rounds):
-            result = _run_round(r, opts, library, config, proposer, checker, q_dropoff, replay_time, meshcat, progress, commit)
+            result = _run_round(r, opts, library, config, proposer, checker, q_dropoff, replay, progress, commit)
             results.append(result)
-            replay_time += result.sim_time
+            if replay is not None:
+                replay.offset += result.sim_time
             report = build_report(opts, results, proposer, commit, config, library)
             write_json_atomic(report_path, report, indent=1)
     finally:
-        if meshcat is not None:
-            meshcat.StopRecording()
+        if replay is not None:
+            replay.publish()
     return report
 
 
@@ -188,10 +188,10 @@ class _Progress:
     time: float
 
 
-def _run_round(index, opts, library, config, proposer, checker, q_dropoff, replay_time, meshcat, progress, commit: str) -> RoundResult:
+def _run_round(index, opts, library, config, proposer, checker, q_dropoff, replay: Replay | None, progress, commit: str) -> RoundResult:
     """One round, simulated from t = 0: its outcome depends only on its seed, never on the rounds before it
     (their length would otherwise set the phase of the plant's step and the planner's period). Its replay
-    is placed at `replay_time`, after the earlier rounds'."""
+    is placed at the `replay`'s offset, after the earlier rounds'."""
     seed = scene_seed(opts.seed, index)
     objects, poses = round_clutter(library, opts.objects, config, seed)
     wall = time.perf_counter()
@@ -201,13 +201,14 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, repla
     budget = SIM_SECONDS_PER_ATTEMPT * opts.max_attempts
     while True:
         cell = build_clearing_diagram(config, objects, proposer, checker, q_dropoff, max_attempts=opts.max_attempts,
-                                      seed=seed, noise_sigma=opts.noise_sigma, meshcat=meshcat, meshcat_prefix=prefix,
+                                      seed=seed, noise_sigma=opts.noise_sigma, meshcat=None if replay is None else replay.meshcat,
+                                      meshcat_prefix=prefix, replay=replay,
                                       workcell_filter=opts.workcell_filter, occlusion_filter=opts.occlusion_filter,
                                       repair=opts.repair, cone_filter=opts.cone_filter, align=opts.align,
                                       push_allowance=opts.push_allowance, avoid_failed=opts.avoid_failed,
                                       seen_preference=opts.seen_preference, max_idle=opts.max_idle, max_pushes=opts.max_pushes)
         try:
-            simulator, context = _start(cell, good.poses, good.state, meshcat, replay_time)
+            simulator, context = _start(cell, good.poses, good.state)
             _advance(cell, simulator, context, budget, bar, clock, good)
             break
         except (RuntimeError, ValueError) as error:
@@ -217,7 +218,8 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, repla
         if executed_count(records) >= opts.max_attempts or trailing_idle(records) >= opts.max_idle or good.time >= budget:
             break
     bar.close()
-    _finish_replay(meshcat, prefix, replay_time, good.time, good.state.records, last=index == opts.rounds - 1)
+    if replay is not None:
+        _finish_replay(replay, prefix, good.time, good.state.records, last=index == opts.rounds - 1)
     delivered = _in_dropoff(good.poses, config)
     records = judge_attempts(good.state.records, library, config, seed)
     return RoundResult(index, seed, len(objects), int(delivered.sum()), records, good.time, time.perf_counter() - wall,
@@ -282,16 +284,13 @@ def judged_by_outcome(records: list[AttemptRecord]) -> dict:
     return rows
 
 
-def _start(cell: ClearingCell, poses: np.ndarray, state: PlannerState, meshcat: Meshcat | None, replay_time: float):
-    """A simulator at the planner state's time; the trial's recording (with a meshcat) takes this round's
-    frames `replay_time` later, after the earlier rounds'."""
+def _start(cell: ClearingCell, poses: np.ndarray, state: PlannerState):
+    """A simulator at the planner state's time."""
     simulator = Simulator(cell.diagram)
     context = simulator.get_mutable_context()
     context.SetTime(state.entered)
     cell.set_object_poses(context, poses)
     cell.planner.set_planner_state(cell.planner.GetMyMutableContextFromRoot(context), state)
-    if meshcat is not None:
-        meshcat.get_mutable_recording().set_start_time(-replay_time)
     simulator.Initialize()
     return simulator, context
 
@@ -322,20 +321,19 @@ def _in_dropoff(poses: np.ndarray, config: WorkcellConfig) -> np.ndarray:
     return np.all(np.abs(xyz[:, :2] - np.asarray(b.center_xy)) <= half, axis=1) & (xyz[:, 2] < b.contents_top_z)
 
 
-def _finish_replay(meshcat, prefix: str, replay_time: float, end: float, records, last: bool) -> None:
-    """Animate this round's models shown only during its span of the replay (the last round's stay to the
-    end), and each attempt's grasp while it runs. The times are the round's own: the recording's start
-    time (-`replay_time`, set in `_start`) places them after the earlier rounds."""
-    if meshcat is None:
-        return
-    show_between(meshcat, f"/drake/{prefix}", 0.0, None if last else end, since=-replay_time)
+def _finish_replay(replay: Replay, prefix: str, end: float, records, last: bool) -> None:
+    """Drop the round's poses after its `end` (a simulation that failed after its last good chunk), and
+    show its models only during its span of the replay (the last round's stay to the end), and each
+    attempt's grasp or push while it runs."""
+    replay.truncate(end)
+    replay.show_between(f"/drake/{prefix}", 0.0, None if last else end)
     for record in records:
         if record.grasp_pose:
-            add_grasp_marker(meshcat, f"grasps/{prefix}/attempt_{record.index:02d}", np.array(record.grasp_pose),
-                             record.sim_start, record.sim_end, success=record.outcome == "success", since=-replay_time)
+            add_grasp_marker(replay, f"/drake/grasps/{prefix}/attempt_{record.index:02d}", np.array(record.grasp_pose),
+                             record.sim_start, record.sim_end, success=record.outcome == "success")
         if record.push_start:
-            add_push_marker(meshcat, f"pushes/{prefix}/attempt_{record.index:02d}", np.array(record.push_start),
-                            np.array(record.push_end), record.sim_start, record.sim_end, since=-replay_time)
+            add_push_marker(replay, f"/drake/pushes/{prefix}/attempt_{record.index:02d}", np.array(record.push_start),
+                            np.array(record.push_end), record.sim_start, record.sim_end)
 
 
 def _stats(values: list[float]) -> dict:

@@ -4,8 +4,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-# open3d needs libusb; VTK's headless rendering needs EGL (Mesa); coacd/torch need OpenMP.
-DEBIAN_PACKAGES=(libusb-1.0-0 libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libgomp1)
+# open3d needs libusb; VTK's headless rendering needs EGL (Mesa); coacd/torch need OpenMP; the replay
+# page's test (tests/test_replay_browser.py) opens it in headless Chromium.
+DEBIAN_PACKAGES=(libusb-1.0-0 libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libgomp1 chromium)
 missing=()
 for pkg in "${DEBIAN_PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing+=("$pkg")

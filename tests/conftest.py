@@ -113,14 +113,17 @@ def write_synthetic_dataset(root: Path, scenes: int, points: int = 600) -> Path:
     return root
 
 
+def replay_commands(meshcat) -> list[dict]:
+    """The Meshcat commands meshcat's static HTML replays, decoded."""
+    blobs = re.findall(r'fetch\("data:application/octet-binary;base64,([A-Za-z0-9+/=]+)"', meshcat.StaticHtml())
+    return [msgpack.unpackb(base64.b64decode(blob), strict_map_key=False) for blob in blobs]
+
+
 def animated_keys(meshcat, tracks: str = ".visible") -> dict:
     """The published replay's animated keys of one track (`visible` by default), {path: [(frame, value), ...]},
     read back from its HTML."""
-    meshcat.PublishRecording()
-    for blob in re.findall(r'base64,([A-Za-z0-9+/=]+)"', meshcat.StaticHtml()):
-        raw = base64.b64decode(blob)
-        if b"set_animation" in raw[:32]:
-            command = msgpack.unpackb(raw, strict_map_key=False)
+    for command in replay_commands(meshcat):
+        if command["type"] == "set_animation":
             return {a["path"]: [(k["time"], k["value"]) for t in a["clip"]["tracks"] if t["name"] == tracks for k in t["keys"]]
                     for a in command["animations"]}
     raise AssertionError("the replay holds no animation")

@@ -22,7 +22,7 @@ from s4g_drake.methods import make_proposer
 from s4g_drake.gripper import GRIPPER, GRIPPER_SDF_PATH
 from s4g_drake.motion.reachability import ApproachLimit, ReachabilityChecker
 from s4g_drake.objects import default_library
-from s4g_drake.replay import start_meshcat
+from s4g_drake.replay import Replay, start_meshcat
 from s4g_drake.scene_cloud import sample_workcell_cloud
 from s4g_drake.selection import MAX_GRASPS, grasp_distance, grasp_distances
 from s4g_drake.station import add_robot
@@ -422,7 +422,7 @@ def _state_after_an_attempt(checker: ReachabilityChecker, meshcat) -> np.ndarray
     """The plant's positions and velocities 20 s into an antipodal attempt on a cylinder over the bin."""
     cylinder = [o for o in default_library() if o.name == "cylinder_001"]
     cell = build_clearing_diagram(CONFIG, cylinder, make_proposer("antipodal", seed=1), checker, dropoff_configurations(checker, CONFIG),
-                                  max_attempts=1, seed=1, meshcat=meshcat)
+                                  max_attempts=1, seed=1, meshcat=meshcat, replay=None if meshcat is None else Replay(meshcat))
     simulator = Simulator(cell.diagram)
     cell.set_object_poses(simulator.get_mutable_context(), RigidTransform([*CONFIG.bin.center_xy, 0.06]).GetAsMatrix4()[None])
     simulator.AdvanceTo(20.0)
@@ -431,8 +431,9 @@ def _state_after_an_attempt(checker: ReachabilityChecker, meshcat) -> np.ndarray
 
 
 def test_a_visualizer_does_not_change_the_run(checker):
-    """Meshcat's publishes add simulator steps; the run must be the same to the bit (the arm's trajectory
-    source read its command at every step, so a replay showed another run than its report's)."""
+    """Meshcat's publishes and the replay's samples add simulator steps; the run must be the same to the
+    bit (the arm's trajectory source read its command at every step, so a replay showed another run than
+    its report's)."""
     np.testing.assert_array_equal(_state_after_an_attempt(checker, start_meshcat()), _state_after_an_attempt(checker, None))
 
 

@@ -11,11 +11,11 @@ from s4g_drake.config import load_workcell_config
 from s4g_drake.detector import DetectionTiming, DetectorError
 from s4g_drake.grasp import GraspArray
 from s4g_drake.objects import default_library
-from s4g_drake.replay import REPLAY_FPS, start_meshcat
+from s4g_drake.replay import ANIMATION_FPS, start_meshcat
 from s4g_drake.systems.planner import FAILURE_KINDS, MAX_IDLE, MAX_PUSHES, AttemptRecord
 from s4g_drake import selection, trials
 from s4g_drake.trials import TrialError, TrialOptions, run_trials
-from tests.conftest import animated_keys, make_box_object
+from tests.conftest import animated_keys, make_box_object, replay_commands
 
 REPORT_KEYS = {"method", "rounds", "attempts", "successes", "success_rate", "completion_rate", "failures", "detections_without_grasp",
                "timing_ms", "per_round", "seed", "git_commit", "checkpoint", "repair", "repaired", "cone_filter", "cone_tier", "workcell",
@@ -72,19 +72,34 @@ def test_the_report_keys_and_counts_are_consistent(one_object_trial):
 
 
 def test_the_replay_holds_the_round_and_each_attempts_grasp(one_object_trial):
-    """The round and each attempt's grasp are shown in the animation (a SetProperty after StopRecording
-    would be applied at once instead, and the replay would open with everything hidden)."""
+    """The round is shown in the animation, and each attempt's grasp only while the attempt runs."""
     report, _, meshcat = one_object_trial
     assert meshcat.HasPath("/drake/round_00")
     visible = animated_keys(meshcat)
     assert visible["/drake/round_00"] == [(0, True)], "the last round stays shown"
-    fps = REPLAY_FPS
+    fps = ANIMATION_FPS
     for attempt in report["attempt_log"]:
         path = f"/drake/grasps/round_00/attempt_{attempt['index']:02d}"
         assert meshcat.HasPath(path) == bool(attempt["grasp_pose"])
         if attempt["grasp_pose"]:
-            assert visible[path] == [(0, False), (int(attempt["sim_start"] * fps), True), (int(attempt["sim_end"] * fps), False)]
+            assert visible[path] == [(0, False), (round(attempt["sim_start"] * fps), True), (round(attempt["sim_end"] * fps), False)]
     assert len(meshcat.StaticHtml()) > 100_000
+
+
+def test_the_replay_animates_the_moving_bodies_only_where_they_move(one_object_trial):
+    """Bodies welded to the world get no keys (the scene holds their pose); each moving body's keys are
+    at the paths the visualizer draws, and a fraction of the frames: the object, at rest but for its
+    carry, keeps fewest."""
+    report, _, meshcat = one_object_trial
+    moves = {path: keys for path, keys in animated_keys(meshcat, ".position").items() if keys}
+    placed = {c["path"] for c in replay_commands(meshcat) if c["type"] == "set_transform"}
+    for fixed in ("bin/base", "table/base", "jaco_like_7dof/base_link"):
+        assert f"/drake/round_00/{fixed}" not in moves and f"/drake/round_00/{fixed}" in placed
+    assert all(meshcat.HasPath(path) for path in moves)
+    frames = round(report["per_round"][0]["sim_time_s"] * ANIMATION_FPS)
+    hand = moves["/drake/round_00/jaco_like_7dof/link_7"]
+    assert hand[0][0] == 0 and len(hand) < frames / 4
+    assert len(moves["/drake/round_00/object_00_cylinder_001/body"]) < frames / 8
 
 
 def _round_frames(animation_paths: dict, prefix: str) -> tuple[int, int]:
@@ -113,13 +128,13 @@ def test_a_round_does_not_depend_on_the_rounds_before_it(one_object_trial, tmp_p
     first_end = report["per_round"][0]["sim_time_s"]
     assert second[0][0]["sim_start"] < first_end, "the round's clock starts at 0"
     whole = animated_keys(meshcats[0])
-    end = int(written["per_round"][0]["sim_time_s"] * REPLAY_FPS)
+    end = round(written["per_round"][0]["sim_time_s"] * ANIMATION_FPS)
     assert whole["/drake/round_00"] == [(0, True), (end, False)] and whole["/drake/round_01"] == [(0, False), (end, True)]
     moves = animated_keys(meshcats[0], ".position")
     assert _round_frames(moves, "/drake/round_00/")[0] == 0, "the first round's own frames are kept"
     assert _round_frames(moves, "/drake/round_00/")[1] <= end <= _round_frames(moves, "/drake/round_01/")[0] + 1
     shown = animated_keys(meshcats[1])["/drake/round_01"]
-    assert shown == [(0, False), (int(first_end * REPLAY_FPS), True)], "hidden until the first round's replay ends"
+    assert shown == [(0, False), (round(first_end * ANIMATION_FPS), True)], "hidden until the first round's replay ends"
 
 
 def test_more_objects_than_the_set_is_refused_before_work(tmp_path):
@@ -480,6 +495,6 @@ def test_a_round_pushes_when_detections_find_nothing_and_the_report_and_replay_h
     assert report["detections_without_grasp"] == 2 and report["max_pushes"] == 1
     push = log[1]
     assert len(push["push_start"]) == len(push["push_end"]) == 3 and push["target"] == 0
-    fps = REPLAY_FPS
+    fps = ANIMATION_FPS
     assert animated_keys(meshcat)["/drake/pushes/round_00/attempt_01"] == [
-        (0, False), (int(push["sim_start"] * fps), True), (int(push["sim_end"] * fps), False)]
+        (0, False), (round(push["sim_start"] * fps), True), (round(push["sim_end"] * fps), False)]

@@ -17,7 +17,6 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from s4g_drake.capture import capture_scene
 from s4g_drake.clearing import ClearingError
@@ -26,14 +25,16 @@ from s4g_drake.objects import ObjectError, ObjectModel, default_library, load_ob
 from s4g_drake.objects.library import FAMILY_SPLITS, family_split
 from s4g_drake.objects.shapes import HELD_OUT_FAMILIES
 from s4g_drake.replay import save_html, show_cloud, start_meshcat
-from s4g_drake.dataset.generate import GenerationError, generate, prepare
+from s4g_drake.dataset.generate import GenerationError, generate, prepare, scene_seed
 from s4g_drake.dataset.store import DatasetError
 from s4g_drake.detector import DetectorError, S4GDetector, grasps_to_json, load_cloud
 from s4g_drake.outputs import OutputError, check_output, write_json_atomic
 from s4g_drake.user_cloud import CloudWarning, prepare_cloud
-from s4g_drake.evaluation import EvaluationError, check_seed, evaluate, make_scene
+from s4g_drake.evaluation import EvaluationError, check_seed
+from s4g_drake.executors import EXECUTORS, ExecutorError, ExecutorSpec, StudyIncomplete, check_executor
+from s4g_drake.held_out import HeldOutStudy, run_study
 from s4g_drake.baselines.classifier_data import SPECS, train_classifier
-from s4g_drake.methods import CHECKPOINTS, DEFAULT_CHECKPOINT, LEARNED, METHODS, ORACLES, make_proposer, parse_methods
+from s4g_drake.methods import CHECKPOINTS, DEFAULT_CHECKPOINT, LEARNED, METHODS, ORACLES, parse_methods
 from s4g_drake.scene_record import SceneFileError
 from s4g_drake.selection import SEEN_CLEARANCE, settings as selection_settings
 from s4g_drake.show_labels import show_labels
@@ -46,10 +47,10 @@ from s4g_drake.top_down import format_curve, graspable_fractions, plot_top_down
 from s4g_drake.label_coverage import coverage_report, format_coverage, format_resting, resting_report
 from s4g_drake.scenes import SceneError, validate_request
 from s4g_drake.systems.planner import MAX_IDLE, MAX_PUSHES
-from s4g_drake.trials import TrialError, TrialOptions, git_commit, run_trials
+from s4g_drake.trials import REPLAY_ON_RAY, TrialError, TrialOptions, git_commit, run_trials
 
 USER_ERRORS = (ConfigError, ObjectError, SceneError, SceneFileError, DatasetError, DetectorError, EvaluationError,
-               TrialError, ClearingError, ReportError, ReportInputError, OutputError, CloudWarning)
+               TrialError, ClearingError, ReportError, ReportInputError, OutputError, CloudWarning, ExecutorError)
 DEFAULT_DEMO_DIR = Path("out/demo")
 OUTPUTS = {  # each command's output arguments, with whether each names a folder
     "demo": (("out", True),), "clear": (("report", False), ("html", False)), "evaluate": (("report", False),),
@@ -128,6 +129,20 @@ def _scene_arguments(parser: argparse.ArgumentParser, default_objects: int, nois
     parser.add_argument("--config", type=Path, default=WORKCELL_YAML, help="workcell scenario YAML")
 
 
+def _executor_arguments(parser: argparse.ArgumentParser, tasks: str, workers: bool = True) -> None:
+    """--executor and --address (and --workers, unless the command has its own): where the study's `tasks` run."""
+    parser.add_argument("--executor", choices=EXECUTORS, default="serial",
+                        help=f"serial: the {tasks} run here, as they always have; ray: as Ray tasks, merged into the same "
+                             "report (needs the ray extra: pip install 's4g_drake[ray]')")
+    parser.add_argument("--address", default=None,
+                        help="with --executor ray, an existing Ray cluster (host:port, ray://host:port or auto); "
+                             "without it a local one is started")
+    if workers:
+        parser.add_argument("--workers", type=_positive_int, default=None,
+                            help="with --executor ray, the CPUs of the local cluster, or the tasks in flight on the one at "
+                                 "--address (default: all of its CPUs)")
+
+
 SEEN_PREFERENCE_HELP = ("no preference for grasps whose hand stays out of the space the view left hidden and clears the seen surface by "
                         f"{SEEN_CLEARANCE * 1000:g} mm (by default each tier takes those first: selection.executable_set's seen_camera)")
 
@@ -178,6 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
                           help="keep the rounds already in --report (same options and checkpoint) and run the rest; "
                                "a replay then holds only the new rounds")
     existing.add_argument("--overwrite", action="store_true", help="replace an existing --report (refused otherwise)")
+    _executor_arguments(clear, "rounds")
 
     evaluation = commands.add_parser("evaluate", help="top-10 grasp quality on held-out scenes (the paper's Table 1)")
     evaluation.add_argument("--scenes", type=_positive_int, required=True)
@@ -204,6 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
                             help="as the clearing does: a scene without an executable grasp takes its repaired candidates")
     evaluation.add_argument("--no-align", dest="align", action="store_false",
                             help="a scene without a grasp in the friction cone does not take its candidates turned into it (selection.align_to_cone; on by default, as in the clearing)")
+    _executor_arguments(evaluation, "scenes")
 
     scene = commands.add_parser("scene", help="synthesise, settle and render one clutter scene")
     _scene_arguments(scene, default_objects=10)
@@ -213,7 +230,9 @@ def build_parser() -> argparse.ArgumentParser:
     generate = commands.add_parser("generate", help="labelled training scenes, in parallel, resumable")
     generate.add_argument("--out", type=Path, required=True, help="dataset folder (rerun the same command to resume)")
     generate.add_argument("--scenes", type=_positive_int, required=True)
-    generate.add_argument("--workers", type=_positive_int, default=2)
+    generate.add_argument("--workers", type=_positive_int, default=2,
+                          help="scenes made at once: serial, in this many worker processes; ray, the local cluster's CPUs "
+                               "or the tasks in flight at --address")
     generate.add_argument("--seed", type=_seed, default=0)
     generate.add_argument("--views", type=_positive_int, default=4, help="views per scene, jittered around the head camera")
     generate.add_argument("--noise-sigma", type=_non_negative_float, default=0.003)
@@ -221,6 +240,7 @@ def build_parser() -> argparse.ArgumentParser:
     generate.add_argument("--config", type=Path, default=WORKCELL_YAML)
     generate.add_argument("--approach-rule", choices=APPROACH_RULES, default="best",
                           help="each point's label: the best-scored grasp, or the near-best one approaching along the camera ray")
+    _executor_arguments(generate, "scenes", workers=False)
 
     baseline = commands.add_parser("train-baseline", help="train a GPD or PointNetGPD classifier on a generated dataset (resumable)")
     baseline.add_argument("--kind", required=True, choices=sorted(SPECS), help="gpd3, gpd12 or pointnet")
@@ -350,9 +370,22 @@ def _workspace(values: list[float]) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
+def _executor(args: argparse.Namespace) -> ExecutorSpec:
+    """The study's executor, from --executor, --address and --workers, checked before any work (--workers
+    also sizes generate's serial pool; elsewhere it is Ray's alone)."""
+    spec = ExecutorSpec(getattr(args, "executor", "serial"), getattr(args, "workers", None), getattr(args, "address", None))
+    if spec.kind == "serial" and spec.workers is not None and args.command != "generate":
+        raise ExecutorError(f"--workers {spec.workers} sets how many Ray tasks run at once: it needs --executor ray")
+    check_executor(spec)
+    return spec
+
+
 def run_clear(args: argparse.Namespace, *, method: str, report: Path, html: Path | None, rounds: int, max_attempts: int) -> str:
     """Clearing trials; returns the summary line."""
     max_pushes = _max_pushes(args)
+    executor = _executor(args)
+    if html is not None and executor.kind != "serial":
+        raise TrialError(REPLAY_ON_RAY)
     config = load_workcell_config(args.config)
     library = _library(args)
     noise = config.camera.noise_sigma if args.noise_sigma is None else args.noise_sigma
@@ -364,7 +397,11 @@ def run_clear(args: argparse.Namespace, *, method: str, report: Path, html: Path
                            getattr(args, "max_idle", MAX_IDLE), max_pushes)
     meshcat = start_meshcat() if html is not None else None
     start = time.perf_counter()
-    result = run_trials(options, library, config, report, meshcat, resume=getattr(args, "resume", False))
+    result = run_trials(options, library, config, report, meshcat, resume=getattr(args, "resume", False), executor=executor)
+    if result["failed_rounds"]:
+        died = "; ".join(f"round {f['round']}: {f['error']}" for f in result["failed_rounds"])
+        raise StudyIncomplete(f"{len(result['failed_rounds'])} round(s) died on every try ({died}); {report} holds the other "
+                              f"{result['rounds']}: run the same command with --resume to run the rest")
     if meshcat is not None:
         meshcat.PublishRecording()
         save_html(meshcat, html)
@@ -381,29 +418,33 @@ def run_evaluate(args: argparse.Namespace) -> str:
     if args.turns != 1 and "s4g" not in methods:
         raise EvaluationError("--turns applies to the s4g method only; add s4g to --methods")
     sigmas = _sigmas(args.noise_sigma)
+    executor = _executor(args)
     config = load_workcell_config(args.config)
     library = _library(args)
     validate_request(library, 1, config)
-    proposers = {name: make_proposer(name, args.checkpoint if name == "s4g" else None, baseline_dir=args.baseline_dir, turns=args.turns)
-                 for name in methods}
+    filters = {"workcell_filter": args.workcell_filter, "occlusion_filter": args.occlusion_filter, "repair": args.repair,
+               "cone_filter": args.cone_filter, "align": args.align and args.cone_filter, "seen_preference": args.seen_preference}
+    study = HeldOutStudy(args.seed, tuple(methods), tuple(sigmas), tuple(library), config, args.checkpoint, args.baseline_dir,
+                         args.turns, filters)
+    proposers = study.proposers()
     for name in methods:
         if name in LEARNED:
             check_seed(args.seed, [proposers[name].data_seed])
-    errors: list[str] = []
     commit = git_commit()  # read before the scenes run: HEAD may move meanwhile
-    scenes = (make_scene(i, args.seed, library, config, sigmas) for i in range(args.scenes))
-    report = evaluate(proposers, tqdm(scenes, total=args.scenes, desc="held-out scenes"), sigmas, config,
-                      on_error=lambda name, seed, e: errors.append(f"{name} on scene {seed}: {e}"),
-                      workcell_filter=args.workcell_filter, occlusion_filter=args.occlusion_filter, repair=args.repair,
-                      cone_filter=args.cone_filter, align=args.align and args.cone_filter, seen_preference=args.seen_preference)
+    figures, errors, failures = run_study(study, proposers, args.scenes, executor)
     checkpoints = {name: {"path": str(p.checkpoint_path), "sha256": p.checkpoint_sha256}
                    for name, p in proposers.items() if getattr(p, "checkpoint_sha256", None)}
     report = {"scenes": args.scenes, "seed": args.seed, "workcell_filter": args.workcell_filter,
               "occlusion_filter": args.occlusion_filter, "turns": args.turns, "repair": args.repair,
               "cone_filter": args.cone_filter, "align": args.align and args.cone_filter, "seen_preference": args.seen_preference,
-              "selection": selection_settings(), "methods": report, "errors": errors,
+              "selection": selection_settings(), "methods": figures, "errors": errors,
+              "failed_scenes": [{"scene": f.key, "seed": scene_seed(args.seed, f.key), "error": f.error} for f in failures],
               "checkpoints": checkpoints, "git_commit": commit}
     write_json_atomic(args.report, report)
+    if failures:
+        died = "; ".join(f"scene {f.key}: {f.error}" for f in failures)
+        raise StudyIncomplete(f"{len(failures)} scene(s) died on every try ({died}); {args.report} holds the other "
+                              f"{args.scenes - len(failures)}")
     lines = [f"{name} σ={sigma}: antipodal {r['antipodal_mean']:.3f}, collision-free {r['collision_free_rate']:.1%}, "
              f"antipodal without the collision mask {r['antipodal_unmasked_mean']:.3f}, {r['time_ms']:.0f} ms/scene" for name, by in report["methods"].items() for sigma, r in by.items()]
     return "\n".join(lines + [f"-> {args.report}"])
@@ -442,10 +483,11 @@ def run_label_coverage(args: argparse.Namespace) -> str:
 
 
 def run_generate(args: argparse.Namespace) -> str:
+    executor = _executor(args)
     config = load_workcell_config(args.config)
     objects = "default" if args.objects is None else str(args.objects.resolve())
     store, params = prepare(args.out, args.seed, args.views, args.noise_sigma, objects, config, args.approach_rule)
-    card = generate(store, params, config, args.scenes, args.workers)
+    card = generate(store, params, config, args.scenes, args.workers, executor)
     return f"{card['scenes']} scenes, {card['viewed_points']} labelled points, classes {card['class_histogram']} -> {args.out}"
 
 
@@ -497,8 +539,8 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run one command: exit status 0; a bad input gets one line and 2, a run stopped by a dead worker 1, and
-    Ctrl-C 130."""
+    """Run one command: exit status 0; a bad input gets one line and 2, a run stopped or left incomplete by
+    dead workers 1, and Ctrl-C 130."""
     parser = build_parser()
     args = parser.parse_args(argv)
     with warnings.catch_warnings():
@@ -511,7 +553,7 @@ def main(argv: list[str] | None = None) -> int:
         except USER_ERRORS as error:
             print(f"s4g-drake: error: {error}", file=sys.stderr)
             return 2
-        except GenerationError as error:
+        except (GenerationError, StudyIncomplete) as error:
             print(f"s4g-drake: error: {error}", file=sys.stderr)
             return 1
         except KeyboardInterrupt as interruption:

@@ -146,6 +146,17 @@ class _Tally:
         self.times_ms.append(time_ms)
         self.per_scene.append((len(judgement.antipodal), float(judgement.antipodal.sum()), int(judgement.collision_free.sum())))
 
+    def merge(self, other: _Tally) -> None:
+        """Append `other`'s scenes, as if they had been added after this cell's."""
+        self.antipodal += other.antipodal
+        self.collision_free += other.collision_free
+        self.unmasked += other.unmasked
+        self.times_ms += other.times_ms
+        self.per_scene += other.per_scene
+        self.scenes += other.scenes
+        self.empty += other.empty
+        self.failures += other.failures
+
     def summary(self) -> dict:
         counts, antipodal, free = (np.array(column, float) for column in zip(*self.per_scene)) if self.per_scene else [np.zeros(0)] * 3
         return {
@@ -188,7 +199,14 @@ def run_method(proposer: Proposer, scene: HeldOutScene, sigma: float, workspace,
     return judge_grasps(scene.judge, top), elapsed
 
 
-def evaluate(
+def evaluate(methods: dict[str, Proposer], scenes: Iterator[HeldOutScene], sigmas: Sequence[float], config: WorkcellConfig,
+             **options) -> dict:
+    """Per method and noise level: overall and per-density figures (see the module docstring); `options`
+    are `tally`'s."""
+    return summarise(tally(methods, scenes, sigmas, config, **options), methods, sigmas)
+
+
+def tally(
     methods: dict[str, Proposer],
     scenes: Iterator[HeldOutScene],
     sigmas: Sequence[float],
@@ -200,8 +218,9 @@ def evaluate(
     cone_filter: bool = True,
     align: bool = False,
     seen_preference: bool = True,
-) -> dict:
-    """Per method and noise level: overall and per-density figures (see the module docstring).
+) -> dict[tuple[str, float, str], _Tally]:
+    """The figures of each (method, noise level, density) cell over `scenes`, for `summarise`; the cells of
+    consecutive runs over parts of the scenes, merged in scene order (`merge_cells`), are this run's.
 
     `workcell_filter` and `occlusion_filter` False check each method's grasps against the observed
     cloud only (the paper's Algorithm 1), not also against the known bin and table and the space the
@@ -230,10 +249,17 @@ def evaluate(
                     continue
                 for density in ("all", scene.density):
                     cells[(name, sigma, density)].add(judgement, elapsed)
-    return _report(cells, methods, sigmas)
+    return cells
 
 
-def _report(cells: dict, methods: dict, sigmas: Sequence[float]) -> dict:
+def merge_cells(cells: dict[tuple[str, float, str], _Tally], later: dict[tuple[str, float, str], _Tally]) -> None:
+    """Add the cells of `later` scenes to `cells`."""
+    for key, cell in later.items():
+        cells.setdefault(key, _Tally([], [], [], [])).merge(cell)
+
+
+def summarise(cells: dict[tuple[str, float, str], _Tally], methods: Sequence[str], sigmas: Sequence[float]) -> dict:
+    """The report of `tally`'s cells: per method and noise level, the overall figures and those per density."""
     report: dict = {}
     for name in methods:
         for sigma in sigmas:

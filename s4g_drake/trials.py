@@ -8,8 +8,10 @@ the object poses and the planner's log are kept, so a simulation exception (a so
 penetration blow-up, a planner input a system refuses) ends only the attempt in progress: it is logged as `simulation_error` with its
 cause, the diagram is rebuilt from the last good poses, and the round goes on. The report is
 rewritten atomically after every round, so a killed trial leaves what it completed, and
-`run_trials(resume=True)` (`clear --resume`) goes on from the next round of a report made with the
-same options and checkpoint. Each round records the commit that ran it.
+`run_trials(resume=True)` (`clear --resume`) runs the rounds missing from a report made with the same
+options and checkpoint. Each round records the commit that ran it. The rounds run on an executor
+(s4g_drake.executors): here, one after another, or as Ray tasks (`play_round`), merged into the report as
+they finish; a round whose worker died twice is listed in the report's `failed_rounds`.
 
 With `max_pushes` > 0 (the default; `clear --no-push` sets 0, the paper's protocol), a detection without
 an executable grasp may push an object aside (s4g_drake.motion.push) before the next observation, at
@@ -31,6 +33,7 @@ import hashlib
 import json
 import subprocess
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -44,6 +47,7 @@ from s4g_drake.clearing import ClearingCell, build_clearing_diagram, dropoff_con
 from s4g_drake.config import WorkcellConfig
 from s4g_drake.dataset.generate import scene_seed
 from s4g_drake.evaluation import Judgement, judge_grasps, scene_judge
+from s4g_drake.executors import ExecutorSpec, Failure, Work, open_executor
 from s4g_drake.grasp import GraspArray
 from s4g_drake.gripper import GRIPPER
 from s4g_drake.methods import ORACLES, make_proposer
@@ -58,6 +62,7 @@ from s4g_drake.systems.planner import (FAILURE_KINDS, GRASP, MAX_IDLE, MAX_PUSHE
 
 CHUNK = 1.0
 SIM_SECONDS_PER_ATTEMPT = 40.0
+REPLAY_ON_RAY = "--html records the rounds in this process: it needs --executor serial"
 
 
 class TrialError(ValueError):
@@ -131,34 +136,58 @@ def validate(opts: TrialOptions, library: list[ObjectModel]) -> None:
 
 
 def run_trials(opts: TrialOptions, library: list[ObjectModel], config: WorkcellConfig, report_path: Path,
-               meshcat: Meshcat | None = None, progress: bool = True, resume: bool = False) -> dict:
-    """Run every round, rewriting the report after each; returns the final report.
+               meshcat: Meshcat | None = None, progress: bool = True, resume: bool = False,
+               executor: ExecutorSpec = ExecutorSpec()) -> dict:
+    """Run every round on `executor`, rewriting the report after each; returns the final report.
 
-    With `resume`, the rounds already in `report_path` (written by the same request) are kept and the
-    trial goes on from the next one; a report from other options or another checkpoint is refused.
+    With `resume`, the rounds already in `report_path` (written by the same request, on any executor) are
+    kept and only the missing ones run; a report from other options or another checkpoint is refused. A
+    replay (`meshcat`) records the rounds in this process: it needs the serial executor.
     """
     validate(opts, library)
+    if meshcat is not None and executor.kind != "serial":
+        raise TrialError(REPLAY_ON_RAY)
     validate_request(library, opts.objects, config)
     commit = git_commit()  # the code that runs, read before the rounds (HEAD may move while they run)
     proposer = make_proposer(opts.method, opts.checkpoint, seed=opts.seed, turns=opts.turns, config=config)
     results = load_rounds(report_path, opts, proposer, config, library) if resume and Path(report_path).exists() else []
     checker = ReachabilityChecker(config)
     q_dropoff = dropoff_configurations(checker, config)
-    replay_time = sum(r.sim_time for r in results)
-    report = build_report(opts, results, proposer, commit, config, library)
+    todo = [r for r in range(opts.rounds) if r not in {result.index for result in results}]
+    bar = tqdm(total=opts.rounds, initial=len(results), desc="rounds", unit="round", disable=not progress)
+
+    def here(index: int) -> RoundResult:
+        replay_time = sum(r.sim_time for r in results)  # this round's replay follows the earlier rounds'
+        return _run_round(index, opts, library, config, proposer, checker, q_dropoff, replay_time, meshcat, progress, commit)
+
+    def merge(index: int, result: RoundResult) -> None:
+        results.append(result)
+        results.sort(key=lambda r: r.index)
+        write_json_atomic(report_path, build_report(opts, results, proposer, commit, config, library), indent=1)
+        bar.update()
+
     if meshcat is not None:  # one recording for every round: each StartRecording begins a new, empty one
         meshcat.StartRecording(REPLAY_FPS, set_visualizations_while_recording=False)
     try:
-        for r in range(len(results), opts.rounds):
-            result = _run_round(r, opts, library, config, proposer, checker, q_dropoff, replay_time, meshcat, progress, commit)
-            results.append(result)
-            replay_time += result.sim_time
-            report = build_report(opts, results, proposer, commit, config, library)
-            write_json_atomic(report_path, report, indent=1)
+        with open_executor(executor) as run:
+            failures = run.map(Work(play_round, (opts, library, config, commit), here), todo, merge)
     finally:
+        bar.close()
         if meshcat is not None:
             meshcat.StopRecording()
+    report = build_report(opts, results, proposer, commit, config, library, failures)
+    if failures:
+        write_json_atomic(report_path, report, indent=1)
     return report
+
+
+def play_round(index: int, opts: TrialOptions, library: list[ObjectModel], config: WorkcellConfig, commit: str) -> RoundResult:
+    """Round `index` as a task in another process runs it: with its own proposer and arm checker, no replay
+    and no progress bar (a round depends only on its seed, so it comes out as it does here)."""
+    proposer = make_proposer(opts.method, opts.checkpoint, seed=opts.seed, turns=opts.turns, config=config)
+    checker = ReachabilityChecker(config)
+    return _run_round(index, opts, library, config, proposer, checker, dropoff_configurations(checker, config), 0.0, None,
+                      False, commit)
 
 
 def round_clutter(library: list[ObjectModel], n_objects: int, config: WorkcellConfig, seed: int) -> tuple[list[ObjectModel], np.ndarray]:
@@ -357,9 +386,10 @@ def library_record(library: list[ObjectModel]) -> dict:
 
 
 def build_report(opts: TrialOptions, results: list[RoundResult], proposer, commit: str, config: WorkcellConfig,
-                 library: list[ObjectModel]) -> dict:
+                 library: list[ObjectModel], died: Sequence[Failure] = ()) -> dict:
     """The trial report; its key names are fixed (scripts read them). `workcell` is the scenario it ran in,
-    `library` the object set its rounds drew from (`library_record`)."""
+    `library` the object set its rounds drew from (`library_record`), `failed_rounds` the rounds whose
+    worker died on every try (`died`; a resume runs them)."""
     records = [r for result in results for r in result.records]
     walls = [w for result in results for w in result.attempt_walls]
     successes = sum(r.outcome == "success" for r in records)
@@ -387,6 +417,7 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer, commi
         "wall_per_attempt_s": _stats([w for w, r in zip(walls, records) if r.executed]),
         "simulation_per_attempt_s": _stats([w - r.total_ms / 1000 for w, r in zip(walls, records) if r.executed]),
         "per_round": [_round_row(r) for r in results],
+        "failed_rounds": [{"round": f.key, "seed": scene_seed(opts.seed, f.key), "error": f.error} for f in died],
         "seed": opts.seed, "objects": opts.objects, "max_attempts": opts.max_attempts, "noise_sigma": opts.noise_sigma,
         "workcell_filter": opts.workcell_filter, "occlusion_filter": opts.occlusion_filter, "turns": opts.turns, "repair": opts.repair,
         "cone_filter": opts.cone_filter,
@@ -449,10 +480,11 @@ def load_rounds(report_path: Path, opts: TrialOptions, proposer, config: Workcel
                 library: list[ObjectModel]) -> list[RoundResult]:
     """The finished rounds of an earlier report of the same request (`run_trials(resume=True)`); a report
     that records another workcell or object set is refused (one from before reports recorded them is taken
-    as this one's)."""
+    as this one's), and so is one whose rounds are not this request's (`_check_round_set`)."""
     try:
         report = json.loads(Path(report_path).read_text())
         rows, log = report["per_round"], report["attempt_log"]
+        drawn = [(int(row["round"]), int(row["seed"])) for row in rows]
         report = PREDATES | report
         mismatched = [k for k in RESUME_KEYS if report[k] != getattr(opts, k)]
     except (OSError, ValueError, KeyError, TypeError) as error:
@@ -469,9 +501,24 @@ def load_rounds(report_path: Path, opts: TrialOptions, proposer, config: Workcel
     if report.get("library", library_record(library)) != library_record(library):
         raise TrialError(f"cannot resume from {report_path}: it drew from another object set "
                          f"({report['library']['objects']} objects, digest {report['library']['digest']}; pass its --objects-from)")
-    if len(rows) > opts.rounds:
-        raise TrialError(f"cannot resume from {report_path}: it already holds {len(rows)} rounds, more than --rounds {opts.rounds}")
+    _check_round_set(report_path, drawn, opts)
     return _rounds_from_report(rows, log, report.get("git_commit", "unknown"))
+
+
+def _check_round_set(report_path: Path, drawn: list[tuple[int, int]], opts: TrialOptions) -> None:
+    """Refuse a report's rounds, (index, seed) each, unless each is a distinct round below `opts.rounds`
+    drawn from its seed of `opts.seed` (rounds may be missing: a resume runs them)."""
+    indices = [index for index, _ in drawn]
+    if any(i >= opts.rounds for i in indices):
+        raise TrialError(f"cannot resume from {report_path}: it already holds round {max(indices)}, beyond --rounds {opts.rounds} "
+                         f"(rounds 0 to {opts.rounds - 1})")
+    if len(set(indices)) < len(indices):
+        raise TrialError(f"cannot resume from {report_path}: it holds round {next(i for i in indices if indices.count(i) > 1)} twice")
+    foreign = [(i, seed) for i, seed in drawn if seed != scene_seed(opts.seed, i)]
+    if foreign:
+        index, seed = foreign[0]
+        raise TrialError(f"cannot resume from {report_path}: its round {index} was drawn from seed {seed}, not from "
+                         f"{scene_seed(opts.seed, index)}, that round's seed under --seed {opts.seed}")
 
 
 def _rounds_from_report(rows: list[dict], log: list[dict], commit: str) -> list[RoundResult]:

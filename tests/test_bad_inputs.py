@@ -3,15 +3,18 @@
 Every row must exit with status 2 and a last stderr line that is the error naming the problem (the row's
 text, or each of its texts; no traceback), refused before the work, and leave the folder it ran in exactly as it was: no output, no
 temporary file, no folder made, no existing file changed. Rows marked `{ro}` write into a read-only
-folder (as root, made immutable with chattr: permission bits do not bind root).
+folder (as root, made immutable with chattr: permission bits do not bind root); rows marked `{noray}` run
+as if Ray were not installed.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import shlex
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +25,11 @@ import trimesh
 
 from s4g_drake import REPO_ROOT
 from s4g_drake.cli import OUTPUTS, build_parser, main
+from s4g_drake.config import load_workcell_config
+from s4g_drake.dataset.generate import scene_seed
+from s4g_drake.objects import default_library
 from s4g_drake.outputs import check_output
+from s4g_drake.trials import RoundResult, TrialOptions, build_report
 from s4g_drake.user_cloud import PLANE_DISTANCE
 from tests.conftest import TINY_NETWORK, write_synthetic_dataset
 
@@ -135,6 +142,36 @@ ROWS = [
     ("top-down-not-a-dataset", "top-down {inp}/folder", "holds no finished scenes"),
     ("clear-resume-not-a-report", "clear --method antipodal --objects 1 --report {inp}/file.json --resume", "not a trial report"),
     ("report-not-an-eval-report", "report {inp}/file.json --out {tmp}/results.md", "file.json"),
+    ("clear-resume-another-seed", "clear --method antipodal --objects 1 --seed 2 --report {inp}/trial-seed1.json --resume --executor ray",
+     "it was run with seed 1 (asked 2)"),
+    ("clear-resume-a-round-of-another-seed", "clear --method antipodal --objects 1 --seed 1 --report {inp}/trial-foreign-round.json "
+     "--resume --executor ray", "its round 0 was drawn from seed 12345"),
+    ("clear-resume-a-round-twice", "clear --method antipodal --objects 1 --seed 1 --rounds 2 --report {inp}/trial-round-twice.json "
+     "--resume --executor ray", "it holds round 0 twice"),
+    # executors: Ray, its cluster and its workers
+    ("clear-ray-not-installed", "clear --method antipodal --objects 1 --report {tmp}/t.json --executor ray {noray}",
+     "--executor ray needs Ray, which is not installed: pip install 's4g_drake[ray]'"),
+    ("evaluate-ray-not-installed", "evaluate --scenes 1 --seed 100 --report {tmp}/e.json --executor ray {noray}",
+     "--executor ray needs Ray, which is not installed"),
+    ("generate-ray-not-installed", "generate --out {tmp}/d --scenes 1 --executor ray {noray}", "--executor ray needs Ray, which is not installed"),
+    ("clear-address-unreachable", "clear --method antipodal --objects 1 --report {tmp}/t.json --executor ray --address 127.0.0.1:1",
+     "--address 127.0.0.1:1: no Ray cluster answers there (Connection refused)"),
+    ("evaluate-address-unreachable", "evaluate --scenes 1 --seed 100 --report {tmp}/e.json --executor ray --address 127.0.0.1:1",
+     "no Ray cluster answers there"),
+    ("generate-address-unreachable", "generate --out {tmp}/d --scenes 1 --executor ray --address ray://127.0.0.1:1",
+     "--address ray://127.0.0.1:1: no Ray cluster answers there"),
+    ("clear-address-malformed", "clear --method antipodal --objects 1 --report {tmp}/t.json --executor ray --address nowhere",
+     "--address expects host:port, ray://host:port or auto, got 'nowhere'"),
+    ("clear-address-without-ray", "clear --method antipodal --objects 1 --report {tmp}/t.json --address 127.0.0.1:6379",
+     "--address names a Ray cluster: it needs --executor ray"),
+    ("clear-zero-workers", "clear --executor ray --workers 0 --report {tmp}/t.json", "expected a positive integer, got 0"),
+    ("evaluate-zero-workers", "evaluate --scenes 1 --seed 100 --executor ray --workers 0 --report {tmp}/e.json",
+     "expected a positive integer, got 0"),
+    ("generate-zero-workers", "generate --out {tmp}/d --scenes 1 --executor ray --workers 0", "expected a positive integer, got 0"),
+    ("clear-workers-without-ray", "clear --method antipodal --objects 1 --workers 2 --report {tmp}/t.json",
+     "--workers 2 sets how many Ray tasks run at once: it needs --executor ray"),
+    ("clear-replay-on-ray", "clear --method antipodal --objects 1 --report {tmp}/t.json --html {tmp}/r.html --executor ray",
+     "--html records the rounds in this process: it needs --executor serial"),
 ]
 
 
@@ -193,7 +230,19 @@ def inputs(tmp_path_factory) -> Path:
     torch.save({"kind": "gpd3", "model": {}}, root / "kind.pt")
     shutil.copy(root / "tiny.pt", root / "gpd12.pt")
     (root / "resumed.state.pt").write_bytes((root / "tiny.pt").read_bytes()[:1000])
+    _trial_reports(root)
     return root
+
+
+def _trial_reports(root: Path) -> None:
+    """A one-round trial report of `clear --method antipodal --objects 1 --seed 1`, and two whose rounds are not its seed's."""
+    round_0 = RoundResult(0, scene_seed(1, 0), 1, 0, (), 1.0, 1.0, (), (), "test", (("cylinder_001", "cylinder", False),))
+    opts = TrialOptions(rounds=1, objects=1, seed=1, method="antipodal")
+    report = build_report(opts, [round_0], None, "test", load_workcell_config(), default_library())
+    (root / "trial-seed1.json").write_text(json.dumps(report))
+    foreign = report | {"per_round": [report["per_round"][0] | {"seed": 12345}]}
+    (root / "trial-foreign-round.json").write_text(json.dumps(foreign))
+    (root / "trial-round-twice.json").write_text(json.dumps(report | {"per_round": report["per_round"] * 2}))
 
 
 @pytest.fixture(scope="module")
@@ -235,8 +284,10 @@ def _run(argv: list[str], capsys) -> tuple[int, str]:
 def test_a_bad_input_is_refused_before_any_work(argv, message, inputs, dataset, tmp_path, capsys, monkeypatch, request):
     monkeypatch.setenv("HOME", str(tmp_path / "home"))
     ro = request.getfixturevalue("read_only") if "{ro}" in argv else None
+    if "{noray}" in argv:
+        monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
     before = _tree(tmp_path), _tree(inputs), _tree(dataset)
-    code, err = _run(shlex.split(argv.format(tmp=tmp_path, ro=ro, inp=inputs, data=dataset)), capsys)
+    code, err = _run(shlex.split(argv.format(tmp=tmp_path, ro=ro, inp=inputs, data=dataset, noray="")), capsys)
     last = err.strip().splitlines()[-1] if err.strip() else ""
     assert code == 2, err
     assert "error:" in last and all(part in last for part in ((message,) if isinstance(message, str) else message)), err

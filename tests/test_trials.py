@@ -442,7 +442,7 @@ def test_cli_maps_the_push_flags_onto_the_trial(tmp_path, monkeypatch):
         assert asked[-1] == expected
 
 
-_SUMMARY = {"successes": 0, "attempts": 0, "success_rate": 0.0, "completion_rate": 0.0, "detections_without_grasp": 0, "pushes": 0,
+_SUMMARY = {"successes": 0, "attempts": 0, "success_rate": 0.0, "completion_rate": 0.0, "detections_without_grasp": 0, "pushes": 0, "failed_rounds": [],
             "failures": {}}
 
 

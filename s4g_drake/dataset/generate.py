@@ -3,6 +3,10 @@
 Ctrl-C reaches the workers too (one process group), but only the parent acts on it: it cancels the queued
 scenes, stops the workers (their unfinished scenes are discarded) and says how to resume. A worker that dies
 (killed, out of memory) stops the run the same way, with a GenerationError.
+
+On Ray (`generate --executor ray`) the scenes are tasks instead (`scene_files`), whose files this process
+writes into the dataset; a scene whose worker died twice is named in the card and the error, and the
+other scenes go on.
 """
 
 from __future__ import annotations
@@ -14,8 +18,10 @@ import multiprocessing
 import resource
 import signal
 import subprocess
+import tempfile
 import threading
 import time
+from collections.abc import Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -29,6 +35,7 @@ from s4g_drake.cloud_ops import crop, voxel_indices, workspace_box
 from s4g_drake.config import WorkcellConfig, config_as_dict
 from s4g_drake.contact import GraspEvaluator
 from s4g_drake.dataset.store import DatasetError, DatasetStore, write_json_atomic
+from s4g_drake.executors import ExecutorSpec, Failure, Work, open_executor
 from s4g_drake.labels import APPROACH_RULES, N_CLASSES, analyse_scene, associate, class_thresholds, object_grasps
 from s4g_drake.objects import default_library, load_object_folder
 from s4g_drake.objects.library import family_split
@@ -240,11 +247,12 @@ def prepare(out: Path, seed: int, views: int, noise_sigma: float, objects: str, 
     return store, params
 
 
-def generate(store: DatasetStore, params: GenerationParams, config: WorkcellConfig, scenes: int, workers: int) -> dict:
+def generate(store: DatasetStore, params: GenerationParams, config: WorkcellConfig, scenes: int, workers: int,
+             executor: ExecutorSpec = ExecutorSpec()) -> dict:
     """Make scenes 0..scenes-1 that are not finished yet, `workers` at a time; returns the card.
 
-    Workers are spawned processes that re-import the calling script, so call this from under
-    `if __name__ == "__main__":`.
+    On the serial executor the workers are spawned processes that re-import the calling script, so call
+    this from under `if __name__ == "__main__":`; on Ray they are tasks (`executor`, its own workers).
     """
     if scenes < 1:
         raise DatasetError(f"--scenes must be >= 1, got {scenes}")
@@ -253,6 +261,8 @@ def generate(store: DatasetStore, params: GenerationParams, config: WorkcellConf
     done = store.finished()
     todo = [i for i in range(scenes) if i not in done]
     bar = tqdm(total=scenes, initial=scenes - len(todo), desc="scenes", unit="scene", smoothing=0.1)
+    if executor.kind != "serial":
+        return _generate_on(executor, store, params, config, todo, scenes, bar)
     others = set(multiprocessing.active_children())
     pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker,
                                initargs=(params, config))
@@ -291,11 +301,55 @@ def _stop(pool: ProcessPoolExecutor, others: set, store: DatasetStore, scenes: i
     for process in workers:
         process.join()
     pool.shutdown(cancel_futures=True)  # returns at once: the pool's manager sees its workers gone
+    return _how_far(store, scenes)
+
+
+def _how_far(store: DatasetStore, scenes: int) -> str:
+    """How many scenes are finished, and how to make the rest."""
     return f"{len(store.finished())} of {scenes} scenes are finished in {store.root}; run the same command again to resume"
 
 
-def write_card(store: DatasetStore, version: str) -> dict:
-    """The dataset card: counts, class histogram, thresholds, parameters and code version."""
+def scene_files(index: int, params: GenerationParams, config: WorkcellConfig) -> tuple[dict, dict[str, bytes]]:
+    """Scene `index` made in a temporary folder: its summary and its files' bytes, for the generating process
+    to write (a Ray worker need not see the dataset's folder)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        summary = SceneMaker(params, config).write(index, Path(tmp))
+        return summary, {path.name: path.read_bytes() for path in Path(tmp).iterdir()}
+
+
+def _generate_on(executor: ExecutorSpec, store: DatasetStore, params: GenerationParams, config: WorkcellConfig,
+                 todo: list[int], scenes: int, bar: tqdm) -> dict:
+    """Scenes `todo` as tasks on `executor`, each written here as it arrives; returns the card."""
+
+    def keep(index: int, result: tuple[dict, dict[str, bytes]]) -> None:
+        summary, files = result
+        store.write_scene(index, lambda folder: _unpack(folder, files, summary))
+        bar.update(1)
+
+    try:
+        with open_executor(executor) as run:
+            failures = run.map(Work(scene_files, (params, config)), todo, keep)
+    except KeyboardInterrupt:
+        raise KeyboardInterrupt(_how_far(store, scenes)) from None
+    finally:
+        bar.close()
+    card = write_card(store, code_version(), failures)
+    if failures:
+        died = "; ".join(f"scene {f.key}: {f.error}" for f in failures)
+        raise GenerationError(f"{len(failures)} scene(s) died on every try ({died}); {_how_far(store, scenes)}")
+    return card
+
+
+def _unpack(folder: Path, files: dict[str, bytes], summary: dict) -> dict:
+    """Write a task's scene files into `folder`; returns its summary (DatasetStore.write_scene's entry)."""
+    for name, data in files.items():
+        (folder / name).write_bytes(data)
+    return summary
+
+
+def write_card(store: DatasetStore, version: str, failures: Sequence[Failure] = ()) -> dict:
+    """The dataset card: counts, class histogram, thresholds, parameters and code version, and the scenes
+    whose worker died on every try (`failures`; a rerun makes them)."""
     entries = store.finished()
     histogram = np.sum([e["class_histogram"] for e in entries.values()], axis=0).tolist() if entries else []
     densities: dict[str, int] = {}
@@ -312,6 +366,7 @@ def write_card(store: DatasetStore, version: str) -> dict:
         "grasps_per_scene": float(np.mean([e["grasps"] for e in entries.values()])) if entries else 0.0,
         "parameters": params,
         "code_version": version,
+        "failed_scenes": [{"scene": f.key, "error": f.error} for f in failures],
     }
     write_json_atomic(store.root / CARD_NAME, card)
     return card

@@ -219,8 +219,8 @@ def tally(
     align: bool = False,
     seen_preference: bool = True,
 ) -> dict[tuple[str, float, str], _Tally]:
-    """The figures of each (method, noise level, density) cell over `scenes`, for `summarise`; the cells of
-    consecutive runs over parts of the scenes, merged in scene order (`merge_cells`), are this run's.
+    """The figures of each (method, noise level, density) cell over `scenes`, for `summarise`. Runs over
+    consecutive parts of the scenes, their cells merged in scene order (`merge_cells`), give this run's.
 
     `workcell_filter` and `occlusion_filter` False check each method's grasps against the observed
     cloud only (the paper's Algorithm 1), not also against the known bin and table and the space the

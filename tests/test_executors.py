@@ -27,9 +27,8 @@ from s4g_drake.trials import TrialError, TrialOptions, run_trials
 cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the tasks below run on workers that cannot import tests/
 RAY = ExecutorSpec("ray", workers=2)
 ROUNDS = TrialOptions(rounds=2, objects=1, max_attempts=1, seed=1, method="antipodal", max_idle=1, max_pushes=0)
-TIMINGS = {"wall_time_s", "real_time_factor", "wall_s", "total_ms", "processing_ms", "inference_ms", "selection_ms", "planning_ms",
-           "timing_ms", "wall_per_attempt_s", "simulation_per_attempt_s", "time_ms", "seconds", "peak_rss_mb", "git_commit",
-           "code_version"}
+TIMES_AND_MEMORY = {"wall_time_s", "real_time_factor", "wall_s", "total_ms", "processing_ms", "inference_ms", "selection_ms", "planning_ms",
+                    "timing_ms", "wall_per_attempt_s", "simulation_per_attempt_s", "time_ms", "seconds", "peak_rss_mb"}
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -41,9 +40,9 @@ def local_ray():
 
 
 def _untimed(value):
-    """`value` (a report read back from JSON) without its timings and commits, at any depth."""
+    """`value` (a report read back from JSON) without its timings and peak memory, at any depth."""
     if isinstance(value, dict):
-        return {k: _untimed(v) for k, v in value.items() if k not in TIMINGS}
+        return {k: _untimed(v) for k, v in value.items() if k not in TIMES_AND_MEMORY}
     if isinstance(value, list):
         return [_untimed(v) for v in value]
     return value

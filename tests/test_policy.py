@@ -10,7 +10,7 @@ from s4g_drake.clearing import build_clearing_diagram, clearing_selector
 from s4g_drake.cli import build_parser, selection_policy
 from s4g_drake.config import WorkcellConfig
 from s4g_drake.detector import S4GDetector
-from s4g_drake.evaluation import evaluate
+from s4g_drake.evaluation import tally
 from s4g_drake.selection import PolicyError, SelectionPolicy, settings
 from s4g_drake.systems.selector import GraspSelector
 from s4g_drake.trials import TrialOptions, build_report
@@ -27,7 +27,7 @@ def test_the_defaults_are_the_clearing_commands():
 def test_every_entry_point_defaults_to_the_one_policy():
     defaults = [S4GDetector.__dataclass_fields__["policy"].default, TrialOptions().policy,
                 *(inspect.signature(f).parameters["policy"].default
-                  for f in (evaluate, clearing_selector, build_clearing_diagram, GraspSelector.__init__))]
+                  for f in (tally, clearing_selector, build_clearing_diagram, GraspSelector.__init__))]
     assert defaults == [SelectionPolicy()] * len(defaults)
     parser = build_parser()
     assert {name: selection_policy(parser.parse_args(argv)) for name, argv in COMMANDS.items()} == dict.fromkeys(COMMANDS, SelectionPolicy())

@@ -13,6 +13,7 @@ from scipy.spatial import cKDTree
 
 from s4g_drake.config import ConfigError
 from s4g_drake.network.model import fold_batch_norm
+from s4g_drake.network.neighbourhoods import find_neighbourhoods
 from s4g_drake.geometry import rotation_from_6d
 from s4g_drake.gripper import GRIPPER
 from s4g_drake.network import (
@@ -21,6 +22,7 @@ from s4g_drake.network import (
     S4GNet,
     S4GOutput,
     ball_query,
+    blend,
     farthest_point_sample,
     gather,
     load_network_config,
@@ -28,7 +30,7 @@ from s4g_drake.network import (
     s4g_loss,
     symmetric_rotation_error_deg,
     symmetric_rotation_loss,
-    three_nn_interpolate,
+    three_nn_weights,
 )
 
 FLIP = torch.diag(torch.tensor([1.0, -1.0, -1.0]))
@@ -311,9 +313,9 @@ def test_three_nn_interpolation_is_exact_for_a_linear_field_at_equidistant_point
     centroids = (
         known[5 * 20 + 5] + np.c_[SPACING * (np.arange(8) + 0.5), np.full(8, SPACING * np.sqrt(3) / 6), np.zeros(8)]
     )
-    at_centroids = three_nn_interpolate(as_cloud(known), as_cloud(field), as_cloud(centroids))[0].numpy()
+    at_centroids = blend(as_cloud(field), *three_nn_weights(as_cloud(known), as_cloud(centroids)))[0].numpy()
     assert np.allclose(at_centroids, centroids @ LINEAR[0] + LINEAR[1], atol=1e-9)
-    at_known = three_nn_interpolate(as_cloud(known), as_cloud(field), as_cloud(known[::7]))[0].numpy()
+    at_known = blend(as_cloud(field), *three_nn_weights(as_cloud(known), as_cloud(known[::7])))[0].numpy()
     assert np.allclose(at_known, field[::7], atol=1e-6)
 
 
@@ -327,9 +329,9 @@ def test_three_nn_interpolation_backends_agree_and_propagate_gradients() -> None
     d_tree, i_tree = ops._three_nn_kdtree(known[1], query[1])
     d_dense, i_dense = ops._three_nn_dense(known[1], query[1])
     assert torch.equal(i_tree, i_dense) and torch.allclose(d_tree, d_dense, atol=1e-12)
-    constant = three_nn_interpolate(known, torch.ones(2, 200, 1, dtype=torch.float64), query)
+    constant = blend(torch.ones(2, 200, 1, dtype=torch.float64), *three_nn_weights(known, query))
     assert torch.allclose(constant, torch.ones_like(constant))
-    out = three_nn_interpolate(known, feats, query)
+    out = blend(feats, *three_nn_weights(known, query))
     out.sum().backward()
     assert torch.allclose(feats.grad.sum(1), torch.full((2, 5), 700.0, dtype=torch.float64))
 
@@ -433,6 +435,12 @@ def test_network_rejects_bad_input() -> None:
         farthest_point_sample(torch.zeros(1, 10, 3), 11)
     with pytest.raises(ValueError, match="batch size"):
         ball_query(torch.zeros(2, 10, 3), torch.zeros(1, 2, 3), 0.1, 4)
+    points = scene_cloud(1024)
+    other = find_neighbourhoods(points[:, :512], net.config)
+    with pytest.raises(ValueError, match=r"neighbourhoods do not fit points \(B, N\) = \(1, 1024\)"):
+        net(points, other)
+    with pytest.raises(ValueError, match="either `at` or precomputed neighbourhoods"):
+        net.features(points, torch.zeros(1, 3, dtype=torch.long), find_neighbourhoods(points, net.config))
 
 
 def test_loss_rejects_mismatched_labels() -> None:

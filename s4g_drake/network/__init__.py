@@ -15,10 +15,11 @@ from s4g_drake.network.losses import (
 from s4g_drake.network.model import S4GNet, S4GOutput
 from s4g_drake.network.ops import (
     ball_query,
+    blend,
     farthest_point_sample,
     gather,
     three_nn,
-    three_nn_interpolate,
+    three_nn_weights,
 )
 
 __all__ = [
@@ -28,6 +29,7 @@ __all__ = [
     "S4GNet",
     "S4GOutput",
     "ball_query",
+    "blend",
     "farthest_point_sample",
     "gather",
     "load_network_config",
@@ -35,6 +37,6 @@ __all__ = [
     "symmetric_rotation_error_deg",
     "symmetric_rotation_loss",
     "three_nn",
-    "three_nn_interpolate",
+    "three_nn_weights",
     "validate_network_config",
 ]

@@ -23,12 +23,8 @@ from torch import nn
 from s4g_drake.geometry import rotation_from_6d
 from s4g_drake.gripper import GRIPPER
 from s4g_drake.network.config import NetworkConfig, validate_network_config
-from s4g_drake.network.ops import (
-    ball_query,
-    farthest_point_sample,
-    gather,
-    three_nn_interpolate,
-)
+from s4g_drake.network.neighbourhoods import Neighbourhoods, check_neighbourhoods, find_neighbourhoods
+from s4g_drake.network.ops import blend, gather
 
 
 @dataclass(frozen=True, eq=False)
@@ -60,7 +56,8 @@ class PointMLP(nn.Module):
 
 
 class SetAbstraction(nn.Module):
-    """FPS centroids → ball query → shared MLP on [relative xyz / radius, features] → max-pool over the ball.
+    """FPS centroids and their balls (s4g_drake.network.neighbourhoods) → shared MLP on [relative xyz / radius,
+    features] → max-pool over the ball.
 
     Relative coordinates are divided by the radius so they are O(1) at every level. In eval mode a
     ball's repeated members (padding, or copies of one point when a cloud was drawn with replacement,
@@ -68,15 +65,16 @@ class SetAbstraction(nn.Module):
     max over its set, so the output is the same and the first layer does about 40 % less work.
     """
 
-    def __init__(self, in_channels: int, centroids: int, radius: float, neighbours: int, widths: list[int]):
+    def __init__(self, in_channels: int, radius: float, widths: list[int]):
         super().__init__()
-        self.centroids, self.radius, self.neighbours = centroids, radius, neighbours
+        self.radius = radius
         self.mlp = PointMLP(in_channels + 3, widths)
 
-    def forward(self, xyz: torch.Tensor, feats: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B, N, 3), (B, N, C) or None → centroids (B, S, 3) in FPS order, features (B, S, C')."""
-        centres = gather(xyz, farthest_point_sample(xyz, self.centroids))
-        ball = ball_query(xyz, centres, self.radius, self.neighbours)
+    def forward(self, xyz: torch.Tensor, feats: torch.Tensor | None, sample: torch.Tensor,
+                ball: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, N, 3), (B, N, C) or None, FPS indices (B, S), ball members (B, S, k) → centroids (B, S, 3),
+        features (B, S, C')."""
+        centres = gather(xyz, sample)
         if not self.training:
             return centres, self._pool_distinct(xyz, feats, centres, ball)
         grouped = (gather(xyz, ball) - centres[:, :, None]) / self.radius
@@ -128,17 +126,16 @@ def _first_copies(xyz: torch.Tensor) -> torch.Tensor:
 
 
 class FeaturePropagation(nn.Module):
-    """3-NN inverse-distance interpolation of the coarse features, concatenated with the skip link, then a shared MLP."""
+    """The coarse features blended at the dense points (3-NN inverse-distance weights), concatenated with the
+    skip link, then a shared MLP."""
 
     def __init__(self, in_channels: int, widths: list[int]):
         super().__init__()
         self.mlp = PointMLP(in_channels, widths)
 
-    def forward(
-        self, dense_xyz: torch.Tensor, sparse_xyz: torch.Tensor, skip: torch.Tensor, sparse_feats: torch.Tensor
-    ) -> torch.Tensor:
-        """Features (B, N_dense, C') at the dense points."""
-        return self.mlp(torch.cat([three_nn_interpolate(sparse_xyz, sparse_feats, dense_xyz), skip], -1))
+    def forward(self, skip: torch.Tensor, sparse_feats: torch.Tensor, index: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+        """Features (B, N_dense, C') at the dense points, from 3-NN indices and weights (B, N_dense, 3)."""
+        return self.mlp(torch.cat([blend(sparse_feats, index, weight), skip], -1))
 
 
 def fold_batch_norm(model: nn.Module) -> nn.Module:
@@ -176,8 +173,8 @@ class S4GNet(nn.Module):
         self.config = config
         levels = [3] + [mlp[-1] for mlp in config.sa_mlps]
         self.sa = nn.ModuleList(
-            SetAbstraction(0 if i == 0 else levels[i], *layer)
-            for i, layer in enumerate(zip(config.sa_centroids, config.sa_radii, config.sa_neighbours, config.sa_mlps))
+            SetAbstraction(0 if i == 0 else levels[i], radius, widths)
+            for i, (radius, widths) in enumerate(zip(config.sa_radii, config.sa_mlps))
         )
         self.fp = nn.ModuleList()
         coarse = levels[-1]
@@ -192,9 +189,10 @@ class S4GNet(nn.Module):
         self.width_head = _head(coarse, config.head_mlp, 1) if config.width_head else None
         self.anchor = config.translation_anchor * GRIPPER.finger_length
 
-    def forward(self, points: torch.Tensor) -> S4GOutput:
-        """Predictions for clouds `points` (B, N, 3), N ≥ sa_centroids[0], centred as the module docstring says."""
-        x = self.features(points)
+    def forward(self, points: torch.Tensor, neighbourhoods: Neighbourhoods | None = None) -> S4GOutput:
+        """Predictions for clouds `points` (B, N, 3), N ≥ sa_centroids[0], centred as the module docstring says;
+        their neighbourhoods are searched here unless given."""
+        x = self.features(points, neighbourhoods=neighbourhoods)
         return S4GOutput(self.score_head(x).float(), *self.poses_at(x, points), self.width_at(x))
 
     def width_at(self, features: torch.Tensor) -> torch.Tensor | None:
@@ -203,23 +201,31 @@ class S4GNet(nn.Module):
             return None
         return torch.sigmoid(self.width_head(features).float()[..., 0]) * GRIPPER.max_opening
 
-    def features(self, points: torch.Tensor, at: torch.Tensor | None = None) -> torch.Tensor:
+    def features(self, points: torch.Tensor, at: torch.Tensor | None = None,
+                 neighbourhoods: Neighbourhoods | None = None) -> torch.Tensor:
         """The backbone's per-point features (B, N, C) that the three heads read, or (B, M, C) at indices `at` (B, M).
 
         `at` restricts the last feature propagation to those input points: the detector asks only for
         the distinct points of a cloud drawn with replacement, whose copies would get equal features.
+        Given `neighbourhoods` (of all points, so without `at`) skip the search.
         """
         self._check_points(points)
+        if neighbourhoods is None:
+            neighbourhoods = find_neighbourhoods(points, self.config, at)
+        elif at is not None:
+            raise ValueError("features: give either `at` or precomputed neighbourhoods, not both")
+        else:
+            check_neighbourhoods(neighbourhoods, points, self.config)
         xyz, feats = [points], [points]
-        for layer in self.sa:
-            centres, level_feats = layer(xyz[-1], None if len(xyz) == 1 else feats[-1])
+        for layer, sample, ball in zip(self.sa, neighbourhoods.samples, neighbourhoods.balls):
+            centres, level_feats = layer(xyz[-1], None if len(xyz) == 1 else feats[-1], sample, ball)
             xyz.append(centres)
             feats.append(level_feats)
         if at is not None:
-            xyz[0], feats[0] = gather(points, at), gather(points, at)
+            feats[0] = gather(points, at)
         x = feats[-1]
-        for i, layer in enumerate(self.fp):
-            x = layer(xyz[-2 - i], xyz[-1 - i], feats[-2 - i], x)
+        for i, (layer, index, weight) in enumerate(zip(self.fp, neighbourhoods.blend_index, neighbourhoods.blend_weight)):
+            x = layer(feats[-2 - i], x, index, weight)
         return x
 
     def poses_at(self, features: torch.Tensor, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

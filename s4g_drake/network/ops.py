@@ -168,26 +168,28 @@ def _three_nn_dense(known: torch.Tensor, query: torch.Tensor) -> tuple[torch.Ten
     return torch.cat([f.values for f in found]), torch.cat([f.indices for f in found])
 
 
-def three_nn_interpolate(known_xyz: torch.Tensor, known_feats: torch.Tensor, query_xyz: torch.Tensor) -> torch.Tensor:
-    """Features (B, Q, C) at the query points: inverse-squared-distance weights over the 3 nearest known points.
-
-    PointNet++'s feature propagation (its eq. 2 with p = 2), exact at a query
-    point that coincides with a known one. The weights form a sparse
-    (B·Q) × (B·N) matrix with 3 entries a row, so the blend is one sparse
-    product, differentiable in known_feats, and never stores the (B, Q, 3, C)
-    gathered features.
-    """
-    _check_xyz("known_xyz", known_xyz)
-    if known_feats.dim() != 3 or known_feats.shape[:2] != known_xyz.shape[:2]:
-        raise ValueError(
-            f"known_feats must have shape (B, N, C) matching known_xyz {tuple(known_xyz.shape)}, got {tuple(known_feats.shape)}"
-        )
-    (b, n, c), q = known_feats.shape, query_xyz.shape[1]
+def three_nn_weights(known_xyz: torch.Tensor, query_xyz: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Indices and weights (B, Q, 3) of each query point's 3 nearest known points: inverse squared distances,
+    normalised to sum to 1 (PointNet++'s eq. 2 with p = 2), exact at a query point that coincides with a known one."""
     d2, index = three_nn(known_xyz, query_xyz)
     weight = 1.0 / (d2 + INTERPOLATION_EPS)
-    weight = (weight / weight.sum(-1, keepdim=True)).to(known_feats.dtype)
+    return index, weight / weight.sum(-1, keepdim=True)
+
+
+def blend(known_feats: torch.Tensor, index: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """Features (B, Q, C) blended from known_feats (B, N, C) at 3-NN indices and weights (B, Q, 3).
+
+    PointNet++'s feature propagation with `three_nn_weights`. The weights form a sparse (B·Q) × (B·N)
+    matrix with 3 entries a row, so the blend is one sparse product, differentiable in known_feats,
+    and never stores the (B, Q, 3, C) gathered features.
+    """
+    if known_feats.dim() != 3 or index.shape != weight.shape or index.shape[::2] != (known_feats.shape[0], 3):
+        raise ValueError(f"blend needs features (B, N, C) and indices and weights (B, Q, 3), got {tuple(known_feats.shape)}, "
+                         f"{tuple(index.shape)} and {tuple(weight.shape)}")
+    (b, n, c), q = known_feats.shape, index.shape[1]
     rows = torch.arange(b * q, device=index.device).repeat_interleave(3)
-    blend = torch.sparse_coo_tensor(
-        torch.stack([rows, _flat_index(index, n)]), weight.reshape(-1), (b * q, b * n), check_invariants=False
+    matrix = torch.sparse_coo_tensor(
+        torch.stack([rows, _flat_index(index, n)]), weight.to(known_feats.dtype).reshape(-1), (b * q, b * n),
+        check_invariants=False,
     )
-    return torch.sparse.mm(blend, known_feats.reshape(b * n, c)).view(b, q, c)
+    return torch.sparse.mm(matrix, known_feats.reshape(b * n, c)).view(b, q, c)

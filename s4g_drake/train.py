@@ -10,8 +10,13 @@
   the translation anchor, dropout and loss weights may differ).
 - Training is float32 only: under bf16 autocast one batch's gradient had a cosine similarity of 0.24
   with the float32 one (3× its norm), and a fine-tuning run diverged in its second epoch.
+- `workers` DataLoader worker processes make the batches and search their neighbourhoods (FPS, ball
+  query, 3-NN: s4g_drake.network.neighbourhoods) while the step runs; 0 searches them in the step. The
+  result is the same either way (docs/benchmarks.md, "Training throughput (issue 31)", has the speed).
 - After every epoch: validation on held-out scenes, TensorBoard scalars, and an atomic save of the
   checkpoint (`--out`) and of the full training state (`<out>.state.pt`) that `--resume` continues from.
+  A resumed run equals an uninterrupted one; a state made on another dataset card or network config is
+  refused.
 - The checkpoint holds the weights, the network config, the dataset's score thresholds and card hash,
   so a detector never runs a model with the wrong settings.
 - `device` "auto" trains on the GPU when torch sees one (CUDA), else on the CPU; "cuda" without one is
@@ -21,12 +26,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import pickle
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import torch
 from torch.utils.data import DataLoader
 from torch.utils.tensorboard import SummaryWriter
@@ -34,14 +40,23 @@ from tqdm import tqdm
 
 from s4g_drake.dataset.generate import code_version
 from s4g_drake.dataset.store import DatasetError, DatasetStore
-from s4g_drake.dataset.training import ViewSamples, card_hash, centre_batch, split_scenes
+from s4g_drake.dataset.training import ViewSamples, WithNeighbourhoods, card_hash, centre_batch, split_scenes
 from s4g_drake.network.config import config_from_dict, load_network_config
-from s4g_drake.network.losses import anchor_point, nearest_target, pose_terms, s4g_loss, symmetric_rotation_error_deg
+from s4g_drake.network.losses import (
+    LossTerms,
+    anchor_point,
+    nearest_target,
+    pose_terms,
+    s4g_loss,
+    symmetric_rotation_error_deg,
+)
 from s4g_drake.network.model import S4GNet
+from s4g_drake.network.neighbourhoods import Neighbourhoods, find_neighbourhoods
 from s4g_drake.outputs import write_atomic
 
 HALVINGS = 5
 DEVICES = ("auto", "cpu", "cuda")
+RESUME_CHECKS = {"card_hash": "dataset card", "network_config": "network config"}
 
 
 @dataclass(frozen=True)
@@ -59,6 +74,7 @@ class TrainOptions:
     halve_every: int | None = None
     targets: int = 1
     device: str = "auto"
+    workers: int = 1
 
 
 def resolve_device(name: str) -> torch.device:
@@ -78,6 +94,8 @@ def train(opts: TrainOptions) -> dict:
     """Train (or resume) to `opts.epochs`; returns the last validation metrics."""
     if opts.epochs < 1 or opts.batch_size < 1 or opts.targets < 1 or (opts.halve_every is not None and opts.halve_every < 1):
         raise DatasetError("--epochs, --batch-size, --targets and --halve-every must be >= 1")
+    if opts.workers < 0:
+        raise DatasetError(f"--workers must be >= 0, got {opts.workers}")
     device = resolve_device(opts.device)
     torch.set_num_threads(opts.threads)
     torch.manual_seed(opts.seed)
@@ -88,6 +106,8 @@ def train(opts: TrainOptions) -> dict:
     if config.width_head and not samples.has_widths():
         raise DatasetError(f"{opts.data} has no width labels (made before labels carried widths): regenerate it, or train "
                            "a config with width_head: false")
+    if opts.workers:
+        samples, held_out = WithNeighbourhoods(samples, config), WithNeighbourhoods(held_out, config)
     model = S4GNet(config)
     if opts.init is not None:
         model.load_state_dict(_initial_weights(Path(opts.init), config))
@@ -95,21 +115,21 @@ def train(opts: TrainOptions) -> dict:
     optimiser = torch.optim.Adam(model.parameters(), lr=opts.lr)
     step = opts.halve_every or max(1, opts.epochs // HALVINGS)
     schedule = torch.optim.lr_scheduler.StepLR(optimiser, step_size=step, gamma=0.5)
-    start, metrics = 0, {}
-    if opts.resume and state_path(opts.out).is_file():
-        start, metrics = _resume(state_path(opts.out), model, optimiser, schedule, device)
     data_params = DatasetStore(opts.data).params()
     meta = {"network_config": dataclasses.asdict(config), "thresholds": data_params["thresholds"],
             "data_seed": data_params["seed"], "card_hash": card_hash(opts.data), "code_version": code_version(),
             "init": str(opts.init) if opts.init is not None else None, "targets": opts.targets}
+    start, metrics = 0, {}
+    if opts.resume and state_path(opts.out).is_file():
+        start, metrics = _resume(state_path(opts.out), model, optimiser, schedule, device, meta)
     writer = SummaryWriter(str(Path(opts.out).parent / "runs" / Path(opts.out).stem))
     for epoch in range(start, opts.epochs):
         samples.set_epoch(epoch)
         loader = DataLoader(samples, opts.batch_size, shuffle=True, drop_last=len(samples) > opts.batch_size,
-                            generator=torch.Generator().manual_seed(opts.seed * 1000 + epoch))
-        losses = _train_epoch(model, optimiser, loader, config, epoch, opts.epochs, device)
+                            generator=torch.Generator().manual_seed(opts.seed * 1000 + epoch), num_workers=opts.workers)
+        losses = _train_epoch(model, optimiser, loader, epoch, opts.epochs, device)
         schedule.step()
-        metrics = {**losses, **validate(model, held_out, opts.batch_size, device)}
+        metrics = {**losses, **validate(model, held_out, opts.batch_size, device, opts.workers)}
         for name, value in metrics.items():
             writer.add_scalar(name, value, epoch + 1)
         writer.flush()
@@ -117,22 +137,31 @@ def train(opts: TrainOptions) -> dict:
         _save(opts.out, {"model": weights, "epoch": epoch + 1, "metrics": metrics, **meta})
         _save(state_path(opts.out), {"model": weights, "optimiser": _on_cpu(optimiser.state_dict()),
                                      "schedule": schedule.state_dict(), "torch_rng": torch.get_rng_state(),
-                                     "epoch": epoch + 1, "metrics": metrics})
+                                     "epoch": epoch + 1, "metrics": metrics,
+                                     **{key: meta[key] for key in RESUME_CHECKS}})
     writer.close()
     return metrics
 
 
-def _resume(path: Path, model: S4GNet, optimiser, schedule, device: torch.device) -> tuple[int, dict]:
+def _resume(path: Path, model: S4GNet, optimiser, schedule, device: torch.device, meta: dict) -> tuple[int, dict]:
     """Load the training state `path` into the model, optimiser, schedule and torch's generator; returns the
-    epochs it holds and their last metrics. A state that does not load is refused, not trained over."""
+    epochs it holds and their last metrics. A state that does not load, or was made on another dataset card
+    or network config than `meta`'s, is refused, not trained over."""
     try:
         state = torch.load(path, map_location=device, weights_only=False)
+    except (TypeError, RuntimeError, OSError, EOFError, pickle.UnpicklingError) as error:
+        raise DatasetError(f"--resume: {path} does not load ({str(error).splitlines()[0]}); remove it to train from the start") from None
+    differ = [name for key, name in RESUME_CHECKS.items() if not isinstance(state, dict) or state.get(key) != meta[key]]
+    if differ:
+        raise DatasetError(f"--resume: {path} was not trained on this {' and '.join(differ)}; resume with the --data and "
+                           f"--config it was trained with, or remove it to train from the start")
+    try:
         model.load_state_dict(state["model"])
         optimiser.load_state_dict(state["optimiser"])
         schedule.load_state_dict(state["schedule"])
-        torch.set_rng_state(state["torch_rng"])
+        torch.set_rng_state(state["torch_rng"].cpu())
         return state["epoch"], state["metrics"]
-    except (KeyError, TypeError, ValueError, RuntimeError, OSError, EOFError, pickle.UnpicklingError) as error:
+    except (KeyError, TypeError, ValueError, RuntimeError) as error:
         raise DatasetError(f"--resume: {path} is not a training state of this network ({str(error).splitlines()[0]}); "
                            f"remove it to train from the start") from None
 
@@ -152,8 +181,12 @@ def _initial_weights(path: Path, config) -> dict:
 
 
 def _on_device(batch: dict, device: torch.device) -> dict:
-    """The batch with every tensor on `device`."""
-    return {key: value.to(device) if isinstance(value, torch.Tensor) else value for key, value in batch.items()}
+    """The batch with every tensor, its neighbourhoods' included, on `device`."""
+    def move(value):
+        if isinstance(value, Neighbourhoods):
+            return value.map(lambda t: t.to(device))
+        return value.to(device) if isinstance(value, torch.Tensor) else value
+    return {key: move(value) for key, value in batch.items()}
 
 
 def _on_cpu(state):
@@ -167,20 +200,13 @@ def _on_cpu(state):
     return state
 
 
-def _train_epoch(model: S4GNet, optimiser, loader: DataLoader, config, epoch: int, epochs: int,
+def _train_epoch(model: S4GNet, optimiser, loader: DataLoader, epoch: int, epochs: int,
                  device: torch.device = torch.device("cpu")) -> dict:
     model.train()
     totals: dict[str, float] = {}
     bar = tqdm(loader, desc=f"epoch {epoch + 1}/{epochs}", leave=False)
     for batch in bar:
-        batch = _on_device(batch, device)
-        points, mean = centre_batch(batch["points"])
-        output = model(points)
-        terms = s4g_loss(output, batch["score_class"], batch["rotation"], _centred(batch["translation"], mean), config.loss,
-                         model.anchor, batch.get("target_mask"), batch.get("width"))
-        optimiser.zero_grad()
-        terms.total.backward()
-        optimiser.step()
+        terms = train_step(model, optimiser, _on_device(batch, device))
         for name, value in terms.as_floats().items():
             totals[name] = totals.get(name, 0.0) + value
         bar.set_postfix(loss=f"{terms.total.item():.3f}")
@@ -189,13 +215,36 @@ def _train_epoch(model: S4GNet, optimiser, loader: DataLoader, config, epoch: in
     return {f"loss/{name}": value / max(len(loader), 1) for name, value in totals.items()}
 
 
+def train_step(model: S4GNet, optimiser: torch.optim.Optimizer, batch: dict,
+               timer: Callable[[str], contextlib.AbstractContextManager] = contextlib.nullcontext) -> LossTerms:
+    """One optimiser step on a batch, searching its neighbourhoods unless it brings them; `timer(phase)`
+    wraps each phase (for the benchmark's breakdown)."""
+    with timer("neighbour search"):
+        points, mean = centre_batch(batch["points"])
+        neighbourhoods = batch.get("neighbourhoods")
+        if neighbourhoods is None:
+            neighbourhoods = find_neighbourhoods(points, model.config)
+    with timer("forward"):
+        output = model(points, neighbourhoods)
+    with timer("loss"):
+        terms = s4g_loss(output, batch["score_class"], batch["rotation"], _centred(batch["translation"], mean),
+                         model.config.loss, model.anchor, batch.get("target_mask"), batch.get("width"))
+    with timer("backward"):
+        optimiser.zero_grad()
+        terms.total.backward()
+    with timer("optimiser"):
+        optimiser.step()
+    return terms
+
+
 def _centred(translation: torch.Tensor, mean: torch.Tensor) -> torch.Tensor:
     """Translation labels (B, N, 3) or target sets (B, N, K, 3) minus each cloud's mean (B, 1, 3)."""
     return translation - (mean[:, :, None] if translation.dim() == 4 else mean)
 
 
 @torch.no_grad()
-def validate(model: S4GNet, held_out: ViewSamples, batch_size: int, device: torch.device = torch.device("cpu")) -> dict:
+def validate(model: S4GNet, held_out: ViewSamples | WithNeighbourhoods, batch_size: int,
+             device: torch.device = torch.device("cpu"), workers: int = 0) -> dict:
     """Score-class accuracy and top-class precision; rotation (deg) and translation (mm) errors on positives.
 
     The errors are to the stored (best-scored) label; with target sets, `val/nearest_*` are to the
@@ -206,10 +255,10 @@ def validate(model: S4GNet, held_out: ViewSamples, batch_size: int, device: torc
     errors: dict[str, list[torch.Tensor]] = {"rotation": [], "translation": [], "anchor": [], "nearest_rotation": [],
                                              "nearest_translation": [], "width": []}
     top = model.config.n_classes - 1
-    for batch in DataLoader(held_out, batch_size):
+    for batch in DataLoader(held_out, batch_size, num_workers=workers):
         batch = _on_device(batch, device)
         points, mean = centre_batch(batch["points"])
-        output = model(points)
+        output = model(points, batch.get("neighbourhoods"))
         predicted, labels = output.logits.argmax(-1), batch["score_class"]
         correct += (predicted == labels).sum().item()
         total += labels.numel()

@@ -1,19 +1,25 @@
 """`s4g-drake train` on a tiny dataset: checkpoints, resume, reproducibility, metadata."""
 
+import copy
 import json
+import shutil
 
 import pytest
 import torch
+from torch.utils.data import DataLoader
 
 from s4g_drake.dataset.store import DatasetError
-from s4g_drake.dataset.training import ViewSamples, split_scenes
-from s4g_drake.train import TrainOptions, resolve_device, state_path, train
+from s4g_drake.dataset.training import ViewSamples, WithNeighbourhoods, split_scenes
+from s4g_drake.network.config import load_network_config
+from s4g_drake.network.model import S4GNet
+from s4g_drake.train import TrainOptions, resolve_device, state_path, train, train_step
 
 def _weights(path):
     return torch.load(path, weights_only=False)["model"]
 
 
 def test_training_checkpoints_each_epoch_and_resumes(small_dataset, tiny_config, tmp_path):
+    """The resumed run (loader workers searching the neighbourhoods) equals a straight one (searching them in the step)."""
     out = tmp_path / "a" / "model.pt"
     train(TrainOptions(small_dataset, out, tiny_config, epochs=1, batch_size=2))
     first = torch.load(out, weights_only=False)
@@ -24,9 +30,44 @@ def test_training_checkpoints_each_epoch_and_resumes(small_dataset, tiny_config,
     assert torch.load(out, weights_only=False)["epoch"] == 2
     assert 0.0 <= metrics["val/score_accuracy"] <= 1.0
     straight = tmp_path / "b" / "model.pt"
-    train(TrainOptions(small_dataset, straight, tiny_config, epochs=2, batch_size=2))
+    train(TrainOptions(small_dataset, straight, tiny_config, epochs=2, batch_size=2, workers=0))
     for name, value in _weights(straight).items():
-        torch.testing.assert_close(value, _weights(out)[name], msg=name)
+        torch.testing.assert_close(value, _weights(out)[name], rtol=0, atol=0, msg=name)
+
+
+def test_resume_refuses_a_state_of_another_dataset_card_or_network_config(small_dataset, tiny_config, tmp_path):
+    out = tmp_path / "run" / "model.pt"
+    train(TrainOptions(small_dataset, out, tiny_config, epochs=1, batch_size=2, workers=0))
+    other = tmp_path / "other.yaml"
+    other.write_text(open(tiny_config).read() + "score_dropout: 0.25\n")
+    with pytest.raises(DatasetError, match=r"was not trained on this network config; resume with the --data and --config"):
+        train(TrainOptions(small_dataset, out, str(other), epochs=2, batch_size=2, resume=True, workers=0))
+    moved = shutil.copytree(small_dataset, tmp_path / "data")
+    card = json.loads((moved / "card.json").read_text())
+    (moved / "card.json").write_text(json.dumps({**card, "scenes": card["scenes"] + 1}))
+    with pytest.raises(DatasetError, match=r"was not trained on this dataset card; resume"):
+        train(TrainOptions(moved, out, tiny_config, epochs=2, batch_size=2, resume=True, workers=0))
+    assert torch.load(state_path(out), weights_only=False)["epoch"] == 1
+
+
+def test_neighbourhoods_from_loader_workers_give_the_plain_steps_loss_and_gradients(small_dataset, tiny_config):
+    """Bit for bit: the workers search the same neighbourhoods on the same centred clouds as the step would."""
+    config = load_network_config(tiny_config)
+    samples = ViewSamples(small_dataset, split_scenes(small_dataset)[0], config.num_points, augment=True)
+    plain = next(iter(DataLoader(samples, 3)))
+    fast = next(iter(DataLoader(WithNeighbourhoods(samples, config), 3, num_workers=1)))
+    torch.manual_seed(0)
+    models = [S4GNet(config).train()]
+    models.append(copy.deepcopy(models[0]))
+    results = []
+    for model, batch in zip(models, (plain, fast)):
+        torch.manual_seed(1)  # the same dropout masks
+        terms = train_step(model, torch.optim.Adam(model.parameters()), batch)
+        results.append((terms.as_floats(), [p.grad for p in model.parameters()], list(model.state_dict().values())))
+    (plain_loss, plain_grads, plain_after), (fast_loss, fast_grads, fast_after) = results
+    assert fast_loss == plain_loss
+    for a, b in zip(plain_grads + plain_after, fast_grads + fast_after):
+        torch.testing.assert_close(b, a, rtol=0, atol=0)
 
 
 def test_samples_hold_one_eighth_positives_and_jitter_moves_labels_rigidly(small_dataset):
@@ -74,6 +115,8 @@ def test_the_device_is_the_gpu_when_torch_sees_one_and_a_missing_gpu_is_refused(
     assert not (tmp_path / "g.pt").exists()
     with pytest.raises(DatasetError, match="--device must be one of auto, cpu, cuda"):
         resolve_device("tpu")
+    with pytest.raises(DatasetError, match="--workers must be >= 0"):
+        train(TrainOptions(small_dataset, tmp_path / "w.pt", tiny_config, epochs=1, workers=-1))
     monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
     assert resolve_device("auto") == torch.device("cuda") and resolve_device("cuda") == torch.device("cuda")
     assert resolve_device("cpu") == torch.device("cpu")

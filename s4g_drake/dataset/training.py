@@ -8,7 +8,8 @@ labels alike. With `targets` K > 1 each point's labels are its target set
 (s4g_drake.dataset.targets): rotation (N, K, 3, 3), translation (N, K, 3) and
 target_mask (N, K), padded with copies of the stored label. Points are returned in the world frame; the model wants them
 centred on the cloud's mean (see s4g_drake.network.model), which
-`centre_batch` does.
+`centre_batch` does. `WithNeighbourhoods` adds each item's network neighbourhoods, so DataLoader
+workers search them while the training step runs.
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ from s4g_drake.dataset.generate import load_objects
 from s4g_drake.dataset.store import DatasetError, DatasetStore
 from s4g_drake.dataset.targets import SceneTargets, label_indices, point_targets, scene_targets
 from s4g_drake.labels import object_grasps
+from s4g_drake.network.config import NetworkConfig
+from s4g_drake.network.neighbourhoods import find_neighbourhoods
 
 POSITIVE_FRACTION = 1 / 8
 JITTER_DEGREES = 5.0
@@ -135,6 +138,29 @@ class ViewSamples(Dataset):
         if n_negative:
             parts.append(rng.choice(negative, n_negative, replace=len(negative) < n_negative))
         return rng.permutation(np.concatenate(parts))
+
+
+class WithNeighbourhoods(Dataset):
+    """ViewSamples' items with the neighbourhoods (s4g_drake.network.neighbourhoods) of their centred cloud
+    under "neighbourhoods": where a DataLoader worker makes the items, the search leaves the training step.
+
+    The cloud is centred by `centre_batch` as the step centres the batch, so the step's network sees
+    the points the neighbourhoods were searched on, bit for bit.
+    """
+
+    def __init__(self, samples: ViewSamples, config: NetworkConfig):
+        self.samples, self.config = samples, config
+
+    def set_epoch(self, epoch: int) -> None:
+        self.samples.set_epoch(epoch)
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def __getitem__(self, k: int) -> dict:
+        item = self.samples[k]
+        centred, _ = centre_batch(item["points"][None])
+        return {**item, "neighbourhoods": find_neighbourhoods(centred, self.config).map(lambda t: t[0])}
 
 
 def _jitter(points: np.ndarray, rotation: np.ndarray, translation: np.ndarray, rng: np.random.Generator):

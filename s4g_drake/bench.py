@@ -1,4 +1,4 @@
-"""Benchmarks: `python -m s4g_drake.bench scene|generate|detect|clear`.
+"""Benchmarks: `python -m s4g_drake.bench scene|generate|detect|clear|train`.
 
 Prints wall times; record them in docs/benchmarks.md with the machine and
 date. Run pinned to one core for the issue's goal: `taskset -c 0 python -m
@@ -8,27 +8,34 @@ s4g_drake.bench scene`.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import multiprocessing
 import os
 import platform
 import resource
 import statistics
 import tempfile
 import time
+from collections import defaultdict
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 import torch
+from torch.utils.data import DataLoader, RandomSampler
 
 from s4g_drake.cloud_ops import workspace_box
 from s4g_drake.config import load_workcell_config
-from s4g_drake.dataset.generate import GenerationParams, generate
+from s4g_drake.dataset.generate import GenerationParams, generate, prepare
 from s4g_drake.dataset.store import DatasetStore
+from s4g_drake.dataset.training import ViewSamples, WithNeighbourhoods, split_scenes
 from s4g_drake.detector import DetectionTiming, S4GDetector
 from s4g_drake.labels import build_object_grasps, class_thresholds, object_grasps
 from s4g_drake.network.config import load_network_config
 from s4g_drake.network.model import S4GNet
 from s4g_drake.network.precision import PRECISIONS
+from s4g_drake.train import train_step
 from s4g_drake.trials import TrialOptions, run_trials
 from s4g_drake.objects import default_library
 from s4g_drake.scene_cloud import sample_complete_cloud
@@ -196,6 +203,94 @@ def _median(rows: list[dict], key: str) -> float:
     return statistics.median(r[key] for r in rows) if rows else float("nan")
 
 
+TRAIN_PHASES = ("data loading", "neighbour search", "forward", "loss", "backward", "optimiser")
+
+
+def bench_train(data: Path | None, scenes: int, config: str, batch_size: int, steps: int, threads: int, workers: int,
+                rounds: int) -> list[str]:
+    """Training throughput of the plain path (neighbourhoods searched in the step, no loader worker, one thread;
+    also on `threads` threads when that is more) and of the fast one (`threads` threads, `workers` loader workers
+    searching them), with each path's CPU time, time per batch by phase and peak memory.
+
+    Every path runs in a fresh process, `rounds` times in turn so that a changing background load falls on
+    each alike; rates are the median round's. Without `data`, a dataset of `scenes` scenes is generated first.
+    """
+    paths = {"plain, 1 thread": (1, 0), **({f"plain, {threads} threads": (threads, 0)} if threads > 1 else {}),
+             f"fast, {threads} thread(s) + {workers} loader worker(s)": (threads, workers)}
+    load = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory() as folder:
+        root = data if data is not None else _bench_dataset(Path(folder) / "data", scenes)
+        runs: dict[str, list[dict]] = {name: [] for name in paths}
+        for _ in range(rounds):
+            for name, (path_threads, path_workers) in paths.items():
+                with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+                    runs[name].append(pool.submit(_train_run, root, config, batch_size, steps, path_threads, path_workers).result())
+    net = load_network_config(config)
+    lines = [f"machine: {machine_description()}; load average {load:.1f} at the start",
+             f"train: {config} config ({net.num_points} points), batch {batch_size}, {steps} timed steps after one warm-up, "
+             f"{rounds} rounds, data {data if data is not None else f'generated ({scenes} scenes)'}"]
+    medians = {name: sorted(results, key=lambda r: r["samples_per_s"])[len(results) // 2] for name, results in runs.items()}
+    for name, median in medians.items():
+        each = ", ".join(f"{r['samples_per_s']:.2f}" for r in runs[name])
+        phases = ", ".join(f"{phase} {1000 * median['phases'].get(phase, 0.0):.0f} ms" for phase in TRAIN_PHASES)
+        worker = f", each loader worker {median['worker_rss_mb']:.0f} MB" if median["worker_rss_mb"] else ""
+        workers_cpu = f" + {median['worker_cpu_per_sample']:.2f} s in the workers" if median["worker_rss_mb"] else ""
+        lines.append(f"  {name}: {median['samples_per_s']:.2f} samples/s (rounds: {each}); CPU {median['cpu_per_sample']:.2f} s "
+                     f"a sample{workers_cpu}; per batch {phases}; peak RSS {median['rss_mb']:.0f} MB{worker}")
+    *plain, fast = medians
+    lines.append("  fast path speedup: " + ", ".join(
+        f"{medians[fast]['samples_per_s'] / medians[p]['samples_per_s']:.2f}x over {p}" for p in plain))
+    return lines
+
+
+def _bench_dataset(out: Path, scenes: int) -> Path:
+    """A freshly generated dataset of `scenes` scenes (4 views each) in `out`."""
+    config = load_workcell_config()
+    store, params = prepare(out, 0, 4, 0.003, "default", config)
+    generate(store, params, config, scenes, 1)
+    return out
+
+
+def _train_run(data: Path, config: str, batch_size: int, steps: int, threads: int, workers: int) -> dict:
+    """Samples/s of `steps` training steps after a warm-up one, CPU seconds per sample (this process and its loader
+    workers), mean wall seconds per batch by phase, peak RSS (MB)."""
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    net = load_network_config(config)
+    samples = ViewSamples(data, split_scenes(data)[0], net.num_points, augment=True)
+    draws = RandomSampler(samples, num_samples=(steps + 1) * batch_size, generator=torch.Generator().manual_seed(0))
+    loader = iter(DataLoader(WithNeighbourhoods(samples, net) if workers else samples, batch_size, sampler=draws,
+                             num_workers=workers))
+    model = S4GNet(net).train()
+    optimiser = torch.optim.Adam(model.parameters(), lr=1e-3)
+    seconds: dict[str, float] = defaultdict(float)
+    timer = _phase_timer(seconds)
+    for step in range(steps + 1):
+        if step == 1:
+            seconds.clear()
+            start, cpu = time.perf_counter(), time.process_time()
+        with timer("data loading"):
+            batch = next(loader)
+        train_step(model, optimiser, batch, timer)
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+    del loader  # joins the loader workers, whose CPU time and peak RSS RUSAGE_CHILDREN then holds
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return {"samples_per_s": steps * batch_size / wall, "phases": {k: v / steps for k, v in seconds.items()},
+            "cpu_per_sample": cpu / (steps * batch_size), "worker_cpu_per_sample": (children.ru_utime + children.ru_stime) / ((steps + 1) * batch_size),
+            "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+            "worker_rss_mb": children.ru_maxrss / 1024 if workers else 0.0}
+
+
+def _phase_timer(seconds: dict[str, float]):
+    """A `timer(phase)` context that adds each phase's wall seconds to `seconds[phase]`."""
+    @contextlib.contextmanager
+    def timer(phase: str):
+        start = time.perf_counter()
+        yield
+        seconds[phase] += time.perf_counter() - start
+    return timer
+
+
 def _settled(library, n_objects, seed, config):
     scene = synthesize_scene(library, n_objects, seed, config)
     return scene.station, scene.context
@@ -221,6 +316,15 @@ def main(argv: list[str] | None = None) -> None:
     clear.add_argument("--objects", type=int, default=10)
     clear.add_argument("--attempts", type=int, default=15)
     clear.add_argument("--seed", type=int, default=0)
+    training = commands.add_parser("train", help="training throughput, plain and fast paths side by side")
+    training.add_argument("--data", type=Path, default=None, help="a generated dataset (default: generate --scenes)")
+    training.add_argument("--scenes", type=int, default=4)
+    training.add_argument("--config", default="cpu")
+    training.add_argument("--batch-size", type=int, default=4)
+    training.add_argument("--steps", type=int, default=8)
+    training.add_argument("--threads", type=int, default=1)
+    training.add_argument("--workers", type=int, default=1)
+    training.add_argument("--rounds", type=int, default=2)
     args = parser.parse_args(argv)
     if args.command == "clear":
         print("\n".join(bench_clear(args.method, args.objects, args.attempts, args.seed)))
@@ -231,6 +335,9 @@ def main(argv: list[str] | None = None) -> None:
         print("\n".join(bench_detect(args.runs, args.configs, args.precisions)))
     elif args.command == "generate":
         print("\n".join(bench_generate(args.scenes, args.workers, args.views)))
+    elif args.command == "train":
+        print("\n".join(bench_train(args.data, args.scenes, args.config, args.batch_size, args.steps, args.threads,
+                                     args.workers, args.rounds)))
 
 
 if __name__ == "__main__":

@@ -503,6 +503,24 @@ def test_network_overfits_one_scene(one_thread: None) -> None:
     assert (out.translation[0, viable] - t[0, viable]).norm(dim=-1).median() < 0.005
 
 
+def test_training_max_pool_gives_the_weights_the_gradients_of_amax_over_repeated_members() -> None:
+    torch.manual_seed(7)
+    model = S4GNet(tiny_config()).double().train()
+    base = scene_cloud(model.config.num_points // 2, seed=8).double()
+    points = base[:, torch.from_numpy(np.random.default_rng(1).choice(base.shape[1], model.config.num_points))]
+    found = find_neighbourhoods(points, model.config)
+    layer, sample, ball = model.sa[0], found.samples[0], found.balls[0]
+    assert (ball.sort(-1).values.diff(dim=-1) == 0).any(), "the balls should repeat members (padding, points drawn twice)"
+    weights = list(layer.parameters())
+    centres, pooled = layer(points, None, sample, ball)
+    grouped = (gather(points, ball) - centres[:, :, None]) / layer.radius
+    reference = layer.mlp(grouped).amax(2)
+    torch.testing.assert_close(pooled, reference, rtol=0, atol=0)
+    probe = torch.randn_like(pooled)
+    for got, want in zip(torch.autograd.grad((pooled * probe).sum(), weights), torch.autograd.grad((reference * probe).sum(), weights)):
+        torch.testing.assert_close(got, want, rtol=1e-10, atol=1e-12)
+
+
 def test_folded_batch_norm_and_pose_heads_on_chosen_points_match_the_full_pass() -> None:
     torch.manual_seed(3)
     model = S4GNet(tiny_config())

@@ -59,6 +59,9 @@ class SetAbstraction(nn.Module):
     """FPS centroids and their balls (s4g_drake.network.neighbourhoods) → shared MLP on [relative xyz / radius,
     features] → max-pool over the ball.
 
+    Training pools with `max`, whose backward routes each gradient to one member by index, about twice
+    as fast as `amax`'s, which spreads it over tied members by masks; a tie is a repeated member (padding,
+    or a point drawn twice), whose identical rows make the weights' gradients equal either way.
     Relative coordinates are divided by the radius so they are O(1) at every level. In eval mode a
     ball's repeated members (padding, or copies of one point when a cloud was drawn with replacement,
     as the detector does to reach 25600 points) go through the MLP once: the max over a multiset is the
@@ -80,7 +83,7 @@ class SetAbstraction(nn.Module):
         grouped = (gather(xyz, ball) - centres[:, :, None]) / self.radius
         if feats is not None:
             grouped = torch.cat([grouped, gather(feats, ball)], -1)
-        return centres, self.mlp(grouped).amax(2)
+        return centres, self.mlp(grouped).max(2).values
 
     def _pool_distinct(self, xyz: torch.Tensor, feats: torch.Tensor | None, centres: torch.Tensor, ball: torch.Tensor) -> torch.Tensor:
         """The max-pooled MLP over each ball's distinct members.

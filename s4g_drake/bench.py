@@ -35,7 +35,7 @@ from s4g_drake.labels import build_object_grasps, class_thresholds, object_grasp
 from s4g_drake.network.config import load_network_config
 from s4g_drake.network.model import S4GNet
 from s4g_drake.network.precision import PRECISIONS
-from s4g_drake.train import train_step
+from s4g_drake.train import keep_freed_memory, train_step
 from s4g_drake.trials import TrialOptions, run_trials
 from s4g_drake.objects import default_library
 from s4g_drake.scene_cloud import sample_complete_cloud
@@ -208,23 +208,24 @@ TRAIN_PHASES = ("data loading", "neighbour search", "forward", "loss", "backward
 
 def bench_train(data: Path | None, scenes: int, config: str, batch_size: int, steps: int, threads: int, workers: int,
                 rounds: int) -> list[str]:
-    """Training throughput of the plain path (neighbourhoods searched in the step, no loader worker, one thread;
-    also on `threads` threads when that is more) and of the fast one (`threads` threads, `workers` loader workers
-    searching them), with each path's CPU time, time per batch by phase and peak memory.
+    """Training throughput of the plain path (neighbourhoods searched in the step, no loader worker, glibc's
+    default malloc, one thread; also on `threads` threads when that is more) and of the fast one, as `train` runs:
+    `threads` threads, `workers` loader workers searching the neighbourhoods, freed memory kept for reuse
+    (s4g_drake.train.keep_freed_memory). With each path's CPU time, time per batch by phase and peak memory.
 
     Every path runs in a fresh process, `rounds` times in turn so that a changing background load falls on
     each alike; rates are the median round's. Without `data`, a dataset of `scenes` scenes is generated first.
     """
-    paths = {"plain, 1 thread": (1, 0), **({f"plain, {threads} threads": (threads, 0)} if threads > 1 else {}),
-             f"fast, {threads} thread(s) + {workers} loader worker(s)": (threads, workers)}
+    paths = {"plain, 1 thread": (1, 0, False), **({f"plain, {threads} threads": (threads, 0, False)} if threads > 1 else {}),
+             f"fast, {threads} thread(s) + {workers} loader worker(s)": (threads, workers, True)}
     load = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as folder:
         root = data if data is not None else _bench_dataset(Path(folder) / "data", scenes)
         runs: dict[str, list[dict]] = {name: [] for name in paths}
         for _ in range(rounds):
-            for name, (path_threads, path_workers) in paths.items():
+            for name, path in paths.items():
                 with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
-                    runs[name].append(pool.submit(_train_run, root, config, batch_size, steps, path_threads, path_workers).result())
+                    runs[name].append(pool.submit(_train_run, root, config, batch_size, steps, *path).result())
     net = load_network_config(config)
     lines = [f"machine: {machine_description()}; load average {load:.1f} at the start",
              f"train: {config} config ({net.num_points} points), batch {batch_size}, {steps} timed steps after one warm-up, "
@@ -251,9 +252,11 @@ def _bench_dataset(out: Path, scenes: int) -> Path:
     return out
 
 
-def _train_run(data: Path, config: str, batch_size: int, steps: int, threads: int, workers: int) -> dict:
+def _train_run(data: Path, config: str, batch_size: int, steps: int, threads: int, workers: int, keep: bool) -> dict:
     """Samples/s of `steps` training steps after a warm-up one, CPU seconds per sample (this process and its loader
-    workers), mean wall seconds per batch by phase, peak RSS (MB)."""
+    workers), mean wall seconds per batch by phase, peak RSS (MB); `keep` keeps freed memory for reuse."""
+    if keep:
+        keep_freed_memory()
     torch.set_num_threads(threads)
     torch.manual_seed(0)
     net = load_network_config(config)

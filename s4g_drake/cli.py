@@ -241,7 +241,8 @@ def build_parser() -> argparse.ArgumentParser:
     training.add_argument("--batch-size", type=_positive_int, default=4)
     training.add_argument("--seed", type=_seed, default=0)
     training.add_argument("--resume", action="store_true", help="continue from <out>.state.pt")
-    training.add_argument("--threads", type=_positive_int, default=2, help="torch CPU threads")
+    training.add_argument("--threads", type=_positive_int, default=1,
+                          help="torch CPU threads (a second is no faster on a 2-vCPU machine, where the loader worker takes the other)")
     training.add_argument("--workers", type=_non_negative_int, default=1,
                           help="DataLoader worker processes that load batches and search their neighbourhoods (0: in the step)")
     training.add_argument("--device", choices=DEVICES, default="auto", help="auto: the CUDA GPU when torch sees one, else the CPU")

@@ -11,8 +11,10 @@
 - Training is float32 only: under bf16 autocast one batch's gradient had a cosine similarity of 0.24
   with the float32 one (3× its norm), and a fine-tuning run diverged in its second epoch.
 - `workers` DataLoader worker processes make the batches and search their neighbourhoods (FPS, ball
-  query, 3-NN: s4g_drake.network.neighbourhoods) while the step runs; 0 searches them in the step. The
-  result is the same either way (docs/benchmarks.md, "Training throughput (issue 31)", has the speed).
+  query, 3-NN: s4g_drake.network.neighbourhoods) while the step runs on `threads` torch threads; 0
+  searches them in the step. The result is the same either way. One thread is the default: on a 2-vCPU
+  machine a second is no faster and the worker takes the other vCPU (docs/benchmarks.md, "Training
+  throughput (issue 31)").
 - After every epoch: validation on held-out scenes, TensorBoard scalars, and an atomic save of the
   checkpoint (`--out`) and of the full training state (`<out>.state.pt`) that `--resume` continues from.
   A resumed run equals an uninterrupted one; a state made on another dataset card or network config is
@@ -27,6 +29,7 @@
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import dataclasses
 import pickle
 from collections.abc import Callable
@@ -57,6 +60,8 @@ from s4g_drake.outputs import write_atomic
 HALVINGS = 5
 DEVICES = ("auto", "cpu", "cuda")
 RESUME_CHECKS = {"card_hash": "dataset card", "network_config": "network config"}
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters
+_KEEP_BYTES = 1 << 30
 
 
 @dataclass(frozen=True)
@@ -69,7 +74,7 @@ class TrainOptions:
     lr: float = 1e-3
     seed: int = 0
     resume: bool = False
-    threads: int = 2
+    threads: int = 1
     init: Path | None = None
     halve_every: int | None = None
     targets: int = 1
@@ -86,6 +91,21 @@ def resolve_device(name: str) -> torch.device:
     return torch.device("cuda" if name == "cuda" or (name == "auto" and torch.cuda.is_available()) else "cpu")
 
 
+def keep_freed_memory() -> None:
+    """Have glibc's malloc keep freed blocks of up to 1 GiB for reuse instead of unmapping them.
+
+    A step allocates and frees activations of tens of MB, which glibc would otherwise map fresh every
+    time: 89,000 page faults and 0.21 s of system time a step of the cpu config, 0.03 s with this. A
+    no-op where the C library is not glibc.
+    """
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:
+        return
+    libc.mallopt(_M_MMAP_THRESHOLD, _KEEP_BYTES)
+    libc.mallopt(_M_TRIM_THRESHOLD, _KEEP_BYTES)
+
+
 def state_path(out: Path) -> Path:
     return Path(out).with_suffix(".state.pt")
 
@@ -97,6 +117,7 @@ def train(opts: TrainOptions) -> dict:
     if opts.workers < 0:
         raise DatasetError(f"--workers must be >= 0, got {opts.workers}")
     device = resolve_device(opts.device)
+    keep_freed_memory()
     torch.set_num_threads(opts.threads)
     torch.manual_seed(opts.seed)
     config = load_network_config(opts.config)
@@ -150,7 +171,8 @@ def _resume(path: Path, model: S4GNet, optimiser, schedule, device: torch.device
     try:
         state = torch.load(path, map_location=device, weights_only=False)
     except (TypeError, RuntimeError, OSError, EOFError, pickle.UnpicklingError) as error:
-        raise DatasetError(f"--resume: {path} does not load ({str(error).splitlines()[0]}); remove it to train from the start") from None
+        raise DatasetError(f"--resume: {path} is not a training state ({str(error).splitlines()[0]}); remove it to train from "
+                           "the start") from None
     differ = [name for key, name in RESUME_CHECKS.items() if not isinstance(state, dict) or state.get(key) != meta[key]]
     if differ:
         raise DatasetError(f"--resume: {path} was not trained on this {' and '.join(differ)}; resume with the --data and "

@@ -204,6 +204,8 @@ def _median(rows: list[dict], key: str) -> float:
 
 
 TRAIN_PHASES = ("data loading", "neighbour search", "forward", "loss", "backward", "optimiser")
+# Loader workers start as `train`'s do on Linux, forked, not by the spawn that started the path's process.
+_LOADER_START = "fork" if "fork" in multiprocessing.get_all_start_methods() else None
 
 
 def bench_train(data: Path | None, scenes: int, config: str, batch_size: int, steps: int, threads: int, workers: int,
@@ -263,7 +265,7 @@ def _train_run(data: Path, config: str, batch_size: int, steps: int, threads: in
     samples = ViewSamples(data, split_scenes(data)[0], net.num_points, augment=True)
     draws = RandomSampler(samples, num_samples=(steps + 1) * batch_size, generator=torch.Generator().manual_seed(0))
     loader = iter(DataLoader(WithNeighbourhoods(samples, net) if workers else samples, batch_size, sampler=draws,
-                             num_workers=workers))
+                             num_workers=workers, multiprocessing_context=_LOADER_START if workers else None))
     model = S4GNet(net).train()
     optimiser = torch.optim.Adam(model.parameters(), lr=1e-3)
     seconds: dict[str, float] = defaultdict(float)

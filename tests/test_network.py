@@ -13,6 +13,7 @@ from scipy.spatial import cKDTree
 
 from s4g_drake.config import ConfigError
 from s4g_drake.network.model import fold_batch_norm
+from s4g_drake.network.neighbourhoods import find_neighbourhoods
 from s4g_drake.geometry import rotation_from_6d
 from s4g_drake.gripper import GRIPPER
 from s4g_drake.network import (
@@ -21,6 +22,7 @@ from s4g_drake.network import (
     S4GNet,
     S4GOutput,
     ball_query,
+    blend,
     farthest_point_sample,
     gather,
     load_network_config,
@@ -28,7 +30,7 @@ from s4g_drake.network import (
     s4g_loss,
     symmetric_rotation_error_deg,
     symmetric_rotation_loss,
-    three_nn_interpolate,
+    three_nn_weights,
 )
 
 FLIP = torch.diag(torch.tensor([1.0, -1.0, -1.0]))
@@ -311,9 +313,9 @@ def test_three_nn_interpolation_is_exact_for_a_linear_field_at_equidistant_point
     centroids = (
         known[5 * 20 + 5] + np.c_[SPACING * (np.arange(8) + 0.5), np.full(8, SPACING * np.sqrt(3) / 6), np.zeros(8)]
     )
-    at_centroids = three_nn_interpolate(as_cloud(known), as_cloud(field), as_cloud(centroids))[0].numpy()
+    at_centroids = blend(as_cloud(field), *three_nn_weights(as_cloud(known), as_cloud(centroids)))[0].numpy()
     assert np.allclose(at_centroids, centroids @ LINEAR[0] + LINEAR[1], atol=1e-9)
-    at_known = three_nn_interpolate(as_cloud(known), as_cloud(field), as_cloud(known[::7]))[0].numpy()
+    at_known = blend(as_cloud(field), *three_nn_weights(as_cloud(known), as_cloud(known[::7])))[0].numpy()
     assert np.allclose(at_known, field[::7], atol=1e-6)
 
 
@@ -327,9 +329,9 @@ def test_three_nn_interpolation_backends_agree_and_propagate_gradients() -> None
     d_tree, i_tree = ops._three_nn_kdtree(known[1], query[1])
     d_dense, i_dense = ops._three_nn_dense(known[1], query[1])
     assert torch.equal(i_tree, i_dense) and torch.allclose(d_tree, d_dense, atol=1e-12)
-    constant = three_nn_interpolate(known, torch.ones(2, 200, 1, dtype=torch.float64), query)
+    constant = blend(torch.ones(2, 200, 1, dtype=torch.float64), *three_nn_weights(known, query))
     assert torch.allclose(constant, torch.ones_like(constant))
-    out = three_nn_interpolate(known, feats, query)
+    out = blend(feats, *three_nn_weights(known, query))
     out.sum().backward()
     assert torch.allclose(feats.grad.sum(1), torch.full((2, 5), 700.0, dtype=torch.float64))
 
@@ -433,6 +435,12 @@ def test_network_rejects_bad_input() -> None:
         farthest_point_sample(torch.zeros(1, 10, 3), 11)
     with pytest.raises(ValueError, match="batch size"):
         ball_query(torch.zeros(2, 10, 3), torch.zeros(1, 2, 3), 0.1, 4)
+    points = scene_cloud(1024)
+    other = find_neighbourhoods(points[:, :512], net.config)
+    with pytest.raises(ValueError, match=r"neighbourhoods do not fit points \(B, N\) = \(1, 1024\)"):
+        net(points, other)
+    with pytest.raises(ValueError, match="either `at` or precomputed neighbourhoods"):
+        net.features(points, torch.zeros(1, 3, dtype=torch.long), find_neighbourhoods(points, net.config))
 
 
 def test_loss_rejects_mismatched_labels() -> None:
@@ -493,6 +501,24 @@ def test_network_overfits_one_scene(one_thread: None) -> None:
     assert (out.logits[0].argmax(-1) == classes[0]).float().mean() > 0.95
     assert symmetric_rotation_error_deg(out.rotation[0, viable], R[0, viable]).median() < 5.0
     assert (out.translation[0, viable] - t[0, viable]).norm(dim=-1).median() < 0.005
+
+
+def test_training_max_pool_gives_the_weights_the_gradients_of_amax_over_repeated_members() -> None:
+    torch.manual_seed(7)
+    model = S4GNet(tiny_config()).double().train()
+    base = scene_cloud(model.config.num_points // 2, seed=8).double()
+    points = base[:, torch.from_numpy(np.random.default_rng(1).choice(base.shape[1], model.config.num_points))]
+    found = find_neighbourhoods(points, model.config)
+    layer, sample, ball = model.sa[0], found.samples[0], found.balls[0]
+    assert (ball.sort(-1).values.diff(dim=-1) == 0).any(), "the balls should repeat members (padding, points drawn twice)"
+    weights = list(layer.parameters())
+    centres, pooled = layer(points, None, sample, ball)
+    grouped = (gather(points, ball) - centres[:, :, None]) / layer.radius
+    reference = layer.mlp(grouped).amax(2)
+    torch.testing.assert_close(pooled, reference, rtol=0, atol=0)
+    probe = torch.randn_like(pooled)
+    for got, want in zip(torch.autograd.grad((pooled * probe).sum(), weights), torch.autograd.grad((reference * probe).sum(), weights)):
+        torch.testing.assert_close(got, want, rtol=1e-10, atol=1e-12)
 
 
 def test_folded_batch_norm_and_pose_heads_on_chosen_points_match_the_full_pass() -> None:

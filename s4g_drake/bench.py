@@ -18,6 +18,7 @@ import statistics
 import tempfile
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -281,12 +282,13 @@ def _train_run(data: Path, config: str, batch_size: int, steps: int, threads: in
     del loader  # joins the loader workers, whose CPU time and peak RSS RUSAGE_CHILDREN then holds
     children = resource.getrusage(resource.RUSAGE_CHILDREN)
     return {"samples_per_s": steps * batch_size / wall, "phases": {k: v / steps for k, v in seconds.items()},
-            "cpu_per_sample": cpu / (steps * batch_size), "worker_cpu_per_sample": (children.ru_utime + children.ru_stime) / ((steps + 1) * batch_size),
+            "cpu_per_sample": cpu / (steps * batch_size),
+            "worker_cpu_per_sample": (children.ru_utime + children.ru_stime) / ((steps + 1) * batch_size),
             "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
             "worker_rss_mb": children.ru_maxrss / 1024 if workers else 0.0}
 
 
-def _phase_timer(seconds: dict[str, float]):
+def _phase_timer(seconds: dict[str, float]) -> Callable[[str], contextlib.AbstractContextManager]:
     """A `timer(phase)` context that adds each phase's wall seconds to `seconds[phase]`."""
     @contextlib.contextmanager
     def timer(phase: str):

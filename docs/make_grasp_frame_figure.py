@@ -15,7 +15,7 @@ import numpy as np
 from matplotlib.patches import Rectangle
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-from s4g_drake.gripper import GRIPPER, GripperGeometry
+from s4g_drake.world.gripper import GRIPPER, GripperGeometry
 
 OUT = Path(__file__).with_name("grasp_frame.png")
 MM = 1000.0

@@ -13,12 +13,12 @@ import argparse
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
-from s4g_drake.baselines import AntipodalSampler
-from s4g_drake.clearing import build_clearing_diagram, dropoff_configurations
-from s4g_drake.config import load_workcell_config
+from s4g_drake.clearing.diagram import build_clearing_diagram, dropoff_configurations
+from s4g_drake.grasping.baselines import AntipodalSampler
 from s4g_drake.motion.reachability import ReachabilityChecker
-from s4g_drake.objects import default_library
-from s4g_drake.scenes import synthesize_scene
+from s4g_drake.world.config import load_workcell_config
+from s4g_drake.world.objects import default_library
+from s4g_drake.world.scenes import synthesize_scene
 
 
 class TopDownOnly:

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from s4g_drake.detector import S4GDetector, load_cloud
-from s4g_drake.selection import SelectionPolicy
+from s4g_drake.grasping.detector import S4GDetector, load_cloud
+from s4g_drake.grasping.selection import SelectionPolicy
 
 parser = argparse.ArgumentParser()
 parser.add_argument("cloud", type=Path)

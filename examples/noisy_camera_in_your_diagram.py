@@ -4,14 +4,14 @@
 
 `build_station` returns the diagram and its parts; its exported ports are
 depth_image, noisy_depth_image, label_image, point_cloud and camera_pose.
-The DepthNoise system alone is `s4g_drake.systems.depth_noise.DepthNoise`.
+The DepthNoise system alone is `s4g_drake.world.depth_noise.DepthNoise`.
 """
 
 import numpy as np
 
-from s4g_drake.config import load_workcell_config
-from s4g_drake.objects import default_library
-from s4g_drake.scenes import synthesize_scene
+from s4g_drake.world.config import load_workcell_config
+from s4g_drake.world.objects import default_library
+from s4g_drake.world.scenes import synthesize_scene
 
 config = load_workcell_config()
 scene = synthesize_scene(default_library(), n_objects=5, seed=1, config=config, noise_sigma=0.003)

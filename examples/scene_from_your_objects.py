@@ -9,9 +9,9 @@ PATH_TO_OBJECTS holds OBJ/STL/PLY meshes, URDF/SDF files, or a YCB-style
 import argparse
 from pathlib import Path
 
-from s4g_drake.capture import capture_scene
-from s4g_drake.config import load_workcell_config
-from s4g_drake.objects import default_library, load_object_folder
+from s4g_drake.world.capture import capture_scene
+from s4g_drake.world.config import load_workcell_config
+from s4g_drake.world.objects import default_library, load_object_folder
 
 parser = argparse.ArgumentParser()
 parser.add_argument("objects_folder", type=Path, nargs="?")

@@ -10,10 +10,10 @@ docs/labels.md); both steps resume when rerun. `--from-scratch` trains from rand
 import argparse
 from pathlib import Path
 
-from s4g_drake.config import load_workcell_config
 from s4g_drake.dataset.generate import generate, prepare
-from s4g_drake.methods import DEFAULT_CHECKPOINT
-from s4g_drake.train import TrainOptions, train
+from s4g_drake.grasping.methods import DEFAULT_CHECKPOINT
+from s4g_drake.network.train import TrainOptions, train
+from s4g_drake.world.config import load_workcell_config
 
 TARGETS = 8
 

@@ -27,25 +27,25 @@ import torch
 from pydrake.systems.framework import EventStatus
 from torch.utils.data import DataLoader, RandomSampler
 
-from s4g_drake.cloud_ops import workspace_box
-from s4g_drake.config import load_workcell_config
+from s4g_drake.clearing.trials import TrialOptions, run_trials
+from s4g_drake.contact.labels import build_object_grasps, class_thresholds, object_grasps
 from s4g_drake.dataset.generate import GenerationParams, generate, prepare
 from s4g_drake.dataset.store import DatasetStore
-from s4g_drake.dataset.training import ViewSamples, WithNeighbourhoods, split_scenes
-from s4g_drake.detector import S4GDetector
-from s4g_drake.labels import build_object_grasps, class_thresholds, object_grasps
+from s4g_drake.grasping.detector import S4GDetector
+from s4g_drake.grasping.proposer import DetectionTiming
+from s4g_drake.grasping.selection import SelectionPolicy, repair
 from s4g_drake.network.config import load_network_config
 from s4g_drake.network.model import S4GNet
 from s4g_drake.network.precision import PRECISIONS
-from s4g_drake.train import keep_freed_memory, train_step
-from s4g_drake.trials import TrialOptions, run_trials
-from s4g_drake.objects import default_library
-from s4g_drake.objects.library import FAMILY_SPLITS, family_split
-from s4g_drake.proposer import DetectionTiming
-from s4g_drake.scene_cloud import sample_complete_cloud
-from s4g_drake.scenes import synthesize_scene
-from s4g_drake.selection import SelectionPolicy, repair
-from s4g_drake.station import capture_view
+from s4g_drake.network.train import keep_freed_memory, train_step
+from s4g_drake.network.training_data import ViewSamples, WithNeighbourhoods, split_scenes
+from s4g_drake.world.cloud_ops import workspace_box
+from s4g_drake.world.config import load_workcell_config
+from s4g_drake.world.objects import default_library
+from s4g_drake.world.objects.library import FAMILY_SPLITS, family_split
+from s4g_drake.world.scene_cloud import sample_complete_cloud
+from s4g_drake.world.scenes import synthesize_scene
+from s4g_drake.world.station import capture_view
 
 
 def machine_description() -> str:
@@ -250,7 +250,7 @@ def bench_train(data: Path | None, scenes: int, config: str, batch_size: int, st
     """Training throughput of the plain path (neighbourhoods searched in the step, no loader worker, glibc's
     default malloc, one thread; also on `threads` threads when that is more) and of the fast one, as `train` runs:
     `threads` threads, `workers` loader workers searching the neighbourhoods, freed memory kept for reuse
-    (s4g_drake.train.keep_freed_memory). With each path's CPU time, time per batch by phase and peak memory.
+    (s4g_drake.network.train.keep_freed_memory). With each path's CPU time, time per batch by phase and peak memory.
 
     Every path runs in a fresh process, `rounds` times in turn so that a changing background load falls on
     each alike; rates are the median round's. Without `data`, a dataset of `scenes` scenes is generated first.

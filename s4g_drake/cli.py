@@ -19,37 +19,37 @@ from pathlib import Path
 
 import numpy as np
 
-from s4g_drake.capture import capture_scene
-from s4g_drake.clearing import ClearingError
-from s4g_drake.config import WORKCELL_YAML, ConfigError, load_workcell_config
-from s4g_drake.objects import ObjectError, ObjectModel, default_library, load_object_folder
-from s4g_drake.objects.library import FAMILY_SPLITS, family_split
-from s4g_drake.objects.shapes import HELD_OUT_FAMILIES
-from s4g_drake.replay import save_html, show_cloud, start_meshcat
+from s4g_drake.clearing.diagram import ClearingError
+from s4g_drake.clearing.planner import MAX_IDLE, MAX_PUSHES
+from s4g_drake.clearing.trials import REPLAY_ON_RAY, TrialError, TrialOptions, git_commit, run_trials
+from s4g_drake.contact.labels import APPROACH_RULES
 from s4g_drake.dataset.generate import GenerationError, generate, prepare, scene_seed
 from s4g_drake.dataset.store import DatasetError
-from s4g_drake.detector import S4GDetector, grasps_to_json, load_cloud
-from s4g_drake.outputs import OutputError, check_output, write_json_atomic
-from s4g_drake.proposer import DetectorError
-from s4g_drake.user_cloud import CloudWarning, prepare_cloud
-from s4g_drake.evaluation import EvaluationError, check_seed
 from s4g_drake.executors import EXECUTORS, ExecutorError, ExecutorSpec, StudyIncomplete, check_executor
-from s4g_drake.held_out import HeldOutStudy, run_study
-from s4g_drake.baselines.classifier_data import SPECS, train_classifier
-from s4g_drake.methods import CHECKPOINTS, DEFAULT_CHECKPOINT, LEARNED, METHODS, ORACLES, parse_methods
-from s4g_drake.scene_record import SceneFileError
-from s4g_drake.selection import SEEN_CLEARANCE, PolicyError, SelectionPolicy, settings as selection_settings
-from s4g_drake.show_labels import show_labels
-from s4g_drake.labels import APPROACH_RULES
+from s4g_drake.grasping.baselines.classifier_data import SPECS, train_classifier
+from s4g_drake.grasping.detector import S4GDetector, grasps_to_json, load_cloud
+from s4g_drake.grasping.methods import CHECKPOINTS, DEFAULT_CHECKPOINT, LEARNED, METHODS, ORACLES, parse_methods
+from s4g_drake.grasping.proposer import DetectorError
+from s4g_drake.grasping.selection import SEEN_CLEARANCE, PolicyError, SelectionPolicy, settings as selection_settings
+from s4g_drake.grasping.user_cloud import CloudWarning, prepare_cloud
 from s4g_drake.network.precision import PRECISIONS
-from s4g_drake.train import DEVICES, TrainOptions, train
-from s4g_drake.training_report import ReportError, write_training_report
-from s4g_drake.results_report import ReportInputError, write_results
-from s4g_drake.top_down import format_curve, graspable_fractions, plot_top_down
-from s4g_drake.label_coverage import coverage_report, format_coverage, format_resting, resting_report
-from s4g_drake.scenes import SceneError, validate_request
-from s4g_drake.systems.planner import MAX_IDLE, MAX_PUSHES
-from s4g_drake.trials import REPLAY_ON_RAY, TrialError, TrialOptions, git_commit, run_trials
+from s4g_drake.network.train import DEVICES, TrainOptions, train
+from s4g_drake.outputs import OutputError, check_output, write_json_atomic
+from s4g_drake.reports.evaluation import EvaluationError, check_seed
+from s4g_drake.reports.held_out import HeldOutStudy, run_study
+from s4g_drake.reports.label_coverage import coverage_report, format_coverage, format_resting, resting_report
+from s4g_drake.reports.results import ReportInputError, write_results
+from s4g_drake.reports.show_labels import show_labels
+from s4g_drake.reports.top_down import format_curve, graspable_fractions, plot_top_down
+from s4g_drake.reports.training_report import ReportError, write_training_report
+from s4g_drake.world.capture import capture_scene
+from s4g_drake.world.config import WORKCELL_YAML, ConfigError, load_workcell_config
+from s4g_drake.world.objects import ObjectError, ObjectModel, default_library, load_object_folder
+from s4g_drake.world.objects.library import FAMILY_SPLITS, family_split
+from s4g_drake.world.objects.shapes import HELD_OUT_FAMILIES
+from s4g_drake.world.replay import save_html, show_cloud, start_meshcat
+from s4g_drake.world.scene_record import SceneFileError
+from s4g_drake.world.scenes import SceneError, validate_request
 
 USER_ERRORS = (ConfigError, ObjectError, SceneError, SceneFileError, DatasetError, DetectorError, EvaluationError,
                TrialError, ClearingError, ReportError, ReportInputError, OutputError, CloudWarning, PolicyError,
@@ -187,7 +187,7 @@ def build_parser() -> argparse.ArgumentParser:
     clear.add_argument("--max-pushes", type=_non_negative_int, default=None,
                        help=f"pushes a round may make when detections find no executable grasp (default {MAX_PUSHES}; 0: none)")
     clear.add_argument("--method", default="s4g", help="s4g, antipodal, gpd3, gpd12, pointnetgpd, or an oracle reading the true scene "
-                       "(s4g_drake.oracle): oracle (its labels) or oracle-plain (every grasp the contact model accepts)")
+                       "(s4g_drake.grasping.oracle): oracle (its labels) or oracle-plain (every grasp the contact model accepts)")
     clear.add_argument("--checkpoint", type=Path, default=None, help="the method's checkpoint (default: models/checkpoints/<method>.pt; s4g_cpu.pt for s4g)")
     clear.add_argument("--report", type=Path, required=True, help="trial.json, rewritten after every round")
     clear.add_argument("--html", type=Path, default=None, help="a self-contained Meshcat replay of the whole run, its rounds one after another")
@@ -302,7 +302,7 @@ def build_parser() -> argparse.ArgumentParser:
     top_down.add_argument("--json", type=Path, default=None, help="the curve and its counts as JSON")
 
     coverage = commands.add_parser("label-coverage", help="per object family, the objects whose labels survive each test, "
-                                   "in the starting clutter of a trial's rounds (s4g_drake.label_coverage)")
+                                   "in the starting clutter of a trial's rounds (s4g_drake.reports.label_coverage)")
     coverage.add_argument("--rounds", type=_positive_int, default=4, help="the rounds of `clear --seed SEED` to probe")
     _scene_arguments(coverage, default_objects=10, noise=False)
     coverage.add_argument("--json", type=Path, default=None, help="the counts per stage, family and object as JSON")
@@ -346,7 +346,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run_detect(args: argparse.Namespace) -> str:
-    """S4G grasps on the user's cloud, its support plane removed and cropped to its workspace (s4g_drake.user_cloud)."""
+    """S4G grasps on the user's cloud, its support plane removed and cropped to its workspace (s4g_drake.grasping.user_cloud)."""
     workspace = None if args.workspace is None else _workspace(args.workspace)
     camera = np.asarray(args.camera_position or load_workcell_config().camera.position, float)
     cloud, workspace = prepare_cloud(load_cloud(args.cloud), camera, workspace, keep_plane=args.keep_plane)

@@ -1,4 +1,4 @@
-# The reference workcell. Lengths in metres. Loaded by s4g_drake.config.load_workcell_config
+# The reference workcell. Lengths in metres. Loaded by s4g_drake.world.config.load_workcell_config
 # into WorkcellConfig; any field left out keeps its default.
 table:
   center_xy: [0.3, 0.0]

@@ -17,11 +17,11 @@ import pytest
 import trimesh
 
 from s4g_drake import REPO_ROOT
-from s4g_drake.config import WorkcellConfig
 from s4g_drake.dataset.store import DatasetStore
 from s4g_drake.outputs import write_json_atomic
-from s4g_drake.objects.model import ObjectModel
-from s4g_drake.sdf_writer import box_inertia
+from s4g_drake.world.config import WorkcellConfig
+from s4g_drake.world.objects.model import ObjectModel
+from s4g_drake.world.sdf_writer import box_inertia
 
 
 def make_box_object(folder: Path, size: tuple[float, float, float], name: str = "test_box", mass: float = 0.2) -> ObjectModel:

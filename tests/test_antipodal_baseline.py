@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from s4g_drake.baselines import AntipodalSampler
 from s4g_drake.contact import GraspEvaluator
-from s4g_drake.proposer import DetectorError
-from s4g_drake.gripper import GRIPPER, named_gripper
-from s4g_drake.scene_record import TABLE_ID
+from s4g_drake.grasping.baselines import AntipodalSampler
+from s4g_drake.grasping.proposer import DetectorError
+from s4g_drake.world.gripper import GRIPPER, named_gripper
+from s4g_drake.world.scene_record import TABLE_ID
 
 CAMERA = np.array([0.45, 0.35, 0.65])
 BOX_LO, BOX_HI = np.array([-0.025, -0.025, 0.0]), np.array([0.025, 0.025, 0.10])

@@ -17,7 +17,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from s4g_drake.arm import ARM, ARM_SDF_PATH
+from s4g_drake.world.arm import ARM, ARM_SDF_PATH
 
 # The workcell the arm is laid out for (see sims/workcell.yaml).
 BIN_CENTER = np.array([0.5, 0.0, 0.0])
@@ -108,7 +108,7 @@ def _within_limits(q: np.ndarray) -> bool:
 
 def test_committed_sdf_is_generated_from_spec():
     text = ARM_SDF_PATH.read_text()
-    assert text == ARM.sdf(), "run `python -m s4g_drake.arm` to regenerate the SDF"
+    assert text == ARM.sdf(), "run `python -m s4g_drake.world.arm` to regenerate the SDF"
     assert "package://" not in text
 
 

@@ -24,13 +24,13 @@ import torch
 import trimesh
 
 from s4g_drake import REPO_ROOT
+from s4g_drake.clearing.trials import RoundResult, TrialOptions, build_report
 from s4g_drake.cli import OUTPUTS, build_parser, main
-from s4g_drake.config import load_workcell_config
 from s4g_drake.dataset.generate import scene_seed
-from s4g_drake.objects import default_library
+from s4g_drake.grasping.user_cloud import PLANE_DISTANCE
 from s4g_drake.outputs import check_output
-from s4g_drake.trials import RoundResult, TrialOptions, build_report
-from s4g_drake.user_cloud import PLANE_DISTANCE
+from s4g_drake.world.config import load_workcell_config
+from s4g_drake.world.objects import default_library
 from tests.conftest import TINY_NETWORK, write_synthetic_dataset
 
 ROWS = [
@@ -329,7 +329,7 @@ def test_missing_output_folders_are_made_when_written(inputs, tmp_path, capsys):
 
 
 def test_the_plane_is_removed_unless_kept(inputs, tmp_path, capsys, monkeypatch):
-    from s4g_drake import detector as module
+    from s4g_drake.grasping import detector as module
 
     seen, real = [], module.S4GDetector.detect
 

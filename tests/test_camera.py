@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from pydrake.math import RigidTransform
 
-from s4g_drake.camera import depth_to_points
-from s4g_drake.scene_record import BIN_ID, TABLE_ID
-from s4g_drake.station import build_station, capture_view, render_view
-from s4g_drake.workcell import camera_pose
+from s4g_drake.world.camera import depth_to_points
+from s4g_drake.world.scene_record import BIN_ID, TABLE_ID
+from s4g_drake.world.station import build_station, capture_view, render_view
+from s4g_drake.world.workcell import camera_pose
 from tests.conftest import make_box_object
 
 BOX = (0.10, 0.10, 0.10)

@@ -13,25 +13,25 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
-from s4g_drake.arm import ARM
-from s4g_drake.clearing import ClearingCell, build_clearing_diagram, clearing_selector, dropoff_configurations
-from s4g_drake.config import WorkcellConfig
-from s4g_drake.proposer import DetectionTiming
-from s4g_drake.grasp import GraspArray
-from s4g_drake.methods import make_proposer
-from s4g_drake.gripper import GRIPPER, GRIPPER_SDF_PATH
+from s4g_drake.clearing.diagram import ClearingCell, build_clearing_diagram, clearing_selector, dropoff_configurations
+from s4g_drake.grasping.methods import make_proposer
+from s4g_drake.grasping.proposer import DetectionTiming
+from s4g_drake.grasping.selection import MAX_GRASPS, PolicyError, SelectionPolicy, grasp_distance, grasp_distances
+from s4g_drake.motion.push import PUSH_OPENING
 from s4g_drake.motion.reachability import ApproachLimit, ReachabilityChecker
-from s4g_drake.objects import default_library
-from s4g_drake.replay import Replay, start_meshcat
-from s4g_drake.scene_cloud import sample_workcell_cloud
-from s4g_drake.selection import MAX_GRASPS, PolicyError, SelectionPolicy, grasp_distance, grasp_distances
-from s4g_drake.station import add_robot
 from s4g_drake.systems.gravity import GravityCompensation
 from s4g_drake.systems.perception import POLL_PERIOD, GraspPerception, Proposal
 from s4g_drake.systems.push_planner import PushPlanner
-from s4g_drake.motion.push import PUSH_OPENING
 from s4g_drake.systems.reachability_filter import try_order
 from s4g_drake.systems.selector import GraspSelector
+from s4g_drake.world.arm import ARM
+from s4g_drake.world.config import WorkcellConfig
+from s4g_drake.world.grasp import GraspArray
+from s4g_drake.world.gripper import GRIPPER, GRIPPER_SDF_PATH
+from s4g_drake.world.objects import default_library
+from s4g_drake.world.replay import Replay, start_meshcat
+from s4g_drake.world.scene_cloud import sample_workcell_cloud
+from s4g_drake.world.station import add_robot
 from tests.conftest import make_box_object
 
 CONFIG = WorkcellConfig()

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from s4g_drake.cloud_ops import dense_points, packed_keys, voxel_indices
+from s4g_drake.world.cloud_ops import dense_points, packed_keys, voxel_indices
 
 
 def test_voxel_indices_keep_the_first_point_of_every_occupied_voxel():

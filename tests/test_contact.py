@@ -16,9 +16,9 @@ from s4g_drake.contact import (
     smooth_normals,
 )
 from s4g_drake.contact.evaluate import lowest_hand_point
-from s4g_drake.geometry import perturbations, symmetric_poses
-from s4g_drake.gripper import GRIPPER
-from s4g_drake.scene_record import BIN_ID, OTHER_ID, TABLE_ID
+from s4g_drake.world.geometry import perturbations, symmetric_poses
+from s4g_drake.world.gripper import GRIPPER
+from s4g_drake.world.scene_record import BIN_ID, OTHER_ID, TABLE_ID
 
 L = GRIPPER.finger_length
 
@@ -392,7 +392,7 @@ def test_mug_wall_is_pinched():
 
 
 def test_sample_grasps_rejects_an_evaluator_for_another_gripper(box_cloud):
-    from s4g_drake.gripper import GripperGeometry
+    from s4g_drake.world.gripper import GripperGeometry
 
     points, normals = box_cloud
     other = GraspEvaluator(points, normals, np.zeros(len(points), int), gripper=GripperGeometry(finger_length=0.05))

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from pydrake.systems.sensors import ImageDepth32F
 
-from s4g_drake.camera import apply_depth_noise
-from s4g_drake.systems.depth_noise import DepthNoise
+from s4g_drake.world.camera import apply_depth_noise
+from s4g_drake.world.depth_noise import DepthNoise
 
 
 def _image(depth: np.ndarray) -> ImageDepth32F:

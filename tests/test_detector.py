@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import torch
 
-from s4g_drake.detector import S4GDetector
+from s4g_drake.grasping.detector import S4GDetector
+from s4g_drake.grasping.proposer import DetectorError
+from s4g_drake.grasping.selection import PolicyError, SelectionPolicy, grasp_distance
 from s4g_drake.network.config import load_network_config
 from s4g_drake.network.model import S4GNet
-from s4g_drake.proposer import DetectorError
-from s4g_drake.selection import PolicyError, SelectionPolicy, grasp_distance
 
 CAMERA = np.array([-0.15, 0.0, 0.85])
 
@@ -109,7 +109,7 @@ def test_detect_cli_writes_plain_json(checkpoint, tmp_path, capsys):
 def test_the_environment_reaches_algorithm_1(checkpoint, tmp_path, monkeypatch):
     """detect() and `detect --environment` hand the environment to the collision filter
     (tests/test_selection.py shows the filter dropping grasps that reach into it)."""
-    from s4g_drake import selection as module
+    from s4g_drake.grasping import selection as module
     from s4g_drake.cli import main
 
     seen, real = [], module.executable_set
@@ -166,7 +166,7 @@ def test_alignment_needs_the_cone_filter(checkpoint, tmp_path, capsys):
 def test_the_visibility_preference_reaches_algorithm_1(checkpoint, tmp_path, monkeypatch):
     """detect() hands the camera to Algorithm 1's visibility preference unless told otherwise, and so does
     `detect` unless given --no-seen-preference (tests/test_visibility.py shows what the preference does)."""
-    from s4g_drake import selection as module
+    from s4g_drake.grasping import selection as module
     from s4g_drake.cli import main
 
     seen, real = [], module.executable_set

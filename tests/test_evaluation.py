@@ -7,17 +7,18 @@ import numpy as np
 import pytest
 import trimesh
 
+from s4g_drake.clearing.trials import git_commit
 from s4g_drake.cli import main
-from s4g_drake.config import WorkcellConfig
 from s4g_drake.contact import GraspEvaluator
-from s4g_drake.proposer import DetectionTiming
-from s4g_drake.evaluation import EvaluationError, HeldOutScene, check_seed, evaluate, judge_grasps, scene_bootstrap_ci
-from s4g_drake.grasp import GraspArray
-from s4g_drake import selection
-from s4g_drake.selection import SelectionPolicy
-from s4g_drake.methods import DEFAULT_CHECKPOINT
-from s4g_drake.trials import git_commit
-from s4g_drake.scene_record import TABLE_ID
+from s4g_drake.contact.judge import judge_grasps
+from s4g_drake.grasping import selection
+from s4g_drake.grasping.methods import DEFAULT_CHECKPOINT
+from s4g_drake.grasping.proposer import DetectionTiming
+from s4g_drake.grasping.selection import SelectionPolicy
+from s4g_drake.reports.evaluation import EvaluationError, HeldOutScene, check_seed, evaluate, scene_bootstrap_ci
+from s4g_drake.world.config import WorkcellConfig
+from s4g_drake.world.grasp import GraspArray
+from s4g_drake.world.scene_record import TABLE_ID
 
 BOX = (0.04, 0.06, 0.08)
 

@@ -16,13 +16,13 @@ import ray
 from ray import cloudpickle
 
 from s4g_drake import trials
+from s4g_drake.clearing.trials import TrialError, TrialOptions, run_trials
 from s4g_drake.cli import main
-from s4g_drake.config import load_workcell_config
 from s4g_drake.dataset import generate
 from s4g_drake.dataset.generate import scene_seed
 from s4g_drake.executors import RETRIES, ExecutorSpec, Failure, Work, open_executor, start_ray
-from s4g_drake.objects import default_library
-from s4g_drake.trials import TrialError, TrialOptions, run_trials
+from s4g_drake.world.config import load_workcell_config
+from s4g_drake.world.objects import default_library
 
 cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the tasks below run on workers that cannot import tests/
 RAY = ExecutorSpec("ray", workers=2)

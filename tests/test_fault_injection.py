@@ -19,10 +19,10 @@ import torch
 import trimesh
 
 from s4g_drake import REPO_ROOT
-from s4g_drake.scenes import scene_seed
-from s4g_drake.labels import object_grasps
-from s4g_drake.objects import load_object_folder
-from s4g_drake.train import TrainOptions, state_path, train
+from s4g_drake.contact.labels import object_grasps
+from s4g_drake.network.train import TrainOptions, state_path, train
+from s4g_drake.world.objects import load_object_folder
+from s4g_drake.world.scenes import scene_seed
 from tests.conftest import TINY_NETWORK, write_synthetic_dataset
 
 SEED = 0  # its scene 0 drops 11 blocks: several seconds of work to interrupt

@@ -11,9 +11,9 @@ import pytest
 
 from s4g_drake import REPO_ROOT
 from s4g_drake.cli import main
-from s4g_drake.config import WorkcellConfig, load_workcell_config
 from s4g_drake.dataset.generate import GenerationParams, SceneMaker, prepare
 from s4g_drake.dataset.store import DatasetError, DatasetStore
+from s4g_drake.world.config import WorkcellConfig, load_workcell_config
 from tests.conftest import SCENES
 
 

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from s4g_drake.geometry import perturbations, rotation_from_6d, se3_exp, se3_log, symmetric_poses
-from s4g_drake.grasp import Grasp, GraspArray
-from s4g_drake.gripper import GRIPPER
+from s4g_drake.world.geometry import perturbations, rotation_from_6d, se3_exp, se3_log, symmetric_poses
+from s4g_drake.world.grasp import Grasp, GraspArray
+from s4g_drake.world.gripper import GRIPPER
 
 
 def _random_poses(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -180,8 +180,8 @@ def test_symmetric_poses_is_an_involution():
 
 
 def test_a_grasp_file_reads_back_and_a_width_outside_the_hand_is_refused(tmp_path):
-    from s4g_drake.detector import grasps_to_json
-    from s4g_drake.grasp import read_grasps_json
+    from s4g_drake.grasping.detector import grasps_to_json
+    from s4g_drake.world.grasp import read_grasps_json
 
     grasps = [Grasp(np.eye(4), 0.5, 0.03), Grasp(np.eye(4), 0.4, GRIPPER.max_opening)]
     path = tmp_path / "grasps.json"

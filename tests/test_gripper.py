@@ -17,7 +17,7 @@ from pydrake.multibody.tree import SpatialInertia
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from s4g_drake.gripper import GRIPPER, GRIPPER_SDF_PATH, GripperGeometry, named_gripper
+from s4g_drake.world.gripper import GRIPPER, GRIPPER_SDF_PATH, GripperGeometry, named_gripper
 
 
 def test_reference_dimensions():

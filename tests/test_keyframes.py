@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RollPitchYaw
 
-from s4g_drake.keyframes import ANGLE_TOLERANCE, POSITION_TOLERANCE, WINDOW, PoseSample, PoseTrack, rotation_angles, slerp
+from s4g_drake.world.keyframes import ANGLE_TOLERANCE, POSITION_TOLERANCE, WINDOW, PoseSample, PoseTrack, rotation_angles, slerp
 
 
 def sample(frame: int, position, yaw: float = 0.0) -> PoseSample:

@@ -4,13 +4,13 @@ import numpy as np
 import pytest
 
 from s4g_drake.cli import main
-from s4g_drake.config import WorkcellConfig
-from s4g_drake.label_coverage import (
+from s4g_drake.reports.label_coverage import (
     RESTING_COVERAGE, STAGES, clutter_coverage, coverage_report, format_coverage, resting_coverage,
     resting_poses,
 )
-from s4g_drake.objects import default_library
-from s4g_drake.objects.shapes import RIM_FAMILIES
+from s4g_drake.world.config import WorkcellConfig
+from s4g_drake.world.objects import default_library
+from s4g_drake.world.objects.shapes import RIM_FAMILIES
 
 CONFIG = WorkcellConfig()
 

@@ -6,10 +6,10 @@ import trimesh
 
 from s4g_drake.contact import GraspEvaluator
 from s4g_drake.contact.evaluate import lowest_hand_point
-from s4g_drake.geometry import perturbations
-from s4g_drake.grasp import GraspArray
-from s4g_drake.gripper import GRIPPER, named_gripper
-from s4g_drake.labels import GROUND_MARGIN, ObjectGrasps, SceneGrasps, analyse_scene, associate, class_thresholds, object_grasps, score_classes
+from s4g_drake.contact.labels import GROUND_MARGIN, ObjectGrasps, SceneGrasps, analyse_scene, associate, class_thresholds, object_grasps, score_classes
+from s4g_drake.world.geometry import perturbations
+from s4g_drake.world.grasp import GraspArray
+from s4g_drake.world.gripper import GRIPPER, named_gripper
 from tests.conftest import make_box_object
 
 BOX = np.array([0.05, 0.04, 0.06])
@@ -119,7 +119,7 @@ def test_score_classes_and_thresholds():
 
 
 def test_object_cache_is_built_once_then_read_from_disk(tmp_path, monkeypatch):
-    import s4g_drake.labels as labels
+    import s4g_drake.contact.labels as labels
 
     box = make_box_object(tmp_path, (0.05, 0.04, 0.06))
     built = object_grasps(box)
@@ -133,7 +133,7 @@ def test_object_cache_is_built_once_then_read_from_disk(tmp_path, monkeypatch):
 
 
 def test_the_cache_key_covers_the_robustness_set(tmp_path, monkeypatch):
-    import s4g_drake.labels as labels
+    import s4g_drake.contact.labels as labels
 
     box = make_box_object(tmp_path, (0.05, 0.04, 0.06))
     key = labels.cache_key(box)

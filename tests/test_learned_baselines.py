@@ -10,15 +10,15 @@ import numpy as np
 import pytest
 import torch
 
-from s4g_drake.baselines.classifier_data import ExtractionSettings, balanced_batches, train_classifier
-from s4g_drake.baselines.darboux import DarbouxSampler, closing_points, darboux_frames, hand_angles, hand_rotations
-from s4g_drake.baselines.gpd import GPDGrasper, grasp_images
-from s4g_drake.baselines.pointnet_gpd import POINTS, PointNetGPDGrasper, point_sets
-from s4g_drake.cloud_ops import voxel_indices
 from s4g_drake.dataset.store import DatasetStore, write_json_atomic
-from s4g_drake.proposer import DetectorError
-from s4g_drake.gripper import GRIPPER
-from s4g_drake.scene_record import TABLE_ID
+from s4g_drake.grasping.baselines.classifier_data import ExtractionSettings, balanced_batches, train_classifier
+from s4g_drake.grasping.baselines.darboux import DarbouxSampler, closing_points, darboux_frames, hand_angles, hand_rotations
+from s4g_drake.grasping.baselines.gpd import GPDGrasper, grasp_images
+from s4g_drake.grasping.baselines.pointnet_gpd import POINTS, PointNetGPDGrasper, point_sets
+from s4g_drake.grasping.proposer import DetectorError
+from s4g_drake.world.cloud_ops import voxel_indices
+from s4g_drake.world.gripper import GRIPPER
+from s4g_drake.world.scene_record import TABLE_ID
 
 CAMERA = np.array([0.45, 0.35, 0.65])
 BOXES = [(0.05, 0.05, 0.08), (0.045, 0.06, 0.07), (0.05, 0.04, 0.09)]

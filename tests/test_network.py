@@ -11,11 +11,6 @@ import pytest
 import torch
 from scipy.spatial import cKDTree
 
-from s4g_drake.config import ConfigError
-from s4g_drake.network.model import fold_batch_norm
-from s4g_drake.network.neighbourhoods import find_neighbourhoods
-from s4g_drake.geometry import rotation_from_6d
-from s4g_drake.gripper import GRIPPER
 from s4g_drake.network import (
     LossConfig,
     NetworkConfig,
@@ -32,6 +27,11 @@ from s4g_drake.network import (
     symmetric_rotation_loss,
     three_nn_weights,
 )
+from s4g_drake.network.model import fold_batch_norm
+from s4g_drake.network.neighbourhoods import find_neighbourhoods
+from s4g_drake.world.config import ConfigError
+from s4g_drake.world.geometry import rotation_from_6d
+from s4g_drake.world.gripper import GRIPPER
 
 FLIP = torch.diag(torch.tensor([1.0, -1.0, -1.0]))
 

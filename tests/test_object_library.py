@@ -7,15 +7,15 @@ import numpy as np
 import pytest
 import trimesh
 
-from s4g_drake.labels import CACHE_NAME, ObjectGrasps, cache_key
-from s4g_drake.objects import ObjectError, ObjectModel, default_library, load_object_folder, make_shape
-from s4g_drake.objects import library as library_module
-from s4g_drake.objects.fit import COMMON_POSE, GRASP_WIDTH, footprint_area, grasp_width, stable_poses
-from s4g_drake.objects.library import (
+from s4g_drake.contact.labels import CACHE_NAME, ObjectGrasps, cache_key
+from s4g_drake.world.objects import ObjectError, ObjectModel, default_library, load_object_folder, make_shape
+from s4g_drake.world.objects import library as library_module
+from s4g_drake.world.objects.fit import COMMON_POSE, GRASP_WIDTH, footprint_area, grasp_width, stable_poses
+from s4g_drake.world.objects.library import (
     DEFAULT_LIBRARY_DIR, FAMILY_COLOR, MASS_RANGE, family_count, object_footprint, split_held_out,
 )
-from s4g_drake.objects.model import INDEX_FILE
-from s4g_drake.objects.shapes import (
+from s4g_drake.world.objects.model import INDEX_FILE
+from s4g_drake.world.objects.shapes import (
     FAMILIES, FAMILY_DENSITY, HAND_FIT, HELD_OUT_FAMILIES, RIM_FAMILIES,
 )
 

@@ -1,4 +1,4 @@
-"""Tests for s4g_drake.objects: shapes, mass properties, SDF, decomposition cache, loader."""
+"""Tests for s4g_drake.world.objects: shapes, mass properties, SDF, decomposition cache, loader."""
 
 import json
 import warnings
@@ -10,13 +10,13 @@ import trimesh
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 
-from s4g_drake.objects import (
+from s4g_drake.world.objects import (
     FAMILIES, ObjectError, ObjectModel, ObjectRepairWarning, decompose, default_library, inertial_properties,
     load_library, load_object_folder, make_shape,
 )
-from s4g_drake.objects import decomposition, library as library_module, loader
-from s4g_drake.objects.model import write_obj
-from s4g_drake.objects.shapes import OPEN_FAMILIES
+from s4g_drake.world.objects import decomposition, library as library_module, loader
+from s4g_drake.world.objects.model import write_obj
+from s4g_drake.world.objects.shapes import OPEN_FAMILIES
 
 THIN_WALLED = ("mug", "bowl", "plate")
 

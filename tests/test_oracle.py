@@ -9,17 +9,17 @@ from pydrake.math import RigidTransform
 from pydrake.perception import BaseField, Fields, PointCloud
 from pydrake.systems.analysis import Simulator
 
+from s4g_drake.clearing.trials import TrialError, TrialOptions, run_trials
 from s4g_drake.cli import main
-from s4g_drake.cloud_ops import bin_interior, workspace_box
-from s4g_drake.config import load_workcell_config
-from s4g_drake.proposer import DetectionTiming, DetectorError
-from s4g_drake.evaluation import judge_grasps, scene_judge
-from s4g_drake.grasp import GraspArray
-from s4g_drake.methods import make_proposer, parse_methods
-from s4g_drake.objects import default_library
-from s4g_drake.oracle import LabelOracle
+from s4g_drake.contact.judge import judge_grasps, scene_judge
+from s4g_drake.grasping.methods import make_proposer, parse_methods
+from s4g_drake.grasping.oracle import LabelOracle
+from s4g_drake.grasping.proposer import DetectionTiming, DetectorError
 from s4g_drake.systems.perception import POLL_PERIOD, GraspPerception
-from s4g_drake.trials import TrialError, TrialOptions, run_trials
+from s4g_drake.world.cloud_ops import bin_interior, workspace_box
+from s4g_drake.world.config import load_workcell_config
+from s4g_drake.world.grasp import GraspArray
+from s4g_drake.world.objects import default_library
 
 CONFIG = load_workcell_config()
 

@@ -7,18 +7,18 @@ import pytest
 from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 
-from s4g_drake.arm import ARM
-from s4g_drake.config import WorkcellConfig
-from s4g_drake.grasp import Grasp, GraspArray
-from s4g_drake.gripper import GRIPPER
+from s4g_drake.clearing.planner import MAX_IDLE, BinPickingPlanner, PlannerTiming, _nested, after_failure
+from s4g_drake.clearing.records import LOST_CAUSES, NOT_LIFTED, AttemptRecord
+from s4g_drake.grasping.selection import Selection
 from s4g_drake.motion.push import Push
 from s4g_drake.motion.reachability import GraspPlan, PushPlan
-from s4g_drake.selection import Selection
 from s4g_drake.systems.perception import Proposal
-from s4g_drake.systems.planner import (LOST_CAUSES, MAX_IDLE, NOT_LIFTED, AttemptRecord, BinPickingPlanner, PlannerTiming, _nested,
-                                       after_failure)
 from s4g_drake.systems.push_planner import PushResult
 from s4g_drake.systems.reachability_filter import FilterResult
+from s4g_drake.world.arm import ARM
+from s4g_drake.world.config import WorkcellConfig
+from s4g_drake.world.grasp import Grasp, GraspArray
+from s4g_drake.world.gripper import GRIPPER
 
 CONFIG = WorkcellConfig()
 HOME = np.asarray(ARM.home)

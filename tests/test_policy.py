@@ -6,14 +6,14 @@ import json
 
 import pytest
 
-from s4g_drake.clearing import build_clearing_diagram, clearing_selector
+from s4g_drake.clearing.diagram import build_clearing_diagram, clearing_selector
+from s4g_drake.clearing.trials import TrialOptions, build_report
 from s4g_drake.cli import build_parser, selection_policy
-from s4g_drake.config import WorkcellConfig
-from s4g_drake.detector import S4GDetector
-from s4g_drake.evaluation import tally
-from s4g_drake.selection import PolicyError, SelectionPolicy, settings
+from s4g_drake.grasping.detector import S4GDetector
+from s4g_drake.grasping.selection import PolicyError, SelectionPolicy, settings
+from s4g_drake.reports.evaluation import tally
 from s4g_drake.systems.selector import GraspSelector
-from s4g_drake.trials import TrialOptions, build_report
+from s4g_drake.world.config import WorkcellConfig
 
 COMMANDS = {"clear": ["clear", "--report", "t.json"], "demo": ["demo"],
             "evaluate": ["evaluate", "--scenes", "1", "--seed", "5000", "--report", "e.json"]}

@@ -4,16 +4,16 @@ import numpy as np
 import pytest
 import torch
 
-from s4g_drake.detector import S4GDetector
-from s4g_drake.proposer import DetectorError
+from s4g_drake.grasping.detector import S4GDetector
+from s4g_drake.grasping.methods import DEFAULT_CHECKPOINT as SHIPPED
+from s4g_drake.grasping.proposer import DetectorError
 from s4g_drake.network import precision
 from s4g_drake.network.losses import symmetric_rotation_error_deg
 from s4g_drake.network.precision import autocast, resolve_precision
-from s4g_drake.capture import capture_scene
-from s4g_drake.cloud_ops import workspace_box
-from s4g_drake.config import load_workcell_config
-from s4g_drake.methods import DEFAULT_CHECKPOINT as SHIPPED
-from s4g_drake.objects import default_library
+from s4g_drake.world.capture import capture_scene
+from s4g_drake.world.cloud_ops import workspace_box
+from s4g_drake.world.config import load_workcell_config
+from s4g_drake.world.objects import default_library
 
 
 def test_resolve_precision_respects_requests_and_native_support(monkeypatch):

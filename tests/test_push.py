@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from s4g_drake.config import WorkcellConfig
-from s4g_drake.grasp import GraspArray
-from s4g_drake.gripper import GRIPPER
 from s4g_drake.motion import push as P
+from s4g_drake.world.config import WorkcellConfig
+from s4g_drake.world.grasp import GraspArray
+from s4g_drake.world.gripper import GRIPPER
 
 BIN = WorkcellConfig().bin
 FLOOR = BIN.floor_z
@@ -138,7 +138,7 @@ def test_a_push_that_would_drive_its_object_into_the_far_wall_is_not_offered():
 
 def test_the_hand_points_down_its_thin_side_along_the_push():
     tip, direction = np.array([0.5, 0.0, 0.03]), np.array([0.6, 0.8, 0.0])
-    pose = P.hand_pose(tip, direction)
+    pose = GRIPPER.pointing_down(tip, direction)
     R = pose[:3, :3]
     np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
     assert np.linalg.det(R) == pytest.approx(1.0)

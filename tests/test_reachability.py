@@ -4,15 +4,15 @@ import numpy as np
 import pytest
 from pydrake.multibody.plant import MultibodyPlant
 
-from s4g_drake.arm import ARM
-from s4g_drake.config import load_workcell_config
-from s4g_drake.grasp import Grasp, GraspArray
-from s4g_drake.gripper import GRIPPER
+from s4g_drake.grasping.selection import Selection
 from s4g_drake.motion.reachability import ANGLE_TOLERANCE, POSITION_TOLERANCE, SOLVER_SLACK, ReachabilityChecker
 from s4g_drake.motion.trajectory import plan_through
-from s4g_drake.selection import Selection
-from s4g_drake.station import add_robot
 from s4g_drake.systems.reachability_filter import FilterResult, ReachabilityFilter, try_order
+from s4g_drake.world.arm import ARM
+from s4g_drake.world.config import load_workcell_config
+from s4g_drake.world.grasp import Grasp, GraspArray
+from s4g_drake.world.gripper import GRIPPER
+from s4g_drake.world.station import add_robot
 
 TOP_DOWN = np.column_stack([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
 HOME = np.array(ARM.home)
@@ -200,7 +200,7 @@ def test_no_selection_gives_no_plan(checker):
 
 
 def test_each_release_spot_is_reached_pointing_down_well_inside_the_dropoff_bin(checker, workcell, forward_kinematics):
-    from s4g_drake.clearing import DROPOFF_SPOTS, dropoff_configurations, dropoff_spots
+    from s4g_drake.clearing.diagram import DROPOFF_SPOTS, dropoff_configurations, dropoff_spots
 
     spots, configurations = dropoff_spots(workcell), dropoff_configurations(checker, workcell)
     assert spots.shape == (len(DROPOFF_SPOTS), 3) and configurations.shape == (len(DROPOFF_SPOTS), 7)
@@ -220,7 +220,7 @@ FAR_BRANCH_LIFT = np.array([-1.7174, -0.699, 0.6906, 2.2115, -2.1707, -1.0916, 1
 
 
 def test_a_motion_through_the_camera_pole_is_not_clear(checker, workcell):
-    from s4g_drake.clearing import dropoff_configurations
+    from s4g_drake.clearing.diagram import dropoff_configurations
 
     release = dropoff_configurations(checker, workcell)[0]
     assert checker.motion_is_clear(FAR_BRANCH_LIFT, FAR_BRANCH_LIFT) and checker.motion_is_clear(release, release)
@@ -230,7 +230,7 @@ def test_a_motion_through_the_camera_pole_is_not_clear(checker, workcell):
 
 
 def test_a_plan_with_releases_carries_to_each_along_clear_lines(checker, workcell):
-    from s4g_drake.clearing import dropoff_configurations
+    from s4g_drake.clearing.diagram import dropoff_configurations
 
     releases = dropoff_configurations(checker, workcell)
     plan = checker.plan(bin_grasp(workcell), HOME, releases)
@@ -243,7 +243,7 @@ def test_a_plan_with_releases_carries_to_each_along_clear_lines(checker, workcel
 
 
 def test_the_carry_goes_by_way_of_home_when_the_straight_line_is_blocked(checker, workcell):
-    from s4g_drake.clearing import dropoff_configurations
+    from s4g_drake.clearing.diagram import dropoff_configurations
 
     releases = dropoff_configurations(checker, workcell)
     routes = checker.carry_routes(FAR_BRANCH_LIFT, HOME, releases)
@@ -251,7 +251,7 @@ def test_the_carry_goes_by_way_of_home_when_the_straight_line_is_blocked(checker
 
 
 def test_a_release_the_arm_cannot_reach_from_home_along_a_clear_line_is_refused(workcell):
-    from s4g_drake.clearing import ClearingError, dropoff_configurations
+    from s4g_drake.clearing.diagram import ClearingError, dropoff_configurations
 
     class Blocked(ReachabilityChecker):
         def motion_is_clear(self, q_from, q_to) -> bool:

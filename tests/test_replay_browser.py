@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from s4g_drake.config import load_workcell_config
-from s4g_drake.objects import default_library
-from s4g_drake.replay import save_html, start_meshcat
-from s4g_drake.trials import TrialOptions, run_trials
+from s4g_drake.clearing.trials import TrialOptions, run_trials
+from s4g_drake.world.config import load_workcell_config
+from s4g_drake.world.objects import default_library
+from s4g_drake.world.replay import save_html, start_meshcat
 
 pytestmark = pytest.mark.slow
 

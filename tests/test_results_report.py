@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from s4g_drake.results_report import (LEGEND_ROW_INCHES, ReportInputError, contact_band, contact_rows, density_rows, load_eval,
+from s4g_drake.reports.results import (LEGEND_ROW_INCHES, ReportInputError, contact_band, contact_rows, density_rows, load_eval,
                                       load_trial, merge_evals, plot_rounds, pool_trials, table1_header, table1_rows, table2_rows,
                                       top_down_rows, unmasked_rows, write_results)
 

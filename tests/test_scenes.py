@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from s4g_drake.config import BinConfig, WorkcellConfig
-from s4g_drake.objects import default_library
-from s4g_drake.replay import REPLAY_FPS, start_meshcat
-from s4g_drake.scenes import SceneError, density_class, object_poses, object_speeds, removal_reasons, synthesize_scene
+from s4g_drake.world.config import BinConfig, WorkcellConfig
+from s4g_drake.world.objects import default_library
+from s4g_drake.world.replay import REPLAY_FPS, start_meshcat
+from s4g_drake.world.scenes import SceneError, density_class, object_poses, object_speeds, removal_reasons, synthesize_scene
 from tests.conftest import animated_keys, make_box_object
 
 

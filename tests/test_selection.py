@@ -6,11 +6,8 @@ from scipy.spatial.transform import Rotation
 
 from s4g_drake import selection
 from s4g_drake.contact import GraspEvaluator
-from s4g_drake.geometry import symmetric_poses
-from s4g_drake.gripper import GRIPPER
-from s4g_drake.grasp import GraspArray
 from s4g_drake.contact.normals import estimate_normals
-from s4g_drake.selection import (
+from s4g_drake.grasping.selection import (
     MAX_GRASPS,
     SelectionPolicy,
     executable_set,
@@ -22,6 +19,9 @@ from s4g_drake.selection import (
     sampling_probabilities,
     select,
 )
+from s4g_drake.world.geometry import symmetric_poses
+from s4g_drake.world.grasp import GraspArray
+from s4g_drake.world.gripper import GRIPPER
 
 
 def _random_grasps(n: int, seed: int = 0, spread: float = 0.1) -> GraspArray:

@@ -6,15 +6,15 @@ import json
 import numpy as np
 import torch
 
-from s4g_drake.capture import capture_scene
-from s4g_drake.cloud_ops import workspace_box
-from s4g_drake.config import load_workcell_config
-from s4g_drake.dataset.training import card_hash
-from s4g_drake.detector import S4GDetector
-from s4g_drake.methods import CHECKPOINTS, DEFAULT_CHECKPOINT, make_proposer
+from s4g_drake.grasping.detector import S4GDetector
+from s4g_drake.grasping.methods import CHECKPOINTS, DEFAULT_CHECKPOINT, make_proposer
+from s4g_drake.grasping.selection import grasp_distance
 from s4g_drake.network.config import load_network_config
-from s4g_drake.objects import default_library
-from s4g_drake.selection import grasp_distance
+from s4g_drake.network.training_data import card_hash
+from s4g_drake.world.capture import capture_scene
+from s4g_drake.world.cloud_ops import workspace_box
+from s4g_drake.world.config import load_workcell_config
+from s4g_drake.world.objects import default_library
 
 REPORT = DEFAULT_CHECKPOINT.parent / "s4g_cpu_report"
 

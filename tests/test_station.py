@@ -7,9 +7,9 @@ from pydrake.multibody.inverse_kinematics import InverseKinematics
 from pydrake.solvers import Solve
 from pydrake.systems.analysis import Simulator
 
-from s4g_drake.arm import ARM
-from s4g_drake.config import WorkcellConfig
-from s4g_drake.station import build_station
+from s4g_drake.world.arm import ARM
+from s4g_drake.world.config import WorkcellConfig
+from s4g_drake.world.station import build_station
 
 
 @pytest.fixture(scope="module")
@@ -67,9 +67,9 @@ def test_an_object_knocked_off_the_table_comes_to_rest_on_the_floor_unseen_by_th
     from pydrake.geometry import RenderLabel
     from pydrake.math import RigidTransform
 
-    from s4g_drake.objects import default_library
-    from s4g_drake.station import OBJECT_BODY
-    from s4g_drake.workcell import FLOOR_DEPTH
+    from s4g_drake.world.objects import default_library
+    from s4g_drake.world.station import OBJECT_BODY
+    from s4g_drake.world.workcell import FLOOR_DEPTH
 
     config = WorkcellConfig()
     station = build_station(config, default_library()[:1])

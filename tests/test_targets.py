@@ -8,13 +8,13 @@ import torch
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from s4g_drake.contact.labels import ASSOCIATION_RADIUS, ObjectGrasps, object_grasps
 from s4g_drake.dataset.generate import load_objects
 from s4g_drake.dataset.store import DatasetError, DatasetStore
 from s4g_drake.dataset.targets import SceneTargets, label_indices, point_targets, scene_targets
-from s4g_drake.dataset.training import ViewSamples, split_scenes
-from s4g_drake.grasp import GraspArray
-from s4g_drake.labels import ASSOCIATION_RADIUS, ObjectGrasps, object_grasps
-from s4g_drake.train import TrainOptions, train
+from s4g_drake.network.train import TrainOptions, train
+from s4g_drake.network.training_data import ViewSamples, split_scenes
+from s4g_drake.world.grasp import GraspArray
 
 
 def _pose(translation) -> np.ndarray:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from s4g_drake.dataset.store import SCENES_DIR, DatasetError, DatasetStore, scene_name
-from s4g_drake.top_down import (UNRECORDED, FamilyCoverage, approach_angles, approach_histogram, format_curve,
+from s4g_drake.reports.top_down import (UNRECORDED, FamilyCoverage, approach_angles, approach_histogram, format_curve,
                                 graspable_fractions, object_min_angles, plot_top_down)
 
 

@@ -9,10 +9,10 @@ import torch
 from torch.utils.data import DataLoader
 
 from s4g_drake.dataset.store import DatasetError
-from s4g_drake.dataset.training import ViewSamples, WithNeighbourhoods, split_scenes
 from s4g_drake.network.config import load_network_config
 from s4g_drake.network.model import S4GNet
-from s4g_drake.train import TrainOptions, resolve_device, state_path, train, train_step
+from s4g_drake.network.train import TrainOptions, resolve_device, state_path, train, train_step
+from s4g_drake.network.training_data import ViewSamples, WithNeighbourhoods, split_scenes
 
 def _weights(path):
     return torch.load(path, weights_only=False)["model"]

@@ -8,10 +8,10 @@ import pytest
 import torch
 from torch.utils.tensorboard import SummaryWriter
 
-from s4g_drake.dataset.training import card_hash
 from s4g_drake.network.config import load_network_config
 from s4g_drake.network.model import S4GNet
-from s4g_drake.training_report import MISMATCH_WARNING, ReportError, read_curves, write_training_report
+from s4g_drake.network.training_data import card_hash
+from s4g_drake.reports.training_report import MISMATCH_WARNING, ReportError, read_curves, write_training_report
 
 EPOCHS = 3
 # The last epoch's metrics: values that print exactly with 4 significant digits.

@@ -16,9 +16,9 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantValueSource
 from ruckig import InputParameter, Result, Ruckig, Trajectory
 
-from s4g_drake.arm import ARM, ARM_SDF_PATH
 from s4g_drake.motion.trajectory import JointTrajectory, plan_through
 from s4g_drake.systems.joint_trajectory import NO_COMMAND, JointCommand, JointTrajectorySource
+from s4g_drake.world.arm import ARM, ARM_SDF_PATH
 
 HOME = np.array(ARM.home)
 V_MAX = np.array(ARM.velocity_limits)
@@ -360,8 +360,8 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantValueSource
-from s4g_drake.arm import ARM
 from s4g_drake.systems.joint_trajectory import JointCommand, JointTrajectorySource
+from s4g_drake.world.arm import ARM
 
 builder = DiagramBuilder()
 source = builder.AddSystem(JointTrajectorySource())

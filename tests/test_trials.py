@@ -7,16 +7,18 @@ import numpy as np
 import pytest
 
 from s4g_drake.bench import PhaseClock
+from s4g_drake.clearing import trials
+from s4g_drake.clearing.planner import MAX_IDLE, MAX_PUSHES
+from s4g_drake.clearing.records import FAILURE_KINDS, AttemptRecord
+from s4g_drake.clearing.trials import TrialError, TrialOptions, run_trials
 from s4g_drake.cli import main
-from s4g_drake.config import load_workcell_config
-from s4g_drake.proposer import DetectionTiming, DetectorError
-from s4g_drake.grasp import GraspArray
-from s4g_drake.objects import default_library
-from s4g_drake.replay import ANIMATION_FPS, start_meshcat
-from s4g_drake.systems.planner import FAILURE_KINDS, MAX_IDLE, MAX_PUSHES, AttemptRecord
-from s4g_drake import selection, trials
-from s4g_drake.selection import PolicyError, SelectionPolicy
-from s4g_drake.trials import TrialError, TrialOptions, run_trials
+from s4g_drake.grasping import selection
+from s4g_drake.grasping.proposer import DetectionTiming, DetectorError
+from s4g_drake.grasping.selection import PolicyError, SelectionPolicy
+from s4g_drake.world.config import load_workcell_config
+from s4g_drake.world.grasp import GraspArray
+from s4g_drake.world.objects import default_library
+from s4g_drake.world.replay import ANIMATION_FPS, start_meshcat
 from tests.conftest import animated_keys, make_box_object, replay_commands
 
 REPORT_KEYS = {"method", "rounds", "attempts", "successes", "success_rate", "completion_rate", "failures", "detections_without_grasp",
@@ -220,7 +222,7 @@ class _CrashOnce(_FindsNothing):
 
 def test_a_simulation_exception_fails_one_attempt_and_the_trial_goes_on(tmp_path, monkeypatch):
     proposer = _CrashOnce()
-    monkeypatch.setattr("s4g_drake.trials.make_proposer", lambda *args, **kwargs: proposer)
+    monkeypatch.setattr("s4g_drake.clearing.trials.make_proposer", lambda *args, **kwargs: proposer)
     library = [o for o in default_library() if o.name == "cylinder_001"]
     report = run_trials(TrialOptions(objects=1, max_attempts=3, seed=1, method="antipodal", max_pushes=0), library,
                         load_workcell_config(), tmp_path / "t.json", progress=False)
@@ -233,7 +235,7 @@ def test_a_simulation_exception_fails_one_attempt_and_the_trial_goes_on(tmp_path
 @pytest.mark.parametrize("max_idle", [1, 4])
 def test_a_round_ends_after_max_idle_detections_without_a_grasp(tmp_path, monkeypatch, max_idle):
     proposer = _FindsNothing()
-    monkeypatch.setattr("s4g_drake.trials.make_proposer", lambda *args, **kwargs: proposer)
+    monkeypatch.setattr("s4g_drake.clearing.trials.make_proposer", lambda *args, **kwargs: proposer)
     library = [o for o in default_library() if o.name == "cylinder_001"]
     report = run_trials(TrialOptions(objects=1, max_attempts=3, seed=1, method="antipodal", max_idle=max_idle, max_pushes=0), library,
                         load_workcell_config(), tmp_path / "t.json", progress=False)
@@ -500,7 +502,7 @@ def test_a_round_pushes_when_detections_find_nothing_and_the_report_and_replay_h
     detection finds nothing, the planner pushes the cylinder (a push is no idle detection), the next
     detection finds nothing again and ends the round."""
     proposer = _FindsNothing()
-    monkeypatch.setattr("s4g_drake.trials.make_proposer", lambda *args, **kwargs: proposer)
+    monkeypatch.setattr("s4g_drake.clearing.trials.make_proposer", lambda *args, **kwargs: proposer)
     library = [o for o in default_library() if o.name == "cylinder_001"]
     meshcat = start_meshcat()
     report = run_trials(TrialOptions(objects=1, max_attempts=3, seed=1, method="antipodal", max_idle=1, max_pushes=1), library,

@@ -2,10 +2,10 @@
 
 import numpy as np
 
-from s4g_drake.gripper import GRIPPER
-from s4g_drake.selection import MAX_GRASPS, SelectionPolicy, executable_set
-from s4g_drake.grasp import GraspArray
-from s4g_drake.visibility import HIDDEN_LIMIT, MARGIN, OcclusionTest, RangeImage, hand_samples
+from s4g_drake.contact.visibility import HIDDEN_LIMIT, MARGIN, OcclusionTest, RangeImage, hand_samples
+from s4g_drake.grasping.selection import MAX_GRASPS, SelectionPolicy, executable_set
+from s4g_drake.world.grasp import GraspArray
+from s4g_drake.world.gripper import GRIPPER
 
 CAMERA = np.array([0.0, 0.0, 1.0])
 
@@ -86,7 +86,7 @@ def test_repaired_grasps_are_occlusion_tested():
     """The side grasp above, 1 cm deeper, so its palm meets the box's top edge: the repair backs it out to
     moves that are collision-free on the cloud, all with the lower finger inside the unseen box, so the
     fallback's occlusion test leaves none."""
-    from s4g_drake.selection import repair
+    from s4g_drake.grasping.selection import repair
 
     deeper = _side_grasp(-0.055)
     cloud = _box_seen_from_above()
@@ -136,7 +136,7 @@ def test_the_friction_cone_comes_before_the_visibility_preference():
     """The side grasp's seen contacts (the box top) lie in the cone, the top-down grasp's (the bar top, across
     its closing axis) do not: the in-cone tier leads though its hand is partly hidden, and the grasp in
     view follows it in the clearing's tiered set."""
-    from s4g_drake.selection import tiered_executable_set
+    from s4g_drake.grasping.selection import tiered_executable_set
 
     cloud, grasps = _box_and_bar_seen_from_above(), _side_and_top_down(side_score=0.4)
     coned = executable_set(grasps, cloud, 0.0, cone_camera=CAMERA, seen_camera=CAMERA)
@@ -165,7 +165,7 @@ def test_the_selector_draws_from_the_grasps_in_view_unless_told_otherwise():
 def test_the_visibility_preference_asks_for_clearance_from_the_seen_surface():
     """Two top-down grasps across the bar, both collision-free on the cloud and in view. The better one is
     off-centre, its pad 2 mm from the bar's edge, within SEEN_CLEARANCE: the preferred set is the centred one."""
-    from s4g_drake.selection import SEEN_CLEARANCE
+    from s4g_drake.grasping.selection import SEEN_CLEARANCE
 
     cloud = _box_and_bar_seen_from_above()
     bar_edge = cloud[cloud[:, 2] == 0.04, 0].min()

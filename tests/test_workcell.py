@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from s4g_drake import MODELS_DIR, REPO_ROOT
-from s4g_drake.config import ConfigError, WorkcellConfig, load_workcell_config
-from s4g_drake.scene_cloud import sample_workcell_cloud
-from s4g_drake.scene_record import TABLE_ID
-from s4g_drake.workcell import WORKCELL_MODELS_DIR, bin_slabs, workcell_sdfs
+from s4g_drake.world.config import ConfigError, WorkcellConfig, load_workcell_config
+from s4g_drake.world.scene_cloud import sample_workcell_cloud
+from s4g_drake.world.scene_record import TABLE_ID
+from s4g_drake.world.workcell import WORKCELL_MODELS_DIR, bin_slabs, workcell_sdfs
 
 
 def test_default_yaml_matches_the_dataclass_defaults():
@@ -57,7 +57,7 @@ def _footprint(b) -> np.ndarray:
 
 @pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.name)
 def test_every_scenario_has_its_bins_apart_and_within_the_arms_reach(path):
-    from s4g_drake.arm import ARM
+    from s4g_drake.world.arm import ARM
 
     config = load_workcell_config(path)
     reach = ARM.reach - ARM.d1
@@ -106,10 +106,10 @@ PARSE_ALL = textwrap.dedent(
     socket.create_connection = refuse
     from pydrake.multibody.parsing import Parser
     from pydrake.multibody.plant import MultibodyPlant
-    from s4g_drake.arm import ARM_SDF_PATH
-    from s4g_drake.gripper import GRIPPER_SDF_PATH
-    from s4g_drake.objects import default_library
-    from s4g_drake.workcell import WORKCELL_MODELS_DIR
+    from s4g_drake.world.arm import ARM_SDF_PATH
+    from s4g_drake.world.gripper import GRIPPER_SDF_PATH
+    from s4g_drake.world.objects import default_library
+    from s4g_drake.world.workcell import WORKCELL_MODELS_DIR
     plant = MultibodyPlant(0.001)
     parser = Parser(plant)
     parser.SetAutoRenaming(True)

@@ -25,8 +25,8 @@ import numpy as np
 
 from s4g_drake.contact.normals import check_cloud
 from s4g_drake.contact.pairs import ContactPairs
-from s4g_drake.grasp import GraspArray
-from s4g_drake.gripper import GRIPPER, GripperGeometry
+from s4g_drake.world.grasp import GraspArray
+from s4g_drake.world.gripper import GRIPPER, GripperGeometry
 
 DEFAULT_APPROACHES = 12
 DEFAULT_DEPTH_FRACTIONS = (2 / 9, 4 / 9, 6 / 9, 8 / 9)

@@ -1,6 +1,6 @@
 """The gripper contact model: scores of grasp poses against a point cloud.
 
-For a pose h (grasp frame, see s4g_drake/grasp.py) and the cloud P:
+For a pose h (grasp frame, see s4g_drake/world/grasp.py) and the cloud P:
 
 * antipodal s_a: the contacts are the closing-region points nearest each finger
   that face it — on the left (+y) side the points with outward normal n·y > 0
@@ -39,14 +39,14 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from s4g_drake.cloud_ops import packed_keys
 from s4g_drake.contact.candidates import grasp_candidates
 from s4g_drake.contact.normals import check_cloud, segment_sum, smooth_normals
 from s4g_drake.contact.pairs import antipodal_pairs
-from s4g_drake.geometry import as_rigid_transforms, perturbations, se3_exp
-from s4g_drake.grasp import GraspArray
-from s4g_drake.gripper import GRIPPER, GripperGeometry
-from s4g_drake.scene_record import OTHER_ID
+from s4g_drake.world.cloud_ops import packed_keys
+from s4g_drake.world.geometry import as_rigid_transforms, perturbations, se3_exp
+from s4g_drake.world.grasp import GraspArray
+from s4g_drake.world.gripper import GRIPPER, GripperGeometry
+from s4g_drake.world.scene_record import OTHER_ID
 
 MAX_OCCUPANCY = 6.0
 _CELL = 0.06
@@ -368,7 +368,7 @@ class GraspEvaluator:
 
 
 def complete_scene_judge(points: np.ndarray, normals: np.ndarray, ids: np.ndarray) -> GraspEvaluator:
-    """The judge of a complete scene's cloud (every object, the bin and the table: s4g_drake.scene_cloud): the
+    """The judge of a complete scene's cloud (every object, the bin and the table: s4g_drake.world.scene_cloud): the
     contact model of the real hand, which labels the training data, judges Table 1 and the clearing's
     grasps, and gives the oracle its grasps."""
     return GraspEvaluator(points, normals, ids)

@@ -15,7 +15,7 @@ import open3d
 from scipy import sparse
 from scipy.spatial import cKDTree
 
-from s4g_drake.gripper import GRIPPER
+from s4g_drake.world.gripper import GRIPPER
 
 PAIR_BUDGET = 500_000
 PLANE_TOLERANCE = 1e-6

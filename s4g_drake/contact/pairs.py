@@ -16,7 +16,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from s4g_drake.contact.normals import ball_pairs, check_cloud
-from s4g_drake.gripper import GRIPPER, GripperGeometry
+from s4g_drake.world.gripper import GRIPPER, GripperGeometry
 
 # s_a ≥ 0.8: two equally tilted contacts lie within 27° of the joining line, so
 # the pair holds already at friction μ = tan 27° ≈ 0.5, half the pads'. It also

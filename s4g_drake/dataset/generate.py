@@ -31,19 +31,19 @@ import numpy as np
 from tqdm import tqdm
 
 from s4g_drake import REPO_ROOT, __version__
-from s4g_drake.cloud_ops import VOXEL, crop, voxel_indices, workspace_box
-from s4g_drake.config import TABLE_TOP_Z, WorkcellConfig, config_as_dict
 from s4g_drake.contact import complete_scene_judge
+from s4g_drake.contact.labels import APPROACH_RULES, N_CLASSES, analyse_scene, associate, class_thresholds, object_grasps
 from s4g_drake.dataset.store import DatasetError, DatasetStore, write_json_atomic
 from s4g_drake.executors import ExecutorSpec, Failure, Work, open_executor
-from s4g_drake.labels import APPROACH_RULES, N_CLASSES, analyse_scene, associate, class_thresholds, object_grasps
-from s4g_drake.objects import default_library, load_object_folder
-from s4g_drake.objects.library import family_split
-from s4g_drake.objects.model import ObjectModel
-from s4g_drake.scene_cloud import COMPLETE_SPACING, sample_complete_cloud
-from s4g_drake.scenes import scene_seed, synthesize_scene, validate_request
-from s4g_drake.station import render_view
-from s4g_drake.workcell import look_at
+from s4g_drake.world.cloud_ops import VOXEL, crop, voxel_indices, workspace_box
+from s4g_drake.world.config import TABLE_TOP_Z, WorkcellConfig, config_as_dict
+from s4g_drake.world.objects import default_library, load_object_folder
+from s4g_drake.world.objects.library import family_split
+from s4g_drake.world.objects.model import ObjectModel
+from s4g_drake.world.scene_cloud import COMPLETE_SPACING, sample_complete_cloud
+from s4g_drake.world.scenes import scene_seed, synthesize_scene, validate_request
+from s4g_drake.world.station import render_view
+from s4g_drake.world.workcell import look_at
 
 CARD_NAME = "card.json"
 PR_SET_PDEATHSIG = 1
@@ -216,7 +216,7 @@ def prepare(out: Path, seed: int, views: int, noise_sigma: float, objects: str, 
             approach_rule: str = "best") -> tuple[DatasetStore, GenerationParams]:
     """Validate the request, build the object caches, and open (or check) the dataset folder.
 
-    `approach_rule` picks each point's label among its grasps (s4g_drake.labels): "best" scored, or
+    `approach_rule` picks each point's label among its grasps (s4g_drake.contact.labels): "best" scored, or
     "view", the near-best one approaching along the camera ray.
     """
     if approach_rule not in APPROACH_RULES:

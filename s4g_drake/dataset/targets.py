@@ -4,7 +4,7 @@ A contact pair admits many viable approaches about its closing axis, and a point
 best-scored grasp among those with a contact near it: an arbitrary pick among near-equals, so similar
 geometry gets different targets and a regressed pose drifts toward their mean, which is no grasp at all.
 A point's target set holds its stored label first, then the other viable grasps of its object with a
-contact within the labels' association radius (s4g_drake.labels) that score at least
+contact within the labels' association radius (s4g_drake.contact.labels) that score at least
 (1 − TARGET_TOLERANCE) × the point's best, best first, up to K in all. The loss then takes, per point,
 the target nearest the prediction (s4g_drake.network.losses), as multiple-choice regression does.
 
@@ -20,8 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from s4g_drake.contact.labels import APPROACH_TOLERANCE, ASSOCIATION_RADIUS, ObjectGrasps
 from s4g_drake.dataset.store import DatasetError
-from s4g_drake.labels import APPROACH_TOLERANCE, ASSOCIATION_RADIUS, ObjectGrasps
 
 TARGET_TOLERANCE = APPROACH_TOLERANCE
 MATCH_TOLERANCE = 1e-5

@@ -37,9 +37,9 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from s4g_drake.config import BinConfig
-from s4g_drake.grasp import GraspArray
-from s4g_drake.gripper import GRIPPER
+from s4g_drake.world.config import BinConfig
+from s4g_drake.world.grasp import GraspArray
+from s4g_drake.world.gripper import GRIPPER
 
 FLOOR_CLEARANCE = 0.01  # m: object points lie this far above the bin floor, and so do the pushing fingertips
 WALL_MARGIN = 0.005  # m: points this near a wall's inner face are the wall's
@@ -75,19 +75,8 @@ class Push:
 
     def hand_poses(self) -> tuple[np.ndarray, np.ndarray]:
         """The grasp frame's pose (4, 4) at the start, and its twin turned 180° about the approach."""
-        pose = hand_pose(self.start, self.direction)
+        pose = GRIPPER.pointing_down(self.start, self.direction)
         return pose, pose @ np.diag([1.0, -1.0, -1.0, 1.0])
-
-
-def hand_pose(tip: np.ndarray, direction: np.ndarray) -> np.ndarray:
-    """The grasp frame (4, 4) of a hand pointing straight down, fingertips centred at `tip`, its thickness
-    axis (z) along the horizontal `direction`, so the fingers' thin side leads."""
-    x = -UP
-    z = np.asarray(direction, float)
-    pose = np.eye(4)
-    pose[:3, :3] = np.column_stack([x, np.cross(z, x), z])
-    pose[:3, 3] = np.asarray(tip, float) + GRIPPER.finger_length * UP
-    return pose
 
 
 def object_points(cloud: np.ndarray, b: BinConfig) -> np.ndarray:

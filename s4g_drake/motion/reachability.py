@@ -35,13 +35,13 @@ from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
 from pydrake.solvers import SnoptSolver, Solve, SolverOptions
 from pydrake.systems.framework import DiagramBuilder
 
-from s4g_drake.arm import ARM
-from s4g_drake.config import WorkcellConfig
-from s4g_drake.grasp import Grasp, GraspArray
-from s4g_drake.gripper import GRIPPER
 from s4g_drake.motion.push import Push
-from s4g_drake.station import add_robot
-from s4g_drake.workcell import add_workcell
+from s4g_drake.world.arm import ARM
+from s4g_drake.world.config import WorkcellConfig
+from s4g_drake.world.grasp import Grasp, GraspArray
+from s4g_drake.world.gripper import GRIPPER
+from s4g_drake.world.station import add_robot
+from s4g_drake.world.workcell import add_workcell
 
 APPROACH_DISTANCE = 0.10
 LIFT_HEIGHT = 0.15

@@ -21,7 +21,7 @@ from typing import NamedTuple
 import numpy as np
 from ruckig import InputParameter, Result, Ruckig, RuckigError, Synchronization, Trajectory
 
-from s4g_drake.arm import ARM, ArmSpec
+from s4g_drake.world.arm import ARM, ArmSpec
 
 OVERSHOOT_TOLERANCE = 1e-9  # rad: ruckig's rounding at a waypoint on a joint limit is no overshoot
 MIN_PIECE = 1e-9  # s: jerk switches closer than this (float rounding across joints) share one node

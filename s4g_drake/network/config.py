@@ -10,8 +10,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from s4g_drake import SIMS_DIR
-from s4g_drake.config import ConfigError, load_yaml_config
-from s4g_drake.labels import N_CLASSES
+from s4g_drake.contact.labels import N_CLASSES
+from s4g_drake.world.config import ConfigError, load_yaml_config
 
 NAMED_CONFIGS = {"paper": SIMS_DIR / "network_paper.yaml", "cpu": SIMS_DIR / "network_cpu.yaml"}
 

@@ -25,9 +25,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from s4g_drake.geometry import SYMMETRY_FLIP
 from s4g_drake.network.config import LossConfig
 from s4g_drake.network.model import S4GOutput
+from s4g_drake.world.geometry import SYMMETRY_FLIP
 
 _INTEGER_DTYPES = (torch.uint8, torch.int8, torch.int16, torch.int32, torch.int64)
 

@@ -20,11 +20,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from s4g_drake.geometry import rotation_from_6d
-from s4g_drake.gripper import GRIPPER
 from s4g_drake.network.config import NetworkConfig, validate_network_config
 from s4g_drake.network.neighbourhoods import Neighbourhoods, check_neighbourhoods, find_neighbourhoods
 from s4g_drake.network.ops import blend, gather
+from s4g_drake.world.geometry import rotation_from_6d
+from s4g_drake.world.gripper import GRIPPER
 
 
 def centre_batch(points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

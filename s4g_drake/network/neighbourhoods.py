@@ -2,7 +2,7 @@
 
 It depends only on the (centred) cloud and the config's centroid counts, radii and neighbour counts,
 not on any weight, so it can be searched away from the training step (in a DataLoader worker:
-s4g_drake.dataset.training.WithNeighbourhoods) and handed to `S4GNet.forward`, which then runs the
+s4g_drake.network.training_data.WithNeighbourhoods) and handed to `S4GNet.forward`, which then runs the
 same arithmetic as when it searches them itself.
 """
 

@@ -7,7 +7,7 @@ machine a 65536×256×256 product goes from 90 to 23 ms, and the paper
 config's pass from about 1.0 to 0.65 s (docs/benchmarks.md). Elsewhere bf16
 is emulated and slower, so "auto" falls back to float32. The model returns
 float32 outputs either way (S4GNet.forward). Training stays float32
-(s4g_drake.train says why).
+(s4g_drake.network.train says why).
 """
 
 from __future__ import annotations

@@ -9,8 +9,8 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, EventStatus, LeafSystem, State
 
-from s4g_drake.arm import ARM, ArmSpec
 from s4g_drake.motion.trajectory import JointTrajectory, plan_through
+from s4g_drake.world.arm import ARM, ArmSpec
 
 NO_COMMAND = -1
 DEFAULT_PERIOD = 0.001  # s; a diagram with a discrete plant passes the plant's time step

@@ -1,6 +1,6 @@
 """GraspPerception: a point cloud in, a proposer's ranked grasps out, computed only on request.
 
-The proposer (S4G's detector or a baseline, see s4g_drake.methods) runs inside an unrestricted update
+The proposer (S4G's detector or a baseline, see s4g_drake.grasping.methods) runs inside an unrestricted update
 when the `request` input carries a new id, not at every step: evaluating the cloud input renders the
 camera, and the network is the expensive part of an attempt. The result is held in state and read by
 the `proposal` output until the next request.
@@ -18,9 +18,9 @@ from pydrake.math import RigidTransform
 from pydrake.perception import PointCloud
 from pydrake.systems.framework import Context, LeafSystem, State
 
-from s4g_drake.cloud_ops import workspace_box
-from s4g_drake.config import BinConfig
-from s4g_drake.grasp import GraspArray
+from s4g_drake.world.cloud_ops import workspace_box
+from s4g_drake.world.config import BinConfig
+from s4g_drake.world.grasp import GraspArray
 
 POLL_PERIOD = 0.02
 
@@ -51,7 +51,7 @@ class GraspPerception(LeafSystem):
     Request ids start at 1 (0, the planner's initial value, asks for nothing). A proposer error (a bad cloud, say) gives an empty Proposal whose `error` says why, so the planner
     can count a failure instead of the simulation dying.
 
-    A proposer with `needs_scene` (s4g_drake.oracle.LabelOracle) also reads the true scene: give
+    A proposer with `needs_scene` (s4g_drake.grasping.oracle.LabelOracle) also reads the true scene: give
     `scene_objects` (the ObjectModels) and `object_bodies` (their bodies' indices in the plant), and a
     fourth input, `body_poses` (the plant's body poses), is declared; the objects' poses go to
     `proposer.observe` before each proposal.

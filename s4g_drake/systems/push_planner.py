@@ -18,12 +18,12 @@ import numpy as np
 from pydrake.common.value import Value
 from pydrake.systems.framework import Context, LeafSystem
 
-from s4g_drake.arm import ARM
-from s4g_drake.config import BinConfig
-from s4g_drake.grasp import GraspArray
 from s4g_drake.motion.push import plan_pushes
 from s4g_drake.motion.reachability import PushPlan, ReachabilityChecker
 from s4g_drake.systems.perception import Proposal
+from s4g_drake.world.arm import ARM
+from s4g_drake.world.config import BinConfig
+from s4g_drake.world.grasp import GraspArray
 
 
 @dataclass(frozen=True)

@@ -18,9 +18,9 @@ import numpy as np
 from pydrake.common.value import Value
 from pydrake.systems.framework import Context, LeafSystem
 
-from s4g_drake.arm import ARM
+from s4g_drake.grasping.selection import Selection, sampling_probabilities
 from s4g_drake.motion.reachability import GraspPlan, ReachabilityChecker
-from s4g_drake.selection import Selection, sampling_probabilities
+from s4g_drake.world.arm import ARM
 
 
 @dataclass(frozen=True)

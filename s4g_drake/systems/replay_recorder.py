@@ -9,7 +9,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.framework import Context, LeafSystem
 
-from s4g_drake.replay import Replay
+from s4g_drake.world.replay import Replay
 
 
 def moving_body_paths(plant: MultibodyPlant, scene_graph: SceneGraph, prefix: str) -> dict[int, str]:

@@ -8,9 +8,9 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, LeafSystem
 
-from s4g_drake.grasp import GraspArray
-from s4g_drake.selection import MAX_GRASPS, Selection, SelectionPolicy, grasp_distances, sampling_probabilities
+from s4g_drake.grasping.selection import MAX_GRASPS, Selection, SelectionPolicy, grasp_distances, sampling_probabilities
 from s4g_drake.systems.perception import Proposal
+from s4g_drake.world.grasp import GraspArray
 
 
 class GraspSelector(LeafSystem):

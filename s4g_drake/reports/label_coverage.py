@@ -1,0 +1,186 @@
+"""Where a clutter's labels go: per object, the cached grasps that survive each test of the labels.
+
+A clearing round ends when three detections in a row find no executable grasp; for the label oracle,
+and for a network that regresses the labels, that is when no object left keeps a label. This breaks
+the labels of a trial round's starting clutter (`trials.round_clutter`) down by stage, each stage
+applied to the survivors of the one before, in the order s4g_drake.contact.labels applies them:
+
+1. `above_ground`: the object's cached grasps whose hand stays above the table (GROUND_MARGIN);
+2. `alone`: accepted by the contact model on the object's own points (s_a · s_o · s_c > 0, one object);
+3. `workcell`: also with the bin and the table;
+4. `clutter`: also with every other object (the plain score on the complete scene, Table 1's judge);
+5. `robust`: also at every perturbed pose (the labels);
+6. `admissible`: those the arm can come at (`ApproachLimit`, as the clearing's selector).
+
+An object is covered at a stage when it keeps at least one grasp there.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from tqdm import tqdm
+
+from s4g_drake.clearing.trials import TrialError, round_clutter, workcell_record
+from s4g_drake.contact import GraspEvaluator, complete_scene_judge
+from s4g_drake.contact.evaluate import lowest_hand_point
+from s4g_drake.contact.labels import GROUND_MARGIN, object_grasps
+from s4g_drake.motion.reachability import ApproachLimit
+from s4g_drake.world.config import TABLE_TOP_Z, WorkcellConfig
+from s4g_drake.world.grasp import GraspArray
+from s4g_drake.world.gripper import GRIPPER
+from s4g_drake.world.objects.fit import COMMON_POSE, stable_poses
+from s4g_drake.world.objects.model import ObjectModel
+from s4g_drake.world.scene_cloud import COMPLETE_SPACING, CompleteCloud, sample_complete_cloud, sample_workcell_cloud
+from s4g_drake.world.scenes import scene_seed
+
+STAGES = ("above_ground", "alone", "workcell", "clutter", "robust", "admissible")
+
+
+@dataclass(frozen=True)
+class ObjectCoverage:
+    """One object of a clutter: how many of its cached grasps each stage keeps (STAGES order)."""
+
+    name: str
+    family: str
+    kept: tuple[int, ...]
+
+    def covered(self, stage: str) -> bool:
+        return self.kept[STAGES.index(stage)] > 0
+
+
+def clutter_coverage(objects: Sequence[ObjectModel], poses: np.ndarray, config: WorkcellConfig,
+                     rng: np.random.Generator) -> list[ObjectCoverage]:
+    """Each object's grasps kept at each stage, on a complete cloud of the scene sampled with `rng`."""
+    cloud = sample_complete_cloud(objects, poses, config, rng, spacing=COMPLETE_SPACING)
+    scene = complete_scene_judge(cloud.points, cloud.normals, cloud.ids)
+    limit = ApproachLimit(tuple(config.arm_base_xyz[:2]))
+    rows = []
+    for k, (obj, X) in enumerate(zip(objects, poses)):
+        cached = object_grasps(obj).grasps
+        grasps = GraspArray(X @ cached.poses, cached.scores, cached.widths)
+        kept = [grasps[lowest_hand_point(grasps.poses, GRIPPER, grasps.widths) >= TABLE_TOP_Z - GROUND_MARGIN]]
+        for evaluator, robust in ((_subset(cloud, cloud.ids == k), False), (_subset(cloud, (cloud.ids == k) | (cloud.ids < 0)), False),
+                                  (scene, False), (scene, True)):
+            kept.append(_accepted(evaluator, kept[-1], k, robust))
+        last = kept[-1]
+        kept.append(last[limit.admissible(last)] if len(last) else last)
+        rows.append(ObjectCoverage(obj.name, obj.family, tuple(len(g) for g in kept)))
+    return rows
+
+
+def _subset(cloud: CompleteCloud, mask: np.ndarray) -> GraspEvaluator:
+    return GraspEvaluator(cloud.points[mask], cloud.normals[mask], cloud.ids[mask])
+
+
+def _accepted(evaluator: GraspEvaluator, grasps: GraspArray, owner: int, robust: bool) -> GraspArray:
+    """The grasps whose (robust) score is > 0 with the closing region on `owner` alone, each hand at its
+    pre-grasp opening."""
+    if not len(grasps):
+        return grasps
+    scores = (evaluator.evaluate_robust(grasps.poses, widths=grasps.widths) if robust
+              else evaluator.evaluate(grasps.poses, grasps.widths))
+    return grasps[(scores.score > 0) & (scores.object_id == owner)]
+
+
+def coverage_report(library: list[ObjectModel], n_objects: int, rounds: int, seed: int, config: WorkcellConfig) -> dict:
+    """The stages over the starting clutter of a trial's `rounds` rounds (`clear --seed seed`): per object, and
+    per family the objects covered at each stage."""
+    if rounds < 1 or n_objects < 1:
+        raise TrialError(f"--rounds and --objects must be >= 1, got {rounds} and {n_objects}")
+    per_object = []
+    for r in range(rounds):
+        objects, poses = round_clutter(library, n_objects, config, scene_seed(seed, r))
+        per_object += [(r, row) for row in clutter_coverage(objects, poses, config, np.random.default_rng([seed, r]))]
+    families = {}
+    for family in sorted({row.family for _, row in per_object}):
+        rows = [row for _, row in per_object if row.family == family]
+        families[family] = {"objects": len(rows)} | {stage: sum(row.covered(stage) for row in rows) for stage in STAGES}
+    total = Counter({"objects": len(per_object)} | {stage: sum(row.covered(stage) for _, row in per_object) for stage in STAGES})
+    return {"rounds": rounds, "objects": n_objects, "seed": seed, "stages": list(STAGES), "workcell": workcell_record(config),
+            "covered": dict(total), "families": families,
+            "per_object": [{"round": r, "name": row.name, "family": row.family, "kept": dict(zip(STAGES, row.kept))}
+                           for r, row in per_object]}
+
+
+def format_coverage(report: dict) -> str:
+    """A table of the objects covered per family and stage."""
+    header = f"{'family':<12}{'objects':>8}" + "".join(f"{stage:>14}" for stage in STAGES)
+    lines = [f"objects with a grasp left after each stage ({report['rounds']} round(s) of {report['objects']} objects, seed {report['seed']}):",
+             header]
+    for name, row in [*report["families"].items(), ("all", report["covered"])]:
+        lines.append(f"{name:<12}{row['objects']:>8}" + "".join(f"{row[stage]:>14}" for stage in STAGES))
+    return "\n".join(lines)
+
+
+RESTING_COVERAGE = 0.9  # the share of its common resting probability in which every default object keeps a label
+
+
+@dataclass(frozen=True)
+class RestingCoverage:
+    """One object alone on the bin's floor, in each of its common stable resting poses: the pose's
+    probability and how many of its cached grasps stay labels (robust, on the object alone with the bin
+    and the table)."""
+
+    name: str
+    family: str
+    probabilities: tuple[float, ...]
+    labels: tuple[int, ...]
+
+    @property
+    def fraction(self) -> float:
+        """The probability-weighted share of the common resting poses that keep at least one label."""
+        p = np.asarray(self.probabilities)
+        return float(p[np.asarray(self.labels) > 0].sum() / p.sum()) if len(p) else 0.0
+
+
+def resting_poses(obj: ObjectModel, config: WorkcellConfig) -> tuple[np.ndarray, np.ndarray]:
+    """World poses (P, 4, 4) of `obj` resting on the bin's floor at its centre in each of its common stable
+    poses (`objects.fit.stable_poses`, probability ≥ COMMON_POSE, the rule the library is sized by), and
+    their probabilities."""
+    transforms, probabilities = stable_poses(obj.load_mesh(), obj.com, min_probability=COMMON_POSE)
+    place = np.eye(4)
+    place[:3, 3] = [*config.bin.center_xy, config.bin.floor_z]
+    return place @ transforms, probabilities
+
+
+def resting_coverage(obj: ObjectModel, config: WorkcellConfig, seed: int = 0) -> RestingCoverage:
+    """The labels `obj` keeps alone in the bin, in each of its common resting poses (`resting_poses`)."""
+    poses, probabilities = resting_poses(obj, config)
+    workcell = sample_workcell_cloud(config, spacing=COMPLETE_SPACING, seed=seed)
+    cached = object_grasps(obj).grasps
+    counts = []
+    for k, X in enumerate(poses):
+        cloud = sample_complete_cloud([obj], X[None], config, np.random.default_rng([seed, k]), spacing=COMPLETE_SPACING)
+        near = np.linalg.norm(workcell.points[:, :2] - X[:2, 3], axis=1) < 0.25
+        mine = cloud.ids >= 0
+        judge = GraspEvaluator(np.concatenate([cloud.points[mine], workcell.points[near]]),
+                               np.concatenate([cloud.normals[mine], workcell.normals[near]]),
+                               np.concatenate([cloud.ids[mine], workcell.ids[near]]))
+        grasps = GraspArray(X @ cached.poses, cached.scores, cached.widths)
+        above = grasps[lowest_hand_point(grasps.poses, GRIPPER, grasps.widths) >= TABLE_TOP_Z - GROUND_MARGIN]
+        counts.append(len(_accepted(judge, above, 0, robust=True)))
+    return RestingCoverage(obj.name, obj.family, tuple(float(p) for p in probabilities), tuple(counts))
+
+
+def resting_report(library: Sequence[ObjectModel], config: WorkcellConfig, seed: int = 0) -> dict:
+    """`resting_coverage` of every object, with those below RESTING_COVERAGE listed."""
+    rows = [resting_coverage(obj, config, seed) for obj in tqdm(library, desc="objects", unit="object", leave=False)]
+    return {"seed": seed, "rule": {"min_pose_probability": COMMON_POSE, "min_fraction": RESTING_COVERAGE},
+            "workcell": workcell_record(config), "objects": [asdict(row) | {"fraction": row.fraction} for row in rows],
+            "below_rule": [row.name for row in rows if row.fraction < RESTING_COVERAGE]}
+
+
+def format_resting(report: dict) -> str:
+    """One line per object: its resting poses' probabilities and labels, and its covered share."""
+    lines = [f"{'object':<16}{'family':<12}{'covered':>8}  poses (probability: labels)"]
+    for row in report["objects"]:
+        poses = ", ".join(f"{p:.2f}: {n}" for p, n in zip(row["probabilities"], row["labels"]))
+        lines.append(f"{row['name']:<16}{row['family']:<12}{row['fraction']:>8.2f}  {poses}")
+    below = report["below_rule"]
+    lines.append(f"{len(report['objects']) - len(below)} of {len(report['objects'])} objects keep a label in at least "
+                 f"{report['rule']['min_fraction']:.0%} of their resting poses" + (f"; below: {', '.join(below)}" if below else ""))
+    return "\n".join(lines)

@@ -269,6 +269,8 @@ def build_parser() -> argparse.ArgumentParser:
     training.add_argument("--workers", type=_non_negative_int, default=1,
                           help="DataLoader worker processes that load batches and search their neighbourhoods (0: in the step)")
     training.add_argument("--device", choices=DEVICES, default="auto", help="auto: the CUDA GPU when torch sees one, else the CPU")
+    training.add_argument("--save-every", type=_positive_int, default=TrainOptions.save_every,
+                          help="batches between saves of the training state within an epoch (a stopped run loses at most these)")
     training.add_argument("--lr", type=_positive_float, default=1e-3, help="Adam's initial learning rate")
     training.add_argument("--halve-every", type=_positive_int, default=None,
                           help="epochs between learning-rate halvings (default: epochs / 5)")
@@ -585,7 +587,7 @@ def _run(args: argparse.Namespace, argv: list[str] | None) -> None:
         options = TrainOptions(
             args.data, args.out, args.config, args.epochs, args.batch_size, lr=args.lr, seed=args.seed,
             resume=args.resume, threads=args.threads, init=args.init, halve_every=args.halve_every, targets=args.targets,
-            device=args.device, workers=args.workers,
+            device=args.device, workers=args.workers, save_every=args.save_every,
         )
         print(json.dumps(train(options), indent=1))
     elif args.command == "detect":

@@ -15,7 +15,7 @@ import pytest
 import ray
 from ray import cloudpickle
 
-from s4g_drake import trials
+from s4g_drake.clearing import trials
 from s4g_drake.clearing.trials import TrialError, TrialOptions, run_trials
 from s4g_drake.cli import main
 from s4g_drake.dataset import generate

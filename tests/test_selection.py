@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from s4g_drake import selection
 from s4g_drake.contact import GraspEvaluator
 from s4g_drake.contact.normals import estimate_normals
+from s4g_drake.grasping import selection
 from s4g_drake.grasping.selection import (
     MAX_GRASPS,
     SelectionPolicy,

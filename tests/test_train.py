@@ -11,7 +11,7 @@ from torch.utils.data import DataLoader
 from s4g_drake.dataset.store import DatasetError
 from s4g_drake.network.config import load_network_config
 from s4g_drake.network.model import S4GNet
-from s4g_drake.network.train import TrainOptions, resolve_device, state_path, train, train_step
+from s4g_drake.network.train import TrainOptions, epoch_batches, resolve_device, state_path, train, train_step
 from s4g_drake.network.training_data import ViewSamples, WithNeighbourhoods, split_scenes
 
 def _weights(path):
@@ -33,6 +33,40 @@ def test_training_checkpoints_each_epoch_and_resumes(small_dataset, tiny_config,
     train(TrainOptions(small_dataset, straight, tiny_config, epochs=2, batch_size=2, workers=0))
     for name, value in _weights(straight).items():
         torch.testing.assert_close(value, _weights(out)[name], rtol=0, atol=0, msg=name)
+
+
+def test_a_run_stopped_mid_epoch_resumes_from_its_last_saved_batch(small_dataset, tiny_config, tmp_path, monkeypatch):
+    """Stopped after 3 of an epoch's 4 batches, the state saved every 2: the resumed run redoes only the third and ends
+    with the weights and losses of a run never stopped."""
+    straight = tmp_path / "straight" / "model.pt"
+    expected = train(TrainOptions(small_dataset, straight, tiny_config, epochs=2, batch_size=1, workers=0, save_every=2))
+    stopped, steps = tmp_path / "stopped" / "model.pt", []
+
+    def stop_after_three(*args, **kwargs):
+        if len(steps) == 3:
+            raise KeyboardInterrupt
+        steps.append(1)
+        return train_step(*args, **kwargs)
+
+    monkeypatch.setattr("s4g_drake.network.train.train_step", stop_after_three)
+    with pytest.raises(KeyboardInterrupt):
+        train(TrainOptions(small_dataset, stopped, tiny_config, epochs=2, batch_size=1, workers=0, save_every=2))
+    state = torch.load(state_path(stopped), weights_only=False)
+    assert (state["epoch"], state["batches"]) == (0, 2) and not stopped.exists()
+    monkeypatch.setattr("s4g_drake.network.train.train_step", train_step)
+    resumed = train(TrainOptions(small_dataset, stopped, tiny_config, epochs=2, batch_size=1, workers=0, save_every=2,
+                                 resume=True))
+    for name, value in _weights(straight).items():
+        torch.testing.assert_close(value, _weights(stopped)[name], rtol=0, atol=0, msg=name)
+    assert resumed == pytest.approx(expected)
+
+
+def test_epoch_batches_are_a_seeded_permutation_without_a_short_tail():
+    batches = epoch_batches(11, 4, seed=7)
+    assert [len(b) for b in batches] == [4, 4] and len(set(sum(batches, []))) == 8
+    assert batches == epoch_batches(11, 4, seed=7) and batches != epoch_batches(11, 4, seed=8)
+    only = epoch_batches(3, 4, seed=0)
+    assert len(only) == 1 and sorted(only[0]) == [0, 1, 2]
 
 
 def test_resume_refuses_a_state_of_another_dataset_card_or_network_config(small_dataset, tiny_config, tmp_path):

@@ -17,8 +17,10 @@
   throughput (issue 31)").
 - After every epoch: validation on held-out scenes, TensorBoard scalars, and an atomic save of the
   checkpoint (`--out`) and of the full training state (`<out>.state.pt`) that `--resume` continues from.
-  A resumed run equals an uninterrupted one; a state made on another dataset card or network config is
-  refused.
+  Within an epoch the state is saved every `save_every` batches too, with the batches done and their loss
+  sums, so a run stopped mid-epoch loses at most that many. Each epoch's batch order is drawn from the
+  seed and the epoch alone, so a resumed run equals an uninterrupted one; a state made on another
+  dataset card or network config is refused.
 - The checkpoint holds the weights, the network config, the dataset's score thresholds and card hash,
   so a detector never runs a model with the wrong settings.
 - `device` "auto" trains on the GPU when torch sees one (CUDA), else on the CPU; "cuda" without one is
@@ -80,6 +82,7 @@ class TrainOptions:
     targets: int = 1
     device: str = "auto"
     workers: int = 1
+    save_every: int = 100
 
 
 def resolve_device(name: str) -> torch.device:
@@ -114,8 +117,8 @@ def train(opts: TrainOptions) -> dict:
     """Train (or resume) to `opts.epochs`; returns the last validation metrics."""
     if opts.epochs < 1 or opts.batch_size < 1 or opts.targets < 1 or (opts.halve_every is not None and opts.halve_every < 1):
         raise DatasetError("--epochs, --batch-size, --targets and --halve-every must be >= 1")
-    if opts.workers < 0:
-        raise DatasetError(f"--workers must be >= 0, got {opts.workers}")
+    if opts.workers < 0 or opts.save_every < 1:
+        raise DatasetError(f"--workers must be >= 0 and --save-every >= 1, got {opts.workers} and {opts.save_every}")
     device = resolve_device(opts.device)
     keep_freed_memory()
     torch.set_num_threads(opts.threads)
@@ -140,34 +143,56 @@ def train(opts: TrainOptions) -> dict:
     meta = {"network_config": dataclasses.asdict(config), "thresholds": data_params["thresholds"],
             "data_seed": data_params["seed"], "card_hash": card_hash(opts.data), "code_version": code_version(),
             "init": str(opts.init) if opts.init is not None else None, "targets": opts.targets}
-    start, metrics = 0, {}
+    progress = Progress()
     if opts.resume and state_path(opts.out).is_file():
-        start, metrics = _resume(state_path(opts.out), model, optimiser, schedule, device, meta)
+        progress = _resume(state_path(opts.out), model, optimiser, schedule, device, meta)
     writer = SummaryWriter(str(Path(opts.out).parent / "runs" / Path(opts.out).stem))
-    for epoch in range(start, opts.epochs):
+
+    def save_state(now: Progress) -> None:
+        _save(state_path(opts.out), {"model": _on_cpu(model.state_dict()), "optimiser": _on_cpu(optimiser.state_dict()),
+                                     "schedule": schedule.state_dict(), "torch_rng": torch.get_rng_state(),
+                                     **dataclasses.asdict(now), **{key: meta[key] for key in RESUME_CHECKS}})
+
+    for epoch in range(progress.epoch, opts.epochs):
         samples.set_epoch(epoch)
-        loader = DataLoader(samples, opts.batch_size, shuffle=True, drop_last=len(samples) > opts.batch_size,
-                            generator=torch.Generator().manual_seed(opts.seed * 1000 + epoch), num_workers=opts.workers)
-        losses = _train_epoch(model, optimiser, loader, epoch, opts.epochs, device)
+        batches = epoch_batches(len(samples), opts.batch_size, opts.seed * 1000 + epoch)
+        loader = DataLoader(samples, batch_sampler=batches[progress.batches:], num_workers=opts.workers,
+                            generator=torch.Generator().manual_seed(opts.seed * 1000 + epoch))
+        losses = _train_epoch(model, optimiser, loader, progress, len(batches), opts, device, save_state)
         schedule.step()
         metrics = {**losses, **validate(model, held_out, opts.batch_size, device, opts.workers)}
         for name, value in metrics.items():
             writer.add_scalar(name, value, epoch + 1)
         writer.flush()
-        weights = _on_cpu(model.state_dict())
-        _save(opts.out, {"model": weights, "epoch": epoch + 1, "metrics": metrics, **meta})
-        _save(state_path(opts.out), {"model": weights, "optimiser": _on_cpu(optimiser.state_dict()),
-                                     "schedule": schedule.state_dict(), "torch_rng": torch.get_rng_state(),
-                                     "epoch": epoch + 1, "metrics": metrics,
-                                     **{key: meta[key] for key in RESUME_CHECKS}})
+        progress = Progress(epoch + 1, metrics=metrics)
+        _save(opts.out, {"model": _on_cpu(model.state_dict()), "epoch": epoch + 1, "metrics": metrics, **meta})
+        save_state(progress)
     writer.close()
-    return metrics
+    return progress.metrics
 
 
-def _resume(path: Path, model: S4GNet, optimiser, schedule, device: torch.device, meta: dict) -> tuple[int, dict]:
-    """Load the training state `path` into the model, optimiser, schedule and torch's generator; returns the
-    epochs it holds and their last metrics. A state that does not load, or was made on another dataset card
-    or network config than `meta`'s, is refused, not trained over."""
+@dataclass(frozen=True)
+class Progress:
+    """How far a run is: epochs finished, batches done of the next and their loss sums, the last epoch's metrics."""
+
+    epoch: int = 0
+    batches: int = 0
+    totals: dict = dataclasses.field(default_factory=dict)
+    metrics: dict = dataclasses.field(default_factory=dict)
+
+
+def epoch_batches(n_items: int, batch_size: int, seed: int) -> list[list[int]]:
+    """An epoch's batches of item indices: a permutation drawn from `seed` alone, in batches of `batch_size`,
+    the last short one dropped unless it is the only one."""
+    order = torch.randperm(n_items, generator=torch.Generator().manual_seed(seed)).tolist()
+    batches = [order[i:i + batch_size] for i in range(0, n_items, batch_size)]
+    return batches[:-1] if len(batches) > 1 and len(batches[-1]) < batch_size else batches
+
+
+def _resume(path: Path, model: S4GNet, optimiser, schedule, device: torch.device, meta: dict) -> Progress:
+    """Load the training state `path` into the model, optimiser, schedule and torch's generator; returns how
+    far it went. A state that does not load, or was made on another dataset card or network config than
+    `meta`'s, is refused, not trained over."""
     try:
         state = torch.load(path, map_location=device, weights_only=False)
     except (TypeError, RuntimeError, OSError, EOFError, pickle.UnpicklingError) as error:
@@ -182,7 +207,7 @@ def _resume(path: Path, model: S4GNet, optimiser, schedule, device: torch.device
         optimiser.load_state_dict(state["optimiser"])
         schedule.load_state_dict(state["schedule"])
         torch.set_rng_state(state["torch_rng"].cpu())
-        return state["epoch"], state["metrics"]
+        return Progress(state["epoch"], state.get("batches", 0), state.get("totals", {}), state["metrics"])
     except (KeyError, TypeError, ValueError, RuntimeError) as error:
         raise DatasetError(f"--resume: {path} is not a training state of this network ({str(error).splitlines()[0]}); "
                            f"remove it to train from the start") from None
@@ -222,19 +247,24 @@ def _on_cpu(state):
     return state
 
 
-def _train_epoch(model: S4GNet, optimiser, loader: DataLoader, epoch: int, epochs: int,
-                 device: torch.device = torch.device("cpu")) -> dict:
+def _train_epoch(model: S4GNet, optimiser, loader: DataLoader, start: Progress, n_batches: int, opts: TrainOptions,
+                 device: torch.device, save_state: Callable[[Progress], None]) -> dict:
+    """The epoch's remaining batches (`start.batches` of `n_batches` are done); the state is saved every
+    `opts.save_every` batches. Returns the epoch's mean losses."""
     model.train()
-    totals: dict[str, float] = {}
-    bar = tqdm(loader, desc=f"epoch {epoch + 1}/{epochs}", leave=False)
+    done, totals = start.batches, dict(start.totals)
+    bar = tqdm(loader, desc=f"epoch {start.epoch + 1}/{opts.epochs}", initial=done, total=n_batches, leave=False)
     for batch in bar:
         terms = train_step(model, optimiser, _on_device(batch, device))
         for name, value in terms.as_floats().items():
             totals[name] = totals.get(name, 0.0) + value
+        done += 1
         bar.set_postfix(loss=f"{terms.total.item():.3f}")
+        if done % opts.save_every == 0 and done < n_batches:
+            save_state(Progress(start.epoch, done, totals, start.metrics))
     if model.width_head is None:
         totals.pop("width", None)
-    return {f"loss/{name}": value / max(len(loader), 1) for name, value in totals.items()}
+    return {f"loss/{name}": value / max(n_batches, 1) for name, value in totals.items()}
 
 
 def train_step(model: S4GNet, optimiser: torch.optim.Optimizer, batch: dict,

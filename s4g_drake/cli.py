@@ -546,6 +546,18 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
     print(f"s4g-drake: warning: {message}", file=sys.stderr)
 
 
+def _report_command(argv: list[str]) -> str:
+    """The `report` invocation as its Commands section lists it: its `--command` lines stand above it, so
+    they are left out of it and its line stays readable."""
+    kept, skip = [], False
+    for arg in argv:
+        if skip or arg == "--command":
+            skip = not skip
+        elif not arg.startswith("--command="):
+            kept.append(arg)
+    return shlex.join(["s4g-drake", *kept]) + ("   # with each line above as --command" if len(kept) < len(argv) else "")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one command: exit status 0; a bad input gets one line and 2, a run stopped or left incomplete by
     dead workers 1, and Ctrl-C 130."""
@@ -596,7 +608,7 @@ def _run(args: argparse.Namespace, argv: list[str] | None) -> None:
         print(json.dumps(train_classifier(args.kind, args.data, args.out, args.epochs, args.seed, scenes=args.scenes,
                                           batch_size=args.batch_size, resume=args.resume, threads=args.threads), indent=1))
     elif args.command == "report":
-        line = shlex.join(["s4g-drake", *(argv if argv is not None else sys.argv[1:])])
+        line = _report_command(argv if argv is not None else sys.argv[1:])
         print(f"-> {write_results(args.eval, args.trials, args.out, [*args.commands, line], args.more_evals, args.top_down, args.pools)}")
     elif args.command == "top-down":
         print(run_top_down(args))

@@ -8,9 +8,27 @@ from pathlib import Path
 
 import pytest
 
-from s4g_drake.reports.results import (LEGEND_ROW_INCHES, ReportInputError, contact_band, contact_rows, density_rows, load_eval,
-                                      load_trial, merge_evals, plot_rounds, pool_trials, table1_header, table1_rows, table2_rows,
-                                      top_down_rows, unmasked_rows, write_results)
+from s4g_drake.reports.results import (
+    LEGEND_ROW_INCHES,
+    ReportInputError,
+    contact_band,
+    contact_rows,
+    density_rows,
+    filter_mark,
+    load_eval,
+    load_trial,
+    merge_evals,
+    plot_rounds,
+    pool_trials,
+    setting_codes,
+    settings_legend,
+    table1_header,
+    table1_rows,
+    table2_rows,
+    top_down_rows,
+    unmasked_rows,
+    write_results,
+)
 
 
 def cell(antipodal: float, collision_free: float, scenes: int, time_ms: float, **extra) -> dict:
@@ -87,12 +105,12 @@ def test_table2_rows(inputs):
 def test_a_trial_with_another_idle_limit_is_marked(tmp_path: Path):
     longer = table2_rows([load_trial(write(tmp_path / "trial-i.json", TRIAL | {"max_idle": 6}))], paper=False)[0]
     default = table2_rows([load_trial(write(tmp_path / "trial-d.json", TRIAL | {"max_idle": 3}))], paper=False)[0]
-    assert longer[0] == "s4g (up to 6 idle)" and default[0] == "s4g"
+    assert longer[0] == "s4g [I6]" and default[0] == "s4g"
 
 
 def test_a_trial_that_could_push_is_marked_and_pools_only_with_its_kind(tmp_path: Path):
     pushing = load_trial(write(tmp_path / "trial-p.json", TRIAL | {"max_pushes": 3, "pushes": 4}))
-    assert table2_rows([pushing], paper=False)[0][0] == "s4g (+ up to 3 pushes)"
+    assert table2_rows([pushing], paper=False)[0][0] == "s4g [S3]"
     plain = load_trial(write(tmp_path / "trial-n.json", TRIAL | {"max_pushes": 0}))
     assert table2_rows([plain], paper=False)[0][0] == "s4g"
     with pytest.raises(ReportInputError, match="another method and options"):
@@ -126,10 +144,19 @@ def test_the_cli_writes_a_pooled_row_and_refuses_a_bad_pool(inputs, tmp_path: Pa
     assert "--pool needs two or more" in capsys.readouterr().err
 
 
+def test_the_commands_section_lists_each_command_once(inputs, tmp_path: Path):
+    from s4g_drake.cli import main
+    out = tmp_path / "results.md"
+    assert main(["report", str(inputs[0]), "--out", str(out), "--command", "s4g-drake evaluate --seed 5", "--command=s4g-drake clear"]) == 0
+    commands = out.read_text().split("## Commands")[1].split("```")[1].strip().splitlines()
+    assert commands[:3] == ["sh", "s4g-drake evaluate --seed 5", "s4g-drake clear"]
+    assert commands[3] == f"s4g-drake report {inputs[0]} --out {out}   # with each line above as --command"
+
+
 def test_a_trial_with_the_repair_fallback_is_marked_and_counts_its_repaired_attempts(tmp_path: Path):
     trial = load_trial(write(tmp_path / "trial-r.json", TRIAL | {"repair": True, "repaired": {"attempts": 3, "successes": 1}}))
     row = table2_rows([trial], paper=False)[0]
-    assert row[0] == "s4g (+ repair)" and row[4] == "8 (3 repaired, 1 succeeded)"
+    assert row[0] == "s4g [R]" and row[4] == "8 (3 repaired, 1 succeeded)"
     with pytest.raises(ReportInputError, match="successes"):
         load_trial(write(tmp_path / "trial-bad.json", TRIAL | {"repair": True, "repaired": {"attempts": 3}}))
 
@@ -162,23 +189,23 @@ def test_the_unmasked_antipodal_score_gets_its_own_table_beside_the_papers_rows(
 def test_a_trial_that_left_out_its_failed_grasps_is_marked(tmp_path: Path):
     marked = table2_rows([load_trial(write(tmp_path / "trial-a.json", TRIAL | {"avoid_failed": True}))], paper=False)[0]
     plain = table2_rows([load_trial(write(tmp_path / "trial-b.json", TRIAL | {"avoid_failed": False}))], paper=False)[0]
-    assert marked[0] == "s4g (+ no repeats)" and plain[0] == "s4g"
+    assert marked[0] == "s4g [N]" and plain[0] == "s4g"
 
 
 def test_reports_that_preferred_grasps_in_view_are_marked(tmp_path: Path):
     trial = table2_rows([load_trial(write(tmp_path / "trial-a.json", TRIAL | {"seen_preference": True}))], paper=False)[0]
-    assert trial[0] == "s4g (+ in view first)"
+    assert trial[0] == "s4g [V]"
     data = json.loads(json.dumps(EVAL)) | {"seen_preference": True}
     rows = table1_rows(load_eval(write(tmp_path / "eval-v.json", data)))
-    assert rows[0][0].endswith("(+ in view first)") and not table1_rows(load_eval(write(tmp_path / "eval.json", EVAL)))[0][0].endswith("first)")
+    assert rows[0][0].endswith(" [V]") and not table1_rows(load_eval(write(tmp_path / "eval.json", EVAL)))[0][0].endswith("]")
 
 
 def test_reports_whose_selection_centred_its_grasps_are_marked(tmp_path: Path):
     centred = {"seen_preference": True, "selection": {"centring": True, "seen_clearance_m": 0.003}}
     trial = table2_rows([load_trial(write(tmp_path / "trial-c.json", TRIAL | centred))], paper=False)[0]
-    assert trial[0] == "s4g (+ in view first) (+ centred)"
+    assert trial[0] == "s4g [V M]"
     rows = table1_rows(load_eval(write(tmp_path / "eval-c.json", json.loads(json.dumps(EVAL)) | centred)))
-    assert rows[0][0].endswith("(+ in view first) (+ centred)")
+    assert rows[0][0].endswith(" [V M]")
     assert not table1_rows(load_eval(write(tmp_path / "eval.json", EVAL)))[0][0].endswith("centred)")
 
 
@@ -327,18 +354,18 @@ def test_rows_checked_against_the_workcell_are_other_rows(inputs, tmp_path: Path
     filtered = write(tmp_path / "eval-wf.json", {**EVAL, "workcell_filter": True,
                                                   "methods": {"s4g": {"0": cell(0.5, 0.75, 3, 90.0, by_density={})}}})
     rows = table1_rows(merge_evals([load_eval(inputs[0]), load_eval(filtered)]), paper=False)
-    assert [r[:2] for r in rows] == [["s4g", "eval.json"], ["antipodal", "eval.json"], ["s4g (+ workcell filter)", "eval-wf.json"]]
+    assert [r[:2] for r in rows] == [["s4g", "eval.json"], ["antipodal", "eval.json"], ["s4g [W]", "eval-wf.json"]]
     trial = write(tmp_path / "trial-wf.json", {**TRIAL, "workcell_filter": True, "occlusion_filter": True, "turns": 4})
     assert [r[0] for r in table2_rows([load_trial(inputs[1]), load_trial(trial)], paper=False)] == [
-        "s4g", "s4g (+ workcell and occlusion filters) (4 turns)"]
+        "s4g", "s4g [W O T4]"]
     coned = write(tmp_path / "trial-cone.json", {**TRIAL, "workcell_filter": True, "cone_filter": True})
-    assert table2_rows([load_trial(coned)], paper=False)[0][0] == "s4g (+ workcell and friction-cone filters)"
+    assert table2_rows([load_trial(coned)], paper=False)[0][0] == "s4g [W C]"
     aligned = write(tmp_path / "trial-align.json", {**TRIAL, "cone_filter": True, "align": True})
-    assert table2_rows([load_trial(aligned)], paper=False)[0][0] == "s4g (+ friction-cone filter) (+ alignment)"
+    assert table2_rows([load_trial(aligned)], paper=False)[0][0] == "s4g [C A]"
     pushing = write(tmp_path / "trial-push.json", {**TRIAL, "cone_filter": True, "align": True, "push_allowance": 0.01})
-    assert table2_rows([load_trial(pushing)], paper=False)[0][0] == "s4g (+ friction-cone filter) (+ alignment) (+ push 10 mm)"
+    assert table2_rows([load_trial(pushing)], paper=False)[0][0] == "s4g [C A P10]"
     turned = write(tmp_path / "eval-turns.json", {**EVAL, "turns": 4})
-    assert [r[0] for r in table1_rows(load_eval(turned), paper=False)] == ["s4g (4 turns)", "antipodal"]
+    assert [r[0] for r in table1_rows(load_eval(turned), paper=False)] == ["s4g [T4]", "antipodal"]
 
 
 def test_a_trial_in_another_clutter_bin_says_so_in_its_row(tmp_path: Path):
@@ -370,3 +397,14 @@ def test_the_round_plot_keeps_many_reports_readable(tmp_path: Path):
     few, many = plot_rounds(trials[:3], tmp_path / "few.png"), plot_rounds(trials, tmp_path / "many.png")
     (width_few, height_few), (width_many, height_many) = _png_size(few), _png_size(many)
     assert width_few == width_many and height_many - height_few >= 0.9 * 120 * LEGEND_ROW_INCHES * 27
+
+
+def test_every_setting_code_is_in_the_legend_and_a_full_label_stays_short():
+    data = {"workcell_filter": True, "occlusion_filter": True, "cone_filter": True, "align": True, "seen_preference": True,
+            "selection": {"centring": True}, "repair": True, "turns": 4, "push_allowance": 0.01, "max_idle": 6,
+            "max_pushes": 3, "avoid_failed": True}
+    codes = setting_codes(data, "s4g")
+    assert codes == ["W", "O", "C", "A", "V", "M", "R", "T4", "P10", "I6", "S3", "N"]
+    legend = settings_legend()
+    assert all(f"**{code.rstrip('0123456789') + ('n' if code[-1].isdigit() else '')}**" in legend for code in codes)
+    assert len("pointnetgpd" + filter_mark(data, "s4g")) < 50

@@ -50,29 +50,45 @@ UNMASKED_KEY = "antipodal_unmasked_mean"
 CI_KEYS = ("antipodal_ci95", "collision_free_ci95")  # optional: scene-bootstrap 95 % intervals (s4g_drake.reports.evaluation)
 SCORES_PNG, ROUNDS_PNG = "antipodal_scores.png", "success_per_round.png"
 MISSING = "—"
-FILTERS = {"workcell_filter": "workcell", "occlusion_filter": "occlusion", "cone_filter": "friction-cone"}  # Algorithm 1's extra tests (docs/architecture.md)
+SETTING_CODES = (  # (code, what it means): the short marks of a row's selection and clearing settings
+    ("W", "workcell filter: the known bin and table are obstacles"),
+    ("O", "occlusion filter: no hand in the space the view hides"),
+    ("C", "friction-cone preference: grasps whose seen contacts lie in the cone first"),
+    ("A", "alignment: without an in-cone grasp, candidates turned into the cone"),
+    ("V", "in view first: grasps whose hand stays in view first"),
+    ("M", "centred: grasps centred on their seen contacts"),
+    ("R", "repair fallback: colliding candidates cleared by small moves"),
+    ("Tn", "S4G's n turned passes pooled"),
+    ("Pn", "push allowance of n mm"),
+    ("In", "a round ends after n idle detections in a row (MAX_IDLE otherwise)"),
+    ("Sn", "up to n pushes a round"),
+    ("N", "no repeats: grasps near a failed one left out"),
+)
+
+
+def setting_codes(data: dict, method: str) -> list[str]:
+    """The SETTING_CODES a report's settings earn, in that order; a report from before a key existed ran
+    without it."""
+    flags = {"W": data.get("workcell_filter", False), "O": data.get("occlusion_filter", False),
+             "C": data.get("cone_filter", False), "A": data.get("align", False), "V": data.get("seen_preference", False),
+             "M": data.get("selection", {}).get("centring", False), "R": data.get("repair", False)}
+    codes = [code for code, on in flags.items() if on]
+    codes += [f"T{data['turns']}"] if method == "s4g" and data.get("turns", 1) > 1 else []
+    codes += [f"P{1000 * data['push_allowance']:.0f}"] if data.get("push_allowance", 0.0) else []
+    codes += [f"I{data['max_idle']}"] if data.get("max_idle", MAX_IDLE) != MAX_IDLE else []
+    codes += [f"S{data['max_pushes']}"] if data.get("max_pushes", 0) else []
+    return codes + (["N"] if data.get("avoid_failed", False) else [])
 
 
 def filter_mark(data: dict, method: str) -> str:
-    """" (+ workcell filter)" etc. for a report whose grasps passed extra tests, " (4 turns)" for S4G's
-    pooled turned passes, " (+ repair)" with the repair fallback, " (+ alignment)" with the turns into the
-    friction cone, " (+ in view first)" with the visibility preference (`seen_preference`), " (+ centred)" when
-    the selection centred its grasps on their seen contacts (`selection.centring`), " (+ push 10 mm)" with
-    a push allowance, " (+ no repeats)" for a trial that left out grasps near its failed ones
-    (`clear --avoid-failed`), " (up to 6 idle)" for rounds that ended after 6 detections in a row without an
-    executable grasp instead of MAX_IDLE, " (+ up to 3 pushes)" for rounds that could push a stuck scene
-    (`clear --max-pushes`, on by default); reports from before a key existed ran without it."""
-    names = [label for key, label in FILTERS.items() if data.get(key, False)]
-    mark = f" (+ {' and '.join(names)} filter{'s' if len(names) > 1 else ''})" if names else ""
-    mark += f" ({data['turns']} turns)" if method == "s4g" and data.get("turns", 1) > 1 else ""
-    mark += " (+ repair)" if data.get("repair", False) else ""
-    mark += " (+ alignment)" if data.get("align", False) else ""
-    mark += " (+ in view first)" if data.get("seen_preference", False) else ""
-    mark += " (+ centred)" if data.get("selection", {}).get("centring", False) else ""
-    mark += f" (+ push {1000 * data['push_allowance']:.0f} mm)" if data.get("push_allowance", 0.0) else ""
-    mark += f" (up to {data['max_idle']} idle)" if data.get("max_idle", MAX_IDLE) != MAX_IDLE else ""
-    mark += f" (+ up to {data['max_pushes']} pushes)" if data.get("max_pushes", 0) else ""
-    return mark + (" (+ no repeats)" if data.get("avoid_failed", False) else "")
+    """A row label's settings mark: " [W C A]" etc. (SETTING_CODES, the legend above the tables), "" for none."""
+    codes = setting_codes(data, method)
+    return f" [{' '.join(codes)}]" if codes else ""
+
+
+def settings_legend() -> str:
+    """The legend of the row labels' setting codes, one line."""
+    return "Settings in a row's label: " + "; ".join(f"**{code}** {what}" for code, what in SETTING_CODES) + "."
 
 
 FORMER_BIN = [0.40, 0.30]  # m: the clutter bin of the reports written before trials recorded their workcell
@@ -748,6 +764,7 @@ def write_results(eval_path: Path, trial_paths: Sequence[Path], out_md: Path, co
     figures = out_md.parent / out_md.stem
     names = ", ".join(f"`{name}`" for name in dict.fromkeys(f for m in report.methods for f in report.source(m).split(", ")))
     lines = ["# Results", "", f"Made by `s4g-drake report` from {names} and {len(trials)} trial report(s).", "",
+             settings_legend(), "",
              *_table1_section(report, figures, out_md), *_table2_section(trials, figures, out_md, pooled),
              *_top_down_section(top_down, out_md), *_commands_section(commands)]
     write_atomic(out_md, lambda tmp: tmp.write_text("\n".join(lines)))

@@ -9,20 +9,21 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, DiscreteContactApproximation, MultibodyPlant, MultibodyPlantConfig
 from pydrake.perception import BaseField, Fields, PointCloud
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 from s4g_drake.clearing.diagram import ClearingCell, build_clearing_diagram, clearing_selector, dropoff_configurations
 from s4g_drake.grasping.methods import make_proposer
 from s4g_drake.grasping.proposer import DetectionTiming
-from s4g_drake.grasping.selection import MAX_GRASPS, PolicyError, SelectionPolicy, grasp_distance, grasp_distances
+from s4g_drake.grasping.selection import EMPTY_SELECTION, MAX_GRASPS, PolicyError, SelectionPolicy, grasp_distance, grasp_distances
 from s4g_drake.motion.push import PUSH_OPENING
 from s4g_drake.motion.reachability import ApproachLimit, ReachabilityChecker
 from s4g_drake.systems.gravity import GravityCompensation
+from s4g_drake.systems.joint_trajectory import NO_COMMAND, JointCommand, JointTrajectorySource
 from s4g_drake.systems.perception import POLL_PERIOD, GraspPerception, Proposal
 from s4g_drake.systems.push_planner import PushPlanner
-from s4g_drake.systems.reachability_filter import try_order
+from s4g_drake.systems.reachability_filter import ReachabilityFilter, try_order
 from s4g_drake.systems.selector import GraspSelector
 from s4g_drake.world.arm import ARM
 from s4g_drake.world.config import WorkcellConfig
@@ -56,6 +57,12 @@ class StubProposer:
         return self.grasps, points
 
 
+class SceneStub(StubProposer):
+    """A stub proposer that reads the true scene: GraspPerception then declares its `body_poses` input."""
+
+    needs_scene = True
+
+
 # --- GraspPerception -------------------------------------------------------------------------------
 
 CAMERA = RigidTransform([0.1, -0.2, 0.9])
@@ -76,16 +83,16 @@ class PerceptionRig:
         self.system = GraspPerception(proposer, CONFIG.bin)
         self.simulator = Simulator(self.system)
         self.context = self.simulator.get_mutable_context()
-        self.system.GetInputPort("point_cloud").FixValue(self.context, _cloud_with_invalid_pixels())
-        self.system.GetInputPort("camera_pose").FixValue(self.context, CAMERA)
+        self.system.get_point_cloud_input_port().FixValue(self.context, _cloud_with_invalid_pixels())
+        self.system.get_camera_pose_input_port().FixValue(self.context, CAMERA)
         self.request(-1)
 
     def request(self, request_id: int) -> None:
-        self.system.GetInputPort("request").FixValue(self.context, [float(request_id)])
+        self.system.get_request_input_port().FixValue(self.context, [float(request_id)])
 
     def run(self, seconds: float) -> Proposal:
         self.simulator.AdvanceTo(self.context.get_time() + seconds)
-        return self.system.GetOutputPort("proposal").Eval(self.context)
+        return self.system.get_proposal_output_port().Eval(self.context)
 
 
 def test_perception_runs_the_proposer_once_per_new_request():
@@ -126,6 +133,15 @@ def test_proposal_carries_the_request_id_grasps_and_timing():
     np.testing.assert_allclose(proposal.cloud, FINITE, atol=1e-6)
     assert proposal.inference_ms == proposer.timing.forward
     assert proposer.timing.preprocessing <= proposal.processing_ms < proposer.timing.preprocessing + 50.0
+
+
+def test_perception_refuses_an_input_of_the_wrong_type_when_it_is_fixed():
+    """Its inputs carry bound C++ types (PointCloud, RigidTransform), which pydrake checks itself."""
+    rig = PerceptionRig(StubProposer())
+    with pytest.raises(TypeError, match="PointCloud"):
+        rig.system.get_point_cloud_input_port().FixValue(rig.context, FINITE)
+    with pytest.raises(TypeError, match="RigidTransform"):
+        rig.system.get_camera_pose_input_port().FixValue(rig.context, CAMERA.GetAsMatrix4())
 
 
 def test_proposer_value_error_gives_an_empty_proposal_with_the_error():
@@ -186,8 +202,8 @@ def _grasps(rng: np.random.Generator, per_box: int = 12) -> GraspArray:
 
 def _select(selector: GraspSelector, proposal: Proposal):
     context = selector.CreateDefaultContext()
-    selector.GetInputPort("proposal").FixValue(context, proposal)
-    return selector.GetOutputPort("selection").Eval(context)
+    selector.get_proposal_input_port().FixValue(context, proposal)
+    return selector.get_selection_output_port().Eval(context)
 
 
 def _near_box(poses: np.ndarray, k: int) -> np.ndarray:
@@ -215,7 +231,7 @@ def test_executable_set_is_sorted_distinct_and_covers_every_box(proposal):
 def test_grasps_below_min_quality_are_dropped(proposal):
     lone = GraspArray(_top_down(BOX_CENTRES_XY[0], 0.0)[None], [0.4], [0.03])
     assert len(_select(GraspSelector(0.3), Proposal(1, lone, proposal.cloud)).executable) == 1
-    assert _select(GraspSelector(0.5), Proposal(1, lone, proposal.cloud)) is None
+    assert _select(GraspSelector(0.5), Proposal(1, lone, proposal.cloud)).empty
     executable = _select(GraspSelector(0.8), proposal).executable
     assert len(executable) >= 1 and executable.scores.min() >= 0.8
 
@@ -248,7 +264,7 @@ def test_with_the_workcell_filter_the_top_of_an_object_over_a_wall_is_graspable_
     proposal = Proposal(1, GraspArray(np.stack([over, pinch]), [0.9, 0.8], [0.04, 0.01]), cloud)
     selection = _select(clearing_selector(CONFIG, MIN_QUALITY), proposal)
     np.testing.assert_allclose(selection.executable.poses, over[None])
-    assert _select(clearing_selector(CONFIG, MIN_QUALITY, policy=SelectionPolicy(workcell_filter=False)), proposal) is None
+    assert _select(clearing_selector(CONFIG, MIN_QUALITY, policy=SelectionPolicy(workcell_filter=False)), proposal).empty
 
 
 @pytest.fixture(scope="module")
@@ -277,7 +293,7 @@ def test_draws_over_request_ids_follow_the_probabilities(small_proposal):
 
 
 def test_empty_proposal_gives_no_selection():
-    assert _select(GraspSelector(MIN_QUALITY), Proposal()) is None
+    assert _select(GraspSelector(MIN_QUALITY), Proposal()).empty
 
 
 # --- GravityCompensation ---------------------------------------------------------------------------
@@ -300,8 +316,8 @@ def _arm_hold_error(gravity_compensation: bool, seconds: float = 1.0) -> float:
         builder.Connect(builder.AddSystem(ConstantVectorSource(state)).get_output_port(), plant.get_desired_state_input_port(instance))
     if gravity_compensation:
         gravity = builder.AddSystem(GravityCompensation(plant, robot.arm))
-        builder.Connect(plant.get_state_output_port(), gravity.GetInputPort("plant_state"))
-        feed_forward = gravity.GetOutputPort("actuation")
+        builder.Connect(plant.get_state_output_port(), gravity.get_plant_state_input_port())
+        feed_forward = gravity.get_actuation_output_port()
     else:
         feed_forward = builder.AddSystem(ConstantVectorSource(np.zeros(7))).get_output_port()
     builder.Connect(feed_forward, plant.get_actuation_input_port(robot.arm))
@@ -330,18 +346,18 @@ def test_gravity_compensation_ignores_loose_objects_and_refuses_a_diverged_arm(t
     plant_context = plant.CreateDefaultContext()
     plant.SetPositions(plant_context, robot.arm, HOME)
     state = plant.GetPositionsAndVelocities(plant_context)
-    gravity.get_input_port(0).FixValue(context, state)
-    expected = gravity.get_output_port(0).Eval(context).copy()
+    gravity.get_plant_state_input_port().FixValue(context, state)
+    expected = gravity.get_actuation_output_port().Eval(context).copy()
     assert np.abs(expected).max() > 0.1
     (box,) = [plant.get_body(i) for i in plant.GetFloatingBaseBodies()]
     blown = state.copy()
     blown[box.floating_positions_start():box.floating_positions_start() + 7] = np.nan
-    gravity.get_input_port(0).FixValue(context, blown)
-    np.testing.assert_allclose(gravity.get_output_port(0).Eval(context), expected)
+    gravity.get_plant_state_input_port().FixValue(context, blown)
+    np.testing.assert_allclose(gravity.get_actuation_output_port().Eval(context), expected)
     blown[plant.GetJointByName("joint_1", robot.arm).position_start()] = np.nan
-    gravity.get_input_port(0).FixValue(context, blown)
+    gravity.get_plant_state_input_port().FixValue(context, blown)
     with pytest.raises(RuntimeError, match="not finite"):
-        gravity.get_output_port(0).Eval(context)
+        gravity.get_actuation_output_port().Eval(context)
 
 
 # --- The gripper's grip ----------------------------------------------------------------------------
@@ -441,13 +457,13 @@ def test_retrying_failed_grasps_leaves_the_selectors_avoid_input_unconnected(che
     for avoid_failed in (True, False):
         cell, simulator = _clearing_simulator(StubProposer(), checker, avoid_failed=avoid_failed)
         selector = cell.diagram.GetSubsystemByName("selector")
-        assert selector.GetInputPort("avoid").HasValue(selector.GetMyContextFromRoot(simulator.get_context())) == avoid_failed
+        assert selector.get_avoid_input_port().HasValue(selector.GetMyContextFromRoot(simulator.get_context())) == avoid_failed
 
 
 def test_without_pushes_the_diagram_has_no_push_planner_and_the_planner_never_pushes(checker):
     cell, simulator = _clearing_simulator(StubProposer(), checker, max_pushes=0)
     assert not cell.diagram.HasSubsystemNamed("pusher")
-    assert not cell.planner.GetInputPort("push").HasValue(cell.planner.GetMyContextFromRoot(simulator.get_context()))
+    assert not cell.planner.get_push_input_port().HasValue(cell.planner.GetMyContextFromRoot(simulator.get_context()))
 
 
 def test_the_clearing_selector_prefers_grasps_in_view_unless_told_otherwise(checker):
@@ -471,7 +487,7 @@ def test_inadmissible_grasps_are_dropped_before_nms_and_others_take_their_place(
     executable = _select(GraspSelector(MIN_QUALITY, admissible=away_from_box_0), proposal).executable
     assert not _near_box(executable.poses, 0).any()
     assert _near_box(executable.poses, 1).any() and _near_box(executable.poses, 2).any()
-    assert _select(GraspSelector(MIN_QUALITY, admissible=lambda g: np.zeros(len(g), bool)), proposal) is None
+    assert _select(GraspSelector(MIN_QUALITY, admissible=lambda g: np.zeros(len(g), bool)), proposal).empty
 
 
 def test_a_grasp_that_failed_is_not_drawn_again_and_others_take_its_place(proposal):
@@ -479,13 +495,13 @@ def test_a_grasp_that_failed_is_not_drawn_again_and_others_take_its_place(propos
     before = _select(selector, proposal)
     failed = before.executable.poses[before.chosen][None]
     context = selector.CreateDefaultContext()
-    selector.GetInputPort("proposal").FixValue(context, proposal)
-    selector.GetInputPort("avoid").FixValue(context, failed)
-    after = selector.GetOutputPort("selection").Eval(context)
+    selector.get_proposal_input_port().FixValue(context, proposal)
+    selector.get_avoid_input_port().FixValue(context, failed)
+    after = selector.get_selection_output_port().Eval(context)
     assert grasp_distances(after.executable.poses, failed).min() >= 1.0
     assert len(after.executable) >= len(before.executable) - 1 and all(_near_box(after.executable.poses, k).any() for k in range(3))
-    selector.GetInputPort("avoid").FixValue(context, proposal.grasps.poses)
-    assert selector.GetOutputPort("selection").Eval(context) is None
+    selector.get_avoid_input_port().FixValue(context, proposal.grasps.poses)
+    assert selector.get_selection_output_port().Eval(context).empty
 
 
 def test_approach_limit_rejects_grasps_coming_back_toward_the_base():
@@ -518,7 +534,7 @@ def test_the_selector_repairs_a_proposal_without_an_executable_grasp_through_its
     pose[:3, :3] = np.column_stack([[0, 0, -1.0], [1.0, 0, 0], [0, -1.0, 0]])
     pose[:3, 3] = [0.0, 0.0, GRIPPER.finger_length - 0.01]
     proposal = Proposal(3, GraspArray(pose[None], np.full(1, 0.9), np.full(1, 0.05)), cube, viewpoint=np.array([0.0, 0.0, 1.0]))
-    assert _select(GraspSelector(0.3, environment=floor, policy=SelectionPolicy(align=False)), proposal) is None
+    assert _select(GraspSelector(0.3, environment=floor, policy=SelectionPolicy(align=False)), proposal).empty
     selection = _select(GraspSelector(0.3, environment=floor, policy=SelectionPolicy(repair=True, align=False)), proposal)
     assert len(selection.executable) == 1 and selection.chosen == 0
     assert selection.executable.poses[0, 2, 3] > pose[2, 3]
@@ -574,13 +590,13 @@ def test_the_selector_pushes_a_neighbour_only_within_its_allowance_and_never_int
     grasps = GraspArray(pose[None], np.full(1, 0.9), np.full(1, 0.04))
     crowded = Proposal(3, grasps, np.concatenate([cube, neighbour]), viewpoint=np.array([0.0, 0.0, 1.0]))
     plain, pushing = SelectionPolicy(cone_filter=False, align=False), SelectionPolicy(cone_filter=False, align=False, push_allowance=0.01)
-    assert _select(GraspSelector(0.3, policy=plain), crowded) is None
+    assert _select(GraspSelector(0.3, policy=plain), crowded).empty
     pushed = _select(GraspSelector(0.3, policy=pushing), crowded)
     assert len(pushed.executable) == 1 and pushed.allowance == 0.01
     clear = Proposal(4, grasps, cube, viewpoint=crowded.viewpoint)
     assert _select(GraspSelector(0.3, policy=pushing), clear).allowance == 0.0
     walled = Proposal(5, grasps, cube, viewpoint=crowded.viewpoint)
-    assert _select(GraspSelector(0.3, environment=neighbour, policy=pushing), walled) is None
+    assert _select(GraspSelector(0.3, environment=neighbour, policy=pushing), walled).empty
 
 
 @pytest.mark.parametrize("allowance", [-0.001, 0.011])
@@ -608,8 +624,8 @@ def push_checker() -> ReachabilityChecker:
 
 def _push_for(pusher: PushPlanner, proposal: Proposal):
     context = pusher.CreateDefaultContext()
-    pusher.GetInputPort("proposal").FixValue(context, proposal)
-    return pusher.GetOutputPort("push").Eval(context)
+    pusher.get_proposal_input_port().FixValue(context, proposal)
+    return pusher.get_push_output_port().Eval(context)
 
 
 def test_the_push_planner_plans_a_reachable_push_off_the_wall_through_its_ports(push_checker):
@@ -653,3 +669,59 @@ def test_a_push_moves_a_box_off_a_wall_and_the_next_detection_finds_a_grasp_on_i
     after = cell.object_poses(context)[0]
     assert after[1, 3] - start.translation()[1] > 0.03, "the box is farther from the wall"
     assert after[2, 2] > 0.99, "and still upright"
+
+
+# --- Ports -----------------------------------------------------------------------------------------
+
+PACKAGE_SYSTEMS = {"DepthNoise", "GraspPerception", "GraspSelector", "ReachabilityFilter", "PushPlanner", "JointTrajectorySource",
+                   "GravityCompensation", "BinPickingPlanner", "ReplayRecorder"}
+
+
+def test_every_port_of_every_system_of_the_package_has_its_accessor(checker):
+    """Drake's naming: get_<name>_input_port() and get_<name>_output_port() give the port of that name, for
+    every port of every system in a clearing diagram with all its options (optional ports included)."""
+    meshcat = start_meshcat()
+    cell, _ = _clearing_simulator(SceneStub(), checker, avoid_failed=True, meshcat=meshcat, replay=Replay(meshcat))
+    systems = [s for s in cell.diagram.GetSystems() if type(s).__module__.startswith("s4g_drake.")]
+    assert {type(s).__name__ for s in systems} == PACKAGE_SYSTEMS
+    for system in systems:
+        for kind, count, port_at in (("input", system.num_input_ports(), system.get_input_port),
+                                     ("output", system.num_output_ports(), system.get_output_port)):
+            for index in range(count):
+                name = port_at(index).get_name()
+                port = getattr(system, f"get_{name}_{kind}_port")()
+                assert (port.get_name(), port.get_index()) == (name, index), f"{type(system).__name__}.{name}"
+
+
+def _python_valued_inputs(checker: ReachabilityChecker, push_checker: ReachabilityChecker) -> list[tuple[LeafSystem, dict]]:
+    """The systems of this module whose abstract inputs carry Python values, each with {accessor: a value of
+    its port's type} for every such input."""
+    return [(GraspSelector(MIN_QUALITY), {GraspSelector.get_proposal_input_port: Proposal(),
+                                          GraspSelector.get_avoid_input_port: np.zeros((0, 4, 4))}),
+            (ReachabilityFilter(checker), {ReachabilityFilter.get_selection_input_port: EMPTY_SELECTION}),
+            (PushPlanner(push_checker, CONFIG.bin, MIN_QUALITY), {PushPlanner.get_proposal_input_port: Proposal(),
+                                                                  PushPlanner.get_pushed_input_port: np.zeros((0, 3))}),
+            (JointTrajectorySource(), {JointTrajectorySource.get_command_input_port: JointCommand(NO_COMMAND, HOME[None])})]
+
+
+def _read_every_input(system: LeafSystem, values: dict) -> None:
+    """Fix `values` ({accessor: value}) on the system's inputs, run its events for 10 ms and calculate every output."""
+    simulator = Simulator(system)
+    context = simulator.get_mutable_context()
+    for accessor, value in values.items():
+        accessor(system).FixValue(context, value)
+    simulator.AdvanceTo(0.01)
+    for index in range(system.num_output_ports()):
+        system.get_output_port(index).Eval(context)
+
+
+def test_a_python_valued_input_of_the_wrong_type_is_refused_where_the_system_reads_it(checker, push_checker):
+    """pydrake holds any Python object on such a port (the "nothing" of None included); the system's read
+    names the port and the type it takes. The selector's, the filter's and the push planner's outputs read
+    their inputs, the trajectory source's update its command (BinPickingPlanner: tests/test_planner.py)."""
+    for system, values in _python_valued_inputs(checker, push_checker):
+        _read_every_input(system, values)
+        for accessor, value in values.items():
+            name, expected = accessor(system).get_name(), type(value).__name__
+            with pytest.raises(TypeError, match=rf"\({name}\) of System .*{type(system).__name__}.* takes a {expected}, got a NoneType"):
+                _read_every_input(system, values | {accessor: None})

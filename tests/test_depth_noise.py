@@ -17,8 +17,8 @@ def _image(depth: np.ndarray) -> ImageDepth32F:
 def _run(system: DepthNoise, depth: np.ndarray, time: float = 0.0) -> np.ndarray:
     context = system.CreateDefaultContext()
     context.SetTime(time)
-    system.GetInputPort("depth_image").FixValue(context, _image(depth))
-    return system.GetOutputPort("noisy_depth_image").Eval(context).data[:, :, 0].copy()
+    system.get_depth_image_input_port().FixValue(context, _image(depth))
+    return system.get_noisy_depth_image_output_port().Eval(context).data[:, :, 0].copy()
 
 
 def test_noise_ratio_has_mean_one_and_std_sigma():
@@ -47,6 +47,13 @@ def test_noise_is_reproducible_per_seed_and_time():
     np.testing.assert_array_equal(a, _run(DepthNoise(0.01, seed=5), depth, time=0.5))
     assert not np.array_equal(a, _run(DepthNoise(0.01, seed=5), depth, time=1.0))
     assert not np.array_equal(a, _run(DepthNoise(0.01, seed=6), depth, time=0.5))
+
+
+def test_an_input_that_is_no_depth_image_is_refused_when_fixed():
+    """The ports carry a bound C++ type (ImageDepth32F), which pydrake checks itself."""
+    system = DepthNoise()
+    with pytest.raises(TypeError, match="kDepth32F"):
+        system.get_depth_image_input_port().FixValue(system.CreateDefaultContext(), np.ones((4, 5), np.float32))
 
 
 def test_negative_sigma_is_rejected():

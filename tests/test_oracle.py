@@ -114,11 +114,11 @@ def test_perception_passes_the_true_poses_of_the_scene_objects_to_a_scene_reader
     system = GraspPerception(proposer, CONFIG.bin, scene_objects=[obj], object_bodies=[2])
     simulator = Simulator(system)
     context = simulator.get_mutable_context()
-    system.GetInputPort("point_cloud").FixValue(context, _cloud(np.array([[0.5, 0.0, 0.05]])))
-    system.GetInputPort("camera_pose").FixValue(context, RigidTransform([0.0, 0.0, 1.0]))
+    system.get_point_cloud_input_port().FixValue(context, _cloud(np.array([[0.5, 0.0, 0.05]])))
+    system.get_camera_pose_input_port().FixValue(context, RigidTransform([0.0, 0.0, 1.0]))
     bodies = [RigidTransform(), RigidTransform([9.0, 9.0, 9.0]), RigidTransform(pose)]
-    system.GetInputPort("body_poses").FixValue(context, bodies)
-    system.GetInputPort("request").FixValue(context, [1.0])
+    system.get_body_poses_input_port().FixValue(context, bodies)
+    system.get_request_input_port().FixValue(context, [1.0])
     simulator.AdvanceTo(3 * POLL_PERIOD)
     (names, poses), = proposer.seen
     assert names == ("box_003",)

@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import InputPort
 
 from s4g_drake.clearing.planner import MAX_IDLE, BinPickingPlanner, PlannerTiming, _nested, after_failure
 from s4g_drake.clearing.records import LOST_CAUSES, NOT_LIFTED, AttemptRecord
-from s4g_drake.grasping.selection import Selection
+from s4g_drake.grasping.selection import EMPTY_SELECTION, Selection
 from s4g_drake.motion.push import Push
 from s4g_drake.motion.reachability import GraspPlan, PushPlan
 from s4g_drake.systems.perception import Proposal
@@ -47,22 +48,26 @@ class Rig:
         self.context = self.simulator.get_mutable_context()
         self.plan = GraspPlan(_grasp_at(IN_BIN), np.vstack([HOME + 0.05, HOME + 0.06]), np.vstack([HOME + 0.05, HOME + 0.04]))
         self.move_object(object_xyz)
-        self.fix("finger_state", [GRIPPER.max_opening / 2] * 2 + [0.0, 0.0])
-        self.fix("proposal", Proposal())
-        self.fix("selection", None)
-        self.fix("plan", FilterResult(None, 0, 0, 0.0))
+        self.fingers([GRIPPER.max_opening / 2] * 2 + [0.0, 0.0])
+        self.fix(self.planner.get_proposal_input_port(), Proposal())
+        self.fix(self.planner.get_selection_input_port(), EMPTY_SELECTION)
+        self.fix(self.planner.get_plan_input_port(), FilterResult(None, 0, 0, 0.0))
         self.trajectory(done=True, command_id=-1)
 
-    def fix(self, name: str, value) -> None:
-        self.planner.GetInputPort(name).FixValue(self.context, value)
+    def fix(self, port: InputPort, value) -> None:
+        port.FixValue(self.context, value)
+
+    def fingers(self, state) -> None:
+        """The fingers' [q; v] (4,)."""
+        self.fix(self.planner.get_finger_state_input_port(), state)
 
     def move_object(self, xyz: np.ndarray) -> None:
         """Place the object (3,), or each of the objects (n, 3)."""
-        self.fix("body_poses", [self.hand, *(RigidTransform(p) for p in np.atleast_2d(np.asarray(xyz, float)))])
+        self.fix(self.planner.get_body_poses_input_port(), [self.hand, *(RigidTransform(p) for p in np.atleast_2d(np.asarray(xyz, float)))])
 
     def trajectory(self, done: bool, command_id: int) -> None:
-        self.fix("trajectory_done", [float(done)])
-        self.fix("trajectory_id", [float(command_id)])
+        self.fix(self.planner.get_trajectory_done_input_port(), [float(done)])
+        self.fix(self.planner.get_trajectory_id_input_port(), [float(command_id)])
 
     def run(self, seconds: float) -> str:
         self.simulator.AdvanceTo(self.context.get_time() + seconds)
@@ -73,11 +78,13 @@ class Rig:
         return self.planner.planner_state(self.context)
 
     def perceive(self, with_grasp: bool = True, reachable: bool = True, preferred: int | None = None, allowance: float = 0.0) -> None:
-        request = int(self.planner.GetOutputPort("request").Eval(self.context)[0])
+        request = int(self.planner.get_request_output_port().Eval(self.context)[0])
         grasps = GraspArray.from_grasps([self.plan.grasp])
-        self.fix("proposal", Proposal(request, grasps, np.zeros((0, 3)), 1.0, 2.0))
-        self.fix("selection", Selection(grasps, np.ones(1), 0, preferred=preferred, allowance=allowance) if with_grasp else None)
-        self.fix("plan", FilterResult(self.plan if reachable else None, 1, 0 if reachable else 1, 3.0, 0 if reachable else -1))
+        selection = Selection(grasps, np.ones(1), 0, preferred=preferred, allowance=allowance) if with_grasp else EMPTY_SELECTION
+        self.fix(self.planner.get_proposal_input_port(), Proposal(request, grasps, np.zeros((0, 3)), 1.0, 2.0))
+        self.fix(self.planner.get_selection_input_port(), selection)
+        self.fix(self.planner.get_plan_input_port(), FilterResult(self.plan if reachable else None, 1, 0 if reachable else 1, 3.0,
+                                                                  0 if reachable else -1))
 
     def finish_motion(self) -> None:
         self.trajectory(done=True, command_id=self.state.command.id)
@@ -96,7 +103,7 @@ def test_observe_requests_a_detection_once_settled():
     rig = Rig()
     assert rig.run(0.1) == "observe"
     assert rig.run(0.3) == "detect"
-    assert rig.planner.GetOutputPort("request").Eval(rig.context)[0] == 1
+    assert rig.planner.get_request_output_port().Eval(rig.context)[0] == 1
 
 
 def test_an_empty_bin_ends_the_round():
@@ -107,9 +114,9 @@ def test_an_empty_bin_ends_the_round():
 
 def test_detect_commands_the_approach_path():
     rig = _at_approach()
-    command = rig.planner.GetOutputPort("arm_command").Eval(rig.context)
+    command = rig.planner.get_arm_command_output_port().Eval(rig.context)
     np.testing.assert_array_equal(command.waypoints, rig.plan.approach)
-    assert rig.planner.GetOutputPort("gripper_command").Eval(rig.context)[0] == pytest.approx(GRIPPER.max_opening / 2)
+    assert rig.planner.get_gripper_command_output_port().Eval(rig.context)[0] == pytest.approx(GRIPPER.max_opening / 2)
 
 
 @pytest.mark.parametrize("with_grasp, reachable, outcome", [(False, False, "no_grasp"), (True, False, "unreachable")])
@@ -121,6 +128,21 @@ def test_failed_detections_are_counted_and_observed_again(with_grasp, reachable,
     (record,) = rig.planner.records(rig.context)
     assert record.outcome == outcome and record.processing_ms == 1.0 and record.planning_ms == 3.0
     assert record.target == -1  # the arm never went for an object
+
+
+@pytest.mark.parametrize("port, expected", [(BinPickingPlanner.get_proposal_input_port, "Proposal"),
+                                            (BinPickingPlanner.get_selection_input_port, "Selection"),
+                                            (BinPickingPlanner.get_plan_input_port, "FilterResult")],
+                         ids=["proposal", "selection", "plan"])
+def test_a_detection_input_of_the_wrong_type_is_refused_where_the_planner_reads_it(port, expected):
+    """pydrake holds any Python object on these ports (the "nothing" of None included); the planner's read
+    names the port and the type it takes."""
+    rig = Rig()
+    assert rig.run(0.4) == "detect"
+    rig.perceive()
+    rig.fix(port(rig.planner), None)
+    with pytest.raises(TypeError, match=rf"\({port(rig.planner).get_name()}\) of System .*BinPickingPlanner.* takes a {expected}, got a NoneType"):
+        rig.run(0.1)
 
 
 def test_every_record_names_the_objects_whose_poses_it_logs():
@@ -138,9 +160,9 @@ def test_a_full_successful_attempt():
     rig = _at_approach()
     rig.finish_motion()
     assert rig.run(0.1) == "close"
-    rig.fix("finger_state", [0.02, 0.02, 0.0, 0.0])
+    rig.fingers([0.02, 0.02, 0.0, 0.0])
     assert rig.run(TIMING.close_time + 0.1) == "lift"
-    np.testing.assert_array_equal(rig.planner.GetOutputPort("arm_command").Eval(rig.context).waypoints, rig.plan.retreat)
+    np.testing.assert_array_equal(rig.planner.get_arm_command_output_port().Eval(rig.context).waypoints, rig.plan.retreat)
     rig.move_object(IN_BIN + [0, 0, 0.15])
     rig.finish_motion()
     assert rig.run(0.1) == "carry"
@@ -160,24 +182,24 @@ def test_the_fingers_close_along_a_ramp_at_the_gripper_speed():
     rig = _at_approach()
     rig.finish_motion()
     rig.run(0.1)
-    rig.fix("finger_state", [0.03, 0.03, -GRIPPER.finger_speed, -GRIPPER.finger_speed])
+    rig.fingers([0.03, 0.03, -GRIPPER.finger_speed, -GRIPPER.finger_speed])
     start = rig.state.closed_at
     for _ in range(3):
-        command = rig.planner.GetOutputPort("gripper_command").Eval(rig.context)
+        command = rig.planner.get_gripper_command_output_port().Eval(rig.context)
         expected = GRIPPER.max_opening / 2 - GRIPPER.finger_speed * (rig.context.get_time() - start)
         np.testing.assert_allclose(command, [expected, expected, -GRIPPER.finger_speed, -GRIPPER.finger_speed], atol=1e-12)
         rig.run(0.1)
     rig.run(GRIPPER.max_opening / 2 / GRIPPER.finger_speed)
-    np.testing.assert_array_equal(rig.planner.GetOutputPort("gripper_command").Eval(rig.context), [0.0, 0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(rig.planner.get_gripper_command_output_port().Eval(rig.context), [0.0, 0.0, 0.0, 0.0])
 
 
 def test_closing_waits_for_the_fingers_to_stop():
     rig = _at_approach()
     rig.finish_motion()
     rig.run(0.1)
-    rig.fix("finger_state", [0.02, 0.02, -0.05, -0.05])
+    rig.fingers([0.02, 0.02, -0.05, -0.05])
     assert rig.run(TIMING.min_close_time + 0.1) == "close"
-    rig.fix("finger_state", [0.02, 0.02, 0.0, 0.0])
+    rig.fingers([0.02, 0.02, 0.0, 0.0])
     assert rig.run(0.1) == "lift"
 
 
@@ -185,17 +207,17 @@ def test_fingers_closing_on_nothing_is_an_empty_grasp():
     rig = _at_approach()
     rig.finish_motion()
     rig.run(0.1)
-    rig.fix("finger_state", [0.0005, 0.0005, 0.0, 0.0])
+    rig.fingers([0.0005, 0.0005, 0.0, 0.0])
     assert rig.run(TIMING.close_time + 0.1) == "return"
     assert rig.planner.records(rig.context)[-1].outcome == "empty_grasp"
-    assert rig.planner.GetOutputPort("gripper_command").Eval(rig.context)[0] > 0
+    assert rig.planner.get_gripper_command_output_port().Eval(rig.context)[0] > 0
 
 
 def test_an_object_left_behind_on_lift_slipped():
     rig = _at_approach()
     rig.finish_motion()
     rig.run(0.1)
-    rig.fix("finger_state", [0.02, 0.02, 0.0, 0.0])
+    rig.fingers([0.02, 0.02, 0.0, 0.0])
     rig.run(TIMING.close_time + 0.1)
     rig.finish_motion()
     assert rig.run(0.1) == "return"
@@ -204,7 +226,7 @@ def test_an_object_left_behind_on_lift_slipped():
 
 def test_the_grasps_that_closed_on_nothing_or_lifted_nothing_are_the_failed_grasps_output():
     rig = Rig()
-    assert rig.planner.GetOutputPort("failed_grasps").Eval(rig.context).shape == (0, 4, 4)
+    assert rig.planner.get_failed_grasps_output_port().Eval(rig.context).shape == (0, 4, 4)
     poses = [np.eye(4) for _ in range(4)]
     for k, pose in enumerate(poses):
         pose[0, 3] = 0.1 * k
@@ -213,7 +235,7 @@ def test_the_grasps_that_closed_on_nothing_or_lifted_nothing_are_the_failed_gras
     records = tuple(AttemptRecord(k, outcome, cause, 0.0, 1.0, grasp_pose=_nested(pose))
                     for k, ((outcome, cause), pose) in enumerate(zip(outcomes, poses)))
     rig.planner.set_planner_state(rig.context, replace(rig.state, records=records))
-    failed = rig.planner.GetOutputPort("failed_grasps").Eval(rig.context)
+    failed = rig.planner.get_failed_grasps_output_port().Eval(rig.context)
     np.testing.assert_array_equal(failed, np.stack(poses[1:3]))
 
 
@@ -222,7 +244,7 @@ def test_a_stuck_motion_times_out_and_goes_home():
     assert rig.run(TIMING.motion_timeout - 0.2) == "approach"
     assert rig.run(0.4) == "return"
     assert rig.planner.records(rig.context)[-1].outcome == "timeout"
-    np.testing.assert_array_equal(rig.planner.GetOutputPort("arm_command").Eval(rig.context).waypoints[-1], HOME)
+    np.testing.assert_array_equal(rig.planner.get_arm_command_output_port().Eval(rig.context).waypoints[-1], HOME)
 
 
 def test_a_missing_perception_result_times_out():
@@ -254,11 +276,11 @@ def test_max_executed_attempts_end_the_round():
         rig.run(0.1)
         rig.finish_motion()
         rig.run(0.1)
-        rig.fix("finger_state", [0.0, 0.0, 0.0, 0.0])
+        rig.fingers([0.0, 0.0, 0.0, 0.0])
         rig.run(TIMING.close_time + 0.1)
         rig.finish_motion()
         rig.run(0.1)
-        rig.fix("finger_state", [GRIPPER.max_opening / 2] * 2 + [0.0, 0.0])
+        rig.fingers([GRIPPER.max_opening / 2] * 2 + [0.0, 0.0])
     assert rig.run(0.4) == "done"
     outcomes = [r.outcome for r in rig.planner.records(rig.context)]
     assert outcomes == ["no_grasp", "empty_grasp"] * 3
@@ -274,7 +296,7 @@ def test_the_record_says_how_far_the_hand_was_from_its_grasp_before_closing():
     rig.move_object(IN_BIN)
     rig.finish_motion()
     assert rig.run(TIMING.arrival_timeout + 0.1) == "close"
-    rig.fix("finger_state", [0.0, 0.0, 0.0, 0.0])
+    rig.fingers([0.0, 0.0, 0.0, 0.0])
     rig.run(TIMING.close_time + 0.1)
     (record,) = rig.planner.records(rig.context)
     assert record.outcome == "empty_grasp"
@@ -298,7 +320,7 @@ def test_without_a_hand_frame_the_hand_error_is_not_recorded():
     rig = _at_approach()
     rig.finish_motion()
     rig.run(0.1)
-    rig.fix("finger_state", [0.0, 0.0, 0.0, 0.0])
+    rig.fingers([0.0, 0.0, 0.0, 0.0])
     rig.run(TIMING.close_time + 0.1)
     (record,) = rig.planner.records(rig.context)
     assert record.hand_error_mm is None and record.hand_error_deg is None
@@ -311,7 +333,7 @@ def test_the_record_says_whether_the_grasp_came_from_the_friction_cone_tier(pref
     rig = _at_approach(preferred=preferred)
     rig.finish_motion()
     rig.run(0.1)
-    rig.fix("finger_state", [0.0005, 0.0005, 0.0, 0.0])
+    rig.fingers([0.0005, 0.0005, 0.0, 0.0])
     rig.run(TIMING.close_time + 0.1)
     assert rig.planner.records(rig.context)[-1].in_cone is in_cone
 
@@ -321,7 +343,7 @@ def test_the_record_carries_the_push_allowance_its_selection_needed(allowance):
     rig = _at_approach(allowance=allowance)
     rig.finish_motion()
     rig.run(0.1)
-    rig.fix("finger_state", [0.0, 0.0, 0.0, 0.0])
+    rig.fingers([0.0, 0.0, 0.0, 0.0])
     rig.run(TIMING.close_time + 0.1)
     assert rig.planner.records(rig.context)[-1].allowance == allowance
 
@@ -337,7 +359,7 @@ def _carry_command(spots: np.ndarray, delivered: int, carries: tuple = ()) -> np
     assert rig.run(0.1) == "approach"
     rig.finish_motion()
     assert rig.run(0.1) == "close"
-    rig.fix("finger_state", [0.02, 0.02, 0.0, 0.0])
+    rig.fingers([0.02, 0.02, 0.0, 0.0])
     rig.run(TIMING.close_time + 0.1)
     rig.move_object(np.array([IN_BIN + [0, 0, 0.15], *dropped]))
     rig.finish_motion()
@@ -380,7 +402,7 @@ def test_an_object_lost_after_the_lift_says_where_the_carry_left_it(at_carry_end
     rig = _at_approach(hand_frame=(0, np.eye(4)))
     rig.finish_motion()
     rig.run(TIMING.arrival_timeout + 0.1)
-    rig.fix("finger_state", [0.02, 0.02, 0.0, 0.0])
+    rig.fingers([0.02, 0.02, 0.0, 0.0])
     rig.run(TIMING.close_time + 0.1)
     rig.move_object(IN_BIN + [0, 0, 0.15])
     rig.finish_motion()
@@ -403,7 +425,7 @@ PUSH_PLAN = PushPlan(PUSH, np.vstack([HOME + 0.02, HOME + 0.03]), np.vstack([HOM
 def _pushing(max_pushes: int = 1, offer: PushResult = PushResult(PUSH_PLAN, 2, 1, 5.0)) -> Rig:
     """A rig whose first detection finds no grasp while the push input offers `offer`."""
     rig = Rig(max_pushes=max_pushes)
-    rig.fix("push", offer)
+    rig.fix(rig.planner.get_push_input_port(), offer)
     assert rig.run(0.4) == "detect"
     rig.trajectory(done=False, command_id=-1)
     rig.perceive(with_grasp=False)
@@ -412,7 +434,7 @@ def _pushing(max_pushes: int = 1, offer: PushResult = PushResult(PUSH_PLAN, 2, 1
 
 
 def _command(rig: Rig):
-    return rig.planner.GetOutputPort("arm_command").Eval(rig.context)
+    return rig.planner.get_arm_command_output_port().Eval(rig.context)
 
 
 def test_a_detection_without_a_grasp_pushes_with_the_hand_closed_and_logs_the_push_as_its_own_record():
@@ -422,7 +444,7 @@ def test_a_detection_without_a_grasp_pushes_with_the_hand_closed_and_logs_the_pu
     assert detection.outcome == "no_grasp" and detection.kind == "grasp"
     np.testing.assert_array_equal(_command(rig).waypoints, PUSH_PLAN.approach)
     rig.run(0.5)
-    assert rig.planner.GetOutputPort("gripper_command").Eval(rig.context)[0] < GRIPPER.max_opening / 2, "the hand closes"
+    assert rig.planner.get_gripper_command_output_port().Eval(rig.context)[0] < GRIPPER.max_opening / 2, "the hand closes"
     rig.finish_motion()
     assert rig.run(0.1) == "stroke"
     np.testing.assert_array_equal(_command(rig).waypoints, PUSH_PLAN.stroke)
@@ -437,7 +459,7 @@ def test_a_detection_without_a_grasp_pushes_with_the_hand_closed_and_logs_the_pu
     np.testing.assert_array_equal(_command(rig).waypoints, np.vstack([PUSH_PLAN.retreat, HOME]))
     rig.finish_motion()
     assert rig.run(0.1) == "observe"
-    assert rig.planner.GetOutputPort("gripper_command").Eval(rig.context)[0] == pytest.approx(GRIPPER.max_opening / 2)
+    assert rig.planner.get_gripper_command_output_port().Eval(rig.context)[0] == pytest.approx(GRIPPER.max_opening / 2)
     assert rig.run(0.4) == "detect", "a push is no idle detection: the round goes on"
 
 
@@ -479,6 +501,11 @@ def test_without_a_reachable_push_the_detection_says_so_and_the_planner_observes
     assert rig.state.mode == "observe"
     (detection,) = rig.planner.records(rig.context)
     assert detection.outcome == "no_grasp" and "no push (3 of 3" in detection.cause
+
+
+def test_a_push_offer_of_the_wrong_type_is_refused_when_the_planner_means_to_push():
+    with pytest.raises(TypeError, match=r"\(push\) of System .* takes a PushResult, got a FilterResult"):
+        _pushing(offer=FilterResult(None, 0, 0, 0.0))  # the reachability filter's output, say, connected to `push`
 
 
 def test_without_pushes_the_push_input_is_not_read():

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from pydrake.multibody.plant import MultibodyPlant
 
-from s4g_drake.grasping.selection import Selection
+from s4g_drake.grasping.selection import EMPTY_SELECTION, Selection
 from s4g_drake.motion.reachability import ANGLE_TOLERANCE, POSITION_TOLERANCE, SOLVER_SLACK, ReachabilityChecker
 from s4g_drake.motion.trajectory import plan_through
-from s4g_drake.systems.reachability_filter import FilterResult, ReachabilityFilter, try_order
+from s4g_drake.systems.reachability_filter import NO_SELECTION, FilterResult, ReachabilityFilter, try_order
 from s4g_drake.world.arm import ARM
 from s4g_drake.world.config import load_workcell_config
 from s4g_drake.world.grasp import Grasp, GraspArray
@@ -173,10 +173,10 @@ def test_try_order_spends_the_preferred_tier_before_the_rest():
     assert len({o[2] for o in orders}) == 3
 
 
-def _evaluate(system: ReachabilityFilter, selection: Selection | None) -> FilterResult:
+def _evaluate(system: ReachabilityFilter, selection: Selection) -> FilterResult:
     context = system.CreateDefaultContext()
-    system.GetInputPort("selection").FixValue(context, selection)
-    return system.GetOutputPort("plan").Eval(context)
+    system.get_selection_input_port().FixValue(context, selection)
+    return system.get_plan_output_port().Eval(context)
 
 
 def test_filter_skips_an_unreachable_drawn_grasp(checker, workcell):
@@ -196,7 +196,7 @@ def test_filter_gives_up_after_max_tries(checker):
 
 
 def test_no_selection_gives_no_plan(checker):
-    assert _evaluate(ReachabilityFilter(checker), None) == FilterResult(None, 0, 0, 0.0)
+    assert _evaluate(ReachabilityFilter(checker), EMPTY_SELECTION) == NO_SELECTION == FilterResult(None, 0, 0, 0.0)
 
 
 def test_each_release_spot_is_reached_pointing_down_well_inside_the_dropoff_bin(checker, workcell, forward_kinematics):

@@ -171,9 +171,9 @@ def test_a_ruckig_failure_is_a_value_error():
 
 def _outputs(system: JointTrajectorySource, context) -> tuple[np.ndarray, np.ndarray, float, int]:
     """(q, v, done, command_id) from the system's output ports."""
-    state = system.GetOutputPort("desired_state").Eval(context)
-    done = system.GetOutputPort("done").Eval(context)[0]
-    command_id = system.GetOutputPort("command_id").Eval(context)[0]
+    state = system.get_desired_state_output_port().Eval(context)
+    done = system.get_done_output_port().Eval(context)[0]
+    command_id = system.get_command_id_output_port().Eval(context)[0]
     return state[:7], state[7:], done, int(command_id)
 
 
@@ -207,7 +207,7 @@ def test_a_command_drives_the_desired_state_to_its_target_and_signals_done():
     simulator = _simulator(system)
     context = simulator.get_mutable_context()
     target = HOME + np.array([0.4, -0.3, 0.2, -0.4, 0.3, -0.2, 0.1])
-    system.GetInputPort("command").FixValue(context, JointCommand(7, target[None]))
+    system.get_command_input_port().FixValue(context, JointCommand(7, target[None]))
     duration = plan_through(target[None], HOME).duration
     simulator.AdvanceTo(duration / 2)
     q, v, done, command_id = _outputs(system, context)
@@ -225,7 +225,7 @@ def test_a_slower_command_follows_the_same_path_in_proportion_more_time():
     context = simulator.get_mutable_context()
     target = HOME + np.array([0.4, -0.3, 0.2, -0.4, 0.3, -0.2, 0.1])
     full = plan_through(target[None], HOME)
-    system.GetInputPort("command").FixValue(context, JointCommand(3, target[None], speed=0.5))
+    system.get_command_input_port().FixValue(context, JointCommand(3, target[None], speed=0.5))
     simulator.AdvanceTo(0.8 * full.duration)
     q, _, done, _ = _outputs(system, context)
     np.testing.assert_allclose(q, full.sample(0.4 * full.duration)[0], atol=1e-9)
@@ -245,7 +245,7 @@ def test_a_new_command_mid_motion_takes_over_smoothly_and_the_same_id_is_ignored
     system = JointTrajectorySource()
     simulator = _simulator(system)
     context = simulator.get_mutable_context()
-    command = system.GetInputPort("command")
+    command = system.get_command_input_port()
     first = HOME + np.array([0.6, 0.4, -0.5, -0.5, 0.6, 0.4, -0.3])
     second = HOME + np.array([-0.3, -0.2, 0.3, 0.2, -0.4, -0.3, 0.2])  # back the other way
     command.FixValue(context, JointCommand(1, first[None]))
@@ -290,11 +290,11 @@ def _desired_after(end: float, pieces: np.ndarray, period: float) -> np.ndarray:
     builder = DiagramBuilder()
     source = builder.AddSystem(JointTrajectorySource(period=period))
     late = builder.AddSystem(_LateCommand(HOME + 0.3))
-    builder.Connect(late.get_output_port(), source.GetInputPort("command"))
+    builder.Connect(late.get_output_port(), source.get_command_input_port())
     simulator = Simulator(builder.Build())
     for time in (*pieces, end):
         simulator.AdvanceTo(time)
-    return source.GetOutputPort("desired_state").Eval(source.GetMyContextFromRoot(simulator.get_context()))
+    return source.get_desired_state_output_port().Eval(source.GetMyContextFromRoot(simulator.get_context()))
 
 
 def test_the_simulators_step_boundaries_do_not_change_the_motion():
@@ -321,7 +321,7 @@ def test_a_period_that_is_not_positive_is_refused():
 def test_a_bad_command_raises_from_the_simulation():
     system = JointTrajectorySource()
     simulator = _simulator(system)
-    system.GetInputPort("command").FixValue(simulator.get_mutable_context(), JointCommand(1, _with(1, 3.0)[None]))
+    system.get_command_input_port().FixValue(simulator.get_mutable_context(), JointCommand(1, _with(1, 3.0)[None]))
     with pytest.raises(ValueError, match="joint_2 = 3 rad is outside its limits"):
         simulator.AdvanceTo(0.1)
 
@@ -341,15 +341,15 @@ def test_the_arm_follows_a_commanded_motion_in_a_plant():
     source = builder.AddSystem(JointTrajectorySource())
     target = HOME + np.array([0.3, 0.2, -0.2, -0.3, 0.2, -0.2, 0.2])
     command = builder.AddSystem(ConstantValueSource(AbstractValue.Make(JointCommand(3, target[None]))))
-    builder.Connect(command.get_output_port(), source.GetInputPort("command"))
-    builder.Connect(source.GetOutputPort("desired_state"), plant.get_desired_state_input_port(arm))
+    builder.Connect(command.get_output_port(), source.get_command_input_port())
+    builder.Connect(source.get_desired_state_output_port(), plant.get_desired_state_input_port(arm))
     diagram = builder.Build()
     simulator = Simulator(diagram)
     plant_context = plant.GetMyContextFromRoot(simulator.get_mutable_context())
     plant.SetPositions(plant_context, arm, HOME)
     simulator.AdvanceTo(plan_through(target[None], HOME).duration + 1.0)
     source_context = source.GetMyContextFromRoot(simulator.get_context())
-    assert source.GetOutputPort("done").Eval(source_context)[0] == 1.0
+    assert source.get_done_output_port().Eval(source_context)[0] == 1.0
     # ArmSpec sizes the PD gains to hold any pose against gravity within 1°
     np.testing.assert_allclose(plant.GetPositions(plant_context, arm), target, atol=np.radians(1.0))
 
@@ -367,10 +367,10 @@ builder = DiagramBuilder()
 source = builder.AddSystem(JointTrajectorySource())
 target = np.array(ARM.home) + 0.2
 command = builder.AddSystem(ConstantValueSource(AbstractValue.Make(JointCommand(1, target[None]))))
-builder.Connect(command.get_output_port(), source.GetInputPort("command"))
+builder.Connect(command.get_output_port(), source.get_command_input_port())
 simulator = Simulator(builder.Build())
 simulator.AdvanceTo(5.0)
-assert source.GetOutputPort("done").Eval(source.GetMyContextFromRoot(simulator.get_context()))[0] == 1.0
+assert source.get_done_output_port().Eval(source.GetMyContextFromRoot(simulator.get_context()))[0] == 1.0
 source.simulator = simulator  # a cycle through C++: like a full clearing run, the state lives until exit
 """
 

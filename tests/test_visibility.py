@@ -78,8 +78,8 @@ def test_the_selector_applies_the_occlusion_filter_from_the_proposals_viewpoint(
     from s4g_drake.systems.selector import GraspSelector
 
     proposal = Proposal(1, _side_grasp(-0.065), _box_seen_from_above(), viewpoint=CAMERA)
-    assert GraspSelector(0.0).select(proposal) is not None
-    assert GraspSelector(0.0, policy=SelectionPolicy(occlusion_filter=True)).select(proposal) is None
+    assert not GraspSelector(0.0).select(proposal).empty
+    assert GraspSelector(0.0, policy=SelectionPolicy(occlusion_filter=True)).select(proposal).empty
 
 
 def test_repaired_grasps_are_occlusion_tested():
@@ -153,13 +153,13 @@ def test_the_selector_draws_from_the_grasps_in_view_unless_told_otherwise():
     cloud, grasps = _box_and_bar_seen_from_above(), _side_and_top_down()
     system = GraspSelector(0.0, policy=SelectionPolicy(cone_filter=False, align=False))
     context = system.CreateDefaultContext()
-    system.GetInputPort("proposal").FixValue(context, Proposal(1, grasps, cloud, viewpoint=CAMERA))
-    chosen = system.GetOutputPort("selection").Eval(context)
+    system.get_proposal_input_port().FixValue(context, Proposal(1, grasps, cloud, viewpoint=CAMERA))
+    chosen = system.get_selection_output_port().Eval(context)
     np.testing.assert_array_equal(chosen.executable.poses, grasps.poses[1:])
     blind = GraspSelector(0.0, policy=SelectionPolicy(cone_filter=False, align=False, seen_preference=False))
     context = blind.CreateDefaultContext()
-    blind.GetInputPort("proposal").FixValue(context, Proposal(1, grasps, cloud, viewpoint=CAMERA))
-    np.testing.assert_array_equal(blind.GetOutputPort("selection").Eval(context).executable.poses, grasps.poses)
+    blind.get_proposal_input_port().FixValue(context, Proposal(1, grasps, cloud, viewpoint=CAMERA))
+    np.testing.assert_array_equal(blind.get_selection_output_port().Eval(context).executable.poses, grasps.poses)
 
 
 def test_the_visibility_preference_asks_for_clearance_from_the_seen_surface():

@@ -32,12 +32,11 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, replace
-from typing import Any
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
+from pydrake.systems.framework import BasicVector, Context, InputPort, LeafSystem, OutputPort, State
 
 from s4g_drake.clearing.records import (
     GRASP,
@@ -52,12 +51,13 @@ from s4g_drake.clearing.records import (
     push_count,
     trailing_idle,
 )
-from s4g_drake.grasping.selection import Selection
+from s4g_drake.grasping.selection import EMPTY_SELECTION, Selection
 from s4g_drake.motion.reachability import GraspPlan, PushPlan
 from s4g_drake.systems.joint_trajectory import NO_COMMAND, JointCommand
 from s4g_drake.systems.perception import Proposal
+from s4g_drake.systems.ports import eval_as
 from s4g_drake.systems.push_planner import NO_PUSH, PushResult
-from s4g_drake.systems.reachability_filter import FilterResult
+from s4g_drake.systems.reachability_filter import NO_SELECTION, FilterResult
 from s4g_drake.world.config import BinConfig
 from s4g_drake.world.geometry import SYMMETRY_FLIP
 from s4g_drake.world.gripper import GRIPPER
@@ -94,9 +94,10 @@ class PlannerTiming:
     arrival_timeout: float = 0.5
 
 
-def _in_cone(selection: Selection | None, result: FilterResult) -> bool | None:
-    """Whether the planned grasp is in the selection's friction-cone tier (None without tiers or a plan)."""
-    if selection is None or selection.preferred is None or result.plan is None:
+def _in_cone(selection: Selection, result: FilterResult) -> bool | None:
+    """Whether the planned grasp is in the selection's friction-cone tier (None without tiers or a plan;
+    EMPTY_SELECTION has no tiers)."""
+    if selection.preferred is None or result.plan is None:
         return None
     return result.index < selection.preferred
 
@@ -147,16 +148,17 @@ class PlannerState:
 class BinPickingPlanner(LeafSystem):
     """The state machine of the module docstring.
 
-    Inputs: body_poses (plant body poses), finger_state (gripper [q; v]), proposal, selection, plan,
-    trajectory_done (1), trajectory_id (1), push (PushResult; optional: unconnected, or `max_pushes` 0,
-    the planner never pushes). Outputs: request (1), arm_command (JointCommand),
+    Inputs: body_poses (plant body poses), finger_state (gripper [q; v]), proposal (Proposal), selection
+    (Selection), plan (FilterResult), trajectory_done (1), trajectory_id (1), push (PushResult; optional:
+    unconnected, or `max_pushes` 0, the planner never pushes). Outputs: request (1), arm_command (JointCommand),
     gripper_command (finger desired state, 4), failed_grasps ((K, 4, 4), the module docstring), pushed_points ((K, 3),
     where this round's pushes ended, for the PushPlanner). `hand_frame` (body index, pose X_BG of the grasp frame in
     that body), when given, lets each record say how far the hand was from its grasp before closing.
     `q_dropoff` is one release configuration (7,) or several (k, 7): the carry goes to the n-th mod k,
     n the objects already in the drop-off bin, so they do not pile up on one spot. `object_names`, one
     per object body, go into every record (`AttemptRecord.scene_objects`). `max_pushes` bounds a round's
-    pushes (the module docstring).
+    pushes (the module docstring). The Python-valued inputs (proposal, selection, plan, push) are
+    type-checked when the update reads them (`ports.eval_as`); the others carry types pydrake checks itself.
     """
 
     def __init__(self, object_bodies: list[int], source_bin: BinConfig, dropoff_bin: BinConfig, q_home: np.ndarray,
@@ -175,8 +177,8 @@ class BinPickingPlanner(LeafSystem):
         self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
         self.DeclareVectorInputPort("finger_state", 4)
         self.DeclareAbstractInputPort("proposal", AbstractValue.Make(Proposal()))
-        self.DeclareAbstractInputPort("selection", AbstractValue.Make(None))
-        self.DeclareAbstractInputPort("plan", AbstractValue.Make(FilterResult(None, 0, 0, 0.0)))
+        self.DeclareAbstractInputPort("selection", AbstractValue.Make(EMPTY_SELECTION))
+        self.DeclareAbstractInputPort("plan", AbstractValue.Make(NO_SELECTION))
         self.DeclareVectorInputPort("trajectory_done", 1)
         self.DeclareVectorInputPort("trajectory_id", 1)
         self.DeclareAbstractInputPort("push", AbstractValue.Make(NO_PUSH))
@@ -189,6 +191,45 @@ class BinPickingPlanner(LeafSystem):
         self.DeclareAbstractOutputPort("pushed_points", lambda: AbstractValue.Make(np.zeros((0, 3))), self._calc_pushed,
                                        {self.abstract_state_ticket(self._state)})
         self.DeclarePeriodicUnrestrictedUpdateEvent(timing.period, 0.0, self._update)
+
+    def get_body_poses_input_port(self) -> InputPort:
+        return self.GetInputPort("body_poses")
+
+    def get_finger_state_input_port(self) -> InputPort:
+        return self.GetInputPort("finger_state")
+
+    def get_proposal_input_port(self) -> InputPort:
+        return self.GetInputPort("proposal")
+
+    def get_selection_input_port(self) -> InputPort:
+        return self.GetInputPort("selection")
+
+    def get_plan_input_port(self) -> InputPort:
+        return self.GetInputPort("plan")
+
+    def get_trajectory_done_input_port(self) -> InputPort:
+        return self.GetInputPort("trajectory_done")
+
+    def get_trajectory_id_input_port(self) -> InputPort:
+        return self.GetInputPort("trajectory_id")
+
+    def get_push_input_port(self) -> InputPort:
+        return self.GetInputPort("push")
+
+    def get_request_output_port(self) -> OutputPort:
+        return self.GetOutputPort("request")
+
+    def get_arm_command_output_port(self) -> OutputPort:
+        return self.GetOutputPort("arm_command")
+
+    def get_gripper_command_output_port(self) -> OutputPort:
+        return self.GetOutputPort("gripper_command")
+
+    def get_failed_grasps_output_port(self) -> OutputPort:
+        return self.GetOutputPort("failed_grasps")
+
+    def get_pushed_points_output_port(self) -> OutputPort:
+        return self.GetOutputPort("pushed_points")
 
     def planner_state(self, context: Context) -> PlannerState:
         return context.get_abstract_state(self._state).get_value()
@@ -242,9 +283,6 @@ class BinPickingPlanner(LeafSystem):
         if new is not current:
             state.get_mutable_abstract_state(self._state).set_value(new)
 
-    def _input(self, context: Context, name: str) -> Any:
-        return self.GetInputPort(name).Eval(context)
-
     def _enter(self, s: PlannerState, context: Context, mode: str, **changes) -> PlannerState:
         return replace(s, mode=mode, entered=context.get_time(), **changes)
 
@@ -253,15 +291,15 @@ class BinPickingPlanner(LeafSystem):
         return self._enter(s, context, mode, command=JointCommand(command_id, np.atleast_2d(waypoints), speed), **changes)
 
     def _motion_finished(self, context: Context, s: PlannerState) -> bool:
-        done = self._input(context, "trajectory_done")[0] > 0.5
-        return s.command is not None and done and int(self._input(context, "trajectory_id")[0]) == s.command.id
+        done = self.get_trajectory_done_input_port().Eval(context)[0] > 0.5
+        return s.command is not None and done and int(self.get_trajectory_id_input_port().Eval(context)[0]) == s.command.id
 
     def _positions(self, context: Context) -> np.ndarray:
-        poses = self._input(context, "body_poses")
+        poses = self.get_body_poses_input_port().Eval(context)
         return np.array([poses[b].translation() for b in self.object_bodies]).reshape(-1, 3)
 
     def _object_poses(self, context: Context) -> np.ndarray:
-        poses = self._input(context, "body_poses")
+        poses = self.get_body_poses_input_port().Eval(context)
         return np.array([poses[b].GetAsMatrix4() for b in self.object_bodies]).reshape(-1, 4, 4)
 
     def _in_box(self, positions: np.ndarray, b: BinConfig) -> np.ndarray:
@@ -300,18 +338,18 @@ class BinPickingPlanner(LeafSystem):
         return self._enter(s, context, DETECT, request=s.request + 1, attempt=attempt)
 
     def _detect(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
-        proposal: Proposal = self._input(context, "proposal")
+        proposal = eval_as(self.get_proposal_input_port(), context, Proposal)
         if proposal.request_id != s.request:
             return self._enter(self._end(s, context, "timeout", "no perception result"), context, OBSERVE) if elapsed > self.timing.detect_timeout else s
         start = time.perf_counter()
-        selection = self._input(context, "selection")
+        selection = eval_as(self.get_selection_input_port(), context, Selection)
         selection_ms = 1000 * (time.perf_counter() - start)
-        result: FilterResult = self._input(context, "plan")
+        result = eval_as(self.get_plan_input_port(), context, FilterResult)
         attempt = replace(s.attempt, timing=(proposal.processing_ms, proposal.inference_ms, selection_ms, result.planning_ms),
-                          unreachable=result.unreachable, plan=result.plan, repaired=selection is not None and selection.repaired,
-                          in_cone=_in_cone(selection, result), allowance=selection.allowance if selection is not None else 0.0)
+                          unreachable=result.unreachable, plan=result.plan, repaired=selection.repaired,
+                          in_cone=_in_cone(selection, result), allowance=selection.allowance)
         s = replace(s, attempt=attempt)
-        if selection is None:
+        if selection.empty:
             return self._idle(s, context, "no_grasp", proposal.error)
         if result.plan is None:
             return self._idle(s, context, "unreachable", f"{result.tried} candidates tried")
@@ -320,9 +358,9 @@ class BinPickingPlanner(LeafSystem):
     def _idle(self, s: PlannerState, context: Context, outcome: str, cause: str) -> PlannerState:
         """Log a detection without an executable grasp; then push, when the round has pushes left and a
         reachable push is offered, else observe again."""
-        if push_count(s.records) >= self.max_pushes or not self.GetInputPort("push").HasValue(context):
+        if push_count(s.records) >= self.max_pushes or not self.get_push_input_port().HasValue(context):
             return self._enter(self._end(s, context, outcome, cause), context, OBSERVE)
-        offer: PushResult = self._input(context, "push")
+        offer = eval_as(self.get_push_input_port(), context, PushResult)
         if offer.plan is None:
             note = f"no push ({offer.tried} of {offer.offered} pushes the cloud allows planned, none reachable)"
             return self._enter(self._end(s, context, outcome, "; ".join(filter(None, (cause, note)))), context, OBSERVE)
@@ -401,7 +439,7 @@ class BinPickingPlanner(LeafSystem):
 
     def _close(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
         """Wait until the fingers stop (on an object, or closed on nothing), at most the ramp plus close_time."""
-        fingers = self._input(context, "finger_state")
+        fingers = self.get_finger_state_input_port().Eval(context)
         stopped = np.abs(fingers[2:]).max() < self.timing.stopped_speed
         ramp = self._opening(s) / 2 / GRIPPER.finger_speed
         if elapsed < self.timing.min_close_time or (not stopped and elapsed < ramp + self.timing.close_time):
@@ -456,7 +494,7 @@ class BinPickingPlanner(LeafSystem):
     def _grasp_frame(self, context: Context) -> np.ndarray:
         """X_W(grasp frame) (4, 4) from `body_poses` and `hand_frame`."""
         body, X_BG = self.hand_frame
-        return self._input(context, "body_poses")[body].GetAsMatrix4() @ X_BG
+        return self.get_body_poses_input_port().Eval(context)[body].GetAsMatrix4() @ X_BG
 
     def _release(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
         if elapsed < self.timing.release_time:

@@ -685,6 +685,14 @@ class Selection:
     preferred: int | None = None
     allowance: float = 0.0
 
+    @property
+    def empty(self) -> bool:
+        """Whether no grasp was found (EMPTY_SELECTION; a selection Algorithm 1 makes holds at least one)."""
+        return len(self.executable) == 0
+
+
+EMPTY_SELECTION = Selection(GraspArray.from_grasps([]), np.zeros(0), -1)  # "no grasp found", typed for a port
+
 
 def sampling_probabilities(scores: np.ndarray, beta: float = SAMPLING_BETA) -> np.ndarray:
     """p_k = exp(β s_k) / Σ exp(β s_l), computed stably."""

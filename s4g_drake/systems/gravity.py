@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
-from pydrake.systems.framework import BasicVector, Context, LeafSystem
+from pydrake.systems.framework import BasicVector, Context, InputPort, LeafSystem, OutputPort
 
 
 class GravityCompensation(LeafSystem):
@@ -26,6 +26,12 @@ class GravityCompensation(LeafSystem):
         self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
         self.DeclareVectorOutputPort("actuation", plant.num_actuated_dofs(arm), self._calc)
 
+    def get_plant_state_input_port(self) -> InputPort:
+        return self.GetInputPort("plant_state")
+
+    def get_actuation_output_port(self) -> OutputPort:
+        return self.GetOutputPort("actuation")
+
     def _actuated_velocity_indices(self) -> np.ndarray:
         plant, arm = self._plant, self._arm
         actuators = [plant.get_joint_actuator(i) for i in plant.GetJointActuatorIndices(arm)]
@@ -39,7 +45,7 @@ class GravityCompensation(LeafSystem):
 
     def _calc(self, context: Context, output: BasicVector) -> None:
         """τ_g at the robot's joint positions; a RuntimeError (not Drake's process abort) if they are not finite."""
-        self._q[self._jointed] = self.get_input_port(0).Eval(context)[self._jointed]
+        self._q[self._jointed] = self.get_plant_state_input_port().Eval(context)[self._jointed]
         if not np.isfinite(self._q).all():
             raise RuntimeError("GravityCompensation: the robot's joint positions are not finite (the simulation diverged)")
         self._plant.SetPositions(self._plant_context, self._q)

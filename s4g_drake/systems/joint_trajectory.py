@@ -7,9 +7,10 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, Context, EventStatus, LeafSystem, State
+from pydrake.systems.framework import BasicVector, Context, EventStatus, InputPort, LeafSystem, OutputPort, State
 
 from s4g_drake.motion.trajectory import JointTrajectory, plan_through
+from s4g_drake.systems.ports import eval_as
 from s4g_drake.world.arm import ARM, ArmSpec
 
 NO_COMMAND = -1
@@ -47,7 +48,7 @@ class JointTrajectorySource(LeafSystem):
     outputs depend on time and state only (no feedthrough), so a planner may read ``done`` and
     write ``command`` without an algebraic loop. Before any command, or with ``command``
     unconnected, it holds ``initial_q`` (default: the arm's home) at rest, with done = 1 and
-    command_id = -1.
+    command_id = -1. The command is type-checked when the update reads it (`ports.eval_as`).
     """
 
     def __init__(self, spec: ArmSpec = ARM, initial_q: Sequence[float] | None = None, period: float = DEFAULT_PERIOD):
@@ -60,13 +61,25 @@ class JointTrajectorySource(LeafSystem):
         if q.shape != (n,) or not np.all((q >= spec.joint_lower) & (q <= spec.joint_upper)):
             raise ValueError(f"JointTrajectorySource: initial_q must be {n} joint positions within the limits, got {q}")
         self._initial_q = q
-        self._command = self.DeclareAbstractInputPort("command", AbstractValue.Make(JointCommand(NO_COMMAND, q[None])))
+        self.DeclareAbstractInputPort("command", AbstractValue.Make(JointCommand(NO_COMMAND, q[None])))
         self._motion = self.DeclareAbstractState(AbstractValue.Make(_Motion()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._follow_command)
         sources = {self.time_ticket(), self.all_state_ticket()}
         self.DeclareVectorOutputPort("desired_state", 2 * n, self._calc_desired_state, sources)
         self.DeclareVectorOutputPort("done", 1, self._calc_done, sources)
         self.DeclareVectorOutputPort("command_id", 1, self._calc_command_id, sources)
+
+    def get_command_input_port(self) -> InputPort:
+        return self.GetInputPort("command")
+
+    def get_desired_state_output_port(self) -> OutputPort:
+        return self.GetOutputPort("desired_state")
+
+    def get_done_output_port(self) -> OutputPort:
+        return self.GetOutputPort("done")
+
+    def get_command_id_output_port(self) -> OutputPort:
+        return self.GetOutputPort("command_id")
 
     def _current(self, context: Context) -> _Motion:
         return context.get_abstract_state(self._motion).get_value()
@@ -81,9 +94,10 @@ class JointTrajectorySource(LeafSystem):
 
     def _follow_command(self, context: Context, state: State) -> EventStatus:
         """Start the commanded motion from the current desired state when the command's id is new."""
-        if not self._command.HasValue(context):
+        port = self.get_command_input_port()
+        if not port.HasValue(context):
             return EventStatus.DidNothing()
-        command = self._command.Eval(context)
+        command = eval_as(port, context, JointCommand)
         if command.id == self._current(context).command_id:
             return EventStatus.DidNothing()
         trajectory = plan_through(command.waypoints, *self._desired(context), spec=self.spec.slowed(command.speed))

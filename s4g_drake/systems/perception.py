@@ -16,7 +16,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.perception import PointCloud
-from pydrake.systems.framework import Context, LeafSystem, State
+from pydrake.systems.framework import Context, InputPort, LeafSystem, OutputPort, State
 
 from s4g_drake.world.cloud_ops import workspace_box
 from s4g_drake.world.config import BinConfig
@@ -54,7 +54,7 @@ class GraspPerception(LeafSystem):
     A proposer with `needs_scene` (s4g_drake.grasping.oracle.LabelOracle) also reads the true scene: give
     `scene_objects` (the ObjectModels) and `object_bodies` (their bodies' indices in the plant), and a
     fourth input, `body_poses` (the plant's body poses), is declared; the objects' poses go to
-    `proposer.observe` before each proposal.
+    `proposer.observe` before each proposal. The inputs carry bound C++ types, which pydrake checks itself.
     """
 
     def __init__(self, proposer, bin_config: BinConfig, scene_objects: Sequence | None = None,
@@ -70,14 +70,35 @@ class GraspPerception(LeafSystem):
         self.DeclareAbstractInputPort("point_cloud", AbstractValue.Make(PointCloud()))
         self.DeclareAbstractInputPort("camera_pose", AbstractValue.Make(RigidTransform()))
         self.DeclareVectorInputPort("request", 1)
-        if self._scene is not None:
+        if self.reads_scene:
             self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
         self._state = self.DeclareAbstractState(AbstractValue.Make(Proposal()))
         self.DeclareStateOutputPort("proposal", self._state)
         self.DeclarePeriodicUnrestrictedUpdateEvent(POLL_PERIOD, 0.0, self._update)
 
+    @property
+    def reads_scene(self) -> bool:
+        """Whether the proposer reads the true scene, through the `body_poses` input."""
+        return self._scene is not None
+
+    def get_point_cloud_input_port(self) -> InputPort:
+        return self.GetInputPort("point_cloud")
+
+    def get_camera_pose_input_port(self) -> InputPort:
+        return self.GetInputPort("camera_pose")
+
+    def get_request_input_port(self) -> InputPort:
+        return self.GetInputPort("request")
+
+    def get_body_poses_input_port(self) -> InputPort:
+        """The plant's body poses; declared only when the system `reads_scene`."""
+        return self.GetInputPort("body_poses")
+
+    def get_proposal_output_port(self) -> OutputPort:
+        return self.GetOutputPort("proposal")
+
     def _update(self, context: Context, state: State) -> None:
-        request = int(self.get_input_port(2).Eval(context)[0])
+        request = int(self.get_request_input_port().Eval(context)[0])
         if request <= 0 or request == context.get_abstract_state(self._state).get_value().request_id:
             return
         state.get_mutable_abstract_state(self._state).set_value(self.propose(context, request))
@@ -85,13 +106,13 @@ class GraspPerception(LeafSystem):
     def propose(self, context: Context, request: int) -> Proposal:
         """Run the proposer on the current cloud (also usable directly, outside a simulation)."""
         start = time.perf_counter()
-        points = finite_points(self.get_input_port(0).Eval(context))
-        camera = self.get_input_port(1).Eval(context).translation()
+        points = finite_points(self.get_point_cloud_input_port().Eval(context))
+        camera = self.get_camera_pose_input_port().Eval(context).translation()
         convert_ms = 1000 * (time.perf_counter() - start)
         try:
-            if self._scene is not None:
+            if self.reads_scene:
                 objects, bodies = self._scene
-                poses = self.get_input_port(3).Eval(context)
+                poses = self.get_body_poses_input_port().Eval(context)
                 self.proposer.observe(objects, np.array([poses[b].GetAsMatrix4() for b in bodies]).reshape(-1, 4, 4))
             grasps, cloud = self.proposer.propose(points, camera, self.workspace)
         except ValueError as error:

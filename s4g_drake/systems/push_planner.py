@@ -15,12 +15,13 @@ from dataclasses import dataclass
 from itertools import islice
 
 import numpy as np
-from pydrake.common.value import Value
-from pydrake.systems.framework import Context, LeafSystem
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import Context, InputPort, LeafSystem, OutputPort
 
 from s4g_drake.motion.push import plan_pushes
 from s4g_drake.motion.reachability import PushPlan, ReachabilityChecker
 from s4g_drake.systems.perception import Proposal
+from s4g_drake.systems.ports import eval_as
 from s4g_drake.world.arm import ARM
 from s4g_drake.world.config import BinConfig
 from s4g_drake.world.grasp import GraspArray
@@ -41,13 +42,13 @@ NO_PUSH = PushResult(None, 0, 0, 0.0)
 
 
 class PushPlanner(LeafSystem):
-    """proposal (Proposal) → push (PushResult).
+    """proposal (Proposal), pushed (ndarray; optional) → push (PushResult).
 
     The candidates counted per segment are the proposal's grasps of at least `min_quality` that
     `admissible` (a mask of a GraspArray, e.g. `ApproachLimit.admissible`) keeps: those the selector
     could have drawn had they been executable. `checker` must hold the closed hand
     (`ReachabilityChecker(config, finger_opening=push.PUSH_OPENING)`); each push goes from and back to
-    `q_seed`, home.
+    `q_seed`, home. Both inputs are type-checked when the output is calculated (`ports.eval_as`).
     """
 
     def __init__(self, checker: ReachabilityChecker, source_bin: BinConfig, min_quality: float,
@@ -58,13 +59,23 @@ class PushPlanner(LeafSystem):
             raise ValueError(f"PushPlanner: max_tries must be >= 1, got {max_tries}")
         self.checker, self.source_bin, self.min_quality, self.admissible = checker, source_bin, float(min_quality), admissible
         self.max_tries, self.q_seed = int(max_tries), np.array(q_seed, float)
-        self.DeclareAbstractInputPort("proposal", Value[object](Proposal()))
-        self.DeclareAbstractInputPort("pushed", Value[object](np.zeros((0, 3))))
-        self.DeclareAbstractOutputPort("push", lambda: Value[object](NO_PUSH), self._calc_push)
+        self.DeclareAbstractInputPort("proposal", AbstractValue.Make(Proposal()))
+        self.DeclareAbstractInputPort("pushed", AbstractValue.Make(np.zeros((0, 3))))
+        self.DeclareAbstractOutputPort("push", lambda: AbstractValue.Make(NO_PUSH), self._calc_push)
 
-    def _calc_push(self, context: Context, output: Value) -> None:
-        pushed = self.GetInputPort("pushed")
-        output.set_value(self.plan(self.GetInputPort("proposal").Eval(context), pushed.Eval(context) if pushed.HasValue(context) else None))
+    def get_proposal_input_port(self) -> InputPort:
+        return self.GetInputPort("proposal")
+
+    def get_pushed_input_port(self) -> InputPort:
+        return self.GetInputPort("pushed")
+
+    def get_push_output_port(self) -> OutputPort:
+        return self.GetOutputPort("push")
+
+    def _calc_push(self, context: Context, output: AbstractValue) -> None:
+        pushed = self.get_pushed_input_port()
+        ends = eval_as(pushed, context, np.ndarray) if pushed.HasValue(context) else None
+        output.set_value(self.plan(eval_as(self.get_proposal_input_port(), context, Proposal), ends))
 
     def plan(self, proposal: Proposal, pushed: np.ndarray | None = None) -> PushResult:
         """The push for one proposal (the output's value); segments near the ends of earlier pushes (`pushed`,

@@ -15,11 +15,12 @@ from dataclasses import dataclass
 from itertools import islice
 
 import numpy as np
-from pydrake.common.value import Value
-from pydrake.systems.framework import Context, LeafSystem
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import Context, InputPort, LeafSystem, OutputPort
 
-from s4g_drake.grasping.selection import Selection, sampling_probabilities
+from s4g_drake.grasping.selection import EMPTY_SELECTION, Selection, sampling_probabilities
 from s4g_drake.motion.reachability import GraspPlan, ReachabilityChecker
+from s4g_drake.systems.ports import eval_as
 from s4g_drake.world.arm import ARM
 
 
@@ -78,11 +79,12 @@ def first_reachable(
 
 
 class ReachabilityFilter(LeafSystem):
-    """selection (Selection | None) → plan (FilterResult).
+    """selection (Selection) → plan (FilterResult).
 
     The output is a function of the input alone (the RNG restarts from `seed` at every evaluation),
-    so Drake's output cache holds it until the selection changes. A None selection gives
-    FilterResult(None, 0, 0, 0.0). With `releases` (k, 7), each plan carries its clear routes to them.
+    so Drake's output cache holds it until the selection changes. An empty selection (EMPTY_SELECTION)
+    gives NO_SELECTION. With `releases` (k, 7), each plan carries its clear routes to them. The input
+    is type-checked when the output is calculated (`ports.eval_as`).
     """
 
     def __init__(self, checker: ReachabilityChecker, seed: int = 0, max_tries: int = 10, q_seed: Sequence[float] = ARM.home,
@@ -95,12 +97,18 @@ class ReachabilityFilter(LeafSystem):
         self.max_tries = int(max_tries)
         self.q_seed = np.array(q_seed, float)
         self.releases = None if releases is None else np.atleast_2d(np.asarray(releases, float))
-        self.DeclareAbstractInputPort("selection", Value[object](None))
-        self.DeclareAbstractOutputPort("plan", lambda: Value[object](NO_SELECTION), self._calc_plan)
+        self.DeclareAbstractInputPort("selection", AbstractValue.Make(EMPTY_SELECTION))
+        self.DeclareAbstractOutputPort("plan", lambda: AbstractValue.Make(NO_SELECTION), self._calc_plan)
 
-    def _calc_plan(self, context: Context, output: Value) -> None:
-        selection = self.get_input_port(0).Eval(context)
-        if selection is None:
+    def get_selection_input_port(self) -> InputPort:
+        return self.GetInputPort("selection")
+
+    def get_plan_output_port(self) -> OutputPort:
+        return self.GetOutputPort("plan")
+
+    def _calc_plan(self, context: Context, output: AbstractValue) -> None:
+        selection = eval_as(self.get_selection_input_port(), context, Selection)
+        if selection.empty:
             output.set_value(NO_SELECTION)
             return
         rng = np.random.default_rng(self.seed)

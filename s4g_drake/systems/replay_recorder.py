@@ -7,7 +7,7 @@ from pydrake.geometry import Role, SceneGraph
 from pydrake.math import RigidTransform
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import BodyIndex
-from pydrake.systems.framework import Context, LeafSystem
+from pydrake.systems.framework import Context, InputPort, LeafSystem
 
 from s4g_drake.world.replay import Replay
 
@@ -30,7 +30,8 @@ def moving_body_paths(plant: MultibodyPlant, scene_graph: SceneGraph, prefix: st
 class ReplayRecorder(LeafSystem):
     """body_poses (the plant's) → `replay`, at its frame rate, for the bodies of `moving_body_paths`.
 
-    Bodies welded to the world are left out: the visualizer's scene holds them where they stay.
+    Bodies welded to the world are left out: the visualizer's scene holds them where they stay. The input
+    carries a bound C++ type, which pydrake checks itself.
     """
 
     def __init__(self, plant: MultibodyPlant, scene_graph: SceneGraph, replay: Replay, prefix: str):
@@ -40,7 +41,10 @@ class ReplayRecorder(LeafSystem):
         self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
         self.DeclarePeriodicPublishEvent(1.0 / replay.fps, 0.0, self._record)
 
+    def get_body_poses_input_port(self) -> InputPort:
+        return self.GetInputPort("body_poses")
+
     def _record(self, context: Context) -> None:
-        poses = self.get_input_port().Eval(context)
+        poses = self.get_body_poses_input_port().Eval(context)
         for index, path in self._paths.items():
             self._replay.record_pose(path, context.get_time(), poses[index])

@@ -6,20 +6,28 @@ from collections.abc import Callable
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import Context, LeafSystem
+from pydrake.systems.framework import Context, InputPort, LeafSystem, OutputPort
 
-from s4g_drake.grasping.selection import MAX_GRASPS, Selection, SelectionPolicy, grasp_distances, sampling_probabilities
+from s4g_drake.grasping.selection import (
+    EMPTY_SELECTION,
+    MAX_GRASPS,
+    Selection,
+    SelectionPolicy,
+    grasp_distances,
+    sampling_probabilities,
+)
 from s4g_drake.systems.perception import Proposal
+from s4g_drake.systems.ports import eval_as
 from s4g_drake.world.grasp import GraspArray
 
 
 class GraspSelector(LeafSystem):
-    """proposal (Proposal) → selection (Selection | None).
+    """proposal (Proposal), avoid (ndarray; optional) → selection (Selection).
 
     The output is a pure function of the proposal (Drake caches it): the executable set of `policy`
     (`selection.SelectionPolicy.executable`, seen from the proposal's viewpoint, all its tiers in order;
     grasps centred inside `region` when given) and a draw p_k ∝ exp(5 s_k) from an RNG seeded by (seed,
-    request id), so a run is reproducible and each new request draws afresh. None means "no grasp found".
+    request id), so a run is reproducible and each new request draws afresh. EMPTY_SELECTION means "no grasp found".
     With the cone filter the draw is among the leading, in-cone tier, and the other executable grasps
     follow for the reachability filter once none of them is reachable; the Selection records whether
     the set was repaired and the push allowance it took. `admissible` (a mask of a GraspArray, e.g.
@@ -29,6 +37,7 @@ class GraspSelector(LeafSystem):
     whoever builds the selector: `clearing.clearing_selector`). The optional `avoid` input ((K, 4, 4)
     grasp poses, the planner's `failed_grasps`) drops every grasp within NMS distance (< 1,
     `selection.grasp_distances`) of one of them first: a grasp that already failed is not drawn again.
+    Both inputs are type-checked when the output is calculated (`ports.eval_as`).
     """
 
     def __init__(self, min_quality: float, seed: int = 0, max_grasps: int = MAX_GRASPS,
@@ -40,21 +49,31 @@ class GraspSelector(LeafSystem):
         self.admissible, self.environment, self.policy = admissible, environment, policy
         proposal = self.DeclareAbstractInputPort("proposal", AbstractValue.Make(Proposal()))
         avoid = self.DeclareAbstractInputPort("avoid", AbstractValue.Make(np.zeros((0, 4, 4))))
-        self.DeclareAbstractOutputPort("selection", lambda: AbstractValue.Make(None), self._calc,
+        self.DeclareAbstractOutputPort("selection", lambda: AbstractValue.Make(EMPTY_SELECTION), self._calc,
                                        {self.input_port_ticket(proposal.get_index()), self.input_port_ticket(avoid.get_index())})
 
-    def _calc(self, context: Context, output: AbstractValue) -> None:
-        avoid = self.GetInputPort("avoid")
-        output.set_value(self.select(self.GetInputPort("proposal").Eval(context), avoid.Eval(context) if avoid.HasValue(context) else None))
+    def get_proposal_input_port(self) -> InputPort:
+        return self.GetInputPort("proposal")
 
-    def select(self, proposal: Proposal, avoid: np.ndarray | None = None) -> Selection | None:
+    def get_avoid_input_port(self) -> InputPort:
+        return self.GetInputPort("avoid")
+
+    def get_selection_output_port(self) -> OutputPort:
+        return self.GetOutputPort("selection")
+
+    def _calc(self, context: Context, output: AbstractValue) -> None:
+        avoid = self.get_avoid_input_port()
+        avoided = eval_as(avoid, context, np.ndarray) if avoid.HasValue(context) else None
+        output.set_value(self.select(eval_as(self.get_proposal_input_port(), context, Proposal), avoided))
+
+    def select(self, proposal: Proposal, avoid: np.ndarray | None = None) -> Selection:
         """The selection for one proposal (the output's value), leaving out grasps near those in `avoid`."""
         avoid = np.zeros((0, 4, 4)) if avoid is None else np.asarray(avoid, float).reshape(-1, 4, 4)
         grasps = proposal.grasps[_away_from(proposal.grasps, avoid)]
         if len(grasps) and self.admissible is not None:
             grasps = grasps[np.asarray(self.admissible(grasps), bool)]
         if len(grasps) == 0:
-            return None
+            return EMPTY_SELECTION
         found = self.policy.executable(grasps, proposal.cloud, self.min_quality, self.max_grasps, proposal.viewpoint,
                                        self.region, self.environment, tiered=True)
         executable, preferred = found.grasps, found.preferred
@@ -63,7 +82,7 @@ class GraspSelector(LeafSystem):
             executable = executable[kept]
             preferred = None if preferred is None else int(kept[:preferred].sum())
         if len(executable) == 0:
-            return None
+            return EMPTY_SELECTION
         lead = preferred or len(executable)
         p = np.r_[sampling_probabilities(executable.scores[:lead]), np.zeros(len(executable) - lead)]
         rng = np.random.default_rng([self.seed, max(proposal.request_id, 0)])

@@ -36,6 +36,10 @@ def test_killed_run_resumes_to_exactly_n_valid_scenes(small_dataset):
     card = json.loads((out / "card.json").read_text())
     assert card["scenes"] == SCENES and len(card["thresholds"]) == 1
     assert sum(card["class_histogram"]) == card["viewed_points"]
+    owners = [np.unique(np.load(out / "scenes" / f"scene_{i:06d}" / "scene.npz")["grasp_owner"]) for i in range(SCENES)]
+    coverage = card["label_coverage"]
+    assert coverage["objects"] == sum(e["objects"] for e in entries.values())
+    assert coverage["with_labels"] == sum(map(len, owners)) and 0 < coverage["fraction"] <= 1
 
 
 def test_show_labels_draws_a_scene(small_dataset, tmp_path, capsys):

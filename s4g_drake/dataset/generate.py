@@ -337,9 +337,19 @@ def _unpack(folder: Path, files: dict[str, bytes], summary: dict) -> dict:
     return summary
 
 
+def label_coverage(root: Path, entries: dict[int, dict]) -> dict:
+    """How many of the scenes' objects own at least one viable grasp (`grasp_owner` of each scene.npz)."""
+    labelled = 0
+    for entry in entries.values():
+        with np.load(root / entry["folder"] / "scene.npz") as scene:
+            labelled += len(np.unique(scene["grasp_owner"]))
+    objects = sum(e["objects"] for e in entries.values())
+    return {"objects": objects, "with_labels": labelled, "fraction": labelled / objects if objects else 0.0}
+
+
 def write_card(store: DatasetStore, version: str, failures: Sequence[Failure] = ()) -> dict:
-    """The dataset card: counts, class histogram, thresholds, parameters and code version, and the scenes
-    whose worker died on every try (`failures`; a rerun makes them)."""
+    """The dataset card: counts, class histogram, label coverage, thresholds, parameters and code version,
+    and the scenes whose worker died on every try (`failures`; a rerun makes them)."""
     entries = store.finished()
     histogram = np.sum([e["class_histogram"] for e in entries.values()], axis=0).tolist() if entries else []
     densities: dict[str, int] = {}
@@ -354,6 +364,7 @@ def write_card(store: DatasetStore, version: str, failures: Sequence[Failure] = 
         "thresholds": params["thresholds"],
         "densities": densities,
         "grasps_per_scene": float(np.mean([e["grasps"] for e in entries.values()])) if entries else 0.0,
+        "label_coverage": label_coverage(store.root, entries),
         "parameters": params,
         "code_version": version,
         "failed_scenes": [{"scene": f.key, "error": f.error} for f in failures],

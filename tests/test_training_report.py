@@ -21,7 +21,7 @@ FINAL = {"loss/total": 1.25, "loss/rotation": 0.375, "loss/translation": 0.0625,
 CARD = {"scenes": 30, "views_per_scene": 4, "viewed_points": 1200, "class_histogram": [1000, 150, 50],
         "thresholds": [4.5], "densities": {"dense": 20, "simple": 10}, "grasps_per_scene": 300.0,
         "parameters": {"seed": 5, "views": 4, "noise_sigma": 0.003, "objects": "default", "thresholds": [4.5]},
-        "code_version": "0.1.0+test"}
+        "label_coverage": {"objects": 200, "with_labels": 150, "fraction": 0.75}}
 COMMANDS = ["s4g-drake generate --out data --scenes 30 --seed 5", "s4g-drake train --data data --out ckpt/model.pt --epochs 3"]
 
 
@@ -74,6 +74,7 @@ def test_report_lists_file_metrics_network_card_and_commands(run):
     assert readme == run["out"] / "README.md"
     assert hashlib.sha256(run["checkpoint"].read_bytes()).hexdigest() in text
     assert "epochs trained: 3" in text and "model.pt" in text
+    assert "label coverage: 150 of 200 objects own a viable grasp (75.0 %)" in text
     for name, value in FINAL.items():
         assert f"| `{name}` | {value:g} |" in text
     assert f"parameters: {run['parameters']:,}" in text

@@ -265,7 +265,7 @@ def generate(store: DatasetStore, params: GenerationParams, config: WorkcellConf
     finally:
         bar.close()
     pool.shutdown()
-    return write_card(store, code_version())
+    return write_card(store)
 
 
 def _make_scenes(pool: ProcessPoolExecutor, store: DatasetStore, todo: list[int], workers: int, bar: tqdm) -> None:
@@ -323,7 +323,7 @@ def _generate_on(executor: ExecutorSpec, store: DatasetStore, params: Generation
         raise KeyboardInterrupt(_how_far(store, scenes)) from None
     finally:
         bar.close()
-    card = write_card(store, code_version(), failures)
+    card = write_card(store, failures)
     if failures:
         died = "; ".join(f"scene {f.key}: {f.error}" for f in failures)
         raise GenerationError(f"{len(failures)} scene(s) died on every try ({died}); {_how_far(store, scenes)}")
@@ -347,9 +347,10 @@ def label_coverage(root: Path, entries: dict[int, dict]) -> dict:
     return {"objects": objects, "with_labels": labelled, "fraction": labelled / objects if objects else 0.0}
 
 
-def write_card(store: DatasetStore, version: str, failures: Sequence[Failure] = ()) -> dict:
-    """The dataset card: counts, class histogram, label coverage, thresholds, parameters and code version,
-    and the scenes whose worker died on every try (`failures`; a rerun makes them)."""
+def write_card(store: DatasetStore, failures: Sequence[Failure] = ()) -> dict:
+    """The dataset card: counts, class histogram, label coverage, thresholds and parameters, and the scenes
+    whose worker died on every try (`failures`; a rerun makes them). It describes the data alone, not the
+    code that wrote it, so a set regenerated from its seed at a later commit has the same card and hash."""
     entries = store.finished()
     histogram = np.sum([e["class_histogram"] for e in entries.values()], axis=0).tolist() if entries else []
     densities: dict[str, int] = {}
@@ -366,7 +367,6 @@ def write_card(store: DatasetStore, version: str, failures: Sequence[Failure] = 
         "grasps_per_scene": float(np.mean([e["grasps"] for e in entries.values()])) if entries else 0.0,
         "label_coverage": label_coverage(store.root, entries),
         "parameters": params,
-        "code_version": version,
         "failed_scenes": [{"scene": f.key, "error": f.error} for f in failures],
     }
     write_json_atomic(store.root / CARD_NAME, card)

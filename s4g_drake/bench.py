@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import functools
 import multiprocessing
 import os
 import platform
@@ -28,22 +29,26 @@ from pydrake.systems.framework import EventStatus
 from torch.utils.data import DataLoader, RandomSampler
 
 from s4g_drake.clearing.trials import TrialOptions, run_trials
+from s4g_drake.contact import GraspEvaluator
 from s4g_drake.contact.labels import build_object_grasps, class_thresholds, object_grasps
+from s4g_drake.contact.visibility import OcclusionTest
 from s4g_drake.dataset.generate import GenerationParams, generate, prepare
 from s4g_drake.dataset.store import DatasetStore
+from s4g_drake.grasping import selection as selection_module
 from s4g_drake.grasping.detector import S4GDetector
-from s4g_drake.grasping.proposer import DetectionTiming
 from s4g_drake.grasping.selection import SelectionPolicy, repair
 from s4g_drake.network.config import load_network_config
 from s4g_drake.network.model import S4GNet
 from s4g_drake.network.precision import PRECISIONS
 from s4g_drake.network.train import keep_freed_memory, train_step
 from s4g_drake.network.training_data import ViewSamples, WithNeighbourhoods, split_scenes
+from s4g_drake.systems.perception import Proposal
+from s4g_drake.systems.selector import GraspSelector
 from s4g_drake.world.cloud_ops import workspace_box
 from s4g_drake.world.config import load_workcell_config
 from s4g_drake.world.objects import default_library
 from s4g_drake.world.objects.library import FAMILY_SPLITS, family_split
-from s4g_drake.world.scene_cloud import sample_complete_cloud
+from s4g_drake.world.scene_cloud import sample_complete_cloud, sample_workcell_cloud
 from s4g_drake.world.scenes import synthesize_scene
 from s4g_drake.world.station import capture_view
 
@@ -127,55 +132,122 @@ def bench_generate(scenes: int, workers: int, views: int) -> list[str]:
     ]
 
 
-def bench_detect(runs: int, configs: list[str], precisions: list[str] = ("fp32", "bf16")) -> list[str]:
-    """Detector latency from a raw viewed cloud to the executable set, per stage (median of `runs`).
+DETECT_VARIANTS = {"without the alignment": SelectionPolicy(align=False),
+                   "without the cone filter": SelectionPolicy(cone_filter=False, align=False),
+                   "without the visibility preference": SelectionPolicy(seen_preference=False)}
 
-    The weights are random (latency does not depend on them) and min_quality is 0, so NMS and the
-    collision filter always work through the full CANDIDATES set: the slowest case. The repair fallback
-    (selection.repair) is off in the timed calls and timed on its own, on the same candidates. The
-    cone filter and the visibility preference are on, as by default, and the alignment off; the NMS
-    stage is timed without each of the first two too, and with the alignment (selection.align_to_cone,
-    the default policy's), which then always runs: no random-weight grasp is in the cone.
+
+def bench_detect(runs: int, configs: list[str], precisions: list[str] = ("fp32", "bf16")) -> list[str]:
+    """Detection latency from a raw viewed cloud to the chosen grasp, as the clearing selects it: p50 and p90
+    of `runs` after a warm-up run (which also groups the workcell's voxels, once), by stage, and the
+    selection by part (`SelectionClock`).
+
+    The selection is the clearing's GraspSelector (`clearing.clearing_selector`) without the arm's approach
+    limit, which would leave a dozen of the random network's grasps: the default `SelectionPolicy` with the
+    workcell (bin and table) as the known environment, all tiers, and the draw. The weights are random
+    (latency does not depend on them) and min_quality is 0, so Algorithm 1 works through all CANDIDATES and,
+    no random-weight grasp being in the friction cone, the alignment always runs: the slowest case. Also
+    timed, on the same proposal: the selection without the alignment, the cone filter or the visibility
+    preference; `detect()` with the detector's own selection (no environment); the repair fallback.
     """
     config = load_workcell_config()
     scene = synthesize_scene(default_library(), 10, 7, config)
     view = capture_view(scene.station, scene.context, config.camera.intrinsics)
-    workspace = workspace_box(config.bin)
-    lines = [f"machine: {machine_description()}", f"detect: raw cloud of {len(view.points)} points, 10-object scene, {runs} runs"]
+    camera, environment = np.asarray(config.camera.position, float), sample_workcell_cloud(config).points
+    lines = [f"machine: {machine_description()}", f"detect: raw cloud of {len(view.points)} points, 10-object scene, {runs} runs, "
+             "cloud to chosen grasp as the clearing selects it (default SelectionPolicy, workcell environment)"]
     for name, precision in ((n, p) for n in configs for p in precisions):
-        with tempfile.TemporaryDirectory() as folder:
-            path = Path(folder) / "random.pt"
-            net_config = load_network_config(name)
-            torch.manual_seed(0)
-            torch.save({"model": S4GNet(net_config).state_dict(), "network_config": dataclasses.asdict(net_config), "thresholds": [4.0]}, path)
-            detector = S4GDetector.from_checkpoint(path, min_quality=0.0, precision=precision, policy=SelectionPolicy(align=False))
-        rows = []
-        for _ in range(runs + 1):
-            _, total = _timed(detector.detect, view.points, config.camera.position, workspace)
-            rows.append((detector.timing.preprocessing, detector.timing.forward, detector.timing.nms, 1000 * total))
-        pre, fwd, nms, total = (statistics.median(c) for c in zip(*rows[1:]))
-        p90 = float(np.percentile([r[3] for r in rows[1:]], 90))
-        plain = dataclasses.replace(detector, policy=SelectionPolicy(cone_filter=False, align=False), timing=DetectionTiming())
-        plain_nms = statistics.median(_nms_ms(plain, view.points, config.camera.position, workspace) for _ in range(runs))
-        unseen = dataclasses.replace(detector, policy=SelectionPolicy(align=False, seen_preference=False), timing=DetectionTiming())
-        unseen_nms = statistics.median(_nms_ms(unseen, view.points, config.camera.position, workspace) for _ in range(runs))
-        aligned = dataclasses.replace(detector, policy=SelectionPolicy(), timing=DetectionTiming())
-        aligned_nms = statistics.median(_nms_ms(aligned, view.points, config.camera.position, workspace) for _ in range(runs))
-        grasps, cloud = detector.propose(view.points, config.camera.position, workspace)
-        fix = statistics.median(_timed(repair, grasps, cloud, config.camera.position)[1] for _ in range(5))
-        lines.append(f"  {name} ({net_config.num_points} points, {detector.precision}): total {total:.0f} ms p50, {p90:.0f} ms p90 = "
-                     f"preprocessing {pre:.0f} + forward {fwd:.0f} + NMS {nms:.0f} ms (without the cone filter {plain_nms:.0f} ms, "
-                     f"without the visibility preference {unseen_nms:.0f} ms, "
-                     f"with the alignment {aligned_nms:.0f} ms); "
-                     f"repair fallback {1000 * fix:.0f} ms")
+        detector = _random_detector(name, precision)
+        lines += _detect_lines(name, detector, view.points, camera, workspace_box(config.bin), environment, runs)
     lines.append(f"  peak memory of the process: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
     return lines
 
 
-def _nms_ms(detector: S4GDetector, points: np.ndarray, camera: np.ndarray, workspace) -> float:
-    """The NMS stage's time (ms) of one `detect` call."""
-    detector.detect(points, camera, workspace)
-    return detector.timing.nms
+def _detect_lines(name: str, detector: S4GDetector, points: np.ndarray, camera: np.ndarray, workspace,
+                  environment: np.ndarray, runs: int) -> list[str]:
+    """The lines of `bench_detect` for the detector of network config `name`."""
+    rows, clock = [], SelectionClock()
+    selector = GraspSelector(0.0, environment=environment)
+    for run in range(runs + 1):
+        start = time.perf_counter()
+        grasps, cloud = detector.propose(points, camera, workspace)
+        with clock.timing() as parts:
+            _, seconds = _timed(selector.select, Proposal(run + 1, grasps, cloud, viewpoint=camera))
+        rows.append((detector.timing.preprocessing, detector.timing.forward, 1000 * seconds, 1000 * (time.perf_counter() - start)))
+        if run > 0:
+            clock.record(parts, 1000 * seconds)
+    pre, fwd, select, total = (statistics.median(column) for column in zip(*rows[1:]))
+    p90 = {k: np.percentile([row[k] for row in rows[1:]], 90) for k in (2, 3)}
+    proposal = Proposal(1, grasps, cloud, viewpoint=camera)
+    variants = {label: _median_ms(lambda: GraspSelector(0.0, environment=environment, policy=policy).select(proposal), runs)
+                for label, policy in DETECT_VARIANTS.items()}
+    own = _median_ms(lambda: detector.detect(points, camera, workspace), runs)
+    fix = _median_ms(lambda: repair(grasps, cloud, camera, environment), 5)
+    return [f"  {name} ({detector.model.config.num_points} points, {detector.precision}): total {total:.0f} ms p50, "
+            f"{p90[3]:.0f} ms p90 = preprocessing {pre:.0f} + forward {fwd:.0f} + selection {select:.0f} ms ({p90[2]:.0f} ms p90)",
+            "    selection by part (median): " + ", ".join(f"{part} {ms:.0f} ms" for part, ms in clock.medians().items()),
+            "    selection " + ", ".join(f"{label} {ms:.0f} ms" for label, ms in variants.items())
+            + f"; detect() with the detector's own selection {own:.0f} ms in all; repair fallback {fix:.0f} ms"]
+def _random_detector(name: str, precision: str) -> S4GDetector:
+    """A detector of network config `name` with random weights (seed 0) and min_quality 0."""
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "random.pt"
+        net_config = load_network_config(name)
+        torch.manual_seed(0)
+        torch.save({"model": S4GNet(net_config).state_dict(), "network_config": dataclasses.asdict(net_config), "thresholds": [4.0]}, path)
+        return S4GDetector.from_checkpoint(path, min_quality=0.0, precision=precision)
+
+
+def _median_ms(fn: Callable[[], object], runs: int) -> float:
+    """Median wall time (ms) of `runs` calls of `fn`."""
+    return statistics.median(1000 * _timed(fn)[1] for _ in range(runs))
+
+
+class SelectionClock:
+    """Wall ms per part of Algorithm 1's selection, from wrappers put around the contact-model tests it runs
+    while `timing` is open: the cone normals (PCA), the contact model's voxel grid and trees, the candidates'
+    tests (collision, friction cone, clearance, centring), the occlusion test, and the alignment's turned
+    candidates (with its palm-core test); "other" is the rest of the selection (NMS, tiers, the draw)."""
+
+    TARGETS = (("normals", selection_module, "estimate_normals"), ("contact model", GraspEvaluator, "__init__"),
+               ("candidates' tests", GraspEvaluator, "evaluate"), ("occlusion", OcclusionTest, "passes"),
+               ("alignment's turns", GraspEvaluator, "evaluate_moves"), ("alignment's turns", GraspEvaluator, "holds_point"))
+
+    def __init__(self) -> None:
+        self.runs: dict[str, list[float]] = defaultdict(list)
+
+    @contextlib.contextmanager
+    def timing(self):
+        """A context that yields {part: ms} of the calls inside it."""
+        parts = {part: 0.0 for part, _, _ in self.TARGETS}
+        originals = [getattr(owner, attribute) for _, owner, attribute in self.TARGETS]
+        for (part, owner, attribute), original in zip(self.TARGETS, originals):
+            setattr(owner, attribute, _accumulating(original, parts, part))
+        try:
+            yield parts
+        finally:
+            for (_, owner, attribute), original in zip(self.TARGETS, originals):
+                setattr(owner, attribute, original)
+
+    def record(self, parts: dict[str, float], selection_ms: float) -> None:
+        """Keep one selection's parts, and what `selection_ms` leaves as "other"."""
+        for part, ms in (parts | {"other": selection_ms - sum(parts.values())}).items():
+            self.runs[part].append(ms)
+
+    def medians(self) -> dict[str, float]:
+        return {part: statistics.median(values) for part, values in self.runs.items()}
+
+
+def _accumulating(fn: Callable, parts: dict[str, float], part: str) -> Callable:
+    """`fn`, adding its wall ms to parts[part] at each call."""
+    @functools.wraps(fn)
+    def timed(*args, **kwargs):
+        start = time.perf_counter()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            parts[part] += 1000 * (time.perf_counter() - start)
+    return timed
 
 
 class PhaseClock:
@@ -350,7 +422,7 @@ def main(argv: list[str] | None = None) -> None:
     gen.add_argument("--scenes", type=int, default=20)
     gen.add_argument("--workers", type=int, default=2)
     gen.add_argument("--views", type=int, default=4)
-    det = commands.add_parser("detect", help="detector latency, raw cloud to executable set")
+    det = commands.add_parser("detect", help="detector latency, raw cloud to chosen grasp")
     det.add_argument("--runs", type=int, default=20)
     det.add_argument("--configs", nargs="+", default=["cpu", "paper"])
     det.add_argument("--precisions", nargs="+", choices=PRECISIONS, default=["fp32", "bf16"])

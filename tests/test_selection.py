@@ -112,9 +112,9 @@ def test_collision_tests_stay_within_the_budget(monkeypatch):
     tested = []
     real = GraspEvaluator.evaluate
 
-    def counting(self, poses, widths=None):
+    def counting(self, poses, widths=None, skip_collided=False):
         tested.append(len(poses))
-        return real(self, poses, widths)
+        return real(self, poses, widths, skip_collided)
 
     monkeypatch.setattr(GraspEvaluator, "evaluate", counting)
     monkeypatch.setattr(selection, "MAX_CHECKS", 50)

@@ -25,8 +25,13 @@ contacts are resolved to about half a voxel (2.5 mm, within the pad's 3 mm
 deformation), while a thin wall keeps both faces and their opposite normals.
 
 Grasps are processed in blocks whose centres share a 6 cm cell: one ball query
-gives the block's neighbourhood, one matrix product moves it into every grasp
-frame of the block, and per-grasp results come from bincount and ufunc.at.
+gives the block's neighbourhood, its points' thickness coordinate in every grasp
+frame of the block (one einsum) keeps those within the hand's slab, whose other two
+coordinates follow, and per-grasp results come from bincount and ufunc.at. For
+callers that read only collision-free grasps, `evaluate(skip_collided=True)` first
+probes an occupancy grid of the voxels (a pose holding a whole occupied cell in its
+palm or a finger collides) and scores a collided grasp no further; `evaluate_moves`
+gathers a pose's neighbourhood once for all the moves tried from it.
 """
 
 from __future__ import annotations
@@ -52,6 +57,11 @@ MAX_OCCUPANCY = 6.0
 _CELL = 0.06
 _BLOCK_ENTRIES = 2_000_000
 _FACING = 1e-9
+_ROUNDING = 1e-6  # m: the thickness slab's culling margin for float32 rounding
+_MAX_CELLS = 2**26  # the largest occupancy grid (64 MB): a cloud spread wider goes without the collision pre-test
+_SURE = 1e-4  # m: how far a sure collision's cell stays inside the hand, beyond any float32 rounding
+_SURE_SPACING = 3  # voxels between the cells probed for sure collisions: on the bench's scenes this finds 99 % of a
+# random network's collisions and a third of a trained one's, at a 20th of the cost of probing every cell
 
 
 @dataclass(frozen=True, eq=False)
@@ -126,10 +136,37 @@ class _Regions:
         in_finger = self._beside_fingers(q) & (np.abs(q[:, 1]) <= half_open + self.finger_width)
         return in_finger | _in_box(q, *self.palm)
 
+    def inner_grids(self, depth: float, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+        """Grasp-frame points at least `depth` inside the palm (P, 3) and inside the left finger of a
+        closed hand (F, 3; the finger of a hand open to o stands o/2 further along +y, the right one is its
+        mirror image), on grids about `spacing` apart (none in a box thinner than 2 × depth)."""
+        lo, hi = self.palm
+        finger = (np.array([depth, depth, -self.half_thickness + depth]),
+                  np.array([self.finger_length - depth, self.finger_width - depth, self.half_thickness - depth]))
+        return _grid(lo + depth, hi - depth, spacing), _grid(*finger, spacing)
+
     def corners(self) -> np.ndarray:
         """The 8 corners (8, 3) of the bounding box."""
         signs = np.array(np.meshgrid([-1.0, 1.0], [-1.0, 1.0], [-1.0, 1.0])).reshape(3, -1).T
         return self.centre + signs * self.half
+
+
+def _grid(lo: np.ndarray, hi: np.ndarray, spacing: float) -> np.ndarray:
+    """(M, 3) points of a grid filling the box [lo, hi] about `spacing` apart (centred where it is thinner;
+    none where it is empty)."""
+    if np.any(hi < lo):
+        return np.zeros((0, 3))
+    axes = [np.linspace(a, b, int(np.ceil((b - a) / spacing)) + 1) if b - a >= spacing else np.array([(a + b) / 2])
+            for a, b in zip(lo, hi)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+
+
+def _within(rows: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Mask of the columns of (3, N) coordinates `rows` inside the box [lo, hi] (row by row: a reduction
+    over the short axis of (N, 3) is several times slower)."""
+    inside = (rows[0] >= lo[0]) & (rows[0] <= hi[0])
+    inside &= (rows[1] >= lo[1]) & (rows[1] <= hi[1])
+    return inside & (rows[2] >= lo[2]) & (rows[2] <= hi[2])
 
 
 def _in_box(q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -140,23 +177,72 @@ def _in_box(q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class _VoxelCloud:
-    """The cloud on a voxel grid: one point per (voxel, id, facing) group — its mean position
-    (float32) and mean normal — and, per voxel, its largest group as the representative.
+class _Occupancy:
+    """The voxel grid's occupied cells, a dense boolean array over the cloud's box of cells: every
+    voxel-cloud point lies in its voxel's cell, so a hand holding a whole occupied cell holds a point."""
+
+    lowest: np.ndarray
+    occupied: np.ndarray
+    size: float
+
+    @classmethod
+    def of(cls, cells: np.ndarray, size: float) -> _Occupancy | None:
+        """The grid of the points' integer `cells` (N, 3), with a free cell all round (where the points
+        beyond it are clipped to); None where it would exceed _MAX_CELLS."""
+        lowest = cells.min(axis=0) - 1
+        shape = cells.max(axis=0) - lowest + 2
+        if np.prod(shape.astype(float)) > _MAX_CELLS:
+            return None
+        occupied = np.zeros(shape, bool)
+        occupied[tuple((cells - lowest).T)] = True
+        return cls(lowest, occupied, size)
+
+    def any_occupied(self, poses: np.ndarray, samples: np.ndarray, fingers: int, half_open: np.ndarray) -> np.ndarray:
+        """Whether each of (N, 4, 4) `poses` has one of the grasp-frame `samples` (3, S) in an occupied
+        cell, the last 2 × `fingers` of them (the left finger's, then the right one's) moved out along the
+        closing axis by each pose's `half_open` (N,). Coordinates are in cells from the lowest, float32
+        (about 1e-7 cells of rounding)."""
+        scale = np.float32(1.0 / self.size)
+        frames = poses.astype(np.float32) * scale
+        rows = frames[:, :3, :3].reshape(-1, 3)
+        cells = np.einsum("kj,js->ks", rows, samples.astype(np.float32)).reshape(len(poses), 3, -1)
+        closing = frames[:, :3, 1] * half_open.astype(np.float32)[:, None]
+        if fingers:
+            cells[:, :, -2 * fingers:-fingers] += closing[:, :, None]
+            cells[:, :, -fingers:] -= closing[:, :, None]
+        cells += (frames[:, :3, 3] - self.lowest.astype(np.float32))[:, :, None]
+        flat = np.zeros(cells.shape[::2], np.int32)
+        for axis, (size, stride) in enumerate(zip(self.occupied.shape, self.occupied.strides)):
+            index = np.floor(cells[:, axis]).astype(np.int32)
+            flat += np.clip(index, 0, size - 1, out=index) * np.int32(stride)
+        return self.occupied.reshape(-1)[flat].any(axis=1)
+
+
+@dataclass(frozen=True, eq=False)
+class VoxelPart:
+    """A cloud's points grouped on the voxel grid by (voxel, id, facing), in the groups' key order: each
+    group's cell, id, facing, point count, mean position and mean normal. A part that stays the same from
+    call to call (the known workcell) is grouped once and judged with each new cloud (`GraspEvaluator`'s
+    `static`): the groups of two parts with distinct ids are those of their union.
 
     Facing is the signed axis along which the normal points most, so a thin
     wall's two faces, or an edge's two faces, never merge into one point.
     """
 
-    points: np.ndarray
-    normals: np.ndarray
+    cells: np.ndarray
     ids: np.ndarray
-    representative: np.ndarray
-    tree: cKDTree
+    facing: np.ndarray
+    count: np.ndarray
+    centroids: np.ndarray
+    normals: np.ndarray
+    size: float
 
     @classmethod
-    def of(cls, points: np.ndarray, normals: np.ndarray, ids: np.ndarray, size: float) -> _VoxelCloud:
-        _, voxel = np.unique(packed_keys(np.floor(points / size).astype(np.int64)), return_inverse=True)
+    def of(cls, points: np.ndarray, normals: np.ndarray, ids: np.ndarray, size: float = 0.005) -> VoxelPart:
+        """The groups of (N, 3) points with unit normals and integer ids on the grid of voxel `size`."""
+        points, normals, ids = check_cloud(points, normals, ids)
+        cells = np.floor(points / size).astype(np.int64)
+        _, voxel = np.unique(packed_keys(cells), return_inverse=True)
         axis = np.argmax(np.abs(normals), axis=1)
         facing = 2 * axis + (normals[np.arange(len(normals)), axis] < 0)
         keys = packed_keys(np.stack([voxel, ids, facing], axis=1))
@@ -164,11 +250,42 @@ class _VoxelCloud:
         mean_normal = segment_sum(group, normals, len(count))
         mean_normal /= np.maximum(np.linalg.norm(mean_normal, axis=1, keepdims=True), 1e-12)
         centroids = segment_sum(group, points, len(count)) / count[:, None]
-        order = np.lexsort((-count, voxel[first]))
-        leads = np.r_[True, np.diff(voxel[first][order]) != 0]
-        representative = np.zeros(len(count), dtype=bool)
+        return cls(cells[first], ids[first], facing[first], count, centroids, mean_normal, size)
+
+    def merged(self, other: VoxelPart) -> VoxelPart:
+        """The groups of both parts (on one grid, with distinct ids) in the key order of their union's."""
+        if other.size != self.size or np.intersect1d(self.ids, other.ids).size:
+            raise ValueError("parts to merge need the same voxel size and distinct ids")
+        arrays = [np.concatenate([getattr(self, f.name), getattr(other, f.name)]) for f in fields(self)[:-1]]
+        cells, ids, facing = arrays[:3]
+        order = np.lexsort((facing, ids, cells[:, 2], cells[:, 1], cells[:, 0]))
+        return VoxelPart(*(values[order] for values in arrays), self.size)
+
+
+@dataclass(frozen=True)
+class _VoxelCloud:
+    """The cloud on a voxel grid: one point per `VoxelPart` group — its mean position (float32; also as
+    homogeneous rows [x, y, z, 1]) and mean normal — and, per voxel, its largest group as the representative."""
+
+    points: np.ndarray
+    normals: np.ndarray
+    ids: np.ndarray
+    representative: np.ndarray
+    tree: cKDTree
+    homogeneous: np.ndarray
+    occupancy: _Occupancy | None
+
+    @classmethod
+    def of(cls, part: VoxelPart) -> _VoxelCloud:
+        voxel = packed_keys(part.cells)
+        order = np.lexsort((-part.count, voxel))
+        leads = np.r_[True, np.diff(voxel[order]) != 0]
+        representative = np.zeros(len(part.count), dtype=bool)
         representative[order[leads]] = True
-        return cls(centroids.astype(np.float32), mean_normal, ids[first], representative, cKDTree(centroids))
+        points = part.centroids.astype(np.float32)
+        homogeneous = np.column_stack([points, np.ones(len(points), np.float32)])
+        tree = cKDTree(part.centroids, balanced_tree=False)  # a third of the balanced tree's build time
+        return cls(points, part.normals, part.ids, representative, tree, homogeneous, _Occupancy.of(part.cells, part.size))
 
 
 @dataclass(frozen=True)
@@ -183,6 +300,22 @@ class _Local:
         return _Local(self.grasp[mask], self.point[mask], self.q[mask])
 
 
+def _frames(poses: np.ndarray) -> np.ndarray:
+    """(N, 4, 3) float32 maps of homogeneous world points [p, 1] to each pose's grasp frame, Rᵀ(p − t)."""
+    frames = np.empty((len(poses), 4, 3), np.float32)
+    frames[:, :3] = poses[:, :3, :3]
+    frames[:, 3] = -np.einsum("gjk,gj->gk", poses[:, :3, :3], poses[:, :3, 3])
+    return frames
+
+
+def _joined(found: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> _Local:
+    """One _Local of (grasp, point, (3, M) q rows) parts."""
+    if not found:
+        return _Local(np.zeros(0, int), np.zeros(0, int), np.zeros((0, 3)))
+    grasp, point, q = (np.concatenate(column, axis=-1) for column in zip(*found))
+    return _Local(grasp, point, q.T.astype(float))
+
+
 def _segment_extreme(g: np.ndarray, values: np.ndarray, n: int, ufunc: np.ufunc, empty: float) -> np.ndarray:
     """Per-group maximum or minimum (`ufunc`) of `values`, `empty` for groups without any."""
     out = np.full(n, empty)
@@ -195,6 +328,8 @@ class GraspEvaluator:
 
     `normals` are outward unit normals, smoothed by :func:`smooth_normals` as in
     the paper; `ids` label each point (objects ≥ 0, TABLE_ID, BIN_ID, OTHER_ID).
+    `static`, a part grouped beforehand on the same voxel grid (`VoxelPart.of`) with ids other than
+    the points', is judged with them as if they came together.
     """
 
     def __init__(
@@ -205,6 +340,7 @@ class GraspEvaluator:
         gripper: GripperGeometry = GRIPPER,
         voxel: float = 0.005,
         contact_depth: float = 0.005,
+        static: VoxelPart | None = None,
     ) -> None:
         if ids is None:
             raise ValueError("GraspEvaluator needs point ids")
@@ -214,7 +350,8 @@ class GraspEvaluator:
         self.voxel = voxel
         self.contact_depth = contact_depth
         self._regions = _Regions.of(gripper)
-        self._cloud = _VoxelCloud.of(*check_cloud(points, normals, ids), voxel)
+        part = VoxelPart.of(points, normals, ids, voxel)
+        self._cloud = _VoxelCloud.of(part if static is None else part.merged(static))
 
     def with_gripper(self, gripper: GripperGeometry) -> GraspEvaluator:
         """The same cloud judged against another hand, sharing its voxel grid (no rebuild)."""
@@ -222,10 +359,79 @@ class GraspEvaluator:
         other.gripper, other._regions = gripper, _Regions.of(gripper)
         return other
 
-    def evaluate(self, poses: np.ndarray, widths: np.ndarray | None = None) -> GraspScores:
-        """Scores of (N, 4, 4) grasp poses; with `widths` (N,), each hand at its pre-grasp opening."""
+    def evaluate(self, poses: np.ndarray, widths: np.ndarray | None = None, skip_collided: bool = False) -> GraspScores:
+        """Scores of (N, 4, 4) grasp poses; with `widths` (N,), each hand at its pre-grasp opening. With
+        `skip_collided`, a grasp whose hand holds a point gets `collided` and no other score (all 0, as
+        for an empty hand): cheaper where most grasps collide, for callers that read only the free ones."""
         poses = as_rigid_transforms(poses)
-        return self._evaluate(poses, np.eye(4)[None], self._openings(widths, len(poses)))
+        openings = self._openings(widths, len(poses))
+        sure = self._sure_collisions(poses, openings) if skip_collided else np.zeros(len(poses), bool)
+        scores = self._score(poses, openings / 2, self._gathered(poses, ~sure), skip_collided)
+        return replace(scores, collided=scores.collided | sure)
+
+    def evaluate_moves(self, poses: np.ndarray, moves: np.ndarray, widths: np.ndarray | None = None,
+                       skip_collided: bool = False) -> GraspScores:
+        """`evaluate` of every pose under every move, poses[n] @ moves[m] in row n·M + m, each hand at its
+        pose's opening. A pose's neighbourhood is gathered once, in the box that bounds its hand under every
+        move, and turned into each move's frame (once for the moves that share a rotation)."""
+        poses, moves = as_rigid_transforms(poses), as_rigid_transforms(moves, "moves")
+        openings = np.repeat(self._openings(widths, len(poses)), len(moves))
+        moved = (poses[:, None] @ moves[None]).reshape(-1, 4, 4)
+        sure = self._sure_collisions(moved, openings) if skip_collided else np.zeros(len(moved), bool)
+        scores = self._score(moved, openings / 2, self._moved_local(poses, moves, moved, ~sure), skip_collided)
+        return replace(scores, collided=scores.collided | sure)
+
+    def _moved_local(self, poses: np.ndarray, moves: np.ndarray, moved: np.ndarray, live: np.ndarray) -> _Local:
+        """`_local` of the `live` ones (N·M,) of the `moved` poses, poses[n] @ moves[m] (grasp index n·M + m):
+        the pairs found in each pose's frame, their coordinates then computed in the moved frame as `_local`
+        does (the same rounding: a point on a face of the hand falls on the same side)."""
+        base = self._base_pairs(poses, moves, live)
+        rotations, group = np.unique(moves[:, :3, :3].reshape(len(moves), 9), axis=0, return_inverse=True)
+        found = [self._turned(base, moves, np.flatnonzero(group.reshape(-1) == r), live) for r in range(len(rotations))]
+        grasp, point = (np.concatenate(column) for column in zip(*found))
+        q = np.einsum("nj,njk->kn", self._cloud.homogeneous[point], _frames(moved)[grasp])
+        inside = _within(q, self._regions.centre - self._regions.half, self._regions.centre + self._regions.half)
+        return _Local(grasp[inside], point[inside], q[:, inside].T.astype(float))
+
+    def _base_pairs(self, poses: np.ndarray, moves: np.ndarray, live: np.ndarray) -> _Local:
+        """The pairs of the poses with a `live` move and the points inside the box that bounds their hand
+        under every move, with the points' coordinates in the poses' frames."""
+        corners = self._regions.corners()
+        reach = np.concatenate([corners @ move[:3, :3].T + move[:3, 3] for move in moves])
+        box = ((reach.min(axis=0) + reach.max(axis=0)) / 2, (reach.max(axis=0) - reach.min(axis=0)) / 2)
+        bases = np.flatnonzero(live.reshape(len(poses), len(moves)).any(axis=1))
+        centres = poses[bases, :3, :3] @ box[0] + poses[bases, :3, 3]
+        blocks = self._blocks(centres, float(np.linalg.norm(box[1]))) if len(bases) else []
+        return _joined([(bases[grasps][base], near[point], q) for grasps, near in blocks
+                        for point, base, q in [self._pairs(poses[bases[grasps]], near, box=box)]])
+
+    def _turned(self, pairs: _Local, moves: np.ndarray, members: np.ndarray,
+                live: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(grasp, point) of the `pairs` of base poses and points that may lie inside the bounding box of the
+        `live` moved hands, for the `members` of `moves`, which share one rotation R: q' = Rᵀ(q − t), within
+        _ROUNDING. The pairs of poses without a live member are dropped first, then those outside every
+        member's box."""
+        base, point, q = pairs.grasp, pairs.point, np.ascontiguousarray(pairs.q.T, np.float32)
+        alive = live.reshape(-1, len(moves))[:, members]
+        kept = np.flatnonzero(alive.any(axis=1)[base])
+        rotation = moves[members[0], :3, :3]
+        offsets = (moves[members, :3, 3] @ rotation).astype(np.float32)
+        turned = np.einsum("kj,jn->kn", np.ascontiguousarray(rotation.T, np.float32), np.ascontiguousarray(q[:, kept]))
+        lo, hi = self._regions.centre - self._regions.half - _ROUNDING, self._regions.centre + self._regions.half + _ROUNDING
+        union = _within(turned, lo + offsets.min(axis=0), hi + offsets.max(axis=0))
+        kept, turned = kept[union], np.ascontiguousarray(turned[:, union])
+        found = []
+        for k, (m, offset) in enumerate(zip(members, offsets)):
+            inside = np.flatnonzero(_within(turned - offset[:, None], lo, hi) & alive[base[kept], k])
+            found.append((base[kept[inside]] * len(moves) + m, point[kept[inside]]))
+        return tuple(np.concatenate(column) for column in zip(*found))
+
+    def holds_point(self, centres: np.ndarray, radius: float) -> np.ndarray:
+        """Mask of the balls of `radius` about (N, 3) `centres` that hold a point of the voxel cloud: a ball
+        inside a hand's finger or palm that holds one is a collision, found without judging the hand."""
+        if len(centres) == 0:
+            return np.zeros(0, bool)
+        return np.isfinite(self._cloud.tree.query(centres, distance_upper_bound=radius)[0])
 
     def evaluate_robust(self, poses: np.ndarray, twists: np.ndarray | None = None,
                         widths: np.ndarray | None = None) -> GraspScores:
@@ -250,6 +456,23 @@ class GraspEvaluator:
             raise ValueError(f"{len(widths)} widths for {n} grasp poses")
         self.gripper.check_widths(widths)
         return self.gripper.pregrasp_opening(widths)
+
+    def _sure_collisions(self, poses: np.ndarray, openings: np.ndarray) -> np.ndarray:
+        """Mask of the poses whose palm or fingers hold a whole occupied cell of the voxel grid: cells
+        about points a cell's diagonal (and _SURE) inside them, a grid cell apart. These collide."""
+        if self._cloud.occupancy is None or len(poses) == 0:
+            return np.zeros(len(poses), bool)
+        palm, finger = self._regions.inner_grids(self.voxel * np.sqrt(3.0) + _SURE, _SURE_SPACING * self.voxel)
+        samples = np.ascontiguousarray(np.concatenate([palm, finger, finger * [1.0, -1.0, 1.0]]).T)
+        return self._cloud.occupancy.any_occupied(poses, samples, len(finger), openings / 2)
+
+    def _gathered(self, poses: np.ndarray, live: np.ndarray) -> _Local:
+        """`_local` of the `live` ones of `poses` (grasp indices into them), from every block at once."""
+        index = np.flatnonzero(live)
+        centres = poses[index, :3, :3] @ self._regions.centre + poses[index, :3, 3]
+        blocks = self._blocks(centres, float(np.linalg.norm(self._regions.half))) if len(index) else []
+        return _joined([(index[grasps][grasp], near[point], q) for grasps, near in blocks
+                        for point, grasp, q in [self._pairs(poses[index[grasps]], near)]])
 
     def _evaluate(self, poses: np.ndarray, moves: np.ndarray, openings: np.ndarray) -> GraspScores:
         """Scores at `poses` (moves[0] is the identity), the score the minimum over poses · moves.
@@ -285,7 +508,9 @@ class GraspEvaluator:
                         slack: float) -> GraspScores:
         """Scores of one block (hands open to `half_open` × 2); a grasp leaves the later moves once its score is 0."""
         if len(moves) > 1:
-            near = near[self._inside(self._transform(poses, near), slack).any(axis=1)]
+            kept = np.zeros(len(near), bool)
+            kept[self._pairs(poses, near, slack)[0]] = True
+            near = near[kept]
         base = self._score(poses, half_open, self._local(poses, near))
         score = base.score.copy()
         for move in moves[1:]:
@@ -296,38 +521,42 @@ class GraspEvaluator:
             score[alive] = np.minimum(score[alive], self._score(moved, half_open[alive], self._local(moved, near)).score)
         return replace(base, score=score)
 
-    def _transform(self, poses: np.ndarray, near: np.ndarray) -> np.ndarray:
-        """The points `near` in every grasp frame of the block, relative to the bounding-box centre.
+    def _pairs(self, poses: np.ndarray, near: np.ndarray, grow: float = 0.0,
+               box: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(position in `near`, grasp) pairs of the points inside each grasp's bounding box grown by `grow`
+        (or the grasp-frame `box`, centre and half-extents), point-major, with their grasp-frame
+        coordinates as (3, M) float32 rows (einsum is several times faster on rows than on (M, 3)).
 
-        (U, 3, G) values Rᵀ(p − t) − centre from one matrix product; the axis
-        sits in the middle so each coordinate is contiguous across grasps.
-        """
-        R = poses[:, :3, :3]
-        offset = np.einsum("gji,gj->ig", R, poses[:, :3, 3]) + self._regions.centre[:, None]
-        q = self._cloud.points[near] @ R.transpose(1, 2, 0).reshape(3, -1).astype(np.float32)
-        return q.reshape(len(near), 3, len(poses)) - offset.astype(np.float32)
-
-    def _inside(self, q: np.ndarray, grow: float = 0.0) -> np.ndarray:
-        """(U, G) mask of the transformed points inside the bounding box grown by `grow`."""
-        half = self._regions.half + grow
-        inside = np.abs(q[:, 0]) <= half[0]
-        inside &= np.abs(q[:, 1]) <= half[1]
-        inside &= np.abs(q[:, 2]) <= half[2]
-        return inside
+        The thickness coordinate, across the box's thinnest side, is found for every pair and the others
+        only for the pairs within that slab. Both come from einsum, not a BLAS product, whose threads
+        stall on a busy machine (100 times slower on the shared 2-core one)."""
+        frames = _frames(poses)
+        centre, half = (self._regions.centre, self._regions.half) if box is None else box
+        half = half + grow
+        points = self._cloud.homogeneous[near]
+        thickness = np.ascontiguousarray(frames[:, :, 2].T)
+        thickness[3] -= centre[2]
+        z = np.abs(np.einsum("uj,jg->ug", points, thickness))
+        point, grasp = np.divmod(np.flatnonzero(z <= half[2] + _ROUNDING), len(poses))
+        q = np.einsum("nj,njk->kn", points[point], frames[grasp])
+        inside = _within(q, centre - half, centre + half)
+        return point[inside], grasp[inside], q[:, inside]
 
     def _local(self, poses: np.ndarray, near: np.ndarray) -> _Local:
         """The (grasp, point) pairs inside each grasp's bounding box, with their grasp-frame coordinates."""
-        q = self._transform(poses, near)
-        point, grasp = np.nonzero(self._inside(q))
-        return _Local(grasp, near[point], q[point, :, grasp] + self._regions.centre)
+        point, grasp, q = self._pairs(poses, near)
+        return _Local(grasp, near[point], q.T.astype(float))
 
-    def _score(self, poses: np.ndarray, half_open: np.ndarray, local: _Local) -> GraspScores:
-        """Contact-model scores of poses, hands open to `half_open` × 2, from the points inside their gripper boxes."""
+    def _score(self, poses: np.ndarray, half_open: np.ndarray, local: _Local, skip_collided: bool = False) -> GraspScores:
+        """Contact-model scores of poses, hands open to `half_open` × 2, from the points inside their gripper boxes
+        (with `skip_collided`, those of the collided grasps left out after the collision test)."""
         n, cloud = len(poses), self._cloud
         point_half_open = half_open[local.grasp]
         in_close = self._regions.in_close(local.q, point_half_open)
         # A point on a pad face belongs to the closing region: contact, not collision.
         collided = np.bincount(local.grasp[self._regions.in_body(local.q, point_half_open) & ~in_close], minlength=n) > 0
+        if skip_collided:
+            in_close &= ~collided[local.grasp]
         close = local[in_close]
         occupied = np.bincount(close.grasp[cloud.representative[close.point]], minlength=n)
         occupancy = np.minimum(np.log(np.maximum(occupied, 1)), MAX_OCCUPANCY)

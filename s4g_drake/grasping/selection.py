@@ -13,7 +13,8 @@ quality ≥ the proposer's `min_quality`, in score order, a grasp is accepted wh
 against the observed cloud (the contact model's s_c on the cloud, so the closing region must hold points
 too) and at distance ≥ 1 from every grasp accepted before it, up to MAX_GRASPS; optionally only grasps
 centred inside a region (the bin's interior). The collision test runs lazily, in score-ordered batches,
-only on grasps that NMS has not already ruled out, and at most MAX_CHECKS times (~0.15 ms each), so
+only on grasps that NMS has not already ruled out, and at most MAX_CHECKS times (under 0.3 ms each, a
+few µs where the voxels' occupancy grid shows a sure collision: `GraspEvaluator.evaluate`), so
 CANDIDATES can cover most of a cloud at a bounded cost: the best 400 crowd onto a few objects, and with
 2,048 candidates four 10-object scenes gave more executable and more reachable S4G grasps.
 
@@ -59,7 +60,9 @@ direction and the centre across it stay the network's). It keeps the move that i
 ≥ REPAIR_MIN_VOXELS voxels and has its seen contacts in the cone, with the best product of its seen
 fingers' cosines; Algorithm 1 with the cone test on the turned candidates gives the first tier. It runs
 only when that tier would be empty. In bin clearing it lifted S4G from 39.6 to 60 % success and from
-47.5 to 60 % completion (docs/benchmarks.md).
+47.5 to 60 % completion (docs/benchmarks.md). A candidate with an observed or known point on its approach
+axis deep in the palm, where every move keeps the palm, collides under each move and is not judged
+(`_palm_core_blocked`); the others' moves are judged from one neighbourhood (`GraspEvaluator.evaluate_moves`).
 
 Visibility preference (`seen_camera`, the camera position; on by default): Algorithm 1's collision test sees only the observed surface, so a finger driven into the unseen
 back of an object passes it. Each tier above (in the cone, turned into it, plain) is first taken from the
@@ -99,13 +102,16 @@ e ≈ 2.7 times likelier.
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
+from functools import cached_property
 from typing import NamedTuple
 
 import numpy as np
 
 from s4g_drake.contact import GraspEvaluator, GraspScores
+from s4g_drake.contact.evaluate import VoxelPart
 from s4g_drake.contact.normals import estimate_normals
 from s4g_drake.contact.visibility import OcclusionTest
 from s4g_drake.world.grasp import GraspArray
@@ -128,6 +134,8 @@ CONE_NORMAL_RADIUS = 0.01
 ALIGN_BUDGET = 300
 MAX_ALLOWANCE = 0.01
 SEEN_CLEARANCE = 0.003
+_CORE_MARGIN = 1e-4
+_KEPT_ENVIRONMENTS = 4
 
 
 class PolicyError(ValueError):
@@ -342,21 +350,36 @@ def align_to_cone(grasps: GraspArray, cloud: np.ndarray, camera: np.ndarray, env
     friction cone, collision-free on `cloud` and holding ≥ REPAIR_MIN_VOXELS voxels, with the best product
     of the seen fingers' cosines; grasps without such a move are dropped (see the module docstring)."""
     normals = _cone_normals(cloud, camera)
-    return grasps[np.zeros(0, int)] if normals is None else _aligned(grasps, cloud, normals, environment, budget)
+    if normals is None or len(grasps) == 0:
+        return grasps[np.zeros(0, int)]
+    return _aligned(grasps, _collision_judge(cloud, environment, normals), budget)
 
 
-def _aligned(grasps: GraspArray, cloud: np.ndarray, normals: np.ndarray, environment: np.ndarray | None,
-             budget: int = ALIGN_BUDGET, allowance: float = 0.0) -> GraspArray:
-    """`align_to_cone` with the cloud's camera-facing normals (and a push allowance on the cloud)."""
-    if len(grasps) == 0:
-        return grasps
+def _aligned(grasps: GraspArray, judge: GraspEvaluator | _PushJudge, budget: int = ALIGN_BUDGET) -> GraspArray:
+    """`align_to_cone` judged by `judge` (the cloud with its camera-facing normals, and the environment). A
+    grasp with a point where its palm stands under every move collides under each (`_palm_core_blocked`),
+    so its moves are not judged; the others' are judged only until they collide (`skip_collided`)."""
     top = grasps[np.argsort(-grasps.scores, kind="stable")[:budget]]
+    top = top[~_palm_core_blocked(top, judge)]
     moved = top.poses[:, None] @ ALIGN_MOVES[None]
-    judged = _collision_judge(cloud, environment, normals, allowance).evaluate(moved.reshape(-1, 4, 4),
-                                                                              np.repeat(top.widths, len(ALIGN_MOVES)))
+    judged = judge.evaluate_moves(top.poses, ALIGN_MOVES, top.widths, skip_collided=True)
     fit = judged.collision_free & inside_cone(judged, friction_cone_cos()) & (judged.occupancy >= np.log(REPAIR_MIN_VOXELS))
     seen = np.where(judged.left_cos > 0, judged.left_cos, 1.0) * np.where(judged.right_cos > 0, judged.right_cos, 1.0)
     return _best_moves(top, moved, fit * (seen + _TIE))
+
+
+def _palm_core_blocked(grasps: GraspArray, judge: GraspEvaluator | _PushJudge) -> np.ndarray:
+    """Mask of the grasps with a point of `judge`'s cloud in balls on their approach axis that lie inside
+    the palm under every move of ALIGN_MOVES: the moves turn the hand about that axis and shift it along
+    it, so a ball as thick as the palm, within the depths every move's palm covers, is in each (by
+    _CORE_MARGIN, beyond float32 rounding), and each move collides."""
+    gripper = judge.gripper
+    radius = min(gripper.half_thickness, gripper.half_outer_width) - _CORE_MARGIN
+    depths = ALIGN_MOVES[:, 0, 3]
+    first, last = depths.max() - gripper.palm_depth + radius, depths.min() - radius
+    along = np.linspace(first, last, int(np.ceil((last - first) / radius)) + 1) if last >= first else np.zeros(0)
+    centres = grasps.poses[:, None, :3, 3] + along[None, :, None] * grasps.poses[:, None, :3, 0]
+    return judge.holds_point(centres.reshape(-1, 3), radius).reshape(len(grasps), len(along)).any(axis=1)
 
 
 def repair(grasps: GraspArray, cloud: np.ndarray, camera: np.ndarray, environment: np.ndarray | None = None,
@@ -369,7 +392,7 @@ def repair(grasps: GraspArray, cloud: np.ndarray, camera: np.ndarray, environmen
     normals = estimate_normals(np.asarray(cloud, float), REPAIR_NORMAL_RADIUS, viewpoint=np.asarray(camera, float))
     judge = _collision_judge(cloud, environment, normals)
     moved = top.poses[:, None] @ REPAIR_MOVES[None]
-    judged = judge.evaluate(moved.reshape(-1, 4, 4), np.repeat(top.widths, len(REPAIR_MOVES)))
+    judged = judge.evaluate_moves(top.poses, REPAIR_MOVES, top.widths, skip_collided=True)
     full = judged.collision_free & (judged.occupancy >= np.log(REPAIR_MIN_VOXELS))
     return _best_moves(top, moved, full * (judged.antipodal * judged.occupancy + _TIE * (1.0 + judged.occupancy)))
 
@@ -408,9 +431,8 @@ def executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, ma
     """
     if max_grasps < 1:
         raise ValueError(f"max_grasps must be >= 1, got {max_grasps}")
-    normals = _cone_normals(cloud, cone_camera)
-    return _preferred(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals, align, allowance,
-                      seen_camera)
+    judges = _Judges(cloud, environment, viewpoint, _cone_normals(cloud, cone_camera), allowance, seen_camera)
+    return _preferred(grasps, judges, min_quality, max_grasps, region, align)
 
 
 def repair_candidates(grasps: GraspArray, cloud: np.ndarray, min_quality: float, region: tuple[np.ndarray, np.ndarray] | None,
@@ -425,18 +447,15 @@ def _qualified(grasps: GraspArray, region: tuple[np.ndarray, np.ndarray] | None,
     return candidates[candidates.scores >= min_quality]
 
 
-def _preferred(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int,
-               region: tuple[np.ndarray, np.ndarray] | None, environment: np.ndarray | None,
-               viewpoint: np.ndarray | None, normals: np.ndarray | None, align: bool, allowance: float = 0.0,
-               seen_camera: np.ndarray | None = None) -> GraspArray:
-    """The first non-empty tier: in the friction cone given the cloud's `normals` (then, with `align`, the
-    turned candidates in it), then the plain set; each with its hand in view first (`seen_camera`)."""
-    tiers = _two_tiers(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals,
-                       plain_only_while_empty=normals is not None, allowance=allowance, seen_camera=seen_camera)
+def _preferred(grasps: GraspArray, judges: _Judges, min_quality: float, max_grasps: int,
+               region: tuple[np.ndarray, np.ndarray] | None, align: bool) -> GraspArray:
+    """The first non-empty tier: in the friction cone given the cloud's normals (then, with `align`, the
+    turned candidates in it), then the plain set; each with its hand in view first (a visibility camera)."""
+    coned = judges.normals is not None
+    tiers = _two_tiers(grasps, judges, min_quality, max_grasps, region, plain_only_while_empty=coned)
     ordered = [tiers.inside_seen, tiers.inside]
-    if align and normals is not None and len(tiers.inside) == 0:
-        ordered += _aligned_tier(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals, allowance,
-                                 seen_camera)
+    if align and coned and len(tiers.inside) == 0:
+        ordered += _aligned_tier(grasps, judges, min_quality, max_grasps, region)
     return next((tier for tier in [*ordered, tiers.plain_seen] if len(tier)), tiers.plain)
 
 
@@ -447,15 +466,13 @@ def _cone_normals(cloud: np.ndarray, camera: np.ndarray | None) -> np.ndarray | 
     return estimate_normals(np.asarray(cloud, float), CONE_NORMAL_RADIUS, viewpoint=np.asarray(camera, float))
 
 
-def _aligned_tier(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int,
-                  region: tuple[np.ndarray, np.ndarray] | None, environment: np.ndarray | None,
-                  viewpoint: np.ndarray | None, normals: np.ndarray, allowance: float = 0.0,
-                  seen_camera: np.ndarray | None = None) -> list[GraspArray]:
+def _aligned_tier(grasps: GraspArray, judges: _Judges, min_quality: float, max_grasps: int,
+                  region: tuple[np.ndarray, np.ndarray] | None) -> list[GraspArray]:
     """Algorithm 1 with the cone test on the qualified candidates turned into the cone (`align_to_cone`):
-    those with their hand in view (`seen_camera`), and all."""
-    turned = _aligned(_qualified(grasps, region, min_quality), cloud, normals, environment, allowance=allowance)
-    tiers = _two_tiers(turned, cloud, min_quality, max_grasps, region, environment, viewpoint, normals,
-                       plain_only_while_empty=True, allowance=allowance, seen_camera=seen_camera)
+    those with their hand in view (a visibility camera), and all."""
+    qualified = _qualified(grasps, region, min_quality)
+    turned = _aligned(qualified, judges.judge) if len(qualified) else qualified
+    tiers = _two_tiers(turned, judges, min_quality, max_grasps, region, plain_only_while_empty=True)
     return [tiers.inside_seen, tiers.inside]
 
 
@@ -468,13 +485,11 @@ def tiered_executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: fl
     taken from the candidates turned into the cone (`align_to_cone`); with `seen_camera`, the first tier
     holds only the in-cone grasps whose hand stays in view where there are any, and each later tier lists
     those first; with an `allowance`, observed points may sit that far inside the hand (`push_hand`)."""
-    normals = _cone_normals(cloud, cone_camera)
-    tiers = _two_tiers(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals, allowance=allowance,
-                       seen_camera=seen_camera)
+    judges = _Judges(cloud, environment, viewpoint, _cone_normals(cloud, cone_camera), allowance, seen_camera)
+    tiers = _two_tiers(grasps, judges, min_quality, max_grasps, region)
     inside = [tiers.inside_seen, tiers.inside]
-    if align and len(tiers.inside) == 0 and normals is not None:
-        inside = _aligned_tier(grasps, cloud, min_quality, max_grasps, region, environment, viewpoint, normals, allowance,
-                               seen_camera)
+    if align and len(tiers.inside) == 0 and judges.normals is not None:
+        inside = _aligned_tier(grasps, judges, min_quality, max_grasps, region)
     lead = next((tier for tier in inside if len(tier)), inside[-1])
     both = _concatenate_far([lead, inside[-1], tiers.plain_seen, tiers.plain])
     return both, len(lead)
@@ -509,43 +524,63 @@ class _Tiers(NamedTuple):
     plain: GraspArray
 
 
-def _two_tiers(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int,
-               region: tuple[np.ndarray, np.ndarray] | None, environment: np.ndarray | None,
-               viewpoint: np.ndarray | None, normals: np.ndarray | None,
-               plain_only_while_empty: bool = False, allowance: float = 0.0,
-               seen_camera: np.ndarray | None = None) -> _Tiers:
-    """Algorithm 1 with the cone test on the cloud's `normals` (empty without them) and without it, each
-    also with the occlusion test from `seen_camera`, from one pass that evaluates each grasp once for all.
+class _Judges:
+    """The tests of one selection call on `cloud`, each built on first use and then shared by every tier and
+    the alignment: the contact model of the cloud (with its cone `normals`) and the `environment`, under a
+    push `allowance` (`_collision_judge`); the occlusion test from `viewpoint` (None: off); and the
+    visibility preference from `seen_camera` (`_seen`; every grasp passes without it)."""
+
+    def __init__(self, cloud: np.ndarray, environment: np.ndarray | None, viewpoint: np.ndarray | None,
+                 normals: np.ndarray | None, allowance: float = 0.0, seen_camera: np.ndarray | None = None) -> None:
+        self.cloud, self.environment, self.viewpoint = cloud, environment, viewpoint
+        self.normals, self.allowance, self.seen_camera = normals, allowance, seen_camera
+
+    @cached_property
+    def judge(self) -> GraspEvaluator | _PushJudge:
+        return _collision_judge(self.cloud, self.environment, self.normals, self.allowance)
+
+    @cached_property
+    def occlusion(self) -> OcclusionTest | None:
+        return OcclusionTest.of(self.cloud, self.viewpoint) if self.viewpoint is not None and len(self.cloud) else None
+
+    @cached_property
+    def seen(self) -> Callable[[GraspArray], np.ndarray]:
+        judge = self.judge if isinstance(self.judge, GraspEvaluator) else None
+        return _seen(self.cloud, self.seen_camera, self.environment, judge)
+
+
+def _two_tiers(grasps: GraspArray, judges: _Judges, min_quality: float, max_grasps: int,
+               region: tuple[np.ndarray, np.ndarray] | None, plain_only_while_empty: bool = False) -> _Tiers:
+    """Algorithm 1 with the cone test on the cloud's normals (empty without them) and without it, each also
+    with the visibility preference's test, from one pass that evaluates each grasp once for all (`judges`).
     With `plain_only_while_empty`, the plain tiers stop taking grasps once the cone tier has one (its
-    caller then needs only the cone tiers); with an `allowance`, the cloud is judged against
-    `push_hand(allowance)`. `viewpoint`'s occlusion test, by contrast, is required of every tier."""
+    caller then needs only the cone tiers). The viewpoint's occlusion test, by contrast, is required of
+    every tier."""
     grasps = _in_region(grasps, region)
     order = np.argsort(-grasps.scores, kind="stable")[:CANDIDATES]
     good = grasps[order[grasps.scores[order] >= min_quality]]
     if len(good) == 0:
         return _Tiers(good, good, good, good)
-    coned = normals is not None
-    judge = _collision_judge(cloud, environment, normals, allowance)
-    occlusion = OcclusionTest.of(cloud, viewpoint) if viewpoint is not None and len(cloud) else None
-    seen = _seen(cloud, seen_camera, environment, judge if isinstance(judge, GraspEvaluator) else None)
+    coned, seeing = judges.normals is not None, judges.seen_camera is not None
     min_cos = friction_cone_cos()
 
     def clear(batch: GraspArray) -> np.ndarray:
-        poses = batch.poses
-        scores = judge.evaluate(poses, batch.widths)
-        free = scores.collision_free & occlusion.passes(poses, batch.widths) if occlusion is not None else scores.collision_free
-        cone = free & inside_cone(scores, min_cos) if coned else np.zeros(len(poses), bool)
-        in_view = np.zeros(len(poses), bool)
-        in_view[free] = seen(batch[free])
+        scores = judges.judge.evaluate(batch.poses, batch.widths, skip_collided=True)
+        free = scores.collision_free.copy()
+        if judges.occlusion is not None:
+            free[free] = judges.occlusion.passes(batch.poses[free], batch.widths[free])
+        cone = free & inside_cone(scores, min_cos) if coned else np.zeros(len(batch), bool)
+        in_view = np.zeros(len(batch), bool)
+        in_view[free] = judges.seen(batch[free])
         return np.column_stack([cone & in_view, cone, free & in_view, free])
 
     def taking(accepted: list[list[int]]) -> list[bool]:
         plain = not (plain_only_while_empty and accepted[1])
-        return [coned and seen_camera is not None, coned, plain and seen_camera is not None, plain]
+        return [coned and seeing, coned, plain and seeing, plain]
 
-    tiers = [_centred(good[i], judge, lambda batch, t=t: clear(batch)[:, t])
+    tiers = [_centred(good[i], judges.judge, lambda batch, t=t: clear(batch)[:, t])
              for t, i in enumerate(_accept_in_order(good, clear, max_grasps, taking, 4))]
-    if seen_camera is None:
+    if not seeing:
         tiers[0], tiers[2] = tiers[1], tiers[3]
     return _Tiers(*tiers)
 
@@ -589,7 +624,8 @@ def _seen(cloud: np.ndarray, camera: np.ndarray | None, environment: np.ndarray 
 
     def passes(grasps: GraspArray) -> np.ndarray:
         narrower = np.maximum(grasps.widths - 2 * SEEN_CLEARANCE, 0.0)
-        return occlusion.passes(grasps.poses, grasps.widths) & ~clearance.evaluate(grasps.poses, narrower).collided
+        clear = ~clearance.evaluate(grasps.poses, narrower, skip_collided=True).collided
+        return occlusion.passes(grasps.poses, grasps.widths) & clear
 
     return passes
 
@@ -600,17 +636,34 @@ def _collision_judge(cloud: np.ndarray, environment: np.ndarray | None, normals:
     `gripper`: collision-free then means no point in a finger or the palm, and no environment point in the
     closing region. Without the cloud's `normals` only the collision test is meaningful. With an
     `allowance`, both are judged against `push_hand(allowance)` and the environment also against the full
-    hand (`_PushJudge`)."""
+    hand (`_PushJudge`). The environment joins a cloud as its voxel groups, made once per environment
+    (`_environment_part`)."""
     static = np.zeros((0, 3)) if environment is None else np.asarray(environment, float).reshape(-1, 3)
     points = np.concatenate([np.asarray(cloud, float), static])
     ids = np.r_[np.zeros(len(cloud), int), np.full(len(static), -1)]
     up = np.tile([0.0, 0.0, 1.0], (len(points), 1))
     if normals is not None:
         up[:len(cloud)] = normals
+    part = _environment_part(static) if len(cloud) and len(static) else None
+    judged = (points, up, ids) if part is None else (points[:len(cloud)], up[:len(cloud)], ids[:len(cloud)])
     if allowance == 0.0:
-        return GraspEvaluator(points, up, ids, gripper)
+        return GraspEvaluator(*judged, gripper, static=part)
     walls = GraspEvaluator(static, up[len(cloud):], ids[len(cloud):]) if len(static) else None
-    return _PushJudge(GraspEvaluator(points, up, ids, push_hand(allowance)), walls)
+    return _PushJudge(GraspEvaluator(*judged, push_hand(allowance), static=part), walls)
+
+
+_ENVIRONMENTS: dict[bytes, VoxelPart] = {}
+
+
+def _environment_part(static: np.ndarray) -> VoxelPart:
+    """The environment's points (id -1, normals up) grouped on the contact model's voxel grid, kept for
+    the next calls with the same points (the workcell's: the same at every detection), by their digest."""
+    key = hashlib.blake2b(np.ascontiguousarray(static).tobytes(), digest_size=16).digest()
+    if key not in _ENVIRONMENTS:
+        if len(_ENVIRONMENTS) >= _KEPT_ENVIRONMENTS:
+            del _ENVIRONMENTS[next(iter(_ENVIRONMENTS))]
+        _ENVIRONMENTS[key] = VoxelPart.of(static, np.tile([0.0, 0.0, 1.0], (len(static), 1)), np.full(len(static), -1))
+    return _ENVIRONMENTS[key]
 
 
 @dataclass(frozen=True)
@@ -620,12 +673,27 @@ class _PushJudge:
     thin: GraspEvaluator
     walls: GraspEvaluator | None
 
-    def evaluate(self, poses: np.ndarray, widths: np.ndarray | None = None) -> GraspScores:
-        scores = self.thin.evaluate(poses, widths)
-        if self.walls is None:
-            return scores
-        free = scores.collision_free & ~self.walls.evaluate(poses, widths).collided
-        return replace(scores, collision_free=free, score=scores.score * free)
+    @property
+    def gripper(self) -> GripperGeometry:
+        return self.thin.gripper
+
+    def holds_point(self, centres: np.ndarray, radius: float) -> np.ndarray:
+        return self.thin.holds_point(centres, radius)
+
+    def evaluate(self, poses: np.ndarray, widths: np.ndarray | None = None, skip_collided: bool = False) -> GraspScores:
+        scores = self.thin.evaluate(poses, widths, skip_collided)
+        return scores if self.walls is None else _walled(scores, self.walls.evaluate(poses, widths, skip_collided=True))
+
+    def evaluate_moves(self, poses: np.ndarray, moves: np.ndarray, widths: np.ndarray | None = None,
+                       skip_collided: bool = False) -> GraspScores:
+        scores = self.thin.evaluate_moves(poses, moves, widths, skip_collided)
+        return scores if self.walls is None else _walled(scores, self.walls.evaluate_moves(poses, moves, widths, True))
+
+
+def _walled(scores: GraspScores, walls: GraspScores) -> GraspScores:
+    """The thin hand's `scores`, collision-free only where the full hand's `walls` scores did not collide."""
+    free = scores.collision_free & ~walls.collided
+    return replace(scores, collision_free=free, score=scores.score * free)
 
 
 def _accept_in_order(good: GraspArray, clear: Callable[[GraspArray], np.ndarray], max_grasps: int,

@@ -1,4 +1,4 @@
-"""Benchmarks: `python -m s4g_drake.bench scene|generate|detect|clear|train`.
+"""Benchmarks: `python -m s4g_drake.bench scene|generate|detect|clear|train|pieces`.
 
 Prints wall times; record them in docs/benchmarks.md with the machine and
 date. Run pinned to one core for the issue's goal: `taskset -c 0 python -m
@@ -17,6 +17,7 @@ import resource
 import statistics
 import tempfile
 import time
+import warnings
 from collections import defaultdict
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
@@ -24,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 from torch.utils.data import DataLoader, RandomSampler
 
@@ -41,11 +43,15 @@ from s4g_drake.network.train import keep_freed_memory, train_step
 from s4g_drake.network.training_data import ViewSamples, WithNeighbourhoods, split_scenes
 from s4g_drake.world.cloud_ops import workspace_box
 from s4g_drake.world.config import load_workcell_config
-from s4g_drake.world.objects import default_library
+from s4g_drake.world.objects import ObjectModel, ObjectPiecesWarning, decompose, default_library, load_object_folder
+from s4g_drake.world.objects.decomposition import DEFAULT_MAX_PIECES, DEFAULT_VOLUME_BUDGET
 from s4g_drake.world.objects.library import FAMILY_SPLITS, family_split
 from s4g_drake.world.scene_cloud import sample_complete_cloud
-from s4g_drake.world.scenes import synthesize_scene
+from s4g_drake.world.scenes import SettledScene, synthesize_scene
 from s4g_drake.world.station import capture_view
+
+
+REST_SECONDS = 2.0  # simulated seconds of a settled scene at rest, whose contact is most of a clearing attempt's time
 
 
 def machine_description() -> str:
@@ -334,6 +340,80 @@ def _phase_timer(seconds: dict[str, float]) -> Callable[[str], contextlib.Abstra
     return timer
 
 
+def bench_pieces(families: str, budget: float, objects: int, seed: int, noise: float, repeats: int) -> list[str]:
+    """Convex pieces of the default library's first object of each family, loaded as a user folder: CoACD's,
+    those kept after merging and the volume merging added; then one scene of `objects` of them settled with
+    either set of pieces and simulated REST_SECONDS more at rest, fastest of `repeats` (alternating, so both
+    pay the process's warm-up alike).
+
+    `noise` (m) moves each vertex along its normal by a normal draw of that spread, as a scan's surface.
+    """
+    first: dict[str, ObjectModel] = {}
+    for model in family_split(default_library(), families):
+        first.setdefault(model.family, model)
+    with tempfile.TemporaryDirectory() as folder:
+        meshes = _user_meshes(list(first.values()), Path(folder) / "meshes", noise, np.random.default_rng(seed))
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            kept, load = _timed(load_object_folder, meshes, scale=1.0, cache_dir=Path(folder) / "cache",
+                                volume_budget=budget)
+        report = next(w.message for w in caught if issubclass(w.category, ObjectPiecesWarning))
+        raw = [dataclasses.replace(m, collision_meshes=decompose(m.load_mesh(), Path(folder) / "raw", key=m.name,
+                                                                 merge=False).pieces) for m in kept]
+        rows = [f"  {name:14s} {len(r.collision_meshes):5d} {len(d.pieces):5d} {100 * d.volume_error:7.1f} %"
+                for (name, d), r in zip(report.decompositions, raw)]
+        scenes = _alternating_settles({"CoACD's": raw, "kept": kept}, objects, seed, repeats)
+    return [
+        f"machine: {machine_description()}",
+        f"pieces: {len(kept)} objects ({families}) as user meshes, noise {1000 * noise:g} mm, cap {DEFAULT_MAX_PIECES}, "
+        f"budget {100 * budget:g} %, loaded (CoACD and merging) in {load:.0f} s",
+        f"  {'object':14s} CoACD  kept  volume added",
+        *rows,
+        f"  {'all':14s} {sum(len(m.collision_meshes) for m in raw):5d} {sum(len(m.collision_meshes) for m in kept):5d}",
+        f"settle: {objects} objects, seed {seed}, fastest of {repeats}",
+        *(f"  {label:8s} {sum(len(o.collision_meshes) for o in scene.objects):4d} pieces in the scene: settled in "
+          f"{settle:5.1f} s wall ({scene.report.sim_time:.2f} s simulated), then {rest:5.1f} s wall for "
+          f"{REST_SECONDS:g} s at rest" for label, (settle, rest, scene) in scenes.items()),
+        f"  settled positions, kept against CoACD's: {_pose_gaps(*(scene for *_, scene in scenes.values()))}",
+    ]
+
+
+def _user_meshes(models: list[ObjectModel], folder: Path, noise: float, rng: np.random.Generator) -> Path:
+    """`folder` holding each model's visual mesh as an OBJ file, its vertices moved along their normals by
+    normal draws of spread `noise` (m)."""
+    folder.mkdir()
+    for model in models:
+        mesh = model.load_mesh()
+        mesh.vertices += mesh.vertex_normals * rng.normal(0.0, noise, (len(mesh.vertices), 1))
+        mesh.export(folder / f"{model.name}.obj")
+    return folder
+
+
+def _alternating_settles(libraries: dict[str, list[ObjectModel]], objects: int, seed: int,
+                         repeats: int) -> dict[str, tuple[float, float, SettledScene]]:
+    """Each library's fastest wall times of `repeats` settles of the same scene and of REST_SECONDS more of it,
+    taken in turn, and its settled scene."""
+    config = load_workcell_config()
+    runs: dict[str, list] = defaultdict(list)
+    for _ in range(repeats):
+        for label, library in libraries.items():
+            scene, settle = _timed(synthesize_scene, library, objects, seed, config)
+            poses = scene.poses.copy()
+            simulator = Simulator(scene.station.diagram, scene.context)
+            simulator.Initialize()
+            rest = _timed(simulator.AdvanceTo, scene.context.get_time() + REST_SECONDS)[1]
+            runs[label].append((settle, rest, dataclasses.replace(scene, poses=poses)))
+    return {label: (min(r[0] for r in done), min(r[1] for r in done), done[0][2]) for label, done in runs.items()}
+
+
+def _pose_gaps(one: SettledScene, other: SettledScene) -> str:
+    """Median and largest distance (mm) between the same objects' settled positions in two scenes."""
+    if [o.name for o in one.objects] != [o.name for o in other.objects]:
+        return "different objects stayed in the bin"
+    gaps = 1000 * np.linalg.norm(one.poses[:, :3, 3] - other.poses[:, :3, 3], axis=1)
+    return f"median {np.median(gaps):.1f} mm, largest {gaps.max():.1f} mm"
+
+
 def _settled(library, n_objects, seed, config):
     scene = synthesize_scene(library, n_objects, seed, config)
     return scene.station, scene.context
@@ -369,8 +449,18 @@ def main(argv: list[str] | None = None) -> None:
     training.add_argument("--threads", type=int, default=1)
     training.add_argument("--workers", type=int, default=1)
     training.add_argument("--rounds", type=int, default=2)
+    pieces = commands.add_parser("pieces", help="convex pieces of user meshes, CoACD's and merged, and their settling")
+    pieces.add_argument("--families", choices=FAMILY_SPLITS, default="all", help="the default library's objects to load")
+    pieces.add_argument("--budget", type=float, default=DEFAULT_VOLUME_BUDGET, help="the merge's volume budget")
+    pieces.add_argument("--objects", type=int, default=10, help="objects in the settled scene")
+    pieces.add_argument("--seed", type=int, default=0)
+    pieces.add_argument("--noise", type=float, default=0.0, help="scan noise along the vertex normals (mm)")
+    pieces.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args(argv)
-    if args.command == "clear":
+    if args.command == "pieces":
+        print("\n".join(bench_pieces(args.families, args.budget, args.objects, args.seed, args.noise / 1000,
+                                     args.repeats)))
+    elif args.command == "clear":
         print("\n".join(bench_clear(args.method, args.objects, args.attempts, args.seed, args.families)))
     elif args.command == "scene":
         print("\n".join(bench_scene(args.seeds, args.objects, args.frames)))

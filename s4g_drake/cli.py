@@ -44,7 +44,7 @@ from s4g_drake.reports.top_down import format_curve, graspable_fractions, plot_t
 from s4g_drake.reports.training_report import ReportError, write_training_report
 from s4g_drake.world.capture import capture_scene
 from s4g_drake.world.config import WORKCELL_YAML, ConfigError, load_workcell_config
-from s4g_drake.world.objects import ObjectError, ObjectModel, default_library, load_object_folder
+from s4g_drake.world.objects import ObjectError, ObjectModel, ObjectPiecesWarning, default_library, load_object_folder
 from s4g_drake.world.objects.library import FAMILY_SPLITS, family_split
 from s4g_drake.world.objects.shapes import HELD_OUT_FAMILIES
 from s4g_drake.world.replay import save_html, show_cloud, start_meshcat
@@ -540,8 +540,9 @@ def check_outputs(args: argparse.Namespace) -> None:
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
-    """Warnings as one line each, as the errors are."""
-    print(f"s4g-drake: warning: {message}", file=sys.stderr)
+    """Warnings as one line each, as the errors are; the object loader's piece counts as a note."""
+    label = "note" if issubclass(category, ObjectPiecesWarning) else "warning"
+    print(f"s4g-drake: {label}: {message}", file=sys.stderr)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -89,6 +89,8 @@ def test_scene_from_a_user_folder_in_millimetres(tmp_path, capsys, monkeypatch):
     out = tmp_path / "scene"
     argv = ["scene", "--objects", "2", "--objects-from", str(folder), "--objects-scale", "0.001", "--out", str(out)]
     assert main(argv) == 0
+    assert "s4g-drake: note: convex pieces per object (decomposed -> kept, volume added by merging): block 1 -> 1 (+0.0 %)" \
+        in capsys.readouterr().err
     with np.load(out / "scene.npz") as data:
         points = data["complete_points"][data["complete_ids"] == 0]
         pose = data["object_poses"][0]

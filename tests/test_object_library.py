@@ -10,6 +10,7 @@ import trimesh
 from s4g_drake.contact.labels import CACHE_NAME, ObjectGrasps, cache_key
 from s4g_drake.world.objects import ObjectError, ObjectModel, default_library, load_object_folder, make_shape
 from s4g_drake.world.objects import library as library_module
+from s4g_drake.world.objects.decomposition import SUMMARY_FILE, Decomposition
 from s4g_drake.world.objects.fit import COMMON_POSE, GRASP_WIDTH, footprint_area, grasp_width, stable_poses
 from s4g_drake.world.objects.library import (
     DEFAULT_LIBRARY_DIR, FAMILY_COLOR, MASS_RANGE, family_count, object_footprint, split_held_out,
@@ -108,7 +109,8 @@ def test_scan_surface_has_holes_cut_from_a_watertight_solid(tmp_path, monkeypatc
     solid_vertices = {tuple(v) for v in shape.solid.vertices}
     assert all(tuple(v) in solid_vertices for v in shape.surface.vertices)
 
-    monkeypatch.setattr(library_module, "decompose", lambda mesh, folder, **k: [_write_hull(mesh, folder)])
+    monkeypatch.setattr(library_module, "decompose",
+                        lambda mesh, folder, **k: Decomposition((_write_hull(mesh, folder),), 1, 0.0))
     model = library_module._build_object(tmp_path, "scan", FAMILIES.index("scan"), 0, 0, 1.0)
     solid = make_shape("scan", np.random.default_rng([0, FAMILIES.index("scan"), 0])).solid
     assert not model.watertight and model.held_out
@@ -162,6 +164,7 @@ def test_default_library_counts_pieces_and_size(library):
     for model in library:
         folder = model.visual_mesh.parent
         listed |= {model.visual_mesh, folder / "object.json", folder / CACHE_NAME, *model.collision_meshes}
+        listed |= {p.parent / SUMMARY_FILE for p in model.collision_meshes if (p.parent / SUMMARY_FILE).is_file()}
     files = {p for p in DEFAULT_LIBRARY_DIR.rglob("*") if p.is_file()}
     assert files == {p.resolve() for p in listed}, "stale files (old pieces) or a missing grasp cache in the library"
     assert all(ObjectGrasps.load(m.visual_mesh.parent / CACHE_NAME, cache_key(m)) is not None for m in library), \

@@ -247,8 +247,14 @@ def test_load_library_errors_name_the_problem(tmp_path, library):
 
 # --- decomposition ----------------------------------------------------------
 
+def _l_shape() -> trimesh.Trimesh:
+    """A bar with a post on one end: concave, two convex parts."""
+    out = (mf.Manifold.cube((0.12, 0.03, 0.03)) + mf.Manifold.cube((0.03, 0.03, 0.12))).to_mesh()
+    return trimesh.Trimesh(np.asarray(out.vert_properties)[:, :3], np.asarray(out.tri_verts))
+
+
 def test_decomposition_is_cached_on_disk(tmp_path, monkeypatch):
-    mesh = trimesh.creation.box(extents=(0.05, 0.05, 0.1))
+    mesh = _l_shape()
     calls = []
 
     def fake_coacd(coacd_mesh, **kwargs):
@@ -256,15 +262,15 @@ def test_decomposition_is_cached_on_disk(tmp_path, monkeypatch):
         return [(mesh.vertices, mesh.faces)]
 
     monkeypatch.setattr(decomposition.coacd, "run_coacd", fake_coacd)
-    first = decompose(mesh, tmp_path, key="box")
-    assert len(calls) == 1 and len(first) == 1 and first[0].is_file()
-    assert first[0].parent.name.startswith("box-")
+    first = decompose(mesh, tmp_path, key="bar")
+    assert len(calls) == 1 and len(first.pieces) == 1 and first.pieces[0].is_file()
+    assert first.pieces[0].parent.name.startswith("bar-") and first.decomposed == 1
 
     def must_not_run(*args, **kwargs):
         raise AssertionError("cache miss: coacd ran again")
 
     monkeypatch.setattr(decomposition.coacd, "run_coacd", must_not_run)
-    assert decompose(mesh, tmp_path, key="box") == first
+    assert decompose(mesh, tmp_path, key="bar") == first
     assert not list(tmp_path.glob(".*")), "temporary folders left behind"
     with pytest.raises(ObjectError, match="cache key"):
         decompose(mesh, tmp_path, key="../escape")
@@ -277,8 +283,8 @@ def test_decomposition_falls_back_to_convex_hull(tmp_path, monkeypatch):
         raise RuntimeError("boom")
 
     monkeypatch.setattr(decomposition.coacd, "run_coacd", broken)
-    mesh = make_shape("fruit", np.random.default_rng(0)).solid
-    pieces = decompose(mesh, tmp_path)
+    mesh = _l_shape()
+    pieces = decompose(mesh, tmp_path).pieces
     assert len(pieces) == 1
     hull = trimesh.load(pieces[0], force="mesh")
     assert len(hull.vertices) <= 64
@@ -294,18 +300,15 @@ def test_large_meshes_are_decimated_before_coacd(tmp_path, monkeypatch):
         return [(coacd_mesh.vertices, coacd_mesh.indices)]
 
     monkeypatch.setattr(decomposition.coacd, "run_coacd", record)
-    pieces = decompose(sphere, tmp_path, max_input_faces=5000)
+    pieces = decompose(sphere, tmp_path, merge=False, max_input_faces=5000).pieces
     assert len(sphere.faces) > 80000 and 4000 < seen[0] <= 5000
     hull = trimesh.load(pieces[0], force="mesh")
     assert len(hull.vertices) <= 64 and hull.volume == pytest.approx(sphere.volume, rel=0.02)
 
 
 def test_decomposition_splits_a_concave_shape(tmp_path):
-    bar = mf.Manifold.cube((0.12, 0.03, 0.03))
-    post = mf.Manifold.cube((0.03, 0.03, 0.12))
-    out = (bar + post).to_mesh()
-    mesh = trimesh.Trimesh(np.asarray(out.vert_properties)[:, :3], np.asarray(out.tri_verts))
-    pieces = [trimesh.load(p, force="mesh") for p in decompose(mesh, tmp_path)]
+    mesh = _l_shape()
+    pieces = [trimesh.load(p, force="mesh") for p in decompose(mesh, tmp_path).pieces]
     assert len(pieces) >= 2
     union = trimesh.boolean.union(pieces, engine="manifold")
     assert union.volume == pytest.approx(mesh.volume, rel=0.1)

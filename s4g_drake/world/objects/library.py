@@ -99,7 +99,7 @@ def _build_object(out: Path, family: str, family_index: int, index: int, seed: i
         pieces = save_convex_parts(list(shape.parts), folder, key="convex")
     else:
         pieces = decompose(shape.solid, folder, key="convex",
-                           max_pieces=FAMILY_MAX_PIECES.get(family, DEFAULT_MAX_PIECES))
+                           max_pieces=FAMILY_MAX_PIECES.get(family, DEFAULT_MAX_PIECES)).pieces
     model = ObjectModel(name=name, family=family, visual_mesh=folder / "visual.obj", collision_meshes=tuple(pieces),
                         mass=total, com=com, inertia=inertia, watertight=shape.surface.is_watertight,
                         color=FAMILY_COLOR[family], held_out=family in HELD_OUT_FAMILIES)

@@ -5,8 +5,10 @@ millimetres from its size), repaired where possible (degenerate faces, winding,
 inverted normals, holes), decomposed into convex pieces and written under a
 cache folder keyed by a content hash, so a second load only reads
 ``object.json``. Repairs and unit guesses are reported in one warning per
-object; an object that scaling leaves under MIN_SIZE across or MIN_THICKNESS
-thin vanishes, and is refused by name.
+object, and every load reports each object's convex pieces (as decomposed,
+as kept after merging, the volume merging added) in one ObjectPiecesWarning; an
+object that scaling leaves under MIN_SIZE across or MIN_THICKNESS thin
+vanishes, and is refused by name.
 """
 
 import hashlib
@@ -22,7 +24,9 @@ import numpy as np
 import trimesh
 from tqdm import tqdm
 
-from s4g_drake.world.objects.decomposition import decompose, to_open3d
+from s4g_drake.world.objects.decomposition import (
+    DEFAULT_MAX_PIECES, DEFAULT_VOLUME_BUDGET, Decomposition, check_merge_settings, decompose, to_open3d,
+)
 from s4g_drake.world.objects.model import (
     INDEX_FILE, ObjectError, ObjectModel, inertial_properties, load_library, read_json, write_json, write_obj,
 )
@@ -35,11 +39,21 @@ DEFAULT_DENSITY = 500.0
 MILLIMETRE_DIAGONAL = 3.0  # m; without a given scale, larger bounding-box diagonals are taken to be in millimetres
 MIN_SIZE = 0.005  # m across: a smaller object is below the depth camera's 5 mm voxel
 MIN_THICKNESS = 0.001  # m: a thinner one breaks the simulation's contact and inertia
-_CACHE_VERSION = 2
+_CACHE_VERSION = 3
 
 
 class ObjectRepairWarning(UserWarning):
     """A user object was repaired or rescaled on load (it is still used)."""
+
+
+class ObjectPiecesWarning(UserWarning):
+    """The convex pieces of a folder's objects, reported on every load so that a slow collision shape shows;
+    ``decompositions`` holds each object's name and decomposition, in the order loaded."""
+
+    def __init__(self, decompositions: list[tuple[str, Decomposition]]) -> None:
+        counts = ", ".join(f"{name} {d.summary()}" for name, d in decompositions)
+        super().__init__(f"convex pieces per object (decomposed -> kept, volume added by merging): {counts}")
+        self.decompositions = decompositions
 
 
 @dataclass(frozen=True)
@@ -55,8 +69,20 @@ class _Source:
     uses: frozenset[Path] = frozenset()  # every mesh file the description names (visual and collision)
 
 
+@dataclass(frozen=True)
+class _Settings:
+    """The load's settings that change an object's outputs."""
+
+    scale: float | None
+    mass: float | None
+    density: float
+    max_pieces: int
+    volume_budget: float
+
+
 def load_object_folder(path: Path | str, *, scale: float | None = None, mass: float | None = None,
                        density: float = DEFAULT_DENSITY, cache_dir: Path | str | None = None,
+                       max_pieces: int = DEFAULT_MAX_PIECES, volume_budget: float = DEFAULT_VOLUME_BUDGET,
                        ) -> list[ObjectModel]:
     """Load every object in a folder.
 
@@ -68,13 +94,15 @@ def load_object_folder(path: Path | str, *, scale: float | None = None, mass: fl
     only mesh). ``scale`` multiplies every mesh and is obeyed as given; without
     it, a mesh whose bounding-box diagonal exceeds MILLIMETRE_DIAGONAL is taken
     to be in millimetres. ``mass`` overrides every object's mass, otherwise a
-    declared mass or ``density`` (kg/m^3) is used.
+    declared mass or ``density`` (kg/m^3) is used. ``max_pieces`` and
+    ``volume_budget`` bound each object's convex pieces (decomposition.decompose).
     """
     folder = Path(path).expanduser()
     if not folder.is_dir():
         raise ObjectError(f"object folder not found: {folder}")
     if (scale is not None and not scale > 0) or not density > 0 or (mass is not None and not mass > 0):
         raise ObjectError(f"scale, density and mass must be positive, got {scale}, {density}, {mass}")
+    check_merge_settings(max_pieces, volume_budget)
     if (folder / INDEX_FILE).is_file():
         if scale not in (None, 1.0) or mass is not None:
             raise ObjectError(f"{folder} is a built object library: its objects keep their sizes and masses "
@@ -84,13 +112,16 @@ def load_object_folder(path: Path | str, *, scale: float | None = None, mass: fl
     if not sources:
         raise ObjectError(f"no meshes ({', '.join(MESH_SUFFIXES + DESCRIPTION_SUFFIXES)}) found in {folder}")
     cache = Path(cache_dir if cache_dir is not None else DEFAULT_CACHE_DIR).expanduser().resolve()
-    models = []
+    settings = _Settings(scale, mass, density, max_pieces, volume_budget)
+    models, decompositions = [], []
     for source in tqdm(sources, desc="objects", unit="object", leave=False, disable=None):  # a bar on terminals only
-        model, repairs = _load_source(source, scale, mass, density, cache)
+        model, repairs, decomposition = _load_source(source, settings, cache)
         if repairs:
             warnings.warn(f"object {source.name!r} ({source.mesh}): {'; '.join(repairs)}",
                           ObjectRepairWarning, stacklevel=2)
         models.append(model)
+        decompositions.append((source.name, decomposition))
+    warnings.warn(ObjectPiecesWarning(decompositions), stacklevel=2)
     return models
 
 
@@ -224,34 +255,39 @@ def _resolve_uri(uri: str, description: Path) -> Path:
     return path
 
 
-def _source_digest(source: _Source, scale: float | None, mass: float | None, density: float) -> str:
+def _source_digest(source: _Source, settings: _Settings) -> str:
     """Hash of an object's files and of every setting that changes its outputs."""
     h = hashlib.sha256()
     for path in (source.mesh, source.description):
         if path is not None:
             h.update(path.read_bytes())
-    settings = [_CACHE_VERSION, source.scale, source.mass, source.pose.tolist(), scale, mass, density]
-    h.update(json.dumps(settings).encode())
+    values = [_CACHE_VERSION, source.scale, source.mass, source.pose.tolist(), settings.scale, settings.mass,
+              settings.density, settings.max_pieces, settings.volume_budget]
+    h.update(json.dumps(values).encode())
     return h.hexdigest()[:20]
 
 
-def _load_source(source: _Source, scale: float | None, mass: float | None, density: float,
-                 cache: Path) -> tuple[ObjectModel, list[str]]:
-    """Build an object's cached files, or read them back; returns the model and its repairs."""
-    folder = cache / f"{source.name}-{_source_digest(source, scale, mass, density)}"
+def _load_source(source: _Source, settings: _Settings, cache: Path) -> tuple[ObjectModel, list[str], Decomposition]:
+    """Build an object's cached files, or read them back; returns the model, its repairs and its decomposition."""
+    folder = cache / f"{source.name}-{_source_digest(source, settings)}"
     meta = folder / "object.json"
     if meta.is_file():
         data = read_json(meta)
-        return ObjectModel.from_json(data, folder, meta), list(data.get("repairs", []))
-    mesh, notes = _prepare_mesh(source, scale)
+        model = ObjectModel.from_json(data, folder, meta)
+        return model, list(data["repairs"]), Decomposition(model.collision_meshes, **data["pieces"])
+    mesh, notes = _prepare_mesh(source, settings.scale)
     solid = mesh if mesh.is_watertight else mesh.convex_hull
-    total, com, inertia = inertial_properties(solid, density, mass if mass is not None else source.mass)
+    mass = settings.mass if settings.mass is not None else source.mass
+    total, com, inertia = inertial_properties(solid, settings.density, mass)
     write_obj(mesh, folder / "visual.obj", normals=True)
+    decomposition = decompose(mesh, folder, key="convex", max_pieces=settings.max_pieces,
+                              volume_budget=settings.volume_budget)
     model = ObjectModel(name=source.name, family="user", visual_mesh=folder / "visual.obj",
-                        collision_meshes=tuple(decompose(mesh, folder, key="convex")), mass=total,
-                        com=com, inertia=inertia, watertight=mesh.is_watertight)
-    write_json(meta, {**model.to_json(folder), "source": str(source.mesh), "repairs": notes})
-    return model, notes
+                        collision_meshes=decomposition.pieces, mass=total, com=com, inertia=inertia,
+                        watertight=mesh.is_watertight)
+    pieces = {"decomposed": decomposition.decomposed, "volume_error": decomposition.volume_error}
+    write_json(meta, {**model.to_json(folder), "source": str(source.mesh), "repairs": notes, "pieces": pieces})
+    return model, notes, decomposition
 
 
 def _prepare_mesh(source: _Source, scale: float | None) -> tuple[trimesh.Trimesh, list[str]]:

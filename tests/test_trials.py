@@ -260,7 +260,7 @@ def test_a_failing_rebuild_is_isolated_too(tmp_path, monkeypatch):
                         load_workcell_config(), tmp_path / "t.json", progress=False)
     outcomes = [a["outcome"] for a in report["attempt_log"]]
     assert outcomes[0] == "simulation_error" and "AllFinite" in report["attempt_log"][0]["cause"]
-    assert len(calls) >= 2 and report["successes"] >= 1
+    assert len(calls) >= 2 and len(outcomes) >= 2 and "simulation_error" not in outcomes[1:], "the rebuilt station goes on"
 
 
 def _resume(tmp_path, monkeypatch, written, **changes):

@@ -53,6 +53,7 @@ from s4g_drake.world.objects.decomposition import DEFAULT_MAX_PIECES, DEFAULT_VO
 from s4g_drake.world.objects.library import FAMILY_SPLITS, family_split
 from s4g_drake.world.scene_cloud import sample_complete_cloud, sample_workcell_cloud
 from s4g_drake.world.scenes import SettledScene, synthesize_scene
+from s4g_drake.world.sleeping import SleepPolicy
 from s4g_drake.world.station import capture_view
 
 
@@ -285,16 +286,17 @@ class PhaseClock:
                 f"real-time factor {self.sim[mode] / max(self.wall[mode], 1e-9):.2f}" for mode in self.sim]
 
 
-def bench_clear(method: str, objects: int, attempts: int, seed: int, families: str = "all") -> list[str]:
+def bench_clear(method: str, objects: int, attempts: int, seed: int, families: str = "all", sleep: bool = True) -> list[str]:
     """One bin-clearing round: wall time, real-time factor, the median executed attempt's wall time by part,
     and each planner phase's simulated and wall time (the detect phase's wall time is the detection's).
+    `sleep`: resting objects sleep (s4g_drake.world.sleeping), as in `clear`; False simulates them all.
 
     Medians are over the attempts that executed a grasp; an unreachable or empty detection costs only its
     perception, selection and IK time, which the second line gives for every attempt.
     """
     config, clock = load_workcell_config(), PhaseClock()
     with tempfile.TemporaryDirectory() as folder:
-        report = run_trials(TrialOptions(1, objects, attempts, seed, method), family_split(default_library(), families), config,
+        report = run_trials(TrialOptions(1, objects, attempts, seed, method, sleep=SleepPolicy() if sleep else None), family_split(default_library(), families), config,
                             Path(folder) / "trial.json", progress=False, observe=clock)
     row, log = report["per_round"][0], report["attempt_log"]
     executed = [a for a in log if a["grasp_pose"]]
@@ -512,6 +514,7 @@ def main(argv: list[str] | None = None) -> None:
     clear.add_argument("--attempts", type=int, default=15)
     clear.add_argument("--seed", type=int, default=0)
     clear.add_argument("--families", choices=FAMILY_SPLITS, default="all", help="the default library's objects to draw")
+    clear.add_argument("--no-sleep", dest="sleep", action="store_false", help="simulate every object at every step")
     training = commands.add_parser("train", help="training throughput, plain and fast paths side by side")
     training.add_argument("--data", type=Path, default=None, help="a generated dataset (default: generate --scenes)")
     training.add_argument("--scenes", type=int, default=4)
@@ -533,7 +536,7 @@ def main(argv: list[str] | None = None) -> None:
         print("\n".join(bench_pieces(args.families, args.budget, args.objects, args.seed, args.noise / 1000,
                                      args.repeats)))
     elif args.command == "clear":
-        print("\n".join(bench_clear(args.method, args.objects, args.attempts, args.seed, args.families)))
+        print("\n".join(bench_clear(args.method, args.objects, args.attempts, args.seed, args.families, args.sleep)))
     elif args.command == "scene":
         print("\n".join(bench_scene(args.seeds, args.objects, args.frames)))
     elif args.command == "detect":

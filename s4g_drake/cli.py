@@ -50,6 +50,7 @@ from s4g_drake.world.objects.shapes import HELD_OUT_FAMILIES
 from s4g_drake.world.replay import save_html, show_cloud, start_meshcat
 from s4g_drake.world.scene_record import SceneFileError
 from s4g_drake.world.scenes import SceneError, validate_request
+from s4g_drake.world.sleeping import SleepPolicy
 
 USER_ERRORS = (ConfigError, ObjectError, SceneError, SceneFileError, DatasetError, DetectorError, EvaluationError,
                TrialError, ClearingError, ReportError, ReportInputError, OutputError, CloudWarning, PolicyError,
@@ -184,6 +185,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help=f"end a round after this many detections in a row without an executable grasp or a push (default {MAX_IDLE})")
     clear.add_argument("--no-push", action="store_true",
                        help="never push an object aside when a detection finds no executable grasp (the paper's plain protocol)")
+    clear.add_argument("--no-sleep", action="store_true",
+                       help="simulate every object at every step; by default resting objects away from the robot and from "
+                            "anything moving sleep (locked, out of contact with the workcell) until something moving nears them")
     clear.add_argument("--max-pushes", type=_non_negative_int, default=None,
                        help=f"pushes a round may make when detections find no executable grasp (default {MAX_PUSHES}; 0: none)")
     clear.add_argument("--method", default="s4g", help="s4g, antipodal, gpd3, gpd12, pointnetgpd, or an oracle reading the true scene "
@@ -406,7 +410,7 @@ def run_clear(args: argparse.Namespace, *, method: str, report: Path, html: Path
     noise = config.camera.noise_sigma if args.noise_sigma is None else args.noise_sigma
     options = TrialOptions(rounds, args.objects, max_attempts, args.seed, method, noise, getattr(args, "checkpoint", None),
                            selection_policy(args), getattr(args, "turns", 1), getattr(args, "avoid_failed", False),
-                           getattr(args, "max_idle", MAX_IDLE), max_pushes)
+                           getattr(args, "max_idle", MAX_IDLE), max_pushes, None if getattr(args, "no_sleep", False) else SleepPolicy())
     meshcat = start_meshcat() if html is not None else None
     start = time.perf_counter()
     result = run_trials(options, library, config, report, meshcat, resume=getattr(args, "resume", False), executor=executor)

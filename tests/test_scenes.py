@@ -95,8 +95,7 @@ def test_density_classes_follow_the_paper(n, name):
 
 def test_the_replay_holds_every_settling_run_in_turn(library):
     """With 0.1 s to settle, the dropped objects are still falling, so they are removed and the scene
-    restarts empty: the replay shows the first run, then the second (each StartRecording used to begin an
-    empty recording, so a replay held only the last run)."""
+    restarts empty: the replay shows the first run, then the second, not only the last."""
     config = WorkcellConfig()
     config.settle.max_time = 0.1
     meshcat = start_meshcat()

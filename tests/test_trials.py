@@ -19,6 +19,7 @@ from s4g_drake.world.config import load_workcell_config
 from s4g_drake.world.grasp import GraspArray
 from s4g_drake.world.objects import default_library
 from s4g_drake.world.replay import ANIMATION_FPS, start_meshcat
+from s4g_drake.world.sleeping import SleepPolicy
 from tests.conftest import animated_keys, make_box_object, replay_commands
 
 REPORT_KEYS = {"method", "rounds", "attempts", "successes", "success_rate", "completion_rate", "failures", "detections_without_grasp",
@@ -125,10 +126,9 @@ def _round_frames(animation_paths: dict, prefix: str) -> tuple[int, int]:
 
 
 def test_a_round_does_not_depend_on_the_rounds_before_it(one_object_trial, tmp_path):
-    """Each round simulates from t = 0, so a trial's second round is the same whatever its first took
-    (before, it started at the first's end, at another phase of the plant's step and the planner's
-    period). The replay holds every round, each after the one before (each StartRecording used to begin
-    an empty recording, so a replay held only the last round)."""
+    """Each round simulates from t = 0, so a trial's second round is the same whatever its first took,
+    whatever phase of the plant's step and the planner's period it ended at. The replay holds every
+    round, each after the one before, not only the last."""
     _, written, _ = one_object_trial
     longer = json.loads(json.dumps(written))
     longer["per_round"][0]["sim_time_s"] += 17.3
@@ -450,6 +450,16 @@ def test_a_report_from_before_pushing_resumes_only_without_it(one_object_trial, 
         _resume(tmp_path, monkeypatch, older)
     report, ran = _resume(tmp_path, monkeypatch, older, max_pushes=0, rounds=2)
     assert ran == [1] and report["push"] is False and report["max_pushes"] == 0
+
+
+def test_a_report_from_before_sleeping_resumes_only_without_it(one_object_trial, tmp_path, monkeypatch):
+    _, written, _ = one_object_trial
+    assert written["sleep"] == dataclasses.asdict(SleepPolicy())
+    older = {k: v for k, v in written.items() if k != "sleep"}
+    with pytest.raises(TrialError, match="sleep None"):
+        _resume(tmp_path, monkeypatch, older)
+    report, ran = _resume(tmp_path, monkeypatch, older, sleep=None, rounds=2)
+    assert ran == [1] and report["sleep"] is None
 
 
 def test_a_negative_push_bound_is_refused_before_work(tmp_path):

@@ -18,6 +18,10 @@ an executable grasp may push an object aside (s4g_drake.motion.push) before the 
 most `max_pushes` times a round; the pushes are records of their own (`kind` "push"), counted per round
 and in all (`pushes`, `push_failures`), and spend no attempt.
 
+With `sleep` (the default policy; `clear --no-sleep` sets None), resting objects away from the robot and
+from anything moving are put to sleep between simulator advances (s4g_drake.world.sleeping): locked and out
+of contact with the workcell, so the resting pile costs little simulation while the arm works elsewhere.
+
 After a round every executed grasp is judged against the complete scene its attempt observed, by
 Table 1's rule (`judge_attempts`): the report's `judged` counts, per outcome, the grasps the contact
 model accepts, so a slip of a grasp the labels call good (the simulated grip is stricter than the
@@ -58,6 +62,7 @@ from s4g_drake.world.gripper import GRIPPER
 from s4g_drake.world.objects.model import ObjectModel
 from s4g_drake.world.replay import Replay, add_grasp_marker, add_push_marker
 from s4g_drake.world.scenes import SceneError, scene_seed, synthesize_scene, validate_request
+from s4g_drake.world.sleeping import Sleeper, SleepPolicy, station_sleeper
 
 Observer = Callable[[ClearingCell, Simulator], None]
 CHUNK = 1.0
@@ -85,6 +90,7 @@ class TrialOptions:
     avoid_failed: bool = False
     max_idle: int = MAX_IDLE
     max_pushes: int = MAX_PUSHES
+    sleep: SleepPolicy | None = SleepPolicy()
 
 
 @dataclass(frozen=True)
@@ -233,7 +239,8 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, repla
             simulator, context = _start(cell, good.poses, good.state)
             if observe is not None:
                 observe(cell, simulator)
-            _advance(cell, simulator, context, budget, bar, clock, good)
+            sleeper = None if opts.sleep is None else station_sleeper(cell.parts, objects, opts.sleep)
+            _advance(cell, simulator, context, budget, bar, clock, good, sleeper)
             break
         except (RuntimeError, ValueError) as error:
             errors.append(f"{type(error).__name__}: {str(error).splitlines()[0]}")
@@ -319,8 +326,10 @@ def _start(cell: ClearingCell, poses: np.ndarray, state: PlannerState):
     return simulator, context
 
 
-def _advance(cell: ClearingCell, simulator: Simulator, context, budget: float, bar, clock: list, good: _Progress) -> None:
-    """Simulate until the planner is done (or the sim-time budget is spent), CHUNK by CHUNK, updating `good`.
+def _advance(cell: ClearingCell, simulator: Simulator, context, budget: float, bar, clock: list, good: _Progress,
+             sleeper: Sleeper | None = None) -> None:
+    """Simulate until the planner is done (or the sim-time budget is spent), CHUNK by CHUNK, updating `good`;
+    with a `sleeper`, each chunk in pieces of its check interval, the sleeper updated after each.
 
     A chunk that leaves non-finite object poses (a blown-up simulation) raises, so `good` keeps the last
     finite ones. `clock` gets a (sim time, wall time) sample per chunk, for the per-attempt wall times.
@@ -328,7 +337,7 @@ def _advance(cell: ClearingCell, simulator: Simulator, context, budget: float, b
     planner_context = cell.planner.GetMyContextFromRoot(context)
     clock.append((context.get_time(), time.perf_counter()))
     while not cell.planner.is_done(planner_context) and context.get_time() < budget:
-        simulator.AdvanceTo(context.get_time() + CHUNK)
+        _advance_chunk(simulator, context, sleeper)
         poses = cell.object_poses(context)
         if not np.isfinite(poses).all():
             raise RuntimeError(f"the simulation left non-finite object poses at t = {context.get_time():.2f} s")
@@ -336,6 +345,17 @@ def _advance(cell: ClearingCell, simulator: Simulator, context, budget: float, b
         clock.append((context.get_time(), time.perf_counter()))
         bar.n = executed_count(good.state.records)
         bar.refresh()
+
+
+def _advance_chunk(simulator: Simulator, context, sleeper: Sleeper | None) -> None:
+    """CHUNK seconds more, in the sleeper's check intervals when there is one."""
+    end = context.get_time() + CHUNK
+    if sleeper is None:
+        simulator.AdvanceTo(end)
+        return
+    while context.get_time() < end - 1e-9:
+        simulator.AdvanceTo(min(end, context.get_time() + sleeper.policy.interval))
+        sleeper.update(context)
 
 
 def _in_dropoff(poses: np.ndarray, config: WorkcellConfig) -> np.ndarray:
@@ -418,6 +438,7 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer, commi
         "max_idle": opts.max_idle,
         "push": opts.max_pushes > 0,
         "max_pushes": opts.max_pushes,
+        "sleep": None if opts.sleep is None else asdict(opts.sleep),
         "selection": selection_settings(opts.policy),
         "git_commit": commit,
         "workcell": workcell_record(config),
@@ -460,10 +481,10 @@ def _round_row(r: RoundResult) -> dict:
 
 
 RESUME_KEYS = ("method", "seed", "objects", "max_attempts", "noise_sigma", "workcell_filter", "occlusion_filter", "turns", "repair", "cone_filter", "align",
-               "push_allowance", "avoid_failed", "seen_preference", "max_idle", "max_pushes")
+               "push_allowance", "avoid_failed", "seen_preference", "max_idle", "max_pushes", "sleep")
 PREDATES = {"workcell_filter": False, "occlusion_filter": False, "turns": 1, "repair": False, "cone_filter": False, "align": False,
             "push_allowance": 0.0, "avoid_failed": False, "seen_preference": False, "max_idle": MAX_IDLE,
-            "max_pushes": 0}  # what a report made before a key existed ran with
+            "max_pushes": 0, "sleep": None}  # what a report made before a key existed ran with
 
 
 def _requested(opts: TrialOptions) -> dict:

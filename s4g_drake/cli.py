@@ -151,6 +151,10 @@ SEEN_PREFERENCE_HELP = ("no preference for grasps whose hand stays out of the sp
                         f"{SEEN_CLEARANCE * 1000:g} mm (by default each tier takes those first: selection.executable_set's seen_camera)")
 
 
+NO_SLEEP_HELP = ("simulate every object at every step; by default resting objects away from the robot and from anything moving "
+                 "sleep (locked, out of contact with the workcell) until something moving nears them (s4g_drake.world.sleeping)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="s4g-drake", description="S4G grasp detection on a simulated Drake workcell.")
     commands = parser.add_subparsers(dest="command", required=True)
@@ -158,6 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo = commands.add_parser("demo", help="one bin-clearing round on defaults: report, replay page, summary")
     _scene_arguments(demo, default_objects=10)
     demo.add_argument("--out", type=Path, default=DEFAULT_DEMO_DIR, help="folder for trial.json and replay.html")
+    demo.add_argument("--no-sleep", action="store_true", help=NO_SLEEP_HELP)
 
     clear = commands.add_parser("clear", help="simulated bin-clearing trials (the paper's robot protocol)")
     _scene_arguments(clear, default_objects=10)
@@ -185,9 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help=f"end a round after this many detections in a row without an executable grasp or a push (default {MAX_IDLE})")
     clear.add_argument("--no-push", action="store_true",
                        help="never push an object aside when a detection finds no executable grasp (the paper's plain protocol)")
-    clear.add_argument("--no-sleep", action="store_true",
-                       help="simulate every object at every step; by default resting objects away from the robot and from "
-                            "anything moving sleep (locked, out of contact with the workcell) until something moving nears them")
+    clear.add_argument("--no-sleep", action="store_true", help=NO_SLEEP_HELP)
     clear.add_argument("--max-pushes", type=_non_negative_int, default=None,
                        help=f"pushes a round may make when detections find no executable grasp (default {MAX_PUSHES}; 0: none)")
     clear.add_argument("--method", default="s4g", help="s4g, antipodal, gpd3, gpd12, pointnetgpd, or an oracle reading the true scene "

@@ -155,6 +155,23 @@ NO_SLEEP_HELP = ("simulate every object at every step; by default resting object
                  "sleep (locked, out of contact with the workcell) until something moving nears them (s4g_drake.world.sleeping)")
 
 
+def _policy_arguments(parser: argparse.ArgumentParser, unit: str) -> None:
+    """The SelectionPolicy's flags, shared by clear and evaluate (`unit`: what one selection is made for)."""
+    parser.add_argument("--turns", type=_positive_int, default=1, help="S4G: passes on the cloud turned about the vertical, grasps pooled")
+    parser.add_argument("--occlusion-filter", action="store_true",
+                        help="also drop grasps whose hand reaches into the space hidden behind the observed surface")
+    parser.add_argument("--no-workcell-filter", dest="workcell_filter", action="store_false",
+                        help="check grasps against the observed cloud only (the paper's Algorithm 1), not also the known bin and table")
+    parser.add_argument("--no-cone-filter", dest="cone_filter", action="store_false",
+                        help="grasps as the paper's plain Algorithm 1: no preference for contacts inside the friction cone")
+    parser.add_argument("--repair", action="store_true",
+                        help=f"a {unit} without an executable grasp falls back to repaired candidates (selection.repair)")
+    parser.add_argument("--no-align", dest="align", action="store_false", default=None,
+                        help=f"a {unit} without a grasp inside the friction cone does not take them from its candidates turned into it "
+                             "(selection.align_to_cone)")
+    parser.add_argument("--no-seen-preference", dest="seen_preference", action="store_false", help=SEEN_PREFERENCE_HELP)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="s4g-drake", description="S4G grasp detection on a simulated Drake workcell.")
     commands = parser.add_subparsers(dest="command", required=True)
@@ -167,18 +184,7 @@ def build_parser() -> argparse.ArgumentParser:
     clear = commands.add_parser("clear", help="simulated bin-clearing trials (the paper's robot protocol)")
     _scene_arguments(clear, default_objects=10)
     clear.add_argument("--rounds", type=_positive_int, default=1)
-    clear.add_argument("--turns", type=_positive_int, default=1, help="S4G: passes on the cloud turned about the vertical, grasps pooled")
-    clear.add_argument("--occlusion-filter", action="store_true",
-                        help="also drop grasps whose hand reaches into the space hidden behind the observed surface")
-    clear.add_argument("--no-workcell-filter", dest="workcell_filter", action="store_false",
-                        help="check grasps against the observed cloud only (the paper's Algorithm 1), not also the known bin and table")
-    clear.add_argument("--no-cone-filter", dest="cone_filter", action="store_false", help="grasps as the paper's plain Algorithm 1: no preference for contacts inside the friction cone")
-    clear.add_argument("--repair", action="store_true",
-                       help="a detection without an executable grasp falls back to repaired candidates (selection.repair)")
-    clear.add_argument("--no-align", dest="align", action="store_false", default=None,
-                       help="a detection without a grasp inside the friction cone does not take them from its candidates turned into it (selection.align_to_cone)")
-    clear.add_argument("--no-seen-preference", dest="seen_preference", action="store_false",
-                       help=SEEN_PREFERENCE_HELP)
+    _policy_arguments(clear, "detection")
     clear.add_argument("--push-allowance", type=float, default=0.0, metavar="M",
                        help="a detection without an executable grasp takes grasps whose fingers press observed points at most "
                             "M metres (0 to 0.01; selection.push_hand); 0, the default, keeps the hand clear of the cloud")
@@ -218,18 +224,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluation.add_argument("--objects-mass", type=_positive_float, default=None)
     evaluation.add_argument("--config", type=Path, default=WORKCELL_YAML)
     evaluation.add_argument("--report", type=Path, required=True, help="eval.json")
-    evaluation.add_argument("--turns", type=_positive_int, default=1, help="S4G: passes on the cloud turned about the vertical, grasps pooled")
-    evaluation.add_argument("--occlusion-filter", action="store_true",
-                        help="also drop grasps whose hand reaches into the space hidden behind the observed surface")
-    evaluation.add_argument("--no-workcell-filter", dest="workcell_filter", action="store_false",
-                        help="check grasps against the observed cloud only (the paper's Algorithm 1), not also the known bin and table")
-    evaluation.add_argument("--no-cone-filter", dest="cone_filter", action="store_false", help="grasps as the paper's plain Algorithm 1: no preference for contacts inside the friction cone")
-    evaluation.add_argument("--no-seen-preference", dest="seen_preference", action="store_false",
-                            help=SEEN_PREFERENCE_HELP)
-    evaluation.add_argument("--repair", action="store_true",
-                            help="as the clearing does: a scene without an executable grasp takes its repaired candidates")
-    evaluation.add_argument("--no-align", dest="align", action="store_false", default=None,
-                            help="a scene without a grasp in the friction cone does not take its candidates turned into it (selection.align_to_cone; on by default, as in the clearing)")
+    _policy_arguments(evaluation, "scene")
     _executor_arguments(evaluation, "scenes")
 
     scene = commands.add_parser("scene", help="synthesise, settle and render one clutter scene")

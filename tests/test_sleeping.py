@@ -10,7 +10,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 from s4g_drake.world.config import WorkcellConfig
-from s4g_drake.world.sleeping import SleepPolicy, object_bound, shape_radius, station_sleeper
+from s4g_drake.world.sleeping import Sleeper, SleepPolicy, object_bound, shape_radius, station_sleeper
 from s4g_drake.world.station import OBJECT_BODY, add_station
 from tests.conftest import make_box_object
 
@@ -105,6 +105,25 @@ def test_the_robot_wakes_the_objects_near_it_even_at_rest(tmp_path):
         body.Lock(plant_context)
     sleeper.update(context)
     assert sleeper.asleep(context).tolist() == [False, True]
+
+
+def test_what_touches_an_object_near_the_robot_wakes_too_and_no_further(tmp_path):
+    """Four boxes in a row on the bin's floor, 5 mm apart, the first one standing in for a robot body: the
+    second is near it, the third near the second (as an object resting against one in the hand), and the
+    fourth, near only the third, sleeps on."""
+    config = WorkcellConfig()
+    objects = [make_box_object(tmp_path, SIZE, name) for name in ("hand", "held", "touching", "beyond")]
+    parts, context, bodies = _station(config, objects)
+    x0, y0 = config.bin.center_xy
+    for k, body in enumerate(bodies):
+        _place(parts, context, body, [x0 - 0.1 + k * (SIZE[0] + 0.005), y0, config.bin.floor_z + SIZE[2] / 2])
+    plant_context = parts.plant.GetMyMutableContextFromRoot(context)
+    for body in bodies[1:]:
+        body.Lock(plant_context)
+    sleeper = Sleeper(parts.plant, parts.scene_graph, bodies[1:], [object_bound(o) for o in objects[1:]],
+                      [parts.instances[0], parts.robot.arm, parts.robot.gripper], list(parts.workcell_instances.values()))
+    sleeper.update(context)
+    assert sleeper.asleep(context).tolist() == [False, False, True]
 
 
 def test_bounds_hold_the_shapes_and_bad_policies_are_refused(tmp_path):

@@ -3,12 +3,13 @@ moving comes near, as physics engines (Bullet, PhysX) let resting bodies sleep.
 
 The contact of a settled pile is most of a clearing attempt's simulation cost (docs/benchmarks.md, "Attempt
 wall time"), though nothing in it moves while the arm works elsewhere. An object falls asleep once every
-point of it has moved slower than `SleepPolicy.speed` for `rest_time`, with no robot body and no moving
-object within `wake_margin` of it. Asleep, its floating body is locked (SAP drops its velocities from the
-problem) and its contacts with the workcell and with other sleepers are filtered out of SceneGraph's
+point of it has moved slower than `SleepPolicy.speed` for `rest_time` with no waker within `wake_margin`
+of it: no robot body, no moving object, and no object a robot body is near (what touches an object in the
+hand must move when the hand lifts it). Asleep, its floating body is locked (SAP drops its velocities from
+the problem) and its contacts with the workcell and with other sleepers are filtered out of SceneGraph's
 context: neither can move it. Robot bodies and awake objects still touch it. It wakes at the first check
-that finds a robot body or a moving object within the margin, widened by twice the distance that body can
-travel in one check interval, so the check comes before the contact.
+that finds a waker within the margin, widened by twice the distance that waker can travel in one check
+interval, so the check comes before the contact.
 
 Distances are SceneGraph's signed distances between collision geometries; a body's speed is that of the
 fastest point of a sphere bounding it (an object's around its mesh's box, a robot body's around its
@@ -22,7 +23,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.geometry import Box, Capsule, CollisionFilterDeclaration, Cylinder, GeometrySet, SceneGraph, Sphere
+from pydrake.geometry import Box, Capsule, CollisionFilterDeclaration, Convex, Cylinder, GeometrySet, Mesh, SceneGraph, Sphere
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex, RigidBody
 from pydrake.systems.framework import Context
@@ -73,8 +74,11 @@ def shape_radius(shape) -> float:
         return shape.radius() + 0.5 * shape.length()
     if isinstance(shape, Sphere):
         return shape.radius()
-    raise TypeError(f"no bound for a robot collision shape of type {type(shape).__name__}: expected a box, "
-                    "cylinder, capsule or sphere")
+    if isinstance(shape, (Convex, Mesh)):
+        hull = shape.GetConvexHull()
+        return float(max(np.linalg.norm(hull.vertex(i)) for i in range(hull.num_vertices())))
+    raise TypeError(f"no bound for a collision shape of type {type(shape).__name__}: expected a box, cylinder, "
+                    "capsule, sphere, convex or mesh")
 
 
 def body_bound(plant: MultibodyPlant, scene_graph: SceneGraph, body: RigidBody) -> SphereBound | None:
@@ -157,22 +161,30 @@ class Sleeper:
         return speeds
 
     def _near(self, plant_context: Context, speeds: np.ndarray, asleep: np.ndarray) -> np.ndarray:
-        """Which objects have a waker (a robot body, or an awake object faster than the policy's speed) within the
-        wake margin widened by twice the waker's travel in one interval, by SceneGraph's signed distances (the
-        pairs the sleepers' filter leaves: a sleeper's with the robot and with awake objects)."""
+        """Which objects have a waker within the wake margin, widened by twice the waker's travel in one interval.
+
+        Wakers are the robot's bodies, then the awake objects that are faster than the policy's speed or near the
+        robot: what touches an object in the hand must not be locked when the hand lifts it. Distances are
+        SceneGraph's signed distances over the pairs the sleepers' filter leaves (a sleeper's with the robot and
+        with awake objects)."""
         n, policy = len(self.objects), self.policy
-        waker = np.ones(len(self.bodies), dtype=bool)
-        waker[:n] = (speeds[:n] > policy.speed) & ~asleep
         reach = policy.wake_margin + 2.0 * speeds * policy.interval
         query = self.plant.get_geometry_query_input_port().Eval(plant_context)
-        near = np.zeros(n, dtype=bool)
-        for pair in query.ComputeSignedDistancePairwiseClosestPoints(float(reach[waker].max(initial=policy.wake_margin))):
+        pairs = []
+        for pair in query.ComputeSignedDistancePairwiseClosestPoints(float(reach.max())):
             a, b = self._owner.get(pair.id_A), self._owner.get(pair.id_B)
-            if a is None or b is None:
-                continue
-            for i, j in ((a, b), (b, a)):
-                if i < n and waker[j] and pair.distance <= reach[j]:
-                    near[i] = True
+            if a is not None and b is not None:
+                pairs += [(a, b, pair.distance), (b, a, pair.distance)]
+        near_robot = np.zeros(n, dtype=bool)
+        for i, j, distance in pairs:
+            if i < n <= j and distance <= reach[j]:
+                near_robot[i] = True
+        waker = np.ones(len(self.bodies), dtype=bool)
+        waker[:n] = ((speeds[:n] > policy.speed) & ~asleep) | near_robot
+        near = near_robot.copy()
+        for i, j, distance in pairs:
+            if i < n and j < n and waker[j] and distance <= reach[j]:
+                near[i] = True
         return near
 
     def _filter_sleepers(self, root_context: Context) -> None:

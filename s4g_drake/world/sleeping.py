@@ -35,8 +35,8 @@ from s4g_drake.world.station import OBJECT_BODY, StationParts
 @dataclass(frozen=True)
 class SleepPolicy:
     """When a resting object sleeps (see the module's docstring). `speed` (m/s) is the fastest any point of
-    a resting object moves; `rest_time` (s), how long it must rest; `wake_margin` (m), how near a robot body
-    or a moving object keeps it awake; `interval` (s), the simulated time between checks."""
+    a resting object moves; `rest_time` (s), how long it must rest; `wake_margin` (m), how near a waker keeps
+    it awake; `interval` (s), the simulated time between checks."""
 
     speed: float = 0.01
     rest_time: float = 0.5
@@ -95,7 +95,9 @@ def body_bound(plant: MultibodyPlant, scene_graph: SceneGraph, body: RigidBody) 
 
 
 class Sleeper:
-    """Puts the resting objects of one plant context to sleep and wakes them (see the module's docstring)."""
+    """Puts the resting `objects` (floating bodies, each with its bound) of one plant context to sleep and
+    wakes them (see the module's docstring). The bodies of the `robot` instances always wake what is near
+    them; sleepers' contacts with the bodies of the `static` instances and the world are filtered out."""
 
     def __init__(self, plant: MultibodyPlant, scene_graph: SceneGraph, objects: Sequence[RigidBody],
                  object_bounds: Sequence[SphereBound], robot: Sequence[ModelInstanceIndex], static: Sequence[ModelInstanceIndex],

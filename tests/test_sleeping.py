@@ -140,3 +140,23 @@ def test_a_sleeper_needs_the_robot(tmp_path):
     parts = add_station(DiagramBuilder(), WorkcellConfig(), objects, noise_sigma=0.0)
     with pytest.raises(ValueError, match="needs the robot"):
         station_sleeper(parts, objects)
+
+
+@pytest.mark.slow
+def test_fixed_scenes_give_the_same_first_attempts_asleep_and_awake(tmp_path):
+    """The first attempt of two 10-object rounds (S4G, seed 0), with resting objects asleep and with every
+    object simulated: the same grasp, the same outcome, the same simulated duration within 0.2 s. The
+    second round's lifted object has a neighbour resting against it, which slipped the grasp when that
+    neighbour could sleep."""
+    from s4g_drake.clearing.trials import TrialOptions, run_trials
+    from s4g_drake.world.config import load_workcell_config
+    from s4g_drake.world.objects import default_library
+    logs = {}
+    for sleep in (SleepPolicy(), None):
+        opts = TrialOptions(rounds=2, objects=10, max_attempts=1, seed=0, sleep=sleep)
+        report = run_trials(opts, default_library(), load_workcell_config(), tmp_path / f"{sleep is None}.json", progress=False)
+        logs[sleep is None] = [a for a in report["attempt_log"] if a["kind"] == "grasp"]
+    for asleep, awake in zip(logs[False], logs[True], strict=True):
+        assert asleep["grasp_pose"] == awake["grasp_pose"]
+        assert asleep["outcome"] == awake["outcome"]
+        assert asleep["sim_end"] - asleep["sim_start"] == pytest.approx(awake["sim_end"] - awake["sim_start"], abs=0.2)

@@ -141,7 +141,6 @@ class Sleeper:
         for i in np.flatnonzero(sleep):
             self.objects[i].Lock(plant_context)
         self.wake(root_context, np.flatnonzero(wake))
-        self._filter_sleepers(root_context)
 
     def wake(self, root_context: Context, indices) -> None:
         """Wake these objects (indices into `objects`), as a caller must before moving one itself."""

@@ -164,5 +164,16 @@ def test_a_segment_pushed_before_is_tried_after_the_others():
     grasps = GraspArray(np.stack([_top_down(first.mean(axis=0))] * 2), np.ones(2), np.full(2, 0.04))
     assert P.plan_pushes(points, grasps, BIN)[0].candidates == 0
     ended = np.array([CENTRE_X, second[:, 1].min() - 0.02, FLOOR + 0.01])  # the fingertips stop 2 cm short of its face
-    again = P.plan_pushes(points, grasps, BIN, pushed=ended[None])
+    again = P.plan_pushes(points, grasps, BIN, pushed=np.array([[ended - [0, P.PUSH_TRAVEL, 0], ended]]))
     assert again[0].candidates == 2 and again[-1].candidates == 0
+
+
+def test_a_segment_pushed_before_is_not_pushed_back_the_way_it_came():
+    """A box pushed +x last time (the fingertips ended beside its -x end) is offered no push within 60° of
+    -x, which would return it to where it had no grasp; unpushed, it is offered one."""
+    box = _box_at(WALL_Y + 0.12, x=CENTRE_X + 0.05)
+    ended = np.array([box[:, 0].min() - 0.01, box[:, 1].mean(), FLOOR + 0.01])
+    fresh = P.plan_pushes(box, NO_GRASPS, BIN)
+    assert any(p.direction[0] < -P.REVERSE_COS for p in fresh)
+    after = P.plan_pushes(box, NO_GRASPS, BIN, pushed=np.array([[ended - [P.PUSH_TRAVEL, 0, 0], ended]]))
+    assert after and all(p.direction[0] >= -P.REVERSE_COS for p in after)

@@ -77,6 +77,39 @@ def test_plan_from_a_moving_start_is_continuous_and_within_limits():
     _assert_within_limits(trajectory)
 
 
+SLOWED_TARGET = HOME + np.array([0.1, 0.9, 0.6, -1.0, 0.7, -0.9, 0.5])
+
+
+def _fast_midway() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A state 21 % into a full-speed motion: faster than a motion at speed 0.3 allows."""
+    fast = plan_through((HOME + np.array([1.2, 0.8, -0.9, -0.7, 1.4, -0.9, 1.2]))[None], HOME)
+    return fast.sample(0.21 * fast.duration)
+
+
+def test_a_slowed_motion_from_a_faster_start_brakes_under_the_start_limits_then_follows_its_own():
+    """Ruckig's own brake under the slowed limits swings a joint tens of radians past the target; braking
+    under the limits the start moved under stops within a fraction of a radian, then the slowed motion goes."""
+    q0, v0, a0 = _fast_midway()
+    slowed = ARM.slowed(0.3)
+    assert np.any(np.abs(v0) > slowed.velocity_limits)
+    target = SLOWED_TARGET
+    with pytest.raises(ValueError, match="overshoots: joint_1"):
+        plan_through(target[None], q0, v0, a0, spec=slowed)
+    trajectory = plan_through(target[None], q0, v0, a0, spec=slowed, brake_spec=ARM)
+    for actual, expected in zip(trajectory.sample(0.0), (q0, v0, a0)):
+        np.testing.assert_allclose(actual, expected, atol=1e-12)
+    q, v, a = _dense(trajectory)
+    stop = trajectory.start_times[1]
+    at_rest = trajectory.sample(stop)
+    np.testing.assert_allclose(np.concatenate(at_rest[1:]), 0.0, atol=1e-9)
+    assert np.max(np.abs(at_rest[0] - q0)) < 0.5
+    after = np.arange(len(q)) * DT >= stop
+    assert np.all(np.abs(v[after]) <= np.array(slowed.velocity_limits) * (1 + SLACK))
+    assert np.all(np.abs(a) <= A_MAX * (1 + SLACK))
+    np.testing.assert_allclose(trajectory.sample(trajectory.duration)[0], target, atol=1e-9)
+    assert np.all((q >= np.array(ARM.joint_lower)) & (q <= np.array(ARM.joint_upper)))
+
+
 def test_plan_stops_at_each_waypoint_and_clamps_outside_its_span():
     steps = [[0.3, 0.2, 0.0, -0.3, 0.0, 0.1, 0.0], [-0.2, 0.4, 0.3, -0.1, 0.5, 0.0, -0.2], [0.0] * 7]
     waypoints = HOME + np.array(steps)
@@ -268,6 +301,30 @@ def test_a_new_command_mid_motion_takes_over_smoothly_and_the_same_id_is_ignored
     command.FixValue(context, JointCommand(2, first[None]))
     simulator.AdvanceTo(times[-1] + 1.0)
     np.testing.assert_allclose(_outputs(system, context)[0], second, atol=1e-9)
+
+
+def test_a_slower_command_mid_motion_brakes_then_follows_at_its_speed():
+    """Through the ports: a speed-0.3 command issued mid full-speed motion reaches its target, its
+    velocity changing no faster than the arm's acceleration limit."""
+    system = JointTrajectorySource()
+    simulator = _simulator(system)
+    context = simulator.get_mutable_context()
+    command = system.get_command_input_port()
+    command.FixValue(context, JointCommand(1, (HOME + np.array([1.2, 0.8, -0.9, -0.7, 1.4, -0.9, 1.2]))[None]))
+    dt, velocities = 0.005, []
+    for time in np.arange(dt, 0.4, dt):
+        simulator.AdvanceTo(time)
+        velocities.append(_outputs(system, context)[1])
+    assert np.any(np.abs(velocities[-1]) > np.array(ARM.slowed(0.3).velocity_limits))
+    second = SLOWED_TARGET
+    command.FixValue(context, JointCommand(2, second[None], speed=0.3))
+    for time in np.arange(0.4, 40.0, dt):
+        simulator.AdvanceTo(time)
+        velocities.append(_outputs(system, context)[1])
+    assert np.all(np.abs(np.diff(velocities, axis=0)) / dt <= A_MAX * (1 + SLACK))
+    q, _, done, command_id = _outputs(system, context)
+    np.testing.assert_allclose(q, second, atol=1e-9)
+    assert done == 1.0 and command_id == 2
 
 
 class _LateCommand(LeafSystem):

@@ -151,8 +151,8 @@ class BinPickingPlanner(LeafSystem):
     Inputs: body_poses (plant body poses), finger_state (gripper [q; v]), proposal (Proposal), selection
     (Selection), plan (FilterResult), trajectory_done (1), trajectory_id (1), push (PushResult; optional:
     unconnected, or `max_pushes` 0, the planner never pushes). Outputs: request (1), arm_command (JointCommand),
-    gripper_command (finger desired state, 4), failed_grasps ((K, 4, 4), the module docstring), pushed_points ((K, 3),
-    where this round's pushes ended, for the PushPlanner). `hand_frame` (body index, pose X_BG of the grasp frame in
+    gripper_command (finger desired state, 4), failed_grasps ((K, 4, 4), the module docstring), pushed_points ((K, 2, 3),
+    where this round's pushes began and ended, for the PushPlanner). `hand_frame` (body index, pose X_BG of the grasp frame in
     that body), when given, lets each record say how far the hand was from its grasp before closing.
     `q_dropoff` is one release configuration (7,) or several (k, 7): the carry goes to the n-th mod k,
     n the objects already in the drop-off bin, so they do not pile up on one spot. `object_names`, one
@@ -188,7 +188,7 @@ class BinPickingPlanner(LeafSystem):
         self.DeclareVectorOutputPort("gripper_command", 4, self._calc_gripper)
         self.DeclareAbstractOutputPort("failed_grasps", lambda: AbstractValue.Make(np.zeros((0, 4, 4))), self._calc_failed,
                                        {self.abstract_state_ticket(self._state)})
-        self.DeclareAbstractOutputPort("pushed_points", lambda: AbstractValue.Make(np.zeros((0, 3))), self._calc_pushed,
+        self.DeclareAbstractOutputPort("pushed_points", lambda: AbstractValue.Make(np.zeros((0, 2, 3))), self._calc_pushed,
                                        {self.abstract_state_ticket(self._state)})
         self.DeclarePeriodicUnrestrictedUpdateEvent(timing.period, 0.0, self._update)
 
@@ -251,9 +251,9 @@ class BinPickingPlanner(LeafSystem):
         output.set_value(np.array(poses, float).reshape(-1, 4, 4))
 
     def _calc_pushed(self, context: Context, output: AbstractValue) -> None:
-        """Where this round's pushes ended (K, 3): the fingertips' end point of each push record."""
-        ends = [r.push_end for r in self.planner_state(context).records if r.kind == PUSH_KIND and r.push_end]
-        output.set_value(np.array(ends, float).reshape(-1, 3))
+        """This round's pushes (K, 2, 3): the fingertips' start and end point of each push record."""
+        pushes = [(r.push_start, r.push_end) for r in self.planner_state(context).records if r.kind == PUSH_KIND and r.push_end]
+        output.set_value(np.array(pushes, float).reshape(-1, 2, 3))
 
     def _calc_gripper(self, context: Context, output: BasicVector) -> None:
         """Open: both fingers at half the opening, the attempt's pre-grasp opening while it has a planned

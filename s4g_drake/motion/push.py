@@ -55,6 +55,7 @@ DIRECTIONS = 3  # directions tried per segment, away from its nearest obstacles
 SIDE_STEPS = (0.0, 0.01, -0.01, 0.02, -0.02)  # m: the hand's offsets across the push from the segment's middle, in the order tried
 SAME_DIRECTION_COS = np.cos(np.radians(30.0))
 REPUSH_RADIUS = 0.03  # m: a segment with a point this near where an earlier push ended holds the object it moved
+REVERSE_COS = np.cos(np.radians(60.0))  # a segment pushed before is not pushed back within this of the way it came
 UP = np.array([0.0, 0.0, 1.0])
 
 
@@ -156,15 +157,20 @@ def push_for(points: np.ndarray, labels: np.ndarray, label: int, direction: np.n
     return next((p for p in pushes if _fingers_inside(p, b)), pushes[0])
 
 
-def _pushed_before(points: np.ndarray, labels: np.ndarray, n: int, pushed: np.ndarray | None) -> np.ndarray:
-    """Mask (n,) of the segments with a point within REPUSH_RADIUS (in xy) of an earlier push's end."""
-    again = np.zeros(n, bool)
-    if pushed is None or not len(pushed) or n == 0:
-        return again
-    near = cKDTree(points[:, :2]).query_ball_point(np.asarray(pushed, float).reshape(-1, 3)[:, :2], REPUSH_RADIUS)
-    hit = np.unique(np.concatenate([np.asarray(i, dtype=int) for i in near]))
-    again[np.unique(labels[hit])] = True
-    return again
+def _earlier_pushes(points: np.ndarray, labels: np.ndarray, n: int, pushed: np.ndarray | None) -> list[np.ndarray]:
+    """Per segment (n), the unit directions (M, 3) of the earlier pushes (`pushed`, (K, 2, 3): each one's
+    fingertips' start and end) that ended within REPUSH_RADIUS (in xy) of one of its points."""
+    earlier = [np.zeros((0, 3)) for _ in range(n)]
+    pushed = np.zeros((0, 2, 3)) if pushed is None else np.asarray(pushed, float).reshape(-1, 2, 3)
+    if not len(pushed) or n == 0:
+        return earlier
+    moves = pushed[:, 1] - pushed[:, 0]
+    moves /= np.maximum(np.linalg.norm(moves, axis=1, keepdims=True), 1e-9)
+    near = cKDTree(points[:, :2]).query_ball_point(pushed[:, 1, :2], REPUSH_RADIUS)
+    for move, hits in zip(moves, near):
+        for label in np.unique(labels[np.asarray(hits, dtype=int)]):
+            earlier[label] = np.vstack([earlier[label], move])
+    return earlier
 
 
 def hand_is_clear(push: Push, points: np.ndarray, pushed: np.ndarray, b: BinConfig) -> bool:
@@ -219,18 +225,23 @@ def plan_pushes(cloud: np.ndarray, grasps: GraspArray, b: BinConfig, pushed: np.
     """The pushes the cloud allows, in the order to try them: segments with the fewest of `grasps` (the
     method's candidates) near them first (the larger first among equals), each segment's directions
     nearest obstacle first. Segments with a point within REPUSH_RADIUS of where an earlier push ended
-    (`pushed`, (K, 3): the fingertips stop beside the object they moved) come after all others: a push that
-    left its object without a grasp is not worth repeating while another object may gain from one."""
+    (`pushed`, (K, 2, 3): each push's fingertips' start and end; they stop beside the object they moved)
+    come after all others: a push that left its object without a grasp is not worth repeating while
+    another object may gain from one. Nor is such a segment pushed back the way it came (within 60° of
+    an earlier push's reverse): that returns it to where it had no grasp."""
     points = object_points(np.asarray(cloud, float).reshape(-1, 3), b)
     labels = segment(points)
     points, labels = points[labels >= 0], labels[labels >= 0]  # the points of no segment are noise
     counts = candidate_counts(points, labels, grasps)
-    again = _pushed_before(points, labels, len(counts), pushed)
+    earlier = _earlier_pushes(points, labels, len(counts), pushed)
+    again = np.array([len(e) > 0 for e in earlier], bool)
     pushes = []
     for label in np.lexsort((counts, again)):
-        pushed = labels == label
+        mask = labels == label
         for direction, away_from in directions(points, labels, label, b):
+            if np.any(earlier[label] @ direction < -REVERSE_COS):
+                continue
             push = push_for(points, labels, label, direction, away_from, counts[label], b)
-            if hand_is_clear(push, points, pushed, b):
+            if hand_is_clear(push, points, mask, b):
                 pushes.append(push)
     return pushes

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
-from ruckig import InputParameter, Result, Ruckig, RuckigError, Synchronization, Trajectory
+from ruckig import ControlInterface, InputParameter, Result, Ruckig, RuckigError, Synchronization, Trajectory
 
 from s4g_drake.world.arm import ARM, ArmSpec
 
@@ -101,15 +101,19 @@ def plan_through(
     v0: np.ndarray | None = None,
     a0: np.ndarray | None = None,
     spec: ArmSpec = ARM,
+    brake_spec: ArmSpec | None = None,
 ) -> JointTrajectory:
     """Time a motion from the state (q0, v0, a0) through each of the (K, n) ``waypoints`` in turn.
 
     The arm comes to rest at every waypoint: the open-source ruckig has no intermediate
     waypoints, so each waypoint ends its own segment. The start may be moving (v0, a0 default
     to rest), so a new motion can take over smoothly from one in progress; ruckig brakes first
-    if the start exceeds a limit. Raises ValueError on a wrong shape, a non-finite number, a
-    waypoint or q0 outside the joint limits, a moving start that would carry a joint past its
-    limit, or a ruckig failure.
+    if the start exceeds a limit. Given ``brake_spec`` (the limits the start was moving under), a
+    start faster than ``spec`` allows (a slowed motion taking over from a quicker one) instead
+    brakes to rest under ``brake_spec`` first: ruckig's own brake under limits several times lower
+    can swing a joint tens of radians past its target. Raises ValueError
+    on a wrong shape, a non-finite number, a waypoint or q0 outside the joint limits, a moving
+    start that would carry a joint past its limit, or a ruckig failure.
     """
     n = len(spec.joint_lower)
     targets = _waypoints(waypoints, n)
@@ -118,6 +122,9 @@ def plan_through(
     for k, target in enumerate(targets):
         _check_within_limits(target, f"waypoint {k}", spec)
     segments = []
+    if brake_spec is not None and _exceeds(state, spec):
+        segments.append(_brake(state, brake_spec))
+        state = (segments[-1].states[-1, 0], np.zeros(n), np.zeros(n))
     for target in targets:
         segments.append(_segment(state, target, spec))
         state = (target, np.zeros(n), np.zeros(n))
@@ -170,24 +177,47 @@ def _segment(start: tuple[np.ndarray, np.ndarray, np.ndarray], target: np.ndarra
     return segment
 
 
+def _exceeds(state: tuple[np.ndarray, np.ndarray, np.ndarray], spec: ArmSpec) -> bool:
+    """Whether the state's velocity or acceleration is beyond ``spec``'s limits on some joint."""
+    _, v, a = state
+    return bool(np.any(np.abs(v) > spec.velocity_limits) or np.any(np.abs(a) > spec.acceleration_limits))
+
+
+def _brake(start: tuple[np.ndarray, np.ndarray, np.ndarray], spec: ArmSpec) -> _Segment:
+    """The time-optimal stop from ``start`` to rest wherever it ends, checked for the joint limits."""
+    motion = "the brake to rest"
+    segment, failure = _ruckig_segment(start, None, spec, motion)
+    if segment is None:
+        raise ValueError(f"plan_through: {failure}")
+    for bound in (segment.lowest, segment.highest):
+        _check_within_limits(bound, f"{motion} overshoots", spec, OVERSHOOT_TOLERANCE)
+    return segment
+
+
 def _ruckig_segment(
-    start: tuple[np.ndarray, np.ndarray, np.ndarray], target: np.ndarray, spec: ArmSpec, motion: str
+    start: tuple[np.ndarray, np.ndarray, np.ndarray], target: np.ndarray | None, spec: ArmSpec, motion: str
 ) -> tuple[_Segment | None, str]:
-    """Ruckig's motion from ``start`` to rest at ``target`` as plain data, or None and why not.
+    """Ruckig's motion from ``start`` to rest at ``target`` (None: to rest anywhere, through ruckig's
+    velocity interface) as plain data, or None and why not.
 
     It returns rather than raises a failure, since a traceback would keep this frame's ruckig
     objects alive; they all die when it returns.
     """
-    parameters = InputParameter(len(target))
+    n = len(start[0])
+    parameters = InputParameter(n)
     parameters.current_position, parameters.current_velocity, parameters.current_acceleration = start
-    parameters.target_position = target
+    if target is None:
+        parameters.control_interface = ControlInterface.Velocity
+        parameters.target_velocity, parameters.target_acceleration = np.zeros(n), np.zeros(n)
+    else:
+        parameters.target_position = target
     parameters.max_velocity = spec.velocity_limits
     parameters.max_acceleration = spec.acceleration_limits
     parameters.max_jerk = spec.jerk_limits
     parameters.synchronization = Synchronization.Phase
-    trajectory = Trajectory(len(target))
+    trajectory = Trajectory(n)
     try:
-        result = Ruckig(len(target)).calculate(parameters, trajectory)
+        result = Ruckig(n).calculate(parameters, trajectory)
     except RuckigError as error:
         return None, f"ruckig rejected {motion}: {error}"
     if result != Result.Working:

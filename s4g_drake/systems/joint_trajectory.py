@@ -100,7 +100,8 @@ class JointTrajectorySource(LeafSystem):
         command = eval_as(port, context, JointCommand)
         if command.id == self._current(context).command_id:
             return EventStatus.DidNothing()
-        trajectory = plan_through(command.waypoints, *self._desired(context), spec=self.spec.slowed(command.speed))
+        trajectory = plan_through(command.waypoints, *self._desired(context), spec=self.spec.slowed(command.speed),
+                                  brake_spec=self.spec)
         motion = _Motion(command.id, trajectory, context.get_time())
         state.get_mutable_abstract_state(self._motion).set_value(motion)
         return EventStatus.Succeeded()

@@ -60,7 +60,7 @@ class PushPlanner(LeafSystem):
         self.checker, self.source_bin, self.min_quality, self.admissible = checker, source_bin, float(min_quality), admissible
         self.max_tries, self.q_seed = int(max_tries), np.array(q_seed, float)
         self.DeclareAbstractInputPort("proposal", AbstractValue.Make(Proposal()))
-        self.DeclareAbstractInputPort("pushed", AbstractValue.Make(np.zeros((0, 3))))
+        self.DeclareAbstractInputPort("pushed", AbstractValue.Make(np.zeros((0, 2, 3))))
         self.DeclareAbstractOutputPort("push", lambda: AbstractValue.Make(NO_PUSH), self._calc_push)
 
     def get_proposal_input_port(self) -> InputPort:
@@ -79,7 +79,7 @@ class PushPlanner(LeafSystem):
 
     def plan(self, proposal: Proposal, pushed: np.ndarray | None = None) -> PushResult:
         """The push for one proposal (the output's value); segments near the ends of earlier pushes (`pushed`,
-        (K, 3), the planner's `pushed_points`) are tried last."""
+        (K, 2, 3), the planner's `pushed_points`) are tried last, and never pushed back the way they came."""
         start = time.perf_counter()
         pushes = plan_pushes(proposal.cloud, self._candidates(proposal.grasps), self.source_bin, pushed)
         tried, plan = 0, None

@@ -376,6 +376,7 @@ def test_a_trial_in_another_clutter_bin_says_so_in_its_row(tmp_path: Path):
     assert row(None) == "s4g (bin 0.40 × 0.30 m)", "a report from before trials recorded their workcell ran in the former bin"
     assert row({"bin": {"inner_size": [0.4, 0.3]}}) == "s4g (bin 0.40 × 0.30 m)"
     assert row({"bin": {"inner_size": [0.5, 0.4]}}) == "s4g"
+    assert row({"bin": {"inner_size": [0.5, 0.4], "wall_height": 0.0}}) == "s4g (open table)", "the paper's table protocol"
 
 
 def test_the_checkpoint_of_each_row_is_listed_and_a_later_report_replaces_it(inputs, tmp_path: Path):

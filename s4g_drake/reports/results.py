@@ -95,14 +95,19 @@ FORMER_BIN = [0.40, 0.30]  # m: the clutter bin of the reports written before tr
 
 
 def workcell_mark(data: dict) -> str:
-    """" (bin 0.40 × 0.30 m)" for a trial whose clutter bin is not the reference workcell's; a report from
-    before trials recorded their workcell ran in the former FORMER_BIN one."""
+    """" (open table)" for a trial on the paper's protocol (a clutter area without walls, e.g.
+    sims/workcell_table.yaml), " (bin 0.40 × 0.30 m)" for one whose clutter bin is not the reference
+    workcell's; a report from before trials recorded their workcell ran in the former FORMER_BIN one."""
     workcell = data.get("workcell")
-    size = workcell.get("bin", {}).get("inner_size") if isinstance(workcell, dict) else None
+    bin_record = workcell.get("bin", {}) if isinstance(workcell, dict) else {}
+    if bin_record.get("wall_height") == 0:
+        return " (open table)"
+    size = bin_record.get("inner_size")
     size = FORMER_BIN if size is None else size
     if [float(v) for v in size] == WorkcellConfig().bin.inner_size:
         return ""
     return f" (bin {float(size[0]):.2f} × {float(size[1]):.2f} m)"
+
 
 PAPER_TABLE1 = (  # method, antipodal w/o noise, collision-free w/o noise, antipodal w/ noise, collision-free w/ noise
     ("GPD (3 channels)", 0.5947, 0.4707, 0.5802, 0.4000),

@@ -37,7 +37,7 @@ from s4g_drake.network.train import DEVICES, TrainOptions, train
 from s4g_drake.outputs import OutputError, check_output, write_json_atomic
 from s4g_drake.reports.evaluation import EvaluationError, check_seed
 from s4g_drake.reports.held_out import HeldOutStudy, run_study
-from s4g_drake.reports.label_coverage import coverage_report, format_coverage, format_resting, resting_report
+from s4g_drake.reports.label_coverage import coverage_report, format_coverage, format_left, format_resting, left_report, resting_report
 from s4g_drake.reports.results import ReportInputError, write_results
 from s4g_drake.reports.show_labels import show_labels
 from s4g_drake.reports.top_down import format_curve, graspable_fractions, plot_top_down
@@ -46,6 +46,7 @@ from s4g_drake.world.capture import capture_scene
 from s4g_drake.world.config import WORKCELL_YAML, ConfigError, load_workcell_config
 from s4g_drake.world.objects import ObjectError, ObjectModel, ObjectPiecesWarning, default_library, load_object_folder
 from s4g_drake.world.objects.library import FAMILY_SPLITS, family_split
+from s4g_drake.world.objects.model import read_json
 from s4g_drake.world.objects.shapes import HELD_OUT_FAMILIES
 from s4g_drake.world.replay import save_html, show_cloud, start_meshcat
 from s4g_drake.world.scene_record import SceneFileError
@@ -313,6 +314,10 @@ def build_parser() -> argparse.ArgumentParser:
     coverage.add_argument("--resting", action="store_true",
                           help="instead, each object alone in the bin in its common stable resting poses: the share of "
                                "them (by probability) that keep a label (label_coverage.resting_coverage)")
+    coverage.add_argument("--left", type=Path, default=None, metavar="TRIAL_JSON",
+                          help="instead, the objects each round of this `clear` report left, at the round's last "
+                               "detection: their grasps per stage, and whether they lie outside the clutter area "
+                               "(label_coverage.left_report; --config must be the trial's)")
 
     detect = commands.add_parser("detect", help="S4G grasps on a point cloud (.npy, .ply, .pcd)")
     detect.add_argument("cloud", type=Path)
@@ -481,7 +486,12 @@ def run_top_down(args: argparse.Namespace) -> str:
 
 def run_label_coverage(args: argparse.Namespace) -> str:
     config = load_workcell_config(args.config)
-    if args.resting:
+    if args.resting and args.left is not None:
+        raise TrialError("--resting and --left are two different reports: give one of them")
+    if args.left is not None:
+        report = left_report(read_json(args.left), _library(args), config, str(args.left))
+        text = format_left(report)
+    elif args.resting:
         report = resting_report(_library(args), config, args.seed)
         text = format_resting(report)
     else:

@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 
 from s4g_drake.cli import main
+from s4g_drake.clearing.trials import TrialError, workcell_record
 from s4g_drake.reports.label_coverage import (
-    RESTING_COVERAGE, STAGES, clutter_coverage, coverage_report, format_coverage, resting_coverage,
-    resting_poses,
+    RESTING_COVERAGE, STAGES, clutter_coverage, coverage_report, format_coverage, format_left, left_report,
+    resting_coverage, resting_poses,
 )
 from s4g_drake.world.config import WorkcellConfig
 from s4g_drake.world.objects import default_library
@@ -34,6 +35,46 @@ def test_an_object_alone_keeps_grasps_at_every_stage_and_no_neighbour_takes_any(
     assert all(row.covered(stage) for stage in STAGES)
     kept = dict(zip(STAGES, row.kept))
     assert kept["clutter"] == kept["workcell"], "with no other object the clutter stage removes nothing"
+
+
+def _trial(names, poses, delivered) -> dict:
+    """A `clear` report of one round whose only detection logged `poses` of `names`."""
+    record = {"index": 0, "kind": "grasp", "outcome": "no_grasp", "scene_objects": list(names),
+              "scene_poses": np.asarray(poses).tolist()}
+    drawn = [{"name": n, "family": n.split("_")[0], "delivered": d} for n, d in zip(names, delivered)]
+    return {"method": "oracle", "seed": 0, "workcell": workcell_record(CONFIG), "attempt_log": [record],
+            "per_round": [{"objects_drawn": drawn}]}
+
+
+def test_the_objects_a_round_left_keep_their_grasps_per_stage_and_say_where_they_lie():
+    """A cylinder left standing in the bin keeps grasps at every stage; one dropped beside the bin is
+    outside the clutter area; a delivered one is not listed."""
+    obj = _cylinder()
+    beside = _standing(obj, 0.0)
+    beside[0, 3] -= 0.5  # on the table, beyond the bin's -x wall
+    delivered = next(o for o in default_library() if o.name == "cylinder_000")
+    trial = _trial([obj.name, delivered.name, obj.name], [_standing(obj, 0.0), _standing(delivered, 0.1), beside],
+                   [False, True, False])
+    report = left_report(trial, default_library(), CONFIG)
+    assert [(row["name"], row["inside"]) for row in report["left"]] == [(obj.name, True), (obj.name, False)]
+    assert all(report["left"][0]["kept"][stage] > 0 for stage in STAGES)
+    assert "outside" in format_left(report) and "cylinder_001" in format_left(report)
+
+
+def test_left_objects_of_another_workcell_or_object_set_are_refused_before_any_work():
+    obj = _cylinder()
+    trial = _trial([obj.name], [_standing(obj, 0.0)], [False])
+    with pytest.raises(TrialError, match="another workcell"):
+        left_report(trial | {"workcell": {}}, default_library(), CONFIG)
+    with pytest.raises(TrialError, match=r"objects \['cylinder_001'\] are not in the object set"):
+        left_report(trial, [o for o in default_library() if o.name != obj.name], CONFIG)
+    with pytest.raises(TrialError, match="not a `clear` report"):
+        left_report({"per_round": []}, default_library(), CONFIG)
+
+
+def test_resting_and_left_together_are_refused(tmp_path, capsys):
+    assert main(["label-coverage", "--resting", "--left", str(tmp_path / "trial.json")]) == 2
+    assert "two different reports" in capsys.readouterr().err
 
 
 def test_a_neighbour_standing_close_takes_grasps_away():

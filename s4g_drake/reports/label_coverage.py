@@ -13,6 +13,10 @@ applied to the survivors of the one before, in the order s4g_drake.contact.label
 6. `admissible`: those the arm can come at (`ApproachLimit`, as the clearing's selector).
 
 An object is covered at a stage when it keeps at least one grasp there.
+
+`left_report` applies the same stages to the objects a trial's rounds left, in the scene of each round's
+last detection (its logged `scene_poses`), and says which of them lie outside the clutter area (dropped
+there by a slip): why each round ended with objects in it.
 """
 
 from __future__ import annotations
@@ -113,6 +117,61 @@ def format_coverage(report: dict) -> str:
              header]
     for name, row in [*report["families"].items(), ("all", report["covered"])]:
         lines.append(f"{name:<12}{row['objects']:>8}" + "".join(f"{row[stage]:>14}" for stage in STAGES))
+    return "\n".join(lines)
+
+
+def left_report(trial: dict, library: Sequence[ObjectModel], config: WorkcellConfig, source: str = "trial") -> dict:
+    """Per round of a `clear` report (`trial`, its JSON) that ended with objects in it: each left object's
+    grasps at each stage, on the objects left, posed as the round's last detection logged them, and whether
+    it lies inside the clutter area's footprint. `library` must hold the trial's objects and `config` be
+    its workcell; TrialError otherwise, before any work."""
+    names = {obj.name: obj for obj in library}
+    rounds = _left_objects(trial, source)
+    missing = sorted({name for _, _, left in rounds for name in left} - names.keys())
+    if missing:
+        raise TrialError(f"{source}: objects {missing} are not in the object set given (--objects-from, --families)")
+    if trial.get("workcell") != workcell_record(config):
+        raise TrialError(f"{source}: the trial ran in another workcell than --config's; pass the trial's scenario YAML")
+    rows = []
+    for r, record, left in tqdm(rounds, desc="rounds", unit="round", leave=False):
+        keep = [i for i, name in enumerate(record["scene_objects"]) if name in left]
+        objects, poses = [names[record["scene_objects"][i]] for i in keep], np.asarray(record["scene_poses"], float)[keep]
+        inside = _inside_area(poses[:, :2, 3], config)
+        for row, within in zip(clutter_coverage(objects, poses, config, np.random.default_rng([r, record["index"]])), inside):
+            rows.append({"round": r, "detection": record["index"], "name": row.name, "family": row.family,
+                         "inside": bool(within), "kept": dict(zip(STAGES, row.kept))})
+    return {"seed": trial.get("seed"), "method": trial.get("method"), "stages": list(STAGES), "left": rows}
+
+
+def _left_objects(trial: dict, source: str) -> list[tuple[int, dict, set[str]]]:
+    """(round, its last record with a logged scene, the names it left) for each round that left objects. A
+    report's `attempt_log` holds each round's records in turn, each round's numbered from 0."""
+    try:
+        log, per_round = trial["attempt_log"], trial["per_round"]
+        starts = [k for k, record in enumerate(log) if record["index"] == 0] + [len(log)]
+        rounds = [[record for record in log[a:b] if record["scene_poses"]] for a, b in zip(starts, starts[1:])]
+        left = [{o["name"] for o in round_["objects_drawn"] if not o["delivered"]} for round_ in per_round]
+    except (KeyError, TypeError) as error:
+        raise TrialError(f"{source}: not a `clear` report with an attempt log ({error!r} missing or malformed)") from None
+    if len(rounds) != len(left):
+        raise TrialError(f"{source}: its attempt log holds {len(rounds)} round(s), its per_round {len(left)}")
+    return [(r, records[-1], names) for r, (records, names) in enumerate(zip(rounds, left)) if names and records]
+
+
+def _inside_area(xy: np.ndarray, config: WorkcellConfig) -> np.ndarray:
+    """Mask of the xy positions inside the clutter bin's (or table area's) inner footprint."""
+    half = 0.5 * np.asarray(config.bin.inner_size)
+    return np.all(np.abs(xy - np.asarray(config.bin.center_xy)) <= half, axis=1)
+
+
+def format_left(report: dict) -> str:
+    """One line per object a round left: its round, whether it is in the clutter area, its grasps per stage."""
+    header = f"{'round':>5}  {'object':<16}{'family':<11}{'area':<9}" + "".join(f"{stage:>13}" for stage in STAGES)
+    lines = [f"objects the rounds left ({report['method']}, seed {report['seed']}), at each round's last detection:", header]
+    for row in report["left"]:
+        area = "inside" if row["inside"] else "outside"
+        lines.append(f"{row['round']:>5}  {row['name']:<16}{row['family']:<11}{area:<9}"
+                     + "".join(f"{row['kept'][stage]:>13}" for stage in STAGES))
     return "\n".join(lines)
 
 

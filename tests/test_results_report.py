@@ -260,6 +260,15 @@ def test_a_trial_lists_the_objects_delivered_per_family(tmp_path: Path):
         load_trial(write(tmp_path / "trial-bad.json", TRIAL | {"families": {"fruit": {"placed": 3}}}))
 
 
+def test_the_page_names_the_trials_object_sets(tmp_path: Path):
+    """The world a trial ran in is its object set: the page names each set's digest, and reports from before
+    trials recorded it as such."""
+    household = write(tmp_path / "trial-h.json", TRIAL | {"library": {"objects": 52, "digest": "75342ca0e0cd4fb4"}})
+    old = write(tmp_path / "trial-old.json", TRIAL)
+    text = write_results(write(tmp_path / "eval.json", EVAL), [household, household, old], tmp_path / "results.md", []).read_text()
+    assert "The trials' object sets: 52 objects, digest 75342ca0e0cd4fb4 (2 report(s)); not recorded (1 report(s))." in text
+
+
 def test_write_results_without_score_values(inputs, tmp_path: Path):
     out = write_results(inputs[0], [inputs[1]], tmp_path / "docs" / "results.md", ["s4g-drake evaluate --scenes 3 --seed 1000"])
     text = out.read_text()

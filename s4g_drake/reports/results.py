@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -205,6 +206,7 @@ class TrialReport:
     judged: dict[str, tuple[int, int]] = field(default_factory=dict)
     families: dict[str, tuple[int, int]] = field(default_factory=dict)
     contacts: dict[str, tuple[int, int]] = field(default_factory=dict)
+    library: str = ""
 
 
 def _read_json(path: Path) -> dict:
@@ -358,8 +360,17 @@ def load_trial(path: Path) -> TrialReport:
         {str(k): reader.integer(failures, k, "['failures']") for k in failures}, timing, rounds, reader.integer(data, "seed"),
         str(data["git_commit"]), reader.get(checkpoint, "path", "['checkpoint']"), reader.get(checkpoint, "sha256", "['checkpoint']"),
         filter_mark(data, str(data["method"])) + workcell_mark(data), _repaired(reader, data), _judged(reader, data), _families(reader, data),
-        _contacts(reader, data),
+        _contacts(reader, data), _library(data),
     )
+
+
+def _library(data: dict) -> str:
+    """The trial's object set in words ("52 objects, digest 75342ca0…"), or "" for a report from before
+    trials recorded it."""
+    library = data.get("library")
+    if not isinstance(library, dict) or "digest" not in library:
+        return ""
+    return f"{library.get('objects', '?')} objects, digest {library['digest']}"
 
 
 def _judged(reader: _Reader, data: dict) -> dict[str, tuple[int, int]]:
@@ -768,7 +779,10 @@ def write_results(eval_path: Path, trial_paths: Sequence[Path], out_md: Path, co
     out_md = Path(out_md)
     figures = out_md.parent / out_md.stem
     names = ", ".join(f"`{name}`" for name in dict.fromkeys(f for m in report.methods for f in report.source(m).split(", ")))
-    lines = ["# Results", "", f"Made by `s4g-drake report` from {names} and {len(trials)} trial report(s).", "",
+    libraries = Counter(t.library or "not recorded" for t in trials)
+    sets = "; ".join(f"{name} ({count} report(s))" for name, count in libraries.items())
+    lines = ["# Results", "", f"Made by `s4g-drake report` from {names} and {len(trials)} trial report(s)."
+             + (f" The trials' object sets: {sets}." if trials else ""), "",
              settings_legend(), "",
              *_table1_section(report, figures, out_md), *_table2_section(trials, figures, out_md, pooled),
              *_top_down_section(top_down, out_md), *_commands_section(commands)]

@@ -123,7 +123,7 @@ def plan_through(
         _check_within_limits(target, f"waypoint {k}", spec)
     segments = []
     if brake_spec is not None and _exceeds(state, spec):
-        segments.append(_brake(state, brake_spec))
+        segments.append(_segment(state, None, brake_spec))
         state = (segments[-1].states[-1, 0], np.zeros(n), np.zeros(n))
     for target in targets:
         segments.append(_segment(state, target, spec))
@@ -166,9 +166,10 @@ def _check_within_limits(q: np.ndarray, what: str, spec: ArmSpec, tolerance: flo
         )
 
 
-def _segment(start: tuple[np.ndarray, np.ndarray, np.ndarray], target: np.ndarray, spec: ArmSpec) -> _Segment:
-    """The time-optimal motion from ``start`` (q, v, a) to rest at ``target``, checked for overshoot."""
-    motion = f"the motion to {np.round(target, 4).tolist()}"
+def _segment(start: tuple[np.ndarray, np.ndarray, np.ndarray], target: np.ndarray | None, spec: ArmSpec) -> _Segment:
+    """The time-optimal motion from ``start`` (q, v, a) to rest at ``target`` (None: the stop to rest
+    wherever it ends), checked for overshoot."""
+    motion = "the brake to rest" if target is None else f"the motion to {np.round(target, 4).tolist()}"
     segment, failure = _ruckig_segment(start, target, spec, motion)
     if segment is None:
         raise ValueError(f"plan_through: {failure}")
@@ -181,17 +182,6 @@ def _exceeds(state: tuple[np.ndarray, np.ndarray, np.ndarray], spec: ArmSpec) ->
     """Whether the state's velocity or acceleration is beyond ``spec``'s limits on some joint."""
     _, v, a = state
     return bool(np.any(np.abs(v) > spec.velocity_limits) or np.any(np.abs(a) > spec.acceleration_limits))
-
-
-def _brake(start: tuple[np.ndarray, np.ndarray, np.ndarray], spec: ArmSpec) -> _Segment:
-    """The time-optimal stop from ``start`` to rest wherever it ends, checked for the joint limits."""
-    motion = "the brake to rest"
-    segment, failure = _ruckig_segment(start, None, spec, motion)
-    if segment is None:
-        raise ValueError(f"plan_through: {failure}")
-    for bound in (segment.lowest, segment.highest):
-        _check_within_limits(bound, f"{motion} overshoots", spec, OVERSHOOT_TOLERANCE)
-    return segment
 
 
 def _ruckig_segment(

@@ -33,6 +33,7 @@ from s4g_drake.contact import GraspEvaluator, complete_scene_judge
 from s4g_drake.contact.evaluate import lowest_hand_point
 from s4g_drake.contact.labels import GROUND_MARGIN, object_grasps
 from s4g_drake.motion.reachability import ApproachLimit
+from s4g_drake.world.cloud_ops import bin_interior
 from s4g_drake.world.config import TABLE_TOP_Z, WorkcellConfig
 from s4g_drake.world.grasp import GraspArray
 from s4g_drake.world.gripper import GRIPPER
@@ -160,8 +161,8 @@ def _left_objects(trial: dict, source: str) -> list[tuple[int, dict, set[str]]]:
 
 def _inside_area(xy: np.ndarray, config: WorkcellConfig) -> np.ndarray:
     """Mask of the xy positions inside the clutter bin's (or table area's) inner footprint."""
-    half = 0.5 * np.asarray(config.bin.inner_size)
-    return np.all(np.abs(xy - np.asarray(config.bin.center_xy)) <= half, axis=1)
+    lo, hi = bin_interior(config.bin, margin=0.0)
+    return np.all((xy >= lo[:2]) & (xy <= hi[:2]), axis=1)
 
 
 def format_left(report: dict) -> str:

@@ -177,3 +177,18 @@ def test_a_segment_pushed_before_is_not_pushed_back_the_way_it_came():
     assert any(p.direction[0] < -P.REVERSE_COS for p in fresh)
     after = P.plan_pushes(box, NO_GRASPS, BIN, pushed=np.array([[ended - [P.PUSH_TRAVEL, 0, 0], ended]]))
     assert after and all(p.direction[0] >= -P.REVERSE_COS for p in after)
+
+
+def test_on_the_open_table_an_object_at_the_far_edge_is_pushed_back_in_by_a_hand_beyond_the_edge():
+    from s4g_drake import SIMS_DIR
+    from s4g_drake.world.config import load_workcell_config
+
+    table = load_workcell_config(SIMS_DIR / "workcell_table.yaml").bin
+    far_edge = table.center_xy[0] + table.inner_size[0] / 2
+    box = _box_surface(np.array([far_edge - 0.045, -0.06, table.floor_z]), np.array([far_edge - 0.007, 0.06, table.floor_z + 0.066]))
+    inward = [p for p in P.plan_pushes(box, NO_GRASPS, table) if p.direction[0] < -0.99]
+    assert inward and inward[0].away_from == "wall"
+    assert inward[0].start[0] > far_edge, "the hand comes down beyond the table area's edge"
+    walled = WorkcellConfig().bin
+    walled.center_xy, walled.inner_size = list(table.center_xy), list(table.inner_size)
+    assert not [p for p in P.plan_pushes(box, NO_GRASPS, walled) if p.direction[0] < -0.99], "a wall leaves the hand no room"

@@ -69,12 +69,32 @@ def test_every_scenario_has_its_bins_apart_and_within_the_arms_reach(path):
     assert (source[0] >= dropoff[1]).any() or (dropoff[0] >= source[1]).any(), "the bins' walls overlap"
 
 
-def test_the_table_protocol_changes_only_the_clutter_bin_into_an_open_area():
+def test_the_table_protocol_changes_only_the_clutter_bin_into_an_open_area_nearer_the_arm():
     reference, table = load_workcell_config(), load_workcell_config(REPO_ROOT / "sims" / "workcell_table.yaml")
     assert bin_slabs(table.bin) == [] and table.bin.floor_z == 0.0
     assert table.bin.contents_top_z >= 0.15
+    assert table.bin.center_xy[0] < reference.bin.center_xy[0]
     table.bin.wall_height, table.bin.floor_thickness = reference.bin.wall_height, reference.bin.floor_thickness
+    table.bin.center_xy = reference.bin.center_xy
     assert table == reference
+
+
+def test_a_hand_pointing_down_reaches_the_table_areas_far_edge_where_it_misses_the_bins():
+    from s4g_drake.motion.push import PUSH_OPENING, PUSH_TRAVEL, Push
+    from s4g_drake.motion.reachability import ReachabilityChecker
+    from s4g_drake.world.arm import ARM
+
+    def pushes_back_from_far_edge(config) -> list[bool]:
+        checker, b = ReachabilityChecker(config, finger_opening=PUSH_OPENING), config.bin
+        inward = np.array([-1.0, 0.0, 0.0])
+        starts = [np.array([b.center_xy[0] + b.inner_size[0] / 2, y, b.floor_z + 0.013]) for y in (-0.1, 0.0, 0.1)]
+        return [checker.plan_push(Push(s, s + PUSH_TRAVEL * inward, inward, s, 0, "wall"), np.asarray(ARM.home)) is not None
+                for s in starts]
+
+    table = load_workcell_config(REPO_ROOT / "sims" / "workcell_table.yaml")
+    assert all(pushes_back_from_far_edge(table))
+    table.bin.center_xy = load_workcell_config().bin.center_xy
+    assert not any(pushes_back_from_far_edge(table)), "the walled bin's far edge is beyond the hand's reach"
 
 
 def test_the_table_protocols_complete_cloud_holds_the_table_under_the_objects_area():

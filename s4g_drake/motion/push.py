@@ -24,7 +24,8 @@ A push is offered only where the cloud lets it (`hand_is_clear`): the hand's way
 clear every object point by HAND_CLEARANCE, its sweep clears the points of the other segments, the
 fingers' footprint stays inside the walls and the pushed segment stays inside them after the push. A
 box flush against a wall leaves the hand no room on the wall's side, so it can only be pushed along the
-wall or away from a neighbour. The IK, the timing and the workcell's collision checks are the grasps'
+wall or away from a neighbour. An open table (wall_height 0) has no walls: the hand may come down beyond
+the area's edge, so an object at the far edge, out of the arm's easy reach, is pushed back in. The IK, the timing and the workcell's collision checks are the grasps'
 (`ReachabilityChecker.plan_push`).
 """
 
@@ -201,7 +202,10 @@ def _inside_walls(push: Push, pushed: np.ndarray, b: BinConfig) -> bool:
 
 
 def _fingers_inside(push: Push, b: BinConfig) -> bool:
-    """Whether the fingers' footprint at the push's start and end lies inside the walls, WALL_MARGIN in."""
+    """Whether the fingers' footprint at the push's start and end lies inside the walls, WALL_MARGIN in;
+    always on an open table (no walls: the hand may come down beyond the area's edge)."""
+    if b.wall_height <= 0:
+        return True
     lateral = np.cross(UP, push.direction)[:2]
     half = np.array([GRIPPER.half_thickness, PUSH_OPENING / 2 + GRIPPER.finger_width])
     corners = [tip[:2] + sa * half[0] * push.direction[:2] + sb * half[1] * lateral

@@ -213,6 +213,16 @@ def test_each_release_spot_is_reached_pointing_down_well_inside_the_dropoff_bin(
         assert pose[:3, 0] @ [0.0, 0.0, -1.0] >= np.cos(ANGLE_TOLERANCE + SOLVER_SLACK)
 
 
+@pytest.mark.parametrize("name", ["workcell.yaml", "workcell_table.yaml"])
+def test_every_release_is_on_the_branch_of_home_so_no_carry_swings_behind_the_arm(name):
+    from s4g_drake import SIMS_DIR
+    from s4g_drake.clearing.diagram import dropoff_configurations
+
+    config = load_workcell_config(SIMS_DIR / name)
+    releases = dropoff_configurations(ReachabilityChecker(config), config)
+    assert np.degrees(np.abs(releases[:, 0] - HOME[0])).max() < 45.0
+
+
 # A carry from a grasp solved on the far IK branch (base at -1.72 rad) to the first release (base at
 # +0.93 rad) sweeps links 3-4 through the camera pole: the arm stalls there, object in hand
 # (docs/benchmarks.md, "Bin clearing": checked free motions).

@@ -86,11 +86,18 @@ def dropoff_spots(config: WorkcellConfig) -> np.ndarray:
 
 def dropoff_configurations(checker: ReachabilityChecker, config: WorkcellConfig) -> np.ndarray:
     """(k, 7) arm joints holding the gripper pointing down over each of `dropoff_spots`, in that order,
-    each reached from home along a clear straight joint line (a carry falls back on that route)."""
+    each reached from home along a clear straight joint line (a carry falls back on that route).
+
+    Each spot is solved from home and from the spot solved before it, and the solution nearest home is
+    kept: SNOPT is local, and from home alone it once put the open table's second spot on the far branch
+    (base joint at 222° against home's 46°), so every carry there swung the object round behind the arm,
+    10 s of creep in the grip, and dropped it there (docs/benchmarks.md, "The drop-off branch").
+    """
     home = np.asarray(ARM.home)
-    configurations = []
+    configurations: list[np.ndarray] = []
     for spot in dropoff_spots(config):
-        q = checker.configuration_above(spot, home)
+        solutions = [q for q in (checker.configuration_above(spot, seed) for seed in [home, *configurations[-1:]]) if q is not None]
+        q = min(solutions, key=lambda q: float(np.linalg.norm(q - home)), default=None)
         if q is None:
             raise ClearingError(f"no IK solution {DROPOFF_HEIGHT} m above the drop-off bin at {spot[:2].round(3).tolist()}; "
                                 "move the bin within the arm's reach")

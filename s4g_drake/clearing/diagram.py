@@ -91,7 +91,8 @@ def dropoff_configurations(checker: ReachabilityChecker, config: WorkcellConfig)
     Each spot is solved from home and from the spot solved before it, and the solution nearest home is
     kept: SNOPT is local, and from home alone it once put the open table's second spot on the far branch
     (base joint at 222° against home's 46°), so every carry there swung the object round behind the arm,
-    10 s of creep in the grip, and dropped it there (docs/benchmarks.md, "The drop-off branch").
+    10 s of creep in the grip, and dropped it there (docs/benchmarks.md,
+    "The open table's losses, traced").
     """
     home = np.asarray(ARM.home)
     configurations: list[np.ndarray] = []

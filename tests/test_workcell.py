@@ -94,7 +94,7 @@ def test_a_hand_pointing_down_reaches_the_table_areas_far_edge_where_it_misses_t
     table = load_workcell_config(REPO_ROOT / "sims" / "workcell_table.yaml")
     assert all(pushes_back_from_far_edge(table))
     table.bin.center_xy = load_workcell_config().bin.center_xy
-    assert not any(pushes_back_from_far_edge(table)), "the walled bin's far edge is beyond the hand's reach"
+    assert not any(pushes_back_from_far_edge(table)), "at the walled bin's place the far edge is beyond the hand's reach"
 
 
 def test_the_table_protocols_complete_cloud_holds_the_table_under_the_objects_area():

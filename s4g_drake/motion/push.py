@@ -25,8 +25,8 @@ clear every object point by HAND_CLEARANCE, its sweep clears the points of the o
 fingers' footprint stays inside the walls and the pushed segment stays inside them after the push. A
 box flush against a wall leaves the hand no room on the wall's side, so it can only be pushed along the
 wall or away from a neighbour. An open table (wall_height 0) has no walls: the hand may come down beyond
-the area's edge, so an object at the far edge, out of the arm's easy reach, is pushed back in. The IK, the timing and the workcell's collision checks are the grasps'
-(`ReachabilityChecker.plan_push`).
+the area's edge, so an object at the far edge, out of the arm's easy reach, is pushed back in. The IK,
+the timing and the workcell's collision checks are the grasps' (`ReachabilityChecker.plan_push`).
 """
 
 from __future__ import annotations

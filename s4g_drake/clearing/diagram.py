@@ -97,8 +97,8 @@ def dropoff_configurations(checker: ReachabilityChecker, config: WorkcellConfig)
     home = np.asarray(ARM.home)
     configurations: list[np.ndarray] = []
     for spot in dropoff_spots(config):
-        solutions = [q for q in (checker.configuration_above(spot, seed) for seed in [home, *configurations[-1:]]) if q is not None]
-        q = min(solutions, key=lambda q: float(np.linalg.norm(q - home)), default=None)
+        solved = (checker.configuration_above(spot, seed) for seed in [home, *configurations[-1:]])
+        q = min((q for q in solved if q is not None), key=lambda q: float(np.linalg.norm(q - home)), default=None)
         if q is None:
             raise ClearingError(f"no IK solution {DROPOFF_HEIGHT} m above the drop-off bin at {spot[:2].round(3).tolist()}; "
                                 "move the bin within the arm's reach")

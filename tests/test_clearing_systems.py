@@ -671,6 +671,35 @@ def test_a_push_moves_a_box_off_a_wall_and_the_next_detection_finds_a_grasp_on_i
     assert after[2, 2] > 0.99, "and still upright"
 
 
+DRAGGED_BOX = (0.12, 0.06, 0.03)  # too long to grasp along x; 6 cm across y, graspable across once off the wall
+
+
+def test_a_box_flush_against_a_wall_is_dragged_off_it_and_a_later_detection_finds_a_grasp_on_it(checker, tmp_path):
+    """A flat box 2 mm from the -y wall: no room for a finger or the closed hand beside it, so the oracle has
+    no grasp and the planner drags it, the closed fingertips pressing on its top. It slides off the wall
+    and a detection after the drag finds a grasp the arm can reach."""
+    box = make_box_object(tmp_path, DRAGGED_BOX, name="dragged_box", mass=0.1)
+    cell = build_clearing_diagram(CONFIG, [box], make_proposer("oracle", config=CONFIG), checker, dropoff_configurations(checker, CONFIG),
+                                  max_attempts=1)
+    simulator = Simulator(cell.diagram)
+    context = simulator.get_mutable_context()
+    start = RigidTransform([CONFIG.bin.center_xy[0], WALL_Y + 0.002 + DRAGGED_BOX[1] / 2, CONFIG.bin.floor_z + DRAGGED_BOX[2] / 2 + 0.001])
+    cell.set_object_poses(context, start.GetAsMatrix4()[None])
+    simulator.Initialize()
+    planner_context = cell.planner.GetMyContextFromRoot(context)
+    state = cell.planner.planner_state(planner_context)
+    while state.mode != "approach" and context.get_time() < 40.0:
+        simulator.AdvanceTo(context.get_time() + 0.5)
+        state = cell.planner.planner_state(planner_context)
+    records = [(r.kind, r.outcome, r.push_contact) for r in state.records]
+    assert records[:2] == [("grasp", "no_grasp", ""), ("push", "pushed", "top")], records
+    assert state.mode == "approach", ("a detection after the drag found a reachable grasp", records)
+    drag = state.records[1]
+    assert drag.push_end[1] - drag.push_start[1] > 0.05 and drag.push_start[2] > CONFIG.bin.floor_z + DRAGGED_BOX[2] / 2
+    after = cell.object_poses(context)[0]
+    assert after[1, 3] - start.translation()[1] > 0.01, "the box is farther from the wall"
+
+
 # --- Ports -----------------------------------------------------------------------------------------
 
 PACKAGE_SYSTEMS = {"DepthNoise", "GraspPerception", "GraspSelector", "ReachabilityFilter", "PushPlanner", "JointTrajectorySource",

@@ -96,13 +96,38 @@ def test_the_push_starts_behind_the_box_low_on_its_side_and_moves_through_it():
     np.testing.assert_allclose(push.target, P.object_points(box, BIN).mean(axis=0))
 
 
-def test_a_box_flush_against_a_wall_is_only_pushed_along_it_the_hand_moved_off_the_wall():
-    box = _box_at(WALL_Y + 0.006)
-    pushes = P.plan_pushes(box, NO_GRASPS, BIN)
-    assert len(pushes) == 2 and all(abs(p.direction[1]) < 1e-9 for p in pushes)
+def test_a_box_flush_against_a_wall_is_dragged_off_it_then_pushed_along_it_the_hand_moved_off_the_wall():
+    face, depth, height = WALL_Y + 0.005, 0.04, 0.065  # a whole number of grid steps, so the cloud has its top
+    box = _box_at(face, depth=depth, height=height)
+    drag, *along = P.plan_pushes(box, NO_GRASPS, BIN)
+    assert drag.contact == P.TOP and drag.away_from == "wall"
+    np.testing.assert_allclose(drag.direction, [0.0, 1.0, 0.0])
+    np.testing.assert_allclose(drag.start, [CENTRE_X, face + depth / 2, FLOOR + height - P.DRAG_PRESS], atol=1e-9)
+    assert len(along) == 2 and all(p.contact == P.SIDE and abs(p.direction[1]) < 1e-9 for p in along)
     fingers = P.PUSH_OPENING / 2 + GRIPPER.finger_width
-    assert all(p.start[1] - fingers >= WALL_Y + P.WALL_MARGIN for p in pushes)
-    assert all(p.start[1] - fingers < box[:, 1].max() for p in pushes), "the fingers still meet the box"
+    assert all(p.start[1] - fingers >= WALL_Y + P.WALL_MARGIN for p in along)
+    assert all(p.start[1] - fingers < box[:, 1].max() for p in along), "the fingers still meet the box"
+
+
+def test_a_drag_presses_on_the_top_under_its_fingertips_not_on_a_lone_high_point():
+    face = WALL_Y + 0.005
+    box = _box_at(face, depth=0.04, height=0.065)
+    noisy = np.vstack([box, [CENTRE_X, face + 0.02, FLOOR + 0.072]])  # one point 7 mm over the top, within TOP_BAND
+    drag = P.drag_for(noisy, np.zeros(len(noisy), int), 0, np.array([0.0, 1.0, 0.0]), "wall", 0, BIN)
+    assert drag.start[2] == pytest.approx(FLOOR + 0.065 - P.DRAG_PRESS, abs=1e-9)
+    assert P.hand_is_clear(drag, noisy, np.ones(len(noisy), bool), BIN)
+
+
+def test_a_drag_whose_hand_would_come_down_on_a_higher_part_of_its_object_or_another_is_not_offered():
+    face = WALL_Y + 0.005
+    box = _box_at(face, depth=0.04, height=0.065)
+    drag = P.drag_for(box, np.zeros(len(box), int), 0, np.array([0.0, 1.0, 0.0]), "wall", 0, BIN)
+    handle = _box_surface(np.array([CENTRE_X + 0.015, face, FLOOR + 0.065]), np.array([CENTRE_X + 0.025, face + 0.04, FLOOR + 0.11]))
+    assert not P.hand_is_clear(drag, np.vstack([box, handle]), np.ones(len(box) + len(handle), bool), BIN), \
+        "a part of its own 4.5 cm above the pressed top stands where a finger comes down"
+    overhang = handle + [0.0, 0.0, 0.01]
+    both = np.vstack([box, overhang])
+    assert not P.hand_is_clear(drag, both, np.arange(len(both)) < len(box), BIN), "another object's points in the hand's way"
 
 
 def test_the_segment_with_the_fewest_candidates_is_pushed_first():
@@ -191,4 +216,5 @@ def test_on_the_open_table_an_object_at_the_far_edge_is_pushed_back_in_by_a_hand
     assert inward[0].start[0] > far_edge, "the hand comes down beyond the table area's edge"
     walled = WorkcellConfig().bin
     walled.center_xy, walled.inner_size = list(table.center_xy), list(table.inner_size)
-    assert not [p for p in P.plan_pushes(box, NO_GRASPS, walled) if p.direction[0] < -0.99], "a wall leaves the hand no room"
+    walled_inward = [p for p in P.plan_pushes(box, NO_GRASPS, walled) if p.direction[0] < -0.99]
+    assert [p.contact for p in walled_inward] == [P.TOP], "a wall leaves the hand no room beside it: the box is dragged"

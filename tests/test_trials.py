@@ -490,21 +490,24 @@ _SUMMARY = {"successes": 0, "attempts": 0, "success_rate": 0.0, "completion_rate
 
 
 def test_the_report_counts_pushes_per_round_and_in_all_and_reads_them_back(tmp_path):
-    def push(index, outcome):
-        return AttemptRecord(index, outcome, "", 1.0, 2.0, kind="push", push_start=(0.5, -0.13, 0.02), push_end=(0.5, -0.07, 0.02))
+    def push(index, outcome, contact="side"):
+        return AttemptRecord(index, outcome, "", 1.0, 2.0, kind="push", push_start=(0.5, -0.13, 0.02), push_end=(0.5, -0.07, 0.02),
+                             push_contact=contact)
 
     rounds = [trials.RoundResult(0, 5, 2, 1, (AttemptRecord(0, "no_grasp", "", 0.0, 1.0), push(1, "pushed"),
-                                              AttemptRecord(2, "success", "", 2.0, 9.0), push(3, "push_failed")),
+                                              AttemptRecord(2, "success", "", 2.0, 9.0), push(3, "push_failed", "top")),
                                  9.0, 9.0, (), (1.0,) * 4, "test"),
               trials.RoundResult(1, 6, 2, 0, (AttemptRecord(0, "no_grasp", "", 0.0, 1.0),), 1.0, 1.0, (), (1.0,), "test")]
     opts = TrialOptions(rounds=2, objects=2, method="antipodal")
     report = json.loads(json.dumps(trials.build_report(opts, rounds, None, "test", load_workcell_config(), default_library()[:2])))
     assert report["pushes"] == 2 and report["push_failures"] == 1 and [r["pushes"] for r in report["per_round"]] == [2, 0]
+    assert report["drags"] == 1, "the push that pressed on the object's top is a drag"
     assert report["attempts"] == 1 and report["detections_without_grasp"] == 2 and report["successes"] == 1
     assert report["failures"]["no_grasp"] == 2 and report["push"] is True
     assert [e["kind"] for e in report["attempt_log"]] == ["grasp", "push", "grasp", "push", "grasp"]
     back = trials._rounds_from_report(report["per_round"], report["attempt_log"], "test")
     assert [len(r.records) for r in back] == [4, 1] and back[0].records[1] == rounds[0].records[1]
+    assert back[0].records[3].push_contact == "top"
 
 
 def test_a_round_pushes_when_detections_find_nothing_and_the_report_and_replay_hold_the_push(tmp_path, monkeypatch):

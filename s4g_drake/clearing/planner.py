@@ -323,7 +323,8 @@ class BinPickingPlanner(LeafSystem):
             hand_error_mm=hand[0], hand_error_deg=hand[1], in_cone=a.in_cone if a else None, target=a.target if a else -1,
             allowance=a.allowance if a else 0.0, grasp_width=plan.grasp.width if plan else None,
             kind=PUSH_KIND if push else GRASP,
-            push_start=tuple(push.start.tolist()) if push else (), push_end=tuple(push.end.tolist()) if push else ())
+            push_start=tuple(push.start.tolist()) if push else (), push_end=tuple(push.end.tolist()) if push else (),
+            push_contact=push.contact if push else "")
         return replace(s, attempt=None, records=s.records + (record,))
 
     def _observe(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
@@ -543,7 +544,8 @@ def after_failure(state: PlannerState, now: float, cause: str) -> PlannerState:
     if state.mode in (PUSH, STROKE) and a is not None and a.push is not None:
         push = a.push.push
         record = AttemptRecord(len(state.records), PUSH_FAILED, cause, start, now, planning_ms=a.timing[3], target=a.target,
-                               kind=PUSH_KIND, push_start=tuple(push.start.tolist()), push_end=tuple(push.end.tolist()))
+                               kind=PUSH_KIND, push_start=tuple(push.start.tolist()), push_end=tuple(push.end.tolist()),
+                               push_contact=push.contact)
     else:
         record = AttemptRecord(len(state.records), "simulation_error", cause, start, now)
     return PlannerState(entered=now, request=state.request, records=state.records + (record,))

@@ -39,8 +39,9 @@ class AttemptRecord:
 
     `kind` is "grasp" for a detection and the grasp it led to, "push" for a push (the module
     docstring): its `push_start` and `push_end` are where the closed hand's fingertips began and ended the
-    push (world xyz), `target` the object nearest the pushed segment's centroid, and `planning_ms` the
-    push's planning time.
+    push (world xyz), `push_contact` where they met the object ("side", or "top" for a drag; "" for a grasp
+    and in reports written before drags), `target` the object nearest the pushed segment's centroid, and
+    `planning_ms` the push's planning time.
     """
 
     index: int
@@ -70,6 +71,7 @@ class AttemptRecord:
     kind: str = GRASP
     push_start: tuple = ()
     push_end: tuple = ()
+    push_contact: str = ""
 
     @property
     def total_ms(self) -> float:

@@ -16,7 +16,8 @@ they finish; a round whose worker died twice is listed in the report's `failed_r
 With `max_pushes` > 0 (the default; `clear --no-push` sets 0, the paper's protocol), a detection without
 an executable grasp may push an object aside (s4g_drake.motion.push) before the next observation, at
 most `max_pushes` times a round; the pushes are records of their own (`kind` "push"), counted per round
-and in all (`pushes`, `push_failures`), and spend no attempt.
+and in all (`pushes`, `push_failures`, and `drags`: those that pressed on an object's top), and spend no
+attempt.
 
 With `sleep` (the default policy; `clear --no-sleep` sets None), resting objects away from the robot and
 from anything moving are put to sleep between simulator advances (s4g_drake.world.sleeping): locked and out
@@ -54,6 +55,7 @@ from s4g_drake.contact.judge import Judgement, judge_grasps, scene_judge
 from s4g_drake.executors import ExecutorSpec, Failure, Work, open_executor
 from s4g_drake.grasping.methods import ORACLES, make_proposer
 from s4g_drake.grasping.selection import SelectionPolicy, settings as selection_settings
+from s4g_drake.motion.push import TOP
 from s4g_drake.motion.reachability import ReachabilityChecker
 from s4g_drake.outputs import write_json_atomic
 from s4g_drake.world.config import WorkcellConfig
@@ -425,6 +427,7 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer, commi
         "pushing": {"attempts": sum(r.executed and r.allowance > 0 for r in records),
                     "successes": sum(r.outcome == "success" and r.allowance > 0 for r in records)},
         "pushes": push_count(tuple(records)), "push_failures": sum(r.kind == PUSH_KIND and r.outcome == PUSH_FAILED for r in records),
+        "drags": sum(r.kind == PUSH_KIND and r.push_contact == TOP for r in records),
         "timing_ms": {name: _stats([getattr(r, f"{name}_ms") for r in perceived])
                       for name in ("processing", "inference", "selection", "planning", "total")},
         "wall_per_attempt_s": _stats([w for w, r in zip(walls, records) if r.executed]),

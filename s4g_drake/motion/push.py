@@ -22,11 +22,19 @@ above w / 2μ, and the 12 × 3.8 × 6.7 cm box of the push test, pushed away fro
 
 A push is offered only where the cloud lets it (`hand_is_clear`): the hand's way down and its start
 clear every object point by HAND_CLEARANCE, its sweep clears the points of the other segments, the
-fingers' footprint stays inside the walls and the pushed segment stays inside them after the push. A
-box flush against a wall leaves the hand no room on the wall's side, so it can only be pushed along the
-wall or away from a neighbour. An open table (wall_height 0) has no walls: the hand may come down beyond
-the area's edge, so an object at the far edge, out of the arm's easy reach, is pushed back in. The IK,
-the timing and the workcell's collision checks are the grasps' (`ReachabilityChecker.plan_push`).
+fingers' footprint stays inside the walls and the pushed segment stays inside them after the push. An
+open table (wall_height 0) has no walls: the hand may come down beyond the area's edge, so an object at
+the far edge, out of the arm's easy reach, is pushed back in.
+
+An object flush against a wall or a neighbour leaves the hand no room on that side, and pushing it along
+the wall leaves it as stuck (a box against a wall kept no grasp through five pushes along it). Where
+the side push is not clear, the same direction is tried as a drag (`drag_for`, contact TOP): the closed
+fingertips come down on the middle of the segment's top, press DRAG_PRESS below the top the cloud shows
+under them, and slide the object along. The pads' friction on the object (1.0 against its 0.5, combined
+0.67) beats the floor's (0.5) once the press outweighs the object a few times over: in simulation a
+13 × 9 × 3.5 cm box of 0.2 kg dragged off a wall by 5.5 cm of the 6 cm stroke, upright. The checks are
+the push's, except that the fingertips may sink DRAG_PRESS into the dragged segment. The IK, the timing
+and the workcell's collision checks are the grasps' (`ReachabilityChecker.plan_push`).
 """
 
 from __future__ import annotations
@@ -57,6 +65,9 @@ SIDE_STEPS = (0.0, 0.01, -0.01, 0.02, -0.02)  # m: the hand's offsets across the
 SAME_DIRECTION_COS = np.cos(np.radians(30.0))
 REPUSH_RADIUS = 0.03  # m: a segment with a point this near where an earlier push ended holds the object it moved
 REVERSE_COS = np.cos(np.radians(60.0))  # a segment pushed before is not pushed back within this of the way it came
+DRAG_PRESS = 0.015  # m: a drag's fingertips press this far below the segment's top under them
+TOP_BAND = 0.01  # m: a segment's points this near its highest are its top, whose middle a drag presses on
+SIDE, TOP = "side", "top"  # where a push's fingertips meet the object: low on its side, or pressing on its top (a drag)
 UP = np.array([0.0, 0.0, 1.0])
 
 
@@ -64,8 +75,8 @@ UP = np.array([0.0, 0.0, 1.0])
 class Push:
     """One push: the closed hand's fingertips (the centre of their ends) come down to `start`, move to
     `end` along `direction` (a horizontal unit vector) and rise `lift`. `target` is the pushed segment's
-    centroid, `candidates` the method's grasps near it and `away_from` what it is pushed from ("wall" or
-    "segment")."""
+    centroid, `candidates` the method's grasps near it, `away_from` what it is pushed from ("wall" or
+    "segment") and `contact` where the fingertips meet it (SIDE, or TOP for a drag)."""
 
     start: np.ndarray
     end: np.ndarray
@@ -74,6 +85,7 @@ class Push:
     candidates: int
     away_from: str
     lift: float = LIFT
+    contact: str = SIDE
 
     def hand_poses(self) -> tuple[np.ndarray, np.ndarray]:
         """The grasp frame's pose (4, 4) at the start, and its twin turned 180° about the approach."""
@@ -158,6 +170,22 @@ def push_for(points: np.ndarray, labels: np.ndarray, label: int, direction: np.n
     return next((p for p in pushes if _fingers_inside(p, b)), pushes[0])
 
 
+def drag_for(points: np.ndarray, labels: np.ndarray, label: int, direction: np.ndarray, away_from: str, candidates: int,
+             b: BinConfig) -> Push:
+    """The drag of segment `label` along `direction`: the fingertips centred over the middle of its top (its
+    points within TOP_BAND of its highest), DRAG_PRESS below the surface under their footprint (the median
+    height of the points there within TOP_BAND of the highest; at least FLOOR_CLEARANCE above the floor)."""
+    own = points[labels == label]
+    centre = own[own[:, 2] >= own[:, 2].max() - TOP_BAND, :2].mean(axis=0)
+    relative = own[:, :2] - centre
+    along, across = relative @ direction[:2], relative @ np.cross(UP, direction)[:2]
+    under = own[(np.abs(along) <= GRIPPER.half_thickness) & (np.abs(across) <= PUSH_OPENING / 2 + GRIPPER.finger_width), 2]
+    under = under if len(under) else own[:, 2]
+    surface = np.median(under[under >= under.max() - TOP_BAND])
+    start = np.array([*centre, max(surface - DRAG_PRESS, b.floor_z + FLOOR_CLEARANCE)])
+    return Push(start, start + PUSH_TRAVEL * direction, direction, own.mean(axis=0), int(candidates), away_from, contact=TOP)
+
+
 def _earlier_pushes(points: np.ndarray, labels: np.ndarray, n: int, pushed: np.ndarray | None) -> list[np.ndarray]:
     """Per segment (n), the unit directions (M, 3) of the earlier pushes (`pushed`, (K, 2, 3): each one's
     fingertips' start and end) that ended within REPUSH_RADIUS (in xy) of one of its points."""
@@ -176,10 +204,13 @@ def _earlier_pushes(points: np.ndarray, labels: np.ndarray, n: int, pushed: np.n
 
 def hand_is_clear(push: Push, points: np.ndarray, pushed: np.ndarray, b: BinConfig) -> bool:
     """Whether the cloud lets the push happen (the module docstring): `points` are the object points,
-    `pushed` the mask of the pushed segment's."""
+    `pushed` the mask of the pushed segment's. A drag's hand may meet that segment's points up to TOP_BAND above the
+    surface it presses (the top's noise and curve), not higher."""
     relative = points - push.start
     along, across, height = relative @ push.direction, relative @ np.cross(UP, push.direction), relative[:, 2]
     down = _in_hand(along, across, height, 0.0, push.lift)
+    if push.contact == TOP:
+        down &= ~pushed | (height > DRAG_PRESS + TOP_BAND)
     swept = _in_hand(along, across, height, PUSH_TRAVEL, 0.0) & ~pushed
     return not (down.any() or swept.any()) and _inside_walls(push, points[pushed], b)
 
@@ -232,7 +263,8 @@ def plan_pushes(cloud: np.ndarray, grasps: GraspArray, b: BinConfig, pushed: np.
     (`pushed`, (K, 2, 3): each push's fingertips' start and end; they stop beside the object they moved)
     come after all others: a push that left its object without a grasp is not worth repeating while
     another object may gain from one. Nor is such a segment pushed back the way it came (within 60° of
-    an earlier push's reverse): that returns it to where it had no grasp."""
+    an earlier push's reverse): that returns it to where it had no grasp. A direction whose side push is
+    not clear is tried as a drag in its place."""
     points = object_points(np.asarray(cloud, float).reshape(-1, 3), b)
     labels = segment(points)
     points, labels = points[labels >= 0], labels[labels >= 0]  # the points of no segment are noise
@@ -246,6 +278,8 @@ def plan_pushes(cloud: np.ndarray, grasps: GraspArray, b: BinConfig, pushed: np.
             if np.any(earlier[label] @ direction < -REVERSE_COS):
                 continue
             push = push_for(points, labels, label, direction, away_from, counts[label], b)
+            if not hand_is_clear(push, points, mask, b):
+                push = drag_for(points, labels, label, direction, away_from, counts[label], b)
             if hand_is_clear(push, points, mask, b):
                 pushes.append(push)
     return pushes

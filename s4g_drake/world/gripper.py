@@ -222,20 +222,27 @@ class _GripperSdf:
         return self.g.palm_box()[1]
 
     def finger(self, side: str, sign: float) -> str:
-        """One finger link (structure box + friction pad) and its prismatic joint (the right one mimics the left)."""
+        """One finger link (structure box, the friction pad on its inner face and a pad on its tip) and its
+        prismatic joint (the right one mimics the left). The tip pad, pad_thickness deep, gives a push that
+        presses on an object's top (s4g_drake.motion.push's drag) the pads' grip: with the structure's
+        friction at the tip the drag's pull only equalled the floor's hold."""
         g = self.g
         pad_y = sign * g.pad_thickness / 2
         body_w = g.finger_width - g.pad_thickness
         body_y = sign * (g.pad_thickness + body_w / 2)
+        body_length = g.finger_length - g.pad_thickness
         half_pad = np.array([g.finger_length / 2, g.pad_thickness / 2, g.half_thickness])
-        half_body = np.array([g.finger_length / 2, body_w / 2, g.half_thickness])
+        half_body = np.array([body_length / 2, body_w / 2, g.half_thickness])
+        half_tip = np.array([g.pad_thickness / 2, body_w / 2, g.half_thickness])
         com = np.array([g.finger_length / 2, sign * g.finger_width / 2, 0])
         size = np.array([g.finger_length, g.finger_width, g.thickness])
         x = g.finger_length / 2
+        pad = compliant_contact(g.pad_modulus, 0.0)
         return f"""    <link name="{side}_finger">
 {inertial_xml(g.finger_mass, com, box_inertia(g.finger_mass, size))}
-{box_xml(f"{side}_pad", np.array([x, pad_y, 0]), 2 * half_pad, "0.1 0.1 0.1 1", g.pad_friction, compliant_contact(g.pad_modulus, 0.0))}
-{self.box_geometry(f"{side}_finger", np.array([x, body_y, 0]), half_body, g.body_friction, "0.6 0.6 0.65 1")}
+{box_xml(f"{side}_pad", np.array([x, pad_y, 0]), 2 * half_pad, "0.1 0.1 0.1 1", g.pad_friction, pad)}
+{box_xml(f"{side}_tip_pad", np.array([body_length + g.pad_thickness / 2, body_y, 0]), 2 * half_tip, "0.1 0.1 0.1 1", g.pad_friction, pad)}
+{self.box_geometry(f"{side}_finger", np.array([body_length / 2, body_y, 0]), half_body, g.body_friction, "0.6 0.6 0.65 1")}
     </link>
     <joint name="{side}_finger_joint" type="prismatic">
       <parent>palm</parent>

@@ -644,17 +644,14 @@ def test_the_push_planner_plans_a_reachable_push_off_the_wall_through_its_ports(
     assert empty.plan is None and empty.offered == 0
 
 
-def test_a_push_moves_a_box_off_a_wall_and_the_next_detection_finds_a_grasp_on_it(checker, pushed_box):
-    """A box standing WALL_GAP from the -y wall, its 3.8 cm across the wall: too close for a finger beside
-    it (the oracle, the contact model's labels on the true scene, has no grasp), room for the closed
-    hand's 2.4 cm side. The first detection finds nothing and the planner pushes it away from the wall;
-    it slides upright, and the next detection finds a grasp the arm can reach."""
-    box = [pushed_box]
-    cell = build_clearing_diagram(CONFIG, box, make_proposer("oracle", config=CONFIG), checker, dropoff_configurations(checker, CONFIG),
+def _box_off_the_wall_until_a_grasp(checker: ReachabilityChecker, box, size: tuple, gap: float):
+    """The oracle's clearing of `box` (of `size`), standing `gap` from the -y wall, run until the planner
+    approaches a grasp or 40 s pass: its planner state, the box's start and its pose then."""
+    cell = build_clearing_diagram(CONFIG, [box], make_proposer("oracle", config=CONFIG), checker, dropoff_configurations(checker, CONFIG),
                                   max_attempts=1)
     simulator = Simulator(cell.diagram)
     context = simulator.get_mutable_context()
-    start = RigidTransform([CONFIG.bin.center_xy[0], WALL_Y + WALL_GAP + PUSHED_BOX[1] / 2, CONFIG.bin.floor_z + PUSHED_BOX[2] / 2 + 0.001])
+    start = RigidTransform([CONFIG.bin.center_xy[0], WALL_Y + gap + size[1] / 2, CONFIG.bin.floor_z + size[2] / 2 + 0.001])
     cell.set_object_poses(context, start.GetAsMatrix4()[None])
     simulator.Initialize()
     planner_context = cell.planner.GetMyContextFromRoot(context)
@@ -662,12 +659,21 @@ def test_a_push_moves_a_box_off_a_wall_and_the_next_detection_finds_a_grasp_on_i
     while state.mode != "approach" and context.get_time() < 40.0:
         simulator.AdvanceTo(context.get_time() + 0.5)
         state = cell.planner.planner_state(planner_context)
-    assert [(r.kind, r.outcome) for r in state.records][:2] == [("grasp", "no_grasp"), ("push", "pushed")], state.records
-    assert state.mode == "approach", ("the detection after the push found a reachable grasp", [(r.kind, r.outcome, r.cause) for r in state.records])
+    return state, start.translation(), cell.object_poses(context)[0]
+
+
+def test_a_push_moves_a_box_off_a_wall_and_the_next_detection_finds_a_grasp_on_it(checker, pushed_box):
+    """A box standing WALL_GAP from the -y wall, its 3.8 cm across the wall: too close for a finger beside
+    it (the oracle, the contact model's labels on the true scene, has no grasp), room for the closed
+    hand's 2.4 cm side. The first detection finds nothing and the planner pushes it away from the wall;
+    it slides upright, and the next detection finds a grasp the arm can reach."""
+    state, start, after = _box_off_the_wall_until_a_grasp(checker, pushed_box, PUSHED_BOX, WALL_GAP)
+    records = [(r.kind, r.outcome, r.push_contact) for r in state.records]
+    assert records[:2] == [("grasp", "no_grasp", ""), ("push", "pushed", "side")], records
+    assert state.mode == "approach", ("the detection after the push found a reachable grasp", records)
     push = state.records[1]
     assert push.push_end[1] - push.push_start[1] > 0.05 and push.target == 0
-    after = cell.object_poses(context)[0]
-    assert after[1, 3] - start.translation()[1] > 0.03, "the box is farther from the wall"
+    assert after[1, 3] - start[1] > 0.03, "the box is farther from the wall"
     assert after[2, 2] > 0.99, "and still upright"
 
 
@@ -679,25 +685,13 @@ def test_a_box_flush_against_a_wall_is_dragged_off_it_and_a_later_detection_find
     no grasp and the planner drags it, the closed fingertips pressing on its top. It slides off the wall
     and a detection after the drag finds a grasp the arm can reach."""
     box = make_box_object(tmp_path, DRAGGED_BOX, name="dragged_box", mass=0.1)
-    cell = build_clearing_diagram(CONFIG, [box], make_proposer("oracle", config=CONFIG), checker, dropoff_configurations(checker, CONFIG),
-                                  max_attempts=1)
-    simulator = Simulator(cell.diagram)
-    context = simulator.get_mutable_context()
-    start = RigidTransform([CONFIG.bin.center_xy[0], WALL_Y + 0.002 + DRAGGED_BOX[1] / 2, CONFIG.bin.floor_z + DRAGGED_BOX[2] / 2 + 0.001])
-    cell.set_object_poses(context, start.GetAsMatrix4()[None])
-    simulator.Initialize()
-    planner_context = cell.planner.GetMyContextFromRoot(context)
-    state = cell.planner.planner_state(planner_context)
-    while state.mode != "approach" and context.get_time() < 40.0:
-        simulator.AdvanceTo(context.get_time() + 0.5)
-        state = cell.planner.planner_state(planner_context)
+    state, start, after = _box_off_the_wall_until_a_grasp(checker, box, DRAGGED_BOX, 0.002)
     records = [(r.kind, r.outcome, r.push_contact) for r in state.records]
     assert records[:2] == [("grasp", "no_grasp", ""), ("push", "pushed", "top")], records
     assert state.mode == "approach", ("a detection after the drag found a reachable grasp", records)
     drag = state.records[1]
     assert drag.push_end[1] - drag.push_start[1] > 0.05 and drag.push_start[2] > CONFIG.bin.floor_z + DRAGGED_BOX[2] / 2
-    after = cell.object_poses(context)[0]
-    assert after[1, 3] - start.translation()[1] > 0.01, "the box is farther from the wall"
+    assert after[1, 3] - start[1] > 0.01, "the box is farther from the wall"
 
 
 # --- Ports -----------------------------------------------------------------------------------------

@@ -118,6 +118,15 @@ def test_a_drag_presses_on_the_top_under_its_fingertips_not_on_a_lone_high_point
     assert P.hand_is_clear(drag, noisy, np.ones(len(noisy), bool), BIN)
 
 
+def test_an_object_too_thin_to_press_on_is_not_dragged():
+    face = WALL_Y + 0.005
+    thin = _box_at(face, depth=0.04, height=0.02)
+    assert P.drag_for(thin, np.zeros(len(thin), int), 0, np.array([0.0, 1.0, 0.0]), "wall", 0, BIN) is None
+    assert all(p.contact == P.SIDE for p in P.plan_pushes(thin, NO_GRASPS, BIN))
+    thick = _box_at(face, depth=0.04, height=0.025 + P.DRAG_PRESS)
+    assert P.drag_for(thick, np.zeros(len(thick), int), 0, np.array([0.0, 1.0, 0.0]), "wall", 0, BIN) is not None
+
+
 def test_a_drag_whose_hand_would_come_down_on_a_higher_part_of_its_object_or_another_is_not_offered():
     face = WALL_Y + 0.005
     box = _box_at(face, depth=0.04, height=0.065)

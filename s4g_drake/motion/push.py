@@ -29,12 +29,14 @@ the far edge, out of the arm's easy reach, is pushed back in.
 An object flush against a wall or a neighbour leaves the hand no room on that side, and pushing it along
 the wall leaves it as stuck (a box against a wall kept no grasp through five pushes along it). Where
 the side push is not clear, the same direction is tried as a drag (`drag_for`, contact TOP): the closed
-fingertips come down on the middle of the segment's top, press DRAG_PRESS below the top the cloud shows
-under them, and slide the object along. The pads' friction on the object (1.0 against its 0.5, combined
-0.67) beats the floor's (0.5) once the press outweighs the object a few times over: in simulation a
-13 × 9 × 3.5 cm box of 0.2 kg dragged off a wall by 5.5 cm of the 6 cm stroke, upright. The checks are
-the push's, except that the fingertips may sink DRAG_PRESS into the dragged segment. The IK, the timing
-and the workcell's collision checks are the grasps' (`ReachabilityChecker.plan_push`).
+fingertips come down on the middle of the segment's top, aimed DRAG_PRESS below the top the cloud shows
+under them, and slide the object along. Objects too thin to press on that deep are not dragged. The fingertips' pads (μ 1.0 on the objects' 0.6: 0.75 combined)
+beat the floor's hold (0.55) once the press is about three times the object's weight. The arm's
+stiffness under the press bends the stroke: in simulation a 12 × 6 × 3 cm box of 0.1 kg, 2 mm from a
+wall, moved 2-4 cm off it and 6-8 cm along it, and the next detection found a grasp. The checks are the
+push's, except that the hand may meet the dragged segment's points up to TOP_BAND above the pressed
+surface. The IK, the timing and the workcell's collision checks are the grasps'
+(`ReachabilityChecker.plan_push`).
 """
 
 from __future__ import annotations
@@ -171,10 +173,12 @@ def push_for(points: np.ndarray, labels: np.ndarray, label: int, direction: np.n
 
 
 def drag_for(points: np.ndarray, labels: np.ndarray, label: int, direction: np.ndarray, away_from: str, candidates: int,
-             b: BinConfig) -> Push:
+             b: BinConfig) -> Push | None:
     """The drag of segment `label` along `direction`: the fingertips centred over the middle of its top (its
     points within TOP_BAND of its highest), DRAG_PRESS below the surface under their footprint (the median
-    height of the points there within TOP_BAND of the highest; at least FLOOR_CLEARANCE above the floor)."""
+    height of the points there within TOP_BAND of the highest). None when that is less than FLOOR_CLEARANCE
+    above the floor: on a plate or a thin flat item the fingertips would meet its rim or edge, not press
+    on it (the oracle's drags of a plate moved it 2-22 mm, four times in a round)."""
     own = points[labels == label]
     centre = own[own[:, 2] >= own[:, 2].max() - TOP_BAND, :2].mean(axis=0)
     relative = own[:, :2] - centre
@@ -182,7 +186,9 @@ def drag_for(points: np.ndarray, labels: np.ndarray, label: int, direction: np.n
     under = own[(np.abs(along) <= GRIPPER.half_thickness) & (np.abs(across) <= PUSH_OPENING / 2 + GRIPPER.finger_width), 2]
     under = under if len(under) else own[:, 2]
     surface = np.median(under[under >= under.max() - TOP_BAND])
-    start = np.array([*centre, max(surface - DRAG_PRESS, b.floor_z + FLOOR_CLEARANCE)])
+    if surface - DRAG_PRESS < b.floor_z + FLOOR_CLEARANCE:
+        return None
+    start = np.array([*centre, surface - DRAG_PRESS])
     return Push(start, start + PUSH_TRAVEL * direction, direction, own.mean(axis=0), int(candidates), away_from, contact=TOP)
 
 
@@ -280,6 +286,6 @@ def plan_pushes(cloud: np.ndarray, grasps: GraspArray, b: BinConfig, pushed: np.
             push = push_for(points, labels, label, direction, away_from, counts[label], b)
             if not hand_is_clear(push, points, mask, b):
                 push = drag_for(points, labels, label, direction, away_from, counts[label], b)
-            if hand_is_clear(push, points, mask, b):
+            if push is not None and hand_is_clear(push, points, mask, b):
                 pushes.append(push)
     return pushes

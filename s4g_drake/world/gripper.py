@@ -241,7 +241,7 @@ class _GripperSdf:
         return f"""    <link name="{side}_finger">
 {inertial_xml(g.finger_mass, com, box_inertia(g.finger_mass, size))}
 {box_xml(f"{side}_pad", np.array([x, pad_y, 0]), 2 * half_pad, "0.1 0.1 0.1 1", g.pad_friction, pad)}
-{box_xml(f"{side}_tip_pad", np.array([body_length + g.pad_thickness / 2, body_y, 0]), 2 * half_tip, "0.1 0.1 0.1 1", g.pad_friction, pad)}
+{box_xml(f"{side}_fingertip", np.array([body_length + g.pad_thickness / 2, body_y, 0]), 2 * half_tip, "0.1 0.1 0.1 1", g.pad_friction, pad)}
 {self.box_geometry(f"{side}_finger", np.array([body_length / 2, body_y, 0]), half_body, g.body_friction, "0.6 0.6 0.65 1")}
     </link>
     <joint name="{side}_finger_joint" type="prismatic">

@@ -30,8 +30,9 @@ An object flush against a wall or a neighbour leaves the hand no room on that si
 the wall leaves it as stuck (a box against a wall kept no grasp through five pushes along it). Where
 the side push is not clear, the same direction is tried as a drag (`drag_for`, contact TOP): the closed
 fingertips come down on the middle of the segment's top, aimed DRAG_PRESS below the top the cloud shows
-under them, and slide the object along. Objects too thin to press on that deep are not dragged. The fingertips' pads (μ 1.0 on the objects' 0.6: 0.75 combined)
-beat the floor's hold (0.55) once the press is about three times the object's weight. The arm's
+under them, and slide the object along; objects too thin to press on that deep are not dragged. The
+fingertips' pads (μ 1.0 on the objects' 0.6: 0.75 combined) beat the floor's hold (0.55) once the press
+is about three times the object's weight. The arm's
 stiffness under the press bends the stroke: in simulation a 12 × 6 × 3 cm box of 0.1 kg, 2 mm from a
 wall, moved 2-4 cm off it and 6-8 cm along it, and the next detection found a grasp. The checks are the
 push's, except that the hand may meet the dragged segment's points up to TOP_BAND above the pressed
@@ -67,7 +68,7 @@ SIDE_STEPS = (0.0, 0.01, -0.01, 0.02, -0.02)  # m: the hand's offsets across the
 SAME_DIRECTION_COS = np.cos(np.radians(30.0))
 REPUSH_RADIUS = 0.03  # m: a segment with a point this near where an earlier push ended holds the object it moved
 REVERSE_COS = np.cos(np.radians(60.0))  # a segment pushed before is not pushed back within this of the way it came
-DRAG_PRESS = 0.015  # m: a drag's fingertips press this far below the segment's top under them
+DRAG_PRESS = 0.015  # m: a drag aims its fingertips this far below the segment's top under them (1 cm left a box in place)
 TOP_BAND = 0.01  # m: a segment's points this near its highest are its top, whose middle a drag presses on
 SIDE, TOP = "side", "top"  # where a push's fingertips meet the object: low on its side, or pressing on its top (a drag)
 UP = np.array([0.0, 0.0, 1.0])

@@ -199,7 +199,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="never push an object aside when a detection finds no executable grasp (the paper's plain protocol)")
     clear.add_argument("--no-sleep", action="store_true", help=NO_SLEEP_HELP)
     clear.add_argument("--max-pushes", type=_non_negative_int, default=None,
-                       help=f"pushes a round may make when detections find no executable grasp (default {MAX_PUSHES}; 0: none)")
+                       help=f"pushes a round may make when detections find no executable grasp, drags of objects flush against "
+                            f"a wall included (default {MAX_PUSHES}; 0: none)")
     clear.add_argument("--method", default="s4g", help="s4g, antipodal, gpd3, gpd12, pointnetgpd, or an oracle reading the true scene "
                        "(s4g_drake.grasping.oracle): oracle (its labels) or oracle-plain (every grasp the contact model accepts)")
     clear.add_argument("--checkpoint", type=Path, default=None, help="the method's checkpoint (default: models/checkpoints/<method>.pt; s4g_cpu.pt for s4g)")

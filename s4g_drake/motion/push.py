@@ -63,6 +63,7 @@ HAND_CLEARANCE = 0.003  # m: the hand starts this far from the pushed side and k
 LIFT = 0.12  # m: the hand comes down to the start and leaves the end along vertical lines this long
 HEIGHT_FRACTION = 0.2  # of the segment's height above the floor: where the fingertips push (the module docstring)
 PUSH_OPENING = 0.01  # m: the pads' gap the push's checks give the closed hand (touching pads would be a collision to IK)
+FINGERS_HALF_WIDTH = PUSH_OPENING / 2 + GRIPPER.finger_width  # m: the closed fingers' half-extent across the push
 DIRECTIONS = 3  # directions tried per segment, away from its nearest obstacles
 SIDE_STEPS = (0.0, 0.01, -0.01, 0.02, -0.02)  # m: the hand's offsets across the push from the segment's middle, in the order tried
 SAME_DIRECTION_COS = np.cos(np.radians(30.0))
@@ -184,7 +185,7 @@ def drag_for(points: np.ndarray, labels: np.ndarray, label: int, direction: np.n
     centre = own[own[:, 2] >= own[:, 2].max() - TOP_BAND, :2].mean(axis=0)
     relative = own[:, :2] - centre
     along, across = relative @ direction[:2], relative @ np.cross(UP, direction)[:2]
-    under = own[(np.abs(along) <= GRIPPER.half_thickness) & (np.abs(across) <= PUSH_OPENING / 2 + GRIPPER.finger_width), 2]
+    under = own[(np.abs(along) <= GRIPPER.half_thickness) & (np.abs(across) <= FINGERS_HALF_WIDTH), 2]
     under = under if len(under) else own[:, 2]
     surface = np.median(under[under >= under.max() - TOP_BAND])
     if surface - DRAG_PRESS < b.floor_z + FLOOR_CLEARANCE:
@@ -226,10 +227,9 @@ def _in_hand(along: np.ndarray, across: np.ndarray, height: np.ndarray, travel: 
     """Mask of the points inside the closed hand (fingers and palm, grown by HAND_CLEARANCE) as it sweeps
     `travel` along the push from its start, or `rise` up from it; coordinates from the start's fingertips."""
     c, t = HAND_CLEARANCE, GRIPPER.half_thickness
-    fingers = PUSH_OPENING / 2 + GRIPPER.finger_width
     length, palm = GRIPPER.finger_length, GRIPPER.palm_depth
     ahead = (along >= -t - c) & (along <= travel + t + c)
-    in_fingers = (np.abs(across) <= fingers + c) & (height >= -c) & (height <= length + rise)
+    in_fingers = (np.abs(across) <= FINGERS_HALF_WIDTH + c) & (height >= -c) & (height <= length + rise)
     in_palm = (np.abs(across) <= GRIPPER.half_outer_width + c) & (height >= length - c) & (height <= length + palm + rise + c)
     return ahead & (in_fingers | in_palm)
 
@@ -245,7 +245,7 @@ def _fingers_inside(push: Push, b: BinConfig) -> bool:
     if b.wall_height <= 0:
         return True
     lateral = np.cross(UP, push.direction)[:2]
-    half = np.array([GRIPPER.half_thickness, PUSH_OPENING / 2 + GRIPPER.finger_width])
+    half = np.array([GRIPPER.half_thickness, FINGERS_HALF_WIDTH])
     corners = [tip[:2] + sa * half[0] * push.direction[:2] + sb * half[1] * lateral
                for tip in (push.start, push.end) for sa in (-1, 1) for sb in (-1, 1)]
     return _inside(np.array(corners), b)

@@ -178,6 +178,31 @@ def test_a_full_successful_attempt():
     assert rig.run(0.4) == "done"
 
 
+def test_the_hand_opens_to_the_grasp_s_pre_grasp_opening_and_fully_to_release():
+    """A narrow grasp approaches at its width plus the margins; an object turned in the grip can span more,
+    so the release opens the hand fully."""
+    rig = Rig()
+    rig.plan = replace(rig.plan, grasp=Grasp(rig.plan.grasp.pose, 0.9, 0.02))
+    rig.run(0.4)
+    rig.trajectory(done=False, command_id=-1)
+    rig.perceive()
+    assert rig.run(0.1) == "approach"
+    gripper = rig.planner.get_gripper_command_output_port()
+    assert GRIPPER.pregrasp_opening(0.02) < GRIPPER.max_opening
+    assert gripper.Eval(rig.context)[0] == pytest.approx(GRIPPER.pregrasp_opening(0.02) / 2)
+    rig.finish_motion()
+    rig.run(0.1)
+    rig.fingers([0.01, 0.01, 0.0, 0.0])
+    rig.run(TIMING.close_time + 0.1)
+    rig.move_object(IN_BIN + [0, 0, 0.15])
+    rig.finish_motion()
+    assert rig.run(0.1) == "carry" and gripper.Eval(rig.context)[0] == 0.0
+    rig.move_object(IN_DROPOFF)
+    rig.finish_motion()
+    assert rig.run(0.1) == "release"
+    assert gripper.Eval(rig.context)[0] == pytest.approx(GRIPPER.max_opening / 2)
+
+
 def test_the_fingers_close_along_a_ramp_at_the_gripper_speed():
     rig = _at_approach()
     rig.finish_motion()

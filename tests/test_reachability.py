@@ -137,6 +137,18 @@ def test_the_hand_goes_to_the_grasp_not_to_the_edge_of_the_tolerance(workcell, f
     assert max(errors[(0.0, 0.0)]) > 1.0
 
 
+def test_a_narrow_grasp_beside_a_wall_is_planned_with_the_hand_at_its_pre_grasp_opening(checker, workcell):
+    """Fingers across the -y wall's normal, 5.5 cm from it, low in the bin: at the grasp's pre-grasp opening
+    (2 cm + 1 cm a side) the outer finger clears the wall by 12 mm; fully open it would reach 10 mm into it."""
+    grasp = top_down([workcell.bin.center_xy[0], -workcell.bin.inner_size[1] / 2 + 0.055,
+                      workcell.bin.floor_z + GRIPPER.finger_length + 0.02])
+    grasp = Grasp(grasp.pose, 1.0, 0.02)
+    assert GRIPPER.pregrasp_opening(grasp.width) / 2 + GRIPPER.finger_width < 0.055 - checker.min_distance
+    assert checker.plan(grasp, HOME) is not None
+    assert ReachabilityChecker(workcell, finger_opening=GRIPPER.max_opening).plan(grasp, HOME) is None
+    assert checker.plan(Grasp(grasp.pose, 1.0, GRIPPER.max_opening - 2 * GRIPPER.pregrasp_margin), HOME) is None
+
+
 def test_grasp_far_outside_the_workspace_is_rejected(checker):
     assert checker.plan(top_down([2.0, 0.0, 0.12]), HOME) is None
 

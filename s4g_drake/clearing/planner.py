@@ -257,8 +257,9 @@ class BinPickingPlanner(LeafSystem):
 
     def _calc_gripper(self, context: Context, output: BasicVector) -> None:
         """Open: both fingers at half the opening, the attempt's pre-grasp opening while it has a planned
-        grasp (GRIPPER.pregrasp_opening of its width), else the full one. Closing: a ramp at
-        GRIPPER.finger_speed from there down to 0.
+        grasp (GRIPPER.pregrasp_opening of its width), else the full one; the release opens fully, since an
+        object turned in the grip can span more than the pre-grasp opening and stay wedged between the
+        pads. Closing: a ramp at GRIPPER.finger_speed from there down to 0.
 
         The ramp keeps the fingers at a real gripper's speed; a step to 0 let the PD drive slam them
         shut at about 0.8 m/s, which knocked light objects out of the hand before it could squeeze.
@@ -274,7 +275,9 @@ class BinPickingPlanner(LeafSystem):
     def _opening(s: PlannerState) -> float:
         """The pad-to-pad opening the open hand holds now (see `_calc_gripper`)."""
         plan = s.attempt.plan if s.attempt is not None else None
-        return float(GRIPPER.pregrasp_opening(plan.grasp.width)) if plan is not None else GRIPPER.max_opening
+        if plan is None or s.mode == RELEASE:
+            return GRIPPER.max_opening
+        return float(GRIPPER.pregrasp_opening(plan.grasp.width))
 
     def _update(self, context: Context, state: State) -> None:
         current = self.planner_state(context)

@@ -157,8 +157,12 @@ class ReachabilityChecker:
     grasps, 200 kept all but one of the 30 reachable grasps and cut the mean time spent on an
     unreachable one from 0.31 s to 0.09 s.
 
-    The IK hand's fingers stand `finger_opening` apart (the gripper's full opening by default, as a grasp
-    approaches); a checker for pushes holds them nearly closed (`push.PUSH_OPENING`).
+    The IK hand's fingers stand as the executed hand's do. By default (`finger_opening` None) a grasp is
+    planned with them at its pre-grasp opening (`GRIPPER.pregrasp_opening` of its width), the opening the
+    planner commands, and every other query with them fully open. A wider IK hand would refuse grasps
+    whose fingers clear a wall only at their sized opening: of the 7 admissible grasps on a plate a bin
+    round left against a wall, the full-open hand reached none and the sized one 2. A checker for
+    pushes holds them nearly closed (`finger_opening=push.PUSH_OPENING`) throughout.
     """
 
     def __init__(
@@ -172,7 +176,7 @@ class ReachabilityChecker:
         max_joint_step: float = 0.3,
         max_iterations: int = 200,
         pose_weights: tuple[float, float] = POSE_WEIGHTS,
-        finger_opening: float = GRIPPER.max_opening,
+        finger_opening: float | None = None,
     ):
         self.min_distance = float(min_distance)
         self.approach_distance = float(approach_distance)
@@ -192,7 +196,8 @@ class ReachabilityChecker:
         self._diagram_context = self._diagram.CreateDefaultContext()
         self._context = plant.GetMyMutableContextFromRoot(self._diagram_context)
         self._grasp_frame = plant.GetFrameByName("grasp_frame", self._robot.gripper)
-        self._fingers_open = np.full(plant.num_positions(self._robot.gripper), finger_opening / 2)
+        self._finger_opening = finger_opening
+        self._fingers_open = self._finger_positions(GRIPPER.max_opening if finger_opening is None else finger_opening)
         self._finger_indices = self._position_indices(self._robot.gripper)
         over_bin = np.array([*config.bin.center_xy, config.bin.floor_z + SEED_HEIGHT])
         self._extra_seeds = [q for q in [self.configuration_above(over_bin, np.asarray(ARM.home))] if q is not None]
@@ -206,6 +211,16 @@ class ReachabilityChecker:
         plan holds a clear carry to each of them.
         """
         q_seed = np.asarray(q_seed, float)
+        if self._finger_opening is not None:
+            return self._plan_grasp(grasp, q_seed, releases)
+        held, self._fingers_open = self._fingers_open, self._finger_positions(float(GRIPPER.pregrasp_opening(grasp.width)))
+        try:
+            return self._plan_grasp(grasp, q_seed, releases)
+        finally:
+            self._fingers_open = held
+
+    def _plan_grasp(self, grasp: Grasp, q_seed: np.ndarray, releases: np.ndarray | None) -> GraspPlan | None:
+        """`plan` with the fingers as they stand now."""
         solved = []
         for candidate in (grasp, grasp.symmetric()):
             q = self._solve_from_seeds(candidate.pose, q_seed)
@@ -399,6 +414,10 @@ class ReachabilityChecker:
         self.plant.SetPositionsInArray(self._robot.arm, np.asarray(q_arm, float), q)
         self.plant.SetPositionsInArray(self._robot.gripper, self._fingers_open, q)
         return q
+
+    def _finger_positions(self, opening: float) -> np.ndarray:
+        """The gripper's joint positions with the pads `opening` apart."""
+        return np.full(self.plant.num_positions(self._robot.gripper), opening / 2)
 
     def _position_indices(self, instance) -> np.ndarray:
         """Where a model instance's joint positions sit in the plant's position vector."""

@@ -442,6 +442,32 @@ def test_an_object_lost_after_the_lift_says_where_the_carry_left_it(at_carry_end
     assert (record.outcome, record.cause) == ("slipped", cause)
 
 
+def test_a_released_object_still_over_the_drop_off_bin_is_waited_for_until_it_lands_or_the_timeout():
+    """At the release's first look the object may still be falling, in the hand or on the rim: the planner
+    waits for it while it is over the bin, and calls it lost only where it is still not in at the timeout
+    (an object beside the bin is lost at the first look: `test_an_object_lost_after_the_lift_says_...`)."""
+    for lands in (True, False):
+        rig = _at_approach(hand_frame=(0, np.eye(4)))
+        rig.finish_motion()
+        rig.run(TIMING.arrival_timeout + 0.1)
+        rig.fingers([0.02, 0.02, 0.0, 0.0])
+        rig.run(TIMING.close_time + 0.1)
+        rig.move_object(IN_BIN + [0, 0, 0.15])
+        rig.finish_motion()
+        rig.run(0.1)
+        rig.move_object(IN_DROPOFF + [0.0, 0.0, 0.25])
+        rig.finish_motion()
+        assert rig.run(0.1) == "release"
+        assert rig.run(TIMING.release_time + 0.2) == "release", "still above the bin: waited for"
+        if lands:
+            rig.move_object(IN_DROPOFF)
+            assert rig.run(0.1) == "return"
+            assert rig.planner.records(rig.context)[-1].outcome == "success"
+        else:
+            assert rig.run(TIMING.release_timeout - TIMING.release_time) == "return"
+            assert (rig.planner.records(rig.context)[-1].outcome, rig.planner.records(rig.context)[-1].cause) == ("slipped", LOST_CAUSES["over"])
+
+
 PUSH = Push(IN_BIN - [0.0, 0.04, 0.03], IN_BIN + [0.0, 0.02, -0.03], np.array([0.0, 1.0, 0.0]), IN_BIN, 0, "wall")
 PUSH_PLAN = PushPlan(PUSH, np.vstack([HOME + 0.02, HOME + 0.03]), np.vstack([HOME + 0.04, HOME + 0.05]),
                      np.vstack([HOME + 0.06, HOME + 0.07]))

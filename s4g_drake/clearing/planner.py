@@ -65,6 +65,7 @@ from s4g_drake.world.gripper import GRIPPER
 MAX_IDLE = 3
 MAX_PUSHES = 5  # pushes a round may make (the clearing's default)
 HELD_RADIUS = 0.15  # m: an object whose origin is this near the grasp frame is still in the hand (objects ≤ 0.2 m across)
+RIM_MARGIN = 0.05  # m beyond the drop-off bin's walls where a released object may still be falling in (on the rim, say)
 OBSERVE, DETECT, APPROACH, CLOSE, LIFT, CARRY, RELEASE, RETURN, DONE, PUSH, STROKE = (
     "observe", "detect", "approach", "close", "lift", "carry", "release", "return", "done", "push", "stroke")
 
@@ -75,7 +76,9 @@ class PlannerTiming:
     fraction of the arm's limits a carry moves at (`ArmSpec.slowed`), as a robot slows with a payload:
     carries and releases lost 12 of the oracle's 145 attempts in the reports at full speed, and a replayed
     drop held at 0.6 (docs/benchmarks.md). `arrival_tolerance` (mm, degrees) and `arrival_timeout` (s):
-    how near the grasp the hand must be before closing, and the longest wait for it (`_arrived`)."""
+    how near the grasp the hand must be before closing, and the longest wait for it (`_arrived`). A
+    released object is judged `release_time` after the hand opens, or, while it is still over the drop-off
+    bin or on its rim (in the hand, falling, rolling off a wall's top), up to `release_timeout`."""
 
     period: float = 0.05
     observe_settle: float = 0.3
@@ -83,6 +86,7 @@ class PlannerTiming:
     min_close_time: float = 0.3
     stopped_speed: float = 0.002
     release_time: float = 0.8
+    release_timeout: float = 3.0
     motion_timeout: float = 25.0
     detect_timeout: float = 2.0
     empty_opening: float = 0.004
@@ -495,6 +499,12 @@ class BinPickingPlanner(LeafSystem):
             return "short"
         return "dropped"
 
+    def _over_dropoff(self, xyz: np.ndarray) -> bool:
+        """Whether `xyz` lies over the drop-off bin's footprint, its walls and RIM_MARGIN beyond them, at any height."""
+        b = self.dropoff_bin
+        reach = 0.5 * np.asarray(b.inner_size) + b.wall_thickness + RIM_MARGIN
+        return bool(np.all(np.abs(xyz[:2] - np.asarray(b.center_xy)) <= reach))
+
     def _grasp_frame(self, context: Context) -> np.ndarray:
         """X_W(grasp frame) (4, 4) from `body_poses` and `hand_frame`."""
         body, X_BG = self.hand_frame
@@ -503,8 +513,11 @@ class BinPickingPlanner(LeafSystem):
     def _release(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
         if elapsed < self.timing.release_time:
             return s
-        delivered = set(np.flatnonzero(self._in_box(self._positions(context), self.dropoff_bin)).tolist())
+        positions = self._positions(context)
+        delivered = set(np.flatnonzero(self._in_box(positions, self.dropoff_bin)).tolist())
         new = delivered - s.attempt.delivered_before
+        if s.attempt.target not in new and elapsed < self.timing.release_timeout and self._over_dropoff(positions[s.attempt.target]):
+            return s
         if s.attempt.target in new:
             outcome = "multiple_objects" if len(new) > 1 else "success"
             s = self._end(s, context, outcome, f"{len(new)} objects delivered" if len(new) > 1 else "")

@@ -417,13 +417,8 @@ def test_a_plan_with_carries_to_other_releases_is_refused():
 HAND_AT = np.array([-0.33, -0.22, 0.37])
 
 
-@pytest.mark.parametrize("at_carry_end, cause", [
-    (IN_DROPOFF + [0.0, 0.0, 0.2], LOST_CAUSES["over"]),
-    (np.array([0.45, -0.45, 0.02]), LOST_CAUSES["dropped"]),
-    (IN_BIN + [0.1, 0.1, 0.07], LOST_CAUSES["dropped"]),  # fell back onto the clutter, above the drop-off bin's rim height
-    (HAND_AT + [-0.04, 0.0, -0.12], LOST_CAUSES["short"]),  # in the hand, but the hand never got over the drop-off bin
-])
-def test_an_object_lost_after_the_lift_says_where_the_carry_left_it(at_carry_end, cause):
+def _carrying() -> Rig:
+    """A rig (with a hand frame) whose grasp closed and lifted its object, now carrying it."""
     rig = _at_approach(hand_frame=(0, np.eye(4)))
     rig.finish_motion()
     rig.run(TIMING.arrival_timeout + 0.1)
@@ -432,6 +427,17 @@ def test_an_object_lost_after_the_lift_says_where_the_carry_left_it(at_carry_end
     rig.move_object(IN_BIN + [0, 0, 0.15])
     rig.finish_motion()
     assert rig.run(0.1) == "carry"
+    return rig
+
+
+@pytest.mark.parametrize("at_carry_end, cause", [
+    (IN_DROPOFF + [0.0, 0.0, 0.2], LOST_CAUSES["over"]),
+    (np.array([0.45, -0.45, 0.02]), LOST_CAUSES["dropped"]),
+    (IN_BIN + [0.1, 0.1, 0.07], LOST_CAUSES["dropped"]),  # fell back onto the clutter, above the drop-off bin's rim height
+    (HAND_AT + [-0.04, 0.0, -0.12], LOST_CAUSES["short"]),  # in the hand, but the hand never got over the drop-off bin
+])
+def test_an_object_lost_after_the_lift_says_where_the_carry_left_it(at_carry_end, cause):
+    rig = _carrying()
     rig.hand = RigidTransform(HAND_AT)
     rig.move_object(at_carry_end)
     rig.finish_motion()
@@ -447,14 +453,7 @@ def test_a_released_object_still_over_the_drop_off_bin_is_waited_for_until_it_la
     waits for it while it is over the bin, and calls it lost only where it is still not in at the timeout
     (an object beside the bin is lost at the first look: `test_an_object_lost_after_the_lift_says_...`)."""
     for lands in (True, False):
-        rig = _at_approach(hand_frame=(0, np.eye(4)))
-        rig.finish_motion()
-        rig.run(TIMING.arrival_timeout + 0.1)
-        rig.fingers([0.02, 0.02, 0.0, 0.0])
-        rig.run(TIMING.close_time + 0.1)
-        rig.move_object(IN_BIN + [0, 0, 0.15])
-        rig.finish_motion()
-        rig.run(0.1)
+        rig = _carrying()
         rig.move_object(IN_DROPOFF + [0.0, 0.0, 0.25])
         rig.finish_motion()
         assert rig.run(0.1) == "release"
@@ -465,7 +464,8 @@ def test_a_released_object_still_over_the_drop_off_bin_is_waited_for_until_it_la
             assert rig.planner.records(rig.context)[-1].outcome == "success"
         else:
             assert rig.run(TIMING.release_timeout - TIMING.release_time) == "return"
-            assert (rig.planner.records(rig.context)[-1].outcome, rig.planner.records(rig.context)[-1].cause) == ("slipped", LOST_CAUSES["over"])
+            record = rig.planner.records(rig.context)[-1]
+            assert (record.outcome, record.cause) == ("slipped", LOST_CAUSES["over"])
 
 
 PUSH = Push(IN_BIN - [0.0, 0.04, 0.03], IN_BIN + [0.0, 0.02, -0.03], np.array([0.0, 1.0, 0.0]), IN_BIN, 0, "wall")

@@ -310,9 +310,7 @@ class BinPickingPlanner(LeafSystem):
         return np.array([poses[b].GetAsMatrix4() for b in self.object_bodies]).reshape(-1, 4, 4)
 
     def _in_box(self, positions: np.ndarray, b: BinConfig) -> np.ndarray:
-        half = 0.5 * np.asarray(b.inner_size) + b.wall_thickness
-        inside = np.all(np.abs(positions[:, :2] - np.asarray(b.center_xy)) <= half, axis=1)
-        return inside & (positions[:, 2] < b.contents_top_z)
+        return _over_footprint(positions, b, b.wall_thickness) & (positions[:, 2] < b.contents_top_z)
 
     def _end(self, s: PlannerState, context: Context, outcome: str, cause: str = "") -> PlannerState:
         """Close the attempt's record; after a failure away from home, go back through RETURN."""
@@ -492,18 +490,11 @@ class BinPickingPlanner(LeafSystem):
         before the release spot; needs `hand_frame`), else "dropped". Height alone cannot tell: an object
         dropped back onto the clutter can rest above the drop-off bin's rim height."""
         b = self.dropoff_bin
-        inside = np.all(np.abs(xyz[:2] - np.asarray(b.center_xy)) <= 0.5 * np.asarray(b.inner_size))
-        if inside and xyz[2] > b.floor_z + b.wall_height:
+        if _over_footprint(xyz, b) and xyz[2] > b.floor_z + b.wall_height:
             return "over"
         if self.hand_frame is not None and np.linalg.norm(xyz - self._grasp_frame(context)[:3, 3]) <= HELD_RADIUS:
             return "short"
         return "dropped"
-
-    def _over_dropoff(self, xyz: np.ndarray) -> bool:
-        """Whether `xyz` lies over the drop-off bin's footprint, its walls and RIM_MARGIN beyond them, at any height."""
-        b = self.dropoff_bin
-        reach = 0.5 * np.asarray(b.inner_size) + b.wall_thickness + RIM_MARGIN
-        return bool(np.all(np.abs(xyz[:2] - np.asarray(b.center_xy)) <= reach))
 
     def _grasp_frame(self, context: Context) -> np.ndarray:
         """X_W(grasp frame) (4, 4) from `body_poses` and `hand_frame`."""
@@ -516,7 +507,9 @@ class BinPickingPlanner(LeafSystem):
         positions = self._positions(context)
         delivered = set(np.flatnonzero(self._in_box(positions, self.dropoff_bin)).tolist())
         new = delivered - s.attempt.delivered_before
-        if s.attempt.target not in new and elapsed < self.timing.release_timeout and self._over_dropoff(positions[s.attempt.target]):
+        b = self.dropoff_bin
+        arriving = _over_footprint(positions[s.attempt.target], b, b.wall_thickness + RIM_MARGIN)
+        if s.attempt.target not in new and elapsed < self.timing.release_timeout and arriving:
             return s
         if s.attempt.target in new:
             outcome = "multiple_objects" if len(new) > 1 else "success"
@@ -550,6 +543,11 @@ class BinPickingPlanner(LeafSystem):
 
     def records(self, context: Context) -> tuple[AttemptRecord, ...]:
         return self.planner_state(context).records
+
+
+def _over_footprint(positions: np.ndarray, b: BinConfig, grow: float = 0.0) -> np.ndarray | bool:
+    """Whether each position (n, 3), or the one (3,), lies over the bin's inner footprint grown by `grow` a side, at any height."""
+    return np.all(np.abs(positions[..., :2] - np.asarray(b.center_xy)) <= 0.5 * np.asarray(b.inner_size) + grow, axis=-1)
 
 
 def after_failure(state: PlannerState, now: float, cause: str) -> PlannerState:

@@ -35,7 +35,7 @@ from s4g_drake.grasping.user_cloud import CloudWarning, prepare_cloud
 from s4g_drake.network.precision import PRECISIONS
 from s4g_drake.network.train import DEVICES, TrainOptions, train
 from s4g_drake.outputs import OutputError, check_output, write_json_atomic
-from s4g_drake.reports.evaluation import EvaluationError, check_seed
+from s4g_drake.reports.evaluation import CROWDED, EvaluationError, check_seed
 from s4g_drake.reports.held_out import HeldOutStudy, run_study
 from s4g_drake.reports.label_coverage import coverage_report, format_coverage, format_left, format_resting, left_report, resting_report
 from s4g_drake.reports.results import ReportInputError, write_results
@@ -461,9 +461,18 @@ def run_evaluate(args: argparse.Namespace) -> str:
         died = "; ".join(f"scene {f.key}: {f.error}" for f in failures)
         raise StudyIncomplete(f"{len(failures)} scene(s) died on every try ({died}); {args.report} holds the other "
                               f"{args.scenes - len(failures)}")
-    lines = [f"{name} σ={sigma}: antipodal {r['antipodal_mean']:.3f}, collision-free {r['collision_free_rate']:.1%}, "
-             f"antipodal without the collision mask {r['antipodal_unmasked_mean']:.3f}, {r['time_ms']:.0f} ms/scene" for name, by in report["methods"].items() for sigma, r in by.items()]
+    lines = [f"{name} σ={sigma}: {_eval_figures(r)}, antipodal without the collision mask {r['antipodal_unmasked_mean']:.3f}, "
+             f"{r['time_ms']:.0f} ms/scene; full top-10: {_eval_figures(r['top10']) if 'top10' in r else 'not judged'}"
+             for name, by in report["methods"].items() for sigma, r in by.items()]
     return "\n".join(lines + [f"-> {args.report}"])
+
+
+def _eval_figures(cell: dict) -> str:
+    """A cell's means with the grasps they are taken over (per scene, and per scene of CROWDED objects or more)."""
+    crowded = cell["grasps_per_crowded_scene"]
+    per_crowded = "" if crowded is None else f", {crowded:.1f} on scenes of {CROWDED}+ objects"
+    return (f"antipodal {cell['antipodal_mean']:.3f}, collision-free {cell['collision_free_rate']:.1%} "
+            f"({cell['grasps_per_scene']:.1f} grasps a scene{per_crowded})")
 
 
 def _sigmas(text: str) -> list[float]:

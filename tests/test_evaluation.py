@@ -168,3 +168,26 @@ def test_the_evaluate_command_leaves_the_alignment_out_when_told(tmp_path):
     assert main(["evaluate", "--scenes", "1", "--seed", "5000", "--methods", "antipodal", "--noise-sigma", "0.003",
                  "--no-align", "--report", str(out)]) == 0
     assert json.loads(out.read_text())["align"] is False
+
+
+def test_the_full_top_10_follows_the_first_tier_with_the_later_tiers_and_counts_grasps_per_scene():
+    """The grasp 40° off the cube's seen face (tests/test_selection.py): the first tier holds only its turn
+    into the friction cone, the full top-10 the grasp as proposed after it. The counts per scene say so, over
+    all scenes and over those of CROWDED objects or more."""
+    from s4g_drake.reports.evaluation import CROWDED
+    from tests.test_selection import OBLIQUE_CAMERA, _cube_seen_from_the_side, _top_down_grasp, _turned
+
+    cube = trimesh.creation.box((0.04, 0.04, 0.04))
+    cube.apply_translation([0, 0, 0.02])
+    points, faces = trimesh.sample.sample_surface_even(cube, 6000, seed=1)
+    judge = GraspEvaluator(points, cube.face_normals[faces], np.zeros(len(points), int))
+    proposer = _Fixed(list(_turned(_top_down_grasp(0.05), 40.0, 0.9).poses))
+    cloud = _cube_seen_from_the_side()
+    scenes = [HeldOutScene(seed, "simple", n, {0.0: cloud}, OBLIQUE_CAMERA, judge) for seed, n in ((1, 1), (2, CROWDED))]
+    entry = evaluate({"fixed": proposer}, iter(scenes), [0.0], WorkcellConfig(), policy=SelectionPolicy(workcell_filter=False))["fixed"]["0"]
+    assert (entry["grasps"], entry["grasps_per_scene"], entry["crowded_scenes"], entry["grasps_per_crowded_scene"]) == (2, 1.0, 1, 1.0)
+    full = entry["top10"]
+    assert (full["grasps"], full["grasps_per_scene"], full["grasps_per_crowded_scene"]) == (4, 2.0, 2.0)
+    assert full["antipodal_mean"] < entry["antipodal_mean"], "the grasp as proposed closes at 40° to the faces"
+    lone = evaluate({"fixed": proposer}, iter(scenes[:1]), [0.0], WorkcellConfig(), policy=SelectionPolicy(workcell_filter=False))
+    assert lone["fixed"]["0"]["crowded_scenes"] == 0 and lone["fixed"]["0"]["grasps_per_crowded_scene"] is None

@@ -25,6 +25,7 @@ from s4g_drake.reports.results import (
     table1_header,
     table1_rows,
     table2_rows,
+    top10_rows,
     top_down_rows,
     unmasked_rows,
     write_results,
@@ -184,6 +185,17 @@ def test_the_unmasked_antipodal_score_gets_its_own_table_beside_the_papers_rows(
     text = write_results(tmp_path / "eval-u.json", [], tmp_path / "results.md", []).read_text()
     assert "cannot have zeroed collisions" in text and "| s4g | eval-u.json | 0.8100 | 0.7777 |" in text
     assert "cannot have zeroed" not in write_results(tmp_path / "eval.json", [], tmp_path / "r2.md", []).read_text()
+
+
+def test_the_full_top_10_gets_its_own_table_with_the_grasps_per_scene(tmp_path: Path):
+    data = copy.deepcopy(EVAL)
+    data["methods"]["s4g"]["0.003"]["top10"] = cell(0.6, 0.8, 3, 820.0, grasps_per_crowded_scene=9.5) | {"grasps": 25}
+    rows = top10_rows(load_eval(write(tmp_path / "eval-t.json", data)))
+    assert rows == [["s4g", "eval-t.json", "—", "—", "0.6000", "80.00 %", "— · 8.3", "— · 9.5"]]  # antipodal has none
+    assert top10_rows(load_eval(write(tmp_path / "eval.json", EVAL))) == []
+    text = write_results(tmp_path / "eval-t.json", [], tmp_path / "results.md", []).read_text()
+    assert "### The full top-10" in text and "| s4g | eval-t.json | — | — | 0.6000 | 80.00 % | — · 8.3 | — · 9.5 |" in text
+    assert "### The full top-10" not in write_results(tmp_path / "eval.json", [], tmp_path / "r2.md", []).read_text()
 
 
 def test_a_trial_that_left_out_its_failed_grasps_is_marked(tmp_path: Path):

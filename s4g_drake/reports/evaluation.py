@@ -14,6 +14,13 @@ other tests, and NMS), at most TOP_K grasps, is judged by the contact model agai
   S4G row pairs an antipodal score of 0.7364 with 47.02 % collision-free grasps, which a mean that
   counts colliding grasps as 0 cannot reach (it would be at most 0.4702).
 
+Two sets are judged per scene. The executable set above is the policy's first non-empty tier (in the
+friction cone and in view, when any grasp is), so its mean is taken over a method's few best where the
+cone leaves few. The full top-10 (`top10` in a cell) is the paper's count: the policy's tiers one after
+another (`executable(tiered=True)`, the set the clearing draws from), up to TOP_K grasps. Each cell
+gives the grasps judged per scene beside its means, over all scenes and over the scenes of at least
+CROWDED objects (`grasps_per_scene`, `grasps_per_crowded_scene`).
+
 A scene where a method returns no grasp counts as no grasp (it adds nothing to the means but is
 reported); a method that raises on a scene is recorded as a failure for that scene.
 
@@ -45,6 +52,7 @@ from s4g_drake.world.station import render_view
 from s4g_drake.world.workcell import camera_pose
 
 TOP_K = 10
+CROWDED = 5
 BOOTSTRAP_RESAMPLES = 2000
 MIN_OBJECTS, MAX_OBJECTS = 1, 15
 
@@ -92,22 +100,33 @@ class _Tally:
     collision_free: list[bool]
     unmasked: list[float]
     times_ms: list[float]
-    per_scene: list[tuple[int, float, int]] = field(default_factory=list)  # (grasps, Σ antipodal, collision-free)
+    per_scene: list[tuple[int, float, int, int]] = field(default_factory=list)  # (grasps, Σ antipodal, collision-free, objects)
     scenes: int = 0
     empty: int = 0
     failures: int = 0
+    top10: _Tally | None = None
 
-    def add(self, judgement: Judgement, time_ms: float) -> None:
+    @classmethod
+    def cell(cls) -> _Tally:
+        """An empty cell with its full top-10's figures beside it."""
+        return cls([], [], [], [], top10=cls([], [], [], []))
+
+    def add(self, judgement: Judgement, time_ms: float, n_objects: int, top10: Judgement | None = None) -> None:
+        if top10 is not None and self.top10 is not None:
+            self.top10.add(top10, time_ms, n_objects)
         self.scenes += 1
         self.empty += len(judgement.antipodal) == 0
         self.antipodal += judgement.antipodal.tolist()
         self.collision_free += judgement.collision_free.tolist()
         self.unmasked += judgement.unmasked.tolist()
         self.times_ms.append(time_ms)
-        self.per_scene.append((len(judgement.antipodal), float(judgement.antipodal.sum()), int(judgement.collision_free.sum())))
+        self.per_scene.append((len(judgement.antipodal), float(judgement.antipodal.sum()), int(judgement.collision_free.sum()),
+                               n_objects))
 
     def merge(self, other: _Tally) -> None:
         """Append `other`'s scenes, as if they had been added after this cell's."""
+        if self.top10 is not None and other.top10 is not None:
+            self.top10.merge(other.top10)
         self.antipodal += other.antipodal
         self.collision_free += other.collision_free
         self.unmasked += other.unmasked
@@ -118,15 +137,19 @@ class _Tally:
         self.failures += other.failures
 
     def summary(self) -> dict:
-        counts, antipodal, free = (np.array(column, float) for column in zip(*self.per_scene)) if self.per_scene else [np.zeros(0)] * 3
-        return {
+        counts, antipodal, free, objects = (np.array(column, float) for column in zip(*self.per_scene)) if self.per_scene else [np.zeros(0)] * 4
+        crowded = counts[objects >= CROWDED]
+        figures = {
             "antipodal_mean": float(np.mean(self.antipodal)) if self.antipodal else 0.0,
             "collision_free_rate": float(np.mean(self.collision_free)) if self.collision_free else 0.0,
             "antipodal_unmasked_mean": float(np.mean(self.unmasked)) if self.unmasked else 0.0,
             "scenes": self.scenes, "grasps": len(self.antipodal), "scenes_without_grasps": self.empty,
             "failures": self.failures, "time_ms": float(np.median(self.times_ms)) if self.times_ms else 0.0,
             "antipodal_ci95": scene_bootstrap_ci(antipodal, counts), "collision_free_ci95": scene_bootstrap_ci(free, counts),
+            "grasps_per_scene": float(counts.mean()) if len(counts) else 0.0,
+            "crowded_scenes": len(crowded), "grasps_per_crowded_scene": float(crowded.mean()) if len(crowded) else None,
         }
+        return figures | ({"top10": self.top10.summary()} if self.top10 is not None and self.top10.per_scene else {})
 
 
 def scene_bootstrap_ci(sums: np.ndarray, counts: np.ndarray, resamples: int = BOOTSTRAP_RESAMPLES,
@@ -145,13 +168,16 @@ def scene_bootstrap_ci(sums: np.ndarray, counts: np.ndarray, resamples: int = BO
 
 
 def run_method(proposer: Proposer, scene: HeldOutScene, sigma: float, workspace, environment: np.ndarray | None,
-               policy: SelectionPolicy) -> tuple[Judgement, float]:
-    """One method on one scene at one noise level: its judged top-k under `policy` and its wall time (ms)."""
+               policy: SelectionPolicy) -> tuple[Judgement, Judgement, float]:
+    """One method on one scene at one noise level: its judged executable set under `policy`, its judged
+    full top-10 (the policy's tiers in order) and the executable set's wall time (ms)."""
     start = time.perf_counter()
     grasps, cloud = proposer.propose(scene.clouds[sigma], scene.camera_position, workspace)
     top = policy.executable(grasps, cloud, proposer.min_quality, TOP_K, scene.camera_position, environment=environment).grasps
     elapsed = 1000 * (time.perf_counter() - start)
-    return judge_grasps(scene.judge, top), elapsed
+    tiers = policy.executable(grasps, cloud, proposer.min_quality, TOP_K, scene.camera_position, environment=environment,
+                              tiered=True).grasps
+    return judge_grasps(scene.judge, top), judge_grasps(scene.judge, tiers[:TOP_K]), elapsed
 
 
 def evaluate(methods: dict[str, Proposer], scenes: Iterator[HeldOutScene], sigmas: Sequence[float], config: WorkcellConfig,
@@ -180,23 +206,23 @@ def tally(
         for name, proposer in methods.items():
             for sigma in sigmas:
                 for density in ("all", scene.density):
-                    cells.setdefault((name, sigma, density), _Tally([], [], [], []))
+                    cells.setdefault((name, sigma, density), _Tally.cell())
                 try:
-                    judgement, elapsed = run_method(proposer, scene, sigma, workspace, environment, policy)
+                    judgement, top10, elapsed = run_method(proposer, scene, sigma, workspace, environment, policy)
                 except (ValueError, RuntimeError) as error:
                     on_error(name, scene.seed, error)
                     for density in ("all", scene.density):
                         cells[(name, sigma, density)].failures += 1
                     continue
                 for density in ("all", scene.density):
-                    cells[(name, sigma, density)].add(judgement, elapsed)
+                    cells[(name, sigma, density)].add(judgement, elapsed, scene.n_objects, top10)
     return cells
 
 
 def merge_cells(cells: dict[tuple[str, float, str], _Tally], later: dict[tuple[str, float, str], _Tally]) -> None:
     """Add the cells of `later` scenes to `cells`."""
     for key, cell in later.items():
-        cells.setdefault(key, _Tally([], [], [], [])).merge(cell)
+        cells.setdefault(key, _Tally.cell()).merge(cell)
 
 
 def summarise(cells: dict[tuple[str, float, str], _Tally], methods: Sequence[str], sigmas: Sequence[float]) -> dict:
@@ -204,7 +230,7 @@ def summarise(cells: dict[tuple[str, float, str], _Tally], methods: Sequence[str
     report: dict = {}
     for name in methods:
         for sigma in sigmas:
-            cell = cells.get((name, sigma, "all"), _Tally([], [], [], []))
+            cell = cells.get((name, sigma, "all"), _Tally.cell())
             entry = cell.summary() | {"antipodal_values": [round(v, 4) for v in cell.antipodal]}
             entry["by_density"] = {d: cells[(name, sigma, d)].summary() for d in DENSITIES if (name, sigma, d) in cells}
             report.setdefault(name, {})[f"{sigma:g}"] = entry

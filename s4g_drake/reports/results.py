@@ -49,6 +49,8 @@ ROUND_KEYS = ("round", "attempts", "successes", "objects_placed", "objects_deliv
 VALUES_KEY = "antipodal_values"
 UNMASKED_KEY = "antipodal_unmasked_mean"
 CI_KEYS = ("antipodal_ci95", "collision_free_ci95")  # optional: scene-bootstrap 95 % intervals (s4g_drake.reports.evaluation)
+TOP10_KEY = "top10"  # optional: the full top-10's cell (the policy's tiers in order)
+CROWDED_KEY = "grasps_per_crowded_scene"  # optional: grasps a scene on scenes of evaluation.CROWDED objects or more
 SCORES_PNG, ROUNDS_PNG = "antipodal_scores.png", "success_per_round.png"
 MISSING = "—"
 SETTING_CODES = (  # (code, what it means): the short marks of a row's selection and clearing settings
@@ -139,6 +141,8 @@ class EvalCell:
     antipodal_unmasked_mean: float | None = None
     antipodal_ci95: tuple[float, float] | None = None
     collision_free_ci95: tuple[float, float] | None = None
+    top10: EvalCell | None = None
+    grasps_per_crowded_scene: float | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -284,6 +288,8 @@ def _cell(reader: _Reader, data: Any, where: str, nested: bool) -> EvalCell:
         reader.values(data, where),
         reader.number(data, UNMASKED_KEY, where) if UNMASKED_KEY in data else None,
         *(reader.interval(data, key, where) for key in CI_KEYS),
+        _cell(reader, reader.mapping(data, TOP10_KEY, where), f"{where}[{TOP10_KEY!r}]", nested=False) if TOP10_KEY in data else None,
+        None if data.get(CROWDED_KEY) is None else reader.number(data, CROWDED_KEY, where),
     )
 
 
@@ -496,6 +502,30 @@ def density_rows(report: EvalReport) -> list[list[str]]:
     return rows
 
 
+TOP10_HEADER = ["method", "source", "antipodal (w/o noise)", "collision-free (w/o noise)", "antipodal (w/ noise)",
+                "collision-free (w/ noise)", "grasps a scene (w/o · w/ noise)", "grasps a scene of 5+ objects (w/o · w/ noise)"]
+
+
+def top10_rows(report: EvalReport) -> list[list[str]]:
+    """The full top-10 (the policy's tiers in order, up to 10 grasps) of the methods whose report has it, with
+    the grasps judged per scene beside the means."""
+    clean, noisy = report.noise_levels()
+    rows = []
+    for name, cells in report.methods.items():
+        a, b = (None if c is None else c.top10 for c in (cells.get(clean), cells.get(noisy)))
+        if a is not None or b is not None:
+            rows.append([name, report.source(name), *_quality(a), *_quality(b), _per_scene(a, b), _per_crowded_scene(a, b)])
+    return rows
+
+
+def _per_scene(*cells: EvalCell | None) -> str:
+    return " · ".join(MISSING if c is None or not c.scenes else f"{c.grasps / c.scenes:.1f}" for c in cells)
+
+
+def _per_crowded_scene(*cells: EvalCell | None) -> str:
+    return " · ".join(MISSING if c is None or c.grasps_per_crowded_scene is None else f"{c.grasps_per_crowded_scene:.1f}" for c in cells)
+
+
 UNMASKED_HEADER = ["method", "source", "antipodal, collisions not zeroed (w/o noise)", "antipodal, collisions not zeroed (w/ noise)",
                    "collision-free (w/o noise)", "collision-free (w/ noise)"]
 
@@ -655,6 +685,13 @@ def _table1_section(report: EvalReport, figures: Path, out_md: Path) -> list[str
              "are the noise-free run's (the noisy one's when σ = 0 was not evaluated). Rows marked \"paper\" are the paper's published figures, for reference.", "",
              markdown_table(table1_header(report), table1_rows(report)), "", "### By density", "",
              markdown_table(density_header(report), density_rows(report)), ""]
+    top10 = top10_rows(report)
+    if top10:
+        lines += ["### The full top-10", "",
+                  "Above, each method's set is its selection's first non-empty tier (in the friction cone and in view where any "
+                  "grasp is), so a mean may be taken over a few best grasps a scene. Here the tiers follow one another, as the "
+                  "clearing draws from them, up to 10 grasps a scene (the paper's count):", "",
+                  markdown_table(TOP10_HEADER, top10), ""]
     unmasked = unmasked_rows(report)
     if unmasked:
         lines += ["### The antipodal score as the paper's table can have counted it", "",

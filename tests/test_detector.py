@@ -184,3 +184,25 @@ def test_the_visibility_preference_reaches_algorithm_1(checkpoint, tmp_path, mon
     args = ["detect", str(tmp_path / "cloud.npy"), "--checkpoint", str(checkpoint), "--out", str(tmp_path / "g.json")]
     assert main(args) == 0 and seen[-1] is not None
     assert main(args + ["--no-seen-preference"]) == 0 and seen[-1] is None
+
+
+def test_predicted_widths_gain_the_width_margin_within_the_stroke(checkpoint, tmp_path, tiny_config):
+    """A width head's widths come out `width_margin` wider, never past the stroke; a head-less network's
+    grasps get the full opening; a margin outside [0, stroke] is refused."""
+    from s4g_drake.world.gripper import GRIPPER
+
+    config = dataclasses.replace(load_network_config(tiny_config), width_head=True)
+    torch.manual_seed(0)
+    path = tmp_path / "wide.pt"
+    torch.save({"model": S4GNet(config).state_dict(), "network_config": dataclasses.asdict(config), "thresholds": [4.0]}, path)
+    plain, _ = S4GDetector.from_checkpoint(path, min_quality=0.0, width_margin=0.0).propose(_cloud(), CAMERA)
+    wide, _ = S4GDetector.from_checkpoint(path, min_quality=0.0, width_margin=0.02).propose(_cloud(), CAMERA)
+    assert S4GDetector.from_checkpoint(path).width_margin == 0.02
+    np.testing.assert_array_equal(wide.poses, plain.poses)
+    np.testing.assert_allclose(wide.widths, np.minimum(plain.widths + 0.02, GRIPPER.max_opening))
+    assert (plain.widths < GRIPPER.max_opening - 0.02).any()
+    headless, _ = S4GDetector.from_checkpoint(checkpoint, min_quality=0.0).propose(_cloud(), CAMERA)
+    assert len(headless) and (headless.widths == GRIPPER.max_opening).all()
+    for margin in (-0.001, GRIPPER.max_opening + 0.001):
+        with pytest.raises(DetectorError, match="width_margin"):
+            S4GDetector.from_checkpoint(path, width_margin=margin)

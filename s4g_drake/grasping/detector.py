@@ -10,6 +10,14 @@ over the class probabilities, normalised to [0, 1]. Algorithm 1 (s4g_drake.grasp
 collision-free, mutually distinct grasps among the best under the detector's `SelectionPolicy` (by default
 preferring those whose seen contacts lie inside the simulated friction cone), and `choose` draws the one to execute.
 
+A network with a width head predicts each grasp's width, and the hand opens to it plus the pre-grasp
+margin (`GripperGeometry.pregrasp_opening`). The head errs: on the household validation scenes a tenth of
+its widths are over 10 mm short of the label, so the fingers would start inside the object, mostly on
+its unseen back. The detector adds `width_margin` (WIDTH_MARGIN, 20 mm) to each predicted width, within
+the stroke: on 40 held-out scenes it lifted the household network's first tier from 0.571 antipodal and
+89.0 % collision-free to 0.692 and 98.8 % (docs/benchmarks.md). A network without a width head gets the
+full opening.
+
 `precision` "fp32" (the default) is exact. "bf16" runs the pass under bf16 autocast, and "auto" does so
 only on CPUs and GPUs with native bf16 (s4g_drake.network.precision): the paper config's pass drops from
 about 1.0 to 0.65 s on this project's machine, the cpu config's barely changes, and outputs move by a
@@ -46,12 +54,14 @@ OUTLIER_RADIUS = 0.01
 OUTLIER_NEIGHBOURS = 3
 MIN_QUALITY = 0.3
 MAX_RANGE = 4.5
+WIDTH_MARGIN = 0.02
 
 
 @dataclass
 class S4GDetector:
     """The trained network with the settings it was trained with, and the `policy` that selects its
-    executable set (`selection.SelectionPolicy`; its workcell filter is the caller's `environment`)."""
+    executable set (`selection.SelectionPolicy`; its workcell filter is the caller's `environment`);
+    `width_margin` (m) is added to each predicted width (see the module docstring)."""
 
     model: S4GNet
     thresholds: list[float]
@@ -65,10 +75,13 @@ class S4GDetector:
     precision: str = "fp32"
     turns: int = 1
     policy: SelectionPolicy = SelectionPolicy()
+    width_margin: float = WIDTH_MARGIN
 
     def __post_init__(self) -> None:
         if self.turns < 1:
             raise DetectorError(f"turns must be >= 1, got {self.turns}")
+        if not 0.0 <= self.width_margin <= GRIPPER.max_opening:
+            raise DetectorError(f"width_margin must be between 0 and the stroke, {GRIPPER.max_opening} m; got {self.width_margin}")
         try:
             self.precision = resolve_precision(self.precision)
         except ValueError as error:
@@ -127,7 +140,9 @@ class S4GDetector:
         poses[..., :3, 3] = (back @ translation.numpy().astype(np.float64)[..., None])[..., 0] + mean[0].numpy()
         self.timing.forward = 1000 * (time.perf_counter() - start)
         scores = quality[rows, best].numpy().astype(np.float64).reshape(-1)
-        widths = np.full(len(scores), GRIPPER.max_opening) if width is None else width.numpy().astype(np.float64).reshape(-1)
+        widths = np.full(len(scores), GRIPPER.max_opening)
+        if width is not None:
+            widths = np.minimum(width.numpy().astype(np.float64).reshape(-1) + self.width_margin, GRIPPER.max_opening)
         grasps = GraspArray(poses.reshape(-1, 4, 4), scores, widths)
         return grasps, cloud[distinct.numpy()]
 

@@ -22,8 +22,8 @@ REPORT = DEFAULT_CHECKPOINT.parent / "s4g_cpu_report"
 def test_it_is_small_and_carries_its_settings():
     assert DEFAULT_CHECKPOINT.stat().st_size < 20e6
     detector = S4GDetector.from_checkpoint(DEFAULT_CHECKPOINT)
-    # the shipped checkpoint predates the width head: the cpu config without it
-    expected = dataclasses.replace(load_network_config("cpu"), width_head=False)
+    # the household run's cpu config, its width head included
+    expected = load_network_config("cpu")
     assert dataclasses.asdict(detector.model.config) == dataclasses.asdict(expected)
     assert len(detector.thresholds) == detector.model.config.n_classes - 2  # class 0 is "no viable grasp"
     assert detector.data_seed is not None

@@ -149,6 +149,30 @@ def test_the_known_environment_rejects_grasps_that_reach_into_it():
     assert len(executable_set(shallow, cube, 0.0, environment=floor)) == 1
 
 
+def test_the_workcell_environment_rejects_a_hand_straddling_the_drop_off_bins_wall():
+    """The drop-off bin's +y wall runs beside the bin, inside the detector's workspace crop. A top-down hand
+    across its top edge holds only wall points between its fingers: the observed cloud alone accepts it as
+    a grasp, and the workcell's environment, which holds that wall, rejects it."""
+    from s4g_drake.world.config import load_workcell_config
+    from s4g_drake.world.scene_cloud import sample_workcell_cloud
+    from s4g_drake.world.workcell import bin_slabs
+
+    config = load_workcell_config()
+    dropoff = config.dropoff_bin
+    wall = next(s for s in bin_slabs(dropoff) if s.name == "wall_py")
+    centre = np.array([0.25, dropoff.center_xy[1] + wall.centre[1], wall.centre[2] + wall.size[2] / 2])
+    rng = np.random.default_rng(0)
+    seen = centre + rng.uniform([-0.03, -wall.size[1] / 2, -0.03], [0.03, wall.size[1] / 2, 0.0], (3000, 3))  # the wall's top
+    pose = np.eye(4)
+    approach, closing = np.array([0, 0, -1.0]), np.array([0, 1.0, 0])
+    pose[:3, :3] = np.column_stack([approach, closing, np.cross(approach, closing)])
+    pose[:3, 3] = centre + [0, 0, GRIPPER.finger_length - 0.02]
+    straddling = GraspArray(pose[None], np.ones(1), np.full(1, 0.03))
+    environment = sample_workcell_cloud(config).points
+    assert len(executable_set(straddling, seen, 0.0)) == 1
+    assert len(executable_set(straddling, seen, 0.0, environment=environment)) == 0
+
+
 def _cube_on_unseen_floor() -> tuple[np.ndarray, np.ndarray]:
     rng = np.random.default_rng(0)
     cube = rng.uniform([-0.02, -0.02, 0.0], [0.02, 0.02, 0.04], (3000, 3))

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from s4g_drake.world.config import WorkcellConfig
+from s4g_drake.world.config import BinConfig, WorkcellConfig
 from s4g_drake.world.objects.model import ObjectModel
 from s4g_drake.world.scene_record import BIN_ID, TABLE_ID
 from s4g_drake.world.workcell import bin_slabs
@@ -46,15 +46,22 @@ def sample_complete_cloud(
 
 
 def sample_workcell_cloud(config: WorkcellConfig, spacing: float = 0.005, seed: int = 0) -> CompleteCloud:
-    """The bin and the table around it alone: the static geometry a grasp must keep clear of, which
-    the camera sees only in part (Algorithm 1's `environment`, s4g_drake.grasping.selection)."""
-    return _cloud(_workcell_parts(config, spacing, np.random.default_rng(seed)))
+    """The bin, the table around it and the drop-off bin: the static geometry a grasp must keep clear of,
+    which the camera sees only in part (Algorithm 1's `environment`, s4g_drake.grasping.selection).
+
+    The drop-off bin's wall runs beside the bin, inside the detector's workspace crop: a hand straddling
+    that thin wall looks, on the observed cloud, like a grasp on an object. With the wall in the
+    environment its points in the closing region reject it."""
+    rng = np.random.default_rng(seed)
+    parts = _workcell_parts(config, spacing, rng)
+    dropoff = _bin_mesh(config.dropoff_bin)
+    return _cloud(parts + ([] if dropoff is None else [_sample(dropoff, np.eye(4), BIN_ID, spacing, rng)]))
 
 
 def _workcell_parts(config: WorkcellConfig, spacing: float, rng: np.random.Generator) -> list[tuple]:
     """Samples of the table around the bin, and of the bin (none for an open area of the table)."""
     table = _sample(_table_patch(config), np.eye(4), TABLE_ID, spacing, rng)
-    bin_mesh = _bin_mesh(config)
+    bin_mesh = _bin_mesh(config.bin)
     if bin_mesh is None:
         return [table]
     return [_sample(bin_mesh, np.eye(4), BIN_ID, spacing, rng), tuple(a[~_under_bin(table[0], config)] for a in table)]
@@ -72,10 +79,10 @@ def _sample(mesh: trimesh.Trimesh, X: np.ndarray, ident: int, spacing: float, rn
     return points @ X[:3, :3].T + X[:3, 3], normals @ X[:3, :3].T, np.full(count, ident)
 
 
-def _bin_mesh(config: WorkcellConfig) -> trimesh.Trimesh | None:
-    """The bin's surface in the world (None when it has no floor and no walls)."""
-    offset = np.array([*config.bin.center_xy, 0.0])
-    boxes = [trimesh.creation.box(s.size, trimesh.transformations.translation_matrix(s.centre + offset)) for s in bin_slabs(config.bin)]
+def _bin_mesh(b: BinConfig) -> trimesh.Trimesh | None:
+    """A bin's surface in the world (None when it has no floor and no walls)."""
+    offset = np.array([*b.center_xy, 0.0])
+    boxes = [trimesh.creation.box(s.size, trimesh.transformations.translation_matrix(s.centre + offset)) for s in bin_slabs(b)]
     return trimesh.boolean.union(boxes, engine="manifold") if boxes else None
 
 

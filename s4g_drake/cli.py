@@ -162,7 +162,7 @@ def _policy_arguments(parser: argparse.ArgumentParser, unit: str) -> None:
     parser.add_argument("--occlusion-filter", action="store_true",
                         help="also drop grasps whose hand reaches into the space hidden behind the observed surface")
     parser.add_argument("--no-workcell-filter", dest="workcell_filter", action="store_false",
-                        help="check grasps against the observed cloud only (the paper's Algorithm 1), not also the known bin and table")
+                        help="check grasps against the observed cloud only (the paper's Algorithm 1), not also the known bins and table")
     parser.add_argument("--no-cone-filter", dest="cone_filter", action="store_false",
                         help="grasps as the paper's plain Algorithm 1: no preference for contacts inside the friction cone")
     parser.add_argument("--repair", action="store_true",

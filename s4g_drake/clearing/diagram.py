@@ -112,7 +112,7 @@ def dropoff_configurations(checker: ReachabilityChecker, config: WorkcellConfig)
 def clearing_selector(config: WorkcellConfig, min_quality: float, seed: int = 0, *,
                       policy: SelectionPolicy = SelectionPolicy()) -> GraspSelector:
     """Algorithm 1 under `policy` as the clearing runs it: the arm's `ApproachLimit`, and either the
-    policy's workcell filter (the bin and table sampled as the known environment) or, without it, grasps
+    policy's workcell filter (both bins and the table sampled as the known environment) or, without it, grasps
     centred inside the bin's walls only.
 
     The region test exists because the observed cloud has no object ids: a grasp pinching a wall looks

@@ -148,7 +148,7 @@ class SelectionPolicy:
     the `clear`, `evaluate` and `demo` commands. The detector, the evaluation, the clearing's GraspSelector,
     the trials and the CLI all select through one (`executable`).
 
-    workcell_filter: the known bin and table are the environment (for callers that know the workcell:
+    workcell_filter: the known bins (clutter and drop-off) and table are the environment (for callers that know the workcell:
         the evaluation and the clearing; the detector takes its environment as given).
     occlusion_filter: grasps whose hand reaches into the space hidden behind the observed surface are dropped.
     cone_filter: grasps whose seen contacts lie inside the friction cone come first.
@@ -416,7 +416,7 @@ def executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, ma
     With `region` (a box, e.g. `cloud_ops.bin_interior`), grasps whose closing-region centre lies
     outside it are dropped first: the observed cloud has no object ids, and a grasp centred on a bin
     wall is collision-free against it. `environment` (M, 3) are samples of the known static scene
-    (e.g. `scene_cloud.sample_workcell_cloud`: the bin and table, also where the camera does not see
+    (e.g. `scene_cloud.sample_workcell_cloud`: both bins and the table, also where the camera does not see
     them): a grasp is rejected when they enter a finger or the palm, or its closing region. With the
     camera's `viewpoint`, a grasp is also rejected when its hand reaches into the space hidden behind
     the observed surface (s4g_drake.contact.visibility). With `cone_camera` (the camera position), grasps whose

@@ -54,7 +54,7 @@ CROWDED_KEY = "grasps_per_crowded_scene"  # optional: grasps a scene on scenes o
 SCORES_PNG, ROUNDS_PNG = "antipodal_scores.png", "success_per_round.png"
 MISSING = "—"
 SETTING_CODES = (  # (code, what it means): the short marks of a row's selection and clearing settings
-    ("W", "workcell filter: the known bin and table are obstacles"),
+    ("W", "workcell filter: the known bins and table are obstacles"),
     ("O", "occlusion filter: no hand in the space the view hides"),
     ("C", "friction-cone preference: grasps whose seen contacts lie in the cone first"),
     ("A", "alignment: without an in-cone grasp, candidates turned into the cone"),

@@ -24,6 +24,7 @@ from s4g_drake.world.config import WorkcellConfig
 from s4g_drake.world.grasp import GraspArray
 from s4g_drake.world.gripper import GRIPPER
 from s4g_drake.world.scene_cloud import sample_workcell_cloud
+from s4g_drake.world.scene_record import OTHER_ID
 
 REFERENCE = Path(__file__).parent / "data" / "selection_reference.npz"
 SCENES = {"diverse": 0, "oblique": 1, "from below": 2}
@@ -56,7 +57,8 @@ def clutter_scene(kind: str) -> tuple[GraspArray, np.ndarray, np.ndarray, np.nda
                         config.bin.floor_z]), rng.uniform([0.03, 0.03, 0.03], [0.07, 0.07, 0.08]), rng.uniform(0, np.pi / 2))
              for k in range(8)]
     surfaces = [_box_surface(*box, rng) for box in boxes]
-    environment = sample_workcell_cloud(config).points.astype(float)
+    workcell = sample_workcell_cloud(config)
+    environment = workcell.points[workcell.ids != OTHER_ID].astype(float)  # the bin and table, as the references were made
     seen = np.concatenate([*surfaces, environment])
     seen = seen[~RangeImage.of(seen, camera).hidden(seen)]
     cloud = seen[rng.choice(len(seen), min(len(seen), 8192), replace=False)]

@@ -11,7 +11,7 @@ import pytest
 from s4g_drake import MODELS_DIR, REPO_ROOT
 from s4g_drake.world.config import ConfigError, WorkcellConfig, load_workcell_config
 from s4g_drake.world.scene_cloud import sample_workcell_cloud
-from s4g_drake.world.scene_record import TABLE_ID
+from s4g_drake.world.scene_record import OTHER_ID, TABLE_ID
 from s4g_drake.world.workcell import WORKCELL_MODELS_DIR, bin_slabs, workcell_sdfs
 
 
@@ -100,7 +100,9 @@ def test_a_hand_pointing_down_reaches_the_table_areas_far_edge_where_it_misses_t
 def test_the_table_protocols_complete_cloud_holds_the_table_under_the_objects_area():
     config = load_workcell_config(REPO_ROOT / "sims" / "workcell_table.yaml")
     cloud = sample_workcell_cloud(config)
-    assert (cloud.ids == TABLE_ID).all()
+    assert set(np.unique(cloud.ids)) == {TABLE_ID, OTHER_ID}  # the table, and the drop-off bin beside it
+    dropoff = np.asarray(config.dropoff_bin.center_xy)
+    assert np.all(np.abs(cloud.points[cloud.ids == OTHER_ID, :2] - dropoff) <= 0.5 * np.asarray(config.dropoff_bin.inner_size) + 0.011)
     inside = np.all(np.abs(cloud.points[:, :2] - config.bin.center_xy) < 0.1, axis=1)
     assert inside.sum() > 100
 

@@ -15,7 +15,7 @@ import trimesh
 
 from s4g_drake.world.config import BinConfig, WorkcellConfig
 from s4g_drake.world.objects.model import ObjectModel
-from s4g_drake.world.scene_record import BIN_ID, TABLE_ID
+from s4g_drake.world.scene_record import BIN_ID, OTHER_ID, TABLE_ID
 from s4g_drake.world.workcell import bin_slabs
 
 TABLE_MARGIN = 0.15
@@ -51,11 +51,12 @@ def sample_workcell_cloud(config: WorkcellConfig, spacing: float = 0.005, seed: 
 
     The drop-off bin's wall runs beside the bin, inside the detector's workspace crop: a hand straddling
     that thin wall looks, on the observed cloud, like a grasp on an object. With the wall in the
-    environment its points in the closing region reject it."""
+    environment its points in the closing region reject it. Its points carry OTHER_ID, as in the
+    rendered label images."""
     rng = np.random.default_rng(seed)
     parts = _workcell_parts(config, spacing, rng)
     dropoff = _bin_mesh(config.dropoff_bin)
-    return _cloud(parts + ([] if dropoff is None else [_sample(dropoff, np.eye(4), BIN_ID, spacing, rng)]))
+    return _cloud(parts + ([] if dropoff is None else [_sample(dropoff, np.eye(4), OTHER_ID, spacing, rng)]))
 
 
 def _workcell_parts(config: WorkcellConfig, spacing: float, rng: np.random.Generator) -> list[tuple]:

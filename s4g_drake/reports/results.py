@@ -38,6 +38,7 @@ import numpy as np
 from s4g_drake.clearing.planner import MAX_IDLE
 from s4g_drake.grasping.selection import friction_cone_cos
 from s4g_drake.outputs import write_atomic
+from s4g_drake.reports.evaluation import CROWDED
 from s4g_drake.world.config import WorkcellConfig
 
 EVAL_KEYS = ("scenes", "seed", "methods", "errors")
@@ -50,7 +51,7 @@ VALUES_KEY = "antipodal_values"
 UNMASKED_KEY = "antipodal_unmasked_mean"
 CI_KEYS = ("antipodal_ci95", "collision_free_ci95")  # optional: scene-bootstrap 95 % intervals (s4g_drake.reports.evaluation)
 TOP10_KEY = "top10"  # optional: the full top-10's cell (the policy's tiers in order)
-CROWDED_KEY = "grasps_per_crowded_scene"  # optional: grasps a scene on scenes of evaluation.CROWDED objects or more
+CROWDED_KEY = "grasps_per_crowded_scene"  # optional: grasps a scene on scenes of CROWDED objects or more
 SCORES_PNG, ROUNDS_PNG = "antipodal_scores.png", "success_per_round.png"
 MISSING = "—"
 SETTING_CODES = (  # (code, what it means): the short marks of a row's selection and clearing settings
@@ -503,7 +504,7 @@ def density_rows(report: EvalReport) -> list[list[str]]:
 
 
 TOP10_HEADER = ["method", "source", "antipodal (w/o noise)", "collision-free (w/o noise)", "antipodal (w/ noise)",
-                "collision-free (w/ noise)", "grasps a scene (w/o · w/ noise)", "grasps a scene of 5+ objects (w/o · w/ noise)"]
+                "collision-free (w/ noise)", "grasps a scene (w/o · w/ noise)", f"grasps a scene of {CROWDED}+ objects (w/o · w/ noise)"]
 
 
 def top10_rows(report: EvalReport) -> list[list[str]]:

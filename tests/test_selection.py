@@ -348,8 +348,8 @@ def test_align_to_cone_turns_a_grasp_about_its_approach_until_its_seen_contacts_
     assert abs(closing[0]) > np.cos(np.radians(10.5)) and np.allclose(turned.poses[0, :3, 0], oblique.poses[0, :3, 0])
     judge = GraspEvaluator(cloud, estimate_normals(cloud, 0.01, viewpoint=OBLIQUE_CAMERA), np.zeros(len(cloud), int))
     assert inside_cone(judge.evaluate(turned.poses), friction_cone_cos())[0]
-    tiers, lead = selection.tiered_executable_set(oblique, cloud, 0.0, 10, None, None, None, OBLIQUE_CAMERA, align=True)
-    assert lead == 1 and len(tiers) == 2
+    tiers, lead, first = selection.tiered_executable_set(oblique, cloud, 0.0, 10, None, None, None, OBLIQUE_CAMERA, align=True)
+    assert lead == first == 1 and len(tiers) == 2
     np.testing.assert_allclose(tiers.poses[0], turned.poses[0])
     np.testing.assert_array_equal(tiers.poses[1], oblique.poses[0])
     assert selection.tiered_executable_set(oblique, cloud, 0.0, 10, None, None, None, OBLIQUE_CAMERA)[1] == 0

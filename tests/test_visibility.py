@@ -141,9 +141,35 @@ def test_the_friction_cone_comes_before_the_visibility_preference():
     cloud, grasps = _box_and_bar_seen_from_above(), _side_and_top_down(side_score=0.4)
     coned = executable_set(grasps, cloud, 0.0, cone_camera=CAMERA, seen_camera=CAMERA)
     np.testing.assert_array_equal(coned.poses, grasps.poses[:1])
-    tiers, lead = tiered_executable_set(grasps, cloud, 0.0, 10, None, None, None, CAMERA, seen_camera=CAMERA)
-    assert lead == 1
+    tiers, lead, first = tiered_executable_set(grasps, cloud, 0.0, 10, None, None, None, CAMERA, seen_camera=CAMERA)
+    assert lead == first == 1
     np.testing.assert_array_equal(tiers.poses, grasps.poses)
+
+
+def _tilted_top_down_grasps(seed: int, n: int = 60) -> GraspArray:
+    """`n` top-down grasps over the box and the bar, at random heights, places, tilts, widths and scores."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(seed)
+    poses = np.stack([_top_down(GRIPPER.finger_length + rng.uniform(-0.04, 0.02), x=rng.uniform(-0.1, 0.18)) for _ in range(n)])
+    poses[:, 1, 3] = rng.uniform(-0.08, 0.08, n)
+    poses[:, :3, :3] = Rotation.from_rotvec(rng.normal(0.0, 0.4, (n, 3))).as_matrix() @ poses[:, :3, :3]
+    return GraspArray(poses, rng.uniform(0.0, 1.0, n), rng.uniform(0.02, 0.08, n))
+
+
+def test_the_tiered_sets_first_tier_is_the_untiered_set():
+    """`Executable.first_tier` of the tiered call is what the untiered call returns, under every policy, both
+    where an in-cone tier leads and where the plain grasps in view lead the hidden ones."""
+    cloud, branches = _box_and_bar_seen_from_above(), set()
+    policies = [SelectionPolicy(), SelectionPolicy(align=False), SelectionPolicy(seen_preference=False),
+                SelectionPolicy(occlusion_filter=True, align=False), SelectionPolicy(cone_filter=False, align=False)]
+    for seed in range(6):
+        grasps = _tilted_top_down_grasps(seed)
+        for policy in policies:
+            tiered = policy.executable(grasps, cloud, 0.0, 10, CAMERA, tiered=True)
+            np.testing.assert_array_equal(tiered.first_tier.poses, policy.executable(grasps, cloud, 0.0, 10, CAMERA).grasps.poses)
+            branches.add("cone" if tiered.preferred else "in view" if 0 < len(tiered.first_tier) < len(tiered.grasps) else "other")
+    assert branches == {"cone", "in view", "other"}
 
 
 def test_the_selector_draws_from_the_grasps_in_view_unless_told_otherwise():

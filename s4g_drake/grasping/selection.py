@@ -184,44 +184,52 @@ class SelectionPolicy:
         viewpoint = camera if self.occlusion_filter else None
         seen = camera if self.seen_preference else None
         tiers = self._tiers(cloud, min_quality, max_grasps, camera, region, environment, tiered)
-        executable, preferred = tiers(grasps, viewpoint, seen)
+        executable, preferred, first = tiers(grasps, viewpoint, seen)
         repaired = len(executable) == 0 and self.repair and camera is not None
         if repaired:
-            executable, preferred = tiers(repair_candidates(grasps, cloud, min_quality, region, environment, camera), camera)
+            executable, preferred, first = tiers(repair_candidates(grasps, cloud, min_quality, region, environment, camera), camera)
         allowance = self.push_allowance if len(executable) == 0 else 0.0
         if allowance > 0.0:
-            executable, preferred = tiers(grasps, viewpoint, seen, allowance)
+            executable, preferred, first = tiers(grasps, viewpoint, seen, allowance)
         untiered = not (tiered and self.cone_filter and camera is not None)
-        return Executable(executable, None if untiered else preferred, repaired, allowance)
+        return Executable(executable, None if untiered else preferred, repaired, allowance, first)
 
     def _tiers(self, cloud: np.ndarray, min_quality: float, max_grasps: int, camera: np.ndarray | None,
                region: tuple[np.ndarray, np.ndarray] | None, environment: np.ndarray | None,
-               tiered: bool) -> Callable[..., tuple[GraspArray, int]]:
-        """A function of candidates, occlusion viewpoint, visibility camera and push allowance to their set and
-        its leading tier's size: all tiers (`tiered_executable_set`) when `tiered` with the cone filter on a
-        cloud, else the first (`executable_set`, leading whole)."""
+               tiered: bool) -> Callable[..., tuple[GraspArray, int, int]]:
+        """A function of candidates, occlusion viewpoint, visibility camera and push allowance to their set,
+        its in-cone tier's size and its first non-empty tier's size: all tiers (`tiered_executable_set`) when
+        `tiered` with the cone filter on a cloud, else the first (`executable_set`, leading whole)."""
         cone = camera if self.cone_filter else None
 
         def tiers(candidates: GraspArray, viewpoint: np.ndarray | None, seen: np.ndarray | None = None,
-                  allowance: float = 0.0) -> tuple[GraspArray, int]:
+                  allowance: float = 0.0) -> tuple[GraspArray, int, int]:
             if tiered and cone is not None and len(cloud):
                 return tiered_executable_set(candidates, cloud, min_quality, max_grasps, region, environment, viewpoint, cone,
                                              self.align, allowance, seen)
             plain = executable_set(candidates, cloud, min_quality, max_grasps, region=region, environment=environment,
                                    viewpoint=viewpoint, cone_camera=cone, align=self.align, allowance=allowance, seen_camera=seen)
-            return plain, len(plain)
+            return plain, len(plain), len(plain)
 
         return tiers
 
 
 class Executable(NamedTuple):
     """A policy's executable set, best first: its leading `preferred` grasps are the in-cone tier (None: a
-    set without tiers), `repaired` when the repair fallback ran, `allowance` (m) the push allowance it took."""
+    set without tiers), `repaired` when the repair fallback ran, `allowance` (m) the push allowance it took.
+    Its leading `first` grasps (None: all) are the first non-empty tier, the set the untiered call returns
+    (`first_tier`)."""
 
     grasps: GraspArray
     preferred: int | None = None
     repaired: bool = False
     allowance: float = 0.0
+    first: int | None = None
+
+    @property
+    def first_tier(self) -> GraspArray:
+        """The first non-empty tier: what `SelectionPolicy.executable` returns without `tiered`."""
+        return self.grasps if self.first is None else self.grasps[:self.first]
 
 
 def settings(policy: SelectionPolicy) -> dict:
@@ -479,12 +487,14 @@ def _aligned_tier(grasps: GraspArray, judges: _Judges, min_quality: float, max_g
 def tiered_executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int,
                           region: tuple[np.ndarray, np.ndarray] | None, environment: np.ndarray | None,
                           viewpoint: np.ndarray | None, cone_camera: np.ndarray, align: bool = False,
-                          allowance: float = 0.0, seen_camera: np.ndarray | None = None) -> tuple[GraspArray, int]:
+                          allowance: float = 0.0, seen_camera: np.ndarray | None = None) -> tuple[GraspArray, int, int]:
     """The executable set inside the friction cone, then the plain set's grasps at distance ≥ 1 from all
-    of those (each tier best first), and the first tier's size. With `align`, an empty first tier is
-    taken from the candidates turned into the cone (`align_to_cone`); with `seen_camera`, the first tier
-    holds only the in-cone grasps whose hand stays in view where there are any, and each later tier lists
-    those first; with an `allowance`, observed points may sit that far inside the hand (`push_hand`)."""
+    of those (each tier best first), the in-cone tier's size, and the size of the first non-empty tier,
+    which is the set `executable_set` returns (the in-cone tier, else the plain set in view, else the plain
+    set). With `align`, an empty first tier is taken from the candidates turned into the cone
+    (`align_to_cone`); with `seen_camera`, the first tier holds only the in-cone grasps whose hand stays in
+    view where there are any, and each later tier lists those first; with an `allowance`, observed points
+    may sit that far inside the hand (`push_hand`)."""
     judges = _Judges(cloud, environment, viewpoint, _cone_normals(cloud, cone_camera), allowance, seen_camera)
     tiers = _two_tiers(grasps, judges, min_quality, max_grasps, region)
     inside = [tiers.inside_seen, tiers.inside]
@@ -492,7 +502,8 @@ def tiered_executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: fl
         inside = _aligned_tier(grasps, judges, min_quality, max_grasps, region)
     lead = next((tier for tier in inside if len(tier)), inside[-1])
     both = _concatenate_far([lead, inside[-1], tiers.plain_seen, tiers.plain])
-    return both, len(lead)
+    first = len(lead) or len(tiers.plain_seen) or len(both)
+    return both, len(lead), first
 
 
 def _concatenate_far(tiers: list[GraspArray]) -> GraspArray:

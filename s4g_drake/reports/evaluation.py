@@ -169,15 +169,15 @@ def scene_bootstrap_ci(sums: np.ndarray, counts: np.ndarray, resamples: int = BO
 
 def run_method(proposer: Proposer, scene: HeldOutScene, sigma: float, workspace, environment: np.ndarray | None,
                policy: SelectionPolicy) -> tuple[Judgement, Judgement, float]:
-    """One method on one scene at one noise level: its judged executable set under `policy`, its judged
-    full top-10 (the policy's tiers in order) and the executable set's wall time (ms)."""
+    """One method on one scene at one noise level: its judged executable set under `policy` (the first
+    non-empty tier), its judged full top-10 (the policy's tiers in order) and the wall time (ms) of the
+    proposal and the selection."""
     start = time.perf_counter()
     grasps, cloud = proposer.propose(scene.clouds[sigma], scene.camera_position, workspace)
-    top = policy.executable(grasps, cloud, proposer.min_quality, TOP_K, scene.camera_position, environment=environment).grasps
+    found = policy.executable(grasps, cloud, proposer.min_quality, TOP_K, scene.camera_position, environment=environment,
+                              tiered=True)
     elapsed = 1000 * (time.perf_counter() - start)
-    tiers = policy.executable(grasps, cloud, proposer.min_quality, TOP_K, scene.camera_position, environment=environment,
-                              tiered=True).grasps
-    return judge_grasps(scene.judge, top), judge_grasps(scene.judge, tiers[:TOP_K]), elapsed
+    return judge_grasps(scene.judge, found.first_tier), judge_grasps(scene.judge, found.grasps[:TOP_K]), elapsed
 
 
 def evaluate(methods: dict[str, Proposer], scenes: Iterator[HeldOutScene], sigmas: Sequence[float], config: WorkcellConfig,

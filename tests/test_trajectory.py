@@ -14,7 +14,7 @@ from pydrake.multibody.plant import DiscreteContactApproximation, MultibodyPlant
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantValueSource
-from ruckig import InputParameter, Result, Ruckig, Trajectory
+from ruckig import InputParameter, Result, Ruckig, RuckigError, Trajectory
 
 from s4g_drake.motion.trajectory import JointTrajectory, plan_through
 from s4g_drake.systems.joint_trajectory import NO_COMMAND, JointCommand, JointTrajectorySource
@@ -194,6 +194,48 @@ def test_a_moving_start_that_would_overshoot_a_joint_limit_is_rejected():
     near_limit = _with(1, ARM.joint_upper[1] - 0.01)
     with pytest.raises(ValueError, match="overshoots: joint_2 = .* rad is outside its limits"):
         plan_through(near_limit[None], near_limit, v0=_with(1, V_MAX[1], np.zeros(7)))
+
+
+# A clearing attempt's start and target: the previous motion had ended on this target, its end state
+# carrying ruckig's rounding (1e-16 rad/s); ruckig's step 2 failed on the motion of no length from it.
+RESIDUE_START = np.array([0.4102162941092399, 0.6763936303329621, 0.0874593916891309, 2.174995456480071,
+                          -0.7885943592661968, 0.4233310523929192, 0.5750631973974519])
+RESIDUE_TARGET = np.array([0.41021629410924, 0.6763936303329622, 0.08745939168913074, 2.174995456480071,
+                           -0.7885943592661968, 0.4233310523929192, 0.5750631973974518])
+RESIDUE_V0 = np.array([0.0, -5.551115123125783e-17, 2.220446049250313e-16, 0.0, 0.0, 0.0, 0.0])
+
+
+def test_a_motion_of_no_length_from_a_start_with_rounding_residue_is_planned():
+    parameters = InputParameter(7)
+    parameters.current_position, parameters.current_velocity = RESIDUE_START, RESIDUE_V0
+    parameters.target_position = RESIDUE_TARGET
+    parameters.max_velocity, parameters.max_acceleration, parameters.max_jerk = V_MAX, A_MAX, J_MAX
+    with pytest.raises(RuckigError, match="error in step 2"):
+        Ruckig(7).calculate(parameters, Trajectory(7))  # ruckig alone, as plan_through called it before
+    trajectory = plan_through(RESIDUE_TARGET[None], RESIDUE_START, v0=RESIDUE_V0)
+    assert trajectory.duration < 1e-6
+    q, v, a = trajectory.sample(trajectory.duration)
+    np.testing.assert_array_equal(q, RESIDUE_TARGET)
+    np.testing.assert_array_equal(np.concatenate((v, a)), 0.0)
+
+
+def test_every_motion_ends_exactly_at_rest_on_its_waypoint():
+    targets = np.stack((HOME + 0.3, HOME - 0.2))
+    trajectory = plan_through(targets, HOME, v0=_with(0, 0.2, np.zeros(7)))
+    for start, target in zip([*trajectory.start_times[1:], trajectory.duration], targets):
+        node = int(np.searchsorted(trajectory.times, start))
+        np.testing.assert_array_equal(trajectory.positions[node], target)
+        np.testing.assert_array_equal(np.concatenate((trajectory.velocities[node], trajectory.accelerations[node])), 0.0)
+
+
+def test_a_start_on_a_joint_limit_within_the_overshoot_tolerance_is_taken_and_beyond_it_refused():
+    from s4g_drake.motion.trajectory import OVERSHOOT_TOLERANCE
+
+    on_limit = _with(0, ARM.joint_lower[0] - OVERSHOOT_TOLERANCE / 2)
+    trajectory = plan_through((on_limit + 0.1)[None], on_limit)
+    np.testing.assert_array_equal(trajectory.sample(trajectory.duration)[0], on_limit + 0.1)
+    with pytest.raises(ValueError, match="q0: joint_1 = .* rad is outside its limits"):
+        plan_through(HOME[None], _with(0, ARM.joint_lower[0] - 2 * OVERSHOOT_TOLERANCE))
 
 
 def test_a_ruckig_failure_is_a_value_error():

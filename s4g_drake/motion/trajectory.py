@@ -24,6 +24,7 @@ from ruckig import ControlInterface, InputParameter, Result, Ruckig, RuckigError
 from s4g_drake.world.arm import ARM, ArmSpec
 
 OVERSHOOT_TOLERANCE = 1e-9  # rad: ruckig's rounding at a waypoint on a joint limit is no overshoot
+RESIDUE = 1e-12  # rad/s, rad/s²: a start's velocity or acceleration below this is rounding, taken as 0
 MIN_PIECE = 1e-9  # s: jerk switches closer than this (float rounding across joints) share one node
 
 
@@ -108,7 +109,9 @@ def plan_through(
     The arm comes to rest at every waypoint: the open-source ruckig has no intermediate
     waypoints, so each waypoint ends its own segment. The start may be moving (v0, a0 default
     to rest), so a new motion can take over smoothly from one in progress; ruckig brakes first
-    if the start exceeds a limit. Given ``brake_spec`` (the limits the start was moving under), a
+    if the start exceeds a limit. A start's velocities and accelerations below RESIDUE are rounding
+    and taken as 0 (ruckig fails on a motion of no length from such a start), and a q0 within
+    OVERSHOOT_TOLERANCE outside a limit, where a motion that ended on the limit can leave it, is taken. Given ``brake_spec`` (the limits the start was moving under), a
     start faster than ``spec`` allows (a slowed motion taking over from a quicker one) instead
     brakes to rest under ``brake_spec`` first: ruckig's own brake under limits several times lower
     can swing a joint tens of radians past its target. Raises ValueError
@@ -118,7 +121,8 @@ def plan_through(
     n = len(spec.joint_lower)
     targets = _waypoints(waypoints, n)
     state = tuple(_state_vector(value, n, name) for value, name in ((q0, "q0"), (v0, "v0"), (a0, "a0")))
-    _check_within_limits(state[0], "q0", spec)
+    state = (state[0], *(np.where(np.abs(x) < RESIDUE, 0.0, x) for x in state[1:]))
+    _check_within_limits(state[0], "q0", spec, OVERSHOOT_TOLERANCE)
     for k, target in enumerate(targets):
         _check_within_limits(target, f"waypoint {k}", spec)
     segments = []
@@ -214,6 +218,8 @@ def _ruckig_segment(
         return None, f"ruckig failed on {motion}: {result}"
     times = _switch_times(trajectory)
     states = np.array([trajectory.at_time(t) for t in times])
+    if target is not None:  # the motion ends at rest on its target, without ruckig's rounding
+        states[-1] = (target, np.zeros(n), np.zeros(n))
     extrema = np.array([(extremum.min, extremum.max) for extremum in trajectory.position_extrema])
     return _Segment(times, states, extrema[:, 0], extrema[:, 1]), ""
 

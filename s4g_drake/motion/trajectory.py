@@ -109,14 +109,15 @@ def plan_through(
     The arm comes to rest at every waypoint: the open-source ruckig has no intermediate
     waypoints, so each waypoint ends its own segment. The start may be moving (v0, a0 default
     to rest), so a new motion can take over smoothly from one in progress; ruckig brakes first
-    if the start exceeds a limit. A start's velocities and accelerations below RESIDUE are rounding
-    and taken as 0 (ruckig fails on a motion of no length from such a start), and a q0 within
-    OVERSHOOT_TOLERANCE outside a limit, where a motion that ended on the limit can leave it, is taken. Given ``brake_spec`` (the limits the start was moving under), a
+    if the start exceeds a limit. Given ``brake_spec`` (the limits the start was moving under), a
     start faster than ``spec`` allows (a slowed motion taking over from a quicker one) instead
     brakes to rest under ``brake_spec`` first: ruckig's own brake under limits several times lower
-    can swing a joint tens of radians past its target. Raises ValueError
-    on a wrong shape, a non-finite number, a waypoint or q0 outside the joint limits, a moving
-    start that would carry a joint past its limit, or a ruckig failure.
+    can swing a joint tens of radians past its target. A start's velocities and accelerations below
+    RESIDUE are rounding and taken as 0 (ruckig fails on a motion of no length from such a start),
+    and a q0 up to OVERSHOOT_TOLERANCE outside a limit, where a motion that ended on the limit can
+    leave it, is taken. Raises ValueError on a wrong shape, a non-finite number, a waypoint or q0
+    outside the joint limits, a moving start that would carry a joint past its limit, or a ruckig
+    failure.
     """
     n = len(spec.joint_lower)
     targets = _waypoints(waypoints, n)

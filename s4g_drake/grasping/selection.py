@@ -319,16 +319,20 @@ def non_maximum_suppression(grasps: GraspArray, max_grasps: int, collision_free:
 
 
 def _repair_moves() -> np.ndarray:
-    """(45, 4, 4) moves in the grasp frame: approach offsets × closing-axis shifts × turns about the closing axis."""
+    """(225, 4, 4) moves in the grasp frame: approach offsets × closing-axis shifts × turns about the closing
+    axis × tilts of the closing axis (0, ±5°, ±10° about the palm's normal, levelling a hand tilted across a
+    thin object on the floor)."""
     moves = []
     for depth in (0.0, 0.01, -0.01, -0.02, -0.03):
         for shift in (0.0, -0.01, 0.01):
             for turn in np.radians([0.0, -20.0, 20.0]):
-                move = np.eye(4)
-                c, s = np.cos(turn), np.sin(turn)
-                move[:3, :3] = [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]
-                move[:3, 3] = (depth, shift, 0.0)
-                moves.append(move)
+                for tilt in np.radians([0.0, -5.0, 5.0, -10.0, 10.0]):
+                    c, s = np.cos(turn), np.sin(turn)
+                    ct, st = np.cos(tilt), np.sin(tilt)
+                    move = np.eye(4)
+                    move[:3, :3] = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]) @ [[ct, -st, 0.0], [st, ct, 0.0], [0.0, 0.0, 1.0]]
+                    move[:3, 3] = (depth, shift, 0.0)
+                    moves.append(move)
     return np.array(moves)
 
 

@@ -5,6 +5,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from s4g_drake.contact import GraspEvaluator
+from s4g_drake.contact.evaluate import lowest_hand_point
 from s4g_drake.contact.normals import estimate_normals
 from s4g_drake.grasping import selection
 from s4g_drake.grasping.selection import (
@@ -260,6 +261,46 @@ def test_repair_drops_grasps_that_would_hold_only_a_sliver():
     assert len(selection.repair(grasp, speck, CAMERA)) == 0
     cube, _ = _cube_on_unseen_floor()
     assert len(selection.repair(_top_down_grasp(0.035), cube, CAMERA)) == 1
+
+
+def _slab_on_unseen_floor() -> tuple[np.ndarray, np.ndarray]:
+    """A flat item lying on the floor (50 × 70 × 18 mm: its top and sides) and the floor, the environment."""
+    rng = np.random.default_rng(4)
+    box = rng.uniform([-0.025, -0.035, 0.0], [0.025, 0.035, 0.018], (12000, 3))
+    faces = np.abs(box / [0.025, 0.035, 0.018])
+    slab = box[(faces[:, 2] > 0.97) | (faces[:, 0] > 0.97) | (faces[:, 1] > 0.97)]
+    floor = np.column_stack([rng.uniform(-0.2, 0.2, (8000, 2)), np.zeros(8000)])
+    return slab, floor
+
+
+def _tip_heights(poses: np.ndarray, width: float) -> np.ndarray:
+    """(G, 2) heights of each hand's two fingertips (the ends of the fingers' inner faces) at opening `width`."""
+    ends = poses[:, :3, 3] + poses[:, :3, 0] * GRIPPER.finger_length
+    return np.stack([ends[:, 2] + poses[:, 2, 1] * width / 2, ends[:, 2] - poses[:, 2, 1] * width / 2], axis=1)
+
+
+def test_repair_levels_a_hand_tilted_across_a_thin_item_into_the_floor():
+    """A top-down grasp across an 18 mm flat item's 50 mm width, its closing axis tilted 8° and its fingertips
+    1 cm too deep, so one tip is in the floor (as the network's grasps on the household flat items are): the
+    repair's levelling moves bring both tips beside the item's lower half, collision-free; the moves that
+    keep the closing axis clear the floor only with one tip at the item's top or above it."""
+    slab, floor = _slab_on_unseen_floor()
+    pose = _top_down_grasp(GRIPPER.finger_length + 0.004).poses[0]
+    tilt = np.eye(4)
+    tilt[:2, :2] = [[np.cos(np.radians(8.0)), -np.sin(np.radians(8.0))], [np.sin(np.radians(8.0)), np.cos(np.radians(8.0))]]
+    pose = pose @ tilt
+    pose[:3, 3] += 0.01 * pose[:3, 0]
+    grasp = GraspArray(pose[None], np.ones(1), np.full(1, 0.07))
+    assert len(executable_set(grasp, slab, 0.0, environment=floor)) == 0
+    repaired = _repaired_set(grasp, slab, floor)
+    assert len(repaired) == 1 and abs(repaired.poses[0, 2, 1]) < np.sin(np.radians(3.5))  # 8° less a 5° or 10° step
+    assert lowest_hand_point(repaired.poses, GRIPPER, repaired.widths)[0] >= 0.0
+    assert _tip_heights(repaired.poses, 0.07).max() < 0.5 * 0.018
+    keeping = pose @ selection.REPAIR_MOVES[np.isclose(selection.REPAIR_MOVES[:, 1, 1], 1.0)]  # the closing axis kept
+    judge = GraspEvaluator(np.concatenate([slab, floor]), np.tile([0, 0, 1.0], (len(slab) + len(floor), 1)),
+                           np.r_[np.zeros(len(slab), int), np.full(len(floor), -1)])
+    free = judge.evaluate(keeping, np.full(len(keeping), 0.07)).collision_free
+    assert free.any() and _tip_heights(keeping[free], 0.07).max(axis=1).min() > 0.9 * 0.018
 
 
 def test_the_friction_cone_follows_drakes_combined_friction():

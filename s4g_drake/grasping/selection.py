@@ -25,7 +25,8 @@ Repair (`repair`, the policy's fallback when given the camera position and Algor
 nothing): the regressed pose is often a few centimetres too deep, off-centre or tilted, so its palm or a
 finger meets the cloud. Each of the REPAIR_BUDGET best candidates is tried under REPAIR_MOVES (moves in
 its own frame: along the approach from +1 to −3 cm, along the closing axis by ±1 cm, turns of ±20° about
-the closing axis). Among its collision-free moves that hold at least REPAIR_MIN_VOXELS 5 mm voxels of the
+the closing axis, and tilts of the closing axis by ±5° and ±10° about the palm's normal, which level a hand
+the network tilted across a thin item on the floor: one fingertip in the floor, the other above the item). Among its collision-free moves that hold at least REPAIR_MIN_VOXELS 5 mm voxels of the
 cloud between the fingers (a sliver is not a grasp: on 30 held-out scenes the network's own executable
 grasps held a median 36, and over 95 % more than 10) it takes the one with the best s_a·s_o on the observed
 cloud (normals facing the camera); where one view shows no antipodal contacts (s_a = 0, the far side

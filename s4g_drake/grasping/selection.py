@@ -21,23 +21,24 @@ CANDIDATES can cover most of a cloud at a bounded cost: the best 400 crowd onto 
 Which of the tests and fallbacks below run is a `SelectionPolicy` (its defaults those of the `clear`,
 `evaluate` and `demo` commands), and `SelectionPolicy.executable` is the one place that assembles them.
 
-Repair (`repair`, the policy's fallback when given the camera position and Algorithm 1 accepts
-nothing): the regressed pose is often a few centimetres too deep, off-centre or tilted, so its palm or a
-finger meets the cloud. Each of the REPAIR_BUDGET best candidates is tried under REPAIR_MOVES (moves in
-its own frame: along the approach from +1 to −3 cm, along the closing axis by ±1 cm, turns of ±20° about
-the closing axis, and tilts of the closing axis by ±5° and ±10° about the palm's normal, which level a hand
-the network tilted across a thin item on the floor: one fingertip in the floor, the other above the item). Among its collision-free moves that hold at least REPAIR_MIN_VOXELS 5 mm voxels of the
-cloud between the fingers (a sliver is not a grasp: on 30 held-out scenes the network's own executable
-grasps held a median 36, and over 95 % more than 10) it takes the one with the best s_a·s_o on the observed
-cloud (normals facing the camera); where one view shows no antipodal contacts (s_a = 0, the far side
-unseen) the fullest closing region, then the smallest move: the network chose what to grasp, the repair
-only clears the hand. Candidates without a collision-free move are dropped, the others keep their network
-score and go through Algorithm 1 again, with the occlusion test always on: a move that clears the seen
-surface often pushes a finger into the unseen space behind it. On 30 held-out scenes in the clearing's
-configuration, the 10 scenes without an executable grasp got 30 repaired grasps without the occlusion
-test (antipodal 0.27, 47 % collision-free against the complete scene) and 16 with it (0.44, 81 %). It is
-a fallback: a scene where Algorithm 1 finds grasps keeps them unchanged. The policy leaves it off by
-default: in bin clearing 2 of 11 repaired grasps succeeded (docs/architecture.md).
+Repair (`repair`, the policy's fallback when given the camera position and Algorithm 1 accepts nothing): the
+regressed pose is often a few centimetres too deep, off-centre or tilted, so its palm or a finger meets the
+cloud. Each of the REPAIR_BUDGET best candidates is tried under REPAIR_MOVES (moves in its own frame: along
+the approach from +1 to −3 cm, along the closing axis by ±1 cm, turns of ±20° about the closing axis, and
+tilts of the closing axis by ±5° and ±10° about the palm's normal, which level a hand the network tilted
+across a thin item on the floor: one fingertip in the floor, the other above the item). Among its
+collision-free moves that hold at least REPAIR_MIN_VOXELS 5 mm voxels of the cloud between the fingers (a
+sliver is not a grasp: on 30 held-out scenes the network's own executable grasps held a median 36, and over
+95 % more than 10) it takes the one with the best s_a·s_o on the observed cloud (normals facing the camera);
+where one view shows no antipodal contacts (s_a = 0, the far side unseen) the fullest closing region, then
+the smallest move: the network chose what to grasp, the repair only clears the hand. Candidates without a
+collision-free move are dropped, the others keep their network score and go through Algorithm 1 again, with
+the occlusion test always on: a move that clears the seen surface often pushes a finger into the unseen
+space behind it. On 30 held-out scenes in the clearing's configuration, the 10 scenes without an executable
+grasp got 30 repaired grasps without the occlusion test (antipodal 0.27, 47 % collision-free against the
+complete scene) and 16 with it (0.44, 81 %). It is a fallback: a scene where Algorithm 1 finds grasps keeps
+them unchanged. The policy leaves it off by default: in clearing it also repairs toward objects no parallel
+hand holds, attempt after attempt (docs/architecture.md).
 
 Friction cone (`executable_set` given `cone_camera`): the simulated grasp holds only when each pad's
 contact normal lies inside its friction cone, tan α ≤ μ with Drake's combined μ = 2 μ_pad μ_obj /
@@ -328,10 +329,11 @@ def _repair_moves() -> np.ndarray:
         for shift in (0.0, -0.01, 0.01):
             for turn in np.radians([0.0, -20.0, 20.0]):
                 for tilt in np.radians([0.0, -5.0, 5.0, -10.0, 10.0]):
-                    c, s = np.cos(turn), np.sin(turn)
-                    ct, st = np.cos(tilt), np.sin(tilt)
+                    c, s, ct, st = np.cos(turn), np.sin(turn), np.cos(tilt), np.sin(tilt)
+                    about_closing = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+                    about_palm_normal = np.array([[ct, -st, 0.0], [st, ct, 0.0], [0.0, 0.0, 1.0]])
                     move = np.eye(4)
-                    move[:3, :3] = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]) @ [[ct, -st, 0.0], [st, ct, 0.0], [0.0, 0.0, 1.0]]
+                    move[:3, :3] = about_closing @ about_palm_normal
                     move[:3, 3] = (depth, shift, 0.0)
                     moves.append(move)
     return np.array(moves)

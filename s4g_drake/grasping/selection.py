@@ -66,29 +66,29 @@ only when that tier would be empty. In bin clearing it lifted S4G from 39.6 to 6
 axis deep in the palm, where every move keeps the palm, collides under each move and is not judged
 (`_palm_core_blocked`); the others' moves are judged from one neighbourhood (`GraspEvaluator.evaluate_moves`).
 
-Visibility preference (`seen_camera`, the camera position; on by default): Algorithm 1's collision test sees only the observed surface, so a finger driven into the unseen
-back of an object passes it. Each tier above (in the cone, turned into it, plain) is first taken from the
-grasps whose hand stays out of the space hidden behind that surface (`visibility.OcclusionTest`: at most
-2 % of the hand volume over 1 cm behind it) and clears the observed cloud and the environment by
-SEEN_CLEARANCE (`padded_hand`), and whole only when none of its grasps does; the cone's tiers still come
-first. Unlike the hard occlusion filter (`viewpoint`), it never leaves a cloud without a grasp that the
-plain set would give. On 100 held-out scenes (σ = 0.003) the occlusion test lifts S4G's top-10 antipodal
-mean from 0.642 to 0.719 and its collision-free rate from 82 to 92 %, with the same 15 scenes left
-without a grasp (docs/benchmarks.md, "Grasp quality: Table 1"). Half the collisions left were grazes
-of at most 2 mm: the finger away from the camera brushing the unseen back of an object, whose silhouette the
-noisy view places a few millimetres off. The clearance is the depth noise's σ (3 mm); on 100 validation
-scenes 3-6 mm gave the same gain, and on Table 1's 100 scenes 3 mm lifts 0.719 to 0.733 (0.742
-with the alignment). Both tests run only on grasps already collision-free.
+Visibility preference (`seen_camera`, the camera position; on by default): Algorithm 1's collision test sees
+only the observed surface, so a finger driven into the unseen back of an object passes it. Each tier above
+(in the cone, turned into it, plain) is first taken from the grasps whose hand stays out of the space hidden
+behind that surface (`visibility.OcclusionTest`: at most 2 % of the hand volume over 1 cm behind it) and
+clears the observed cloud and the environment by SEEN_CLEARANCE (`padded_hand`), and whole only when none of
+its grasps does; the cone's tiers still come first. Unlike the hard occlusion filter (`viewpoint`), it never
+leaves a cloud without a grasp that the plain set would give. On 100 held-out scenes (σ = 0.003) the
+occlusion test lifts S4G's top-10 antipodal mean from 0.642 to 0.719 and its collision-free rate from 82 to
+92 %, with the same 15 scenes left without a grasp (docs/benchmarks.md, "Grasp quality: Table 1"). Half the
+collisions left were grazes of at most 2 mm: the finger away from the camera brushing the unseen back of an
+object, whose silhouette the noisy view places a few millimetres off. The clearance is the depth noise's σ
+(3 mm); on 100 validation scenes 3-6 mm gave the same gain, and on Table 1's 100 scenes 3 mm lifts 0.719 to
+0.733 (0.742 with the alignment). Both tests run only on grasps already collision-free.
 
-Centring (`centre_on_contacts`, always on): the regressed grasp centre is often millimetres off the
-object, and the coupled fingers close symmetrically about the grasp frame, so the first finger to touch
-pushes the object aside until the second one holds it. Each grasp a tier accepts is moved along its
-closing axis to midway between its two fingers' outermost seen contacts (`GraspScores.middle` on the
-cloud with the cone normals), and kept there if the moved hand still passes that tier's tests and stays
-at distance ≥ 1 from the tier's other grasps; otherwise it stays as accepted. Only grasps with seen contacts on both fingers move: one seen side says nothing
-about where the far one is. On 60 validation scenes (seeds 6000-8000) the selected grasps' complete-scene
-contacts were a median 6.7 mm off the middle; 41 % had seen contacts on both fingers, and for those
-centring leaves 2.0 mm (5.0 mm at p90) of 6.3 mm.
+Centring (`centre_on_contacts`, always on): the regressed grasp centre is often millimetres off the object,
+and the coupled fingers close symmetrically about the grasp frame, so the first finger to touch pushes the
+object aside until the second one holds it. Each grasp a tier accepts is moved along its closing axis to
+midway between its two fingers' outermost seen contacts (`GraspScores.middle` on the cloud with the cone
+normals), and kept there if the moved hand still passes that tier's tests and stays at distance ≥ 1 from the
+tier's other grasps; otherwise it stays as accepted. Only grasps with seen contacts on both fingers move:
+one seen side says nothing about where the far one is. On 60 validation scenes (seeds 6000-8000) the
+selected grasps' complete-scene contacts were a median 6.7 mm off the middle; 41 % had seen contacts on both
+fingers, and for those centring leaves 2.0 mm (5.0 mm at p90) of 6.3 mm.
 
 Push allowance (`allowance` > 0, the policy's last fallback): in dense clutter most objects keep no grasp
 whose hand clears every neighbour (docs/labels.md), yet a real hand may press a loose neighbour a few
@@ -106,6 +106,7 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Callable
+from itertools import product
 from dataclasses import asdict, dataclass, replace
 from functools import cached_property
 from typing import NamedTuple
@@ -150,8 +151,8 @@ class SelectionPolicy:
     the `clear`, `evaluate` and `demo` commands. The detector, the evaluation, the clearing's GraspSelector,
     the trials and the CLI all select through one (`executable`).
 
-    workcell_filter: the known bins (clutter and drop-off) and table are the environment (for callers that know the workcell:
-        the evaluation and the clearing; the detector takes its environment as given).
+    workcell_filter: the known bins (clutter and drop-off) and table are the environment (for callers that
+        know the workcell: the evaluation and the clearing; the detector takes its environment as given).
     occlusion_filter: grasps whose hand reaches into the space hidden behind the observed surface are dropped.
     cone_filter: grasps whose seen contacts lie inside the friction cone come first.
     align: without an in-cone grasp, the candidates turned into the cone (`align_to_cone`); needs the cone filter.
@@ -325,17 +326,15 @@ def _repair_moves() -> np.ndarray:
     axis × tilts of the closing axis (0, ±5°, ±10° about the palm's normal, levelling a hand tilted across a
     thin object on the floor)."""
     moves = []
-    for depth in (0.0, 0.01, -0.01, -0.02, -0.03):
-        for shift in (0.0, -0.01, 0.01):
-            for turn in np.radians([0.0, -20.0, 20.0]):
-                for tilt in np.radians([0.0, -5.0, 5.0, -10.0, 10.0]):
-                    c, s, ct, st = np.cos(turn), np.sin(turn), np.cos(tilt), np.sin(tilt)
-                    about_closing = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-                    about_palm_normal = np.array([[ct, -st, 0.0], [st, ct, 0.0], [0.0, 0.0, 1.0]])
-                    move = np.eye(4)
-                    move[:3, :3] = about_closing @ about_palm_normal
-                    move[:3, 3] = (depth, shift, 0.0)
-                    moves.append(move)
+    for depth, shift, turn, tilt in product((0.0, 0.01, -0.01, -0.02, -0.03), (0.0, -0.01, 0.01),
+                                            np.radians([0.0, -20.0, 20.0]), np.radians([0.0, -5.0, 5.0, -10.0, 10.0])):
+        c, s, ct, st = np.cos(turn), np.sin(turn), np.cos(tilt), np.sin(tilt)
+        about_closing = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+        about_palm_normal = np.array([[ct, -st, 0.0], [st, ct, 0.0], [0.0, 0.0, 1.0]])
+        move = np.eye(4)
+        move[:3, :3] = about_closing @ about_palm_normal
+        move[:3, 3] = (depth, shift, 0.0)
+        moves.append(move)
     return np.array(moves)
 
 

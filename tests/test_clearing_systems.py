@@ -420,7 +420,8 @@ def _clearing_simulator(proposer: StubProposer, checker: ReachabilityChecker, **
 
 
 def test_clearing_diagram_is_fully_wired_and_simulates(checker):
-    cell, simulator = _clearing_simulator(StubProposer(), checker, avoid_failed=True)  # the selector's optional input too
+    cell, simulator = _clearing_simulator(StubProposer(), checker, avoid_failed=True,  # the selector's optional inputs too
+                                          policy=SelectionPolicy(repair=True))
     simulator.AdvanceTo(0.2)
     context = simulator.get_context()
     for name in SUBSYSTEMS:
@@ -458,6 +459,13 @@ def test_retrying_failed_grasps_leaves_the_selectors_avoid_input_unconnected(che
         cell, simulator = _clearing_simulator(StubProposer(), checker, avoid_failed=avoid_failed)
         selector = cell.diagram.GetSubsystemByName("selector")
         assert selector.get_avoid_input_port().HasValue(selector.GetMyContextFromRoot(simulator.get_context())) == avoid_failed
+
+
+def test_the_repair_fallback_connects_the_planners_failed_repairs_to_the_selector(checker):
+    for repair in (True, False):
+        cell, simulator = _clearing_simulator(StubProposer(), checker, policy=SelectionPolicy(repair=repair))
+        selector = cell.diagram.GetSubsystemByName("selector")
+        assert selector.get_failed_repairs_input_port().HasValue(selector.GetMyContextFromRoot(simulator.get_context())) == repair
 
 
 def test_without_pushes_the_diagram_has_no_push_planner_and_the_planner_never_pushes(checker):
@@ -543,6 +551,40 @@ def test_the_selector_repairs_a_proposal_without_an_executable_grasp_through_its
     aligned = _select(GraspSelector(0.3, environment=floor), proposal)
     assert not aligned.repaired and aligned.executable.poses[0, 2, 3] == pytest.approx(pose[2, 3] + 0.01), \
         "the default alignment's 1 cm retreat along the approach clears the floor too"
+
+
+def test_a_repaired_grasp_that_failed_keeps_the_repair_off_its_object_but_not_off_others_or_plain_grasps():
+    """Two cubes in the bin, a grasp on each whose fingertips reach 1 cm into the floor: both repaired. Once
+    the repaired grasp on the first has failed, the repair offers only the second; grasps Algorithm 1 accepts
+    as they are stay on the first."""
+    rng = np.random.default_rng(0)
+    origin = np.r_[CONFIG.bin.center_xy, CONFIG.bin.floor_z]
+    cube = lambda x: origin + [x, 0.0, 0.0] + rng.uniform([-0.02, -0.02, 0.0], [0.02, 0.02, 0.04], (3000, 3))
+    cloud = np.vstack([cube(0.0), cube(0.1)])
+    floor = np.column_stack([origin[:2] + rng.uniform(-0.2, 0.2, (8000, 2)), np.full(8000, origin[2])])
+    def down(x: float, lift: float) -> np.ndarray:
+        pose = np.eye(4)
+        pose[:3, :3] = np.column_stack([[0, 0, -1.0], [1.0, 0, 0], [0, -1.0, 0]])
+        pose[:3, 3] = origin + [x, 0.0, GRIPPER.finger_length + lift]
+        return pose
+    viewpoint = origin + [0.0, 0.0, 1.0]
+    into_floor = Proposal(3, GraspArray(np.stack([down(0.0, -0.01), down(0.1, -0.01)]), np.array([0.9, 0.8]), np.full(2, 0.05)),
+                          cloud, viewpoint=viewpoint)
+    selector = GraspSelector(0.3, environment=floor, policy=SelectionPolicy(repair=True, align=False), bin=CONFIG.bin)
+    context = selector.CreateDefaultContext()
+    selector.get_proposal_input_port().FixValue(context, into_floor)
+    repaired = selector.get_selection_output_port().Eval(context)
+    assert repaired.repaired and len(repaired.executable) == 2
+    failed = repaired.executable.poses[np.argmin(np.abs(repaired.executable.poses[:, 0, 3] - origin[0]))][None]
+    selector.get_failed_repairs_input_port().FixValue(context, failed)
+    after = selector.get_selection_output_port().Eval(context)
+    assert after.repaired and after.executable.poses[:, 0, 3] == pytest.approx([origin[0] + 0.1], abs=0.01)
+    selector.get_proposal_input_port().FixValue(context, Proposal(4, GraspArray(down(0.0, 0.01)[None], np.full(1, 0.9), np.full(1, 0.05)),
+                                                                  cloud, viewpoint=viewpoint))
+    plain = selector.get_selection_output_port().Eval(context)
+    assert not plain.repaired and len(plain.executable) == 1
+    with pytest.raises(ValueError, match="failed_repairs needs the bin"):
+        GraspSelector(0.3, environment=floor, policy=SelectionPolicy(repair=True, align=False)).select(into_floor, failed_repairs=failed)
 
 
 def test_the_selector_prefers_grasps_inside_the_friction_cone_through_its_ports():
@@ -720,7 +762,8 @@ def _python_valued_inputs(checker: ReachabilityChecker, push_checker: Reachabili
     """The systems of this module whose abstract inputs carry Python values, each with {accessor: a value of
     its port's type} for every such input."""
     return [(GraspSelector(MIN_QUALITY), {GraspSelector.get_proposal_input_port: Proposal(),
-                                          GraspSelector.get_avoid_input_port: np.zeros((0, 4, 4))}),
+                                          GraspSelector.get_avoid_input_port: np.zeros((0, 4, 4)),
+                                          GraspSelector.get_failed_repairs_input_port: np.zeros((0, 4, 4))}),
             (ReachabilityFilter(checker), {ReachabilityFilter.get_selection_input_port: EMPTY_SELECTION}),
             (PushPlanner(push_checker, CONFIG.bin, MIN_QUALITY), {PushPlanner.get_proposal_input_port: Proposal(),
                                                                   PushPlanner.get_pushed_input_port: np.zeros((0, 3))}),

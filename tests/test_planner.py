@@ -264,6 +264,21 @@ def test_the_grasps_that_closed_on_nothing_or_lifted_nothing_are_the_failed_gras
     np.testing.assert_array_equal(failed, np.stack(poses[1:3]))
 
 
+def test_the_failed_grasps_that_came_from_the_repair_are_the_failed_repairs_output():
+    rig = Rig()
+    assert rig.planner.get_failed_repairs_output_port().Eval(rig.context).shape == (0, 4, 4)
+    poses = [np.eye(4) for _ in range(4)]
+    for k, pose in enumerate(poses):
+        pose[0, 3] = 0.1 * k
+    outcomes = [("empty_grasp", "fingers closed to 0.0 mm", False), ("empty_grasp", "fingers closed to 0.1 mm", True),
+                ("success", "", True), ("slipped", NOT_LIFTED, True)]
+    records = tuple(AttemptRecord(k, outcome, cause, 0.0, 1.0, grasp_pose=_nested(pose), repaired=repaired)
+                    for k, ((outcome, cause, repaired), pose) in enumerate(zip(outcomes, poses)))
+    rig.planner.set_planner_state(rig.context, replace(rig.state, records=records))
+    np.testing.assert_array_equal(rig.planner.get_failed_repairs_output_port().Eval(rig.context), np.stack([poses[1], poses[3]]))
+    np.testing.assert_array_equal(rig.planner.get_failed_grasps_output_port().Eval(rig.context), np.stack([poses[0], poses[1], poses[3]]))
+
+
 def test_a_stuck_motion_times_out_and_goes_home():
     rig = _at_approach()
     assert rig.run(TIMING.motion_timeout - 0.2) == "approach"

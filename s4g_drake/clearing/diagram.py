@@ -124,7 +124,7 @@ def clearing_selector(config: WorkcellConfig, min_quality: float, seed: int = 0,
     limit = ApproachLimit(tuple(config.arm_base_xyz[:2]))
     environment = sample_workcell_cloud(config).points if policy.workcell_filter else None
     return GraspSelector(min_quality, seed, region=None if policy.workcell_filter else bin_interior(config.bin),
-                         admissible=limit.admissible, environment=environment, policy=policy)
+                         admissible=limit.admissible, environment=environment, policy=policy, bin=config.bin)
 
 
 def build_clearing_diagram(
@@ -153,7 +153,9 @@ def build_clearing_diagram(
     filter also checks the bin and table, `scene_cloud.sample_workcell_cloud`). With `avoid_failed` the
     selector leaves out grasps near those of this round that closed on nothing or lifted nothing (the
     planner's `failed_grasps`); by default, as the paper's Algorithm 1, such a grasp can be drawn again (the option
-    ended rounds sooner in its one measured trial, docs/benchmarks.md). With `max_pushes` > 0
+    ended rounds sooner in its one measured trial, docs/benchmarks.md). With the policy's repair, the
+    selector also gets the planner's `failed_repairs`, so a repaired grasp that failed keeps the repair off
+    its object for the round (`GraspSelector`). With `max_pushes` > 0
     (the default), a detection without an executable grasp may push an object aside, at most that many
     times a round (PushPlanner, planned with a closed-hand ReachabilityChecker of its own); 0 gives the
     paper's protocol. The camera's noise is keyed on (`seed`, simulated time); a trial starts each
@@ -186,6 +188,8 @@ def build_clearing_diagram(
     connect(reachability.get_plan_output_port(), planner.get_plan_input_port())
     if avoid_failed:
         connect(planner.get_failed_grasps_output_port(), selector.get_avoid_input_port())
+    if policy.repair:
+        connect(planner.get_failed_repairs_output_port(), selector.get_failed_repairs_input_port())
     if max_pushes > 0:
         pusher = builder.AddNamedSystem("pusher", PushPlanner(ReachabilityChecker(config, finger_opening=PUSH_OPENING), config.bin,
                                                               proposer.min_quality, ApproachLimit(tuple(config.arm_base_xyz[:2])).admissible))

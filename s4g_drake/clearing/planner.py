@@ -155,7 +155,8 @@ class BinPickingPlanner(LeafSystem):
     Inputs: body_poses (plant body poses), finger_state (gripper [q; v]), proposal (Proposal), selection
     (Selection), plan (FilterResult), trajectory_done (1), trajectory_id (1), push (PushResult; optional:
     unconnected, or `max_pushes` 0, the planner never pushes). Outputs: request (1), arm_command (JointCommand),
-    gripper_command (finger desired state, 4), failed_grasps ((K, 4, 4), the module docstring), pushed_points ((K, 2, 3),
+    gripper_command (finger desired state, 4), failed_grasps ((K, 4, 4), the module docstring), failed_repairs ((K, 4, 4),
+    those of them that came from the selection's repair fallback, for the selector), pushed_points ((K, 2, 3),
     where this round's pushes began and ended, for the PushPlanner). `hand_frame` (body index, pose X_BG of the grasp frame in
     that body), when given, lets each record say how far the hand was from its grasp before closing.
     `q_dropoff` is one release configuration (7,) or several (k, 7): the carry goes to the n-th mod k,
@@ -190,8 +191,10 @@ class BinPickingPlanner(LeafSystem):
         self.DeclareVectorOutputPort("request", 1, self._calc_request)
         self.DeclareAbstractOutputPort("arm_command", lambda: AbstractValue.Make(JointCommand(NO_COMMAND, self.q_home[None])), self._calc_arm)
         self.DeclareVectorOutputPort("gripper_command", 4, self._calc_gripper)
-        self.DeclareAbstractOutputPort("failed_grasps", lambda: AbstractValue.Make(np.zeros((0, 4, 4))), self._calc_failed,
-                                       {self.abstract_state_ticket(self._state)})
+        for name, repaired in (("failed_grasps", False), ("failed_repairs", True)):
+            self.DeclareAbstractOutputPort(name, lambda: AbstractValue.Make(np.zeros((0, 4, 4))),
+                                           lambda context, output, repaired=repaired: output.set_value(self._failed(context, repaired)),
+                                           {self.abstract_state_ticket(self._state)})
         self.DeclareAbstractOutputPort("pushed_points", lambda: AbstractValue.Make(np.zeros((0, 2, 3))), self._calc_pushed,
                                        {self.abstract_state_ticket(self._state)})
         self.DeclarePeriodicUnrestrictedUpdateEvent(timing.period, 0.0, self._update)
@@ -232,6 +235,9 @@ class BinPickingPlanner(LeafSystem):
     def get_failed_grasps_output_port(self) -> OutputPort:
         return self.GetOutputPort("failed_grasps")
 
+    def get_failed_repairs_output_port(self) -> OutputPort:
+        return self.GetOutputPort("failed_repairs")
+
     def get_pushed_points_output_port(self) -> OutputPort:
         return self.GetOutputPort("pushed_points")
 
@@ -249,10 +255,11 @@ class BinPickingPlanner(LeafSystem):
         command = self.planner_state(context).command
         output.set_value(command if command is not None else JointCommand(NO_COMMAND, self.q_home[None]))
 
-    def _calc_failed(self, context: Context, output: AbstractValue) -> None:
+    def _failed(self, context: Context, repaired_only: bool) -> np.ndarray:
+        """This round's grasps (K, 4, 4) that closed on nothing or lifted nothing, only the repaired ones if asked."""
         records = self.planner_state(context).records
-        poses = [r.grasp_pose for r in records if any(r.outcome == o and c in (None, r.cause) for o, c in UNLIFTED)]
-        output.set_value(np.array(poses, float).reshape(-1, 4, 4))
+        return np.array([r.grasp_pose for r in records if (r.repaired or not repaired_only)
+                         and any(r.outcome == o and c in (None, r.cause) for o, c in UNLIFTED)], float).reshape(-1, 4, 4)
 
     def _calc_pushed(self, context: Context, output: AbstractValue) -> None:
         """This round's pushes (K, 2, 3): the fingertips' start and end point of each push record."""

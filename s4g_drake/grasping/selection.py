@@ -527,7 +527,7 @@ def _in_region(grasps: GraspArray, region: tuple[np.ndarray, np.ndarray] | None)
     """The grasps whose closing-region centre lies in the box `region` (all of them without one)."""
     if region is None:
         return grasps
-    centres = grasps.poses[:, :3, 3] + grasps.poses[:, :3, 0] * GRIPPER.finger_length / 2
+    centres = GRIPPER.closing_centres(grasps.poses)
     return grasps[np.all((centres >= region[0]) & (centres <= region[1]), axis=1)]
 
 

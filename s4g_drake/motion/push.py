@@ -128,9 +128,23 @@ def candidate_counts(points: np.ndarray, labels: np.ndarray, grasps: GraspArray,
     kept = labels >= 0
     if not segments or len(grasps) == 0:
         return np.zeros(segments, int)
-    centres = grasps.poses[:, :3, 3] + grasps.poses[:, :3, 0] * GRIPPER.finger_length / 2
-    distance, nearest = cKDTree(points[kept]).query(centres)
+    distance, nearest = cKDTree(points[kept]).query(GRIPPER.closing_centres(grasps.poses))
     return np.bincount(labels[kept][nearest[distance <= radius]], minlength=segments)
+
+
+def on_segments_near(cloud: np.ndarray, b: BinConfig, grasps: GraspArray, marks: np.ndarray,
+                     radius: float = CANDIDATE_RADIUS) -> np.ndarray:
+    """Mask of `grasps` that count (as in `candidate_counts`) for a segment of `cloud`'s object points with a
+    point within `radius` of one of `marks` (K, 3): the grasps on the objects found at those points."""
+    points = object_points(cloud, b)
+    labels = segment(points)
+    kept, marks = labels >= 0, np.asarray(marks, float).reshape(-1, 3)
+    if not kept.any() or len(marks) == 0 or len(grasps) == 0:
+        return np.zeros(len(grasps), bool)
+    tree, labels = cKDTree(points[kept]), labels[kept]
+    marked = np.unique(labels[np.concatenate(tree.query_ball_point(marks, radius)).astype(int)])
+    distance, nearest = tree.query(GRIPPER.closing_centres(grasps.poses))
+    return (distance <= radius) & np.isin(labels[nearest], marked)
 
 
 def directions(points: np.ndarray, labels: np.ndarray, label: int, b: BinConfig) -> list[tuple[np.ndarray, str]]:

@@ -16,13 +16,16 @@ from s4g_drake.grasping.selection import (
     grasp_distances,
     sampling_probabilities,
 )
+from s4g_drake.motion.push import on_segments_near
 from s4g_drake.systems.perception import Proposal
 from s4g_drake.systems.ports import eval_as
+from s4g_drake.world.config import BinConfig
 from s4g_drake.world.grasp import GraspArray
+from s4g_drake.world.gripper import GRIPPER
 
 
 class GraspSelector(LeafSystem):
-    """proposal (Proposal), avoid (ndarray; optional) → selection (Selection).
+    """proposal (Proposal), avoid (ndarray; optional), failed_repairs (ndarray; optional) → selection (Selection).
 
     The output is a pure function of the proposal (Drake caches it): the executable set of `policy`
     (`selection.SelectionPolicy.executable`, seen from the proposal's viewpoint, all its tiers in order;
@@ -37,20 +40,25 @@ class GraspSelector(LeafSystem):
     whoever builds the selector: `clearing.clearing_selector`). The optional `avoid` input ((K, 4, 4)
     grasp poses, the planner's `failed_grasps`) drops every grasp within NMS distance (< 1,
     `selection.grasp_distances`) of one of them first: a grasp that already failed is not drawn again.
-    Both inputs are type-checked when the output is calculated (`ports.eval_as`).
+    The optional `failed_repairs` input ((K, 4, 4), the planner's repaired grasps that closed on nothing
+    or lifted nothing this round; needs `bin`) keeps a repaired set off the objects they failed on: its
+    grasps that count for a segment of the observed objects holding one of those grasps' closing centres
+    (`motion.push.on_segments_near`) are left out. A repair moves the hand, not the object, so an object
+    it failed on (an upside-down bowl, say) gets no repair again until it moves away from that spot.
+    The inputs are type-checked when the output is calculated (`ports.eval_as`).
     """
 
     def __init__(self, min_quality: float, seed: int = 0, max_grasps: int = MAX_GRASPS,
                  region: tuple[np.ndarray, np.ndarray] | None = None,
                  admissible: Callable[[GraspArray], np.ndarray] | None = None, environment: np.ndarray | None = None,
-                 policy: SelectionPolicy = SelectionPolicy()):
+                 policy: SelectionPolicy = SelectionPolicy(), bin: BinConfig | None = None):
         super().__init__()
         self.min_quality, self.seed, self.max_grasps, self.region = float(min_quality), int(seed), int(max_grasps), region
-        self.admissible, self.environment, self.policy = admissible, environment, policy
-        proposal = self.DeclareAbstractInputPort("proposal", AbstractValue.Make(Proposal()))
-        avoid = self.DeclareAbstractInputPort("avoid", AbstractValue.Make(np.zeros((0, 4, 4))))
+        self.admissible, self.environment, self.policy, self.bin = admissible, environment, policy, bin
+        inputs = [self.DeclareAbstractInputPort(name, AbstractValue.Make(value))
+                  for name, value in (("proposal", Proposal()), ("avoid", np.zeros((0, 4, 4))), ("failed_repairs", np.zeros((0, 4, 4))))]
         self.DeclareAbstractOutputPort("selection", lambda: AbstractValue.Make(EMPTY_SELECTION), self._calc,
-                                       {self.input_port_ticket(proposal.get_index()), self.input_port_ticket(avoid.get_index())})
+                                       {self.input_port_ticket(port.get_index()) for port in inputs})
 
     def get_proposal_input_port(self) -> InputPort:
         return self.GetInputPort("proposal")
@@ -58,17 +66,25 @@ class GraspSelector(LeafSystem):
     def get_avoid_input_port(self) -> InputPort:
         return self.GetInputPort("avoid")
 
+    def get_failed_repairs_input_port(self) -> InputPort:
+        return self.GetInputPort("failed_repairs")
+
     def get_selection_output_port(self) -> OutputPort:
         return self.GetOutputPort("selection")
 
     def _calc(self, context: Context, output: AbstractValue) -> None:
-        avoid = self.get_avoid_input_port()
-        avoided = eval_as(avoid, context, np.ndarray) if avoid.HasValue(context) else None
-        output.set_value(self.select(eval_as(self.get_proposal_input_port(), context, Proposal), avoided))
+        ports = (self.get_avoid_input_port(), self.get_failed_repairs_input_port())
+        avoided, failed = (eval_as(port, context, np.ndarray) if port.HasValue(context) else None for port in ports)
+        output.set_value(self.select(eval_as(self.get_proposal_input_port(), context, Proposal), avoided, failed))
 
-    def select(self, proposal: Proposal, avoid: np.ndarray | None = None) -> Selection:
-        """The selection for one proposal (the output's value), leaving out grasps near those in `avoid`."""
+    def select(self, proposal: Proposal, avoid: np.ndarray | None = None, failed_repairs: np.ndarray | None = None) -> Selection:
+        """The selection for one proposal (the output's value), leaving out grasps near those in `avoid`, and a
+        repaired set's grasps on the objects `failed_repairs` failed on."""
         avoid = np.zeros((0, 4, 4)) if avoid is None else np.asarray(avoid, float).reshape(-1, 4, 4)
+        failed = np.zeros((0, 4, 4)) if failed_repairs is None else np.asarray(failed_repairs, float).reshape(-1, 4, 4)
+        if len(failed) and self.bin is None:
+            raise ValueError("GraspSelector: failed_repairs needs the bin whose floor and walls bound the objects' points "
+                             "(GraspSelector(..., bin=config.bin))")
         grasps = proposal.grasps[_away_from(proposal.grasps, avoid)]
         if len(grasps) and self.admissible is not None:
             grasps = grasps[np.asarray(self.admissible(grasps), bool)]
@@ -77,8 +93,10 @@ class GraspSelector(LeafSystem):
         found = self.policy.executable(grasps, proposal.cloud, self.min_quality, self.max_grasps, proposal.viewpoint,
                                        self.region, self.environment, tiered=True)
         executable, preferred = found.grasps, found.preferred
-        if len(avoid) and len(executable):  # an aligned or repaired grasp can come back to one that failed
-            kept = _away_from(executable, avoid)
+        kept = _away_from(executable, avoid)  # an aligned or repaired grasp can come back to one that failed
+        if found.repaired and len(failed):
+            kept &= ~on_segments_near(proposal.cloud, self.bin, executable, GRIPPER.closing_centres(failed))
+        if not kept.all():
             executable = executable[kept]
             preferred = None if preferred is None else int(kept[:preferred].sum())
         if len(executable) == 0:

@@ -149,6 +149,12 @@ class GripperGeometry:
         half = np.array([self.finger_length / 2, opening / 2, self.half_thickness])
         return centre, half
 
+    def closing_centres(self, poses: np.ndarray) -> np.ndarray:
+        """The closing region's centre (N, 3) in the world of each grasp frame in `poses` (N, 4, 4): where the
+        hand holds what it grasps."""
+        poses = np.asarray(poses, float).reshape(-1, 4, 4)
+        return poses[:, :3, 3] + poses[:, :3, 0] * self.finger_length / 2
+
     def pointing_down(self, tip: np.ndarray, direction: np.ndarray) -> np.ndarray:
         """The grasp frame (4, 4) of this hand pointing straight down, fingertips centred at `tip`, its
         thickness axis (z) along the horizontal `direction`, so the fingers' thin side leads (a push)."""

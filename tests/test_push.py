@@ -229,13 +229,14 @@ def test_on_the_open_table_an_object_at_the_far_edge_is_pushed_back_in_by_a_hand
     assert [p.contact for p in walled_inward] == [P.TOP], "a wall leaves the hand no room beside it: the box is dragged"
 
 
-def test_the_grasps_on_the_object_at_a_mark_are_those_on_its_segment_and_no_others():
+def test_the_grasps_on_the_object_a_failed_grasp_closed_on_are_those_on_its_segment_and_no_others():
     near, far = _box_at(WALL_Y + 0.05), _box_at(WALL_Y + 0.15)
     cloud = np.vstack([_floor(), near, far])
     top = lambda box, dx=0.0: np.r_[box[:, :2].mean(axis=0) + [dx, 0.0], FLOOR + 0.066]
     grasps = GraspArray(np.stack([_top_down(top(near)), _top_down(top(far)), _top_down(top(near, 0.05))]), np.ones(3), np.full(3, 0.04))
-    corner = np.r_[CENTRE_X - 0.06, WALL_Y + 0.05, FLOOR + 0.03]  # the near box's -x end: one of its points, not its middle
-    assert P.on_segments_near(cloud, BIN, grasps, corner[None]).tolist() == [True, False, True]
-    assert P.on_segments_near(cloud, BIN, grasps, top(far)[None]).tolist() == [False, True, False]
-    assert not P.on_segments_near(cloud, BIN, grasps, np.zeros((0, 3))).any()
-    assert not P.on_segments_near(cloud, BIN, grasps, (corner + [0.0, 0.0, 0.2])[None]).any(), "a mark in the air marks nothing"
+    failed = _top_down(top(near, -0.055) + [0.0, 0.0, 0.06])[None]  # closed 6 cm above the near box's -x end: on nothing
+    assert P.on_failed_segments(cloud, BIN, grasps, failed).tolist() == [True, False, True]
+    assert P.on_failed_segments(cloud, BIN, grasps, grasps.poses[1:2]).tolist() == [False, True, False]
+    assert not P.on_failed_segments(cloud, BIN, grasps, np.zeros((0, 4, 4))).any()
+    failed[0, 2, 3] += 0.2
+    assert not P.on_failed_segments(cloud, BIN, grasps, failed).any(), "a grasp that failed far above the boxes marks neither"

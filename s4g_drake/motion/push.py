@@ -132,19 +132,26 @@ def candidate_counts(points: np.ndarray, labels: np.ndarray, grasps: GraspArray,
     return np.bincount(labels[kept][nearest[distance <= radius]], minlength=segments)
 
 
-def on_segments_near(cloud: np.ndarray, b: BinConfig, grasps: GraspArray, marks: np.ndarray,
-                     radius: float = CANDIDATE_RADIUS) -> np.ndarray:
-    """Mask of `grasps` that count (as in `candidate_counts`) for a segment of `cloud`'s object points with a
-    point within `radius` of one of `marks` (K, 3): the grasps on the objects found at those points."""
+def on_failed_segments(cloud: np.ndarray, b: BinConfig, grasps: GraspArray, failed: np.ndarray,
+                       margin: float = CANDIDATE_RADIUS) -> np.ndarray:
+    """Mask of `grasps` whose closing region holds points of a segment of `cloud`'s object points that lies
+    within `margin` of a `failed` grasp's closing region ((K, 4, 4) poses): the grasps on the objects those
+    grasps closed on, or beside, even where a failed grasp nudged its object by up to `margin`."""
     points = object_points(cloud, b)
     labels = segment(points)
-    kept, marks = labels >= 0, np.asarray(marks, float).reshape(-1, 3)
-    if not kept.any() or len(marks) == 0 or len(grasps) == 0:
+    failed = np.asarray(failed, float).reshape(-1, 4, 4)
+    if not (labels >= 0).any() or len(failed) == 0 or len(grasps) == 0:
         return np.zeros(len(grasps), bool)
-    tree, labels = cKDTree(points[kept]), labels[kept]
-    marked = np.unique(labels[np.concatenate(tree.query_ball_point(marks, radius)).astype(int)])
-    distance, nearest = tree.query(GRIPPER.closing_centres(grasps.poses))
-    return (distance <= radius) & np.isin(labels[nearest], marked)
+    near = _in_closing_region(points, failed, margin).any(axis=0) & (labels >= 0)
+    on_marked = np.isin(labels, np.unique(labels[near])) & (labels >= 0)
+    return (_in_closing_region(points, grasps.poses, 0.0) & on_marked).any(axis=1)
+
+
+def _in_closing_region(points: np.ndarray, poses: np.ndarray, margin: float) -> np.ndarray:
+    """(K, M): whether each of `points` (M, 3) lies within `margin` of each pose's closing region, fully open."""
+    centre, half = GRIPPER.closing_region()
+    local = np.einsum("kji,kmj->kmi", poses[:, :3, :3], points[None] - poses[:, None, :3, 3])
+    return np.all(np.abs(local - centre) <= half + margin, axis=2)
 
 
 def directions(points: np.ndarray, labels: np.ndarray, label: int, b: BinConfig) -> list[tuple[np.ndarray, str]]:

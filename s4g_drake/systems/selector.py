@@ -16,12 +16,11 @@ from s4g_drake.grasping.selection import (
     grasp_distances,
     sampling_probabilities,
 )
-from s4g_drake.motion.push import on_segments_near
+from s4g_drake.motion.push import on_failed_segments
 from s4g_drake.systems.perception import Proposal
 from s4g_drake.systems.ports import eval_as
 from s4g_drake.world.config import BinConfig
 from s4g_drake.world.grasp import GraspArray
-from s4g_drake.world.gripper import GRIPPER
 
 
 class GraspSelector(LeafSystem):
@@ -42,8 +41,8 @@ class GraspSelector(LeafSystem):
     `selection.grasp_distances`) of one of them first: a grasp that already failed is not drawn again.
     The optional `failed_repairs` input ((K, 4, 4), the planner's repaired grasps that closed on nothing
     or lifted nothing this round; needs `bin`) keeps a repaired set off the objects they failed on: its
-    grasps that count for a segment of the observed objects holding one of those grasps' closing centres
-    (`motion.push.on_segments_near`) are left out. A repair moves the hand, not the object, so an object
+    grasps that close on a segment of the observed objects that one of those grasps closed on, or beside,
+    are left out (`motion.push.on_failed_segments`). A repair moves the hand, not the object, so an object
     it failed on (an upside-down bowl, say) gets no repair again until it moves away from that spot.
     The inputs are type-checked when the output is calculated (`ports.eval_as`).
     """
@@ -95,7 +94,7 @@ class GraspSelector(LeafSystem):
         executable, preferred = found.grasps, found.preferred
         kept = _away_from(executable, avoid)  # an aligned or repaired grasp can come back to one that failed
         if found.repaired and len(failed):
-            kept &= ~on_segments_near(proposal.cloud, self.bin, executable, GRIPPER.closing_centres(failed))
+            kept &= ~on_failed_segments(proposal.cloud, self.bin, executable, failed)
         if not kept.all():
             executable = executable[kept]
             preferred = None if preferred is None else int(kept[:preferred].sum())

@@ -165,8 +165,9 @@ def _policy_arguments(parser: argparse.ArgumentParser, unit: str) -> None:
                         help="check grasps against the observed cloud only (the paper's Algorithm 1), not also the known bins and table")
     parser.add_argument("--no-cone-filter", dest="cone_filter", action="store_false",
                         help="grasps as the paper's plain Algorithm 1: no preference for contacts inside the friction cone")
-    parser.add_argument("--repair", action="store_true",
-                        help=f"a {unit} without an executable grasp falls back to repaired candidates (selection.repair)")
+    parser.add_argument("--no-repair", dest="repair", action="store_false", default=None,
+                        help=f"a {unit} without an executable grasp stays without one; by default it falls back to repaired "
+                             "candidates (selection.repair)")
     parser.add_argument("--no-align", dest="align", action="store_false", default=None,
                         help=f"a {unit} without a grasp inside the friction cone does not take them from its candidates turned into it "
                              "(selection.align_to_cone)")

@@ -542,8 +542,8 @@ def test_the_selector_repairs_a_proposal_without_an_executable_grasp_through_its
     pose[:3, :3] = np.column_stack([[0, 0, -1.0], [1.0, 0, 0], [0, -1.0, 0]])
     pose[:3, 3] = [0.0, 0.0, GRIPPER.finger_length - 0.01]
     proposal = Proposal(3, GraspArray(pose[None], np.full(1, 0.9), np.full(1, 0.05)), cube, viewpoint=np.array([0.0, 0.0, 1.0]))
-    assert _select(GraspSelector(0.3, environment=floor, policy=SelectionPolicy(align=False)), proposal).empty
-    selection = _select(GraspSelector(0.3, environment=floor, policy=SelectionPolicy(repair=True, align=False)), proposal)
+    assert _select(GraspSelector(0.3, environment=floor, policy=SelectionPolicy(align=False, repair=False)), proposal).empty
+    selection = _select(GraspSelector(0.3, environment=floor, policy=SelectionPolicy(align=False)), proposal)
     assert len(selection.executable) == 1 and selection.chosen == 0
     assert selection.executable.poses[0, 2, 3] > pose[2, 3]
     assert selection.repaired

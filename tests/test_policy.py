@@ -21,7 +21,7 @@ COMMANDS = {"clear": ["clear", "--report", "t.json"], "demo": ["demo"],
 
 def test_the_defaults_are_the_clearing_commands():
     assert SelectionPolicy() == SelectionPolicy(workcell_filter=True, occlusion_filter=False, cone_filter=True, align=True,
-                                                seen_preference=True, repair=False, push_allowance=0.0)
+                                                seen_preference=True, repair=True, push_allowance=0.0)
 
 
 def test_every_entry_point_defaults_to_the_one_policy():
@@ -33,14 +33,14 @@ def test_every_entry_point_defaults_to_the_one_policy():
     assert {name: selection_policy(parser.parse_args(argv)) for name, argv in COMMANDS.items()} == dict.fromkeys(COMMANDS, SelectionPolicy())
 
 
-def test_detect_keeps_its_opt_in_alignment():
-    assert selection_policy(build_parser().parse_args(["detect", "c.npy", "--out", "g.json"])) == SelectionPolicy(align=False)
+def test_detect_keeps_its_opt_in_alignment_and_repair():
+    assert selection_policy(build_parser().parse_args(["detect", "c.npy", "--out", "g.json"])) == SelectionPolicy(align=False, repair=False)
 
 
 @pytest.mark.parametrize("flags, changed", [
     (["--no-cone-filter"], {"cone_filter": False, "align": False}), (["--no-align"], {"align": False}),
     (["--no-workcell-filter"], {"workcell_filter": False}), (["--occlusion-filter"], {"occlusion_filter": True}),
-    (["--no-seen-preference"], {"seen_preference": False}), (["--repair"], {"repair": True}),
+    (["--no-seen-preference"], {"seen_preference": False}), (["--no-repair"], {"repair": False}),
     (["--push-allowance", "0.005"], {"push_allowance": 0.005})])
 def test_the_clear_flags_set_their_options_alone(flags, changed):
     assert selection_policy(build_parser().parse_args(COMMANDS["clear"] + flags)) == SelectionPolicy(**changed)

@@ -297,7 +297,7 @@ def test_resume_keeps_the_finished_rounds_and_runs_the_rest(one_object_trial, tm
                                               ({"method": "gpd12"}, "method 'antipodal'"),
                                               ({"workcell_filter": False}, "workcell_filter True"),
                                               ({"noise_sigma": 0.0}, "noise_sigma 0.003"),
-                                              ({"repair": True}, "repair False"),
+                                              ({"repair": False}, "repair True"),
                                               ({"push_allowance": 0.01}, "push_allowance 0.0"),
                                               ({"seen_preference": False}, "seen_preference True"),
                                               ({"max_idle": 6}, "max_idle 3"),

@@ -36,9 +36,11 @@ collision-free move are dropped, the others keep their network score and go thro
 the occlusion test always on: a move that clears the seen surface often pushes a finger into the unseen
 space behind it. On 30 held-out scenes in the clearing's configuration, the 10 scenes without an executable
 grasp got 30 repaired grasps without the occlusion test (antipodal 0.27, 47 % collision-free against the
-complete scene) and 16 with it (0.44, 81 %). It is a fallback: a scene where Algorithm 1 finds grasps keeps
-them unchanged. The policy leaves it off by default: in clearing it also repairs toward objects no parallel
-hand holds, attempt after attempt (docs/architecture.md).
+complete scene) and 16 with it (0.44, 81 %). It is a fallback, on by default: a scene where Algorithm 1 finds
+grasps keeps them unchanged, so Table 1's S4G rows, which leave no scene empty, do not move with it. In
+clearing a repaired grasp that failed keeps the repair off its object for the round (GraspSelector's
+`failed_repairs`); without that memory it repaired toward an upside-down bowl, which no parallel hand
+holds, attempt after attempt (docs/architecture.md).
 
 Friction cone (`executable_set` given `cone_camera`): the simulated grasp holds only when each pad's
 contact normal lies inside its friction cone, tan α ≤ μ with Drake's combined μ = 2 μ_pad μ_obj /
@@ -167,7 +169,7 @@ class SelectionPolicy:
     cone_filter: bool = True
     align: bool = True
     seen_preference: bool = True
-    repair: bool = False
+    repair: bool = True
     push_allowance: float = 0.0
 
     def __post_init__(self) -> None:

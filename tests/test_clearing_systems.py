@@ -570,7 +570,7 @@ def test_a_repaired_grasp_that_failed_keeps_the_repair_off_its_object_but_not_of
     viewpoint = origin + [0.0, 0.0, 1.0]
     into_floor = Proposal(3, GraspArray(np.stack([down(0.0, -0.01), down(0.1, -0.01)]), np.array([0.9, 0.8]), np.full(2, 0.05)),
                           cloud, viewpoint=viewpoint)
-    selector = GraspSelector(0.3, environment=floor, policy=SelectionPolicy(repair=True, align=False), bin=CONFIG.bin)
+    selector = GraspSelector(0.3, environment=floor, policy=SelectionPolicy(repair=True, align=False), source_bin=CONFIG.bin)
     context = selector.CreateDefaultContext()
     selector.get_proposal_input_port().FixValue(context, into_floor)
     repaired = selector.get_selection_output_port().Eval(context)

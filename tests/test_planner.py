@@ -249,32 +249,30 @@ def test_an_object_left_behind_on_lift_slipped():
     assert rig.planner.records(rig.context)[-1].outcome == "slipped"
 
 
+def _with_grasp_records(rig: Rig, outcomes: list[tuple[str, str, bool]]) -> list[np.ndarray]:
+    """Give `rig` one executed grasp record per (outcome, cause, repaired), each at its own pose; returns the poses."""
+    poses = [np.eye(4) for _ in outcomes]
+    for k, pose in enumerate(poses):
+        pose[0, 3] = 0.1 * k
+    records = tuple(AttemptRecord(k, outcome, cause, 0.0, 1.0, grasp_pose=_nested(pose), repaired=repaired)
+                    for k, ((outcome, cause, repaired), pose) in enumerate(zip(outcomes, poses)))
+    rig.planner.set_planner_state(rig.context, replace(rig.state, records=records))
+    return poses
+
+
 def test_the_grasps_that_closed_on_nothing_or_lifted_nothing_are_the_failed_grasps_output():
     rig = Rig()
     assert rig.planner.get_failed_grasps_output_port().Eval(rig.context).shape == (0, 4, 4)
-    poses = [np.eye(4) for _ in range(4)]
-    for k, pose in enumerate(poses):
-        pose[0, 3] = 0.1 * k
-    outcomes = [("success", ""), ("empty_grasp", "fingers closed to 0.0 mm"), ("slipped", NOT_LIFTED),
-                ("slipped", "dropped during the carry")]
-    records = tuple(AttemptRecord(k, outcome, cause, 0.0, 1.0, grasp_pose=_nested(pose))
-                    for k, ((outcome, cause), pose) in enumerate(zip(outcomes, poses)))
-    rig.planner.set_planner_state(rig.context, replace(rig.state, records=records))
-    failed = rig.planner.get_failed_grasps_output_port().Eval(rig.context)
-    np.testing.assert_array_equal(failed, np.stack(poses[1:3]))
+    poses = _with_grasp_records(rig, [("success", "", False), ("empty_grasp", "fingers closed to 0.0 mm", False),
+                                      ("slipped", NOT_LIFTED, False), ("slipped", "dropped during the carry", False)])
+    np.testing.assert_array_equal(rig.planner.get_failed_grasps_output_port().Eval(rig.context), np.stack(poses[1:3]))
 
 
 def test_the_failed_grasps_that_came_from_the_repair_are_the_failed_repairs_output():
     rig = Rig()
     assert rig.planner.get_failed_repairs_output_port().Eval(rig.context).shape == (0, 4, 4)
-    poses = [np.eye(4) for _ in range(4)]
-    for k, pose in enumerate(poses):
-        pose[0, 3] = 0.1 * k
-    outcomes = [("empty_grasp", "fingers closed to 0.0 mm", False), ("empty_grasp", "fingers closed to 0.1 mm", True),
-                ("success", "", True), ("slipped", NOT_LIFTED, True)]
-    records = tuple(AttemptRecord(k, outcome, cause, 0.0, 1.0, grasp_pose=_nested(pose), repaired=repaired)
-                    for k, ((outcome, cause, repaired), pose) in enumerate(zip(outcomes, poses)))
-    rig.planner.set_planner_state(rig.context, replace(rig.state, records=records))
+    poses = _with_grasp_records(rig, [("empty_grasp", "fingers closed to 0.0 mm", False), ("empty_grasp", "fingers closed to 0.1 mm", True),
+                                      ("success", "", True), ("slipped", NOT_LIFTED, True)])
     np.testing.assert_array_equal(rig.planner.get_failed_repairs_output_port().Eval(rig.context), np.stack([poses[1], poses[3]]))
     np.testing.assert_array_equal(rig.planner.get_failed_grasps_output_port().Eval(rig.context), np.stack([poses[0], poses[1], poses[3]]))
 

@@ -124,7 +124,7 @@ def clearing_selector(config: WorkcellConfig, min_quality: float, seed: int = 0,
     limit = ApproachLimit(tuple(config.arm_base_xyz[:2]))
     environment = sample_workcell_cloud(config).points if policy.workcell_filter else None
     return GraspSelector(min_quality, seed, region=None if policy.workcell_filter else bin_interior(config.bin),
-                         admissible=limit.admissible, environment=environment, policy=policy, bin=config.bin)
+                         admissible=limit.admissible, environment=environment, policy=policy, source_bin=config.bin)
 
 
 def build_clearing_diagram(

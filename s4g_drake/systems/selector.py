@@ -40,9 +40,9 @@ class GraspSelector(LeafSystem):
     grasp poses, the planner's `failed_grasps`) drops every grasp within NMS distance (< 1,
     `selection.grasp_distances`) of one of them first: a grasp that already failed is not drawn again.
     The optional `failed_repairs` input ((K, 4, 4), the planner's repaired grasps that closed on nothing
-    or lifted nothing this round; needs `bin`) keeps a repaired set off the objects they failed on: its
-    grasps that close on a segment of the observed objects that one of those grasps closed on, or beside,
-    are left out (`motion.push.on_failed_segments`). A repair moves the hand, not the object, so an object
+    or lifted nothing this round; needs `source_bin`, the bin the objects lie in) keeps a repaired set off
+    the objects they failed on: its grasps that close on a segment of the observed objects that one of
+    those grasps closed on, or beside, are left out (`motion.push.on_failed_segments`). A repair moves the hand, not the object, so an object
     it failed on (an upside-down bowl, say) gets no repair again until it moves away from that spot.
     The inputs are type-checked when the output is calculated (`ports.eval_as`).
     """
@@ -50,10 +50,10 @@ class GraspSelector(LeafSystem):
     def __init__(self, min_quality: float, seed: int = 0, max_grasps: int = MAX_GRASPS,
                  region: tuple[np.ndarray, np.ndarray] | None = None,
                  admissible: Callable[[GraspArray], np.ndarray] | None = None, environment: np.ndarray | None = None,
-                 policy: SelectionPolicy = SelectionPolicy(), bin: BinConfig | None = None):
+                 policy: SelectionPolicy = SelectionPolicy(), source_bin: BinConfig | None = None):
         super().__init__()
         self.min_quality, self.seed, self.max_grasps, self.region = float(min_quality), int(seed), int(max_grasps), region
-        self.admissible, self.environment, self.policy, self.bin = admissible, environment, policy, bin
+        self.admissible, self.environment, self.policy, self.source_bin = admissible, environment, policy, source_bin
         inputs = [self.DeclareAbstractInputPort(name, AbstractValue.Make(value))
                   for name, value in (("proposal", Proposal()), ("avoid", np.zeros((0, 4, 4))), ("failed_repairs", np.zeros((0, 4, 4))))]
         self.DeclareAbstractOutputPort("selection", lambda: AbstractValue.Make(EMPTY_SELECTION), self._calc,
@@ -81,9 +81,9 @@ class GraspSelector(LeafSystem):
         repaired set's grasps on the objects `failed_repairs` failed on."""
         avoid = np.zeros((0, 4, 4)) if avoid is None else np.asarray(avoid, float).reshape(-1, 4, 4)
         failed = np.zeros((0, 4, 4)) if failed_repairs is None else np.asarray(failed_repairs, float).reshape(-1, 4, 4)
-        if len(failed) and self.bin is None:
+        if len(failed) and self.source_bin is None:
             raise ValueError("GraspSelector: failed_repairs needs the bin whose floor and walls bound the objects' points "
-                             "(GraspSelector(..., bin=config.bin))")
+                             "(GraspSelector(..., source_bin=config.bin))")
         grasps = proposal.grasps[_away_from(proposal.grasps, avoid)]
         if len(grasps) and self.admissible is not None:
             grasps = grasps[np.asarray(self.admissible(grasps), bool)]
@@ -94,7 +94,7 @@ class GraspSelector(LeafSystem):
         executable, preferred = found.grasps, found.preferred
         kept = _away_from(executable, avoid)  # an aligned or repaired grasp can come back to one that failed
         if found.repaired and len(failed):
-            kept &= ~on_failed_segments(proposal.cloud, self.bin, executable, failed)
+            kept &= ~on_failed_segments(proposal.cloud, self.source_bin, executable, failed)
         if not kept.all():
             executable = executable[kept]
             preferred = None if preferred is None else int(kept[:preferred].sum())

@@ -11,10 +11,11 @@ import pytest
 
 from s4g_drake import REPO_ROOT
 from s4g_drake.cli import main
-from s4g_drake.dataset.generate import GenerationParams, SceneMaker, prepare
+from s4g_drake.dataset import generate as G
+from s4g_drake.dataset.generate import GenerationParams, MixedCodeWarning, SceneMaker, code_version, other_code, prepare
 from s4g_drake.dataset.store import DatasetError, DatasetStore
 from s4g_drake.world.config import WorkcellConfig, load_workcell_config
-from tests.conftest import SCENES
+from tests.conftest import SCENES, write_synthetic_dataset
 
 
 def test_killed_run_resumes_to_exactly_n_valid_scenes(small_dataset):
@@ -25,6 +26,7 @@ def test_killed_run_resumes_to_exactly_n_valid_scenes(small_dataset):
     assert folders == [f"scene_{i:06d}" for i in range(SCENES)]
     lines = [json.loads(line) for line in (out / "manifest.jsonl").read_text().splitlines()]
     assert sorted(e["index"] for e in lines) == list(range(SCENES))
+    assert {e["code_version"] for e in lines} == {code_version()}, "each scene records the code that made it"
     for i in range(SCENES):
         folder = out / "scenes" / f"scene_{i:06d}"
         for view in range(2):
@@ -126,3 +128,17 @@ def test_the_approach_rule_is_recorded_only_when_it_is_not_the_default(tmp_path)
     assert GenerationParams(seed=1, approach_rule="view").as_dict()["approach_rule"] == "view"
     with pytest.raises(DatasetError, match="--approach-rule must be one of best, view"):
         prepare(tmp_path / "data", 1, 1, 0.0, "default", load_workcell_config(), approach_rule="nearest")
+
+
+def test_the_scenes_made_by_other_code_are_named_as_runs_of_indices():
+    done = {i: {"code_version": "0.1+aaa"} for i in (0, 1, 2, 7)} | {3: {"code_version": "0.1+bbb"}, 4: {}, 5: {"code_version": "0.1+bbb"}}
+    message = other_code(done, "0.1+bbb")
+    assert message.startswith("scenes 0-2, 7 by 0.1+aaa; 4 by unrecorded, and this run is 0.1+bbb")
+    assert other_code({i: {"code_version": "0.1+bbb"} for i in range(3)}, "0.1+bbb") == ""
+
+
+def test_resuming_a_folder_of_other_codes_scenes_warns_before_any_work(tmp_path, monkeypatch):
+    store = DatasetStore(write_synthetic_dataset(tmp_path / "data", 2))
+    monkeypatch.setattr(G, "write_card", lambda store: {})
+    with pytest.warns(MixedCodeWarning, match=r"scenes 0-1 by unrecorded, and this run is"):
+        G.generate(store, GenerationParams(seed=5, views=1, thresholds=(4.0,)), WorkcellConfig(), scenes=2, workers=1)

@@ -7,6 +7,11 @@ scenes, stops the workers (their unfinished scenes are discarded) and says how t
 On Ray (`generate --executor ray`) the scenes are tasks instead (`scene_files`), whose files this process
 writes into the dataset; a scene whose worker died twice is named in the card and the error, and the
 other scenes go on.
+
+Each scene's manifest entry records the code that made it (`code_version`). One commit's code remakes its
+scenes byte for byte from the seed, but another commit's may label a few differently (the contact model's
+rounding at a finger's boundary), so a resumed run whose folder holds scenes of other code warns and names
+them (`other_code`).
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ import subprocess
 import tempfile
 import threading
 import time
+import warnings
 from collections.abc import Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -96,7 +102,7 @@ class SceneMaker:
     """Builds one labelled scene; one per worker process (library and caches loaded once)."""
 
     def __init__(self, params: GenerationParams, config: WorkcellConfig):
-        self.params, self.config = params, config
+        self.params, self.config, self.code = params, config, code_version()
         self.library = load_objects(params.objects)
         self.caches = {o.name: object_grasps(o) for o in self.library}
         self.thresholds = np.asarray(params.thresholds)
@@ -106,7 +112,8 @@ class SceneMaker:
         errors = []
         for attempt in range(ATTEMPTS):
             try:
-                return {**self._write(scene_seed(self.params.seed, index, attempt), folder), "attempt": attempt, "errors": errors}
+                return {**self._write(scene_seed(self.params.seed, index, attempt), folder), "attempt": attempt, "errors": errors,
+                        "code_version": self.code}
             except (RuntimeError, ValueError, IndexError) as error:
                 errors.append(f"{type(error).__name__}: {error}")
                 for child in folder.iterdir():
@@ -212,6 +219,34 @@ def code_version() -> str:
         return __version__
 
 
+class MixedCodeWarning(UserWarning):
+    """A dataset folder holds scenes made by other code than the running one."""
+
+
+def other_code(done: dict[int, dict], current: str) -> str:
+    """What made the finished scenes `done` (index → manifest entry) other than the `current` code, as one
+    sentence naming them ("" when none did); scenes from before the manifest recorded it are "unrecorded"."""
+    makers: dict[str, list[int]] = {}
+    for index, entry in sorted(done.items()):
+        makers.setdefault(entry.get("code_version", "unrecorded"), []).append(index)
+    others = [f"{_ranges(indices)} by {code}" for code, indices in makers.items() if code != current]
+    if not others:
+        return ""
+    return (f"scenes {'; '.join(others)}, and this run is {current}: other code may label a few scenes differently, "
+            "so the set's card can differ from one made by one commit (models/datasets/README.md)")
+
+
+def _ranges(indices: list[int]) -> str:
+    """Sorted indices as runs: [0, 1, 2, 7] → "0-2, 7"."""
+    runs: list[list[int]] = []
+    for i in indices:
+        if runs and i == runs[-1][1] + 1:
+            runs[-1][1] = i
+        else:
+            runs.append([i, i])
+    return ", ".join(f"{a}-{b}" if b > a else f"{a}" for a, b in runs)
+
+
 def prepare(out: Path, seed: int, views: int, noise_sigma: float, objects: str, config: WorkcellConfig,
             approach_rule: str = "best") -> tuple[DatasetStore, GenerationParams]:
     """Validate the request, build the object caches, and open (or check) the dataset folder.
@@ -249,6 +284,9 @@ def generate(store: DatasetStore, params: GenerationParams, config: WorkcellConf
     if workers < 1:
         raise DatasetError(f"--workers must be >= 1, got {workers}")
     done = store.finished()
+    mixed = other_code(done, code_version())
+    if mixed:
+        warnings.warn(MixedCodeWarning(f"{store.root}: {mixed}"), stacklevel=2)
     todo = [i for i in range(scenes) if i not in done]
     bar = tqdm(total=scenes, initial=scenes - len(todo), desc="scenes", unit="scene", smoothing=0.1)
     if executor.kind != "serial":

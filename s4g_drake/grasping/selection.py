@@ -201,20 +201,20 @@ class SelectionPolicy:
 
     def _tiers(self, cloud: np.ndarray, min_quality: float, max_grasps: int, camera: np.ndarray | None,
                region: tuple[np.ndarray, np.ndarray] | None, environment: np.ndarray | None,
-               tiered: bool) -> Callable[..., tuple[GraspArray, int, int]]:
+               tiered: bool) -> Callable[..., TieredSet]:
         """A function of candidates, occlusion viewpoint, visibility camera and push allowance to their set,
         its in-cone tier's size and its first non-empty tier's size: all tiers (`tiered_executable_set`) when
         `tiered` with the cone filter on a cloud, else the first (`executable_set`, leading whole)."""
         cone = camera if self.cone_filter else None
 
         def tiers(candidates: GraspArray, viewpoint: np.ndarray | None, seen: np.ndarray | None = None,
-                  allowance: float = 0.0) -> tuple[GraspArray, int, int]:
+                  allowance: float = 0.0) -> TieredSet:
             if tiered and cone is not None and len(cloud):
                 return tiered_executable_set(candidates, cloud, min_quality, max_grasps, region, environment, viewpoint, cone,
                                              self.align, allowance, seen)
             plain = executable_set(candidates, cloud, min_quality, max_grasps, region=region, environment=environment,
                                    viewpoint=viewpoint, cone_camera=cone, align=self.align, allowance=allowance, seen_camera=seen)
-            return plain, len(plain), len(plain)
+            return TieredSet(plain, len(plain), len(plain))
 
         return tiers
 
@@ -492,10 +492,19 @@ def _aligned_tier(grasps: GraspArray, judges: _Judges, min_quality: float, max_g
     return [tiers.inside_seen, tiers.inside]
 
 
+class TieredSet(NamedTuple):
+    """An executable set in its tiers' order, best first: its leading `preferred` grasps are the in-cone tier,
+    its leading `first` the first non-empty tier."""
+
+    grasps: GraspArray
+    preferred: int
+    first: int
+
+
 def tiered_executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int,
                           region: tuple[np.ndarray, np.ndarray] | None, environment: np.ndarray | None,
                           viewpoint: np.ndarray | None, cone_camera: np.ndarray, align: bool = False,
-                          allowance: float = 0.0, seen_camera: np.ndarray | None = None) -> tuple[GraspArray, int, int]:
+                          allowance: float = 0.0, seen_camera: np.ndarray | None = None) -> TieredSet:
     """The executable set inside the friction cone, then the plain set's grasps at distance ≥ 1 from all
     of those (each tier best first), the in-cone tier's size, and the size of the first non-empty tier,
     which is the set `executable_set` returns (the in-cone tier, else the plain set in view, else the plain
@@ -511,7 +520,7 @@ def tiered_executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: fl
     lead = next((tier for tier in inside if len(tier)), inside[-1])
     both = _concatenate_far([lead, inside[-1], tiers.plain_seen, tiers.plain])
     first = len(lead) or len(tiers.plain_seen) or len(both)
-    return both, len(lead), first
+    return TieredSet(both, len(lead), first)
 
 
 def _concatenate_far(tiers: list[GraspArray]) -> GraspArray:

@@ -133,12 +133,12 @@ def test_the_approach_rule_is_recorded_only_when_it_is_not_the_default(tmp_path)
 def test_the_scenes_made_by_other_code_are_named_as_runs_of_indices():
     done = {i: {"code_version": "0.1+aaa"} for i in (0, 1, 2, 7)} | {3: {"code_version": "0.1+bbb"}, 4: {}, 5: {"code_version": "0.1+bbb"}}
     message = other_code(done, "0.1+bbb")
-    assert message.startswith("scenes 0-2, 7 by 0.1+aaa; 4 by unrecorded, and this run is 0.1+bbb")
+    assert message.startswith("scenes 0-2, 7 by 0.1+aaa; 4 by code unrecorded, and this run is 0.1+bbb")
     assert other_code({i: {"code_version": "0.1+bbb"} for i in range(3)}, "0.1+bbb") == ""
 
 
 def test_resuming_a_folder_of_other_codes_scenes_warns_before_any_work(tmp_path, monkeypatch):
     store = DatasetStore(write_synthetic_dataset(tmp_path / "data", 2))
     monkeypatch.setattr(G, "write_card", lambda store: {})
-    with pytest.warns(MixedCodeWarning, match=r"scenes 0-1 by unrecorded, and this run is"):
+    with pytest.warns(MixedCodeWarning, match=r"scenes 0-1 by code unrecorded, and this run is"):
         G.generate(store, GenerationParams(seed=5, views=1, thresholds=(4.0,)), WorkcellConfig(), scenes=2, workers=1)

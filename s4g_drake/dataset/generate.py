@@ -225,10 +225,10 @@ class MixedCodeWarning(UserWarning):
 
 def other_code(done: dict[int, dict], current: str) -> str:
     """What made the finished scenes `done` (index → manifest entry) other than the `current` code, as one
-    sentence naming them ("" when none did); scenes from before the manifest recorded it are "unrecorded"."""
+    sentence naming them ("" when none did); scenes from before the manifest recorded it are by "code unrecorded"."""
     makers: dict[str, list[int]] = {}
     for index, entry in sorted(done.items()):
-        makers.setdefault(entry.get("code_version", "unrecorded"), []).append(index)
+        makers.setdefault(entry.get("code_version", "code unrecorded"), []).append(index)
     others = [f"{_ranges(indices)} by {code}" for code, indices in makers.items() if code != current]
     if not others:
         return ""

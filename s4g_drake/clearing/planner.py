@@ -191,10 +191,10 @@ class BinPickingPlanner(LeafSystem):
         self.DeclareVectorOutputPort("request", 1, self._calc_request)
         self.DeclareAbstractOutputPort("arm_command", lambda: AbstractValue.Make(JointCommand(NO_COMMAND, self.q_home[None])), self._calc_arm)
         self.DeclareVectorOutputPort("gripper_command", 4, self._calc_gripper)
-        for name, repaired in (("failed_grasps", False), ("failed_repairs", True)):
-            self.DeclareAbstractOutputPort(name, lambda: AbstractValue.Make(np.zeros((0, 4, 4))),
-                                           lambda context, output, repaired=repaired: output.set_value(self._failed(context, repaired)),
-                                           {self.abstract_state_ticket(self._state)})
+        self.DeclareAbstractOutputPort("failed_grasps", lambda: AbstractValue.Make(np.zeros((0, 4, 4))), self._calc_failed,
+                                       {self.abstract_state_ticket(self._state)})
+        self.DeclareAbstractOutputPort("failed_repairs", lambda: AbstractValue.Make(np.zeros((0, 4, 4))),
+                                       self._calc_failed_repairs, {self.abstract_state_ticket(self._state)})
         self.DeclareAbstractOutputPort("pushed_points", lambda: AbstractValue.Make(np.zeros((0, 2, 3))), self._calc_pushed,
                                        {self.abstract_state_ticket(self._state)})
         self.DeclarePeriodicUnrestrictedUpdateEvent(timing.period, 0.0, self._update)
@@ -254,6 +254,12 @@ class BinPickingPlanner(LeafSystem):
     def _calc_arm(self, context: Context, output: AbstractValue) -> None:
         command = self.planner_state(context).command
         output.set_value(command if command is not None else JointCommand(NO_COMMAND, self.q_home[None]))
+
+    def _calc_failed(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(self._failed(context, repaired_only=False))
+
+    def _calc_failed_repairs(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(self._failed(context, repaired_only=True))
 
     def _failed(self, context: Context, repaired_only: bool) -> np.ndarray:
         """This round's grasps (K, 4, 4) that closed on nothing or lifted nothing, only the repaired ones if asked."""

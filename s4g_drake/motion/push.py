@@ -143,7 +143,7 @@ def on_failed_segments(cloud: np.ndarray, b: BinConfig, grasps: GraspArray, fail
     if not (labels >= 0).any() or len(failed) == 0 or len(grasps) == 0:
         return np.zeros(len(grasps), bool)
     near = _in_closing_region(points, failed, margin).any(axis=0) & (labels >= 0)
-    on_marked = np.isin(labels, np.unique(labels[near])) & (labels >= 0)
+    on_marked = np.isin(labels, labels[near])
     return (_in_closing_region(points, grasps.poses, 0.0) & on_marked).any(axis=1)
 
 

@@ -17,7 +17,7 @@ from s4g_drake.clearing.diagram import ClearingCell, build_clearing_diagram, cle
 from s4g_drake.grasping.methods import make_proposer
 from s4g_drake.grasping.proposer import DetectionTiming
 from s4g_drake.grasping.selection import EMPTY_SELECTION, MAX_GRASPS, PolicyError, SelectionPolicy, grasp_distance, grasp_distances
-from s4g_drake.motion.push import PUSH_OPENING
+from s4g_drake.motion.push import PUSH_OPENING, PushHistory
 from s4g_drake.motion.reachability import ApproachLimit, ReachabilityChecker
 from s4g_drake.systems.gravity import GravityCompensation
 from s4g_drake.systems.joint_trajectory import NO_COMMAND, JointCommand, JointTrajectorySource
@@ -766,7 +766,7 @@ def _python_valued_inputs(checker: ReachabilityChecker, push_checker: Reachabili
                                           GraspSelector.get_failed_repairs_input_port: np.zeros((0, 4, 4))}),
             (ReachabilityFilter(checker), {ReachabilityFilter.get_selection_input_port: EMPTY_SELECTION}),
             (PushPlanner(push_checker, CONFIG.bin, MIN_QUALITY), {PushPlanner.get_proposal_input_port: Proposal(),
-                                                                  PushPlanner.get_pushed_input_port: np.zeros((0, 3))}),
+                                                                  PushPlanner.get_push_history_input_port: PushHistory()}),
             (JointTrajectorySource(), {JointTrajectorySource.get_command_input_port: JointCommand(NO_COMMAND, HOME[None])})]
 
 

@@ -11,7 +11,7 @@ from pydrake.systems.framework import InputPort
 from s4g_drake.clearing.planner import MAX_IDLE, BinPickingPlanner, PlannerTiming, _nested, after_failure
 from s4g_drake.clearing.records import LOST_CAUSES, NOT_LIFTED, AttemptRecord
 from s4g_drake.grasping.selection import EMPTY_SELECTION, Selection
-from s4g_drake.motion.push import Push
+from s4g_drake.motion.push import TOP, Push
 from s4g_drake.motion.reachability import GraspPlan, PushPlan
 from s4g_drake.systems.perception import Proposal
 from s4g_drake.systems.push_planner import PushResult
@@ -520,11 +520,25 @@ def test_a_detection_without_a_grasp_pushes_with_the_hand_closed_and_logs_the_pu
     assert (push.kind, push.outcome, push.cause, push.target) == ("push", "pushed", "target moved 50 mm", 0)
     assert push.push_start == tuple(PUSH.start) and push.push_end == tuple(PUSH.end) and push.planning_ms == 5.0
     assert not push.executed and push.sim_start == detection.sim_end
+    history = rig.planner.get_push_history_output_port().Eval(rig.context)
+    np.testing.assert_array_equal(history.points, [[PUSH.start, PUSH.end]])
+    np.testing.assert_array_equal(history.drags, [False])
     np.testing.assert_array_equal(_command(rig).waypoints, np.vstack([PUSH_PLAN.retreat, HOME]))
     rig.finish_motion()
     assert rig.run(0.1) == "observe"
     assert rig.planner.get_gripper_command_output_port().Eval(rig.context)[0] == pytest.approx(GRIPPER.max_opening / 2)
     assert rig.run(0.4) == "detect", "a push is no idle detection: the round goes on"
+
+
+def test_the_push_history_marks_a_drag_as_one():
+    """The PushPlanner reads the history to not repeat a drag (s4g_drake.motion.push.PushHistory.repeats)."""
+    drag = replace(PUSH_PLAN, push=replace(PUSH, contact=TOP))
+    rig = _pushing(offer=PushResult(drag, 1, 1, 5.0))
+    for _ in range(3):
+        rig.finish_motion()
+        rig.run(0.1)
+    history = rig.planner.get_push_history_output_port().Eval(rig.context)
+    assert history.drags.tolist() == [True] and rig.planner.records(rig.context)[-1].push_contact == TOP
 
 
 @pytest.mark.parametrize("stage", ["push", "stroke"])

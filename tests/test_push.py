@@ -109,6 +109,25 @@ def test_a_box_flush_against_a_wall_is_dragged_off_it_then_pushed_along_it_the_h
     assert all(p.start[1] - fingers < box[:, 1].max() for p in along), "the fingers still meet the box"
 
 
+def test_a_drag_that_left_its_box_in_place_is_not_made_again_but_its_other_directions_are():
+    """The box flush against the wall is dragged off it; if the next cloud is the same (the fingertips slid
+    over its top), that drag is not offered again, the side pushes along the wall are. A side push made
+    before, or a drag elsewhere or another way, does not count as a repeat."""
+    face = WALL_Y + 0.005
+    box = _box_at(face, depth=0.04, height=0.065)
+    drag, *along = P.plan_pushes(box, NO_GRASPS, BIN)
+    made = [[drag.start, drag.end]]
+    again = P.plan_pushes(box, NO_GRASPS, BIN, P.PushHistory(made, [True]))
+    assert [p.contact for p in again] == [P.SIDE] * len(along) and len(again) == 2
+    assert P.plan_pushes(box, NO_GRASPS, BIN, P.PushHistory(made, [False]))[0].contact == P.TOP, "a side push is no drag"
+    moved = drag.start + [P.REDRAG_RADIUS + 0.005, 0.0, 0.0]
+    assert P.PushHistory([[moved, moved + drag.end - drag.start]], [True]).repeats(drag) is False, "it started elsewhere"
+    turned = drag.start + [P.PUSH_TRAVEL, 0.0, 0.0]
+    assert P.PushHistory([[drag.start, turned]], [True]).repeats(drag) is False, "it went another way"
+    with pytest.raises(ValueError, match="1 pushes' points but 2 drag flags"):
+        P.PushHistory(made, [True, False])
+
+
 def test_a_drag_presses_on_the_top_under_its_fingertips_not_on_a_lone_high_point():
     face = WALL_Y + 0.005
     box = _box_at(face, depth=0.04, height=0.065)
@@ -198,7 +217,7 @@ def test_a_segment_pushed_before_is_tried_after_the_others():
     grasps = GraspArray(np.stack([_top_down(first.mean(axis=0))] * 2), np.ones(2), np.full(2, 0.04))
     assert P.plan_pushes(points, grasps, BIN)[0].candidates == 0
     ended = np.array([CENTRE_X, second[:, 1].min() - 0.02, FLOOR + 0.01])  # the fingertips stop 2 cm short of its face
-    again = P.plan_pushes(points, grasps, BIN, pushed=np.array([[ended - [0, P.PUSH_TRAVEL, 0], ended]]))
+    again = P.plan_pushes(points, grasps, BIN, P.PushHistory([[ended - [0, P.PUSH_TRAVEL, 0], ended]], [False]))
     assert again[0].candidates == 2 and again[-1].candidates == 0
 
 
@@ -209,7 +228,7 @@ def test_a_segment_pushed_before_is_not_pushed_back_the_way_it_came():
     ended = np.array([box[:, 0].min() - 0.01, box[:, 1].mean(), FLOOR + 0.01])
     fresh = P.plan_pushes(box, NO_GRASPS, BIN)
     assert any(p.direction[0] < -P.REVERSE_COS for p in fresh)
-    after = P.plan_pushes(box, NO_GRASPS, BIN, pushed=np.array([[ended - [P.PUSH_TRAVEL, 0, 0], ended]]))
+    after = P.plan_pushes(box, NO_GRASPS, BIN, P.PushHistory([[ended - [P.PUSH_TRAVEL, 0, 0], ended]], [False]))
     assert after and all(p.direction[0] >= -P.REVERSE_COS for p in after)
 
 

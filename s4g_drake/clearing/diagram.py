@@ -195,7 +195,7 @@ def build_clearing_diagram(
                                                               proposer.min_quality, ApproachLimit(tuple(config.arm_base_xyz[:2])).admissible))
         connect(perception.get_proposal_output_port(), pusher.get_proposal_input_port())
         connect(pusher.get_push_output_port(), planner.get_push_input_port())
-        connect(planner.get_pushed_points_output_port(), pusher.get_pushed_input_port())
+        connect(planner.get_push_history_output_port(), pusher.get_push_history_input_port())
     connect(planner.get_arm_command_output_port(), trajectory.get_command_input_port())
     connect(trajectory.get_desired_state_output_port(), plant.get_desired_state_input_port(robot.arm))
     connect(trajectory.get_done_output_port(), planner.get_trajectory_done_input_port())

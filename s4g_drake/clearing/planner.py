@@ -53,6 +53,7 @@ from s4g_drake.clearing.records import (
 )
 from s4g_drake.grasping.selection import EMPTY_SELECTION, Selection
 from s4g_drake.motion.reachability import GraspPlan, PushPlan
+from s4g_drake.motion.push import TOP, PushHistory
 from s4g_drake.systems.joint_trajectory import NO_COMMAND, JointCommand
 from s4g_drake.systems.perception import Proposal
 from s4g_drake.systems.ports import eval_as
@@ -156,8 +157,8 @@ class BinPickingPlanner(LeafSystem):
     (Selection), plan (FilterResult), trajectory_done (1), trajectory_id (1), push (PushResult; optional:
     unconnected, or `max_pushes` 0, the planner never pushes). Outputs: request (1), arm_command (JointCommand),
     gripper_command (finger desired state, 4), failed_grasps ((K, 4, 4), the module docstring), failed_repairs ((K, 4, 4),
-    those of them that came from the selection's repair fallback, for the selector), pushed_points ((K, 2, 3),
-    where this round's pushes began and ended, for the PushPlanner). `hand_frame` (body index, pose X_BG of the grasp frame in
+    those of them that came from the selection's repair fallback, for the selector), push_history (PushHistory:
+    where this round's pushes began and ended and which were drags, for the PushPlanner). `hand_frame` (body index, pose X_BG of the grasp frame in
     that body), when given, lets each record say how far the hand was from its grasp before closing.
     `q_dropoff` is one release configuration (7,) or several (k, 7): the carry goes to the n-th mod k,
     n the objects already in the drop-off bin, so they do not pile up on one spot. `object_names`, one
@@ -195,7 +196,7 @@ class BinPickingPlanner(LeafSystem):
                                        {self.abstract_state_ticket(self._state)})
         self.DeclareAbstractOutputPort("failed_repairs", lambda: AbstractValue.Make(np.zeros((0, 4, 4))),
                                        self._calc_failed_repairs, {self.abstract_state_ticket(self._state)})
-        self.DeclareAbstractOutputPort("pushed_points", lambda: AbstractValue.Make(np.zeros((0, 2, 3))), self._calc_pushed,
+        self.DeclareAbstractOutputPort("push_history", lambda: AbstractValue.Make(PushHistory()), self._calc_push_history,
                                        {self.abstract_state_ticket(self._state)})
         self.DeclarePeriodicUnrestrictedUpdateEvent(timing.period, 0.0, self._update)
 
@@ -238,8 +239,8 @@ class BinPickingPlanner(LeafSystem):
     def get_failed_repairs_output_port(self) -> OutputPort:
         return self.GetOutputPort("failed_repairs")
 
-    def get_pushed_points_output_port(self) -> OutputPort:
-        return self.GetOutputPort("pushed_points")
+    def get_push_history_output_port(self) -> OutputPort:
+        return self.GetOutputPort("push_history")
 
     def planner_state(self, context: Context) -> PlannerState:
         return context.get_abstract_state(self._state).get_value()
@@ -267,10 +268,10 @@ class BinPickingPlanner(LeafSystem):
         return np.array([r.grasp_pose for r in records if (r.repaired or not repaired_only)
                          and any(r.outcome == o and c in (None, r.cause) for o, c in UNLIFTED)], float).reshape(-1, 4, 4)
 
-    def _calc_pushed(self, context: Context, output: AbstractValue) -> None:
-        """This round's pushes (K, 2, 3): the fingertips' start and end point of each push record."""
-        pushes = [(r.push_start, r.push_end) for r in self.planner_state(context).records if r.kind == PUSH_KIND and r.push_end]
-        output.set_value(np.array(pushes, float).reshape(-1, 2, 3))
+    def _calc_push_history(self, context: Context, output: AbstractValue) -> None:
+        """This round's pushes: the fingertips' start and end point of each push record, and its contact."""
+        pushes = [r for r in self.planner_state(context).records if r.kind == PUSH_KIND and r.push_end]
+        output.set_value(PushHistory([(r.push_start, r.push_end) for r in pushes], [r.push_contact == TOP for r in pushes]))
 
     def _calc_gripper(self, context: Context, output: BasicVector) -> None:
         """Open: both fingers at half the opening, the attempt's pre-grasp opening while it has a planned

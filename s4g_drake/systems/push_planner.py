@@ -18,7 +18,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, InputPort, LeafSystem, OutputPort
 
-from s4g_drake.motion.push import plan_pushes
+from s4g_drake.motion.push import PushHistory, plan_pushes
 from s4g_drake.motion.reachability import PushPlan, ReachabilityChecker
 from s4g_drake.systems.perception import Proposal
 from s4g_drake.systems.ports import eval_as
@@ -42,7 +42,7 @@ NO_PUSH = PushResult(None, 0, 0, 0.0)
 
 
 class PushPlanner(LeafSystem):
-    """proposal (Proposal), pushed (ndarray; optional) → push (PushResult).
+    """proposal (Proposal), push_history (PushHistory; optional) → push (PushResult).
 
     The candidates counted per segment are the proposal's grasps of at least `min_quality` that
     `admissible` (a mask of a GraspArray, e.g. `ApproachLimit.admissible`) keeps: those the selector
@@ -60,28 +60,29 @@ class PushPlanner(LeafSystem):
         self.checker, self.source_bin, self.min_quality, self.admissible = checker, source_bin, float(min_quality), admissible
         self.max_tries, self.q_seed = int(max_tries), np.array(q_seed, float)
         self.DeclareAbstractInputPort("proposal", AbstractValue.Make(Proposal()))
-        self.DeclareAbstractInputPort("pushed", AbstractValue.Make(np.zeros((0, 2, 3))))
+        self.DeclareAbstractInputPort("push_history", AbstractValue.Make(PushHistory()))
         self.DeclareAbstractOutputPort("push", lambda: AbstractValue.Make(NO_PUSH), self._calc_push)
 
     def get_proposal_input_port(self) -> InputPort:
         return self.GetInputPort("proposal")
 
-    def get_pushed_input_port(self) -> InputPort:
-        return self.GetInputPort("pushed")
+    def get_push_history_input_port(self) -> InputPort:
+        return self.GetInputPort("push_history")
 
     def get_push_output_port(self) -> OutputPort:
         return self.GetOutputPort("push")
 
     def _calc_push(self, context: Context, output: AbstractValue) -> None:
-        pushed = self.get_pushed_input_port()
-        ends = eval_as(pushed, context, np.ndarray) if pushed.HasValue(context) else None
-        output.set_value(self.plan(eval_as(self.get_proposal_input_port(), context, Proposal), ends))
+        port = self.get_push_history_input_port()
+        history = eval_as(port, context, PushHistory) if port.HasValue(context) else None
+        output.set_value(self.plan(eval_as(self.get_proposal_input_port(), context, Proposal), history))
 
-    def plan(self, proposal: Proposal, pushed: np.ndarray | None = None) -> PushResult:
-        """The push for one proposal (the output's value); segments near the ends of earlier pushes (`pushed`,
-        (K, 2, 3), the planner's `pushed_points`) are tried last, and never pushed back the way they came."""
+    def plan(self, proposal: Proposal, history: PushHistory | None = None) -> PushResult:
+        """The push for one proposal (the output's value); segments near the ends of the round's earlier
+        pushes (`history`, the planner's `push_history`) are tried last, never pushed back the way they
+        came, and a drag is not made twice (s4g_drake.motion.push.plan_pushes)."""
         start = time.perf_counter()
-        pushes = plan_pushes(proposal.cloud, self._candidates(proposal.grasps), self.source_bin, pushed)
+        pushes = plan_pushes(proposal.cloud, self._candidates(proposal.grasps), self.source_bin, history)
         tried, plan = 0, None
         for push in islice(pushes, self.max_tries):
             tried += 1

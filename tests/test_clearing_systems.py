@@ -664,10 +664,32 @@ def push_checker() -> ReachabilityChecker:
     return ReachabilityChecker(CONFIG, finger_opening=PUSH_OPENING)
 
 
-def _push_for(pusher: PushPlanner, proposal: Proposal):
+DRAGGED_BOX = (0.12, 0.06, 0.03)  # too long to grasp along x; 6 cm across y, graspable across once off the wall
+
+
+def _push_for(pusher: PushPlanner, proposal: Proposal, history: PushHistory | None = None):
     context = pusher.CreateDefaultContext()
     pusher.get_proposal_input_port().FixValue(context, proposal)
+    if history is not None:
+        pusher.get_push_history_input_port().FixValue(context, history)
     return pusher.get_push_output_port().Eval(context)
+
+
+def test_the_push_planner_does_not_make_a_drag_its_history_holds(push_checker):
+    """A box 5 mm from the -y wall leaves the hand no room beside it: the push planner drags it off the wall.
+    Told that this drag was made (and left the box in place, as the same cloud says), it offers the
+    other pushes instead."""
+    length, depth, height = 0.12, 0.04, 0.065
+    face = WALL_Y + 0.005
+    box = _surface_points(np.array([CONFIG.bin.center_xy[0] - length / 2, face, CONFIG.bin.floor_z]),
+                          np.array([CONFIG.bin.center_xy[0] + length / 2, face + depth, CONFIG.bin.floor_z + height]))
+    pusher = PushPlanner(push_checker, CONFIG.bin, MIN_QUALITY)
+    first = _push_for(pusher, Proposal(1, EMPTY, box))
+    assert first.plan is not None and first.plan.push.contact == "top"
+    drag = first.plan.push
+    again = _push_for(pusher, Proposal(2, EMPTY, box), PushHistory([[drag.start, drag.end]], [True]))
+    assert again.offered == first.offered - 1
+    assert again.plan is None or again.plan.push.contact == "side"
 
 
 def test_the_push_planner_plans_a_reachable_push_off_the_wall_through_its_ports(push_checker):
@@ -717,9 +739,6 @@ def test_a_push_moves_a_box_off_a_wall_and_the_next_detection_finds_a_grasp_on_i
     assert push.push_end[1] - push.push_start[1] > 0.05 and push.target == 0
     assert after[1, 3] - start[1] > 0.03, "the box is farther from the wall"
     assert after[2, 2] > 0.99, "and still upright"
-
-
-DRAGGED_BOX = (0.12, 0.06, 0.03)  # too long to grasp along x; 6 cm across y, graspable across once off the wall
 
 
 def test_a_box_flush_against_a_wall_is_dragged_off_it_and_a_later_detection_finds_a_grasp_on_it(checker, tmp_path):

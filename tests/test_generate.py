@@ -83,7 +83,7 @@ def test_out_that_holds_something_else_is_refused(tmp_path, capsys):
 
 
 def test_a_failing_draw_is_redrawn_and_recorded(tmp_path):
-    maker = SceneMaker(GenerationParams(seed=3, views=1, min_objects=2, max_objects=2, thresholds=(4.0,)), WorkcellConfig())
+    maker = SceneMaker(GenerationParams(seed=3, views=1, min_objects=2, max_objects=2, thresholds=(4.0,)), WorkcellConfig(), "0.1+driver")
     real, seeds = maker._write, []
 
     def flaky(seed, folder):
@@ -98,6 +98,7 @@ def test_a_failing_draw_is_redrawn_and_recorded(tmp_path):
     folder.mkdir()
     entry = maker.write(0, folder)
     assert entry["attempt"] == 1 and "contact solver gave up" in entry["errors"][0]
+    assert entry["code_version"] == "0.1+driver", "the generating process's code, not the worker's"
     assert len(set(seeds)) == 2 and not (folder / "partial.npz").exists()
     assert (folder / "view_0.npz").is_file()
 
@@ -138,7 +139,13 @@ def test_the_scenes_made_by_other_code_are_named_as_runs_of_indices():
 
 
 def test_resuming_a_folder_of_other_codes_scenes_warns_before_any_work(tmp_path, monkeypatch):
+    """Two scenes of unrecorded code are done and a third is asked for: the warning names them before the
+    third is made."""
     store = DatasetStore(write_synthetic_dataset(tmp_path / "data", 2))
+    made = []
+    monkeypatch.setattr(G, "_make_scenes", lambda pool, store, todo, workers, bar: made.append((todo, [str(w.message) for w in caught])))
     monkeypatch.setattr(G, "write_card", lambda store: {})
-    with pytest.warns(MixedCodeWarning, match=r"scenes 0-1 by code unrecorded, and this run is"):
-        G.generate(store, GenerationParams(seed=5, views=1, thresholds=(4.0,)), WorkcellConfig(), scenes=2, workers=1)
+    with pytest.warns(MixedCodeWarning) as caught:
+        G.generate(store, GenerationParams(seed=5, views=1, thresholds=(4.0,)), WorkcellConfig(), scenes=3, workers=1)
+    (todo, warned), = made
+    assert todo == [2] and len(warned) == 1 and "scenes 0-1 by code unrecorded, and this run is" in warned[0]

@@ -97,7 +97,8 @@ def test_the_report_counts_objects_per_family_and_stage():
     assert {o["name"] for o in report["per_object"]} == {"cylinder_001", "box_000"}
     assert report["workcell"]["bin"]["inner_size"] == CONFIG.bin.inner_size
     lines = format_coverage(report).splitlines()
-    assert lines[1].split() == ["family", "objects", *STAGES] and lines[-1].split()[:2] == ["all", "2"]
+    assert lines[1].split() == ["family", "objects", *STAGES, "swept"] and lines[-1].split()[:2] == ["all", "2"]
+    assert report["covered"]["swept"] == sum(o["swept"] for o in report["per_object"])
 
 
 def test_more_objects_than_the_set_get_one_clear_error(capsys):

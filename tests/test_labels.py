@@ -76,7 +76,29 @@ def test_grasps_reaching_below_the_ground_are_dropped_before_scoring():
     assert len(pruned.grasps) == len(plain.grasps) == 1
     np.testing.assert_allclose(pruned.grasps.poses, plain.grasps.poses)
     np.testing.assert_allclose(pruned.grasps.scores, plain.grasps.scores)
-    assert len(analyse_scene(poses, [ObjectGrasps(GraspArray(deep[None], [4.0], [BOX[1]]), cache.contacts[:1])], judge, ground_z=0.0).grasps) == 0
+    assert len(analyse_scene(poses, [ObjectGrasps(GraspArray(deep[None], [4.0], [BOX[1]]), cache.contacts[:1])], judge, ground_z=0.0,
+                             sweep=False).grasps) == 0
+
+
+def test_an_object_whose_cached_grasps_a_neighbour_blocks_is_swept_over_its_pairs_other_approaches():
+    """A box under another (a slab across its top) loses its one cached grasp, from above; the same contact
+    pair approached from the side is free, and the sweep finds it, with the pair's contacts. Without the
+    sweep the box keeps no label; an object the cached grasps cover is not swept."""
+    centre = np.array([0.5, 0.0, 0.03])
+    poses = np.array([np.eye(4)])
+    poses[0, :3, 3] = centre
+    points, normals, ids = _cloud([centre, centre + [0, 0, BOX[2] + 0.005]], [0, 1])
+    judge = GraspEvaluator(points, normals, ids)
+    assert len(analyse_scene(poses, [_box_cache()], judge, sweep=False).grasps) == 0
+    swept = analyse_scene(poses, [_box_cache()], judge)
+    assert len(swept.grasps) > 0 and set(swept.owner.tolist()) == {0}
+    assert np.all(swept.grasps.poses[:, 2, 0] > -0.9), "none comes from straight above"
+    np.testing.assert_allclose(np.sort(swept.contacts[:, :, 1], axis=1), np.tile([-BOX[1] / 2, BOX[1] / 2], (len(swept.grasps), 1)))
+    alone = analyse_scene(poses, [_box_cache()], GraspEvaluator(*_cloud([centre], [0])))
+    assert len(alone.grasps) == 1, "covered by its cached grasp: no sweep"
+    candidates = _box_cache().swept().grasps
+    assert len(candidates) == 12 * 4, "its one pair at 12 approaches and 4 depths"
+    np.testing.assert_allclose(np.abs(candidates.poses[:, :3, 1] @ [0, 1.0, 0]), 1.0, err_msg="all close along the pair's axis")
 
 
 def test_association_gives_each_point_its_own_objects_grasp():

@@ -534,9 +534,10 @@ def test_the_push_history_marks_a_drag_as_one():
     """The PushPlanner reads the history to not repeat a drag (s4g_drake.motion.push.PushHistory.repeats)."""
     drag = replace(PUSH_PLAN, push=replace(PUSH, contact=TOP))
     rig = _pushing(offer=PushResult(drag, 1, 1, 5.0))
-    for _ in range(3):
-        rig.finish_motion()
-        rig.run(0.1)
+    rig.finish_motion()
+    assert rig.run(0.1) == "stroke"
+    rig.finish_motion()
+    assert rig.run(0.1) == "return", "the push is over and recorded"
     history = rig.planner.get_push_history_output_port().Eval(rig.context)
     assert history.drags.tolist() == [True] and rig.planner.records(rig.context)[-1].push_contact == TOP
 

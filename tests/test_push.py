@@ -7,58 +7,15 @@ from s4g_drake.motion import push as P
 from s4g_drake.world.config import WorkcellConfig
 from s4g_drake.world.grasp import GraspArray
 from s4g_drake.world.gripper import GRIPPER
-
-BIN = WorkcellConfig().bin
-FLOOR = BIN.floor_z
-WALL_Y = BIN.center_xy[1] - BIN.inner_size[1] / 2  # the -y wall's inner face
-CENTRE_X = BIN.center_xy[0]
-
-
-def _box_surface(lo, hi, step: float = 0.005) -> np.ndarray:
-    """Points on the top and side faces of the box [lo, hi] (no bottom: it rests on the floor)."""
-    axes = [np.arange(a, b + 1e-9, step) for a, b in zip(lo, hi)]
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    on_face = (np.isclose(grid, lo).any(axis=1) & ~np.isclose(grid[:, 2], lo[2])) | np.isclose(grid, hi).any(axis=1)
-    return grid[on_face]
-
-
-def _box_at(y_face: float, depth: float = 0.038, length: float = 0.12, height: float = 0.066, x: float = CENTRE_X) -> np.ndarray:
-    """A box lying along x, its -y face at `y_face`."""
-    return _box_surface(np.array([x - length / 2, y_face, FLOOR]), np.array([x + length / 2, y_face + depth, FLOOR + height]))
-
-
-def _floor() -> np.ndarray:
-    g = np.arange(-0.19, 0.19, 0.005)
-    xy = np.stack(np.meshgrid(g + CENTRE_X, g[np.abs(g) < 0.14] + BIN.center_xy[1], indexing="ij"), axis=-1).reshape(-1, 2)
-    return np.column_stack([xy, np.full(len(xy), FLOOR)])
-
-
-def _top_down(xyz) -> np.ndarray:
-    pose = np.eye(4)
-    pose[:3, :3] = np.column_stack([[0, 0, -1.0], [1.0, 0, 0], [0, -1.0, 0]])
-    pose[:3, 3] = np.asarray(xyz) + [0.0, 0.0, GRIPPER.finger_length / 2]  # closing region centred on xyz
-    return pose
-
+from s4g_drake.world.segmentation import WALL_MARGIN, object_points, segment
+from tests.boxes import BIN, CENTRE_X, FLOOR, WALL_Y, box_at as _box_at, box_surface as _box_surface, floor as _floor, top_down as _top_down
 
 NO_GRASPS = GraspArray(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0))
 
 
-def test_the_cloud_above_the_floor_falls_into_one_segment_per_object_and_noise_is_dropped():
-    first, second = _box_at(WALL_Y + 0.05), _box_at(WALL_Y + 0.17)
-    noise = np.array([[CENTRE_X + 0.15, 0.1, FLOOR + 0.03]])
-    points = P.object_points(np.vstack([_floor(), first, second, noise]), BIN)
-    assert points[:, 2].min() >= FLOOR + P.FLOOR_CLEARANCE
-    labels = P.segment(points)
-    assert set(labels.tolist()) == {-1, 0, 1}
-    assert labels[-1] == -1, "a lone point is noise"
-    assert len(np.unique(labels[:len(points) - 1])) == 2
-    touching = P.segment(P.object_points(np.vstack([first, _box_at(WALL_Y + 0.05 + 0.038)]), BIN))
-    assert set(touching.tolist()) == {0}, "objects that touch are one segment"
-
-
 def test_candidates_are_counted_for_the_segment_nearest_their_closing_region():
     points = np.vstack([_box_at(WALL_Y + 0.05), _box_at(WALL_Y + 0.17)])
-    labels = P.segment(points)
+    labels = segment(points)
     second = points[labels == 1].mean(axis=0)
     grasps = GraspArray(np.stack([_top_down(second), _top_down(second + [0.01, 0, 0]), _top_down([CENTRE_X + 0.17, 0.0, 0.3])]),
                         np.ones(3), np.full(3, 0.04))
@@ -67,7 +24,7 @@ def test_candidates_are_counted_for_the_segment_nearest_their_closing_region():
 
 def test_a_box_near_a_wall_is_pushed_away_from_it_first_then_along_it():
     points = _box_at(WALL_Y + 0.036)
-    labels = P.segment(points)
+    labels = segment(points)
     chosen = P.directions(points, labels, 0, BIN)
     np.testing.assert_allclose(chosen[0][0], [0.0, 1.0, 0.0])
     assert chosen[0][1] == "wall" and len(chosen) == P.DIRECTIONS
@@ -78,7 +35,7 @@ def test_a_box_beside_another_is_pushed_away_from_it():
     near = _box_at(BIN.center_xy[1] - 0.04)
     other = _box_at(BIN.center_xy[1] - 0.04 + 0.038 + 0.02, x=CENTRE_X + 0.02)
     points = np.vstack([near, other])
-    labels = P.segment(points)
+    labels = segment(points)
     label = labels[0]
     direction, kind = P.directions(points, labels, label, BIN)[0]
     assert kind == "segment" and direction[1] < -0.9
@@ -93,7 +50,7 @@ def test_the_push_starts_behind_the_box_low_on_its_side_and_moves_through_it():
     assert push.start[0] == pytest.approx(CENTRE_X, abs=1e-9)
     assert push.start[2] == pytest.approx(FLOOR + P.HEIGHT_FRACTION * (box[:, 2].max() - FLOOR), abs=1e-9)
     np.testing.assert_allclose(push.end - push.start, [0.0, P.PUSH_TRAVEL, 0.0])
-    np.testing.assert_allclose(push.target, P.object_points(box, BIN).mean(axis=0))
+    np.testing.assert_allclose(push.target, object_points(box, BIN).mean(axis=0))
 
 
 def test_a_box_flush_against_a_wall_is_dragged_off_it_then_pushed_along_it_the_hand_moved_off_the_wall():
@@ -105,7 +62,7 @@ def test_a_box_flush_against_a_wall_is_dragged_off_it_then_pushed_along_it_the_h
     np.testing.assert_allclose(drag.start, [CENTRE_X, face + depth / 2, FLOOR + height - P.DRAG_PRESS], atol=1e-9)
     assert len(along) == 2 and all(p.contact == P.SIDE and abs(p.direction[1]) < 1e-9 for p in along)
     fingers = P.PUSH_OPENING / 2 + GRIPPER.finger_width
-    assert all(p.start[1] - fingers >= WALL_Y + P.WALL_MARGIN for p in along)
+    assert all(p.start[1] - fingers >= WALL_Y + WALL_MARGIN for p in along)
     assert all(p.start[1] - fingers < box[:, 1].max() for p in along), "the fingers still meet the box"
 
 
@@ -173,7 +130,7 @@ def test_a_push_whose_hand_would_come_down_on_another_object_is_not_offered():
     push = P.plan_pushes(box, NO_GRASPS, BIN)[0]
     post = _box_surface(np.array([CENTRE_X - 0.01, face - 0.03, FLOOR]), np.array([CENTRE_X + 0.01, face - 0.02, FLOOR + 0.08]))
     points = np.vstack([box, post])
-    labels = P.segment(points)
+    labels = segment(points)
     pushed = labels == labels[0]
     assert P.hand_is_clear(push, box, np.ones(len(box), bool), BIN)
     assert not P.hand_is_clear(push, points, pushed, BIN)
@@ -183,7 +140,7 @@ def test_a_push_that_would_drive_its_object_into_the_far_wall_is_not_offered():
     far = BIN.center_xy[1] + BIN.inner_size[1] / 2
     box = _box_at(far - 0.038 - 0.02)  # 2 cm from the +y wall, the -y side open
     points = np.vstack([box, _box_at(far - 0.038 - 0.02 - 0.038 - 0.045)])
-    labels = P.segment(points)
+    labels = segment(points)
     label = labels[0]
     away = P.push_for(points, labels, label, np.array([0.0, 1.0, 0.0]), "segment", 0, BIN)
     assert not P.hand_is_clear(away, points[labels >= 0], labels == label, BIN)
@@ -246,16 +203,3 @@ def test_on_the_open_table_an_object_at_the_far_edge_is_pushed_back_in_by_a_hand
     walled.center_xy, walled.inner_size = list(table.center_xy), list(table.inner_size)
     walled_inward = [p for p in P.plan_pushes(box, NO_GRASPS, walled) if p.direction[0] < -0.99]
     assert [p.contact for p in walled_inward] == [P.TOP], "a wall leaves the hand no room beside it: the box is dragged"
-
-
-def test_the_grasps_on_the_object_a_failed_grasp_closed_on_are_those_on_its_segment_and_no_others():
-    near, far = _box_at(WALL_Y + 0.05), _box_at(WALL_Y + 0.15)
-    cloud = np.vstack([_floor(), near, far])
-    top = lambda box, dx=0.0: np.r_[box[:, :2].mean(axis=0) + [dx, 0.0], FLOOR + 0.066]
-    grasps = GraspArray(np.stack([_top_down(top(near)), _top_down(top(far)), _top_down(top(near, 0.05))]), np.ones(3), np.full(3, 0.04))
-    failed = _top_down(top(near, -0.055) + [0.0, 0.0, 0.06])[None]  # closed 6 cm above the near box's -x end: on nothing
-    assert P.on_failed_segments(cloud, BIN, grasps, failed).tolist() == [True, False, True]
-    assert P.on_failed_segments(cloud, BIN, grasps, grasps.poses[1:2]).tolist() == [False, True, False]
-    assert not P.on_failed_segments(cloud, BIN, grasps, np.zeros((0, 4, 4))).any()
-    failed[0, 2, 3] += 0.2
-    assert not P.on_failed_segments(cloud, BIN, grasps, failed).any(), "a grasp that failed far above the boxes marks neither"

@@ -23,6 +23,7 @@ from s4g_drake.grasping.selection import (
 from s4g_drake.world.geometry import symmetric_poses
 from s4g_drake.world.grasp import GraspArray
 from s4g_drake.world.gripper import GRIPPER
+from tests.boxes import BIN, FLOOR, WALL_Y, box_at, floor, top_down
 
 
 def _random_grasps(n: int, seed: int = 0, spread: float = 0.1) -> GraspArray:
@@ -462,3 +463,31 @@ def test_the_padded_hand_grows_every_finger_face_and_shrinks_the_opening():
     assert padded.finger_length == pytest.approx(GRIPPER.finger_length + 0.003)
     with pytest.raises(ValueError, match="clearance"):
         selection.padded_hand(-0.001)
+
+
+def test_the_grasps_on_the_object_a_failed_grasp_closed_on_are_those_on_its_segment_and_no_others():
+    near, far = box_at(WALL_Y + 0.05), box_at(WALL_Y + 0.15)
+    cloud = np.vstack([floor(), near, far])
+    top = lambda box, dx=0.0: np.r_[box[:, :2].mean(axis=0) + [dx, 0.0], FLOOR + 0.066]
+    grasps = GraspArray(np.stack([top_down(top(near)), top_down(top(far)), top_down(top(near, 0.05))]), np.ones(3), np.full(3, 0.04))
+    failed = top_down(top(near, -0.055) + [0.0, 0.0, 0.06])[None]  # closed 6 cm above the near box's -x end: on nothing
+    assert selection.on_failed_segments(cloud, BIN, grasps, failed).tolist() == [True, False, True]
+    assert selection.on_failed_segments(cloud, BIN, grasps, grasps.poses[1:2]).tolist() == [False, True, False]
+    assert not selection.on_failed_segments(cloud, BIN, grasps, np.zeros((0, 4, 4))).any()
+    failed[0, 2, 3] += 0.2
+    assert not selection.on_failed_segments(cloud, BIN, grasps, failed).any(), "a grasp that failed far above the boxes marks neither"
+
+
+def test_the_push_allowance_follows_a_repaired_set_the_memory_of_failed_repairs_empties():
+    """A grasp 5 mm into the seen floor: the repair backs it out; with every repaired grasp marked (their
+    objects failed a repair before), the policy goes on to its push allowance, whose shorter fingers
+    clear the floor with the grasp as it is."""
+    cube, floor_points = _cube_on_unseen_floor()
+    seen = np.vstack([cube, floor_points])
+    deep = _top_down_grasp(GRIPPER.finger_length - 0.005)
+    policy = SelectionPolicy(cone_filter=False, align=False, seen_preference=False, repair=True, push_allowance=0.01)
+    repaired = policy.executable(deep, seen, 0.0, MAX_GRASPS, CAMERA)
+    assert repaired.repaired and repaired.allowance == 0.0 and len(repaired.grasps) == 1
+    marked = policy.executable(deep, seen, 0.0, MAX_GRASPS, CAMERA, off_repairs=lambda g: np.ones(len(g), bool))
+    assert marked.allowance == 0.01 and len(marked.grasps) == 1
+    np.testing.assert_array_equal(marked.grasps.poses, deep.poses)

@@ -56,6 +56,20 @@ def test_contacts_are_recovered_from_the_object_caches_and_foreign_grasps_refuse
         scene_targets(X[None], [cached], moved, np.array([2.0, 1.0]), np.zeros(2, int))
 
 
+def test_the_contacts_of_a_swept_grasp_are_those_of_its_cached_pair():
+    """A grasp the labels found by sweeping a cached pair (`ObjectGrasps.swept`) is no cached grasp; its
+    contacts come from the sweep, the pair the cached grasp had."""
+    rng = np.random.default_rng(1)
+    cached = ObjectGrasps(GraspArray(_pose([0.0, 0.0, 0.1])[None], np.ones(1), np.full(1, 0.04)),
+                          np.array([[[0.0, 0.02, 0.0], [0.0, -0.02, 0.0]]]))
+    X = np.eye(4)
+    X[:3, :3], X[:3, 3] = Rotation.from_rotvec(rng.normal(size=3)).as_matrix(), [0.4, 0.0, 0.05]
+    swept = cached.swept()
+    viable = X @ swept.grasps.poses[[5, 17]]
+    found = scene_targets(X[None], [cached], viable, np.array([2.0, 1.0]), np.zeros(2, int))
+    np.testing.assert_allclose(found.contacts, np.tile(cached.contacts[0] @ X[:3, :3].T + X[:3, 3], (2, 1, 1)), atol=1e-12)
+
+
 def test_a_label_missing_from_the_scene_is_refused():
     poses = np.stack([_pose([0.1, 0, 0]), _pose([0.2, 0, 0])])
     rotation, translation = np.tile(np.eye(3), (3, 1, 1)), np.array([[0.2, 0, 0], [0, 0, 0], [0.1, 0, 0]])

@@ -99,6 +99,11 @@ class PlannerTiming:
     arrival_timeout: float = 0.5
 
 
+def _grasp_poses(records: list[AttemptRecord]) -> np.ndarray:
+    """The records' grasp poses, (K, 4, 4)."""
+    return np.array([r.grasp_pose for r in records], float).reshape(-1, 4, 4)
+
+
 def _in_cone(selection: Selection, result: FilterResult) -> bool | None:
     """Whether the planned grasp is in the selection's friction-cone tier (None without tiers or a plan;
     EMPTY_SELECTION has no tiers)."""
@@ -257,20 +262,18 @@ class BinPickingPlanner(LeafSystem):
         output.set_value(command if command is not None else JointCommand(NO_COMMAND, self.q_home[None]))
 
     def _calc_failed(self, context: Context, output: AbstractValue) -> None:
-        output.set_value(self._failed(context, repaired_only=False))
+        output.set_value(_grasp_poses(self._unlifted(context)))
 
     def _calc_failed_repairs(self, context: Context, output: AbstractValue) -> None:
-        output.set_value(self._failed(context, repaired_only=True))
+        output.set_value(_grasp_poses([r for r in self._unlifted(context) if r.repaired]))
 
-    def _failed(self, context: Context, repaired_only: bool) -> np.ndarray:
-        """This round's grasps (K, 4, 4) that closed on nothing or lifted nothing, only the repaired ones if asked."""
-        records = self.planner_state(context).records
-        return np.array([r.grasp_pose for r in records if (r.repaired or not repaired_only)
-                         and any(r.outcome == o and c in (None, r.cause) for o, c in UNLIFTED)], float).reshape(-1, 4, 4)
+    def _unlifted(self, context: Context) -> list[AttemptRecord]:
+        """This round's grasp records that closed on nothing or lifted nothing."""
+        return [r for r in self.planner_state(context).records if any(r.outcome == o and c in (None, r.cause) for o, c in UNLIFTED)]
 
     def _calc_push_history(self, context: Context, output: AbstractValue) -> None:
         """This round's pushes: the fingertips' start and end point of each push record, and its contact."""
-        pushes = [r for r in self.planner_state(context).records if r.kind == PUSH_KIND and r.push_end]
+        pushes = [r for r in self.planner_state(context).records if r.kind == PUSH_KIND]
         output.set_value(PushHistory([(r.push_start, r.push_end) for r in pushes], [r.push_contact == TOP for r in pushes]))
 
     def _calc_gripper(self, context: Context, output: BasicVector) -> None:

@@ -9,6 +9,11 @@
    again against the complete scene cloud (every other object, the bin, the
    table), with the robustness minimum over the se(3) perturbations, the hand
    open to each grasp's pre-grasp opening (the width it was labelled with).
+   The cache keeps a random draw of its pairs' approaches and depths, so in
+   clutter an object can lose every cached grasp to a neighbour or a wall
+   while other approaches of the same pairs stay free. An object left without
+   a label gets the sweep: every cached contact pair at every approach and
+   depth (`ObjectGrasps.swept`), judged the same way.
 3. **Association.** A viewed point of object k takes the best viable grasp of
    object k with a contact within ASSOCIATION_RADIUS of it; a point with none
    is a negative (score 0, class 0). With a camera position (the "view" rule),
@@ -34,7 +39,8 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from s4g_drake.contact import GraspEvaluator, sample_grasps
-from s4g_drake.contact.candidates import DEFAULT_APPROACHES, DEFAULT_DEPTH_FRACTIONS
+from s4g_drake.contact.candidates import DEFAULT_APPROACHES, DEFAULT_DEPTH_FRACTIONS, grasp_candidates
+from s4g_drake.contact.pairs import ContactPairs
 from s4g_drake.contact.evaluate import lowest_hand_point
 from s4g_drake.world.geometry import perturbations
 from s4g_drake.world.grasp import GraspArray
@@ -64,6 +70,14 @@ class ObjectGrasps:
         tmp = path.with_name(f".{path.name}.tmp.npz")
         np.savez_compressed(tmp, key=key, contacts=self.contacts, **self.grasps.as_arrays())
         tmp.replace(path)
+
+    def swept(self, gripper: GripperGeometry = GRIPPER) -> ObjectGrasps:
+        """Every distinct contact pair of these grasps at every approach and depth (`grasp_candidates`'
+        defaults), unscored (score 0): the candidates the cache drew its grasps from, for its pairs."""
+        pairs = np.unique(self.contacts.reshape(-1, 6), axis=0).reshape(-1, 2, 3)
+        index = np.arange(len(pairs))
+        candidates = grasp_candidates(pairs.reshape(-1, 3), ContactPairs(2 * index, 2 * index + 1, np.ones(len(pairs))), gripper)
+        return ObjectGrasps(candidates.grasps, pairs[candidates.pair])
 
     @classmethod
     def load(cls, path: Path, key: str) -> ObjectGrasps | None:
@@ -124,6 +138,7 @@ def analyse_scene(
     ground_z: float | None = None,
     robust: bool = True,
     include: np.ndarray | None = None,
+    sweep: bool = True,
 ) -> SceneGrasps:
     """Move each object's cached grasps to its pose and re-score them against the complete scene.
 
@@ -134,11 +149,27 @@ def analyse_scene(
     holds the points of its own object alone (`robust` False: its plain score, at its own pose only). With `ground_z` (the table top, below which nothing
     is free), grasps whose hand reaches more than GROUND_MARGIN below it are dropped unscored: a
     settled object rules out most of its cached approaches that way, and the test costs nothing.
+    With `sweep`, an object left without a viable grasp is judged again on its swept candidates
+    (`ObjectGrasps.swept`, the module docstring); their collisions are found first, cheaply, since
+    most of them meet the neighbour or the wall that took the cached ones.
     """
+    chosen = [k for k in range(len(poses)) if include is None or include[k]]
+    found = _scene_grasps(poses, caches, chosen, evaluator, ground_z, robust)
+    if sweep:
+        bare = sorted(set(chosen) - set(found.owner.tolist()))
+        swept = _scene_grasps(poses, {k: caches[k].swept(evaluator.gripper) for k in bare}, bare, evaluator, ground_z, robust,
+                              plain_first=True)
+        found = _joined(found, swept)
+    return found
+
+
+def _scene_grasps(poses: np.ndarray, caches: Sequence[ObjectGrasps] | dict[int, ObjectGrasps], chosen: Sequence[int],
+                  evaluator: GraspEvaluator, ground_z: float | None, robust: bool, plain_first: bool = False) -> SceneGrasps:
+    """The viable grasps of objects `chosen` (`analyse_scene`); with `plain_first`, only the grasps the plain
+    score accepts, found with the collision pre-test, get the robust score."""
     world, widths, contacts, owner = [], [], [], []
-    for k, (X, cache) in enumerate(zip(poses, caches)):
-        if include is not None and not include[k]:
-            continue
+    for k in chosen:
+        X, cache = poses[k], caches[k]
         world.append(X @ cache.grasps.poses)
         widths.append(cache.grasps.widths)
         contacts.append(cache.contacts @ X[:3, :3].T + X[:3, 3])
@@ -147,15 +178,28 @@ def analyse_scene(
         return _no_grasps()
     world_poses, widths = np.concatenate(world), np.concatenate(widths)
     contacts, owner = np.concatenate(contacts), np.concatenate(owner)
+    keep = np.ones(len(world_poses), bool)
     if ground_z is not None:
-        above = lowest_hand_point(world_poses, evaluator.gripper, widths) >= ground_z - GROUND_MARGIN
-        world_poses, widths, contacts, owner = world_poses[above], widths[above], contacts[above], owner[above]
-        if not above.any():
-            return _no_grasps()
+        keep = lowest_hand_point(world_poses, evaluator.gripper, widths) >= ground_z - GROUND_MARGIN
+    if plain_first and keep.any():
+        plain = evaluator.evaluate(world_poses[keep], widths[keep], skip_collided=True)
+        keep[keep] = (plain.score > 0) & (plain.object_id == owner[keep])
+    if not keep.any():
+        return _no_grasps()
+    world_poses, widths, contacts, owner = world_poses[keep], widths[keep], contacts[keep], owner[keep]
     scores = evaluator.evaluate_robust(world_poses, widths=widths) if robust else evaluator.evaluate(world_poses, widths)
     viable = (scores.score > 0) & (scores.object_id == owner)
     grasps = GraspArray(world_poses[viable], scores.score[viable], widths[viable])
     return SceneGrasps(grasps, contacts[viable], owner[viable])
+
+
+def _joined(first: SceneGrasps, second: SceneGrasps) -> SceneGrasps:
+    """Both scenes' grasps, `first`'s first."""
+    if not len(second.grasps):
+        return first
+    grasps = GraspArray(np.concatenate([first.grasps.poses, second.grasps.poses]), np.concatenate([first.grasps.scores, second.grasps.scores]),
+                        np.concatenate([first.grasps.widths, second.grasps.widths]))
+    return SceneGrasps(grasps, np.concatenate([first.contacts, second.contacts]), np.concatenate([first.owner, second.owner]))
 
 
 def _no_grasps() -> SceneGrasps:

@@ -99,10 +99,11 @@ def view_poses(config: WorkcellConfig, views: int, jitter: float, rng: np.random
 
 
 class SceneMaker:
-    """Builds one labelled scene; one per worker process (library and caches loaded once)."""
+    """Builds one labelled scene; one per worker process (library and caches loaded once). Each scene's entry
+    records `code`, the generating process's `code_version()`: a Ray worker need not see the repository."""
 
-    def __init__(self, params: GenerationParams, config: WorkcellConfig):
-        self.params, self.config, self.code = params, config, code_version()
+    def __init__(self, params: GenerationParams, config: WorkcellConfig, code: str):
+        self.params, self.config, self.code = params, config, code
         self.library = load_objects(params.objects)
         self.caches = {o.name: object_grasps(o) for o in self.library}
         self.thresholds = np.asarray(params.thresholds)
@@ -184,12 +185,12 @@ class _Clock:
 _MAKER: SceneMaker | None = None
 
 
-def _init_worker(params: GenerationParams, config: WorkcellConfig) -> None:
+def _init_worker(params: GenerationParams, config: WorkcellConfig, code: str) -> None:
     global _MAKER
     _die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C for the whole run
     tqdm.set_lock(threading.RLock())  # tqdm's default is a named semaphore, which a killed worker would leak
-    _MAKER = SceneMaker(params, config)
+    _MAKER = SceneMaker(params, config, code)
 
 
 def _die_with_parent() -> None:
@@ -283,17 +284,17 @@ def generate(store: DatasetStore, params: GenerationParams, config: WorkcellConf
         raise DatasetError(f"--scenes must be >= 1, got {scenes}")
     if workers < 1:
         raise DatasetError(f"--workers must be >= 1, got {workers}")
-    done = store.finished()
-    mixed = other_code(done, code_version())
+    done, code = store.finished(), code_version()
+    mixed = other_code(done, code)
     if mixed:
         warnings.warn(MixedCodeWarning(f"{store.root}: {mixed}"), stacklevel=2)
     todo = [i for i in range(scenes) if i not in done]
     bar = tqdm(total=scenes, initial=scenes - len(todo), desc="scenes", unit="scene", smoothing=0.1)
     if executor.kind != "serial":
-        return _generate_on(executor, store, params, config, todo, scenes, bar)
+        return _generate_on(executor, store, params, config, code, todo, scenes, bar)
     others = set(multiprocessing.active_children())
     pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker,
-                               initargs=(params, config))
+                               initargs=(params, config, code))
     try:  # no `except ... as`: a caught exception bound in this frame would keep the pool's queues alive to the exit
         _make_scenes(pool, store, todo, workers, bar)
     except KeyboardInterrupt:
@@ -337,15 +338,15 @@ def _how_far(store: DatasetStore, scenes: int) -> str:
     return f"{len(store.finished())} of {scenes} scenes are finished in {store.root}; run the same command again to resume"
 
 
-def scene_files(index: int, params: GenerationParams, config: WorkcellConfig) -> tuple[dict, dict[str, bytes]]:
-    """Scene `index` made in a temporary folder: its summary and its files' bytes, for the generating process
-    to write (a Ray worker need not see the dataset's folder)."""
+def scene_files(index: int, params: GenerationParams, config: WorkcellConfig, code: str) -> tuple[dict, dict[str, bytes]]:
+    """Scene `index` made in a temporary folder (its entry recording `code`): its summary and its files'
+    bytes, for the generating process to write (a Ray worker need not see the dataset's folder)."""
     with tempfile.TemporaryDirectory() as tmp:
-        summary = SceneMaker(params, config).write(index, Path(tmp))
+        summary = SceneMaker(params, config, code).write(index, Path(tmp))
         return summary, {path.name: path.read_bytes() for path in Path(tmp).iterdir()}
 
 
-def _generate_on(executor: ExecutorSpec, store: DatasetStore, params: GenerationParams, config: WorkcellConfig,
+def _generate_on(executor: ExecutorSpec, store: DatasetStore, params: GenerationParams, config: WorkcellConfig, code: str,
                  todo: list[int], scenes: int, bar: tqdm) -> dict:
     """Scenes `todo` as tasks on `executor`, each written here as it arrives; returns the card."""
 
@@ -356,7 +357,7 @@ def _generate_on(executor: ExecutorSpec, store: DatasetStore, params: Generation
 
     try:
         with open_executor(executor) as run:
-            failures = run.map(Work(scene_files, (params, config)), todo, keep)
+            failures = run.map(Work(scene_files, (params, config, code)), todo, keep)
     except KeyboardInterrupt:
         raise KeyboardInterrupt(_how_far(store, scenes)) from None
     finally:

@@ -9,12 +9,13 @@ contact within the labels' association radius (s4g_drake.contact.labels) that sc
 the target nearest the prediction (s4g_drake.network.losses), as multiple-choice regression does.
 
 A dataset stores each scene's viable grasps but not their contacts; those are recovered from the object
-caches the scene was labelled with (`labels.object_grasps`), matched pose by pose.
+caches the scene was labelled with (`labels.object_grasps`), matched pose by pose, or from their swept
+candidates (`ObjectGrasps.swept`) for an object the labels swept.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,19 +42,34 @@ def scene_targets(object_poses: np.ndarray, caches: Sequence[ObjectGrasps], pose
                   owner: np.ndarray, name: str = "the scene") -> SceneTargets:
     """The viable grasps `poses` (owned by objects `owner`) with the contacts of the cached grasps they came from.
 
-    Each viable grasp is the cached grasp of its object moved to the object's pose; a grasp no cached
-    pose reproduces means the caches changed since the data was generated, and is refused.
+    Each viable grasp is a cached grasp of its object, or one of its swept candidates, moved to the
+    object's pose; a grasp neither reproduces means the caches changed since the data was generated,
+    and is refused.
     """
     contacts = np.zeros((len(poses), 2, 3))
     for k in np.unique(owner):
-        X, cache = object_poses[k], caches[k]
-        world = X @ cache.grasps.poses
         mine = np.flatnonzero(owner == k)
-        distance, match = cKDTree(world[:, :3].reshape(len(world), -1)).query(poses[mine, :3].reshape(len(mine), -1))
-        if distance.max(initial=0.0) > MATCH_TOLERANCE:
-            raise DatasetError(f"{name}: its grasps are not in the object caches; regenerate the data or restore the caches")
-        contacts[mine] = cache.contacts[match] @ X[:3, :3].T + X[:3, 3]
+        contacts[mine] = _matched_contacts(object_poses[k], caches[k], poses[mine], name)
     return SceneTargets(poses, contacts, scores, owner)
+
+
+def _matched_contacts(X: np.ndarray, cache: ObjectGrasps, poses: np.ndarray, name: str) -> np.ndarray:
+    """The world contacts (M, 2, 3) of the grasps `poses` of the object at `X`: those of the cached grasps that
+    reproduce them, or else of the swept candidates (computed only then)."""
+    query = poses[:, :3].reshape(len(poses), -1)
+    for candidates in _cached_then_swept(cache):
+        if not len(candidates.grasps):
+            continue
+        world = X @ candidates.grasps.poses
+        distance, match = cKDTree(world[:, :3].reshape(len(world), -1)).query(query)
+        if distance.max(initial=0.0) <= MATCH_TOLERANCE:
+            return candidates.contacts[match] @ X[:3, :3].T + X[:3, 3]
+    raise DatasetError(f"{name}: its grasps are not in the object caches; regenerate the data or restore the caches")
+
+
+def _cached_then_swept(cache: ObjectGrasps) -> Iterator[ObjectGrasps]:
+    yield cache
+    yield cache.swept()
 
 
 def point_targets(points: np.ndarray, ids: np.ndarray, best: np.ndarray, targets: SceneTargets, k: int,

@@ -38,9 +38,9 @@ space behind it. On 30 held-out scenes in the clearing's configuration, the 10 s
 grasp got 30 repaired grasps without the occlusion test (antipodal 0.27, 47 % collision-free against the
 complete scene) and 16 with it (0.44, 81 %). It is a fallback, on by default: a scene where Algorithm 1 finds
 grasps keeps them unchanged, so Table 1's S4G rows, which leave no scene empty, do not move with it. In
-clearing a repaired grasp that failed keeps the repair off its object for the round (GraspSelector's
-`failed_repairs`); without that memory it repaired toward an upside-down bowl, which no parallel hand
-holds, attempt after attempt (docs/architecture.md).
+clearing a repaired grasp that failed keeps the repair off its object for the round (`on_failed_segments`,
+GraspSelector's `failed_repairs`): the repair moves the hand, not the object, so an object no parallel
+hand holds (an upside-down bowl) would draw it attempt after attempt.
 
 Friction cone (`executable_set` given `cone_camera`): the simulated grasp holds only when each pad's
 contact normal lies inside its friction cone, tan α ≤ μ with Drake's combined μ = 2 μ_pad μ_obj /
@@ -119,9 +119,11 @@ from s4g_drake.contact import GraspEvaluator, GraspScores
 from s4g_drake.contact.evaluate import VoxelPart
 from s4g_drake.contact.normals import estimate_normals
 from s4g_drake.contact.visibility import OcclusionTest
+from s4g_drake.world.config import BinConfig
 from s4g_drake.world.grasp import GraspArray
 from s4g_drake.world.gripper import GRIPPER, GripperGeometry
 from s4g_drake.world.objects.model import MU_DYNAMIC
+from s4g_drake.world.segmentation import object_points, segment
 
 NMS_TRANSLATION = 0.03
 NMS_ROTATION = np.radians(30.0)
@@ -139,6 +141,7 @@ CONE_NORMAL_RADIUS = 0.01
 ALIGN_BUDGET = 300
 MAX_ALLOWANCE = 0.01
 SEEN_CLEARANCE = 0.003
+FAILED_REPAIR_MARGIN = 0.02  # m: a segment this near a failed repair's closing region holds the object it failed on
 _CORE_MARGIN = 1e-4
 _KEPT_ENVIRONMENTS = 4
 
@@ -180,10 +183,12 @@ class SelectionPolicy:
 
     def executable(self, grasps: GraspArray, cloud: np.ndarray, min_quality: float, max_grasps: int,
                    camera: np.ndarray | None, region: tuple[np.ndarray, np.ndarray] | None = None,
-                   environment: np.ndarray | None = None, tiered: bool = False) -> Executable:
+                   environment: np.ndarray | None = None, tiered: bool = False,
+                   off_repairs: Callable[[GraspArray], np.ndarray] | None = None) -> Executable:
         """Algorithm 1 under this policy on a cloud seen from `camera` (None: no test that needs it): the
         executable set (`executable_set`), or with `tiered` all its tiers in order (`tiered_executable_set`);
-        where that is empty, the repaired candidates' set, then the set under the push allowance."""
+        where that is empty, the repaired candidates' set, less those `off_repairs` marks (a mask of a
+        GraspArray, e.g. `on_failed_segments`), then the set under the push allowance."""
         if len(grasps) == 0:
             return Executable(grasps)
         viewpoint = camera if self.occlusion_filter else None
@@ -193,6 +198,8 @@ class SelectionPolicy:
         repaired = len(executable) == 0 and self.repair and camera is not None
         if repaired:
             executable, preferred, first = tiers(repair_candidates(grasps, cloud, min_quality, region, environment, camera), camera)
+            if off_repairs is not None and len(executable):
+                executable, preferred, first = _without(TieredSet(executable, preferred, first), off_repairs(executable))
         allowance = self.push_allowance if len(executable) == 0 else 0.0
         if allowance > 0.0:
             executable, preferred, first = tiers(grasps, viewpoint, seen, allowance)
@@ -449,6 +456,29 @@ def executable_set(grasps: GraspArray, cloud: np.ndarray, min_quality: float, ma
         raise ValueError(f"max_grasps must be >= 1, got {max_grasps}")
     judges = _Judges(cloud, environment, viewpoint, _cone_normals(cloud, cone_camera), allowance, seen_camera)
     return _preferred(grasps, judges, min_quality, max_grasps, region, align)
+
+
+def on_failed_segments(cloud: np.ndarray, b: BinConfig, grasps: GraspArray, failed: np.ndarray,
+                       margin: float = FAILED_REPAIR_MARGIN) -> np.ndarray:
+    """Mask of `grasps` whose closing region holds points of a segment of `cloud`'s objects (in bin `b`,
+    s4g_drake.world.segmentation) that lies within `margin` of a `failed` grasp's closing region ((K, 4, 4)
+    poses): the grasps on the objects those grasps closed on, or beside, even where a failed grasp
+    nudged its object by up to `margin`. A repair moves the hand, not the object, so an object it failed
+    on fails it again until the object moves."""
+    points = object_points(np.asarray(cloud, float).reshape(-1, 3), b)
+    labels = segment(points)
+    failed = np.asarray(failed, float).reshape(-1, 4, 4)
+    if not (labels >= 0).any() or len(failed) == 0 or len(grasps) == 0:
+        return np.zeros(len(grasps), bool)
+    near = GRIPPER.in_closing_region(points, failed, margin).any(axis=0) & (labels >= 0)
+    on_marked = np.isin(labels, labels[near])
+    return (GRIPPER.in_closing_region(points, grasps.poses) & on_marked).any(axis=1)
+
+
+def _without(tiered: TieredSet, drop: np.ndarray) -> TieredSet:
+    """The set less the grasps `drop` marks, its tiers' leading counts kept to the grasps left."""
+    keep = ~np.asarray(drop, bool)
+    return TieredSet(tiered.grasps[keep], int(keep[:tiered.preferred].sum()), int(keep[:tiered.first].sum()))
 
 
 def repair_candidates(grasps: GraspArray, cloud: np.ndarray, min_quality: float, region: tuple[np.ndarray, np.ndarray] | None,

@@ -2,10 +2,8 @@
 
 When a detection finds no executable grasp, the clearing may push one object aside and look again
 (BinPickingPlanner's push phase). The planner does not know which points belong to which object (a
-learned method sees only the cloud), so the observed cloud is segmented the way a robot's depth camera
-allows: the points above the bin floor and inside its walls (`object_points`), joined when they lie
-within SEGMENT_RADIUS of each other (`segment`: the connected components of that radius graph, i.e.
-DBSCAN with a one-point core, then segments of fewer than MIN_SEGMENT_POINTS dropped as noise). Objects
+learned method sees only the cloud), so it pushes the observed cloud's segments (s4g_drake.world.segmentation:
+points above the floor and inside the walls, joined where they lie within 1 cm of each other). Objects
 that touch fall into one segment; a push moves them together, which changes the scene all the same.
 
 The segment to push is the one with the fewest of the method's candidate grasps near it
@@ -47,18 +45,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from s4g_drake.world.config import BinConfig
 from s4g_drake.world.grasp import GraspArray
 from s4g_drake.world.gripper import GRIPPER
+from s4g_drake.world.segmentation import FLOOR_CLEARANCE, WALL_MARGIN, interior, object_points, segment
 
-FLOOR_CLEARANCE = 0.01  # m: object points lie this far above the bin floor, and so do the pushing fingertips
-WALL_MARGIN = 0.005  # m: points this near a wall's inner face are the wall's
-SEGMENT_RADIUS = 0.01  # m: points this near each other belong to one segment (the methods' clouds lie on a 5 mm voxel grid)
-MIN_SEGMENT_POINTS = 15
 CANDIDATE_RADIUS = 0.02  # m: a grasp counts for a segment with a point this near its closing region's centre
 PUSH_TRAVEL = 0.06  # m: how far the hand moves along the push
 HAND_CLEARANCE = 0.003  # m: the hand starts this far from the pushed side and keeps this far from other points
@@ -118,8 +111,7 @@ class PushHistory:
     def repeats(self, push: Push) -> bool:
         """Whether `push` is a drag that an earlier drag already made: its start within REDRAG_RADIUS (xy) of
         that one's, its direction within 30°. The cloud plans the same drag again only where the first left
-        its object in place (the fingertips slid over its top), so a second is as futile: in 16 trials, none
-        of 9 such repeats was followed by a pick."""
+        its object in place (the fingertips slid over its top), so a second would do the same."""
         if push.contact != TOP or not self.drags.any():
             return False
         earlier = self.points[self.drags]
@@ -127,30 +119,6 @@ class PushHistory:
         moves /= np.maximum(np.linalg.norm(moves, axis=1, keepdims=True), 1e-9)
         near = np.linalg.norm(earlier[:, 0, :2] - push.start[:2], axis=1) <= REDRAG_RADIUS
         return bool(np.any(near & (moves @ push.direction >= SAME_DIRECTION_COS)))
-
-
-def object_points(cloud: np.ndarray, b: BinConfig) -> np.ndarray:
-    """The points (M, 3) of `cloud` that can be objects: FLOOR_CLEARANCE above the bin floor and WALL_MARGIN
-    inside its walls."""
-    lo, hi = _interior(b, WALL_MARGIN)
-    keep = np.all((cloud[:, :2] >= lo) & (cloud[:, :2] <= hi), axis=1) & (cloud[:, 2] >= b.floor_z + FLOOR_CLEARANCE)
-    return cloud[keep]
-
-
-def segment(points: np.ndarray, radius: float = SEGMENT_RADIUS, min_points: int = MIN_SEGMENT_POINTS) -> np.ndarray:
-    """Segment labels (M,) of `points`, 0, 1, ... by decreasing size; -1 for points of segments smaller than
-    `min_points`. Two points within `radius` share a segment (Euclidean clustering)."""
-    if len(points) == 0:
-        return np.zeros(0, int)
-    pairs = cKDTree(points).query_pairs(radius, output_type="ndarray").reshape(-1, 2)
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(points), len(points)))
-    _, components = connected_components(graph, directed=False)
-    sizes = np.bincount(components)
-    order = [c for c in np.argsort(-sizes, kind="stable") if sizes[c] >= min_points]
-    labels = np.full(len(points), -1)
-    for label, component in enumerate(order):
-        labels[components == component] = label
-    return labels
 
 
 def candidate_counts(points: np.ndarray, labels: np.ndarray, grasps: GraspArray, radius: float = CANDIDATE_RADIUS) -> np.ndarray:
@@ -164,34 +132,12 @@ def candidate_counts(points: np.ndarray, labels: np.ndarray, grasps: GraspArray,
     return np.bincount(labels[kept][nearest[distance <= radius]], minlength=segments)
 
 
-def on_failed_segments(cloud: np.ndarray, b: BinConfig, grasps: GraspArray, failed: np.ndarray,
-                       margin: float = CANDIDATE_RADIUS) -> np.ndarray:
-    """Mask of `grasps` whose closing region holds points of a segment of `cloud`'s object points that lies
-    within `margin` of a `failed` grasp's closing region ((K, 4, 4) poses): the grasps on the objects those
-    grasps closed on, or beside, even where a failed grasp nudged its object by up to `margin`."""
-    points = object_points(cloud, b)
-    labels = segment(points)
-    failed = np.asarray(failed, float).reshape(-1, 4, 4)
-    if not (labels >= 0).any() or len(failed) == 0 or len(grasps) == 0:
-        return np.zeros(len(grasps), bool)
-    near = _in_closing_region(points, failed, margin).any(axis=0) & (labels >= 0)
-    on_marked = np.isin(labels, labels[near])
-    return (_in_closing_region(points, grasps.poses, 0.0) & on_marked).any(axis=1)
-
-
-def _in_closing_region(points: np.ndarray, poses: np.ndarray, margin: float) -> np.ndarray:
-    """(K, M): whether each of `points` (M, 3) lies within `margin` of each pose's closing region, fully open."""
-    centre, half = GRIPPER.closing_region()
-    local = np.einsum("kji,kmj->kmi", poses[:, :3, :3], points[None] - poses[:, None, :3, 3])
-    return np.all(np.abs(local - centre) <= half + margin, axis=2)
-
-
 def directions(points: np.ndarray, labels: np.ndarray, label: int, b: BinConfig) -> list[tuple[np.ndarray, str]]:
     """Up to DIRECTIONS horizontal push directions for segment `label`, each away from one of its nearest
     obstacles (a bin wall's inner face, or another segment's centroid side), nearest first, none within
     30° of an earlier one."""
     own = points[labels == label, :2]
-    lo, hi = _interior(b, 0.0)
+    lo, hi = interior(b, 0.0)
     obstacles = [(own[:, 0].min() - lo[0], np.array([1.0, 0.0]), "wall"), (hi[0] - own[:, 0].max(), np.array([-1.0, 0.0]), "wall"),
                  (own[:, 1].min() - lo[1], np.array([0.0, 1.0]), "wall"), (hi[1] - own[:, 1].max(), np.array([0.0, -1.0]), "wall")]
     centre = own.mean(axis=0)
@@ -304,15 +250,8 @@ def _fingers_inside(push: Push, b: BinConfig) -> bool:
 
 
 def _inside(xy: np.ndarray, b: BinConfig) -> bool:
-    lo, hi = _interior(b, WALL_MARGIN)
+    lo, hi = interior(b, WALL_MARGIN)
     return bool(np.all((xy >= lo) & (xy <= hi)))
-
-
-def _interior(b: BinConfig, margin: float) -> tuple[np.ndarray, np.ndarray]:
-    """The bin's inner area (lo, hi, both (2,)), `margin` in from its walls."""
-    half = 0.5 * np.asarray(b.inner_size) - margin
-    centre = np.asarray(b.center_xy, float)
-    return centre - half, centre + half
 
 
 def plan_pushes(cloud: np.ndarray, grasps: GraspArray, b: BinConfig, history: PushHistory | None = None) -> list[Push]:

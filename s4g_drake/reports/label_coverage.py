@@ -12,7 +12,10 @@ applied to the survivors of the one before, in the order s4g_drake.contact.label
 5. `robust`: also at every perturbed pose (the labels);
 6. `admissible`: those the arm can come at (`ApproachLimit`, as the clearing's selector).
 
-An object is covered at a stage when it keeps at least one grasp there.
+An object is covered at a stage when it keeps at least one grasp there. An object that the cached grasps
+leave without a `robust` one is run through the stages again on its swept candidates (every cached pair
+at every approach and depth, `ObjectGrasps.swept`), as the labels do (`labels.analyse_scene`); its
+counts are then the sweep's, and its row says `swept`.
 
 `left_report` applies the same stages to the objects a trial's rounds left, in the scene of each round's
 last detection (its logged `scene_poses`), and says which of them lie outside the clutter area (dropped
@@ -31,7 +34,7 @@ from tqdm import tqdm
 from s4g_drake.clearing.trials import TrialError, round_clutter, workcell_record
 from s4g_drake.contact import GraspEvaluator, complete_scene_judge
 from s4g_drake.contact.evaluate import lowest_hand_point
-from s4g_drake.contact.labels import GROUND_MARGIN, object_grasps
+from s4g_drake.contact.labels import GROUND_MARGIN, analyse_scene, object_grasps
 from s4g_drake.motion.reachability import ApproachLimit
 from s4g_drake.world.cloud_ops import bin_interior
 from s4g_drake.world.config import TABLE_TOP_Z, WorkcellConfig
@@ -47,11 +50,13 @@ STAGES = ("above_ground", "alone", "workcell", "clutter", "robust", "admissible"
 
 @dataclass(frozen=True)
 class ObjectCoverage:
-    """One object of a clutter: how many of its cached grasps each stage keeps (STAGES order)."""
+    """One object of a clutter: how many of its cached grasps each stage keeps (STAGES order), or of its
+    swept candidates where the cached ones keep no robust grasp (`swept`)."""
 
     name: str
     family: str
     kept: tuple[int, ...]
+    swept: bool = False
 
     def covered(self, stage: str) -> bool:
         return self.kept[STAGES.index(stage)] > 0
@@ -65,16 +70,26 @@ def clutter_coverage(objects: Sequence[ObjectModel], poses: np.ndarray, config: 
     limit = ApproachLimit(tuple(config.arm_base_xyz[:2]))
     rows = []
     for k, (obj, X) in enumerate(zip(objects, poses)):
-        cached = object_grasps(obj).grasps
-        grasps = GraspArray(X @ cached.poses, cached.scores, cached.widths)
-        kept = [grasps[lowest_hand_point(grasps.poses, GRIPPER, grasps.widths) >= TABLE_TOP_Z - GROUND_MARGIN]]
-        for evaluator, robust in ((_subset(cloud, cloud.ids == k), False), (_subset(cloud, (cloud.ids == k) | (cloud.ids < 0)), False),
-                                  (scene, False), (scene, True)):
-            kept.append(_accepted(evaluator, kept[-1], k, robust))
-        last = kept[-1]
-        kept.append(last[limit.admissible(last)] if len(last) else last)
-        rows.append(ObjectCoverage(obj.name, obj.family, tuple(len(g) for g in kept)))
+        evaluators = (_subset(cloud, cloud.ids == k), _subset(cloud, (cloud.ids == k) | (cloud.ids < 0)), scene)
+        cache = object_grasps(obj)
+        kept = _stages(cache.grasps, X, k, evaluators, limit)
+        swept = kept[STAGES.index("robust")] == 0
+        if swept:
+            kept = _stages(cache.swept().grasps, X, k, evaluators, limit)
+        rows.append(ObjectCoverage(obj.name, obj.family, kept, swept))
     return rows
+
+
+def _stages(cached: GraspArray, X: np.ndarray, owner: int, evaluators: tuple[GraspEvaluator, ...], limit: ApproachLimit) -> tuple[int, ...]:
+    """How many of `cached` (object frame) posed at `X` each stage keeps; `evaluators`: the object alone, with
+    the workcell, the complete scene."""
+    grasps = GraspArray(X @ cached.poses, cached.scores, cached.widths)
+    kept = [grasps[lowest_hand_point(grasps.poses, GRIPPER, grasps.widths) >= TABLE_TOP_Z - GROUND_MARGIN]]
+    for evaluator, robust in ((evaluators[0], False), (evaluators[1], False), (evaluators[2], False), (evaluators[2], True)):
+        kept.append(_accepted(evaluator, kept[-1], owner, robust))
+    last = kept[-1]
+    kept.append(last[limit.admissible(last)] if len(last) else last)
+    return tuple(len(g) for g in kept)
 
 
 def _subset(cloud: CompleteCloud, mask: np.ndarray) -> GraspEvaluator:
@@ -87,7 +102,7 @@ def _accepted(evaluator: GraspEvaluator, grasps: GraspArray, owner: int, robust:
     if not len(grasps):
         return grasps
     scores = (evaluator.evaluate_robust(grasps.poses, widths=grasps.widths) if robust
-              else evaluator.evaluate(grasps.poses, grasps.widths))
+              else evaluator.evaluate(grasps.poses, grasps.widths, skip_collided=True))
     return grasps[(scores.score > 0) & (scores.object_id == owner)]
 
 
@@ -103,21 +118,23 @@ def coverage_report(library: list[ObjectModel], n_objects: int, rounds: int, see
     families = {}
     for family in sorted({row.family for _, row in per_object}):
         rows = [row for _, row in per_object if row.family == family]
-        families[family] = {"objects": len(rows)} | {stage: sum(row.covered(stage) for row in rows) for stage in STAGES}
-    total = Counter({"objects": len(per_object)} | {stage: sum(row.covered(stage) for _, row in per_object) for stage in STAGES})
+        families[family] = ({"objects": len(rows)} | {stage: sum(row.covered(stage) for row in rows) for stage in STAGES}
+                            | {"swept": sum(row.swept for row in rows)})
+    total = Counter({"objects": len(per_object)} | {stage: sum(row.covered(stage) for _, row in per_object) for stage in STAGES}
+                    | {"swept": sum(row.swept for _, row in per_object)})
     return {"rounds": rounds, "objects": n_objects, "seed": seed, "stages": list(STAGES), "workcell": workcell_record(config),
             "covered": dict(total), "families": families,
-            "per_object": [{"round": r, "name": row.name, "family": row.family, "kept": dict(zip(STAGES, row.kept))}
+            "per_object": [{"round": r, "name": row.name, "family": row.family, "kept": dict(zip(STAGES, row.kept)), "swept": row.swept}
                            for r, row in per_object]}
 
 
 def format_coverage(report: dict) -> str:
-    """A table of the objects covered per family and stage."""
-    header = f"{'family':<12}{'objects':>8}" + "".join(f"{stage:>14}" for stage in STAGES)
+    """A table of the objects covered per family and stage, and of those judged on their swept candidates."""
+    header = f"{'family':<12}{'objects':>8}" + "".join(f"{stage:>14}" for stage in STAGES) + f"{'swept':>8}"
     lines = [f"objects with a grasp left after each stage ({report['rounds']} round(s) of {report['objects']} objects, seed {report['seed']}):",
              header]
     for name, row in [*report["families"].items(), ("all", report["covered"])]:
-        lines.append(f"{name:<12}{row['objects']:>8}" + "".join(f"{row[stage]:>14}" for stage in STAGES))
+        lines.append(f"{name:<12}{row['objects']:>8}" + "".join(f"{row[stage]:>14}" for stage in STAGES) + f"{row['swept']:>8}")
     return "\n".join(lines)
 
 
@@ -140,7 +157,7 @@ def left_report(trial: dict, library: Sequence[ObjectModel], config: WorkcellCon
         inside = _inside_area(poses[:, :2, 3], config)
         for row, within in zip(clutter_coverage(objects, poses, config, np.random.default_rng([r, record["index"]])), inside):
             rows.append({"round": r, "detection": record["index"], "name": row.name, "family": row.family,
-                         "inside": bool(within), "kept": dict(zip(STAGES, row.kept))})
+                         "inside": bool(within), "kept": dict(zip(STAGES, row.kept)), "swept": row.swept})
     return {"seed": trial.get("seed"), "method": trial.get("method"), "stages": list(STAGES), "left": rows}
 
 
@@ -166,13 +183,14 @@ def _inside_area(xy: np.ndarray, config: WorkcellConfig) -> np.ndarray:
 
 
 def format_left(report: dict) -> str:
-    """One line per object a round left: its round, whether it is in the clutter area, its grasps per stage."""
-    header = f"{'round':>5}  {'object':<16}{'family':<11}{'area':<9}" + "".join(f"{stage:>13}" for stage in STAGES)
+    """One line per object a round left: its round, whether it is in the clutter area, its grasps per stage
+    (swept: of its swept candidates)."""
+    header = f"{'round':>5}  {'object':<16}{'family':<11}{'area':<9}" + "".join(f"{stage:>13}" for stage in STAGES) + f"{'swept':>7}"
     lines = [f"objects the rounds left ({report['method']}, seed {report['seed']}), at each round's last detection:", header]
     for row in report["left"]:
         area = "inside" if row["inside"] else "outside"
         lines.append(f"{row['round']:>5}  {row['name']:<16}{row['family']:<11}{area:<9}"
-                     + "".join(f"{row['kept'][stage]:>13}" for stage in STAGES))
+                     + "".join(f"{row['kept'][stage]:>13}" for stage in STAGES) + f"{'yes' if row.get('swept') else '':>7}")
     return "\n".join(lines)
 
 
@@ -182,8 +200,8 @@ RESTING_COVERAGE = 0.9  # the share of its common resting probability in which e
 @dataclass(frozen=True)
 class RestingCoverage:
     """One object alone on the bin's floor, in each of its common stable resting poses: the pose's
-    probability and how many of its cached grasps stay labels (robust, on the object alone with the bin
-    and the table)."""
+    probability and how many labels it keeps (`labels.analyse_scene` on the object alone with the bin and
+    the table)."""
 
     name: str
     family: str
@@ -211,7 +229,7 @@ def resting_coverage(obj: ObjectModel, config: WorkcellConfig, seed: int = 0) ->
     """The labels `obj` keeps alone in the bin, in each of its common resting poses (`resting_poses`)."""
     poses, probabilities = resting_poses(obj, config)
     workcell = sample_workcell_cloud(config, spacing=COMPLETE_SPACING, seed=seed)
-    cached = object_grasps(obj).grasps
+    cache = object_grasps(obj)
     counts = []
     for k, X in enumerate(poses):
         cloud = sample_complete_cloud([obj], X[None], config, np.random.default_rng([seed, k]), spacing=COMPLETE_SPACING)
@@ -220,9 +238,7 @@ def resting_coverage(obj: ObjectModel, config: WorkcellConfig, seed: int = 0) ->
         judge = GraspEvaluator(np.concatenate([cloud.points[mine], workcell.points[near]]),
                                np.concatenate([cloud.normals[mine], workcell.normals[near]]),
                                np.concatenate([cloud.ids[mine], workcell.ids[near]]))
-        grasps = GraspArray(X @ cached.poses, cached.scores, cached.widths)
-        above = grasps[lowest_hand_point(grasps.poses, GRIPPER, grasps.widths) >= TABLE_TOP_Z - GROUND_MARGIN]
-        counts.append(len(_accepted(judge, above, 0, robust=True)))
+        counts.append(len(analyse_scene(X[None], [cache], judge, ground_z=TABLE_TOP_Z).grasps))
     return RestingCoverage(obj.name, obj.family, tuple(float(p) for p in probabilities), tuple(counts))
 
 

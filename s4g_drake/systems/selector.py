@@ -14,9 +14,9 @@ from s4g_drake.grasping.selection import (
     Selection,
     SelectionPolicy,
     grasp_distances,
+    on_failed_segments,
     sampling_probabilities,
 )
-from s4g_drake.motion.push import on_failed_segments
 from s4g_drake.systems.perception import Proposal
 from s4g_drake.systems.ports import eval_as
 from s4g_drake.world.config import BinConfig
@@ -42,8 +42,9 @@ class GraspSelector(LeafSystem):
     The optional `failed_repairs` input ((K, 4, 4), the planner's repaired grasps that closed on nothing
     or lifted nothing this round; needs `source_bin`, the bin the objects lie in) keeps a repaired set off
     the objects they failed on: its grasps that close on a segment of the observed objects that one of
-    those grasps closed on, or beside, are left out (`motion.push.on_failed_segments`). A repair moves the hand, not the object, so an object
-    it failed on (an upside-down bowl, say) gets no repair again until it moves away from that spot.
+    those grasps closed on, or beside, are left out (`selection.on_failed_segments`), before the policy's
+    next fallback, the push allowance. A repair moves the hand, not the object, so an object it failed
+    on (an upside-down bowl, say) gets no repair again until it moves away from that spot.
     The inputs are type-checked when the output is calculated (`ports.eval_as`).
     """
 
@@ -89,12 +90,11 @@ class GraspSelector(LeafSystem):
             grasps = grasps[np.asarray(self.admissible(grasps), bool)]
         if len(grasps) == 0:
             return EMPTY_SELECTION
+        off_repairs = (lambda repaired: on_failed_segments(proposal.cloud, self.source_bin, repaired, failed)) if len(failed) else None
         found = self.policy.executable(grasps, proposal.cloud, self.min_quality, self.max_grasps, proposal.viewpoint,
-                                       self.region, self.environment, tiered=True)
+                                       self.region, self.environment, tiered=True, off_repairs=off_repairs)
         executable, preferred = found.grasps, found.preferred
         kept = _away_from(executable, avoid)  # an aligned or repaired grasp can come back to one that failed
-        if found.repaired and len(failed):
-            kept &= ~on_failed_segments(proposal.cloud, self.source_bin, executable, failed)
         if not kept.all():
             executable = executable[kept]
             preferred = None if preferred is None else int(kept[:preferred].sum())

@@ -153,7 +153,15 @@ class GripperGeometry:
         """The closing region's centre (N, 3) in the world of each grasp frame in `poses` (N, 4, 4): where the
         hand holds what it grasps."""
         poses = np.asarray(poses, float).reshape(-1, 4, 4)
-        return poses[:, :3, 3] + poses[:, :3, 0] * self.finger_length / 2
+        return poses[:, :3, 3] + poses[:, :3, :3] @ self.closing_region()[0]
+
+    def in_closing_region(self, points: np.ndarray, poses: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """(K, M): whether each of `points` (M, 3, world) lies within `margin` of each grasp's (`poses`, (K, 4, 4))
+        closing region, the hand fully open."""
+        centre, half = self.closing_region()
+        poses = np.asarray(poses, float).reshape(-1, 4, 4)
+        local = np.einsum("kji,kmj->kmi", poses[:, :3, :3], np.asarray(points, float)[None] - poses[:, None, :3, 3])
+        return np.all(np.abs(local - centre) <= half + margin, axis=2)
 
     def pointing_down(self, tip: np.ndarray, direction: np.ndarray) -> np.ndarray:
         """The grasp frame (4, 4) of this hand pointing straight down, fingertips centred at `tip`, its

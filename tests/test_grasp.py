@@ -194,3 +194,10 @@ def test_a_grasp_file_reads_back_and_a_width_outside_the_hand_is_refused(tmp_pat
     path.write_text('{"grasps": [{"pose": [[1, 0], [0, 1]], "score": 1, "width": 0.01}]}')
     with pytest.raises(ValueError, match="not a grasp file"):
         read_grasps_json(path)
+
+
+def test_grasp_arrays_concatenate_in_order():
+    first = GraspArray(np.stack([np.eye(4)] * 2), [1.0, 2.0], [0.01, 0.02])
+    second = GraspArray(np.eye(4)[None], [3.0], [0.03])
+    both = GraspArray.concatenate([first, second])
+    assert both.scores.tolist() == [1.0, 2.0, 3.0] and both.widths.tolist() == [0.01, 0.02, 0.03] and both.poses.shape == (3, 4, 4)

@@ -197,9 +197,7 @@ def _joined(first: SceneGrasps, second: SceneGrasps) -> SceneGrasps:
     """Both scenes' grasps, `first`'s first."""
     if not len(second.grasps):
         return first
-    grasps = GraspArray(np.concatenate([first.grasps.poses, second.grasps.poses]), np.concatenate([first.grasps.scores, second.grasps.scores]),
-                        np.concatenate([first.grasps.widths, second.grasps.widths]))
-    return SceneGrasps(grasps, np.concatenate([first.contacts, second.contacts]), np.concatenate([first.owner, second.owner]))
+    return SceneGrasps(GraspArray.concatenate([first.grasps, second.grasps]), np.concatenate([first.contacts, second.contacts]), np.concatenate([first.owner, second.owner]))
 
 
 def _no_grasps() -> SceneGrasps:

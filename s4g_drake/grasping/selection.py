@@ -559,8 +559,7 @@ def _concatenate_far(tiers: list[GraspArray]) -> GraspArray:
     for tier in tiers[1:]:
         if len(kept) and len(tier):
             tier = tier[grasp_distances(tier.poses, kept.poses).min(axis=1) >= 1.0]
-        kept = GraspArray(np.concatenate([kept.poses, tier.poses]), np.concatenate([kept.scores, tier.scores]),
-                          np.concatenate([kept.widths, tier.widths]))
+        kept = GraspArray.concatenate([kept, tier])
     return kept
 
 

@@ -108,17 +108,20 @@ class PushHistory:
         object.__setattr__(self, "points", points)
         object.__setattr__(self, "drags", drags)
 
+    @property
+    def directions(self) -> np.ndarray:
+        """Each push's unit direction (K, 3), from its start to its end."""
+        moves = self.points[:, 1] - self.points[:, 0]
+        return moves / np.maximum(np.linalg.norm(moves, axis=1, keepdims=True), 1e-9)
+
     def repeats(self, push: Push) -> bool:
         """Whether `push` is a drag that an earlier drag already made: its start within REDRAG_RADIUS (xy) of
         that one's, its direction within 30°. The cloud plans the same drag again only where the first left
         its object in place (the fingertips slid over its top), so a second would do the same."""
         if push.contact != TOP or not self.drags.any():
             return False
-        earlier = self.points[self.drags]
-        moves = earlier[:, 1] - earlier[:, 0]
-        moves /= np.maximum(np.linalg.norm(moves, axis=1, keepdims=True), 1e-9)
-        near = np.linalg.norm(earlier[:, 0, :2] - push.start[:2], axis=1) <= REDRAG_RADIUS
-        return bool(np.any(near & (moves @ push.direction >= SAME_DIRECTION_COS)))
+        near = np.linalg.norm(self.points[self.drags, 0, :2] - push.start[:2], axis=1) <= REDRAG_RADIUS
+        return bool(np.any(near & (self.directions[self.drags] @ push.direction >= SAME_DIRECTION_COS)))
 
 
 def candidate_counts(points: np.ndarray, labels: np.ndarray, grasps: GraspArray, radius: float = CANDIDATE_RADIUS) -> np.ndarray:
@@ -193,16 +196,14 @@ def drag_for(points: np.ndarray, labels: np.ndarray, label: int, direction: np.n
     return Push(start, start + PUSH_TRAVEL * direction, direction, own.mean(axis=0), int(candidates), away_from, contact=TOP)
 
 
-def _earlier_pushes(points: np.ndarray, labels: np.ndarray, n: int, pushed: np.ndarray) -> list[np.ndarray]:
-    """Per segment (n), the unit directions (M, 3) of the earlier pushes (`pushed`, (K, 2, 3): each one's
-    fingertips' start and end) that ended within REPUSH_RADIUS (in xy) of one of its points."""
+def _earlier_pushes(points: np.ndarray, labels: np.ndarray, n: int, history: PushHistory) -> list[np.ndarray]:
+    """Per segment (n), the unit directions (M, 3) of the pushes of `history` that ended within REPUSH_RADIUS
+    (in xy) of one of its points."""
     earlier = [np.zeros((0, 3)) for _ in range(n)]
-    if not len(pushed) or n == 0:
+    if not len(history.points) or n == 0:
         return earlier
-    moves = pushed[:, 1] - pushed[:, 0]
-    moves /= np.maximum(np.linalg.norm(moves, axis=1, keepdims=True), 1e-9)
-    near = cKDTree(points[:, :2]).query_ball_point(pushed[:, 1, :2], REPUSH_RADIUS)
-    for move, hits in zip(moves, near):
+    near = cKDTree(points[:, :2]).query_ball_point(history.points[:, 1, :2], REPUSH_RADIUS)
+    for move, hits in zip(history.directions, near):
         for label in np.unique(labels[np.asarray(hits, dtype=int)]):
             earlier[label] = np.vstack([earlier[label], move])
     return earlier
@@ -268,7 +269,7 @@ def plan_pushes(cloud: np.ndarray, grasps: GraspArray, b: BinConfig, history: Pu
     labels = segment(points)
     points, labels = points[labels >= 0], labels[labels >= 0]  # the points of no segment are noise
     counts = candidate_counts(points, labels, grasps)
-    earlier = _earlier_pushes(points, labels, len(counts), history.points)
+    earlier = _earlier_pushes(points, labels, len(counts), history)
     again = np.array([len(e) > 0 for e in earlier], bool)
     pushes = []
     for label in np.lexsort((counts, again)):

@@ -131,6 +131,11 @@ class GraspArray:
             return cls(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0))
         return cls(np.stack([g.pose for g in grasps]), [g.score for g in grasps], [g.width for g in grasps])
 
+    @classmethod
+    def concatenate(cls, parts: Sequence[GraspArray]) -> GraspArray:
+        """The grasps of `parts`, one after another (at least one part)."""
+        return cls(*(np.concatenate([getattr(part, name) for part in parts]) for name in ("poses", "scores", "widths")))
+
     def as_arrays(self) -> dict[str, np.ndarray]:
         """The arrays by field name, for `np.savez`."""
         return {"poses": self.poses, "scores": self.scores, "widths": self.widths}

@@ -10,7 +10,8 @@ The segment to push is the one with the fewest of the method's candidate grasps 
 (`candidate_counts`: the proposer's candidates above its quality threshold, before the executable
 filter, each counted for the segment nearest its closing region): it is the object the method cannot
 find a grasp on. It is pushed horizontally away from what crowds it, the nearest bin wall or the
-nearest other segment (`directions`; the next nearest obstacles give the fallbacks). The closed hand,
+nearest other segment (`directions`; the next nearest obstacles give the fallbacks). Once a side push
+has moved it, a segment the method still finds no candidate on is not pushed again (`plan_pushes`). The closed hand,
 pointing down with its thin side (`GRIPPER.thickness`) leading, comes down beside the segment on the
 side it is pushed from, its fingertips at HEIGHT_FRACTION of the segment's height (at least
 FLOOR_CLEARANCE above the floor), moves PUSH_TRAVEL along the direction, then rises LIFT. The push is
@@ -196,17 +197,18 @@ def drag_for(points: np.ndarray, labels: np.ndarray, label: int, direction: np.n
     return Push(start, start + PUSH_TRAVEL * direction, direction, own.mean(axis=0), int(candidates), away_from, contact=TOP)
 
 
-def _earlier_pushes(points: np.ndarray, labels: np.ndarray, n: int, history: PushHistory) -> list[np.ndarray]:
+def _earlier_pushes(points: np.ndarray, labels: np.ndarray, n: int, history: PushHistory) -> tuple[list[np.ndarray], np.ndarray]:
     """Per segment (n), the unit directions (M, 3) of the pushes of `history` that ended within REPUSH_RADIUS
-    (in xy) of one of its points."""
-    earlier = [np.zeros((0, 3)) for _ in range(n)]
+    (in xy) of one of its points, and whether one of them was a side push."""
+    earlier, sided = [np.zeros((0, 3)) for _ in range(n)], np.zeros(n, bool)
     if not len(history.points) or n == 0:
-        return earlier
+        return earlier, sided
     near = cKDTree(points[:, :2]).query_ball_point(history.points[:, 1, :2], REPUSH_RADIUS)
-    for move, hits in zip(history.directions, near):
+    for move, drag, hits in zip(history.directions, history.drags, near):
         for label in np.unique(labels[np.asarray(hits, dtype=int)]):
             earlier[label] = np.vstack([earlier[label], move])
-    return earlier
+            sided[label] |= not drag
+    return earlier, sided
 
 
 def hand_is_clear(push: Push, points: np.ndarray, pushed: np.ndarray, b: BinConfig) -> bool:
@@ -262,17 +264,23 @@ def plan_pushes(cloud: np.ndarray, grasps: GraspArray, b: BinConfig, history: Pu
     `history` ended (the fingertips stop beside the object they moved) come after all others: a push
     that left its object without a grasp is not worth repeating while another object may gain from
     one. Nor is such a segment pushed back the way it came (within 60° of an earlier push's reverse):
-    that returns it to where it had no grasp. A direction whose side push is not clear is tried as a
-    drag in its place, unless an earlier drag was the same (`PushHistory.repeats`)."""
+    that returns it to where it had no grasp. A segment that a side push moved and that still has no
+    candidate is not pushed again: moved away from what crowded it, the method still finds nothing to
+    grasp on it, so its lack is its shape in its pose (an upside-down bowl), not its place. A drag does not
+    count, since its fingertips may have slid over the top and left the object where it was. A direction
+    whose side push is not clear is tried as a drag in its place, unless an earlier drag was the same
+    (`PushHistory.repeats`)."""
     history = PushHistory() if history is None else history
     points = object_points(np.asarray(cloud, float).reshape(-1, 3), b)
     labels = segment(points)
     points, labels = points[labels >= 0], labels[labels >= 0]  # the points of no segment are noise
     counts = candidate_counts(points, labels, grasps)
-    earlier = _earlier_pushes(points, labels, len(counts), history)
+    earlier, sided = _earlier_pushes(points, labels, len(counts), history)
     again = np.array([len(e) > 0 for e in earlier], bool)
     pushes = []
     for label in np.lexsort((counts, again)):
+        if sided[label] and counts[label] == 0:
+            continue
         mask = labels == label
         for direction, away_from in directions(points, labels, label, b):
             if np.any(earlier[label] @ direction < -REVERSE_COS):

@@ -13,13 +13,27 @@ from tests.boxes import BIN, CENTRE_X, FLOOR, WALL_Y, box_at as _box_at, box_sur
 NO_GRASPS = GraspArray(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0))
 
 
-def test_candidates_are_counted_for_the_segment_nearest_their_closing_region():
+def test_candidates_are_counted_for_the_segment_their_closing_region_holds():
     points = np.vstack([_box_at(WALL_Y + 0.05), _box_at(WALL_Y + 0.17)])
     labels = segment(points)
     second = points[labels == 1].mean(axis=0)
     grasps = GraspArray(np.stack([_top_down(second), _top_down(second + [0.01, 0, 0]), _top_down([CENTRE_X + 0.17, 0.0, 0.3])]),
                         np.ones(3), np.full(3, 0.04))
     np.testing.assert_array_equal(P.candidate_counts(points, labels, grasps), [0, 2])
+
+
+def test_a_grasp_that_holds_a_flat_item_at_its_fingertips_counts_for_it():
+    """The 1.5 cm item lies flat; the grasp's fingertips reach 5 mm above the floor, across the item's 4 cm,
+    so its closing region's centre is 4 cm above the item's top, yet the grasp closes on the item."""
+    flat = _box_at(WALL_Y + 0.1, depth=0.04, height=0.015)
+    labels = segment(flat)
+    tips = np.array([CENTRE_X, flat[:, 1].mean(), FLOOR + 0.005])
+    low = _top_down(tips + [0.0, 0.0, GRIPPER.finger_length / 2])
+    grasps = GraspArray(low[None], np.ones(1), np.full(1, 0.04))
+    assert np.linalg.norm(GRIPPER.closing_centres(low[None])[0] - flat[flat[:, 2] == flat[:, 2].max()].mean(axis=0)) > 0.03
+    np.testing.assert_array_equal(P.candidate_counts(flat, labels, grasps), [1])
+    above = GraspArray(_top_down(tips + [0.0, 0.0, 0.2])[None], np.ones(1), np.full(1, 0.04))
+    np.testing.assert_array_equal(P.candidate_counts(flat, labels, above), [0])
 
 
 def test_a_box_near_a_wall_is_pushed_away_from_it_first_then_along_it():

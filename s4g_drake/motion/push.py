@@ -8,7 +8,7 @@ that touch fall into one segment; a push moves them together, which changes the 
 
 The segment to push is the one with the fewest of the method's candidate grasps near it
 (`candidate_counts`: the proposer's candidates above its quality threshold, before the executable
-filter, each counted for the segment nearest its closing region): it is the object the method cannot
+filter, each counted for the segment its closing region holds): it is the object the method cannot
 find a grasp on. It is pushed horizontally away from what crowds it, the nearest bin wall or the
 nearest other segment (`directions`; the next nearest obstacles give the fallbacks). Once a side push
 has moved it, a segment the method still finds no candidate on is not pushed again (`plan_pushes`). The closed hand,
@@ -48,12 +48,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from s4g_drake.world.cloud_ops import voxel_indices
 from s4g_drake.world.config import BinConfig
 from s4g_drake.world.grasp import GraspArray
 from s4g_drake.world.gripper import GRIPPER
 from s4g_drake.world.segmentation import FLOOR_CLEARANCE, WALL_MARGIN, interior, object_points, segment
 
-CANDIDATE_RADIUS = 0.02  # m: a grasp counts for a segment with a point this near its closing region's centre
+COUNT_VOXEL = 0.01  # m: the grid the cloud is thinned to for counting the candidates' points (the closing region is 2.4 cm thick)
 PUSH_TRAVEL = 0.06  # m: how far the hand moves along the push
 HAND_CLEARANCE = 0.003  # m: the hand starts this far from the pushed side and keeps this far from other points
 LIFT = 0.12  # m: the hand comes down to the start and leaves the end along vertical lines this long
@@ -125,15 +126,28 @@ class PushHistory:
         return bool(np.any(near & (self.directions[self.drags] @ push.direction >= SAME_DIRECTION_COS)))
 
 
-def candidate_counts(points: np.ndarray, labels: np.ndarray, grasps: GraspArray, radius: float = CANDIDATE_RADIUS) -> np.ndarray:
-    """Per segment, how many of `grasps` have their closing region's centre within `radius` of one of its
-    points (each grasp counted once, for the segment of its nearest point)."""
+def candidate_counts(points: np.ndarray, labels: np.ndarray, grasps: GraspArray) -> np.ndarray:
+    """Per segment, how many of `grasps` would close on it: each grasp counted once, for the segment with
+    the most of `points` inside its closing region at its pre-grasp opening (none when the region holds
+    no point). The region, not its centre: a grasp low on a flat item holds it at the fingertips, 4-5 cm
+    from the region's centre."""
     segments = labels.max(initial=-1) + 1
     kept = labels >= 0
     if not segments or len(grasps) == 0:
         return np.zeros(segments, int)
-    distance, nearest = cKDTree(points[kept]).query(GRIPPER.closing_centres(grasps.poses))
-    return np.bincount(labels[kept][nearest[distance <= radius]], minlength=segments)
+    coarse = np.flatnonzero(kept)[voxel_indices(points[kept], COUNT_VOXEL)]
+    points, labels = points[coarse], labels[coarse]
+    centre, half = GRIPPER.closing_region()
+    halves = np.repeat(half[None], len(grasps), axis=0)
+    halves[:, 1] = GRIPPER.pregrasp_opening(grasps.widths) / 2
+    near = cKDTree(points).query_ball_point(GRIPPER.closing_centres(grasps.poses), np.linalg.norm(halves, axis=1))
+    grasp = np.repeat(np.arange(len(grasps)), np.fromiter(map(len, near), int, len(near)))
+    point = np.concatenate([*near, []]).astype(int)
+    local = np.einsum("kji,kj->ki", grasps.poses[grasp, :3, :3], points[point] - grasps.poses[grasp, :3, 3]) - centre
+    inside = np.all(np.abs(local) <= halves[grasp], axis=1)
+    held = np.bincount(grasp[inside] * segments + labels[point[inside]], minlength=len(grasps) * segments).reshape(-1, segments)
+    holds = held.max(axis=1) > 0
+    return np.bincount(held[holds].argmax(axis=1), minlength=segments)
 
 
 def directions(points: np.ndarray, labels: np.ndarray, label: int, b: BinConfig) -> list[tuple[np.ndarray, str]]:

@@ -192,20 +192,24 @@ def test_a_segment_pushed_before_is_tried_after_the_others():
     assert again[0].candidates == 2 and again[-1].candidates == 1
 
 
-def test_a_segment_a_side_push_moved_is_not_pushed_again_while_it_has_no_candidate():
-    """The second box has no candidate. After a side push ended beside it, it is offered no push, and only
-    the first box is; after a drag there, or with a candidate of its own, it is offered pushes again."""
+def test_a_segment_side_pushes_moved_is_not_pushed_again_while_it_has_no_candidate():
+    """The second box has no candidate. After fewer than FRUITLESS_SIDE_PUSHES side pushes ended beside it,
+    it is still offered pushes (a second may part two objects); after that many, only the first box is.
+    Drags there do not count, and with a candidate of its own it is offered pushes again."""
     first, second = _box_at(WALL_Y + 0.06), _box_at(WALL_Y + 0.206)
     points = np.vstack([first, second])
     on_first = GraspArray(_top_down(first.mean(axis=0))[None], np.ones(1), np.full(1, 0.04))
     ended = np.array([CENTRE_X, second[:, 1].min() - 0.02, FLOOR + 0.01])
-    made = [[ended - [0, P.PUSH_TRAVEL, 0], ended]]
-    after_side = P.plan_pushes(points, on_first, BIN, P.PushHistory(made, [False]))
-    assert after_side and all(p.candidates == 1 for p in after_side), "only the first box is offered"
-    after_drag = P.plan_pushes(points, on_first, BIN, P.PushHistory(made, [True]))
-    assert any(p.candidates == 0 for p in after_drag), "a drag may have left it where it was"
+    made = [[ended - [0, P.PUSH_TRAVEL, 0], ended]] * P.FRUITLESS_SIDE_PUSHES
+    sides = [False] * P.FRUITLESS_SIDE_PUSHES
+    fewer = P.plan_pushes(points, on_first, BIN, P.PushHistory(made[1:], sides[1:]))
+    assert any(p.candidates == 0 for p in fewer), "fewer side pushes do not rule it out"
+    enough = P.plan_pushes(points, on_first, BIN, P.PushHistory(made, sides))
+    assert enough and all(p.candidates == 1 for p in enough), "only the first box is offered"
+    dragged = P.plan_pushes(points, on_first, BIN, P.PushHistory(made, [True, *sides[1:]]))
+    assert any(p.candidates == 0 for p in dragged), "a drag may have left it where it was"
     on_both = GraspArray.concatenate([on_first, GraspArray(_top_down(second.mean(axis=0))[None], np.ones(1), np.full(1, 0.04))])
-    assert any(p.target[1] > first[:, 1].max() for p in P.plan_pushes(points, on_both, BIN, P.PushHistory(made, [False])))
+    assert any(p.target[1] > first[:, 1].max() for p in P.plan_pushes(points, on_both, BIN, P.PushHistory(made, sides)))
 
 
 def test_a_segment_pushed_before_is_not_pushed_back_the_way_it_came():

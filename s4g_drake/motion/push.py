@@ -10,9 +10,9 @@ The segment to push is the one with the fewest of the method's candidate grasps 
 (`candidate_counts`: the proposer's candidates above its quality threshold, before the executable
 filter, each counted for the segment its closing region holds): it is the object the method cannot
 find a grasp on. It is pushed horizontally away from what crowds it, the nearest bin wall or the
-nearest other segment (`directions`; the next nearest obstacles give the fallbacks). Once a side push
-has moved it, a segment the method still finds no candidate on is not pushed again (`plan_pushes`). The closed hand,
-pointing down with its thin side (`GRIPPER.thickness`) leading, comes down beside the segment on the
+nearest other segment (`directions`; the next nearest obstacles give the fallbacks). Once
+FRUITLESS_SIDE_PUSHES side pushes have moved it, a segment the method still finds no candidate on is
+not pushed again (`plan_pushes`). The closed hand, pointing down with its thin side (`GRIPPER.thickness`) leading, comes down beside the segment on the
 side it is pushed from, its fingertips at HEIGHT_FRACTION of the segment's height (at least
 FLOOR_CLEARANCE above the floor), moves PUSH_TRAVEL along the direction, then rises LIFT. The push is
 low on the object's side, not at its middle: a flat pusher tips a block of depth w once its contact is
@@ -66,6 +66,7 @@ SIDE_STEPS = (0.0, 0.01, -0.01, 0.02, -0.02)  # m: the hand's offsets across the
 SAME_DIRECTION_COS = np.cos(np.radians(30.0))
 REPUSH_RADIUS = 0.03  # m: a segment with a point this near where an earlier push ended holds the object it moved
 REVERSE_COS = np.cos(np.radians(60.0))  # a segment pushed before is not pushed back within this of the way it came
+FRUITLESS_SIDE_PUSHES = 2  # side pushes after which a segment with no candidate is not pushed again (plan_pushes)
 REDRAG_RADIUS = 0.015  # m: a drag that starts this near (in xy) an earlier drag's start, the same way, is not made again
 DRAG_PRESS = 0.015  # m: a drag aims its fingertips this far below the segment's top under them (1 cm left a box in place)
 TOP_BAND = 0.01  # m: a segment's points this near its highest are its top, whose middle a drag presses on
@@ -213,16 +214,16 @@ def drag_for(points: np.ndarray, labels: np.ndarray, label: int, direction: np.n
 
 def _earlier_pushes(points: np.ndarray, labels: np.ndarray, n: int, history: PushHistory) -> tuple[list[np.ndarray], np.ndarray]:
     """Per segment (n), the unit directions (M, 3) of the pushes of `history` that ended within REPUSH_RADIUS
-    (in xy) of one of its points, and whether one of them was a side push."""
-    earlier, sided = [np.zeros((0, 3)) for _ in range(n)], np.zeros(n, bool)
+    (in xy) of one of its points, and how many of them were side pushes."""
+    earlier, sides = [np.zeros((0, 3)) for _ in range(n)], np.zeros(n, int)
     if not len(history.points) or n == 0:
-        return earlier, sided
+        return earlier, sides
     near = cKDTree(points[:, :2]).query_ball_point(history.points[:, 1, :2], REPUSH_RADIUS)
     for move, drag, hits in zip(history.directions, history.drags, near):
         for label in np.unique(labels[np.asarray(hits, dtype=int)]):
             earlier[label] = np.vstack([earlier[label], move])
-            sided[label] |= not drag
-    return earlier, sided
+            sides[label] += not drag
+    return earlier, sides
 
 
 def hand_is_clear(push: Push, points: np.ndarray, pushed: np.ndarray, b: BinConfig) -> bool:
@@ -278,10 +279,12 @@ def plan_pushes(cloud: np.ndarray, grasps: GraspArray, b: BinConfig, history: Pu
     `history` ended (the fingertips stop beside the object they moved) come after all others: a push
     that left its object without a grasp is not worth repeating while another object may gain from
     one. Nor is such a segment pushed back the way it came (within 60° of an earlier push's reverse):
-    that returns it to where it had no grasp. A segment that a side push moved and that still has no
-    candidate is not pushed again: moved away from what crowded it, the method still finds nothing to
-    grasp on it, so its lack is its shape in its pose (an upside-down bowl), not its place. A drag does not
-    count, since its fingertips may have slid over the top and left the object where it was. A direction
+    that returns it to where it had no grasp. A segment that FRUITLESS_SIDE_PUSHES side pushes moved and
+    that still has no candidate is not pushed again: moved away from what crowded it, the method still
+    finds nothing to grasp on it, so its lack is its shape in its pose (an upside-down bowl), not its
+    place. Not after one: a segment may hold two objects that the second push parts (a plate and the blob
+    beside it). A drag does not count, since its fingertips may have slid over the top and left the object
+    where it was. A direction
     whose side push is not clear is tried as a drag in its place, unless an earlier drag was the same
     (`PushHistory.repeats`)."""
     history = PushHistory() if history is None else history
@@ -289,11 +292,11 @@ def plan_pushes(cloud: np.ndarray, grasps: GraspArray, b: BinConfig, history: Pu
     labels = segment(points)
     points, labels = points[labels >= 0], labels[labels >= 0]  # the points of no segment are noise
     counts = candidate_counts(points, labels, grasps)
-    earlier, sided = _earlier_pushes(points, labels, len(counts), history)
+    earlier, sides = _earlier_pushes(points, labels, len(counts), history)
     again = np.array([len(e) > 0 for e in earlier], bool)
     pushes = []
     for label in np.lexsort((counts, again)):
-        if sided[label] and counts[label] == 0:
+        if sides[label] >= FRUITLESS_SIDE_PUSHES and counts[label] == 0:
             continue
         mask = labels == label
         for direction, away_from in directions(points, labels, label, b):

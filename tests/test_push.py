@@ -193,23 +193,25 @@ def test_a_segment_pushed_before_is_tried_after_the_others():
 
 
 def test_a_segment_side_pushes_moved_is_not_pushed_again_while_it_has_no_candidate():
-    """The second box has no candidate. After fewer than FRUITLESS_SIDE_PUSHES side pushes ended beside it,
-    it is still offered pushes (a second may part two objects); after that many, only the first box is.
-    Drags there do not count, and with a candidate of its own it is offered pushes again."""
+    """The second box has no candidate and was pushed +y twice, by side pushes in turn: the newest ended
+    beside it, the older one a stroke back, where it lay then. After both, only the first box is offered;
+    after the newest alone, or with the newest a drag (which may have left it in place), it is still
+    offered pushes; with a candidate of its own, too."""
     first, second = _box_at(WALL_Y + 0.06), _box_at(WALL_Y + 0.206)
-    points = np.vstack([first, second])
+    points, labels = np.vstack([first, second]), segment(np.vstack([first, second]))
     on_first = GraspArray(_top_down(first.mean(axis=0))[None], np.ones(1), np.full(1, 0.04))
-    ended = np.array([CENTRE_X, second[:, 1].min() - 0.02, FLOOR + 0.01])
-    made = [[ended - [0, P.PUSH_TRAVEL, 0], ended]] * P.FRUITLESS_SIDE_PUSHES
-    sides = [False] * P.FRUITLESS_SIDE_PUSHES
-    fewer = P.plan_pushes(points, on_first, BIN, P.PushHistory(made[1:], sides[1:]))
-    assert any(p.candidates == 0 for p in fewer), "fewer side pushes do not rule it out"
-    enough = P.plan_pushes(points, on_first, BIN, P.PushHistory(made, sides))
+    newest = np.array([CENTRE_X + 0.03, second[:, 1].min() - 0.01, FLOOR + 0.01])
+    older = newest - [0.0, P.PUSH_TRAVEL, 0.0]
+    made = [[older - [0, P.PUSH_TRAVEL, 0], older], [newest - [0, P.PUSH_TRAVEL, 0], newest]]
+    assert P.FRUITLESS_SIDE_PUSHES <= len(made) and np.linalg.norm(second[:, :2] - older[:2], axis=1).min() > P.REPUSH_RADIUS
+    np.testing.assert_array_equal(P.side_pushes(points, labels, P.PushHistory(made, [False, False])), [0, 2])
+    enough = P.plan_pushes(points, on_first, BIN, P.PushHistory(made, [False, False]))
     assert enough and all(p.candidates == 1 for p in enough), "only the first box is offered"
-    dragged = P.plan_pushes(points, on_first, BIN, P.PushHistory(made, [True, *sides[1:]]))
-    assert any(p.candidates == 0 for p in dragged), "a drag may have left it where it was"
+    for history in (P.PushHistory(made[1:], [False]), P.PushHistory(made, [False, True])):
+        assert any(p.candidates == 0 for p in P.plan_pushes(points, on_first, BIN, history))
     on_both = GraspArray.concatenate([on_first, GraspArray(_top_down(second.mean(axis=0))[None], np.ones(1), np.full(1, 0.04))])
-    assert any(p.target[1] > first[:, 1].max() for p in P.plan_pushes(points, on_both, BIN, P.PushHistory(made, sides)))
+    pushes = P.plan_pushes(points, on_both, BIN, P.PushHistory(made, [False, False]))
+    assert any(p.target[1] > first[:, 1].max() for p in pushes)
 
 
 def test_a_segment_pushed_before_is_not_pushed_back_the_way_it_came():

@@ -66,7 +66,7 @@ SIDE_STEPS = (0.0, 0.01, -0.01, 0.02, -0.02)  # m: the hand's offsets across the
 SAME_DIRECTION_COS = np.cos(np.radians(30.0))
 REPUSH_RADIUS = 0.03  # m: a segment with a point this near where an earlier push ended holds the object it moved
 REVERSE_COS = np.cos(np.radians(60.0))  # a segment pushed before is not pushed back within this of the way it came
-FRUITLESS_SIDE_PUSHES = 2  # side pushes after which a segment with no candidate is not pushed again (plan_pushes)
+FRUITLESS_SIDE_PUSHES = 2  # side pushes that moved a segment (side_pushes) after which, with no candidate, it is not pushed again
 REDRAG_RADIUS = 0.015  # m: a drag that starts this near (in xy) an earlier drag's start, the same way, is not made again
 DRAG_PRESS = 0.015  # m: a drag aims its fingertips this far below the segment's top under them (1 cm left a box in place)
 TOP_BAND = 0.01  # m: a segment's points this near its highest are its top, whose middle a drag presses on
@@ -212,18 +212,31 @@ def drag_for(points: np.ndarray, labels: np.ndarray, label: int, direction: np.n
     return Push(start, start + PUSH_TRAVEL * direction, direction, own.mean(axis=0), int(candidates), away_from, contact=TOP)
 
 
-def _earlier_pushes(points: np.ndarray, labels: np.ndarray, n: int, history: PushHistory) -> tuple[list[np.ndarray], np.ndarray]:
+def _earlier_pushes(points: np.ndarray, labels: np.ndarray, n: int, history: PushHistory) -> list[np.ndarray]:
     """Per segment (n), the unit directions (M, 3) of the pushes of `history` that ended within REPUSH_RADIUS
-    (in xy) of one of its points, and how many of them were side pushes."""
-    earlier, sides = [np.zeros((0, 3)) for _ in range(n)], np.zeros(n, int)
+    (in xy) of one of its points."""
+    earlier = [np.zeros((0, 3)) for _ in range(n)]
     if not len(history.points) or n == 0:
-        return earlier, sides
+        return earlier
     near = cKDTree(points[:, :2]).query_ball_point(history.points[:, 1, :2], REPUSH_RADIUS)
-    for move, drag, hits in zip(history.directions, history.drags, near):
+    for move, hits in zip(history.directions, near):
         for label in np.unique(labels[np.asarray(hits, dtype=int)]):
             earlier[label] = np.vstack([earlier[label], move])
-            sides[label] += not drag
-    return earlier, sides
+    return earlier
+
+
+def side_pushes(points: np.ndarray, labels: np.ndarray, history: PushHistory) -> np.ndarray:
+    """Per segment, how many of `history`'s side pushes moved it, followed back from the newest push: a
+    push counts when it ended within REPUSH_RADIUS (xy) of where the segment lay then, and before a side
+    push the segment lay its stroke back (a drag may have slid over the top, so it is not undone)."""
+    counts = np.zeros(labels.max(initial=-1) + 1, int)
+    for label in range(len(counts)):
+        xy = points[labels == label, :2]
+        for (start, end), drag in zip(history.points[::-1], history.drags[::-1]):
+            if np.linalg.norm(xy - end[:2], axis=1).min() <= REPUSH_RADIUS and not drag:
+                counts[label] += 1
+                xy = xy - (end[:2] - start[:2])
+    return counts
 
 
 def hand_is_clear(push: Push, points: np.ndarray, pushed: np.ndarray, b: BinConfig) -> bool:
@@ -279,20 +292,20 @@ def plan_pushes(cloud: np.ndarray, grasps: GraspArray, b: BinConfig, history: Pu
     `history` ended (the fingertips stop beside the object they moved) come after all others: a push
     that left its object without a grasp is not worth repeating while another object may gain from
     one. Nor is such a segment pushed back the way it came (within 60° of an earlier push's reverse):
-    that returns it to where it had no grasp. A segment that FRUITLESS_SIDE_PUSHES side pushes moved and
-    that still has no candidate is not pushed again: moved away from what crowded it, the method still
-    finds nothing to grasp on it, so its lack is its shape in its pose (an upside-down bowl), not its
-    place. Not after one: a segment may hold two objects that the second push parts (a plate and the blob
-    beside it). A drag does not count, since its fingertips may have slid over the top and left the object
-    where it was. A direction
-    whose side push is not clear is tried as a drag in its place, unless an earlier drag was the same
-    (`PushHistory.repeats`)."""
+    that returns it to where it had no grasp. A segment that FRUITLESS_SIDE_PUSHES side pushes moved
+    (`side_pushes`) and that still has no candidate is not pushed again: moved away from what crowded it,
+    the method still finds nothing to grasp on it, so its lack is its shape in its pose (an upside-down
+    bowl), not its place. Not after one: a segment may hold two objects that the second push parts (a
+    plate and the blob beside it). A drag does not count, since its fingertips may have slid over the top
+    and left the object where it was. A direction whose side push is not clear is tried as a drag in its
+    place, unless an earlier drag was the same (`PushHistory.repeats`)."""
     history = PushHistory() if history is None else history
     points = object_points(np.asarray(cloud, float).reshape(-1, 3), b)
     labels = segment(points)
     points, labels = points[labels >= 0], labels[labels >= 0]  # the points of no segment are noise
     counts = candidate_counts(points, labels, grasps)
-    earlier, sides = _earlier_pushes(points, labels, len(counts), history)
+    earlier = _earlier_pushes(points, labels, len(counts), history)
+    sides = side_pushes(points, labels, history)
     again = np.array([len(e) > 0 for e in earlier], bool)
     pushes = []
     for label in np.lexsort((counts, again)):

@@ -181,15 +181,15 @@ def test_an_empty_cloud_offers_no_push():
 
 
 def test_a_segment_pushed_before_is_tried_after_the_others():
-    """The first box has two candidates and the second one, so the second goes first; once a push ended
-    beside it, the first does."""
+    """The first box has candidates and the second none, so the second goes first; once a push ended beside
+    it, the first does."""
     first, second = _box_at(WALL_Y + 0.06), _box_at(WALL_Y + 0.206)
     points = np.vstack([first, second])
-    grasps = GraspArray(np.stack([_top_down(first.mean(axis=0))] * 2 + [_top_down(second.mean(axis=0))]), np.ones(3), np.full(3, 0.04))
-    assert P.plan_pushes(points, grasps, BIN)[0].candidates == 1
+    grasps = GraspArray(np.stack([_top_down(first.mean(axis=0))] * 2), np.ones(2), np.full(2, 0.04))
+    assert P.plan_pushes(points, grasps, BIN)[0].candidates == 0
     ended = np.array([CENTRE_X, second[:, 1].min() - 0.02, FLOOR + 0.01])  # the fingertips stop 2 cm short of its face
     again = P.plan_pushes(points, grasps, BIN, P.PushHistory([[ended - [0, P.PUSH_TRAVEL, 0], ended]], [False]))
-    assert again[0].candidates == 2 and again[-1].candidates == 1
+    assert again[0].candidates == 2 and again[-1].candidates == 0
 
 
 def test_a_segment_side_pushes_moved_is_not_pushed_again_while_it_has_no_candidate():
@@ -219,10 +219,9 @@ def test_a_segment_pushed_before_is_not_pushed_back_the_way_it_came():
     -x, which would return it to where it had no grasp; unpushed, it is offered one."""
     box = _box_at(WALL_Y + 0.12, x=CENTRE_X + 0.05)
     ended = np.array([box[:, 0].min() - 0.01, box[:, 1].mean(), FLOOR + 0.01])
-    one = GraspArray(_top_down(box.mean(axis=0))[None], np.ones(1), np.full(1, 0.04))  # a push that left none is not made again
-    fresh = P.plan_pushes(box, one, BIN)
+    fresh = P.plan_pushes(box, NO_GRASPS, BIN)
     assert any(p.direction[0] < -P.REVERSE_COS for p in fresh)
-    after = P.plan_pushes(box, one, BIN, P.PushHistory([[ended - [P.PUSH_TRAVEL, 0, 0], ended]], [False]))
+    after = P.plan_pushes(box, NO_GRASPS, BIN, P.PushHistory([[ended - [P.PUSH_TRAVEL, 0, 0], ended]], [False]))
     assert after and all(p.direction[0] >= -P.REVERSE_COS for p in after)
 
 

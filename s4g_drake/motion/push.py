@@ -13,10 +13,10 @@ find a grasp on. It is pushed horizontally away from what crowds it, the nearest
 nearest other segment (`directions`; the next nearest obstacles give the fallbacks). Once
 FRUITLESS_SIDE_PUSHES side pushes have moved it, a segment the method still finds no candidate on is
 not pushed again (`plan_pushes`). The closed hand, pointing down with its thin side
-(`GRIPPER.thickness`) leading, comes down beside the segment on the side it is pushed from, its fingertips at HEIGHT_FRACTION of the segment's height (at least
-FLOOR_CLEARANCE above the floor), moves PUSH_TRAVEL along the direction, then rises LIFT. The push is
-low on the object's side, not at its middle: a flat pusher tips a block of depth w once its contact is
-above w / 2μ, and the 12 × 3.8 × 6.7 cm box of the push test, pushed away from its wall across its
+(`GRIPPER.thickness`) leading, comes down beside the segment on the side it is pushed from, its
+fingertips at HEIGHT_FRACTION of the segment's height (at least FLOOR_CLEARANCE above the floor), moves
+PUSH_TRAVEL along the direction, then rises LIFT. The push is low on the object's side, not at its
+middle: a flat pusher tips a block of depth w once its contact is above w / 2μ, and the 12 × 3.8 × 6.7 cm box of the push test, pushed away from its wall across its
 3.8 cm, tipped over with the fingertips at half and at a third of its height and slid upright at a fifth.
 
 A push is offered only where the cloud lets it (`hand_is_clear`): the hand's way down and its start
@@ -43,7 +43,6 @@ other directions, or another segment, come next.
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -138,24 +137,10 @@ def candidate_counts(points: np.ndarray, labels: np.ndarray, grasps: GraspArray)
         return np.zeros(segments, int)
     coarse = np.flatnonzero(labels >= 0)
     coarse = coarse[voxel_indices(points[coarse], COUNT_VOXEL)]
-    grasp, point = _held_points(points[coarse], grasps)
+    grasp, point = GRIPPER.closing_region_pairs(points[coarse], grasps.poses, GRIPPER.pregrasp_opening(grasps.widths))
     held = np.zeros((len(grasps), segments), int)
     np.add.at(held, (grasp, labels[coarse][point]), 1)
     return np.bincount(held[held.max(axis=1) > 0].argmax(axis=1), minlength=segments)
-
-
-def _held_points(points: np.ndarray, grasps: GraspArray) -> tuple[np.ndarray, np.ndarray]:
-    """The (grasp, point) index pairs of `points` inside each grasp's closing region, its width the grasp's
-    pre-grasp opening: the candidates within the region's bounding sphere, tested in the hand's frame."""
-    centre, half = GRIPPER.closing_region()
-    halves = np.repeat(half[None], len(grasps), axis=0)
-    halves[:, 1] = GRIPPER.pregrasp_opening(grasps.widths) / 2
-    near = cKDTree(points).query_ball_point(GRIPPER.closing_centres(grasps.poses), np.linalg.norm(halves, axis=1))
-    grasp = np.repeat(np.arange(len(grasps)), np.fromiter(map(len, near), int, len(near)))
-    point = np.fromiter(itertools.chain.from_iterable(near), int, len(grasp))
-    R, t = grasps.poses[grasp, :3, :3], grasps.poses[grasp, :3, 3]
-    inside = np.all(np.abs(np.einsum("kji,kj->ki", R, points[point] - t) - centre) <= halves[grasp], axis=1)
-    return grasp[inside], point[inside]
 
 
 def directions(points: np.ndarray, labels: np.ndarray, label: int, b: BinConfig) -> list[tuple[np.ndarray, str]]:

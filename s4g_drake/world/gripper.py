@@ -26,10 +26,12 @@ and fruit; ``s4g`` is the S4G paper's 68 mm hand, always fully open.
 from __future__ import annotations
 
 import argparse
+import itertools
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from s4g_drake import MODELS_DIR
 from s4g_drake.world.sdf_writer import RIGID_CONTACT, box_inertia, box_xml, compliant_contact, inertial_xml
@@ -158,10 +160,29 @@ class GripperGeometry:
     def in_closing_region(self, points: np.ndarray, poses: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """(K, M): whether each of `points` (M, 3, world) lies within `margin` of each grasp's (`poses`, (K, 4, 4))
         closing region, the hand fully open."""
-        centre, half = self.closing_region()
         poses = np.asarray(poses, float).reshape(-1, 4, 4)
-        local = np.einsum("kji,kmj->kmi", poses[:, :3, :3], np.asarray(points, float)[None] - poses[:, None, :3, 3])
-        return np.all(np.abs(local - centre) <= half + margin, axis=2)
+        inside = np.zeros((len(poses), len(points)), bool)
+        inside[self.closing_region_pairs(points, poses, margin=margin)] = True
+        return inside
+
+    def closing_region_pairs(self, points: np.ndarray, poses: np.ndarray, openings: np.ndarray | None = None,
+                             margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """The (grasp, point) index pairs of `points` (M, 3, world) within `margin` of each grasp's (`poses`,
+        (K, 4, 4)) closing region, the hand open to `openings` (K,; fully open when None). Only the points
+        within the region's bounding sphere are tested, so the cost follows the pairs, not K × M."""
+        points, poses = np.asarray(points, float).reshape(-1, 3), np.asarray(poses, float).reshape(-1, 4, 4)
+        centre, half = self.closing_region()
+        halves = np.repeat(half[None] + margin, len(poses), axis=0)
+        if openings is not None:
+            halves[:, 1] = np.asarray(openings, float) / 2 + margin
+        if not len(points) or not len(poses):
+            return np.zeros(0, int), np.zeros(0, int)
+        near = cKDTree(points).query_ball_point(self.closing_centres(poses), np.linalg.norm(halves, axis=1) + 1e-9)
+        grasp = np.repeat(np.arange(len(poses)), np.fromiter(map(len, near), int, len(near)))
+        point = np.fromiter(itertools.chain.from_iterable(near), int, len(grasp))
+        local = np.einsum("kji,kj->ki", poses[grasp, :3, :3], points[point] - poses[grasp, :3, 3])
+        inside = np.all(np.abs(local - centre) <= halves[grasp], axis=1)
+        return grasp[inside], point[inside]
 
     def pointing_down(self, tip: np.ndarray, direction: np.ndarray) -> np.ndarray:
         """The grasp frame (4, 4) of this hand pointing straight down, fingertips centred at `tip`, its

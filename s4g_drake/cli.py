@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from s4g_drake.clearing.diagram import ClearingError
-from s4g_drake.clearing.planner import MAX_IDLE, MAX_PUSHES
+from s4g_drake.clearing.planner import MAX_IDLE, MAX_PUSHES, PUSH_AFTER
 from s4g_drake.clearing.trials import REPLAY_ON_RAY, TrialError, TrialOptions, git_commit, run_trials
 from s4g_drake.contact.labels import APPROACH_RULES
 from s4g_drake.dataset.generate import GenerationError, generate, prepare, scene_seed
@@ -202,6 +202,9 @@ def build_parser() -> argparse.ArgumentParser:
     clear.add_argument("--max-pushes", type=_non_negative_int, default=None,
                        help=f"pushes a round may make when detections find no executable grasp, drags of objects flush against "
                             f"a wall included (default {MAX_PUSHES}; 0: none)")
+    clear.add_argument("--push-after", type=_positive_int, default=PUSH_AFTER,
+                       help=f"push on this many detections in a row without an executable grasp, at most --max-idle (default "
+                            f"{PUSH_AFTER}: the next observation's sensor noise may give one)")
     clear.add_argument("--method", default="s4g", help="s4g, antipodal, gpd3, gpd12, pointnetgpd, or an oracle reading the true scene "
                        "(s4g_drake.grasping.oracle): oracle (its labels) or oracle-plain (every grasp the contact model accepts)")
     clear.add_argument("--checkpoint", type=Path, default=None, help="the method's checkpoint (default: models/checkpoints/<method>.pt; s4g_cpu.pt for s4g)")
@@ -415,7 +418,8 @@ def run_clear(args: argparse.Namespace, *, method: str, report: Path, html: Path
     noise = config.camera.noise_sigma if args.noise_sigma is None else args.noise_sigma
     options = TrialOptions(rounds, args.objects, max_attempts, args.seed, method, noise, getattr(args, "checkpoint", None),
                            selection_policy(args), getattr(args, "turns", 1), getattr(args, "avoid_failed", False),
-                           getattr(args, "max_idle", MAX_IDLE), max_pushes, None if getattr(args, "no_sleep", False) else SleepPolicy())
+                           getattr(args, "max_idle", MAX_IDLE), max_pushes, None if getattr(args, "no_sleep", False) else SleepPolicy(),
+                           getattr(args, "push_after", PUSH_AFTER))
     meshcat = start_meshcat() if html is not None else None
     start = time.perf_counter()
     result = run_trials(options, library, config, report, meshcat, resume=getattr(args, "resume", False), executor=executor)

@@ -14,6 +14,7 @@ from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 from s4g_drake.clearing.diagram import ClearingCell, build_clearing_diagram, clearing_selector, dropoff_configurations
+from s4g_drake.clearing.planner import PUSH_AFTER
 from s4g_drake.grasping.methods import make_proposer
 from s4g_drake.grasping.proposer import DetectionTiming
 from s4g_drake.grasping.selection import EMPTY_SELECTION, MAX_GRASPS, PolicyError, SelectionPolicy, grasp_distance, grasp_distances
@@ -729,13 +730,14 @@ def _box_off_the_wall_until_a_grasp(checker: ReachabilityChecker, box, size: tup
 def test_a_push_moves_a_box_off_a_wall_and_the_next_detection_finds_a_grasp_on_it(checker, pushed_box):
     """A box standing WALL_GAP from the -y wall, its 3.8 cm across the wall: too close for a finger beside
     it (the oracle, the contact model's labels on the true scene, has no grasp), room for the closed
-    hand's 2.4 cm side. The first detection finds nothing and the planner pushes it away from the wall;
-    it slides upright, and the next detection finds a grasp the arm can reach."""
+    hand's 2.4 cm side. The first PUSH_AFTER detections find nothing and the planner pushes it away from
+    the wall; it slides upright, and the next detection finds a grasp the arm can
+    reach."""
     state, start, after = _box_off_the_wall_until_a_grasp(checker, pushed_box, PUSHED_BOX, WALL_GAP)
     records = [(r.kind, r.outcome, r.push_contact) for r in state.records]
-    assert records[:2] == [("grasp", "no_grasp", ""), ("push", "pushed", "side")], records
+    assert records[:PUSH_AFTER + 1] == [("grasp", "no_grasp", "")] * PUSH_AFTER + [("push", "pushed", "side")], records
     assert state.mode == "approach", ("the detection after the push found a reachable grasp", records)
-    push = state.records[1]
+    push = state.records[PUSH_AFTER]
     assert push.push_end[1] - push.push_start[1] > 0.05 and push.target == 0
     assert after[1, 3] - start[1] > 0.03, "the box is farther from the wall"
     assert after[2, 2] > 0.99, "and still upright"
@@ -748,9 +750,9 @@ def test_a_box_flush_against_a_wall_is_dragged_off_it_and_a_later_detection_find
     box = make_box_object(tmp_path, DRAGGED_BOX, name="dragged_box", mass=0.1)
     state, start, after = _box_off_the_wall_until_a_grasp(checker, box, DRAGGED_BOX, 0.002)
     records = [(r.kind, r.outcome, r.push_contact) for r in state.records]
-    assert records[:2] == [("grasp", "no_grasp", ""), ("push", "pushed", "top")], records
+    assert records[:PUSH_AFTER + 1] == [("grasp", "no_grasp", "")] * PUSH_AFTER + [("push", "pushed", "top")], records
     assert state.mode == "approach", ("a detection after the drag found a reachable grasp", records)
-    drag = state.records[1]
+    drag = state.records[PUSH_AFTER]
     assert drag.push_end[1] - drag.push_start[1] > 0.05 and drag.push_start[2] > CONFIG.bin.floor_z + DRAGGED_BOX[2] / 2
     assert after[1, 3] - start[1] > 0.01, "the box is farther from the wall"
 

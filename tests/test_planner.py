@@ -8,7 +8,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import InputPort
 
-from s4g_drake.clearing.planner import MAX_IDLE, BinPickingPlanner, PlannerTiming, _nested, after_failure
+from s4g_drake.clearing.planner import MAX_IDLE, PUSH_AFTER, BinPickingPlanner, PlannerTiming, _nested, after_failure
 from s4g_drake.clearing.records import LOST_CAUSES, NOT_LIFTED, AttemptRecord
 from s4g_drake.grasping.selection import EMPTY_SELECTION, Selection
 from s4g_drake.motion.push import TOP, Push
@@ -39,10 +39,11 @@ class Rig:
     """The planner alone in a simulator, every input fixed and re-fixable between steps."""
 
     def __init__(self, object_xyz: np.ndarray = IN_BIN, hand_frame=None, q_dropoff: np.ndarray = HOME + 0.1, object_names=(),
-                 max_pushes: int = 0):
+                 max_pushes: int = 0, push_after: int = PUSH_AFTER):
         bodies = list(range(1, len(np.atleast_2d(object_xyz)) + 1))
         self.planner = BinPickingPlanner(bodies, CONFIG.bin, CONFIG.dropoff_bin, HOME, q_dropoff, max_attempts=3, timing=TIMING,
-                                         hand_frame=hand_frame, object_names=object_names, max_pushes=max_pushes)
+                                         hand_frame=hand_frame, object_names=object_names, max_pushes=max_pushes,
+                                         push_after=push_after)
         self.hand = RigidTransform()
         self.simulator = Simulator(self.planner)
         self.context = self.simulator.get_mutable_context()
@@ -486,14 +487,20 @@ PUSH_PLAN = PushPlan(PUSH, np.vstack([HOME + 0.02, HOME + 0.03]), np.vstack([HOM
                      np.vstack([HOME + 0.06, HOME + 0.07]))
 
 
-def _pushing(max_pushes: int = 1, offer: PushResult = PushResult(PUSH_PLAN, 2, 1, 5.0)) -> Rig:
-    """A rig whose first detection finds no grasp while the push input offers `offer`."""
-    rig = Rig(max_pushes=max_pushes)
-    rig.fix(rig.planner.get_push_input_port(), offer)
+def _idle_detection(rig: Rig) -> str:
+    """Observe, detect nothing; the mode after."""
     assert rig.run(0.4) == "detect"
     rig.trajectory(done=False, command_id=-1)
     rig.perceive(with_grasp=False)
-    rig.run(0.1)
+    return rig.run(0.1)
+
+
+def _pushing(max_pushes: int = 1, offer: PushResult = PushResult(PUSH_PLAN, 2, 1, 5.0), push_after: int = 1) -> Rig:
+    """A rig whose first `push_after` detections find no grasp while the push input offers `offer`."""
+    rig = Rig(max_pushes=max_pushes, push_after=push_after)
+    rig.fix(rig.planner.get_push_input_port(), offer)
+    for _ in range(push_after):
+        _idle_detection(rig)
     return rig
 
 
@@ -573,6 +580,29 @@ def test_pushes_are_bounded_per_round_and_each_breaks_a_run_of_idle_detections()
         assert rig.run(0.1) == "observe", "the round's one push is spent"
     assert rig.run(0.4) == "done"
     assert [r.outcome for r in rig.planner.records(rig.context)] == ["no_grasp", "pushed"] + ["no_grasp"] * MAX_IDLE
+
+
+def test_the_planner_pushes_on_the_push_after_th_detection_without_a_grasp_in_a_row_not_before():
+    """The first detection without a grasp observes again without reading the push input (an offer of the
+    wrong type there would raise); the second in a row pushes, and after a push the count starts again."""
+    rig = Rig(max_pushes=2, push_after=2)
+    rig.fix(rig.planner.get_push_input_port(), FilterResult(None, 0, 0, 0.0))
+    assert _idle_detection(rig) == "observe", "the next observation's noise may give a grasp"
+    rig.fix(rig.planner.get_push_input_port(), PushResult(PUSH_PLAN, 2, 1, 5.0))
+    assert _idle_detection(rig) == "push"
+    for _ in range(3):
+        rig.finish_motion()
+        rig.run(0.1)
+    assert rig.state.mode == "observe"
+    assert _idle_detection(rig) == "observe" and _idle_detection(rig) == "push"
+    assert [r.outcome for r in rig.planner.records(rig.context)] == ["no_grasp", "no_grasp", "pushed", "no_grasp", "no_grasp"]
+
+
+@pytest.mark.parametrize("push_after", [0, MAX_IDLE + 1])
+def test_a_push_after_outside_one_to_max_idle_is_refused_where_pushes_are_on(push_after):
+    with pytest.raises(ValueError, match=rf"push_after must be in \[1, max_idle = {MAX_IDLE}\], got {push_after}"):
+        Rig(max_pushes=1, push_after=push_after)
+    Rig(max_pushes=0, push_after=push_after)  # without pushes it is never read
 
 
 def test_without_a_reachable_push_the_detection_says_so_and_the_planner_observes_again():

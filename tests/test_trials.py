@@ -8,7 +8,7 @@ import pytest
 
 from s4g_drake.bench import PhaseClock
 from s4g_drake.clearing import trials
-from s4g_drake.clearing.planner import MAX_IDLE, MAX_PUSHES
+from s4g_drake.clearing.planner import MAX_IDLE, MAX_PUSHES, PUSH_AFTER
 from s4g_drake.clearing.records import FAILURE_KINDS, AttemptRecord
 from s4g_drake.clearing.trials import TrialError, TrialOptions, run_trials
 from s4g_drake.cli import main
@@ -468,6 +468,23 @@ def test_a_negative_push_bound_is_refused_before_work(tmp_path):
     assert not (tmp_path / "t.json").exists()
 
 
+def test_a_push_after_beyond_max_idle_is_refused_before_work(tmp_path):
+    """The round would end on its max_idle-th idle detection before it pushed."""
+    with pytest.raises(TrialError, match=r"--push-after must be from 1 to --max-idle \(1\), where the round would end first; got 2"):
+        run_trials(TrialOptions(objects=1, method="antipodal", max_idle=1), default_library(), load_workcell_config(), tmp_path / "t.json")
+    assert not (tmp_path / "t.json").exists()
+
+
+def test_a_report_from_before_push_after_resumes_only_with_a_push_on_the_first_idle_detection(one_object_trial, tmp_path, monkeypatch):
+    _, written, _ = one_object_trial
+    assert written["push_after"] == PUSH_AFTER
+    older = {k: v for k, v in written.items() if k != "push_after"}
+    with pytest.raises(TrialError, match="push_after 1"):
+        _resume(tmp_path, monkeypatch, older)
+    report, ran = _resume(tmp_path, monkeypatch, older, push_after=1, rounds=2)
+    assert ran == [1] and report["push_after"] == 1
+
+
 @pytest.mark.parametrize("flags", [["--no-push", "--max-pushes", "2"], ["--max-pushes", "2", "--no-push"]])
 def test_cli_refuses_no_push_with_a_push_bound_in_one_line_before_any_work(tmp_path, capsys, monkeypatch, flags):
     monkeypatch.setattr("s4g_drake.cli.load_workcell_config", lambda *a: pytest.fail("work began"))
@@ -479,8 +496,9 @@ def test_cli_refuses_no_push_with_a_push_bound_in_one_line_before_any_work(tmp_p
 
 def test_cli_maps_the_push_flags_onto_the_trial(tmp_path, monkeypatch):
     asked = []
-    monkeypatch.setattr("s4g_drake.cli.run_trials", lambda opts, *a, **k: (asked.append(opts.max_pushes), _SUMMARY)[1])
-    for flags, expected in (([], MAX_PUSHES), (["--no-push"], 0), (["--max-pushes", "5"], 5), (["--no-push", "--max-pushes", "0"], 0)):
+    monkeypatch.setattr("s4g_drake.cli.run_trials", lambda opts, *a, **k: (asked.append((opts.max_pushes, opts.push_after)), _SUMMARY)[1])
+    for flags, expected in (([], (MAX_PUSHES, PUSH_AFTER)), (["--no-push"], (0, PUSH_AFTER)), (["--max-pushes", "5"], (5, PUSH_AFTER)),
+                            (["--no-push", "--max-pushes", "0"], (0, PUSH_AFTER)), (["--push-after", "1"], (MAX_PUSHES, 1))):
         assert main(["clear", "--method", "antipodal", *flags, "--report", str(tmp_path / "t.json")]) == 0
         assert asked[-1] == expected
 
@@ -511,14 +529,14 @@ def test_the_report_counts_pushes_per_round_and_in_all_and_reads_them_back(tmp_p
 
 
 def test_a_round_pushes_when_detections_find_nothing_and_the_report_and_replay_hold_the_push(tmp_path, monkeypatch):
-    """A proposer that never finds a grasp, one cylinder, one push a round and an idle limit of 1: the
-    detection finds nothing, the planner pushes the cylinder (a push is no idle detection), the next
+    """A proposer that never finds a grasp, one cylinder, one push a round on the first idle detection and an
+    idle limit of 1: the detection finds nothing, the planner pushes the cylinder (a push is no idle detection), the next
     detection finds nothing again and ends the round."""
     proposer = _FindsNothing()
     monkeypatch.setattr("s4g_drake.clearing.trials.make_proposer", lambda *args, **kwargs: proposer)
     library = [o for o in default_library() if o.name == "cylinder_001"]
     meshcat = start_meshcat()
-    report = run_trials(TrialOptions(objects=1, max_attempts=3, seed=1, method="antipodal", max_idle=1, max_pushes=1), library,
+    report = run_trials(TrialOptions(objects=1, max_attempts=3, seed=1, method="antipodal", max_idle=1, max_pushes=1, push_after=1), library,
                         load_workcell_config(), tmp_path / "t.json", meshcat, progress=False)
     log = report["attempt_log"]
     assert [(a["kind"], a["outcome"]) for a in log] == [("grasp", "no_grasp"), ("push", "pushed"), ("grasp", "no_grasp")]

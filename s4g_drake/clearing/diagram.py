@@ -21,7 +21,7 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 
-from s4g_drake.clearing.planner import MAX_IDLE, MAX_PUSHES, BinPickingPlanner, PlannerTiming
+from s4g_drake.clearing.planner import MAX_IDLE, MAX_PUSHES, PUSH_AFTER, BinPickingPlanner, PlannerTiming
 from s4g_drake.grasping.selection import SelectionPolicy
 from s4g_drake.motion.push import PUSH_OPENING
 from s4g_drake.motion.reachability import ApproachLimit, ReachabilityChecker
@@ -145,6 +145,7 @@ def build_clearing_diagram(
     avoid_failed: bool = False,
     max_idle: int = MAX_IDLE,
     max_pushes: int = MAX_PUSHES,
+    push_after: int = PUSH_AFTER,
 ) -> ClearingCell:
     """Wire the clearing diagram of the module docstring around `proposer` (a proposer.Proposer; one that
     `needs_scene`, the label oracle, also gets the plant's true object poses).
@@ -157,8 +158,8 @@ def build_clearing_diagram(
     selector also gets the planner's `failed_repairs`, so a repaired grasp that failed keeps the repair off
     its object for the round (`GraspSelector`). With `max_pushes` > 0
     (the default), a detection without an executable grasp may push an object aside, at most that many
-    times a round (PushPlanner, planned with a closed-hand ReachabilityChecker of its own); 0 gives the
-    paper's protocol. The camera's noise is keyed on (`seed`, simulated time); a trial starts each
+    times a round, on the `push_after`-th such detection in a row (PushPlanner, planned with a closed-hand
+    ReachabilityChecker of its own); 0 gives the paper's protocol. The camera's noise is keyed on (`seed`, simulated time); a trial starts each
     round's simulation at t = 0. With a `replay` (on `meshcat`), a ReplayRecorder samples the moving
     bodies into it, at the paths the visualizer draws them under `meshcat_prefix`.
     """
@@ -176,7 +177,7 @@ def build_clearing_diagram(
     hand = (int(grasp_frame.body().index()), grasp_frame.GetFixedPoseInBodyFrame().GetAsMatrix4())
     planner = builder.AddNamedSystem("planner", BinPickingPlanner(
         bodies, config.bin, config.dropoff_bin, np.asarray(ARM.home), q_dropoff, max_attempts, timing, max_idle, hand_frame=hand,
-        object_names=tuple(o.name for o in objects), max_pushes=max_pushes))
+        object_names=tuple(o.name for o in objects), max_pushes=max_pushes, push_after=push_after))
     connect = builder.Connect
     connect(parts.to_cloud.point_cloud_output_port(), perception.get_point_cloud_input_port())
     connect(parts.camera.body_pose_in_world_output_port(), perception.get_camera_pose_input_port())

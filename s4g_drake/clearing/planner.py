@@ -18,7 +18,10 @@ round, since the scene gives this method nothing more (each observation draws ne
 Pushing (`max_pushes` > 0, the `push` input connected to a PushPlanner): a detection without an
 executable grasp is logged, and when the round has pushes left and the push input offers a reachable
 push, the closed hand pushes one object aside (the push phase, s4g_drake.motion.push) and goes home to
-observe again. Each push is its own record (`kind` "push": `pushed`, or `push_failed` with its cause,
+observe again. It pushes on the `push_after`-th such detection in a row (PUSH_AFTER, 2), not the first: each
+observation draws new sensor noise, and in the oracle's seed 0 without pushes, 3 of the 6 first detections
+without an executable grasp were followed by one with it (docs/benchmarks.md), where a push spends 8-11 s.
+Each push is its own record (`kind` "push": `pushed`, or `push_failed` with its cause,
 with the hand's start and end and its target); pushes spend no attempt, and a push breaks a run of
 idle detections, so a round still ends after `max_idle` detections in a row with neither an executable
 grasp nor a push between them.
@@ -65,6 +68,7 @@ from s4g_drake.world.gripper import GRIPPER
 
 MAX_IDLE = 3
 MAX_PUSHES = 5  # pushes a round may make (the clearing's default)
+PUSH_AFTER = 2  # detections without an executable grasp in a row before a push (the module docstring)
 HELD_RADIUS = 0.15  # m: an object whose origin is this near the grasp frame is still in the hand (objects ≤ 0.2 m across)
 RIM_MARGIN = 0.05  # m beyond the drop-off bin's walls where a released object may still be falling in (on the rim, say)
 OBSERVE, DETECT, APPROACH, CLOSE, LIFT, CARRY, RELEASE, RETURN, DONE, PUSH, STROKE = (
@@ -168,20 +172,24 @@ class BinPickingPlanner(LeafSystem):
     `q_dropoff` is one release configuration (7,) or several (k, 7): the carry goes to the n-th mod k,
     n the objects already in the drop-off bin, so they do not pile up on one spot. `object_names`, one
     per object body, go into every record (`AttemptRecord.scene_objects`). `max_pushes` bounds a round's
-    pushes (the module docstring). The Python-valued inputs (proposal, selection, plan, push) are
-    type-checked when the update reads them (`ports.eval_as`); the others carry types pydrake checks itself.
+    pushes, and a push comes on the `push_after`-th detection in a row without an executable grasp (the
+    module docstring; at most `max_idle`, where the round would end first). The Python-valued inputs
+    (proposal, selection, plan, push) are type-checked when the update reads them (`ports.eval_as`); the others carry types pydrake checks itself.
     """
 
     def __init__(self, object_bodies: list[int], source_bin: BinConfig, dropoff_bin: BinConfig, q_home: np.ndarray,
                  q_dropoff: np.ndarray, max_attempts: int, timing: PlannerTiming = PlannerTiming(), max_idle: int = MAX_IDLE,
-                 hand_frame: tuple[int, np.ndarray] | None = None, object_names: tuple[str, ...] = (), max_pushes: int = 0):
+                 hand_frame: tuple[int, np.ndarray] | None = None, object_names: tuple[str, ...] = (), max_pushes: int = 0,
+                 push_after: int = PUSH_AFTER):
         super().__init__()
         if object_names and len(object_names) != len(object_bodies):
             raise ValueError(f"BinPickingPlanner: {len(object_names)} object names for {len(object_bodies)} object bodies")
         self.object_bodies, self.source_bin, self.dropoff_bin = list(object_bodies), source_bin, dropoff_bin
         if max_pushes < 0:
             raise ValueError(f"BinPickingPlanner: max_pushes must be >= 0, got {max_pushes}")
-        self.object_names, self.max_pushes = tuple(object_names), int(max_pushes)
+        if max_pushes > 0 and not 1 <= push_after <= max_idle:
+            raise ValueError(f"BinPickingPlanner: push_after must be in [1, max_idle = {max_idle}], got {push_after}")
+        self.object_names, self.max_pushes, self.push_after = tuple(object_names), int(max_pushes), int(push_after)
         self.hand_frame = (int(hand_frame[0]), np.asarray(hand_frame[1], float)) if hand_frame is not None else None
         self.q_home, self.q_dropoff = np.asarray(q_home, float), np.atleast_2d(np.asarray(q_dropoff, float))
         self.max_attempts, self.max_idle, self.timing = int(max_attempts), int(max_idle), timing
@@ -379,9 +387,10 @@ class BinPickingPlanner(LeafSystem):
         return self._move(s, context, APPROACH, result.plan.approach)
 
     def _idle(self, s: PlannerState, context: Context, outcome: str, cause: str) -> PlannerState:
-        """Log a detection without an executable grasp; then push, when the round has pushes left and a
-        reachable push is offered, else observe again."""
-        if push_count(s.records) >= self.max_pushes or not self.get_push_input_port().HasValue(context):
+        """Log a detection without an executable grasp; then push, when it is the `push_after`-th in a row,
+        the round has pushes left and a reachable push is offered, else observe again."""
+        if (push_count(s.records) >= self.max_pushes or trailing_idle(s.records) + 1 < self.push_after
+                or not self.get_push_input_port().HasValue(context)):
             return self._enter(self._end(s, context, outcome, cause), context, OBSERVE)
         offer = eval_as(self.get_push_input_port(), context, PushResult)
         if offer.plan is None:
@@ -395,9 +404,9 @@ class BinPickingPlanner(LeafSystem):
         return self._move(replace(s, attempt=push), context, PUSH, offer.plan.approach, gripper_open=False, closed_at=context.get_time())
 
     def _push(self, context: Context, s: PlannerState, elapsed: float) -> PlannerState:
-        """Down to the push's start, then the stroke at `push_speed`: slow enough that the hand never
-        decelerates faster than friction stops the object, which then never slides free of it (a free
-        slide tips a box taller than its depth over μ)."""
+        """Down to the push's start, then the stroke at `push_speed`: a faster stroke tipped the push test's
+        box over at some speeds (0.5 and 1.0 of the arm's limits, not 0.6 or 0.8) and a drag at full speed
+        needed three drags to move its box off the wall (docs/benchmarks.md)."""
         if self._motion_finished(context, s):
             return self._move(s, context, STROKE, s.attempt.push.stroke, self.timing.push_speed)
         return self._push_timed_out(s, context, elapsed, s.attempt.push.approach[:1])

@@ -15,7 +15,7 @@ they finish; a round whose worker died twice is listed in the report's `failed_r
 
 With `max_pushes` > 0 (the default; `clear --no-push` sets 0, the paper's protocol), a detection without
 an executable grasp may push an object aside (s4g_drake.motion.push) before the next observation, at
-most `max_pushes` times a round; the pushes are records of their own (`kind` "push"), counted per round
+most `max_pushes` times a round, on the `push_after`-th such detection in a row; the pushes are records of their own (`kind` "push"), counted per round
 and in all (`pushes`, `push_failures`, and `drags`: those that pressed on an object's top), and spend no
 attempt.
 
@@ -49,7 +49,7 @@ from tqdm import tqdm
 
 from s4g_drake import REPO_ROOT
 from s4g_drake.clearing.diagram import ClearingCell, build_clearing_diagram, dropoff_configurations
-from s4g_drake.clearing.planner import MAX_IDLE, MAX_PUSHES, PlannerState, after_failure
+from s4g_drake.clearing.planner import MAX_IDLE, MAX_PUSHES, PUSH_AFTER, PlannerState, after_failure
 from s4g_drake.clearing.records import FAILURE_KINDS, GRASP, PUSH_FAILED, PUSH_KIND, AttemptRecord, executed_count, push_count, trailing_idle
 from s4g_drake.contact.judge import Judgement, judge_grasps, scene_judge
 from s4g_drake.executors import ExecutorSpec, Failure, Work, open_executor
@@ -93,6 +93,7 @@ class TrialOptions:
     max_idle: int = MAX_IDLE
     max_pushes: int = MAX_PUSHES
     sleep: SleepPolicy | None = SleepPolicy()
+    push_after: int = PUSH_AFTER
 
 
 @dataclass(frozen=True)
@@ -129,6 +130,9 @@ def validate(opts: TrialOptions, library: list[ObjectModel]) -> None:
         raise TrialError(f"{opts.method} proposes the contact model's grasps on the true scene; it takes no --checkpoint")
     if opts.max_pushes < 0:
         raise TrialError(f"--max-pushes must be >= 0, got {opts.max_pushes}")
+    if opts.max_pushes > 0 and not 1 <= opts.push_after <= opts.max_idle:
+        raise TrialError(f"--push-after must be from 1 to --max-idle ({opts.max_idle}), where the round would end first; "
+                         f"got {opts.push_after}")
     if not library:
         raise TrialError("the object set holds no usable object")
     if opts.objects > len(library):
@@ -236,7 +240,8 @@ def _run_round(index, opts, library, config, proposer, checker, q_dropoff, repla
         cell = build_clearing_diagram(config, objects, proposer, checker, q_dropoff, max_attempts=opts.max_attempts,
                                       seed=seed, noise_sigma=opts.noise_sigma, meshcat=None if replay is None else replay.meshcat,
                                       meshcat_prefix=prefix, replay=replay, policy=opts.policy,
-                                      avoid_failed=opts.avoid_failed, max_idle=opts.max_idle, max_pushes=opts.max_pushes)
+                                      avoid_failed=opts.avoid_failed, max_idle=opts.max_idle, max_pushes=opts.max_pushes,
+                                      push_after=opts.push_after)
         try:
             simulator, context = _start(cell, good.poses, good.state)
             if observe is not None:
@@ -441,6 +446,7 @@ def build_report(opts: TrialOptions, results: list[RoundResult], proposer, commi
         "max_idle": opts.max_idle,
         "push": opts.max_pushes > 0,
         "max_pushes": opts.max_pushes,
+        "push_after": opts.push_after,
         "sleep": None if opts.sleep is None else asdict(opts.sleep),
         "selection": selection_settings(opts.policy),
         "git_commit": commit,
@@ -484,10 +490,10 @@ def _round_row(r: RoundResult) -> dict:
 
 
 RESUME_KEYS = ("method", "seed", "objects", "max_attempts", "noise_sigma", "workcell_filter", "occlusion_filter", "turns", "repair", "cone_filter", "align",
-               "push_allowance", "avoid_failed", "seen_preference", "max_idle", "max_pushes", "sleep")
+               "push_allowance", "avoid_failed", "seen_preference", "max_idle", "max_pushes", "push_after", "sleep")
 PREDATES = {"workcell_filter": False, "occlusion_filter": False, "turns": 1, "repair": False, "cone_filter": False, "align": False,
             "push_allowance": 0.0, "avoid_failed": False, "seen_preference": False, "max_idle": MAX_IDLE,
-            "max_pushes": 0, "sleep": None}  # what a report made before a key existed ran with
+            "max_pushes": 0, "push_after": 1, "sleep": None}  # what a report made before a key existed ran with
 
 
 def _requested(opts: TrialOptions) -> dict:

@@ -94,6 +94,14 @@ def _paths(text: str) -> list[Path]:
     return [Path(p.strip()) for p in parts]
 
 
+def _path_pair(text: str) -> tuple[Path, Path]:
+    """Two comma-separated paths."""
+    paths = _paths(text)
+    if len(paths) != 2:
+        raise argparse.ArgumentTypeError(f"expected two comma-separated paths, got {len(paths)} in {text!r}")
+    return paths[0], paths[1]
+
+
 def _float_at_least(minimum: float, inclusive: bool):
     """An argparse type: a finite float ≥ minimum (or > minimum)."""
     bound = f"{'>=' if inclusive else '>'} {minimum:g}"
@@ -202,9 +210,9 @@ def build_parser() -> argparse.ArgumentParser:
     clear.add_argument("--max-pushes", type=_non_negative_int, default=None,
                        help=f"pushes a round may make when detections find no executable grasp, drags of objects flush against "
                             f"a wall included (default {MAX_PUSHES}; 0: none)")
-    clear.add_argument("--push-after", type=_positive_int, default=PUSH_AFTER,
+    clear.add_argument("--push-after", type=_positive_int, default=None,
                        help=f"push on this many detections in a row without an executable grasp, at most --max-idle (default "
-                            f"{PUSH_AFTER}: the next observation's sensor noise may give one)")
+                            f"{PUSH_AFTER}, or --max-idle where that is less: the next observation's sensor noise may give one)")
     clear.add_argument("--method", default="s4g", help="s4g, antipodal, gpd3, gpd12, pointnetgpd, or an oracle reading the true scene "
                        "(s4g_drake.grasping.oracle): oracle (its labels) or oracle-plain (every grasp the contact model accepts)")
     clear.add_argument("--checkpoint", type=Path, default=None, help="the method's checkpoint (default: models/checkpoints/<method>.pt; s4g_cpu.pt for s4g)")
@@ -305,6 +313,9 @@ def build_parser() -> argparse.ArgumentParser:
     results.add_argument("--pool", dest="pools", type=_paths, action="append", default=[],
                          help="A.json,B.json,...: trial reports of one configuration (e.g. several seeds), shown as one "
                               "pooled row of Table 2 (repeatable)")
+    results.add_argument("--push-pair", dest="push_pairs", type=_path_pair, action="append", default=[], metavar="WITH,WITHOUT",
+                         help="WITH.json,WITHOUT.json: a trial with pushes and one without (--no-push) on the same seed, "
+                              "their deliveries and times side by side after Table 2 (repeatable)")
 
     top_down = commands.add_parser("top-down", help="objects graspable within θ of vertical, from a dataset's labels (the paper's Fig. 4)")
     top_down.add_argument("dataset", type=Path, help="a folder made by `s4g-drake generate`")
@@ -407,6 +418,12 @@ def _executor(args: argparse.Namespace) -> ExecutorSpec:
     return spec
 
 
+def _push_after(args: argparse.Namespace) -> int:
+    """--push-after, or by default PUSH_AFTER within --max-idle (a round ends on its max_idle-th idle detection)."""
+    given = getattr(args, "push_after", None)
+    return given if given is not None else min(PUSH_AFTER, getattr(args, "max_idle", MAX_IDLE))
+
+
 def run_clear(args: argparse.Namespace, *, method: str, report: Path, html: Path | None, rounds: int, max_attempts: int) -> str:
     """Clearing trials; returns the summary line."""
     max_pushes = _max_pushes(args)
@@ -419,7 +436,7 @@ def run_clear(args: argparse.Namespace, *, method: str, report: Path, html: Path
     options = TrialOptions(rounds, args.objects, max_attempts, args.seed, method, noise, getattr(args, "checkpoint", None),
                            selection_policy(args), getattr(args, "turns", 1), getattr(args, "avoid_failed", False),
                            getattr(args, "max_idle", MAX_IDLE), max_pushes, None if getattr(args, "no_sleep", False) else SleepPolicy(),
-                           getattr(args, "push_after", PUSH_AFTER))
+                           _push_after(args))
     meshcat = start_meshcat() if html is not None else None
     start = time.perf_counter()
     result = run_trials(options, library, config, report, meshcat, resume=getattr(args, "resume", False), executor=executor)
@@ -637,7 +654,9 @@ def _run(args: argparse.Namespace, argv: list[str] | None) -> None:
                                           batch_size=args.batch_size, resume=args.resume, threads=args.threads), indent=1))
     elif args.command == "report":
         line = _report_command(argv if argv is not None else sys.argv[1:])
-        print(f"-> {write_results(args.eval, args.trials, args.out, [*args.commands, line], args.more_evals, args.top_down, args.pools)}")
+        written = write_results(args.eval, args.trials, args.out, [*args.commands, line], args.more_evals, args.top_down, args.pools,
+                                args.push_pairs)
+        print(f"-> {written}")
     elif args.command == "top-down":
         print(run_top_down(args))
     elif args.command == "label-coverage":

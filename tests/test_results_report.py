@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from s4g_drake.clearing.planner import PUSH_AFTER
 from s4g_drake.reports.results import (
     LEGEND_ROW_INCHES,
     ReportInputError,
@@ -110,12 +111,21 @@ def test_a_trial_with_another_idle_limit_is_marked(tmp_path: Path):
 
 
 def test_a_trial_that_could_push_is_marked_and_pools_only_with_its_kind(tmp_path: Path):
-    pushing = load_trial(write(tmp_path / "trial-p.json", TRIAL | {"max_pushes": 3, "pushes": 4}))
+    pushing = load_trial(write(tmp_path / "trial-p.json", TRIAL | {"max_pushes": 3, "pushes": 4, "push_after": PUSH_AFTER}))
     assert table2_rows([pushing], paper=False)[0][0] == "s4g [S3]"
     plain = load_trial(write(tmp_path / "trial-n.json", TRIAL | {"max_pushes": 0}))
     assert table2_rows([plain], paper=False)[0][0] == "s4g"
     with pytest.raises(ReportInputError, match="another method and options"):
         pool_trials([pushing, plain])
+
+
+def test_a_trial_that_pushed_on_the_first_idle_detection_is_marked_and_pools_apart(tmp_path: Path):
+    """Reports from before `push_after` pushed on the first idle detection; the default, PUSH_AFTER, is unmarked."""
+    older = load_trial(write(tmp_path / "trial-k1.json", TRIAL | {"max_pushes": 5, "pushes": 4}))
+    default = load_trial(write(tmp_path / "trial-k2.json", TRIAL | {"max_pushes": 5, "pushes": 4, "push_after": PUSH_AFTER}))
+    assert [table2_rows([t], paper=False)[0][0] for t in (older, default)] == ["s4g [S5 K1]", "s4g [S5]"]
+    with pytest.raises(ReportInputError, match="another method and options"):
+        pool_trials([older, default])
 
 
 def test_trials_of_one_configuration_pool_into_one_row(inputs, tmp_path: Path):
@@ -424,9 +434,9 @@ def test_the_round_plot_keeps_many_reports_readable(tmp_path: Path):
 def test_every_setting_code_is_in_the_legend_and_a_full_label_stays_short():
     data = {"workcell_filter": True, "occlusion_filter": True, "cone_filter": True, "align": True, "seen_preference": True,
             "selection": {"centring": True}, "repair": True, "turns": 4, "push_allowance": 0.01, "max_idle": 6,
-            "max_pushes": 3, "avoid_failed": True}
+            "max_pushes": 3, "push_after": 3, "avoid_failed": True}
     codes = setting_codes(data, "s4g")
-    assert codes == ["W", "O", "C", "A", "V", "M", "R", "T4", "P10", "I6", "S3", "N"]
+    assert codes == ["W", "O", "C", "A", "V", "M", "R", "T4", "P10", "I6", "S3", "K3", "N"]
     legend = settings_legend()
     assert all(f"**{code.rstrip('0123456789') + ('n' if code[-1].isdigit() else '')}**" in legend for code in codes)
     assert len("pointnetgpd" + filter_mark(data, "s4g")) < 50

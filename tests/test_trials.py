@@ -498,7 +498,8 @@ def test_cli_maps_the_push_flags_onto_the_trial(tmp_path, monkeypatch):
     asked = []
     monkeypatch.setattr("s4g_drake.cli.run_trials", lambda opts, *a, **k: (asked.append((opts.max_pushes, opts.push_after)), _SUMMARY)[1])
     for flags, expected in (([], (MAX_PUSHES, PUSH_AFTER)), (["--no-push"], (0, PUSH_AFTER)), (["--max-pushes", "5"], (5, PUSH_AFTER)),
-                            (["--no-push", "--max-pushes", "0"], (0, PUSH_AFTER)), (["--push-after", "1"], (MAX_PUSHES, 1))):
+                            (["--no-push", "--max-pushes", "0"], (0, PUSH_AFTER)), (["--push-after", "1"], (MAX_PUSHES, 1)),
+                            (["--max-idle", "1"], (MAX_PUSHES, 1)), (["--max-idle", "5", "--push-after", "4"], (MAX_PUSHES, 4))):
         assert main(["clear", "--method", "antipodal", *flags, "--report", str(tmp_path / "t.json")]) == 0
         assert asked[-1] == expected
 

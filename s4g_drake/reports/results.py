@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from s4g_drake.clearing.planner import MAX_IDLE
+from s4g_drake.clearing.planner import MAX_IDLE, PUSH_AFTER
 from s4g_drake.grasping.selection import friction_cone_cos
 from s4g_drake.outputs import write_atomic
 from s4g_drake.reports.evaluation import CROWDED
@@ -66,6 +66,7 @@ SETTING_CODES = (  # (code, what it means): the short marks of a row's selection
     ("Pn", "push allowance of n mm"),
     ("In", "a round ends after n idle detections in a row (MAX_IDLE otherwise)"),
     ("Sn", "up to n pushes a round"),
+    ("Kn", "a push on the n-th idle detection in a row (PUSH_AFTER otherwise)"),
     ("N", "no repeats: grasps near a failed one left out"),
 )
 
@@ -81,6 +82,7 @@ def setting_codes(data: dict, method: str) -> list[str]:
     codes += [f"P{1000 * data['push_allowance']:.0f}"] if data.get("push_allowance", 0.0) else []
     codes += [f"I{data['max_idle']}"] if data.get("max_idle", MAX_IDLE) != MAX_IDLE else []
     codes += [f"S{data['max_pushes']}"] if data.get("max_pushes", 0) else []
+    codes += [f"K{data.get('push_after', 1)}"] if data.get("max_pushes", 0) and data.get("push_after", 1) != PUSH_AFTER else []
     return codes + (["N"] if data.get("avoid_failed", False) else [])
 
 
@@ -214,7 +216,7 @@ class TrialReport:
     library: str = ""
 
 
-def _read_json(path: Path) -> dict:
+def read_json(path: Path) -> dict:
     path = Path(path)
     try:
         data = json.loads(path.read_text())
@@ -227,7 +229,7 @@ def _read_json(path: Path) -> dict:
     return data
 
 
-class _Reader:
+class JsonReader:
     """Key look-ups into one file's JSON that fail with the file and the key's full path."""
 
     def __init__(self, path: Path):
@@ -279,7 +281,7 @@ class _Reader:
         return float(value[0]), float(value[1])
 
 
-def _cell(reader: _Reader, data: Any, where: str, nested: bool) -> EvalCell:
+def _cell(reader: JsonReader, data: Any, where: str, nested: bool) -> EvalCell:
     n = {key: reader.number(data, key, where) for key in CELL_KEYS}
     by_density = reader.mapping(data, "by_density", where) if nested else {}
     return EvalCell(
@@ -294,7 +296,7 @@ def _cell(reader: _Reader, data: Any, where: str, nested: bool) -> EvalCell:
     )
 
 
-def _sigma(reader: _Reader, text: str, method: str) -> float:
+def _sigma(reader: JsonReader, text: str, method: str) -> float:
     try:
         return float(text)
     except ValueError:
@@ -303,7 +305,7 @@ def _sigma(reader: _Reader, text: str, method: str) -> float:
 
 def load_eval(path: Path) -> EvalReport:
     """Read and validate an `s4g-drake evaluate` report."""
-    reader, data = _Reader(path), _read_json(path)
+    reader, data = JsonReader(path), read_json(path)
     for key in EVAL_KEYS:
         reader.get(data, key)
     methods = reader.mapping(data, "methods")
@@ -350,7 +352,7 @@ def merge_evals(reports: Sequence[EvalReport]) -> EvalReport:
 
 def load_trial(path: Path) -> TrialReport:
     """Read and validate an `s4g-drake clear` report."""
-    reader, data = _Reader(path), _read_json(path)
+    reader, data = JsonReader(path), read_json(path)
     for key in TRIAL_KEYS:
         reader.get(data, key)
     timing_ms = reader.mapping(data, "timing_ms")
@@ -380,7 +382,7 @@ def _library(data: dict) -> str:
     return f"{library.get('objects', '?')} objects, digest {library['digest']}"
 
 
-def _judged(reader: _Reader, data: dict) -> dict[str, tuple[int, int]]:
+def _judged(reader: JsonReader, data: dict) -> dict[str, tuple[int, int]]:
     """Per outcome, (executed grasps, those the contact model accepts); empty for a report from before the judging."""
     if "judged" not in data:
         return {}
@@ -404,7 +406,7 @@ def contact_band(antipodal: float) -> str:
     return "inside" if antipodal >= friction_cone_cos() ** 2 - _ROUNDING else "outside"
 
 
-def _contacts(reader: _Reader, data: dict) -> dict[str, tuple[int, int]]:
+def _contacts(reader: JsonReader, data: dict) -> dict[str, tuple[int, int]]:
     """Per contact band (`contact_band`), (executed grasps judged, those that succeeded), from the attempt
     log; empty when no executed grasp was judged (a report from before the judging)."""
     counts = {band: [0, 0] for band in CONTACT_BANDS}
@@ -418,14 +420,14 @@ def _contacts(reader: _Reader, data: dict) -> dict[str, tuple[int, int]]:
     return {band: (n, held) for band, (n, held) in counts.items()} if any(n for n, _ in counts.values()) else {}
 
 
-def _families(reader: _Reader, data: dict) -> dict[str, tuple[int, int]]:
+def _families(reader: JsonReader, data: dict) -> dict[str, tuple[int, int]]:
     """Per object family, (placed, delivered); empty for a report from before the count."""
     rows = reader.mapping(data, "families") if "families" in data else {}
     return {str(family): (reader.integer(reader.mapping(rows, family, "['families']"), "placed", f"['families'][{family!r}]"),
                           reader.integer(rows[family], "delivered", f"['families'][{family!r}]")) for family in rows}
 
 
-def _repaired(reader: _Reader, data: dict) -> tuple[int, int] | None:
+def _repaired(reader: JsonReader, data: dict) -> tuple[int, int] | None:
     """(attempts, successes) with repaired grasps, for a report made with the repair fallback."""
     if not data.get("repair", False) or "repaired" not in data:
         return None
@@ -770,7 +772,7 @@ PAPER_TOP_DOWN_15 = 0.6338
 
 def top_down_rows(path: Path) -> tuple[list[str], list[list[str]]]:
     """Fig. 4 as a table: header (thresholds) and one row per curve of a `s4g-drake top-down --json` file."""
-    reader, data = _Reader(path), _read_json(path)
+    reader, data = JsonReader(path), read_json(path)
     thresholds = reader.sequence(data, "thresholds_deg")
     if not all(isinstance(t, (int, float)) for t in thresholds):
         raise ReportInputError(f"{reader.path}: ['thresholds_deg'] must hold numbers")
@@ -802,14 +804,18 @@ def _top_down_section(path: Path | None, out_md: Path) -> list[str]:
 
 def write_results(eval_path: Path, trial_paths: Sequence[Path], out_md: Path, commands: Sequence[str],
                   more_evals: Sequence[Path] = (), top_down: Path | None = None,
-                  pools: Sequence[Sequence[Path]] = ()) -> Path:
+                  pools: Sequence[Sequence[Path]] = (), push_pairs: Sequence[tuple[Path, Path]] = ()) -> Path:
     """Validate every input, draw the figures into out_md's sibling folder, then write the Markdown.
 
     `more_evals` are further evaluations of the same scenes, merged in (`merge_evals`); `top_down` is
     the JSON of `s4g-drake top-down` for Fig. 4; each of `pools` is a list of trial reports of one
-    configuration, shown as one pooled row of Table 2 (`pool_trials`).
+    configuration, shown as one pooled row of Table 2 (`pool_trials`); each of `push_pairs` a trial with
+    pushes and one without, compared after Table 2 (s4g_drake.reports.push_comparison).
     """
+    from s4g_drake.reports.push_comparison import load_pair, push_section  # it reads this module's JSON helpers
+
     report = merge_evals([load_eval(p) for p in [eval_path, *more_evals]])
+    compared = [load_pair(*pair) for pair in push_pairs]
     trials = [load_trial(p) for p in trial_paths]
     pooled = [[load_trial(p) for p in pool] for pool in pools]
     for pool in pooled:
@@ -822,7 +828,7 @@ def write_results(eval_path: Path, trial_paths: Sequence[Path], out_md: Path, co
     lines = ["# Results", "", f"Made by `s4g-drake report` from {names} and {len(trials)} trial report(s)."
              + (f" The trials' object sets: {sets}." if trials else ""), "",
              settings_legend(), "",
-             *_table1_section(report, figures, out_md), *_table2_section(trials, figures, out_md, pooled),
+             *_table1_section(report, figures, out_md), *_table2_section(trials, figures, out_md, pooled), *push_section(compared),
              *_top_down_section(top_down, out_md), *_commands_section(commands)]
     write_atomic(out_md, lambda tmp: tmp.write_text("\n".join(lines)))
     return out_md

@@ -15,9 +15,9 @@ they finish; a round whose worker died twice is listed in the report's `failed_r
 
 With `max_pushes` > 0 (the default; `clear --no-push` sets 0, the paper's protocol), a detection without
 an executable grasp may push an object aside (s4g_drake.motion.push) before the next observation, at
-most `max_pushes` times a round, on the `push_after`-th such detection in a row; the pushes are records of their own (`kind` "push"), counted per round
-and in all (`pushes`, `push_failures`, and `drags`: those that pressed on an object's top), and spend no
-attempt.
+most `max_pushes` times a round, on the `push_after`-th such detection in a row; the pushes are records
+of their own (`kind` "push"), counted per round and in all (`pushes`, `push_failures`, and `drags`:
+those that pressed on an object's top), and spend no attempt.
 
 With `sleep` (the default policy; `clear --no-sleep` sets None), resting objects away from the robot and
 from anything moving are put to sleep between simulator advances (s4g_drake.world.sleeping): locked and out

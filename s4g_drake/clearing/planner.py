@@ -1,7 +1,7 @@
 """BinPickingPlanner: the clearing state machine, as a LeafSystem with a timeout on every state.
 
     observe → detect → (select + IK filter) → approach → close → lift → carry → release → home → observe
-                   └─ no executable grasp → (push plan) → push → stroke → home → observe
+                   └─ no executable grasp, twice in a row → (push plan) → push → stroke → home → observe
 
 Perception, selection and the IK filter are the systems upstream of the `proposal`, `selection` and
 `plan` inputs; the planner asks for a detection through `request`, reads the three once the proposal

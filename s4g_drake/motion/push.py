@@ -16,8 +16,9 @@ not pushed again (`plan_pushes`). The closed hand, pointing down with its thin s
 (`GRIPPER.thickness`) leading, comes down beside the segment on the side it is pushed from, its
 fingertips at HEIGHT_FRACTION of the segment's height (at least FLOOR_CLEARANCE above the floor), moves
 PUSH_TRAVEL along the direction, then rises LIFT. The push is low on the object's side, not at its
-middle: a flat pusher tips a block of depth w once its contact is above w / 2μ, and the 12 × 3.8 × 6.7 cm box of the push test, pushed away from its wall across its
-3.8 cm, tipped over with the fingertips at half and at a third of its height and slid upright at a fifth.
+middle: a flat pusher tips a block of depth w once its contact is above w / 2μ, and the 12 × 3.8 × 6.7 cm
+box of the push test, pushed away from its wall across its 3.8 cm, tipped over with the fingertips at
+half and at a third of its height and slid upright at a fifth.
 
 A push is offered only where the cloud lets it (`hand_is_clear`): the hand's way down and its start
 clear every object point by HAND_CLEARANCE, its sweep clears the points of the other segments, the

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from s4g_drake.reports.results import MISSING, JsonReader, ReportInputError, markdown_table, read_json, workcell_mark
+from s4g_drake.reports.report_pages import MISSING, JsonReader, ReportInputError, markdown_table, read_json, workcell_mark
 
 SAME_KEYS = ("method", "seed", "rounds", "objects", "max_attempts", "noise_sigma")  # what a pair must share
 HEADER = ["trials (with / without pushes)", "delivered", "pushes", "simulated time", "s a delivered object", "wall time",

@@ -25,7 +25,6 @@ imported where a figure is drawn, so importing this module (as the CLI does) sta
 
 from __future__ import annotations
 
-import json
 import os
 from collections import Counter
 from collections.abc import Sequence
@@ -39,7 +38,8 @@ from s4g_drake.clearing.planner import MAX_IDLE, PUSH_AFTER
 from s4g_drake.grasping.selection import friction_cone_cos
 from s4g_drake.outputs import write_atomic
 from s4g_drake.reports.evaluation import CROWDED
-from s4g_drake.world.config import WorkcellConfig
+from s4g_drake.reports.push_comparison import load_pair, push_section
+from s4g_drake.reports.report_pages import MISSING, JsonReader, ReportInputError, markdown_table, read_json, workcell_mark
 
 EVAL_KEYS = ("scenes", "seed", "methods", "errors")
 CELL_KEYS = ("antipodal_mean", "collision_free_rate", "scenes", "grasps", "scenes_without_grasps", "failures", "time_ms")
@@ -53,7 +53,6 @@ CI_KEYS = ("antipodal_ci95", "collision_free_ci95")  # optional: scene-bootstrap
 TOP10_KEY = "top10"  # optional: the full top-10's cell (the policy's tiers in order)
 CROWDED_KEY = "grasps_per_crowded_scene"  # optional: grasps a scene on scenes of CROWDED objects or more
 SCORES_PNG, ROUNDS_PNG = "antipodal_scores.png", "success_per_round.png"
-MISSING = "—"
 SETTING_CODES = (  # (code, what it means): the short marks of a row's selection and clearing settings
     ("W", "workcell filter: the known bins and table are obstacles"),
     ("O", "occlusion filter: no hand in the space the view hides"),
@@ -97,24 +96,6 @@ def settings_legend() -> str:
     return "Settings in a row's label: " + "; ".join(f"**{code}** {what}" for code, what in SETTING_CODES) + "."
 
 
-FORMER_BIN = [0.40, 0.30]  # m: the clutter bin of the reports written before trials recorded their workcell
-
-
-def workcell_mark(data: dict) -> str:
-    """" (open table)" for a trial on the paper's protocol (a clutter area without walls, e.g.
-    sims/workcell_table.yaml), " (bin 0.40 × 0.30 m)" for one whose clutter bin is not the reference
-    workcell's; a report from before trials recorded their workcell ran in the former FORMER_BIN one."""
-    workcell = data.get("workcell")
-    bin_record = workcell.get("bin", {}) if isinstance(workcell, dict) else {}
-    if bin_record.get("wall_height") == 0:
-        return " (open table)"
-    size = bin_record.get("inner_size")
-    size = FORMER_BIN if size is None else size
-    if [float(v) for v in size] == WorkcellConfig().bin.inner_size:
-        return ""
-    return f" (bin {float(size[0]):.2f} × {float(size[1]):.2f} m)"
-
-
 PAPER_TABLE1 = (  # method, antipodal w/o noise, collision-free w/o noise, antipodal w/ noise, collision-free w/ noise
     ("GPD (3 channels)", 0.5947, 0.4707, 0.5802, 0.4000),
     ("GPD (12 channels)", 0.5883, 0.4527, 0.5946, 0.4044),
@@ -122,10 +103,6 @@ PAPER_TABLE1 = (  # method, antipodal w/o noise, collision-free w/o noise, antip
     ("S4G", 0.7364, 0.4702, 0.7354, 0.5332),
 )
 PAPER_TABLE2 = ("S4G", 0.771, 0.925, 5804.0, 12.60, 5817.0)  # real robot: success, completion, processing, inference, total
-
-
-class ReportInputError(ValueError):
-    """An evaluation or trial report that cannot be read: missing file, bad JSON, missing or bad key."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -216,69 +193,14 @@ class TrialReport:
     library: str = ""
 
 
-def read_json(path: Path) -> dict:
-    path = Path(path)
+def _antipodal_values(reader: JsonReader, data: dict, where: str) -> np.ndarray | None:
+    """The optional per-grasp antipodal values of a cell."""
+    if VALUES_KEY not in data:
+        return None
     try:
-        data = json.loads(path.read_text())
-    except OSError as error:
-        raise ReportInputError(f"{path}: cannot be read ({error.strerror or error})") from error
-    except json.JSONDecodeError as error:
-        raise ReportInputError(f"{path}: not JSON ({error})") from error
-    if not isinstance(data, dict):
-        raise ReportInputError(f"{path}: expected a JSON object, got {type(data).__name__}")
-    return data
-
-
-class JsonReader:
-    """Key look-ups into one file's JSON that fail with the file and the key's full path."""
-
-    def __init__(self, path: Path):
-        self.path = Path(path)
-
-    def get(self, data: Any, key: str, where: str = "") -> Any:
-        if not isinstance(data, dict) or key not in data:
-            raise ReportInputError(f"{self.path}: missing key {where}[{key!r}]")
-        return data[key]
-
-    def number(self, data: Any, key: str, where: str = "") -> float:
-        value = self.get(data, key, where)
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ReportInputError(f"{self.path}: {where}[{key!r}] is not a number: {value!r}")
-        return float(value)
-
-    def integer(self, data: Any, key: str, where: str = "") -> int:
-        return int(self.number(data, key, where))
-
-    def mapping(self, data: Any, key: str, where: str = "") -> dict:
-        value = self.get(data, key, where)
-        if not isinstance(value, dict):
-            raise ReportInputError(f"{self.path}: {where}[{key!r}] is not a JSON object")
-        return value
-
-    def sequence(self, data: Any, key: str, where: str = "") -> list:
-        value = self.get(data, key, where)
-        if not isinstance(value, list):
-            raise ReportInputError(f"{self.path}: {where}[{key!r}] is not a JSON list")
-        return value
-
-    def values(self, data: dict, where: str) -> np.ndarray | None:
-        """The optional per-grasp antipodal values of a cell."""
-        if VALUES_KEY not in data:
-            return None
-        try:
-            return np.asarray(data[VALUES_KEY], float).reshape(-1)
-        except (TypeError, ValueError):
-            raise ReportInputError(f"{self.path}: {where}[{VALUES_KEY!r}] is not a list of numbers") from None
-
-    def interval(self, data: dict, key: str, where: str) -> tuple[float, float] | None:
-        """An optional [low, high] pair (None when absent or null: a cell without grasps)."""
-        value = data.get(key)
-        if value is None:
-            return None
-        if not (isinstance(value, list) and len(value) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                                                    for v in value)):
-            raise ReportInputError(f"{self.path}: {where}[{key!r}] is not a [low, high] pair of numbers: {value!r}")
-        return float(value[0]), float(value[1])
+        return np.asarray(data[VALUES_KEY], float).reshape(-1)
+    except (TypeError, ValueError):
+        raise ReportInputError(f"{reader.path}: {where}[{VALUES_KEY!r}] is not a list of numbers") from None
 
 
 def _cell(reader: JsonReader, data: Any, where: str, nested: bool) -> EvalCell:
@@ -288,7 +210,7 @@ def _cell(reader: JsonReader, data: Any, where: str, nested: bool) -> EvalCell:
         n["antipodal_mean"], n["collision_free_rate"], int(n["scenes"]), int(n["grasps"]), int(n["scenes_without_grasps"]),
         int(n["failures"]), n["time_ms"],
         {d: _cell(reader, c, f"{where}['by_density'][{d!r}]", nested=False) for d, c in by_density.items()},
-        reader.values(data, where),
+        _antipodal_values(reader, data, where),
         reader.number(data, UNMASKED_KEY, where) if UNMASKED_KEY in data else None,
         *(reader.interval(data, key, where) for key in CI_KEYS),
         _cell(reader, reader.mapping(data, TOP10_KEY, where), f"{where}[{TOP10_KEY!r}]", nested=False) if TOP10_KEY in data else None,
@@ -618,11 +540,6 @@ def contact_rows(trials: Sequence[TrialReport], pools: Sequence[Sequence[TrialRe
     return rows + [row(t.method + t.mark, t.path.name, [t]) for t in trials if t.contacts]
 
 
-def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in rows])
-
-
 def _save_png(figure, path: Path) -> None:
     write_atomic(path, lambda tmp: figure.savefig(tmp, format="png", dpi=120))
 
@@ -812,8 +729,6 @@ def write_results(eval_path: Path, trial_paths: Sequence[Path], out_md: Path, co
     configuration, shown as one pooled row of Table 2 (`pool_trials`); each of `push_pairs` a trial with
     pushes and one without, compared after Table 2 (s4g_drake.reports.push_comparison).
     """
-    from s4g_drake.reports.push_comparison import load_pair, push_section  # it reads this module's JSON helpers
-
     report = merge_evals([load_eval(p) for p in [eval_path, *more_evals]])
     compared = [load_pair(*pair) for pair in push_pairs]
     trials = [load_trial(p) for p in trial_paths]

@@ -21,7 +21,7 @@ import numpy as np
 
 from s4g_drake.clearing.diagram import ClearingError
 from s4g_drake.clearing.planner import MAX_IDLE, MAX_PUSHES, PUSH_AFTER
-from s4g_drake.clearing.trials import REPLAY_ON_RAY, TrialError, TrialOptions, git_commit, run_trials
+from s4g_drake.clearing.trials import REPLAY_ON_RAY, TrialError, TrialOptions, git_commit, run_trials, workcell_record
 from s4g_drake.contact.labels import APPROACH_RULES
 from s4g_drake.dataset.generate import GenerationError, generate, prepare, scene_seed
 from s4g_drake.dataset.store import DatasetError
@@ -477,7 +477,7 @@ def run_evaluate(args: argparse.Namespace) -> str:
     report = {"scenes": args.scenes, "seed": args.seed, **dataclasses.asdict(policy), "turns": args.turns,
               "selection": selection_settings(policy), "methods": figures, "errors": errors,
               "failed_scenes": [{"scene": f.key, "seed": scene_seed(args.seed, f.key), "error": f.error} for f in failures],
-              "checkpoints": checkpoints, "git_commit": commit}
+              "checkpoints": checkpoints, "workcell": workcell_record(config), "git_commit": commit}
     write_json_atomic(args.report, report)
     if failures:
         died = "; ".join(f"scene {f.key}: {f.error}" for f in failures)

@@ -4,9 +4,10 @@ table:
   center_xy: [0.3, 0.0]
   size: [1.4, 1.2, 0.04]
 bin:
-  # Ten household objects cover about a third of this floor; 6 cm walls leave room for side grasps.
+  # A Euro tote's 0.60 x 0.40 m floor, its long side across the arm, within the reach of a hand pointing
+  # down: ten household objects cover 28 % of it; 6 cm walls leave room for side grasps.
   center_xy: [0.5, 0.0]
-  inner_size: [0.50, 0.40]
+  inner_size: [0.40, 0.60]
   wall_height: 0.06
   wall_thickness: 0.01
   floor_thickness: 0.01
@@ -15,7 +16,7 @@ dropoff_bin:
   # A tote with three release spots along its long side (clearing.DROPOFF_SPOTS): plates bounced out of a
   # 0.26 × 0.22 m bin, and objects all released over the centre of a 0.40 × 0.30 × 0.08 m one piled up
   # and slid off over its walls (docs/benchmarks.md, "Bin clearing": the drop-off tote).
-  center_xy: [0.05, -0.41]
+  center_xy: [-0.04, -0.41]
   inner_size: [0.56, 0.34]
   wall_height: 0.10
   wall_thickness: 0.01

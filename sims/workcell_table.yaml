@@ -1,8 +1,9 @@
 # The S4G paper's robot protocol: objects dropped on the open table, inside the camera's view, no bin
 # walls. The "bin" is the 0.50 x 0.40 m area of the table the objects are dropped onto and must stay in.
-# It lies 5 cm nearer the arm than the walled bin: without walls, an object at the far edge is left to the
-# hand pointing down, whose reach ends about 0.71 m from the arm's base (docs/benchmarks.md, "The open
-# table's losses, traced"). The walled bin keeps its place, where its training data was made.
+# Its far edge, like the walled bin's, is 0.70 m out from the arm: without walls, an object at the far edge
+# is left to the hand pointing down, whose reach ends about 0.71 m from the arm's base (docs/benchmarks.md,
+# "The open table's losses, traced"). The drop-off tote stands 9 cm farther in x than the walled workcell's,
+# which moved it aside for its bin's 0.60 m width; this protocol's trials ran with it here.
 table:
   center_xy: [0.3, 0.0]
   size: [1.4, 1.2, 0.04]

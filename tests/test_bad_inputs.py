@@ -102,7 +102,7 @@ ROWS = [
      "is not a torch checkpoint"),
     # objects: the user's scale obeyed, objects that cannot be used named
     ("objects-too-big-at-the-given-scale", "scene --objects 1 --objects-from {inp}/plank --objects-scale 1 --out {tmp}/s",
-     "object 'plank' (5 x 20 x 1000 cm) is too big for the bin (40 x 50 cm inside)"),
+     "object 'plank' (5 x 20 x 1000 cm) is too big for the bin (40 x 60 cm inside)"),
     ("objects-vanish-at-the-guessed-scale", "scene --objects 1 --objects-from {inp}/plank --out {tmp}/s",
      ("object 'plank'", "vanishes once scaled: 10 x 0.2 x 0.05 mm")),
     ("objects-1m-cube", "scene --objects 1 --objects-from {inp}/cube --out {tmp}/s", "object 'cube' (100 x 100 x 100 cm) is too big"),

@@ -20,7 +20,7 @@ def trial(path: Path, rounds: list[list[tuple[str, float]]], max_pushes: int, wa
     per_round = [{"round": k, "objects_placed": 3, "objects_delivered": sum(o == "success" for o, _ in records),
                   "sim_time_s": records[-1][1], "wall_time_s": wall} for k, records in enumerate(rounds)]
     data = {"method": "oracle", "seed": 0, "rounds": len(rounds), "objects": 3, "max_attempts": 15, "noise_sigma": 0.003,
-            "workcell": {"bin": {"wall_height": 0.06, "inner_size": [0.5, 0.4]}}, "max_pushes": max_pushes, "attempt_log": log, "per_round": per_round,
+            "workcell": {"bin": {"wall_height": 0.06, "inner_size": [0.4, 0.6]}}, "max_pushes": max_pushes, "attempt_log": log, "per_round": per_round,
             "pushes": sum(o == "pushed" for records in rounds for o, _ in records)} | changes
     path.write_text(json.dumps(data))
     return path

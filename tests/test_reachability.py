@@ -154,8 +154,8 @@ def test_grasp_far_outside_the_workspace_is_rejected(checker):
 
 
 def test_grasp_inside_the_table_is_rejected(checker):
-    assert checker.plan(top_down([0.45, 0.35, 0.12]), HOME) is not None
-    assert checker.plan(top_down([0.45, 0.35, -0.03]), HOME) is None
+    assert checker.plan(top_down([0.45, 0.42, 0.12]), HOME) is not None
+    assert checker.plan(top_down([0.45, 0.42, -0.03]), HOME) is None
 
 
 def test_configuration_above_the_dropoff_bin_points_down(checker, workcell, forward_kinematics):

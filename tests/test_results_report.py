@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from s4g_drake.clearing.planner import PUSH_AFTER
+from s4g_drake.world.config import WorkcellConfig
 from s4g_drake.reports.results import (
     LEGEND_ROW_INCHES,
     ReportInputError,
@@ -38,8 +39,9 @@ def cell(antipodal: float, collision_free: float, scenes: int, time_ms: float, *
             "scenes_without_grasps": 0, "failures": 0, "time_ms": time_ms, **extra}
 
 
+DEFAULT_BIN = WorkcellConfig().bin.inner_size
 EVAL = {
-    "scenes": 3, "seed": 1000, "errors": [],
+    "scenes": 3, "seed": 1000, "errors": [], "workcell": {"bin": {"inner_size": DEFAULT_BIN}},
     "methods": {
         "s4g": {
             "0": cell(0.71234, 0.5, 3, 812.4, by_density={"simple": cell(0.8, 0.6, 2, 700.0), "dense": cell(0.5, 0.3, 1, 990.0)}),
@@ -60,7 +62,7 @@ TRIAL = {
     "per_round": [{"round": 0, "seed": 1, "objects_placed": 5, "objects_delivered": 4, "attempts": 5, "successes": 4},
                   {"round": 1, "seed": 2, "objects_placed": 5, "objects_delivered": 2, "attempts": 3, "successes": 2}],
     "seed": 0, "git_commit": "abc123", "checkpoint": {"path": "models/s4g.pt", "sha256": "ff00"}, "attempt_log": [],
-    "workcell": {"bin": {"inner_size": [0.5, 0.4]}},
+    "workcell": {"bin": {"inner_size": DEFAULT_BIN}},
 }
 
 PAPER_ROWS = [
@@ -406,8 +408,19 @@ def test_a_trial_in_another_clutter_bin_says_so_in_its_row(tmp_path: Path):
 
     assert row(None) == "s4g (bin 0.40 × 0.30 m)", "a report from before trials recorded their workcell ran in the former bin"
     assert row({"bin": {"inner_size": [0.4, 0.3]}}) == "s4g (bin 0.40 × 0.30 m)"
-    assert row({"bin": {"inner_size": [0.5, 0.4]}}) == "s4g"
+    assert row({"bin": {"inner_size": [0.5, 0.4]}}) == "s4g (bin 0.50 × 0.40 m)"
+    assert row({"bin": {"inner_size": DEFAULT_BIN}}) == "s4g"
     assert row({"bin": {"inner_size": [0.5, 0.4], "wall_height": 0.0}}) == "s4g (open table)", "the paper's table protocol"
+
+
+def test_an_evaluation_in_another_clutter_bin_or_without_a_workcell_record_says_so_in_its_rows(tmp_path: Path):
+    def rows(workcell: dict | None) -> list[str]:
+        data = {k: v for k, v in EVAL.items() if k != "workcell"} if workcell is None else EVAL | {"workcell": workcell}
+        return [r[0] for r in table1_rows(load_eval(write(tmp_path / "eval.json", data)), paper=False)]
+
+    assert rows({"bin": {"inner_size": DEFAULT_BIN}}) == ["s4g", "antipodal"]
+    assert rows({"bin": {"inner_size": [0.5, 0.4]}}) == ["s4g (bin 0.50 × 0.40 m)", "antipodal (bin 0.50 × 0.40 m)"]
+    assert rows(None) == ["s4g (workcell not recorded)", "antipodal (workcell not recorded)"], "evaluations ran in several bins before"
 
 
 def test_the_checkpoint_of_each_row_is_listed_and_a_later_report_replaces_it(inputs, tmp_path: Path):

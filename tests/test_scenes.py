@@ -72,7 +72,8 @@ def test_surface_speed_counts_spin_at_the_object_radius(scene):
 def test_objects_outside_the_bin_or_moving_are_removed():
     config = WorkcellConfig()
     poses = np.tile(np.eye(4), (4, 1, 1))
-    poses[:, :3, 3] = [[0.5, 0.0, 0.05], [0.5, 0.3, 0.02], [0.5, 0.0, -0.01], [0.45, 0.05, 0.05]]
+    beyond_wall = config.bin.center_xy[1] + 0.5 * config.bin.inner_size[1] + 0.01
+    poses[:, :3, 3] = [[0.5, 0.0, 0.05], [0.5, beyond_wall, 0.02], [0.5, 0.0, -0.01], [0.45, 0.05, 0.05]]
     speeds = np.array([0.0, 0.0, 0.0, 1.0])
     assert removal_reasons(poses, speeds, config) == [None, "fell out of the bin", "fell out of the bin", "never settled"]
 

@@ -65,7 +65,7 @@ def test_the_report_keys_and_counts_are_consistent(one_object_trial):
     assert REPORT_KEYS <= written.keys()
     assert written["method"] == "antipodal" and written["rounds"] == 1
     assert written["workcell"] == trials.workcell_record(load_workcell_config())
-    assert written["workcell"]["bin"]["inner_size"] == [0.50, 0.40]
+    assert written["workcell"]["bin"]["inner_size"] == [0.40, 0.60]
     assert written["selection"] == selection.settings(SelectionPolicy()) and written["selection"]["seen_clearance_m"] == selection.SEEN_CLEARANCE
     assert set(report["failures"]) == set(FAILURE_KINDS)
     idle = report["failures"]["no_grasp"] + report["failures"]["unreachable"]

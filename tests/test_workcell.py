@@ -69,13 +69,13 @@ def test_every_scenario_has_its_bins_apart_and_within_the_arms_reach(path):
     assert (source[0] >= dropoff[1]).any() or (dropoff[0] >= source[1]).any(), "the bins' walls overlap"
 
 
-def test_the_table_protocol_changes_only_the_clutter_bin_into_an_open_area_nearer_the_arm():
+def test_the_table_protocol_changes_only_the_clutter_bin_into_an_open_area_nearer_the_arm_and_the_tote_s_place():
     reference, table = load_workcell_config(), load_workcell_config(REPO_ROOT / "sims" / "workcell_table.yaml")
     assert bin_slabs(table.bin) == [] and table.bin.floor_z == 0.0
     assert table.bin.contents_top_z >= 0.15
     assert table.bin.center_xy[0] < reference.bin.center_xy[0]
-    table.bin.wall_height, table.bin.floor_thickness = reference.bin.wall_height, reference.bin.floor_thickness
-    table.bin.center_xy = reference.bin.center_xy
+    assert table.dropoff_bin.inner_size == reference.dropoff_bin.inner_size
+    table.bin, table.dropoff_bin.center_xy = reference.bin, reference.dropoff_bin.center_xy
     assert table == reference
 
 
@@ -109,7 +109,7 @@ def test_the_table_protocols_complete_cloud_holds_the_table_under_the_objects_ar
 
 def test_default_bin_floor_and_walls():
     config = load_workcell_config()
-    assert config.bin.inner_size == [0.50, 0.40] and config.bin.wall_height == pytest.approx(0.06)
+    assert config.bin.inner_size == [0.40, 0.60] and config.bin.wall_height == pytest.approx(0.06)
     assert [s.name for s in bin_slabs(config.bin)] == ["floor", "wall_px", "wall_nx", "wall_py", "wall_ny"]
 
 

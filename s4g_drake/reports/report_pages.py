@@ -77,16 +77,19 @@ class JsonReader:
 FORMER_BIN = [0.40, 0.30]  # m: the clutter bin of the reports written before trials recorded their workcell
 
 
-def workcell_mark(data: dict) -> str:
-    """" (open table)" for a trial on the paper's protocol (a clutter area without walls, e.g.
-    sims/workcell_table.yaml), " (bin 0.40 × 0.30 m)" for one whose clutter bin is not the reference
-    workcell's; a report from before trials recorded their workcell ran in the former FORMER_BIN one."""
+def workcell_mark(data: dict, unrecorded: list[float] | None = FORMER_BIN) -> str:
+    """" (open table)" for a report on the paper's protocol (a clutter area without walls, e.g.
+    sims/workcell_table.yaml), " (bin 0.50 × 0.40 m)" for one whose clutter bin is not the reference
+    workcell's. A report without a workcell record ran in the `unrecorded` bin (a trial from before
+    trials recorded theirs: FORMER_BIN), or, with None, is marked " (workcell not recorded)"."""
     workcell = data.get("workcell")
     bin_record = workcell.get("bin", {}) if isinstance(workcell, dict) else {}
     if bin_record.get("wall_height") == 0:
         return " (open table)"
     size = bin_record.get("inner_size")
-    size = FORMER_BIN if size is None else size
+    if size is None and unrecorded is None:
+        return " (workcell not recorded)"
+    size = unrecorded if size is None else size
     if [float(v) for v in size] == WorkcellConfig().bin.inner_size:
         return ""
     return f" (bin {float(size[0]):.2f} × {float(size[1]):.2f} m)"

@@ -239,10 +239,11 @@ def load_eval(path: Path) -> EvalReport:
         for name in methods
     }
     stored = data.get("checkpoints", {})
-    checkpoints = {name + filter_mark(data, name): str(stored[name]["sha256"]) for name in cells
+    row = {name: name + filter_mark(data, name) + workcell_mark(data, unrecorded=None) for name in cells}  # variants are other rows
+    checkpoints = {row[name]: str(stored[name]["sha256"]) for name in cells
                    if isinstance(stored.get(name), dict) and stored[name].get("sha256")}
-    return EvalReport(reader.path, reader.integer(data, "scenes"), reader.integer(data, "seed"),  # variants are other rows
-                      {name + filter_mark(data, name): c for name, c in cells.items()}, tuple(str(e) for e in reader.sequence(data, "errors")),
+    return EvalReport(reader.path, reader.integer(data, "scenes"), reader.integer(data, "seed"),
+                      {row[name]: c for name, c in cells.items()}, tuple(str(e) for e in reader.sequence(data, "errors")),
                       checkpoints=checkpoints)
 
 

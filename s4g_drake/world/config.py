@@ -63,13 +63,14 @@ class TableConfig:
 class BinConfig:
     """An open box standing on the table: `inner_size` is the floor's free area (x, y).
 
-    The default clutter bin is sized so that ten household objects cover about a third of its floor,
-    with walls low enough for side grasps. With `wall_height` and `floor_thickness` 0 it is no box at
+    The default clutter bin has a Euro tote's 0.60 × 0.40 m floor, its long side across the arm, so that
+    ten household objects cover 28 % of it and its far corners stay within the reach of a hand pointing
+    down; its walls are low enough for side grasps. With `wall_height` and `floor_thickness` 0 it is no box at
     all but an area of the open table (the paper's protocol, sims/workcell_table.yaml).
     """
 
     center_xy: list[float] = field(default_factory=lambda: [0.5, 0.0])
-    inner_size: list[float] = field(default_factory=lambda: [0.50, 0.40])
+    inner_size: list[float] = field(default_factory=lambda: [0.40, 0.60])
     wall_height: float = 0.06
     wall_thickness: float = 0.01
     floor_thickness: float = 0.01
@@ -112,7 +113,7 @@ class WorkcellConfig:
     # across) released over its centre landed on its rim or the pile and bounced out (docs/benchmarks.md).
     dropoff_bin: BinConfig = field(
         default_factory=lambda: BinConfig(
-            center_xy=[0.05, -0.41], inner_size=[0.56, 0.34], wall_height=0.10, capacity=30
+            center_xy=[-0.04, -0.41], inner_size=[0.56, 0.34], wall_height=0.10, capacity=30
         )
     )
     arm_base_xyz: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])

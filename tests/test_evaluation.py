@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from s4g_drake.clearing.trials import git_commit
+from s4g_drake import REPO_ROOT
+from s4g_drake.clearing.trials import git_commit, workcell_record
 from s4g_drake.cli import main
 from s4g_drake.contact import GraspEvaluator
 from s4g_drake.contact.judge import judge_grasps
@@ -16,7 +17,7 @@ from s4g_drake.grasping.methods import DEFAULT_CHECKPOINT
 from s4g_drake.grasping.proposer import DetectionTiming
 from s4g_drake.grasping.selection import SelectionPolicy
 from s4g_drake.reports.evaluation import EvaluationError, HeldOutScene, check_seed, evaluate, scene_bootstrap_ci
-from s4g_drake.world.config import WorkcellConfig
+from s4g_drake.world.config import WorkcellConfig, load_workcell_config
 from s4g_drake.world.grasp import GraspArray
 from s4g_drake.world.scene_record import TABLE_ID
 
@@ -158,16 +159,18 @@ def test_the_evaluate_command_writes_the_fixed_keys_and_the_checkpoint_it_ran(tm
     assert {"antipodal_mean", "collision_free_rate", "scenes", "time_ms"} <= set(cell) and cell["scenes"] == 1
     assert report["checkpoints"]["s4g"]["sha256"] == hashlib.sha256(DEFAULT_CHECKPOINT.read_bytes()).hexdigest()
     assert report["git_commit"] == git_commit() and report["git_commit"] != ""
+    assert report["workcell"] == workcell_record(load_workcell_config()), "Table 1 marks the rows of another bin"
     assert report["seen_preference"] is True and report["cone_filter"] is True
     assert report["align"] is True, "Table 1 judges the clearing's selection, the alignment included"
     assert report["selection"] == selection.settings(SelectionPolicy()) and report["selection"]["centring"] is True
 
 
-def test_the_evaluate_command_leaves_the_alignment_out_when_told(tmp_path):
-    out = tmp_path / "eval.json"
+def test_the_evaluate_command_leaves_the_alignment_out_when_told_and_records_the_workcell_it_ran_in(tmp_path):
+    out, table = tmp_path / "eval.json", REPO_ROOT / "sims" / "workcell_table.yaml"
     assert main(["evaluate", "--scenes", "1", "--seed", "5000", "--methods", "antipodal", "--noise-sigma", "0.003",
-                 "--no-align", "--report", str(out)]) == 0
-    assert json.loads(out.read_text())["align"] is False
+                 "--no-align", "--config", str(table), "--report", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert report["align"] is False and report["workcell"] == workcell_record(load_workcell_config(table))
 
 
 def test_the_full_top_10_follows_the_first_tier_with_the_later_tiers_and_counts_grasps_per_scene():

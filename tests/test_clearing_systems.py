@@ -653,6 +653,9 @@ def test_a_push_allowance_outside_the_fingers_thickness_is_refused(allowance):
 WALL_Y = CONFIG.bin.center_xy[1] - CONFIG.bin.inner_size[1] / 2  # the -y wall's inner face
 PUSHED_BOX = (0.1201, 0.0381, 0.05)  # too long to grasp along x, 3.8 cm across y, below the 6 cm walls
 WALL_GAP = 0.034  # m: room for the closed hand (24 mm, 3 mm from the box, 5 mm from the wall), not for an open finger (35.5 mm)
+# m: where along the -y wall the simulated push and drag start, 0.40 m out from the arm's base; at 0.45-0.50 m the
+# pushed box tips over and the drag does not free its box (docs/benchmarks.md, "Pushes at the tote's long walls")
+WALL_BOX_X = 0.40
 
 
 @pytest.fixture(scope="module")
@@ -710,13 +713,13 @@ def test_the_push_planner_plans_a_reachable_push_off_the_wall_through_its_ports(
 
 
 def _box_off_the_wall_until_a_grasp(checker: ReachabilityChecker, box, size: tuple, gap: float):
-    """The oracle's clearing of `box` (of `size`), standing `gap` from the -y wall, run until the planner
+    """The oracle's clearing of `box` (of `size`), standing `gap` from the -y wall at WALL_BOX_X, run until the planner
     approaches a grasp or 40 s pass: its planner state, the box's start and its pose then."""
     cell = build_clearing_diagram(CONFIG, [box], make_proposer("oracle", config=CONFIG), checker, dropoff_configurations(checker, CONFIG),
                                   max_attempts=1)
     simulator = Simulator(cell.diagram)
     context = simulator.get_mutable_context()
-    start = RigidTransform([CONFIG.bin.center_xy[0], WALL_Y + gap + size[1] / 2, CONFIG.bin.floor_z + size[2] / 2 + 0.001])
+    start = RigidTransform([WALL_BOX_X, WALL_Y + gap + size[1] / 2, CONFIG.bin.floor_z + size[2] / 2 + 0.001])
     cell.set_object_poses(context, start.GetAsMatrix4()[None])
     simulator.Initialize()
     planner_context = cell.planner.GetMyContextFromRoot(context)

@@ -8,7 +8,7 @@ returned on the same fixed clutter scenes: the same grasps in the same order and
 1 µm (float32 rounding of the grasp-frame coordinates).
 """
 
-from dataclasses import fields
+from dataclasses import fields, replace
 from functools import cache
 from pathlib import Path
 
@@ -31,6 +31,10 @@ SCENES = {"diverse": 0, "oblique": 1, "from below": 2}
 POLICIES = {"clearing": (SelectionPolicy(), True, True), "detector": (SelectionPolicy(), False, False),
             "no alignment": (SelectionPolicy(align=False), True, True)}
 POSE_TOLERANCE = 1e-6
+# The workcell the references were saved in: the 0.50 × 0.40 m bin and the drop-off tote beside it then.
+_DEFAULT = WorkcellConfig()
+REFERENCE_WORKCELL = replace(_DEFAULT, bin=replace(_DEFAULT.bin, inner_size=[0.50, 0.40]),
+                             dropoff_bin=replace(_DEFAULT.dropoff_bin, center_xy=[0.05, -0.41]))
 
 
 def _upward() -> np.ndarray:
@@ -51,7 +55,7 @@ def clutter_scene(kind: str) -> tuple[GraspArray, np.ndarray, np.ndarray, np.nda
     above, tilted by up to 30°, closing at any angle; "oblique": straight down, closing 35-50° off a box's
     faces (outside the friction cone until turned); "from below": one rotation for all, the hand under the
     floor (as a network with random weights proposes)."""
-    config, rng = WorkcellConfig(), np.random.default_rng(SCENES[kind])
+    config, rng = REFERENCE_WORKCELL, np.random.default_rng(SCENES[kind])
     camera = np.asarray(config.camera.position, float)
     boxes = [(np.array([config.bin.center_xy[0] - 0.18 + 0.12 * (k % 4), config.bin.center_xy[1] - 0.08 + 0.16 * (k // 4),
                         config.bin.floor_z]), rng.uniform([0.03, 0.03, 0.03], [0.07, 0.07, 0.08]), rng.uniform(0, np.pi / 2))

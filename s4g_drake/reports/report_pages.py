@@ -1,6 +1,6 @@
 """What every report page shares: reading a report's JSON with errors that name the file and the key,
-the Markdown table, and the mark of the workcell a trial ran in (s4g_drake.reports.results,
-s4g_drake.reports.push_comparison)."""
+the Markdown table, and the mark of the workcell a trial or an evaluation ran in
+(s4g_drake.reports.results, s4g_drake.reports.push_comparison)."""
 
 from __future__ import annotations
 
